@@ -1,0 +1,1 @@
+"""The one bpy adapter: body model <-> armature, cameras, meshes, keyframes."""

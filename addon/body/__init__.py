@@ -1,0 +1,1 @@
+"""The articulated body model everyone stands on (pure numpy, no bpy)."""

@@ -1,0 +1,1 @@
+"""Markerless tracking by analysis by synthesis (thesis chapter 3); pure numpy, no bpy."""
