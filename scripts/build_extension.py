@@ -1,0 +1,393 @@
+#!/usr/bin/env python
+"""Build the Articula Blender extension (.zip).
+
+Steps:
+
+1. stage ``addon/`` contents + ``blender_manifest.toml`` into a temporary directory (the
+   extension CLI requires ``__init__.py`` beside the manifest);
+2. unless ``--no-wheels``: ``pip download`` binary wheels of the bundled dependencies
+   (scipy, scikit-learn, opencv-python-headless and their pure-Python dependencies; never
+   numpy, which Blender ships) for each ``--platform`` into the staged ``./wheels`` and
+   write ``wheels = [...]`` / ``platforms = [...]`` into the *staged* manifest;
+3. validate and build with the extension CLI shipped inside the bpy wheel
+   (``bpy/<ver>/scripts/addons_core/bl_pkg/cli/blender_ext.py``), run with
+   ``sys.executable``; the tags are checked against Blender's own tag list;
+4. validate the produced archive(s).
+
+Usage::
+
+    python scripts/build_extension.py --no-wheels                 # pure-Python build, all platforms
+    python scripts/build_extension.py --platform linux-x64        # bundle Linux wheels
+    python scripts/build_extension.py --split-platforms           # all 4 platforms, one zip each
+
+Exit status 0 on success; 1 on a build/validation error, 2 on a usage error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.metadata
+import importlib.util
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+import tomllib
+import zipfile
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+ADDON_DIR = REPO_ROOT / "addon"
+MANIFEST_NAME = "blender_manifest.toml"
+MANIFEST_PATH = REPO_ROOT / MANIFEST_NAME
+
+PYTHON_VERSION = "3.11"  # Blender 4.2 .. 5.0 embed CPython 3.11.
+
+# Blender platform -> pip ``--platform`` tags (pip tries them all; macOS tags also match
+# older macOS versions).  macOS 12 is the oldest release scipy's arm64 wheels support.
+PLATFORM_TAGS: dict[str, tuple[str, ...]] = {
+    "linux-x64": ("manylinux_2_28_x86_64", "manylinux_2_17_x86_64", "manylinux2014_x86_64"),
+    "windows-x64": ("win_amd64",),
+    "macos-arm64": ("macosx_12_0_arm64",),
+    "macos-x64": ("macosx_12_0_x86_64",),
+}
+
+# Bundled distributions.  Pure-Python dependencies are listed explicitly because wheels are
+# downloaded with --no-deps (so pip never drags numpy in); the build checks that every
+# runtime requirement of a bundled wheel is bundled too (or is numpy).
+BINARY_PACKAGES = ("scipy", "scikit-learn", "opencv-python-headless")
+PURE_PACKAGES = ("joblib", "threadpoolctl", "narwhals")
+NEVER_BUNDLE = frozenset({"numpy"})  # Blender ships numpy; bundling a second copy breaks bpy.
+
+ADDON_IGNORE = shutil.ignore_patterns("__pycache__", "*.pyc", "*.pyo", ".*", "*.zip", "wheels")
+
+
+class BuildError(Exception):
+    """A build step failed; the message says which and why."""
+
+
+# --------------------------------------------------------------------------------------
+# Extension CLI
+# --------------------------------------------------------------------------------------
+
+_CLI_REL = Path("addons_core", "bl_pkg", "cli", "blender_ext.py")
+_TAGS_REL = Path("modules", "_bpy_internal", "extensions", "tags.py")
+
+
+def _bpy_location() -> Path | None:
+    """A path inside the installed bpy wheel, without importing bpy when possible."""
+    module = sys.modules.get("bpy")
+    if module is not None and getattr(module, "__file__", None):
+        # Once imported, bpy.__file__ is ``bpy/<ver>/scripts/modules/bpy/__init__.py``.
+        return Path(module.__file__).resolve()
+    try:
+        spec = importlib.util.find_spec("bpy")
+    except (ImportError, ValueError):
+        return None
+    if spec is None or not spec.origin:
+        return None
+    return Path(spec.origin).resolve()  # ``site-packages/bpy/__init__.so``
+
+
+def find_scripts_dir() -> Path:
+    """Blender's ``<ver>/scripts`` directory holding ``addons_core/bl_pkg/cli/blender_ext.py``."""
+    override = os.environ.get("ARTICULA_BLENDER_EXT_CLI")
+    if override:
+        cli = Path(override).resolve()
+        if not cli.is_file():
+            raise BuildError(f"ARTICULA_BLENDER_EXT_CLI={override!r} is not a file")
+        return cli.parents[3]
+    location = _bpy_location()
+    if location is None:
+        raise BuildError(
+            "cannot find the bpy module: the extension CLI (blender_ext.py) is taken from the "
+            "bpy wheel. Install it (pip install bpy==5.0.1) or set ARTICULA_BLENDER_EXT_CLI to "
+            "the path of <blender>/<ver>/scripts/addons_core/bl_pkg/cli/blender_ext.py"
+        )
+    for parent in location.parents:
+        if (parent / _CLI_REL).is_file():
+            return parent
+        candidates = sorted(parent.glob(f"*/scripts/{_CLI_REL.as_posix()}"))
+        if candidates:
+            return candidates[-1].parents[3]
+    raise BuildError(f"bpy found at {location} but it contains no scripts/{_CLI_REL.as_posix()}")
+
+
+def find_extension_cli() -> Path:
+    override = os.environ.get("ARTICULA_BLENDER_EXT_CLI")
+    if override:
+        return Path(override).resolve()
+    return find_scripts_dir() / _CLI_REL
+
+
+def find_valid_tags() -> Path | None:
+    """Blender's list of valid tags (what ``blender --command extension build`` checks)."""
+    try:
+        tags = find_scripts_dir() / _TAGS_REL
+    except BuildError:
+        return None
+    return tags if tags.is_file() else None
+
+
+def run_cli(*args: str, check: bool = False) -> subprocess.CompletedProcess:
+    """Run ``blender_ext.py <args>`` with this interpreter; output is captured."""
+    cmd = [sys.executable, str(find_extension_cli()), *args]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if check and proc.returncode != 0:
+        raise BuildError(
+            f"extension CLI failed (exit {proc.returncode}): {' '.join(args)}\n"
+            f"{proc.stdout}{proc.stderr}".rstrip()
+        )
+    return proc
+
+
+def _tags_args() -> list[str]:
+    tags = find_valid_tags()
+    return ["--valid-tags", str(tags)] if tags else []
+
+
+def validate(path: Path) -> subprocess.CompletedProcess:
+    """``blender_ext.py validate <path>`` (a staged directory or a built .zip); raises on error."""
+    return run_cli("validate", *_tags_args(), str(path), check=True)
+
+
+# --------------------------------------------------------------------------------------
+# Staging
+# --------------------------------------------------------------------------------------
+
+def load_manifest(path: Path = MANIFEST_PATH) -> dict:
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise BuildError(f"manifest not found: {path}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise BuildError(f"manifest {path} is not valid TOML: {exc}") from None
+
+
+def stage(dest: Path, addon_dir: Path = ADDON_DIR, manifest: Path = MANIFEST_PATH) -> Path:
+    """Copy the add-on package contents and the manifest into ``dest`` (created)."""
+    if not (addon_dir / "__init__.py").is_file():
+        raise BuildError(f"{addon_dir} has no __init__.py: not an add-on package")
+    if not manifest.is_file():
+        raise BuildError(f"manifest not found: {manifest}")
+    shutil.copytree(addon_dir, dest, ignore=ADDON_IGNORE, dirs_exist_ok=True)
+    shutil.copy2(manifest, dest / MANIFEST_NAME)
+    return dest
+
+
+def write_manifest_wheels(manifest_path: Path, wheels: list[str], platforms: list[str]) -> None:
+    """Set ``wheels`` and ``platforms`` in a (staged) manifest."""
+    try:
+        import tomli_w
+    except ImportError:
+        raise BuildError("tomli-w is needed to write the staged manifest: pip install tomli-w") from None
+    data = load_manifest(manifest_path)
+    data["wheels"] = wheels
+    data["platforms"] = platforms
+    with open(manifest_path, "wb") as fh:
+        tomli_w.dump(data, fh)
+
+
+# --------------------------------------------------------------------------------------
+# Wheels
+# --------------------------------------------------------------------------------------
+
+def _norm(name: str) -> str:
+    return name.lower().replace("_", "-").replace(".", "-")
+
+
+def default_requirements(pin_installed: bool = True) -> list[str]:
+    """Requirement strings, pinned to the versions installed here (the tested set) if any."""
+    reqs = []
+    for name in (*BINARY_PACKAGES, *PURE_PACKAGES):
+        version = None
+        if pin_installed:
+            try:
+                version = importlib.metadata.version(name)
+            except importlib.metadata.PackageNotFoundError:
+                pass
+        reqs.append(f"{name}=={version}" if version else name)
+    return reqs
+
+
+def pip_download(requirements: list[str], platform: str, dest: Path) -> None:
+    if platform not in PLATFORM_TAGS:
+        raise BuildError(f"unknown platform {platform!r}; choose from {', '.join(PLATFORM_TAGS)}")
+    cmd = [
+        sys.executable, "-m", "pip", "download",
+        "--only-binary=:all:", "--no-deps", "--disable-pip-version-check",
+        "--python-version", PYTHON_VERSION, "--implementation", "cp",
+        "--dest", str(dest),
+    ]
+    for tag in PLATFORM_TAGS[platform]:
+        cmd += ["--platform", tag]
+    cmd += requirements
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise BuildError(
+            f"pip download failed for {platform} ({' '.join(requirements)}):\n"
+            f"{proc.stderr.strip() or proc.stdout.strip()}"
+        )
+
+
+def _wheel_dist_name(path: Path) -> str:
+    return _norm(path.name.split("-")[0])
+
+
+def _wheel_requirements(path: Path) -> set[str]:
+    """Names of unconditional (non-extra) ``Requires-Dist`` entries of a wheel."""
+    names = set()
+    with zipfile.ZipFile(path) as zf:
+        meta = next((n for n in zf.namelist() if n.endswith(".dist-info/METADATA")), None)
+        if meta is None:
+            return names
+        for line in zf.read(meta).decode("utf-8", "replace").splitlines():
+            if not line.startswith("Requires-Dist:"):
+                continue
+            req = line.split(":", 1)[1].strip()
+            if "extra" in req.partition(";")[2]:
+                continue
+            name = req.partition(";")[0]
+            for sep in " <>=!~[(":
+                name = name.split(sep)[0]
+            names.add(_norm(name))
+    return names
+
+
+def collect_wheels(platforms: list[str], wheels_dir: Path, cache_dir: Path,
+                   requirements: list[str]) -> list[Path]:
+    """Download (cached) wheels for every platform and copy them into ``wheels_dir``."""
+    wheels_dir.mkdir(parents=True, exist_ok=True)
+    collected: dict[str, Path] = {}
+    for platform in platforms:
+        pdir = cache_dir / platform
+        pdir.mkdir(parents=True, exist_ok=True)
+        started = time.perf_counter()
+        pip_download(requirements, platform, pdir)
+        wanted = {_norm(r.split("=")[0]) for r in requirements}
+        found = [w for w in sorted(pdir.glob("*.whl")) if _wheel_dist_name(w) in wanted]
+        # The cache may hold older versions; keep those matching the requirement pins.
+        pins = {_norm(r.split("==")[0]): r.split("==")[1] for r in requirements if "==" in r}
+        found = [w for w in found if _wheel_dist_name(w) not in pins
+                 or w.name.split("-")[1] == pins[_wheel_dist_name(w)]]
+        missing = wanted - {_wheel_dist_name(w) for w in found}
+        if missing:
+            raise BuildError(f"no wheel downloaded for {platform}: {', '.join(sorted(missing))}")
+        for wheel in found:
+            if _wheel_dist_name(wheel) in NEVER_BUNDLE:
+                continue
+            collected.setdefault(wheel.name, wheel)
+        print(f"  wheels for {platform}: {len(found)} in {time.perf_counter() - started:.1f}s")
+
+    bundled = {_wheel_dist_name(w) for w in collected.values()}
+    for wheel in collected.values():
+        unmet = _wheel_requirements(wheel) - bundled - NEVER_BUNDLE
+        if unmet:
+            raise BuildError(
+                f"{wheel.name} requires {', '.join(sorted(unmet))}, which is not bundled: "
+                "add it to PURE_PACKAGES in scripts/build_extension.py"
+            )
+    out = []
+    for name, wheel in sorted(collected.items()):
+        target = wheels_dir / name
+        shutil.copy2(wheel, target)
+        out.append(target)
+    return out
+
+
+# --------------------------------------------------------------------------------------
+# Build
+# --------------------------------------------------------------------------------------
+
+def build(output_dir: Path, platforms: list[str] | None = None, wheels: bool = True,
+          split_platforms: bool = False, cache_dir: Path | None = None,
+          pin_installed: bool = True, keep_staging: Path | None = None) -> list[Path]:
+    """Build the extension archive(s) into ``output_dir``; returns their paths."""
+    platforms = list(dict.fromkeys(platforms or []))
+    for platform in platforms:
+        if platform not in PLATFORM_TAGS:
+            raise BuildError(f"unknown platform {platform!r}; choose from {', '.join(PLATFORM_TAGS)}")
+    if wheels and not platforms:
+        platforms = list(PLATFORM_TAGS)
+    if split_platforms and not (wheels and platforms):
+        raise BuildError("--split-platforms needs wheels (drop --no-wheels)")
+
+    output_dir = Path(output_dir).resolve()
+    output_dir.mkdir(parents=True, exist_ok=True)
+    manifest = load_manifest()
+    with tempfile.TemporaryDirectory(prefix="articula-build-") as tmp:
+        staging = Path(keep_staging) if keep_staging else Path(tmp) / "articula"
+        if staging.exists():
+            shutil.rmtree(staging)
+        stage(staging)
+        if wheels:
+            cache = Path(cache_dir) if cache_dir else _default_cache_dir()
+            print(f"downloading wheels for {', '.join(platforms)} (cache {cache})")
+            files = collect_wheels(platforms, staging / "wheels", cache,
+                                   default_requirements(pin_installed))
+            write_manifest_wheels(staging / MANIFEST_NAME,
+                                  [f"./wheels/{w.name}" for w in files], platforms)
+        validate(staging)
+
+        args = ["build", "--source-dir", str(staging), "--output-dir", str(output_dir), *_tags_args()]
+        if split_platforms:
+            args.append("--split-platforms")
+        run_cli(*args, check=True)
+
+    stem = f"{manifest['id']}-{manifest['version']}"
+    if split_platforms:
+        built = [output_dir / f"{stem}-{p.replace('-', '_')}.zip" for p in platforms]
+    else:
+        built = [output_dir / f"{stem}.zip"]
+    for path in built:
+        if not path.is_file():
+            raise BuildError(f"the extension CLI reported success but {path} is missing")
+        validate(path)
+    return built
+
+
+def _default_cache_dir() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "articula" / "wheels"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--no-wheels", action="store_true",
+                        help="do not bundle dependency wheels (offline, platform independent)")
+    parser.add_argument("--platform", action="append", choices=sorted(PLATFORM_TAGS), default=[],
+                        help="Blender platform to bundle wheels for (repeatable; default: all)")
+    parser.add_argument("--output-dir", type=Path, default=REPO_ROOT / "dist",
+                        help="where the .zip is written (default: dist/)")
+    parser.add_argument("--split-platforms", action="store_true",
+                        help="one archive per platform (each with only its wheels)")
+    parser.add_argument("--wheel-cache", type=Path, default=None,
+                        help="download cache (default: ~/.cache/articula/wheels)")
+    parser.add_argument("--no-pin", action="store_true",
+                        help="bundle the newest wheels instead of the versions installed here")
+    parser.add_argument("--keep-staging", type=Path, default=None,
+                        help="stage into this directory and leave it there (debugging)")
+    args = parser.parse_args(argv)
+    if args.no_wheels and args.platform:
+        parser.error("--platform only applies when wheels are bundled (drop --no-wheels)")
+
+    started = time.perf_counter()
+    try:
+        built = build(args.output_dir, platforms=args.platform, wheels=not args.no_wheels,
+                      split_platforms=args.split_platforms, cache_dir=args.wheel_cache,
+                      pin_installed=not args.no_pin, keep_staging=args.keep_staging)
+    except BuildError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    for path in built:
+        print(f"built {path} ({path.stat().st_size / 1e6:.2f} MB)")
+    print(f"done in {time.perf_counter() - started:.1f}s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
