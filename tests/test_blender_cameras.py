@@ -1,0 +1,107 @@
+import cv2
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from addon.blender.cameras import camera_from_blender, create_blender_camera, create_rig, rig_from_blender  # noqa: E402
+from addon.body.cameras import Camera, CameraRig, default_ring  # noqa: E402
+from addon.body.errors import InputError  # noqa: E402
+
+MARKERS = np.array([[0.0, 0.0, 1.0], [0.35, -0.2, 1.45], [-0.4, 0.3, 0.6], [0.15, 0.4, 1.75], [-0.3, -0.35, 0.25]])
+MARKER_RADIUS = 0.03
+
+
+@pytest.fixture
+def scene():
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    return bpy.context.scene
+
+
+def off_centre_camera():
+    return Camera.look_at("offset", (2.2, -2.0, 1.2), (0.0, 0.0, 1.0), width=640, height=480, fov_deg=48.0,
+                          fy=760.0, principal_point=(301.7, 262.4))
+
+
+def add_markers(scene):
+    import bmesh
+
+    mesh = bpy.data.meshes.new("marker")
+    sphere = bmesh.new()
+    bmesh.ops.create_uvsphere(sphere, u_segments=48, v_segments=24, radius=MARKER_RADIUS)
+    sphere.to_mesh(mesh)
+    sphere.free()
+    for index, position in enumerate(MARKERS):
+        marker = bpy.data.objects.new(f"marker_{index}", mesh)
+        marker.location = position.tolist()
+        scene.collection.objects.link(marker)
+
+
+def setup_flat_render(scene):
+    scene.render.engine = "BLENDER_WORKBENCH"
+    scene.display.render_aa = "OFF"
+    scene.display.shading.light = "FLAT"
+    scene.display.shading.color_type = "SINGLE"
+    scene.display.shading.single_color = (1.0, 1.0, 1.0)
+    scene.view_settings.view_transform = "Standard"
+    scene.render.dither_intensity = 0.0
+
+
+def render_blob_centroids(scene, obj, path):
+    scene.camera = obj
+    scene.render.filepath = str(path)
+    bpy.ops.render.render(write_still=True)
+    mask = (cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) > 127).astype(np.uint8)
+    count, _, stats, centroids = cv2.connectedComponentsWithStats(mask)
+    return centroids[1:][stats[1:, cv2.CC_STAT_AREA] > 4]
+
+
+def reprojection_errors(scene, camera, path):
+    obj = create_blender_camera(scene, camera)
+    blobs = render_blob_centroids(scene, obj, path)
+    expected = camera.project(MARKERS)
+    assert len(blobs) == len(MARKERS), f"{camera.name}: {len(blobs)} blobs"
+    nearest = np.linalg.norm(expected[:, None] - blobs[None], axis=-1).min(axis=1)
+    bpy.data.objects.remove(obj)
+    return nearest
+
+
+def test_render_lands_where_camera_projects(scene, tmp_path):
+    setup_flat_render(scene)
+    add_markers(scene)
+    errors = {}
+    for camera in list(default_ring(n=4)) + [off_centre_camera()]:
+        errors[camera.name] = reprojection_errors(scene, camera, tmp_path / f"{camera.name}.png")
+    print({name: float(e.max()) for name, e in errors.items()})
+    assert max(e.max() for e in errors.values()) < 0.5
+
+
+def test_blender_camera_round_trip(scene):
+    camera = Camera.look_at("cam", (2.2, -2.0, 1.2), (0.0, 0.0, 1.0), width=1280, height=720, fov_deg=60.0,
+                            fy=1180.0, principal_point=(655.2, 349.1), dist=(-0.2, 0.05, 0.001, -0.002, 0.01))
+    back = camera_from_blender(create_blender_camera(scene, camera), scene)
+    assert back.name == "cam" and (back.width, back.height) == (1280, 720)
+    assert np.allclose(back.K, camera.K, rtol=1e-6, atol=1e-6)
+    assert np.allclose(back.R, camera.R, atol=1e-6)
+    assert np.allclose(back.t, camera.t, atol=1e-6)
+    assert np.allclose(back.dist, camera.dist, atol=1e-7)
+    points = np.random.default_rng(0).uniform([-0.5, -0.5, 0.0], [0.5, 0.5, 1.8], (100, 3))
+    assert np.max(np.abs(back.project(points) - camera.project(points))) < 1e-3
+
+
+def test_rig_round_trip_by_name(scene):
+    rig = default_ring(n=3)
+    create_rig(scene, rig)
+    back = rig_from_blender(scene, names=["cam_2", "cam_0"])
+    assert back.names == ["cam_2", "cam_0"]
+    assert np.allclose(back["cam_2"].center, rig["cam_2"].center, atol=1e-6)
+    assert rig_from_blender(scene).names == ["cam_0", "cam_1", "cam_2"]
+    with pytest.raises(InputError, match="no such camera object: cam_9"):
+        rig_from_blender(scene, names=["cam_9"])
+
+
+def test_rig_with_mixed_sizes_is_refused(scene):
+    small = Camera.look_at("small", (3.0, 0.0, 1.5), (0.0, 0.0, 1.0), width=320, height=240)
+    large = Camera.look_at("large", (-3.0, 0.0, 1.5), (0.0, 0.0, 1.0), width=640, height=480)
+    with pytest.raises(InputError, match="large differs from small"):
+        create_rig(scene, CameraRig([small, large]))
