@@ -155,3 +155,15 @@ def test_serialisation_round_trip_and_bad_input(skeleton):
     del broken["joints"][3]["offset"]
     with pytest.raises(InputError, match="offset"):
         Skeleton.from_dict(broken)
+
+
+def test_pose_from_world_rotations_inverts_fk(skeleton):
+    rng = np.random.default_rng(8)
+    poses = skeleton.sample_poses(40, rng)
+    poses[:, 3:6] = rng.normal(scale=0.8, size=(40, 3))
+    poses[:, :3] = rng.normal(size=(40, 3))
+    fk = skeleton.forward_kinematics(poses)
+    world = np.broadcast_to(np.eye(3), (40, skeleton.n_joints, 3, 3)).copy()
+    world[:, skeleton.bone_joints] = fk.bone_transforms[:, :, :3, :3]
+    recovered = skeleton.pose_from_world_rotations(fk.joint_positions[:, 0], world)
+    np.testing.assert_allclose(skeleton.joint_positions(recovered), fk.joint_positions, atol=1e-9)

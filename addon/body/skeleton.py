@@ -294,6 +294,46 @@ class Skeleton:
         T[:, :, 3, 3] = 1.0
         return FKResult(joint_positions=np.moveaxis(pos, -1, 0).copy(), bone_transforms=T)
 
+    def pose_from_world_rotations(self, root_positions, world_rotations):
+        """Pose vectors (T×D) whose segments best follow given world rotations (T×J×3×3).
+
+        ``world_rotations[t, j]`` is the rotation of joint j's segment relative to the rest
+        pose.  Joints are visited parents first; each joint's local rotation is taken relative
+        to the *reconstructed* parent, so what a joint with fewer than 3 DOFs cannot express
+        is absorbed by its children.  3 DOFs: exact Euler angles in the joint's product order;
+        2 DOFs: the first two of a 3-axis decomposition; 1 DOF: the twist about the hinge axis
+        (swing–twist split).  Angles are in (−π, π]; limits are not applied.
+        """
+        from scipy.spatial.transform import Rotation
+
+        Rs = np.asarray(world_rotations, dtype=float)
+        T = Rs.shape[0]
+        poses = np.zeros((T, self.n_dofs))
+        poses[:, :3] = root_positions
+        poses[:, 3:6] = matrix_to_rotation_vector(Rs[:, 0])
+        rebuilt = np.empty_like(Rs)
+        rebuilt[:, 0] = rotation_vector_to_matrix(poses[:, 3:6])
+        for j in range(1, self.n_joints):
+            parent = rebuilt[:, self.parents[j]]
+            dofs = self.joint_dofs(j)
+            axes = self.specs[j].dofs
+            if len(axes) == 0:
+                rebuilt[:, j] = parent
+                continue
+            local = Rotation.from_matrix(np.swapaxes(parent, -1, -2) @ Rs[:, j])
+            if len(axes) == 1:
+                q = local.as_quat()  # x, y, z, w
+                a = AXES.index(axes)
+                angles = (2.0 * np.arctan2(q[:, a], q[:, 3]))[:, None]
+                angles = (angles + np.pi) % (2 * np.pi) - np.pi
+            else:
+                order = axes + "".join(a for a in AXES if a not in axes)
+                angles = local.as_euler(order.upper())[:, :len(axes)]
+            poses[:, dofs] = angles
+            kept = Rotation.from_euler(axes.upper(), angles).as_matrix()
+            rebuilt[:, j] = parent @ kept
+        return poses
+
     def joint_positions(self, poses, bone_lengths=None):
         """Joint positions only (P×J×3)."""
         return self.forward_kinematics(poses, bone_lengths).joint_positions

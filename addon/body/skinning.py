@@ -1,0 +1,111 @@
+"""One numpy description of a skinned body mesh and linear-blend skinning for P particles.
+
+The default generated body and a user's mesh rigged in Blender both export to
+:class:`BodyMesh`.  Rest vertices are in the body model's rest frame (pelvis at the origin,
+T-pose); bone transforms from :meth:`Skeleton.forward_kinematics` map them to posed positions.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import InputError
+from .fileio import atomic_path
+
+
+@dataclass
+class BodyMesh:
+    """Rest vertices (V×3), triangles (F×3), dense skinning weights (V×B, rows sum to 1).
+
+    ``bone_names`` name the B columns (the skeleton's bones, in order); ``rest_bone_heads``
+    and ``rest_bone_tails`` (B×3) are the rest bone frames the weights were made for;
+    ``vertex_parts`` (V,) labels vertices by body part (``part_names``) for colouring and
+    part detectors.
+    """
+
+    rest_vertices: np.ndarray
+    triangles: np.ndarray
+    weights: np.ndarray
+    bone_names: list
+    rest_bone_heads: np.ndarray
+    rest_bone_tails: np.ndarray
+    vertex_parts: np.ndarray = None
+    part_names: list = field(default_factory=list)
+
+    def __post_init__(self):
+        self.rest_vertices = np.asarray(self.rest_vertices, dtype=float)
+        self.triangles = np.asarray(self.triangles, dtype=np.int32)
+        self.weights = np.asarray(self.weights, dtype=float)
+        V = len(self.rest_vertices)
+        if self.rest_vertices.ndim != 2 or self.rest_vertices.shape[1] != 3:
+            raise InputError(f"rest vertices must be V×3, got {self.rest_vertices.shape}", source="body mesh")
+        if self.triangles.ndim != 2 or self.triangles.shape[1] != 3 or (
+                self.triangles.size and (self.triangles.min() < 0 or self.triangles.max() >= V)):
+            raise InputError("triangles must be F×3 indices into the vertices", source="body mesh")
+        if self.weights.shape != (V, len(self.bone_names)):
+            raise InputError(f"weights must be V×B = {(V, len(self.bone_names))}, got {self.weights.shape}",
+                             source="body mesh")
+        sums = self.weights.sum(axis=1)
+        if np.any(sums <= 0):
+            raise InputError(f"{int(np.sum(sums <= 0))} vertices have no bone weight", source="body mesh")
+        self.weights = self.weights / sums[:, None]
+        if self.vertex_parts is None:
+            self.vertex_parts = np.zeros(V, dtype=np.int32)
+            self.part_names = self.part_names or ["body"]
+
+    @property
+    def n_vertices(self):
+        return len(self.rest_vertices)
+
+    def bind_to(self, skeleton):
+        """Weight columns reordered to the skeleton's bone order (errors name unknown bones)."""
+        missing = [b for b in self.bone_names if b not in skeleton.bone_names]
+        if missing:
+            raise InputError(f"mesh weights name bones the skeleton lacks: {', '.join(missing)}", source="body mesh")
+        columns = np.zeros((self.n_vertices, len(skeleton.bone_names)))
+        for i, name in enumerate(self.bone_names):
+            columns[:, skeleton.bone_names.index(name)] = self.weights[:, i]
+        return columns
+
+    def save(self, path):
+        """Write an ``.npz`` (numbers only, no pickles) through a temporary file."""
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez_compressed(fh, rest_vertices=self.rest_vertices, triangles=self.triangles,
+                                    weights=self.weights, bone_names=np.array(self.bone_names),
+                                    rest_bone_heads=self.rest_bone_heads, rest_bone_tails=self.rest_bone_tails,
+                                    vertex_parts=self.vertex_parts, part_names=np.array(self.part_names))
+
+    @classmethod
+    def load(cls, path):
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                return cls(data["rest_vertices"], data["triangles"], data["weights"],
+                           [str(b) for b in data["bone_names"]], data["rest_bone_heads"],
+                           data["rest_bone_tails"], data["vertex_parts"], [str(p) for p in data["part_names"]])
+        except FileNotFoundError:
+            raise InputError("file not found", source=path) from None
+        except KeyError as exc:
+            raise InputError(f"missing array {exc.args[0]!r}", source=path) from None
+
+
+def skin(mesh, skeleton, bone_transforms, chunk=256):
+    """Linear-blend skinning of the mesh for P poses: (P×B×4×4) transforms → (P×V×3) vertices.
+
+    Each vertex moves by the weighted sum of its bones' transforms, v' = Σ_b w_vb T_b v; the
+    per-vertex blend is one matrix product (V×B)·(B×12P), done in chunks of particles.
+    """
+    weights = mesh.bind_to(skeleton)
+    T = np.asarray(bone_transforms, dtype=float)
+    if T.ndim == 3:
+        T = T[None]
+    if T.shape[1:] != (weights.shape[1], 4, 4):
+        raise InputError(f"bone transforms must be P×{weights.shape[1]}×4×4, got {T.shape}", source="skinning")
+    v = mesh.rest_vertices
+    out = np.empty((T.shape[0], mesh.n_vertices, 3))
+    for start in range(0, T.shape[0], chunk):
+        part = T[start:start + chunk, :, :3, :]  # p×B×3×4
+        p = part.shape[0]
+        blended = (weights @ part.transpose(1, 0, 2, 3).reshape(weights.shape[1], -1)).reshape(-1, p, 3, 4)
+        out[start:start + p] = (np.einsum("vpij,vj->pvi", blended[..., :3], v) + blended[..., 3].transpose(1, 0, 2))
+    return out
