@@ -1,0 +1,23 @@
+"""Motion-capture file readers (BVH, ASF/AMC) into one source-skeleton motion, Z-up metres."""
+
+from pathlib import Path
+
+from ..errors import InputError
+from .asf_amc import AsfSkeleton, read_amc, read_asf, read_asf_amc
+from .bvh import read_bvh
+from .source import SourceMotion
+
+__all__ = ["AsfSkeleton", "SourceMotion", "read_amc", "read_asf", "read_asf_amc", "read_bvh", "read_motion"]
+
+
+def read_motion(path, skeleton_path=None, **options):
+    """Read a ``.bvh`` file, or an ``.amc`` file with its ``skeleton_path`` ASF, by extension."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".bvh":
+        return read_bvh(path, **options)
+    if suffix == ".amc":
+        if skeleton_path is None:
+            raise InputError("an AMC motion needs its ASF skeleton file", source=path, where="skeleton_path")
+        return read_asf_amc(skeleton_path, path, **options)
+    raise InputError(f"unknown motion file type {path.suffix!r} (expected .bvh or .amc)", source=path)

@@ -1,0 +1,230 @@
+"""BVH (Biovision hierarchy) reader.
+
+Tolerates CRLF, tabs, blank lines, braces on the name line, unknown channels (read and
+skipped), position channels on any joint (they replace that joint's offset for the
+frame, as Blender's importer does) and any rotation order (intrinsic, listed order).
+"""
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from .source import METRES_PER_UNIT, Y_UP_TO_Z_UP, SourceMotion, intrinsic_euler, read_lines
+
+_TOKEN = re.compile(r"[{}]|[^\s{}]+")
+_ROTATIONS = {"xrotation": 0, "yrotation": 1, "zrotation": 2}
+_POSITIONS = {"xposition": 0, "yposition": 1, "zposition": 2}
+
+
+def read_bvh(path, units="auto", angles="deg", up_axis="y"):
+    """Read a BVH file into a :class:`SourceMotion`.
+
+    ``units`` is one of "m", "cm", "mm", "inch" or "auto" (rest skeleton extent up to 3 →
+    metres, up to 300 → centimetres, else millimetres).  ``angles`` is "deg" (the BVH
+    standard) or "rad".  ``up_axis`` is the file's up axis, "y" (usual) or "z".
+    """
+    path = Path(path)
+    if up_axis.lower() not in ("y", "z"):
+        raise InputError(f"up axis must be 'y' or 'z', not {up_axis!r}", source=path, where="up_axis")
+    if angles not in ("deg", "rad"):
+        raise InputError(f"angles must be 'deg' or 'rad', not {angles!r}", source=path, where="angles")
+    lines = read_lines(path)
+    tokens = [(token, number) for number, line in enumerate(lines, 1) for token in _TOKEN.findall(line)]
+    reader = _HierarchyReader(tokens, path, len(lines))
+    joints = reader.read()
+    frame_count, frame_time, data_start = _read_motion_header(lines, reader.motion_line, path)
+    channel_count = sum(len(joint["channels"]) for joint in joints)
+    values = _read_frames(lines, data_start, frame_count, channel_count, path)
+    if frame_time <= 0:
+        raise InputError(f"frame time must be positive, not {frame_time}", source=path, where="Frame Time")
+
+    offsets = np.array([joint["offset"] for joint in joints])
+    parents = np.array([joint["parent"] for joint in joints], dtype=int)
+    scale = _metres_per_unit(units, offsets, parents, path)
+    to_world = Y_UP_TO_Z_UP if up_axis.lower() == "y" else np.eye(3)
+    angle_scale = np.pi / 180.0 if angles == "deg" else 1.0
+
+    frames = len(values)
+    local_rotations = np.empty((frames, len(joints), 3, 3))
+    local_translations = np.broadcast_to(offsets, (frames,) + offsets.shape).copy()
+    column = 0
+    for index, joint in enumerate(joints):
+        rotation_axes, rotation_columns = [], []
+        for name in joint["channels"]:
+            if name in _ROTATIONS:
+                rotation_axes.append(_ROTATIONS[name])
+                rotation_columns.append(column)
+            elif name in _POSITIONS:
+                local_translations[:, index, _POSITIONS[name]] = values[:, column]
+            column += 1
+        local_rotations[:, index] = intrinsic_euler(rotation_axes, values[:, rotation_columns] * angle_scale)
+
+    local_rotations = to_world @ local_rotations @ to_world.T
+    return SourceMotion(
+        joint_names=[joint["name"] for joint in joints],
+        parents=parents,
+        offsets=offsets @ to_world.T * scale,
+        rest_rotations=np.broadcast_to(np.eye(3), (len(joints), 3, 3)).copy(),
+        local_rotations=local_rotations,
+        local_translations=local_translations @ to_world.T * scale,
+        fps=_snapped_fps(frame_time),
+        source=str(path),
+    )
+
+
+def _snapped_fps(frame_time):
+    """1 / frame time, rounded to a whole rate when the file's digits only just miss it."""
+    fps = 1.0 / frame_time
+    return float(round(fps)) if abs(fps - round(fps)) <= 1e-4 * fps else fps
+
+
+def _metres_per_unit(units, offsets, parents, path):
+    if units != "auto":
+        if units not in METRES_PER_UNIT:
+            raise InputError(f"units must be 'auto' or one of {sorted(METRES_PER_UNIT)}, not {units!r}",
+                             source=path, where="units")
+        return METRES_PER_UNIT[units]
+    positions = np.zeros_like(offsets)
+    for joint, parent in enumerate(parents):
+        if parent >= 0:
+            positions[joint] = positions[parent] + offsets[joint]
+    extent = float(np.max(positions.max(axis=0) - positions.min(axis=0)))
+    if extent <= 3.0:
+        return 1.0
+    return 0.01 if extent <= 300.0 else 0.001
+
+
+class _HierarchyReader:
+    """Walks the HIERARCHY tokens into a list of joints (topological order)."""
+
+    def __init__(self, tokens, path, line_count):
+        self.tokens = tokens
+        self.position = 0
+        self.path = path
+        self.line_count = line_count
+        self.joints = []
+        self.motion_line = None
+
+    def read(self):
+        self._expect("hierarchy")
+        self._expect("root")
+        self._joint(parent=-1)
+        token, line = self._next("MOTION")
+        if token.lower() != "motion":
+            raise InputError(f"expected MOTION after the hierarchy, found {token!r}", source=self.path, where=line)
+        self.motion_line = line
+        return self.joints
+
+    def _next(self, wanted):
+        if self.position >= len(self.tokens):
+            raise InputError(f"file ends where {wanted} was expected", source=self.path, where=self.line_count)
+        token = self.tokens[self.position]
+        self.position += 1
+        return token
+
+    def _expect(self, keyword):
+        token, line = self._next(keyword.upper())
+        if token.lower() != keyword:
+            raise InputError(f"expected {keyword.upper()}, found {token!r}", source=self.path, where=line)
+        return line
+
+    def _number(self, what):
+        token, line = self._next(what)
+        try:
+            return float(token)
+        except ValueError:
+            raise InputError(f"{what} is not a number: {token!r}", source=self.path, where=line) from None
+
+    def _offset(self):
+        self._expect("offset")
+        return [self._number("offset value") for _ in range(3)]
+
+    def _joint(self, parent):
+        name, _ = self._next("a joint name")
+        self._expect("{")
+        index = len(self.joints)
+        joint = {"name": self._unique(name), "parent": parent, "offset": self._offset(), "channels": []}
+        self.joints.append(joint)
+        line = self._expect("channels")
+        count = self._number("channel count")
+        if count != int(count) or count < 0:
+            raise InputError(f"channel count must be a whole number, not {count}", source=self.path, where=line)
+        joint["channels"] = [self._next("a channel name")[0].lower() for _ in range(int(count))]
+        while True:
+            token, line = self._next("}")
+            keyword = token.lower()
+            if keyword == "}":
+                return
+            if keyword == "joint":
+                self._joint(parent=index)
+            elif keyword == "end":
+                self._end_site(index)
+            else:
+                raise InputError(f"expected JOINT, End Site or }}, found {token!r}", source=self.path, where=line)
+
+    def _end_site(self, parent):
+        self._expect("site")
+        token, line = self._next("{")
+        if token != "{":  # an optional name after End Site
+            self._expect("{")
+        self.joints.append({"name": self._unique(self.joints[parent]["name"] + "_end"), "parent": parent,
+                            "offset": self._offset(), "channels": []})
+        self._expect("}")
+
+    def _unique(self, name):
+        taken = {joint["name"] for joint in self.joints}
+        candidate, suffix = name, 1
+        while candidate in taken:
+            candidate, suffix = f"{name}.{suffix:03d}", suffix + 1
+        return candidate
+
+
+def _read_motion_header(lines, motion_line, path):
+    """Frame count, frame time and the first data line index (0-based) after MOTION."""
+    fields = {}
+    index = motion_line
+    while index < len(lines) and len(fields) < 2:
+        line = lines[index].strip()
+        index += 1
+        if not line:
+            continue
+        key, _, value = line.partition(":")
+        key = " ".join(key.lower().split())
+        if key not in ("frames", "frame time"):
+            raise InputError(f"expected 'Frames:' and 'Frame Time:', found {line!r}", source=path, where=index)
+        try:
+            fields[key] = float(value)
+        except ValueError:
+            raise InputError(f"{key} is not a number: {value.strip()!r}", source=path, where=index) from None
+    if len(fields) < 2:
+        raise InputError("file ends before 'Frames:' and 'Frame Time:'", source=path, where=len(lines))
+    return int(fields["frames"]), fields["frame time"], index
+
+
+def _read_frames(lines, start, frame_count, channel_count, path):
+    """(T, channels) frame values; every non-blank line after the header is one frame."""
+    numbers, rows = [], []
+    for number in range(start + 1, len(lines) + 1):
+        row = lines[number - 1].split()
+        if not row:
+            continue
+        if len(row) != channel_count:
+            raise InputError(f"frame has {len(row)} values, the hierarchy has {channel_count} channels",
+                             source=path, where=number)
+        numbers.append(number)
+        rows.append(row)
+    if len(rows) < frame_count:
+        raise InputError(f"file ends after {len(rows)} of the {frame_count} frames it declares",
+                         source=path, where=len(lines))
+    try:
+        return np.array(rows, dtype=float).reshape(len(rows), channel_count)
+    except ValueError:
+        for number, row in zip(numbers, rows):
+            for value in row:
+                try:
+                    float(value)
+                except ValueError:
+                    raise InputError(f"frame value is not a number: {value!r}", source=path, where=number) from None
+        raise
