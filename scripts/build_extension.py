@@ -46,20 +46,25 @@ MANIFEST_PATH = REPO_ROOT / MANIFEST_NAME
 PYTHON_VERSION = "3.11"  # Blender 4.2 .. 5.0 embed CPython 3.11.
 
 # Blender platform -> pip ``--platform`` tags (pip tries them all; macOS tags also match
-# older macOS versions).  macOS 12 is the oldest release scipy's arm64 wheels support.
+# older macOS versions).  macOS 13: the oldest release opencv-python-headless 4.11 has
+# wheels for (scipy/scikit-learn arm64 need 12, x86_64 10.x), so the macOS bundle needs
+# macOS 13+ although Blender itself runs on 11.2+.
 PLATFORM_TAGS: dict[str, tuple[str, ...]] = {
     "linux-x64": ("manylinux_2_28_x86_64", "manylinux_2_17_x86_64", "manylinux2014_x86_64"),
     "windows-x64": ("win_amd64",),
-    "macos-arm64": ("macosx_12_0_arm64",),
-    "macos-x64": ("macosx_12_0_x86_64",),
+    "macos-arm64": ("macosx_13_0_arm64",),
+    "macos-x64": ("macosx_13_0_x86_64",),
 }
 
 # Bundled distributions.  Pure-Python dependencies are listed explicitly because wheels are
 # downloaded with --no-deps (so pip never drags numpy in); the build checks that every
 # runtime requirement of a bundled wheel is bundled too (or is numpy).
 BINARY_PACKAGES = ("scipy", "scikit-learn", "opencv-python-headless")
-PURE_PACKAGES = ("joblib", "threadpoolctl", "narwhals")
+PURE_PACKAGES = ("joblib", "threadpoolctl", "narwhals", "cloudpickle")
 NEVER_BUNDLE = frozenset({"numpy"})  # Blender ships numpy; bundling a second copy breaks bpy.
+# numpy of Blender 4.2 .. 5.0 (the bpy 5.0 wheel requires numpy>=1.26,<2): every bundled
+# wheel's numpy requirement must accept it.
+BLENDER_NUMPY = "1.26.4"
 
 ADDON_IGNORE = shutil.ignore_patterns("__pycache__", "*.pyc", "*.pyo", ".*", "*.zip", "wheels")
 
@@ -213,7 +218,8 @@ def default_requirements(pin_installed: bool = True) -> list[str]:
     return reqs
 
 
-def pip_download(requirements: list[str], platform: str, dest: Path) -> None:
+def pip_download(requirements: list[str], platform: str, dest: Path) -> list[Path]:
+    """Download one wheel per requirement into ``dest``; returns the files pip chose."""
     if platform not in PLATFORM_TAGS:
         raise BuildError(f"unknown platform {platform!r}; choose from {', '.join(PLATFORM_TAGS)}")
     cmd = [
@@ -231,30 +237,78 @@ def pip_download(requirements: list[str], platform: str, dest: Path) -> None:
             f"pip download failed for {platform} ({' '.join(requirements)}):\n"
             f"{proc.stderr.strip() or proc.stdout.strip()}"
         )
+    # pip reports each chosen file as "Saved <path>" or "File was already downloaded <path>";
+    # parsing that (rather than globbing dest) ignores other versions left in the cache.
+    chosen = []
+    for line in proc.stdout.splitlines():
+        line = line.strip()
+        for prefix in ("Saved ", "File was already downloaded "):
+            if line.startswith(prefix) and line.endswith(".whl"):
+                chosen.append(dest / Path(line[len(prefix):]).name)
+    return list(dict.fromkeys(chosen))
 
 
 def _wheel_dist_name(path: Path) -> str:
     return _norm(path.name.split("-")[0])
 
 
-def _wheel_requirements(path: Path) -> set[str]:
-    """Names of unconditional (non-extra) ``Requires-Dist`` entries of a wheel."""
-    names = set()
+# PEP 508 marker environment of each Blender platform (for evaluating Requires-Dist).
+MARKER_ENV: dict[str, dict[str, str]] = {
+    "linux-x64": {"sys_platform": "linux", "platform_system": "Linux", "platform_machine": "x86_64",
+                  "os_name": "posix"},
+    "windows-x64": {"sys_platform": "win32", "platform_system": "Windows",
+                    "platform_machine": "AMD64", "os_name": "nt"},
+    "macos-arm64": {"sys_platform": "darwin", "platform_system": "Darwin",
+                    "platform_machine": "arm64", "os_name": "posix"},
+    "macos-x64": {"sys_platform": "darwin", "platform_system": "Darwin",
+                  "platform_machine": "x86_64", "os_name": "posix"},
+}
+
+
+def _wheel_requirements(path: Path, platform: str = "linux-x64") -> list:
+    """Requirements (``packaging`` objects) a wheel has at run time on ``platform``.
+
+    Entries behind an ``extra`` or a marker false for Blender's Python 3.11 on that
+    platform are left out.
+    """
+    from pip._vendor.packaging.requirements import InvalidRequirement, Requirement
+
+    env = {"python_version": PYTHON_VERSION, "python_full_version": PYTHON_VERSION + ".9",
+           "implementation_name": "cpython", "platform_python_implementation": "CPython",
+           "extra": "", **MARKER_ENV[platform]}
     with zipfile.ZipFile(path) as zf:
         meta = next((n for n in zf.namelist() if n.endswith(".dist-info/METADATA")), None)
-        if meta is None:
-            return names
-        for line in zf.read(meta).decode("utf-8", "replace").splitlines():
-            if not line.startswith("Requires-Dist:"):
-                continue
-            req = line.split(":", 1)[1].strip()
-            if "extra" in req.partition(";")[2]:
-                continue
-            name = req.partition(";")[0]
-            for sep in " <>=!~[(":
-                name = name.split(sep)[0]
-            names.add(_norm(name))
-    return names
+        lines = zf.read(meta).decode("utf-8", "replace").splitlines() if meta else []
+    reqs = []
+    for line in lines:
+        if not line.startswith("Requires-Dist:"):
+            continue
+        try:
+            req = Requirement(line.split(":", 1)[1].strip())
+        except InvalidRequirement:
+            raise BuildError(f"{path.name}: unparsable requirement {line!r}") from None
+        if req.marker is None or req.marker.evaluate(env):
+            reqs.append(req)
+    return reqs
+
+
+def check_bundle(wheels: list[Path], platform: str, numpy_version: str = BLENDER_NUMPY) -> None:
+    """Every run-time requirement of the bundled wheels is bundled, or is Blender's numpy."""
+    bundled = {_wheel_dist_name(w) for w in wheels}
+    for wheel in wheels:
+        for req in _wheel_requirements(wheel, platform):
+            name = _norm(req.name)
+            if name in NEVER_BUNDLE:
+                if not req.specifier.contains(numpy_version, prereleases=True):
+                    raise BuildError(
+                        f"{wheel.name} needs {req} but Blender ships numpy {numpy_version}: "
+                        "pin an older version (drop --no-pin)"
+                    )
+            elif name not in bundled:
+                raise BuildError(
+                    f"{wheel.name} requires {req.name} on {platform}, which is not bundled: "
+                    "add it to PURE_PACKAGES in scripts/build_extension.py"
+                )
 
 
 def collect_wheels(platforms: list[str], wheels_dir: Path, cache_dir: Path,
@@ -266,30 +320,17 @@ def collect_wheels(platforms: list[str], wheels_dir: Path, cache_dir: Path,
         pdir = cache_dir / platform
         pdir.mkdir(parents=True, exist_ok=True)
         started = time.perf_counter()
-        pip_download(requirements, platform, pdir)
+        found = [w for w in pip_download(requirements, platform, pdir) if w.is_file()]
         wanted = {_norm(r.split("=")[0]) for r in requirements}
-        found = [w for w in sorted(pdir.glob("*.whl")) if _wheel_dist_name(w) in wanted]
-        # The cache may hold older versions; keep those matching the requirement pins.
-        pins = {_norm(r.split("==")[0]): r.split("==")[1] for r in requirements if "==" in r}
-        found = [w for w in found if _wheel_dist_name(w) not in pins
-                 or w.name.split("-")[1] == pins[_wheel_dist_name(w)]]
         missing = wanted - {_wheel_dist_name(w) for w in found}
         if missing:
             raise BuildError(f"no wheel downloaded for {platform}: {', '.join(sorted(missing))}")
+        found = [w for w in found if _wheel_dist_name(w) not in NEVER_BUNDLE]
+        check_bundle(found, platform)
         for wheel in found:
-            if _wheel_dist_name(wheel) in NEVER_BUNDLE:
-                continue
             collected.setdefault(wheel.name, wheel)
         print(f"  wheels for {platform}: {len(found)} in {time.perf_counter() - started:.1f}s")
 
-    bundled = {_wheel_dist_name(w) for w in collected.values()}
-    for wheel in collected.values():
-        unmet = _wheel_requirements(wheel) - bundled - NEVER_BUNDLE
-        if unmet:
-            raise BuildError(
-                f"{wheel.name} requires {', '.join(sorted(unmet))}, which is not bundled: "
-                "add it to PURE_PACKAGES in scripts/build_extension.py"
-            )
     out = []
     for name, wheel in sorted(collected.items()):
         target = wheels_dir / name

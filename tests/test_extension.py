@@ -203,7 +203,35 @@ def test_staged_manifest_with_wheels_validates(tmp_path):
     assert m["wheels"] == [f"./wheels/{name}"] and m["platforms"] == ["linux-x64", "windows-x64"]
     assert m["permissions"]["files"] and m["id"] == "articula"
     be.validate(staged)
-    assert be._wheel_requirements(staged / "wheels" / name) == {"numpy"}
+
+
+def _fake_wheel(folder: Path, dist: str, version: str, requires: list[str], tag="py3-none-any"):
+    path = folder / f"{dist}-{version}-{tag}.whl"
+    meta = f"Metadata-Version: 2.1\nName: {dist}\nVersion: {version}\n"
+    meta += "".join(f"Requires-Dist: {r}\n" for r in requires)
+    with zipfile.ZipFile(path, "w") as zf:
+        zf.writestr(f"{dist}-{version}.dist-info/METADATA", meta)
+    return path
+
+
+def test_bundle_check(tmp_path):
+    """Offline check of the rules applied to downloaded wheels."""
+    ok = [
+        _fake_wheel(tmp_path, "joblib", "1.6.0", ["cloudpickle>=3.0", "pytest; extra == 'test'"]),
+        _fake_wheel(tmp_path, "cloudpickle", "3.1.3", []),
+        _fake_wheel(tmp_path, "opencv_python_headless", "4.11.0.86",
+                    ['numpy>=1.21.2; python_version >= "3.10"', 'numpy<1; python_version < "3.0"',
+                     'pywin32; sys_platform == "win32"']),
+    ]
+    be.check_bundle(ok, "linux-x64")
+    with pytest.raises(be.BuildError, match="pywin32 on windows-x64"):  # marker now true
+        be.check_bundle(ok, "windows-x64")
+    with pytest.raises(be.BuildError, match="requires cloudpickle"):
+        be.check_bundle(ok[:1], "linux-x64")
+    numpy2 = _fake_wheel(tmp_path, "opencv_python_headless", "5.1.0.95",
+                         ['numpy>=2; python_version >= "3.9"'])
+    with pytest.raises(be.BuildError, match="Blender ships numpy"):
+        be.check_bundle([numpy2], "macos-arm64")
 
 
 def test_cli_usage_errors(tmp_path):
