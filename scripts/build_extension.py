@@ -361,8 +361,8 @@ def build(output_dir: Path, platforms: list[str] | None = None, wheels: bool = T
     manifest = load_manifest()
     with tempfile.TemporaryDirectory(prefix="articula-build-") as tmp:
         staging = Path(keep_staging) if keep_staging else Path(tmp) / "articula"
-        if staging.exists():
-            shutil.rmtree(staging)
+        if staging.exists() and any(staging.iterdir()):
+            raise BuildError(f"staging directory {staging} exists and is not empty")
         stage(staging)
         if wheels:
             cache = Path(cache_dir) if cache_dir else _default_cache_dir()
