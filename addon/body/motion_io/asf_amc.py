@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from .source import METRES_PER_UNIT, Y_UP_TO_Z_UP, SourceMotion, fixed_axes_euler, forward_fill, read_lines
+from .source import METRES_PER_UNIT, Y_UP_TO_Z_UP, SourceMotion, fixed_axes_euler, forward_fill, read_lines, world_axes
 
 _AXES = {"x": 0, "y": 1, "z": 2}
 _ROTATION_DOFS = {"rx": 0, "ry": 1, "rz": 2}
@@ -328,7 +328,8 @@ def _motion(skeleton, values, angle_scale, fps, source):
     bone_count = len(skeleton.bone_names)
     has_children = np.zeros(bone_count, dtype=bool)
     has_children[skeleton.parents[skeleton.parents >= 0]] = True
-    vectors = skeleton.directions * skeleton.lengths[:, None]
+    to_world, scale = Y_UP_TO_Z_UP, skeleton.metres_per_unit
+    vectors = skeleton.directions * skeleton.lengths[:, None] @ to_world.T * scale
 
     names, parents, offsets, rest, local = [], [], [], [], []
     joint_of_bone = {}
@@ -338,25 +339,25 @@ def _motion(skeleton, values, angle_scale, fps, source):
         bone_values = values[:, column:column + len(dofs)]
         column += len(dofs)
         rotation_columns = [i for i, dof in enumerate(dofs) if dof in _ROTATION_DOFS]
-        motion = fixed_axes_euler([_ROTATION_DOFS[dofs[i]] for i in rotation_columns],
-                                  bone_values[:, rotation_columns] * angle_scale)
-        axis_frame = skeleton.axis_frames[bone]
+        axes, signs = world_axes([_ROTATION_DOFS[dofs[i]] for i in rotation_columns], to_world)
+        motion = fixed_axes_euler(axes, bone_values[:, rotation_columns] * (signs * angle_scale))
+        axis_frame = to_world @ skeleton.axis_frames[bone] @ to_world.T
         joint_of_bone[bone] = len(names)
         names.append(name)
         rest.append(axis_frame)
         if parent < 0:
             parents.append(-1)
-            offsets.append(skeleton.root_position)
+            offsets.append(to_world @ skeleton.root_position * scale)
             local.append(axis_frame @ motion)
             translation = np.zeros((frames, 3))
             for i, dof in enumerate(dofs):
                 if dof in _TRANSLATION_DOFS:
                     translation[:, _TRANSLATION_DOFS[dof]] = bone_values[:, i]
-            root_translation = skeleton.root_position + translation
+            root_translation = (skeleton.root_position + translation) @ to_world.T * scale
         else:
             parents.append(joint_of_bone[parent])
             offsets.append(vectors[parent])
-            local.append(skeleton.axis_frames[parent].T @ axis_frame @ motion)
+            local.append(rest[joint_of_bone[parent]].T @ axis_frame @ motion)
         if parent >= 0 and not has_children[bone]:
             names.append(f"{name}_end")
             parents.append(joint_of_bone[bone])
@@ -364,16 +365,15 @@ def _motion(skeleton, values, angle_scale, fps, source):
             rest.append(axis_frame)
             local.append(np.broadcast_to(np.eye(3), (frames, 3, 3)))
 
-    to_world, scale = Y_UP_TO_Z_UP, skeleton.metres_per_unit
-    offsets = np.array(offsets) @ to_world.T * scale
+    offsets = np.array(offsets)
     local_translations = np.broadcast_to(offsets, (frames,) + offsets.shape).copy()
-    local_translations[:, 0] = root_translation @ to_world.T * scale
+    local_translations[:, 0] = root_translation
     return SourceMotion(
         joint_names=names,
         parents=np.array(parents, dtype=int),
         offsets=offsets,
-        rest_rotations=to_world @ np.array(rest) @ to_world.T,
-        local_rotations=to_world @ np.stack([np.broadcast_to(m, (frames, 3, 3)) for m in local], axis=1) @ to_world.T,
+        rest_rotations=np.array(rest),
+        local_rotations=np.stack([np.broadcast_to(m, (frames, 3, 3)) for m in local], axis=1),
         local_translations=local_translations,
         fps=float(fps),
         source=source,

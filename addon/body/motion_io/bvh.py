@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from .source import METRES_PER_UNIT, Y_UP_TO_Z_UP, SourceMotion, intrinsic_euler, read_lines
+from .source import METRES_PER_UNIT, Y_UP_TO_Z_UP, SourceMotion, intrinsic_euler, read_lines, world_axes
 
 _TOKEN = re.compile(r"[{}]|[^\s{}]+")
 _ROTATIONS = {"xrotation": 0, "yrotation": 1, "zrotation": 2}
@@ -31,7 +31,9 @@ def read_bvh(path, units="auto", angles="deg", up_axis="y"):
     if angles not in ("deg", "rad"):
         raise InputError(f"angles must be 'deg' or 'rad', not {angles!r}", source=path, where="angles")
     lines = read_lines(path)
-    tokens = [(token, number) for number, line in enumerate(lines, 1) for token in _TOKEN.findall(line)]
+    motion_index = next((i for i, line in enumerate(lines) if line.strip().lower() == "motion"), len(lines) - 1)
+    tokens = [(token, number) for number, line in enumerate(lines[:motion_index + 1], 1)
+              for token in _TOKEN.findall(line)]
     reader = _HierarchyReader(tokens, path, len(lines))
     joints = reader.read()
     frame_count, frame_time, data_start = _read_motion_header(lines, reader.motion_line, path)
@@ -59,9 +61,9 @@ def read_bvh(path, units="auto", angles="deg", up_axis="y"):
             elif name in _POSITIONS:
                 local_translations[:, index, _POSITIONS[name]] = values[:, column]
             column += 1
-        local_rotations[:, index] = intrinsic_euler(rotation_axes, values[:, rotation_columns] * angle_scale)
+        axes, signs = world_axes(rotation_axes, to_world)
+        local_rotations[:, index] = intrinsic_euler(axes, values[:, rotation_columns] * (signs * angle_scale))
 
-    local_rotations = to_world @ local_rotations @ to_world.T
     return SourceMotion(
         joint_names=[joint["name"] for joint in joints],
         parents=parents,

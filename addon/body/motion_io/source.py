@@ -69,9 +69,8 @@ class SourceMotion:
                 positions[:, joint] = self.local_translations[:, joint]
             else:
                 rotations[:, joint] = rotations[:, parent] @ self.local_rotations[:, joint]
-                positions[:, joint] = positions[:, parent] + np.einsum(
-                    "tij,tj->ti", from_rest[:, parent], self.local_translations[:, joint]
-                )
+                translation = self.local_translations[:, joint, :, None]
+                positions[:, joint] = positions[:, parent] + (from_rest[:, parent] @ translation)[..., 0]
             from_rest[:, joint] = rotations[:, joint] @ self.rest_rotations[joint].T
         return rotations, positions
 
@@ -109,8 +108,10 @@ def intrinsic_euler(axes, angles):
     product read right to left is the fixed-axes rotation ASF uses (``reversed`` order).
     """
     angles = np.asarray(angles, dtype=float)
-    result = np.broadcast_to(np.eye(3), angles.shape[:-1] + (3, 3)).copy()
-    for column, axis in enumerate(axes):
+    if not len(axes):
+        return np.broadcast_to(np.eye(3), angles.shape[:-1] + (3, 3)).copy()
+    result = axis_rotations(axes[0], angles[..., 0])
+    for column, axis in enumerate(axes[1:], 1):
         result = result @ axis_rotations(axis, angles[..., column])
     return result
 
@@ -119,6 +120,17 @@ def fixed_axes_euler(axes, angles):
     """(N,3,3) rotation about the fixed axes in the listed order: ``... @ R(axes[1]) @ R(axes[0])``."""
     angles = np.asarray(angles, dtype=float)
     return intrinsic_euler(list(reversed(axes)), angles[..., ::-1])
+
+
+def world_axes(file_axes, to_world):
+    """World axis indices and signs that the signed permutation ``to_world`` maps ``file_axes`` onto.
+
+    A rotation by θ about file axis ``a`` is, in world axes, a rotation by ``sign * θ`` about
+    the returned axis, which spares conjugating every frame's matrices.
+    """
+    columns = to_world[:, list(file_axes)]
+    axes = np.argmax(np.abs(columns), axis=0)
+    return axes.tolist(), columns[axes, np.arange(len(axes))]
 
 
 def forward_fill(values):
@@ -135,7 +147,7 @@ def forward_fill(values):
 def read_lines(path):
     """The file's lines (any line ending), or an InputError naming the file."""
     try:
-        return path.read_text(encoding="utf-8", errors="replace").splitlines()
+        return path.read_text(encoding="utf-8-sig", errors="replace").splitlines()
     except FileNotFoundError:
         raise InputError("file not found", source=path) from None
     except OSError as error:
