@@ -72,8 +72,8 @@ def test_render_lands_where_camera_projects(scene, tmp_path):
     errors = {}
     for camera in list(default_ring(n=4)) + [off_centre_camera()]:
         errors[camera.name] = reprojection_errors(scene, camera, tmp_path / f"{camera.name}.png")
-    print({name: float(e.max()) for name, e in errors.items()})
-    assert max(e.max() for e in errors.values()) < 0.5
+    worst = {name: round(float(e.max()), 3) for name, e in errors.items()}
+    assert max(worst.values()) < 0.5, worst
 
 
 def test_blender_camera_round_trip(scene):
@@ -105,3 +105,26 @@ def test_rig_with_mixed_sizes_is_refused(scene):
     large = Camera.look_at("large", (-3.0, 0.0, 1.5), (0.0, 0.0, 1.0), width=640, height=480)
     with pytest.raises(InputError, match="large differs from small"):
         create_rig(scene, CameraRig([small, large]))
+
+
+def test_hand_made_portrait_camera_reads_back_as_rendered(scene, tmp_path):
+    """A camera set up in Blender (auto sensor fit, portrait, lens shift) projects where it renders."""
+    setup_flat_render(scene)
+    add_markers(scene)
+    data = bpy.data.cameras.new("portrait")
+    data.lens, data.sensor_width, data.shift_x, data.shift_y = 50.0, 36.0, 0.04, -0.03
+    obj = bpy.data.objects.new("portrait", data)
+    scene.collection.objects.link(obj)
+    obj.location = (1.2, -5.0, 1.1)
+    obj.rotation_euler = (np.radians(90.0), 0.0, np.radians(13.0))
+    scene.render.resolution_x, scene.render.resolution_y = 480, 640
+    camera = camera_from_blender(obj, scene)
+    # auto fit on a portrait frame: the sensor width spans the image height
+    assert camera.K[0, 0] == pytest.approx(50.0 * 640 / 36.0, rel=1e-6)
+    assert camera.K[0, 2] == pytest.approx(239.5 - 0.04 * 640, rel=1e-6)
+    assert camera.K[1, 2] == pytest.approx(319.5 - 0.03 * 640, rel=1e-6)
+    blobs = render_blob_centroids(scene, obj, tmp_path / "portrait.png")
+    expected = camera.project(MARKERS)
+    inside = (expected > 8).all(axis=1) & (expected < [472, 632]).all(axis=1)
+    assert inside.sum() >= 3 and len(blobs) == inside.sum()
+    assert np.linalg.norm(expected[inside][:, None] - blobs[None], axis=-1).min(axis=1).max() < 0.5

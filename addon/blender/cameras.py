@@ -69,6 +69,7 @@ def camera_from_blender(obj, scene):
          [0.0, fx / ycor, height / 2 - 0.5 + data.shift_y * viewfac / ycor],
          [0.0, 0.0, 1.0]]
 
+    scene.view_layers[0].update()  # matrix_world lags behind edits of location and rotation
     rotation = np.array(obj.matrix_world.to_quaternion().to_matrix()) @ _OPENCV_TO_BLENDER_AXES
     center = np.array(obj.matrix_world.translation)
     dist = list(obj.get(DIST_PROPERTY, [0.0] * 5))

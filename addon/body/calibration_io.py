@@ -205,10 +205,10 @@ def _opencv_camera(entry, source, section, scale, pose_optional):
     fields = {}
     if "image_size" in entry:
         size = entry["image_size"]
-        fields["width"] = "image_size"
+        fields["width"] = fields["height"] = "image_size"
     else:
         size = [_get(entry, "image_width", source, section), _get(entry, "image_height", source, section)]
-        fields["width"] = "image_width"
+        fields["width"], fields["height"] = "image_width", "image_height"
     fields["K"], K = _first(entry, ("camera_matrix", "K"), source, section)
     fields["dist"], dist = _first(entry, ("distortion_coefficients", "dist_coeffs", "D"), source, section)
     if pose_optional and not {"rvec", "R", "tvec", "T"} & set(entry):
@@ -259,7 +259,8 @@ def _write_opencv_json(path, rig, scale):
 
 # ---------------------------------------------------------------- TOML: Pose2Sim, anipose
 
-_TOML_FIELDS = {"width": "size", "K": "matrix", "dist": "distortions", "R": "rotation", "t": "translation"}
+_TOML_FIELDS = {"width": "size", "height": "size", "K": "matrix", "dist": "distortions", "R": "rotation",
+                "t": "translation"}
 
 
 def _read_toml_tables(path):
@@ -352,8 +353,8 @@ def _read_easymocap(path, scale):
             size = [round(2 * K[0, 2] + 1), round(2 * K[1, 2] + 1)]
         else:
             raise InputError("expected a 3x3 opencv-matrix", source=intri_path, where=f"K_{name}")
-        fields = {"width": f"W_{name}", "K": f"K_{name}", "dist": f"dist_{name}", "R": rotation_field,
-                  "t": f"T_{name}"}
+        fields = {"width": f"W_{name}", "height": f"H_{name}", "K": f"K_{name}", "dist": f"dist_{name}",
+                  "R": rotation_field, "t": f"T_{name}"}
         try:
             cameras.append(_camera(intri_path, None, fields, name, size, K, dist, rotation, translation, scale))
         except InputError as error:
@@ -387,7 +388,8 @@ def _write_easymocap(path, rig, scale):
 
 # ---------------------------------------------------------------- Qualisys .qca.txt
 
-_QUALISYS_FIELDS = {"width": "fov_video", "K": "intrinsic", "dist": "intrinsic", "R": "transform", "t": "transform"}
+_QUALISYS_FIELDS = {"width": "fov_video", "height": "fov_video", "K": "intrinsic", "dist": "intrinsic",
+                    "R": "transform", "t": "transform"}
 
 
 def _attributes(element, names, source, where):
