@@ -176,6 +176,17 @@ class Skeleton:
                 if j not in index:
                     raise InputError(f"effector {name!r} names unknown joint {j!r}", source="skeleton")
 
+    def with_offsets(self, offsets):
+        """The same joints, DOFs, limits, spheres and mirror map with new rest offsets (J×3).
+
+        Offsets are the anthropometry of one subject (lengths and the fixed shape of the pelvis
+        and shoulder girdle); poses keep their meaning because DOF axes stay world-aligned.
+        """
+        offsets = np.asarray(offsets, dtype=float)
+        specs = [JointSpec(s.name, s.parent, tuple(float(v) for v in o), s.dofs, s.limits)
+                 for s, o in zip(self.specs, offsets)]
+        return Skeleton(specs, self.spheres, self.collision_pairs, self.mirror_pairs, self.effectors)
+
     # ------------------------------------------------------------------ layout
     @property
     def n_joints(self):
@@ -469,10 +480,12 @@ def default_skeleton():
 
     Joint names follow the HumanEva / CMU vocabulary (pelvis, spine, neck, shoulders, elbows,
     wrists, hips, knees, ankles) so BVH, ASF/AMC and HumanEva skeletons map onto it by name.
-    Limits are anatomical ranges in degrees for the left side; the right side mirrors them.
+    Limits are anatomical ranges in degrees for the left side (the right side mirrors them),
+    widened where the CMU exercise captures of ../shared/data/mocap6 go further (shoulder
+    swing and twist, ankle): 99 % of their retargeted frames fall inside.
     """
     left_arm = [
-        JointSpec("lshoulder", "spine", (0.18, 0.0, 0.38), "zyx", ((-135, 45), (-100, 95), (-90, 90))),
+        JointSpec("lshoulder", "spine", (0.18, 0.0, 0.38), "zyx", ((-135, 100), (-100, 95), (-110, 110))),
         JointSpec("lelbow", "lshoulder", (0.28, 0.0, 0.0), "z", ((-150, 0),)),
         JointSpec("lwrist", "lelbow", (0.25, 0.0, 0.0)),
         JointSpec("lhand", "lwrist", (0.09, 0.0, 0.0)),
@@ -480,7 +493,7 @@ def default_skeleton():
     left_leg = [
         JointSpec("lhip", "pelvis", (0.09, 0.0, -0.06), "xyz", ((-120, 30), (-60, 25), (-45, 45))),
         JointSpec("lknee", "lhip", (0.0, 0.0, -0.42), "x", ((0, 150),)),
-        JointSpec("lankle", "lknee", (0.0, 0.0, -0.41), "x", ((-30, 50),)),
+        JointSpec("lankle", "lknee", (0.0, 0.0, -0.41), "x", ((-60, 55),)),
         JointSpec("ltoe", "lankle", (0.0, -0.14, -0.05)),
     ]
     rename = {"lshoulder": "rshoulder", "lelbow": "relbow", "lwrist": "rwrist", "lhand": "rhand",
