@@ -111,6 +111,8 @@ def default_body_mesh(skeleton, bone_lengths=None, segments=14):
     offset = 0
     for bone, a, b, (ext0, ext1), r0, r1, blend, part in _capsules():
         pa, pb = rest[index[a]], rest[index[b]]
+        if np.linalg.norm(pb - pa) < 0.01:  # a collapsed segment (e.g. a spine pivot at the pelvis)
+            pb = pa + np.array([0.0, 0.0, 0.1 * size])
         axis = (pb - pa) / np.linalg.norm(pb - pa)
         start, end = pa - axis * ext0 * size, pb + axis * ext1 * size
         v, f = capsule(start, end, np.array(r0) * size, np.array(r1) * size, segments=segments)

@@ -1,0 +1,122 @@
+"""Scene-level actions shared by the UI operators and the headless runner.
+
+Each function takes plain arguments, does the work on the current scene and returns what it
+made; bad input raises :class:`InputError` before the scene is touched.
+"""
+
+from pathlib import Path
+
+import bpy
+import numpy as np
+
+from ..body.body_mesh import default_body_mesh
+from ..body.calibration_io import read_calibration, write_calibration
+from ..body.cameras import default_ring
+from ..body.errors import InputError
+from ..body.fileio import atomic_path
+from ..body.motion_io import read_motion
+from ..body.procedural import walk
+from ..body.retarget import retarget
+from ..body.skeleton import default_skeleton
+from . import armature, cameras, mesh
+
+
+def import_motion(path, skeleton_path=None, units=None, fps=None, with_mesh=True, scene=None, name=None):
+    """Read a BVH or ASF/AMC file, retarget it to the body model and bake it on a new armature.
+
+    Returns ``(armature_object, action, retargeted)``; the scene's frame range and rate follow
+    the motion.  ``units`` is the file's length unit where it cannot be told from the file.
+    """
+    options = {}
+    if units:
+        options["units"] = units
+    if fps:
+        options["fps"] = fps
+    motion = read_motion(path, skeleton_path=skeleton_path, **options)
+    result = retarget(motion, default_skeleton())
+    scene = scene or bpy.context.scene
+    label = name or Path(path).stem
+    obj = armature.create_armature(result.skeleton, result.bone_lengths, name=label, collection=scene.collection)
+    action = armature.bake_poses(obj, result.poses, frame_start=1, action_name=f"{label} motion")
+    if with_mesh:
+        mesh.create_body_object(default_body_mesh(result.skeleton, result.bone_lengths), obj,
+                                name=f"{label} body", collection=scene.collection)
+    _frame_range(scene, len(result.poses), result.fps)
+    return obj, action, result
+
+
+def _frame_range(scene, frames, fps):
+    scene.frame_start = 1
+    scene.frame_end = frames
+    scene.render.fps = max(1, int(round(fps)))
+    scene.render.fps_base = scene.render.fps / fps
+
+
+def import_calibration(path, format=None, units=None, scene=None):
+    """Create Blender cameras matching a calibration file; returns the camera objects."""
+    rig = read_calibration(path, format=format, units=units)
+    return cameras.create_rig(scene or bpy.context.scene, rig)
+
+
+def export_calibration(path, format, names=None, units=None, scene=None):
+    """Write the scene's calibrated cameras (all, or ``names``) to a calibration file."""
+    rig = cameras.rig_from_blender(scene or bpy.context.scene, names=names)
+    write_calibration(path, rig, format, units=units)
+    return rig
+
+
+def save_blend(path):
+    """Save the open file as ``path`` through a temporary file and a rename."""
+    path = Path(path).resolve()
+    with atomic_path(path) as tmp:
+        tmp.unlink()  # an existing target would make Blender keep a .blend1 backup of it
+        bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, compress=False)
+        if not tmp.exists() or tmp.stat().st_size == 0:
+            raise InputError("Blender did not write the file", source=path)
+    return path
+
+
+def build_demo_scene(frames=90, fps=30.0, n_cameras=4, seed=0, scene=None):
+    """The embedded default: body, armature, a camera ring and a built-in walk, baked.
+
+    Returns a dict with the objects and the pose sequence; ``seed`` varies the subject's size
+    by up to ±5 % so the demo exercises bone lengths.
+    """
+    scene = scene or bpy.context.scene
+    skeleton = default_skeleton()
+    rng = np.random.default_rng(seed)
+    lengths = skeleton.default_lengths * rng.uniform(0.95, 1.05)
+    body = armature.create_armature(skeleton, lengths, name="Articula Body", collection=scene.collection)
+    body_mesh = mesh.create_body_object(default_body_mesh(skeleton, lengths), body, collection=scene.collection)
+    poses = walk(skeleton, frames=frames, fps=fps, speed=1.0, heading=np.pi / 2, bone_lengths=lengths)
+    poses[:, :2] -= poses[frames // 2, :2]  # the subject crosses the middle of the ring
+    action = armature.bake_poses(body, poses, frame_start=1, action_name="walk")
+    rig = default_ring(n=n_cameras, radius=3.5, height=1.4, target=(0, 0, 0.9))
+    camera_objects = cameras.create_rig(scene, rig)
+    _frame_range(scene, frames, fps)
+    scene.frame_set(frames // 2)
+    return {"armature": body, "mesh": body_mesh, "action": action, "cameras": camera_objects,
+            "poses": poses, "bone_lengths": lengths, "rig": rig}
+
+
+def render_previews(out_dir, camera_objects, width=320, height=240, scene=None):
+    """Workbench renders of the current frame through each camera; returns the PNG paths."""
+    scene = scene or bpy.context.scene
+    scene.render.engine = "BLENDER_WORKBENCH"
+    scene.display.shading.light = "FLAT"
+    scene.display.shading.color_type = "MATERIAL"
+    scene.render.image_settings.file_format = "PNG"
+    saved = (scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage, scene.camera)
+    scene.render.resolution_percentage = int(round(100 * width / saved[0]))
+    paths = []
+    try:
+        for obj in camera_objects:
+            scene.camera = obj
+            target = Path(out_dir) / f"preview_{obj.name}.png"
+            with atomic_path(target) as tmp:
+                scene.render.filepath = str(tmp)
+                bpy.ops.render.render(write_still=True)
+            paths.append(target)
+    finally:
+        scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage, scene.camera = saved
+    return paths

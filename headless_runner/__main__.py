@@ -1,0 +1,7 @@
+"""``python -m headless_runner CMD ...`` with the bpy wheel."""
+
+import sys
+
+from .cli import main
+
+sys.exit(main())

@@ -1,0 +1,142 @@
+"""The runner's commands and their one argument parser."""
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+PROG = "articula"
+
+
+def _parser():
+    from addon.body.calibration_io import FORMATS
+
+    parser = argparse.ArgumentParser(
+        prog=PROG, description="Articula: human motion analysis with articulated models, headless.",
+        epilog="Inside Blender: blender -b [file.blend] --python headless_runner/run.py -- CMD ...")
+    commands = parser.add_subparsers(dest="command", metavar="CMD", required=True)
+
+    demo = commands.add_parser("demo", help="build the embedded default scene: body, armature, cameras, a walk")
+    demo.add_argument("--out", type=Path, default=Path("demo_out"), help="output folder (default: demo_out)")
+    demo.add_argument("--frames", type=int, default=90, help="frames of the built-in walk (default: 90)")
+    demo.add_argument("--cameras", type=int, default=4, help="cameras in the ring (default: 4)")
+    demo.add_argument("--no-previews", action="store_true", help="skip the Workbench preview renders")
+    demo.add_argument("--seed", type=int, default=0)
+
+    motion = commands.add_parser("import-motion", help="BVH or ASF/AMC → a .blend with armature, body and action")
+    motion.add_argument("motion", type=Path, help=".bvh or .amc file")
+    motion.add_argument("--asf", type=Path, help="the ASF skeleton of an .amc motion")
+    motion.add_argument("--units", help="length unit of the file: m, cm, mm, inch (BVH default: detected)")
+    motion.add_argument("--fps", type=float, help="frame rate of an AMC file (default 120)")
+    motion.add_argument("--no-mesh", action="store_true", help="armature only, no default body mesh")
+    motion.add_argument("--out", type=Path, required=True, help="the .blend to write")
+    motion.add_argument("--poses", type=Path, help="also write pose vectors and joint positions (.npz)")
+
+    cams = commands.add_parser("cameras", help="calibration file → Blender cameras, and export to any format")
+    cams.add_argument("calibration", type=Path, nargs="?",
+                      help="calibration file to import (omit to use the cameras of the open .blend)")
+    cams.add_argument("--format", choices=FORMATS, help="format of the input (default: detected)")
+    cams.add_argument("--units", choices=("m", "mm"), help="translation unit of the input file")
+    cams.add_argument("--out", type=Path, help="the .blend to write with the cameras")
+    cams.add_argument("--export", type=Path, help="write the cameras to this calibration file")
+    cams.add_argument("--export-format", choices=FORMATS, help="format of --export")
+    cams.add_argument("--export-units", choices=("m", "mm"), help="translation unit of --export")
+    return parser
+
+
+def main(argv=None):
+    """Run one command; returns the exit status (0 ok, 2 bad input)."""
+    parser = _parser()
+    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    from addon.body.errors import InputError
+
+    try:
+        return {"demo": _demo, "import-motion": _import_motion, "cameras": _cameras}[args.command](args, parser)
+    except InputError as error:
+        print(f"{PROG} {args.command}: error: {error}", file=sys.stderr)
+        return 2
+
+
+def _progress(message):
+    print(f"[{PROG}] {message}", flush=True)
+
+
+def _demo(args, parser):
+    import bpy
+
+    from addon.blender import commands
+
+    start = time.perf_counter()
+    if args.frames < 1 or args.cameras < 1:
+        parser.error("--frames and --cameras must be at least 1")
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    _progress(f"building the default body, a {args.cameras}-camera ring and a {args.frames}-frame walk")
+    made = commands.build_demo_scene(frames=args.frames, n_cameras=args.cameras, seed=args.seed)
+    out = args.out
+    blend = commands.save_blend(out / "demo.blend")
+    _progress(f"wrote {blend}")
+    previews = [] if args.no_previews else commands.render_previews(out, made["cameras"])
+    for path in previews:
+        _progress(f"wrote {path}")
+    summary = {"blend": str(blend), "frames": args.frames, "cameras": [c.name for c in made["cameras"]],
+               "bones": len(made["armature"].pose.bones), "vertices": len(made["mesh"].data.vertices),
+               "previews": [str(p) for p in previews], "seconds": round(time.perf_counter() - start, 2)}
+    from addon.body.fileio import write_text_atomic
+
+    write_text_atomic(out / "demo_summary.json", json.dumps(summary, indent=2))
+    _progress(f"done in {summary['seconds']} s: {summary['bones']} bones, {summary['vertices']} vertices, "
+              f"{len(summary['cameras'])} cameras")
+    return 0
+
+
+def _import_motion(args, parser):
+    import bpy
+    import numpy as np
+
+    from addon.blender import commands
+    from addon.body.fileio import atomic_path
+
+    if args.motion.suffix.lower() == ".amc" and args.asf is None:
+        parser.error("an .amc motion needs --asf SKELETON.asf")
+    _progress(f"reading {args.motion}")
+    obj, action, result = commands.import_motion(args.motion, skeleton_path=args.asf, units=args.units,
+                                                 fps=args.fps, with_mesh=not args.no_mesh, scene=bpy.context.scene)
+    _progress(f"{len(result.poses)} frames at {result.fps:g} fps; mean joint fit "
+              f"{1000 * result.fit_error.mean():.1f} mm; baked on {obj.name!r} as {action.name!r}")
+    blend = commands.save_blend(args.out)
+    _progress(f"wrote {blend}")
+    if args.poses:
+        with atomic_path(args.poses) as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez_compressed(fh, poses=result.poses, joint_positions=result.joint_positions,
+                                    bone_lengths=result.bone_lengths, fps=result.fps,
+                                    dof_names=np.array(result.skeleton.dof_names),
+                                    joint_names=np.array(result.skeleton.joint_names))
+        _progress(f"wrote {args.poses}")
+    return 0
+
+
+def _cameras(args, parser):
+    import bpy
+
+    from addon.blender import commands
+
+    if args.calibration is None and args.export is None:
+        parser.error("give a calibration file to import, --export, or both")
+    if args.export and not args.export_format:
+        parser.error("--export needs --export-format")
+    scene = bpy.context.scene
+    if args.calibration is not None:
+        objects = commands.import_calibration(args.calibration, format=args.format, units=args.units, scene=scene)
+        _progress(f"created {len(objects)} cameras from {args.calibration}: {', '.join(o.name for o in objects)}")
+        names = [o.name for o in objects]
+    else:
+        names = None
+    if args.export:
+        rig = commands.export_calibration(args.export, args.export_format, names=names, units=args.export_units,
+                                          scene=scene)
+        _progress(f"wrote {len(rig)} cameras to {args.export} ({args.export_format})")
+    if args.out:
+        _progress(f"wrote {commands.save_blend(args.out)}")
+    return 0
