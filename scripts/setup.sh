@@ -1,0 +1,62 @@
+#!/usr/bin/env bash
+# Articula set-up on Debian/Ubuntu with Python 3.11: checks the system libraries Blender's bpy
+# wheel needs (X11 client libraries and Mesa's software EGL/GL for Workbench renders), creates
+# ./.venv, installs Articula with its dependencies, then runs the demo headless.
+#   scripts/setup.sh            set up and run the demo (writes demo_out/)
+#   scripts/setup.sh --no-demo  set up only (used by CI)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+run_demo=1
+[ "${1:-}" = "--no-demo" ] && run_demo=0
+
+python=""
+for candidate in "${PYTHON:-}" python3.11 python3; do
+  [ -n "$candidate" ] || continue
+  if command -v "$candidate" >/dev/null 2>&1 && \
+     "$candidate" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))' 2>/dev/null; then
+    python=$candidate; break
+  fi
+done
+if [ -z "$python" ]; then
+  echo "setup: Python 3.11 is required (Blender 5.0's bpy wheel is built for it)." >&2
+  echo "       On Debian 12: apt-get install python3 python3-venv" >&2
+  exit 1
+fi
+
+# shared libraries bpy loads, and the Debian packages that provide them
+declare -A packages=(
+  [libEGL.so.1]=libegl1 [libEGL_mesa.so.0]=libegl-mesa0 [libGL.so.1]=libgl1 [libX11.so.6]=libx11-6
+  [libXi.so.6]=libxi6 [libXrender.so.1]=libxrender1 [libXfixes.so.3]=libxfixes3 [libXext.so.6]=libxext6
+  [libxkbcommon.so.0]=libxkbcommon0 [libSM.so.6]=libsm6 [libXxf86vm.so.1]=libxxf86vm1
+)
+missing=()
+for lib in "${!packages[@]}"; do
+  ldconfig -p 2>/dev/null | grep -q "$lib" || missing+=("${packages[$lib]}")
+done
+[ -e /usr/lib/x86_64-linux-gnu/dri/swrast_dri.so ] || [ -e /usr/lib/x86_64-linux-gnu/dri/kms_swrast_dri.so ] || \
+  ldconfig -p | grep -q libgallium || missing+=(libgl1-mesa-dri)
+if [ ${#missing[@]} -gt 0 ]; then
+  install_cmd="apt-get install -y --no-install-recommends ${missing[*]}"
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    echo "setup: installing system libraries: ${missing[*]}"
+    apt-get update -qq && $install_cmd
+  elif command -v sudo >/dev/null && sudo -n true 2>/dev/null; then
+    echo "setup: installing system libraries: ${missing[*]}"
+    sudo apt-get update -qq && sudo $install_cmd
+  else
+    echo "setup: Blender needs system libraries that are missing. Run, as root:" >&2
+    echo "       $install_cmd" >&2
+    exit 1
+  fi
+fi
+
+[ -x .venv/bin/python ] || "$python" -m venv .venv
+.venv/bin/python -m pip install --quiet --upgrade pip
+.venv/bin/python -m pip install --quiet -e ".[test]"
+.venv/bin/python -c "import bpy, numpy; assert numpy.__version__ == '1.26.4', numpy.__version__" \
+  || { echo "setup: bpy does not import in .venv (see the error above)" >&2; exit 1; }
+
+if [ "$run_demo" = 1 ]; then
+  .venv/bin/python -m headless_runner demo --out demo_out
+fi
