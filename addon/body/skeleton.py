@@ -15,7 +15,7 @@ and metres.  Bone lengths (the anthropometric parameters) live apart from the po
 positions are ``rest[j] = rest[parent] + length[j] · direction[j]``.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
