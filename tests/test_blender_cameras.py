@@ -4,7 +4,12 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from addon.blender.cameras import camera_from_blender, create_blender_camera, create_rig, rig_from_blender  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from addon.blender import commands  # noqa: E402
+from addon.blender.cameras import (  # noqa: E402
+    camera_from_blender, create_blender_camera, create_rig, rig_from_blender, use_camera)
+from addon.body.calibration_io import read_calibration  # noqa: E402
 from addon.body.cameras import Camera, CameraRig, default_ring  # noqa: E402
 from addon.body.errors import InputError  # noqa: E402
 
@@ -100,11 +105,97 @@ def test_rig_round_trip_by_name(scene):
         rig_from_blender(scene, names=["cam_9"])
 
 
-def test_rig_with_mixed_sizes_is_refused(scene):
-    small = Camera.look_at("small", (3.0, 0.0, 1.5), (0.0, 0.0, 1.0), width=320, height=240)
-    large = Camera.look_at("large", (-3.0, 0.0, 1.5), (0.0, 0.0, 1.0), width=640, height=480)
-    with pytest.raises(InputError, match="large differs from small"):
-        create_rig(scene, CameraRig([small, large]))
+def mixed_rig():
+    """640x480 with fx != fy and an off-centre principal point, and a square-pixel 1280x720."""
+    small = Camera.look_at("small", (2.2, -2.0, 1.2), (0.0, 0.0, 1.0), width=640, height=480, fov_deg=50.0,
+                           fy=640.0, principal_point=(310.3, 251.8), dist=(-0.1, 0.02, 0.0, 0.001, 0.0))
+    large = Camera.look_at("large", (-2.6, -1.5, 1.6), (0.0, 0.0, 0.9), width=1280, height=720, fov_deg=62.0,
+                           principal_point=(648.9, 355.2))
+    return CameraRig([small, large])
+
+
+def assert_same_camera(back, camera):
+    assert back.name == camera.name and (back.width, back.height) == (camera.width, camera.height)
+    assert np.allclose(back.K, camera.K, rtol=1e-6, atol=0.0), (back.K, camera.K)
+    assert np.allclose(back.R, camera.R, atol=1e-6)
+    assert np.allclose(back.t, camera.t, atol=1e-6)
+    assert np.allclose(back.dist, camera.dist, atol=1e-7)
+
+
+def test_mixed_rig_round_trips_whatever_the_scene_resolution(scene):
+    rig = mixed_rig()
+    assert rig["small"].K[0, 0] != rig["small"].K[1, 1]
+    objects = create_rig(scene, rig)
+    render = scene.render
+    assert scene.camera is objects[0]
+    assert (render.resolution_x, render.resolution_y, render.resolution_percentage) == (640, 480, 100)
+    assert tuple(objects[1]["articula_resolution"]) == (1280, 720)
+    for settings in [(640, 480, 100, 1.0, 1.0), (333, 777, 37, 2.0, 1.0), (1920, 1080, 100, 1.0, 1.7)]:
+        (render.resolution_x, render.resolution_y, render.resolution_percentage,
+         render.pixel_aspect_x, render.pixel_aspect_y) = settings
+        back = rig_from_blender(scene, names=["small", "large"])
+        for camera in rig:
+            assert_same_camera(back[camera.name], camera)
+
+
+def test_use_camera_sets_and_restores_scene_settings(scene):
+    small, large = create_rig(scene, mixed_rig())
+    render = scene.render
+    render.resolution_percentage = 50
+    before = (scene.camera, render.resolution_x, render.resolution_y, render.resolution_percentage,
+              render.pixel_aspect_x, render.pixel_aspect_y)
+    with use_camera(scene, large) as obj:
+        assert obj is large and scene.camera is large
+        assert (render.resolution_x, render.resolution_y, render.resolution_percentage) == (1280, 720, 100)
+        assert (render.pixel_aspect_x, render.pixel_aspect_y) == (1.0, 1.0)
+    assert (scene.camera, render.resolution_x, render.resolution_y, render.resolution_percentage,
+            render.pixel_aspect_x, render.pixel_aspect_y) == before
+    restore = use_camera(scene, small)
+    expected_aspect = mixed_rig()["small"].K[0, 0] / mixed_rig()["small"].K[1, 1]
+    assert render.pixel_aspect_y / render.pixel_aspect_x == pytest.approx(expected_aspect, rel=1e-6)
+    restore()
+    assert (scene.camera, render.resolution_x, render.resolution_percentage) == (before[0], before[1], before[3])
+
+
+def test_mixed_rig_renders_each_camera_where_it_projects(scene, tmp_path):
+    setup_flat_render(scene)
+    add_markers(scene)
+    rig = mixed_rig()
+    objects = create_rig(scene, rig)
+    scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = 200, 200, 100
+    worst = {}
+    for camera, obj in zip(rig, objects):
+        # Blender renders no lens distortion: compare with the same camera without it
+        pinhole = Camera(camera.name, camera.width, camera.height, camera.K, np.zeros(5), camera.R, camera.t)
+        with use_camera(scene, obj):
+            blobs = render_blob_centroids(scene, obj, tmp_path / f"{camera.name}.png")
+        image = cv2.imread(str(tmp_path / f"{camera.name}.png"), cv2.IMREAD_GRAYSCALE)
+        assert image.shape == (camera.height, camera.width)
+        expected = pinhole.project(MARKERS)
+        assert len(blobs) == len(MARKERS), f"{camera.name}: {len(blobs)} blobs"
+        worst[camera.name] = round(float(np.linalg.norm(expected[:, None] - blobs[None], axis=-1).min(axis=1).max()), 3)
+    print("max px error per camera:", worst)
+    assert max(worst.values()) < 0.5, worst
+    assert (scene.render.resolution_x, scene.render.resolution_y) == (200, 200)
+
+
+def test_calib_toml_with_differing_pixel_aspects_imports(scene):
+    path = Path(__file__).parent / "fixtures" / "calibration" / "Calib.toml"
+    rig = read_calibration(path)
+    objects = commands.import_calibration(path, scene=scene)
+    assert [obj.name for obj in objects] == rig.names
+    back = rig_from_blender(scene, names=rig.names)
+    for camera in rig:
+        assert_same_camera(back[camera.name], camera)
+
+
+def test_previews_render_each_camera_at_its_own_aspect(scene, tmp_path):
+    objects = create_rig(scene, mixed_rig())
+    scene.render.resolution_x = 999
+    paths = commands.render_previews(tmp_path, objects, width=320, scene=scene)
+    shapes = [cv2.imread(str(path)).shape[:2] for path in paths]
+    assert shapes == [(240, 320), (180, 320)]
+    assert scene.render.resolution_x == 999 and scene.camera is objects[0]
 
 
 def test_hand_made_portrait_camera_reads_back_as_rendered(scene, tmp_path):

@@ -100,23 +100,25 @@ def build_demo_scene(frames=90, fps=30.0, n_cameras=4, seed=0, scene=None):
 
 
 def render_previews(out_dir, camera_objects, width=320, height=240, scene=None):
-    """Workbench renders of the current frame through each camera; returns the PNG paths."""
+    """Workbench renders of the current frame through each camera; returns the PNG paths.
+
+    Each camera renders at its own calibrated size and pixel aspect, scaled (as a whole
+    percentage) to about ``width`` pixels across; ``height`` follows the camera's aspect.
+    The scene's camera and render size are restored afterwards.
+    """
     scene = scene or bpy.context.scene
     scene.render.engine = "BLENDER_WORKBENCH"
     scene.display.shading.light = "FLAT"
     scene.display.shading.color_type = "MATERIAL"
     scene.render.image_settings.file_format = "PNG"
-    saved = (scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage, scene.camera)
-    scene.render.resolution_percentage = int(round(100 * width / saved[0]))
     paths = []
-    try:
-        for obj in camera_objects:
-            scene.camera = obj
+    for obj in camera_objects:
+        with cameras.use_camera(scene, obj):
+            full_width = scene.render.resolution_x * scene.render.resolution_percentage / 100
+            scene.render.resolution_percentage = max(1, int(round(100 * width / full_width)))
             target = Path(out_dir) / f"preview_{obj.name}.png"
             with atomic_path(target) as tmp:
                 scene.render.filepath = str(tmp)
                 bpy.ops.render.render(write_still=True)
-            paths.append(target)
-    finally:
-        scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage, scene.camera = saved
+        paths.append(target)
     return paths
