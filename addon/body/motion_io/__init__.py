@@ -4,10 +4,11 @@ from pathlib import Path
 
 from ..errors import InputError
 from .asf_amc import AsfSkeleton, read_amc, read_asf, read_asf_amc
-from .bvh import read_bvh
+from .bvh import read_bvh, write_bvh
 from .source import SourceMotion
 
-__all__ = ["AsfSkeleton", "SourceMotion", "read_amc", "read_asf", "read_asf_amc", "read_bvh", "read_motion"]
+__all__ = ["AsfSkeleton", "SourceMotion", "read_amc", "read_asf", "read_asf_amc", "read_bvh", "read_motion",
+           "write_bvh"]
 
 
 def read_motion(path, skeleton_path=None, **options):

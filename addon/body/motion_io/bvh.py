@@ -1,4 +1,4 @@
-"""BVH (Biovision hierarchy) reader.
+"""BVH (Biovision hierarchy) reader and writer.
 
 Tolerates CRLF, tabs, blank lines, braces on the name line, unknown channels (read and
 skipped), position channels on any joint (they replace that joint's offset for the
@@ -230,3 +230,63 @@ def _read_frames(lines, start, frame_count, channel_count, path):
                 except ValueError:
                     raise InputError(f"frame value is not a number: {value!r}", source=path, where=number) from None
         raise
+
+
+_EULER = "ZXY"  # channel order of every joint, intrinsic (BVH convention)
+
+
+def write_bvh(path, skeleton, poses, bone_lengths=None, fps=30.0, units="m"):
+    """Write body-model poses (T×D) as a Y-up BVH, atomically; returns the path.
+
+    The root (6 channels) and every joint with a segment (3 rotation channels, Z X Y,
+    degrees) are written whatever their DOF count: each local rotation is taken from the
+    FK world rotations.  Leaves are End Sites; offsets are the rest skeleton for
+    ``bone_lengths``, in ``units`` ("m", "cm", "mm" or "inch").
+    """
+    from scipy.spatial.transform import Rotation
+
+    from ..fileio import write_text_atomic
+
+    path = Path(path)
+    if units not in METRES_PER_UNIT:
+        raise InputError(f"units must be one of {sorted(METRES_PER_UNIT)}, not {units!r}", source=path, where="units")
+    if not fps > 0:
+        raise InputError(f"fps must be positive, not {fps}", source=path, where="fps")
+    poses = skeleton.validate_poses(poses)
+    scale = 1.0 / METRES_PER_UNIT[units]
+    to_file = Y_UP_TO_Z_UP.T
+    rest = skeleton.rest_positions(bone_lengths)
+    offsets = rest - np.where(skeleton.parents[:, None] >= 0, rest[np.maximum(skeleton.parents, 0)], 0.0)
+    offsets = offsets @ to_file.T * scale
+    world = skeleton.forward_kinematics(poses, bone_lengths).bone_transforms[:, :, :3, :3]
+    bone = skeleton.bone_of_joint
+
+    lines, columns = ["HIERARCHY"], []
+
+    def joint(j, depth):
+        pad = "  " * depth
+        x, y, z = offsets[j]
+        if not skeleton.children[j]:
+            lines.extend([f"{pad}End Site", f"{pad}{{", f"{pad}  OFFSET {x:.6f} {y:.6f} {z:.6f}", f"{pad}}}"])
+            return
+        parent = skeleton.parents[j]
+        lines.extend([f"{pad}{'ROOT' if parent < 0 else 'JOINT'} {skeleton.joint_names[j]}", f"{pad}{{",
+                      f"{pad}  OFFSET {x:.6f} {y:.6f} {z:.6f}"])
+        local = world[:, bone[j]]
+        if parent < 0:
+            lines.append(f"{pad}  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation")
+            columns.append(poses[:, :3] @ to_file.T * scale)
+        else:
+            lines.append(f"{pad}  CHANNELS 3 Zrotation Xrotation Yrotation")
+            local = np.swapaxes(world[:, bone[parent]], -1, -2) @ local
+        columns.append(Rotation.from_matrix(to_file @ local @ to_file.T).as_euler(_EULER, degrees=True))
+        for child in skeleton.children[j]:
+            joint(child, depth + 1)
+        lines.append(f"{pad}}}")
+
+    joint(0, 0)
+    lines += ["MOTION", f"Frames: {len(poses)}", f"Frame Time: {1.0 / fps:.10g}"]
+    values = np.concatenate(columns, axis=1)
+    lines += [" ".join(f"{v:.6f}" for v in row) for row in values]
+    write_text_atomic(path, "\n".join(lines) + "\n")
+    return path
