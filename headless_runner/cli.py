@@ -1,10 +1,20 @@
-"""The runner's commands and their one argument parser."""
+"""The runner's commands and their one argument parser.
+
+Foundation commands live here; each later capability adds a module to
+``headless_runner/commands/`` with ``register(subparsers)`` (adding its sub-parser and setting
+``handler=function(args, parser) -> int`` through ``set_defaults``).  Modules are discovered
+in name order, so adding a command never touches this file.
+"""
 
 import argparse
+import importlib
 import json
+import pkgutil
 import sys
 import time
 from pathlib import Path
+
+from . import commands as command_modules
 
 PROG = "articula"
 
@@ -42,6 +52,12 @@ def _parser():
     cams.add_argument("--export", type=Path, help="write the cameras to this calibration file")
     cams.add_argument("--export-format", choices=FORMATS, help="format of --export")
     cams.add_argument("--export-units", choices=("m", "mm"), help="translation unit of --export")
+
+    demo.set_defaults(handler=_demo)
+    motion.set_defaults(handler=_import_motion)
+    cams.set_defaults(handler=_cameras)
+    for info in sorted(pkgutil.iter_modules(command_modules.__path__), key=lambda m: m.name):
+        importlib.import_module(f"{command_modules.__name__}.{info.name}").register(commands)
     return parser
 
 
@@ -52,13 +68,14 @@ def main(argv=None):
     from addon.body.errors import InputError
 
     try:
-        return {"demo": _demo, "import-motion": _import_motion, "cameras": _cameras}[args.command](args, parser)
+        return args.handler(args, parser)
     except InputError as error:
         print(f"{PROG} {args.command}: error: {error}", file=sys.stderr)
         return 2
 
 
-def _progress(message):
+def progress(message):
+    """One progress line on stdout, the same for every command."""
     print(f"[{PROG}] {message}", flush=True)
 
 
@@ -71,21 +88,21 @@ def _demo(args, parser):
     if args.frames < 1 or args.cameras < 1:
         parser.error("--frames and --cameras must be at least 1")
     bpy.ops.wm.read_factory_settings(use_empty=True)
-    _progress(f"building the default body, a {args.cameras}-camera ring and a {args.frames}-frame walk")
+    progress(f"building the default body, a {args.cameras}-camera ring and a {args.frames}-frame walk")
     made = commands.build_demo_scene(frames=args.frames, n_cameras=args.cameras, seed=args.seed)
     out = args.out
     blend = commands.save_blend(out / "demo.blend")
-    _progress(f"wrote {blend}")
+    progress(f"wrote {blend}")
     previews = [] if args.no_previews else commands.render_previews(out, made["cameras"])
     for path in previews:
-        _progress(f"wrote {path}")
+        progress(f"wrote {path}")
     summary = {"blend": str(blend), "frames": args.frames, "cameras": [c.name for c in made["cameras"]],
                "bones": len(made["armature"].pose.bones), "vertices": len(made["mesh"].data.vertices),
                "previews": [str(p) for p in previews], "seconds": round(time.perf_counter() - start, 2)}
     from addon.body.fileio import write_text_atomic
 
     write_text_atomic(out / "demo_summary.json", json.dumps(summary, indent=2))
-    _progress(f"done in {summary['seconds']} s: {summary['bones']} bones, {summary['vertices']} vertices, "
+    progress(f"done in {summary['seconds']} s: {summary['bones']} bones, {summary['vertices']} vertices, "
               f"{len(summary['cameras'])} cameras")
     return 0
 
@@ -99,13 +116,13 @@ def _import_motion(args, parser):
 
     if args.motion.suffix.lower() == ".amc" and args.asf is None:
         parser.error("an .amc motion needs --asf SKELETON.asf")
-    _progress(f"reading {args.motion}")
+    progress(f"reading {args.motion}")
     obj, action, result = commands.import_motion(args.motion, skeleton_path=args.asf, units=args.units,
                                                  fps=args.fps, with_mesh=not args.no_mesh, scene=bpy.context.scene)
-    _progress(f"{len(result.poses)} frames at {result.fps:g} fps; mean joint fit "
+    progress(f"{len(result.poses)} frames at {result.fps:g} fps; mean joint fit "
               f"{1000 * result.fit_error.mean():.1f} mm; baked on {obj.name!r} as {action.name!r}")
     blend = commands.save_blend(args.out)
-    _progress(f"wrote {blend}")
+    progress(f"wrote {blend}")
     if args.poses:
         with atomic_path(args.poses) as tmp:
             with open(tmp, "wb") as fh:
@@ -113,7 +130,7 @@ def _import_motion(args, parser):
                                     bone_lengths=result.bone_lengths, fps=result.fps,
                                     dof_names=np.array(result.skeleton.dof_names),
                                     joint_names=np.array(result.skeleton.joint_names))
-        _progress(f"wrote {args.poses}")
+        progress(f"wrote {args.poses}")
     return 0
 
 
@@ -129,14 +146,14 @@ def _cameras(args, parser):
     scene = bpy.context.scene
     if args.calibration is not None:
         objects = commands.import_calibration(args.calibration, format=args.format, units=args.units, scene=scene)
-        _progress(f"created {len(objects)} cameras from {args.calibration}: {', '.join(o.name for o in objects)}")
+        progress(f"created {len(objects)} cameras from {args.calibration}: {', '.join(o.name for o in objects)}")
         names = [o.name for o in objects]
     else:
         names = None
     if args.export:
         rig = commands.export_calibration(args.export, args.export_format, names=names, units=args.export_units,
                                           scene=scene)
-        _progress(f"wrote {len(rig)} cameras to {args.export} ({args.export_format})")
+        progress(f"wrote {len(rig)} cameras to {args.export} ({args.export_format})")
     if args.out:
-        _progress(f"wrote {commands.save_blend(args.out)}")
+        progress(f"wrote {commands.save_blend(args.out)}")
     return 0

@@ -1,0 +1,1 @@
+"""Runner commands added by each capability: one module each, with ``register(subparsers)``."""
