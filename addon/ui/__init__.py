@@ -1,5 +1,8 @@
 """Blender UI of Articula: sidebar panels, operators and add-on preferences.
 
+``operators`` holds the operators (and the File > Import / Export entries), ``panels`` the
+sub-panels of the root panel defined here.
+
 Only this package (and ``addon.blender``) import bpy.  :func:`register` /
 :func:`unregister` are called by the add-on root's ``register()``.  To add a class, append
 it to ``_classes()`` (order matters: parents before children).
@@ -10,7 +13,7 @@ import tomllib
 
 import bpy
 
-from . import preferences
+from . import operators, panels, preferences
 
 _ADDON_DIR = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 _MANIFEST = "blender_manifest.toml"
@@ -50,15 +53,17 @@ class ARTICULA_PT_motion_analysis(bpy.types.Panel):
 
 
 def _classes():
-    return (*preferences.classes, ARTICULA_PT_motion_analysis)
+    return (*preferences.classes, *operators.classes, ARTICULA_PT_motion_analysis, *panels.classes)
 
 
 def register():
     for cls in _classes():
         bpy.utils.register_class(cls)
+    operators.register_menus()
 
 
 def unregister():
+    operators.unregister_menus()
     for cls in reversed(_classes()):
         if getattr(cls, "is_registered", False):
             bpy.utils.unregister_class(cls)

@@ -1,0 +1,375 @@
+"""Operators of the Articula sidebar and of File > Import / Export.
+
+Each operator is a thin wrapper over :mod:`addon.blender.commands` or the ``addon.blender``
+helpers: it turns its properties into arguments, reports :class:`InputError` (and, for file
+writes, :class:`OSError`) as an ERROR and returns ``{'CANCELLED'}``.  Whatever a failed call
+had already added to the file is removed again (:class:`_rollback`), so a cancelled operator
+leaves the scene as it was.  ``execute`` is all that runs headless; ``invoke`` (the file
+browser of :class:`ImportHelper` / :class:`ExportHelper`) only runs in the GUI.
+
+In background mode Blender turns an ERROR report into a ``RuntimeError`` raised by the
+``bpy.ops`` call, carrying the message.
+"""
+
+import os
+from pathlib import Path
+
+import bpy
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, StringProperty
+from bpy_extras.io_utils import ExportHelper, ImportHelper
+
+from ..blender import commands
+from ..blender import mesh as blender_mesh
+from ..blender.armature import SKELETON_PROP, create_armature
+from ..body.body_mesh import default_body_mesh
+from ..body.calibration_io import FORMATS
+from ..body.errors import InputError
+from ..body.skeleton import default_skeleton
+
+MOTION_UNITS = (
+    ("AUTO", "Auto", "BVH: guessed from the skeleton's size; AMC: inches (CMU)"),
+    ("m", "Metres", ""),
+    ("cm", "Centimetres", ""),
+    ("mm", "Millimetres", ""),
+    ("inch", "Inches", ""),
+)
+CALIBRATION_UNITS = (
+    ("AUTO", "Auto", "The format's own unit (metres; millimetres for anipose and Qualisys)"),
+    ("m", "Metres", ""),
+    ("mm", "Millimetres", ""),
+)
+CALIBRATION_EXTENSIONS = {"opencv-yaml": ".yml", "opencv-json": ".json", "pose2sim": ".toml",
+                          "anipose": ".toml", "easymocap": ".yml", "qualisys": ".qca.txt"}
+_FORMAT_LABELS = {"opencv-yaml": "OpenCV YAML", "opencv-json": "OpenCV JSON", "pose2sim": "Pose2Sim",
+                  "anipose": "anipose / FreeMoCap", "easymocap": "EasyMocap", "qualisys": "Qualisys"}
+_FORMAT_ITEMS = tuple((f, _FORMAT_LABELS.get(f, f), f"{_FORMAT_LABELS.get(f, f)} calibration") for f in FORMATS)
+_CALIBRATION_GLOB = "*.yml;*.yaml;*.json;*.toml;*.xml;*.txt"
+
+# ID collections a command may add to; new IDs are removed (objects first) when it fails.
+_ROLLBACK_COLLECTIONS = ("objects", "meshes", "armatures", "cameras", "actions", "materials")
+
+
+class _rollback:  # noqa: N801 - used like a function
+    """Remove the data-blocks added inside the ``with`` block when it raises."""
+
+    def __enter__(self):
+        self.before = {name: set(getattr(bpy.data, name)[:]) for name in _ROLLBACK_COLLECTIONS}
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is not None:
+            for name in _ROLLBACK_COLLECTIONS:
+                ids = getattr(bpy.data, name)
+                for block in [b for b in ids if b not in self.before[name]]:
+                    ids.remove(block)
+        return False
+
+
+def _user_units(value):
+    return None if value == "AUTO" else value
+
+
+def _make_active(context, obj):
+    view_layer = context.view_layer
+    view_layer.update()  # drops objects a rollback removed
+    if obj.name not in view_layer.objects:
+        return
+    for other in view_layer.objects:
+        if other.select_get():
+            other.select_set(False)
+    obj.select_set(True)
+    view_layer.objects.active = obj
+
+
+def _articula_armatures(objects):
+    return [obj for obj in objects if obj.type == "ARMATURE" and SKELETON_PROP in obj]
+
+
+def add_body(context, height_scale=1.0, with_mesh=True):
+    """Armature (and generated body mesh) of the default skeleton, bone lengths scaled."""
+    skeleton = default_skeleton()
+    lengths = skeleton.default_lengths * height_scale
+    collection = context.collection or context.scene.collection
+    armature_obj = create_armature(skeleton, lengths, name="Articula Body", collection=collection)
+    body_obj = None
+    if with_mesh:
+        body_obj = blender_mesh.create_body_object(default_body_mesh(skeleton, lengths), armature_obj,
+                                                   name="Articula Body Mesh", collection=collection)
+    return armature_obj, body_obj
+
+
+class ARTICULA_OT_add_default_body(bpy.types.Operator):
+    """Add the default body model: an Articula armature and its generated body mesh, at the origin"""
+
+    bl_idname = "articula.add_default_body"
+    bl_label = "Add Default Body"
+    bl_options = {"REGISTER", "UNDO"}
+
+    height_scale: FloatProperty(
+        name="Height Scale",
+        description="Subject size relative to the default body (all bone lengths are scaled)",
+        default=1.0, min=0.8, max=1.2, step=1, precision=3,
+    )
+    with_mesh: BoolProperty(name="Body Mesh", description="Also add the generated body mesh", default=True)
+
+    def execute(self, context):
+        try:
+            with _rollback():
+                armature_obj, _ = add_body(context, self.height_scale, self.with_mesh)
+        except InputError as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        _make_active(context, armature_obj)
+        return {"FINISHED"}
+
+
+class _restore_rig_target:  # noqa: N801 - used like a function
+    """Put a mesh's parent, transform, vertex groups and modifiers back if rigging fails."""
+
+    def __init__(self, obj):
+        self.obj = obj
+
+    def __enter__(self):
+        obj = self.obj
+        self.parent, self.parent_type = obj.parent, obj.parent_type
+        self.matrix_basis = obj.matrix_basis.copy()  # local, unlike matrix_world never stale
+        self.parent_inverse = obj.matrix_parent_inverse.copy()
+        self.groups = {group.name for group in obj.vertex_groups}
+        self.modifiers = {modifier.name for modifier in obj.modifiers}
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            return False
+        obj = self.obj
+        for modifier in [m for m in obj.modifiers if m.name not in self.modifiers]:
+            obj.modifiers.remove(modifier)
+        for group in [g for g in obj.vertex_groups if g.name not in self.groups]:
+            obj.vertex_groups.remove(group)
+        obj.parent, obj.parent_type = self.parent, self.parent_type
+        obj.matrix_parent_inverse = self.parent_inverse
+        obj.matrix_basis = self.matrix_basis
+        return False
+
+
+class ARTICULA_OT_rig_selected_mesh(bpy.types.Operator):
+    """Rig the active mesh to the selected Articula armature (the scene's only one, or a new default one) \
+with automatic weights"""
+
+    bl_idname = "articula.rig_selected_mesh"
+    bl_label = "Rig Selected Mesh"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        obj = context.active_object
+        if obj is None or obj.type != "MESH":
+            cls.poll_message_set("Make a mesh object active")
+            return False
+        if context.mode != "OBJECT":
+            cls.poll_message_set("Switch to Object Mode")
+            return False
+        return True
+
+    def execute(self, context):
+        mesh_obj = context.active_object
+        try:
+            with _rollback():
+                armature_obj = self._armature(context)
+                with _restore_rig_target(mesh_obj):
+                    blender_mesh.rig_mesh(mesh_obj, armature_obj)
+        except InputError as error:
+            self.report({"ERROR"}, str(error))
+            _make_active(context, mesh_obj)
+            return {"CANCELLED"}
+        _make_active(context, armature_obj)
+        self.report({"INFO"}, f"Rigged {mesh_obj.name} to {armature_obj.name}")
+        return {"FINISHED"}
+
+    @staticmethod
+    def _armature(context):
+        selected = _articula_armatures(context.selected_objects)
+        if len(selected) == 1:
+            return selected[0]
+        if len(selected) > 1:
+            raise InputError("select only one Articula armature to rig to",
+                             source=", ".join(sorted(obj.name for obj in selected)))
+        in_scene = _articula_armatures(context.scene.objects)
+        if len(in_scene) == 1:
+            return in_scene[0]
+        if len(in_scene) > 1:
+            raise InputError("the scene has several Articula armatures; select the one to rig to",
+                             source=context.scene.name)
+        armature_obj, _ = add_body(context, with_mesh=False)
+        return armature_obj
+
+
+def find_asf(amc_path):
+    """The ASF skeleton beside an AMC file: ``<stem>.asf``, the CMU subject's ``<subject>.asf``
+    (``13_30.amc`` -> ``13.asf``), or the folder's only ``.asf``; ``None`` when none fits."""
+    amc_path = Path(amc_path)
+    folder = amc_path.parent
+    for stem in (amc_path.stem, amc_path.stem.split("_")[0]):
+        for candidate in (folder / f"{stem}.asf", folder / f"{stem}.ASF"):
+            if candidate.is_file():
+                return candidate
+    try:
+        found = [p for p in folder.iterdir() if p.suffix.lower() == ".asf" and p.is_file()]
+    except OSError:
+        return None
+    return found[0] if len(found) == 1 else None
+
+
+class ARTICULA_OT_import_motion(bpy.types.Operator, ImportHelper):
+    """Import a BVH or ASF/AMC motion, retargeted onto a new Articula armature"""
+
+    bl_idname = "articula.import_motion"
+    bl_label = "Import Motion"
+    bl_options = {"REGISTER", "UNDO"}
+
+    filename_ext = ".bvh"
+    filter_glob: StringProperty(default="*.bvh;*.amc", options={"HIDDEN"})
+    asf_filepath: StringProperty(
+        name="ASF Skeleton",
+        description="Skeleton file of an AMC motion (empty: the matching .asf beside the AMC file)",
+        subtype="FILE_PATH",
+    )
+    units: EnumProperty(name="Units", description="Length unit of the file", items=MOTION_UNITS, default="AUTO")
+    amc_fps: FloatProperty(name="AMC Frame Rate", description="Frame rate of an AMC motion (CMU: 120)",
+                           default=120.0, min=1.0, soft_max=480.0)
+    with_mesh: BoolProperty(name="Body Mesh", description="Also add the body mesh skinned to the armature",
+                            default=True)
+
+    def execute(self, context):
+        path = Path(bpy.path.abspath(self.filepath))
+        is_amc = path.suffix.lower() == ".amc"
+        skeleton_path = None
+        if is_amc:
+            skeleton_path = bpy.path.abspath(self.asf_filepath) if self.asf_filepath else find_asf(path)
+        try:
+            with _rollback():
+                obj, _, result = commands.import_motion(
+                    path, skeleton_path=skeleton_path, units=_user_units(self.units),
+                    fps=self.amc_fps if is_amc else None, with_mesh=self.with_mesh, scene=context.scene)
+        except InputError as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        _make_active(context, obj)
+        self.report({"INFO"}, f"Imported {len(result.poses)} frames onto {obj.name}")
+        return {"FINISHED"}
+
+
+class ARTICULA_OT_import_calibration(bpy.types.Operator, ImportHelper):
+    """Create cameras from a calibration file (or an EasyMocap folder with intri.yml and extri.yml)"""
+
+    bl_idname = "articula.import_calibration"
+    bl_label = "Import Calibration"
+    bl_options = {"REGISTER", "UNDO"}
+
+    filename_ext = ".yml"
+    filter_glob: StringProperty(default=_CALIBRATION_GLOB, options={"HIDDEN"})
+    format: EnumProperty(name="Format", description="Calibration layout of the file",
+                         items=(("AUTO", "Auto", "Tell the format from the file's name and content"),
+                                *_FORMAT_ITEMS), default="AUTO")
+    units: EnumProperty(name="Units", description="Unit of the camera translations",
+                        items=CALIBRATION_UNITS, default="AUTO")
+
+    def execute(self, context):
+        path = bpy.path.abspath(self.filepath)
+        try:
+            with _rollback():
+                cameras = commands.import_calibration(path, format=_user_units(self.format),
+                                                      units=_user_units(self.units), scene=context.scene)
+        except InputError as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        if context.scene.camera is None and cameras:
+            context.scene.camera = cameras[0]
+        self.report({"INFO"}, f"Imported {len(cameras)} cameras")
+        return {"FINISHED"}
+
+
+class ARTICULA_OT_export_calibration(bpy.types.Operator, ExportHelper):
+    """Write the scene's cameras (or the selected ones) to a calibration file"""
+
+    bl_idname = "articula.export_calibration"
+    bl_label = "Export Calibration"
+    bl_options = {"REGISTER", "UNDO"}
+
+    filter_glob: StringProperty(default=_CALIBRATION_GLOB, options={"HIDDEN"})
+    format: EnumProperty(name="Format", description="Calibration layout to write", items=_FORMAT_ITEMS,
+                         default="pose2sim")
+    units: EnumProperty(name="Units", description="Unit of the camera translations",
+                        items=CALIBRATION_UNITS, default="AUTO")
+    selected_only: BoolProperty(name="Selected Cameras Only",
+                                description="Write the selected cameras only (default: every camera of the scene)",
+                                default=False)
+
+    @property
+    def filename_ext(self):
+        return CALIBRATION_EXTENSIONS.get(self.format, ".yml")
+
+    def check(self, context):
+        filepath = calibration_filepath(self.filepath, self.format)
+        if filepath != self.filepath:
+            self.filepath = filepath
+            return True
+        return False
+
+    def execute(self, context):
+        path = bpy.path.abspath(self.filepath)
+        names = None
+        if self.selected_only:
+            names = sorted(obj.name for obj in context.selected_objects if obj.type == "CAMERA")
+        try:
+            if names == [] or not any(obj.type == "CAMERA" for obj in context.scene.objects):
+                raise InputError("no cameras to export" + (" (none selected)" if self.selected_only else ""),
+                                 source=context.scene.name)
+            rig = commands.export_calibration(path, self.format, names=names, units=_user_units(self.units),
+                                              scene=context.scene)
+        except (InputError, OSError) as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"Wrote {len(rig)} cameras to {path}")
+        return {"FINISHED"}
+
+
+def calibration_filepath(filepath, format):
+    """``filepath`` with its calibration extension swapped for ``format``'s (``.qca.txt`` has two dots)."""
+    name = os.path.basename(filepath)
+    if not name:
+        return filepath
+    lower = name.lower()
+    for ext in sorted(set(CALIBRATION_EXTENSIONS.values()) | {".yaml"}, key=len, reverse=True):
+        if lower.endswith(ext) and len(ext) < len(name):
+            filepath = filepath[: len(filepath) - len(ext)]
+            break
+    return filepath + CALIBRATION_EXTENSIONS.get(format, ".yml")
+
+
+def menu_import(self, context):
+    self.layout.operator(ARTICULA_OT_import_motion.bl_idname, text="Articula motion (.bvh/.amc)")
+    self.layout.operator(ARTICULA_OT_import_calibration.bl_idname, text="Articula calibration")
+
+
+def menu_export(self, context):
+    self.layout.operator(ARTICULA_OT_export_calibration.bl_idname, text="Articula calibration")
+
+
+classes = (
+    ARTICULA_OT_add_default_body,
+    ARTICULA_OT_rig_selected_mesh,
+    ARTICULA_OT_import_motion,
+    ARTICULA_OT_import_calibration,
+    ARTICULA_OT_export_calibration,
+)
+
+
+def register_menus():
+    bpy.types.TOPBAR_MT_file_import.append(menu_import)
+    bpy.types.TOPBAR_MT_file_export.append(menu_export)
+
+
+def unregister_menus():
+    bpy.types.TOPBAR_MT_file_import.remove(menu_import)
+    bpy.types.TOPBAR_MT_file_export.remove(menu_export)

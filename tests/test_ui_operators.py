@@ -1,0 +1,373 @@
+"""The add-on's operators, run headless through ``bpy.ops`` with real inputs.
+
+The UI is registered in-process under the repository's package name (``addon``); the
+extension test installs its copy in a subprocess, so the class names cannot clash.  In
+background mode an operator that reports an ERROR makes ``bpy.ops`` raise ``RuntimeError``
+with the message; the scene must then be as it was.  Undo cannot be exercised headless.
+"""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+import addon.ui  # noqa: E402
+from addon.blender import armature as blender_armature  # noqa: E402
+from addon.blender import mesh as blender_mesh  # noqa: E402
+from addon.body.body_mesh import default_body_mesh  # noqa: E402
+from addon.body.calibration_io import read_calibration  # noqa: E402
+from addon.body.errors import InputError  # noqa: E402
+from addon.body.skeleton import default_skeleton  # noqa: E402
+from addon.ui import operators, panels  # noqa: E402
+
+FIXTURES = Path(__file__).resolve().parent / "fixtures"
+CALIBRATION = FIXTURES / "calibration"
+SHARED = Path(__file__).resolve().parents[2] / "shared"
+CMU_ASF = SHARED / "data" / "cmu_asf" / "13.asf"
+CMU_AMC = SHARED / "data" / "mocap6" / "amc" / "13_30.amc"
+OPERATORS = ("add_default_body", "rig_selected_mesh", "import_motion", "import_calibration", "export_calibration")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def registered():
+    addon.ui.register()
+    yield
+    addon.ui.unregister()
+
+
+@pytest.fixture
+def scene():
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    # Registered classes survive a factory reset in-process; re-register if that ever changes.
+    if not hasattr(bpy.types, "ARTICULA_PT_setup"):
+        addon.ui.register()
+    return bpy.context.scene
+
+
+def object_names():
+    return sorted(obj.name for obj in bpy.data.objects)
+
+
+def data_counts():
+    return {name: len(getattr(bpy.data, name)) for name in operators._ROLLBACK_COLLECTIONS}
+
+
+def assert_rigs_equal(a, b):
+    assert [c.name for c in a] == [c.name for c in b]
+    for ca, cb in zip(a, b):
+        assert (ca.width, ca.height) == (cb.width, cb.height)
+        np.testing.assert_allclose(ca.K, cb.K, rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(ca.R, cb.R, atol=1e-6)
+        np.testing.assert_allclose(ca.t, cb.t, atol=1e-6)
+        np.testing.assert_allclose(np.resize(ca.dist, 5) * (np.arange(5) < ca.dist.size),
+                                   np.resize(cb.dist, 5) * (np.arange(5) < cb.dist.size), atol=1e-9)
+
+
+def highest_bone_tip(obj):
+    return max(max(bone.head_local[2], bone.tail_local[2]) for bone in obj.data.bones)
+
+
+# ---------------------------------------------------------------- registration
+
+
+def test_operators_panel_and_menus_are_registered(scene):
+    for name in OPERATORS:
+        op = getattr(bpy.ops.articula, name)
+        assert op.idname() == f"ARTICULA_OT_{name}"
+        rna = op.get_rna_type()
+        assert {"REGISTER", "UNDO"} <= set(getattr(operators, f"ARTICULA_OT_{name}").bl_options), name
+        assert rna.name
+    panel = bpy.types.ARTICULA_PT_setup
+    assert panel.bl_parent_id == "ARTICULA_PT_motion_analysis" and panel.bl_label == "Setup"
+    assert operators.menu_import in bpy.types.TOPBAR_MT_file_import._dyn_ui_initialize()
+    assert operators.menu_export in bpy.types.TOPBAR_MT_file_export._dyn_ui_initialize()
+
+
+# ---------------------------------------------------------------- body
+
+
+def test_add_default_body(scene):
+    assert bpy.ops.articula.add_default_body() == {"FINISHED"}
+    armatures = [obj for obj in scene.objects if obj.type == "ARMATURE"]
+    meshes = [obj for obj in scene.objects if obj.type == "MESH"]
+    assert len(armatures) == 1 and len(meshes) == 1
+    arm = armatures[0]
+    assert len(arm.data.bones) == 15 and blender_armature.SKELETON_PROP in arm
+    assert tuple(arm.location) == (0.0, 0.0, 0.0)
+    body = meshes[0]
+    assert body.parent == arm and body.modifiers["Armature"].object == arm
+    assert {g.name for g in body.vertex_groups} == set(default_skeleton().bone_names)
+    assert bpy.context.view_layer.objects.active == arm
+    assert panels.armature_summary(arm) == f"{arm.name}: {default_skeleton().n_dofs} DOFs, 15 bones"
+    assert panels.armature_summary(body) is None
+
+
+def test_add_default_body_height_scale(scene):
+    bpy.ops.articula.add_default_body(with_mesh=False)
+    bpy.ops.articula.add_default_body(height_scale=1.15, with_mesh=False)
+    plain, tall = sorted((obj for obj in scene.objects if obj.type == "ARMATURE"), key=lambda o: o.name)
+    assert len(scene.objects) == 2
+    _, plain_lengths = blender_armature.body_model_from_armature(plain)
+    _, tall_lengths = blender_armature.body_model_from_armature(tall)
+    np.testing.assert_allclose(tall_lengths, 1.15 * plain_lengths, rtol=1e-5, atol=1e-6)
+    assert highest_bone_tip(tall) == pytest.approx(1.15 * highest_bone_tip(plain), rel=1e-4)
+    with pytest.raises(TypeError):  # outside 0.8-1.2: rejected by the property itself
+        bpy.ops.articula.add_default_body(height_scale="tall")
+
+
+# ---------------------------------------------------------------- rigging
+
+
+def user_mesh(scene, skeleton=None, lengths=None):
+    skeleton = skeleton or default_skeleton()
+    lengths = skeleton.default_lengths if lengths is None else lengths
+    body = default_body_mesh(skeleton, lengths, segments=8)
+    data = bpy.data.meshes.new("user body")
+    data.from_pydata((body.rest_vertices + blender_armature.standing_offset(skeleton, lengths)).tolist(), [],
+                     body.triangles.tolist())
+    obj = bpy.data.objects.new("user body", data)
+    scene.collection.objects.link(obj)
+    for other in scene.objects:
+        other.select_set(False)
+    bpy.context.view_layer.objects.active = obj
+    obj.select_set(True)
+    return obj
+
+
+def assert_rigged(obj, arm):
+    assert obj.parent == arm
+    assert any(m.type == "ARMATURE" and m.object == arm for m in obj.modifiers)
+    assert all(any(g.weight > 0 for g in v.groups) for v in obj.data.vertices)
+
+
+def test_rig_selected_mesh_creates_a_default_armature(scene):
+    obj = user_mesh(scene)
+    assert bpy.ops.articula.rig_selected_mesh() == {"FINISHED"}
+    armatures = [o for o in scene.objects if o.type == "ARMATURE"]
+    assert len(armatures) == 1 and len(armatures[0].data.bones) == 15
+    assert_rigged(obj, armatures[0])
+
+
+def test_rig_selected_mesh_uses_the_selected_armature(scene):
+    bpy.ops.articula.add_default_body(with_mesh=False)
+    bpy.ops.articula.add_default_body(height_scale=0.9, with_mesh=False)
+    first, second = sorted((o for o in scene.objects if o.type == "ARMATURE"), key=lambda o: o.name)
+    obj = user_mesh(scene)
+    with pytest.raises(RuntimeError, match="several Articula armatures"):
+        bpy.ops.articula.rig_selected_mesh()
+    assert obj.parent is None and not obj.vertex_groups and len(scene.objects) == 3
+    second.select_set(True)
+    bpy.context.view_layer.objects.active = obj
+    assert bpy.ops.articula.rig_selected_mesh() == {"FINISHED"}
+    assert_rigged(obj, second)
+    assert len(scene.objects) == 3
+
+
+def test_rig_selected_mesh_needs_an_active_mesh(scene):
+    bpy.ops.articula.add_default_body(with_mesh=False)  # leaves the armature active
+    with pytest.raises(RuntimeError, match="poll"):
+        bpy.ops.articula.rig_selected_mesh()
+
+
+def test_failed_rigging_leaves_the_scene_as_it_was(scene, monkeypatch):
+    """Moved off the bones, the body mesh defeats Blender's heat weights: rig_mesh raises after
+    Blender parented and weighted the mesh; the new armature goes and the mesh is restored."""
+    obj = user_mesh(scene)
+    obj.location = (0.25, 0.0, 0.0)
+    before_matrix = np.array(obj.matrix_basis)
+    before = (object_names(), data_counts())
+    real, seen = blender_mesh.rig_mesh, {}
+
+    def spy(mesh_obj, armature_obj):
+        try:
+            return real(mesh_obj, armature_obj)
+        finally:
+            seen["parented"] = mesh_obj.parent == armature_obj and len(mesh_obj.vertex_groups) > 0
+
+    monkeypatch.setattr(blender_mesh, "rig_mesh", spy)
+    with pytest.raises(RuntimeError, match="unweighted"):
+        bpy.ops.articula.rig_selected_mesh()
+    assert seen["parented"]  # the failure came mid-way
+    assert (object_names(), data_counts()) == before
+    assert obj.parent is None and not obj.vertex_groups and not obj.modifiers
+    np.testing.assert_allclose(np.array(obj.matrix_basis), before_matrix, atol=1e-9)
+    assert tuple(obj.location) == (0.25, 0.0, 0.0)
+    assert bpy.context.view_layer.objects.active == obj
+
+
+# ---------------------------------------------------------------- motion
+
+
+needs_cmu = pytest.mark.skipif(not (CMU_ASF.is_file() and CMU_AMC.is_file()),
+                               reason="shared CMU data (../shared/data) not available")
+
+
+@needs_cmu
+def test_import_motion_asf_amc(scene):
+    result = bpy.ops.articula.import_motion(filepath=str(CMU_AMC), asf_filepath=str(CMU_ASF))
+    assert result == {"FINISHED"}
+    arm = scene.objects[CMU_AMC.stem]
+    assert arm.type == "ARMATURE" and len(arm.data.bones) == 15
+    assert arm.animation_data.action is not None
+    frames = scene.frame_end - scene.frame_start + 1
+    assert scene.frame_start == 1 and frames > 100
+    assert scene.render.fps / scene.render.fps_base == pytest.approx(120.0)
+    body = scene.objects[f"{CMU_AMC.stem} body"]
+    assert body.type == "MESH" and body.parent == arm
+    assert bpy.context.view_layer.objects.active == arm
+
+
+@needs_cmu
+def test_import_motion_without_mesh_at_another_rate(scene):
+    bpy.ops.articula.import_motion(filepath=str(CMU_AMC), asf_filepath=str(CMU_ASF), with_mesh=False,
+                                   amc_fps=60.0, units="inch")
+    assert [o.type for o in scene.objects] == ["ARMATURE"]
+    assert scene.render.fps / scene.render.fps_base == pytest.approx(60.0)
+
+
+def test_find_asf_beside_the_amc(tmp_path):
+    amc = tmp_path / "13_30.amc"
+    amc.write_text("")
+    assert operators.find_asf(amc) is None
+    (tmp_path / "other.asf").write_text("")
+    assert operators.find_asf(amc) == tmp_path / "other.asf"  # the folder's only ASF
+    (tmp_path / "13.asf").write_text("")
+    assert operators.find_asf(amc) == tmp_path / "13.asf"  # the CMU subject's
+    (tmp_path / "13_30.asf").write_text("")
+    assert operators.find_asf(amc) == tmp_path / "13_30.asf"
+
+
+def test_amc_without_a_skeleton_is_refused(scene, tmp_path):
+    amc = tmp_path / "lonely.amc"
+    amc.write_text(":FULLY-SPECIFIED\n:DEGREES\n1\nroot 0 0 0 0 0 0\n")
+    with pytest.raises(RuntimeError, match="ASF skeleton"):
+        bpy.ops.articula.import_motion(filepath=str(amc))
+    assert len(bpy.data.objects) == 0
+
+
+@pytest.mark.parametrize("name, text, needle", [
+    ("broken.bvh", "HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0\n", "broken.bvh"),
+    ("chain.bvh", None, "no source joint matches"),  # a valid BVH that is not a body
+    ("motion.fbx", "", "unknown motion file type"),
+])
+def test_bad_motion_file_is_cancelled_and_adds_nothing(scene, tmp_path, name, text, needle):
+    bpy.ops.articula.add_default_body()
+    before = (object_names(), data_counts(), scene.frame_end)
+    if text is None:
+        path = FIXTURES / "motion" / name
+    else:
+        path = tmp_path / name
+        path.write_text(text)
+    with pytest.raises(RuntimeError, match=needle):
+        bpy.ops.articula.import_motion(filepath=str(path))
+    assert (object_names(), data_counts(), scene.frame_end) == before
+
+
+# ---------------------------------------------------------------- calibration
+
+
+def test_import_calibration_creates_the_files_cameras(scene):
+    path = CALIBRATION / "rig.yml"
+    expected = read_calibration(path)
+    assert bpy.ops.articula.import_calibration(filepath=str(path)) == {"FINISHED"}
+    cameras = sorted(o.name for o in scene.objects if o.type == "CAMERA")
+    assert len(cameras) == len(expected) and cameras == sorted(c.name for c in expected)
+    assert scene.camera is not None
+
+
+def test_import_calibration_easymocap_folder_with_explicit_format(scene):
+    folder = CALIBRATION / "easymocap"
+    expected = read_calibration(folder, format="easymocap", units="m")
+    bpy.ops.articula.import_calibration(filepath=str(folder) + "/", format="easymocap", units="m")
+    assert sorted(o.name for o in scene.objects if o.type == "CAMERA") == sorted(c.name for c in expected)
+
+
+@pytest.mark.parametrize("source, format", [("Calib.toml", "pose2sim"), ("rig.yml", "opencv-yaml"),
+                                            ("rig.yml", "qualisys")])
+def test_export_calibration_reads_back_equal(scene, tmp_path, source, format):
+    original = read_calibration(CALIBRATION / source)
+    bpy.ops.articula.import_calibration(filepath=str(CALIBRATION / source))
+    target = tmp_path / f"out{operators.CALIBRATION_EXTENSIONS[format]}"
+    assert bpy.ops.articula.export_calibration(filepath=str(target), format=format) == {"FINISHED"}
+    assert_rigs_equal(read_calibration(target, format=format), original)
+
+
+def test_export_calibration_selected_only(scene, tmp_path):
+    bpy.ops.articula.import_calibration(filepath=str(CALIBRATION / "Calib.toml"))
+    original = read_calibration(CALIBRATION / "Calib.toml")
+    picked = original[1].name
+    for obj in scene.objects:
+        obj.select_set(obj.name == picked)
+    target = tmp_path / "one.toml"
+    bpy.ops.articula.export_calibration(filepath=str(target), format="pose2sim", selected_only=True)
+    back = read_calibration(target)
+    assert [c.name for c in back] == [picked]
+
+
+def test_export_calibration_errors_write_nothing(scene, tmp_path):
+    target = tmp_path / "none.toml"
+    with pytest.raises(RuntimeError, match="no cameras"):
+        bpy.ops.articula.export_calibration(filepath=str(target), format="pose2sim")
+    bpy.ops.articula.import_calibration(filepath=str(CALIBRATION / "rig.yml"))  # k3 != 0
+    with pytest.raises(RuntimeError, match="k3"):
+        bpy.ops.articula.export_calibration(filepath=str(target), format="pose2sim")
+    for obj in scene.objects:
+        obj.select_set(False)
+    with pytest.raises(RuntimeError, match="none selected"):
+        bpy.ops.articula.export_calibration(filepath=str(target), format="opencv-yaml", selected_only=True)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_bad_calibration_file_is_cancelled_and_adds_nothing(scene, tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[cam01]\nname = \"cam01\"\nsize = [1920, 1080]\n")
+    before = (object_names(), data_counts())
+    with pytest.raises(RuntimeError, match="bad.toml"):
+        bpy.ops.articula.import_calibration(filepath=str(bad))
+    with pytest.raises(RuntimeError, match="not found"):
+        bpy.ops.articula.import_calibration(filepath=str(tmp_path / "missing.yml"))
+    assert (object_names(), data_counts()) == before
+
+
+@pytest.mark.parametrize("path, format, expected", [
+    ("/x/rig.yml", "pose2sim", "/x/rig.toml"),
+    ("/x/rig.toml", "qualisys", "/x/rig.qca.txt"),
+    ("/x/rig.qca.txt", "opencv-json", "/x/rig.json"),
+    ("/x/rig.yaml", "anipose", "/x/rig.toml"),
+    ("/x/rig", "opencv-yaml", "/x/rig.yml"),
+    ("/x/", "opencv-yaml", "/x/"),
+])
+def test_export_file_name_follows_the_format(path, format, expected):
+    assert operators.calibration_filepath(path, format) == expected
+
+
+def test_summary_of_an_unreadable_skeleton(scene):
+    bpy.ops.articula.add_default_body(with_mesh=False)
+    arm = bpy.context.active_object
+    arm[blender_armature.SKELETON_PROP] = json.dumps({"joints": "nonsense"})
+    assert panels.armature_summary(arm) == f"{arm.name}: ? DOFs, 15 bones"
+
+
+# ---------------------------------------------------------------- motion: BVH written by write_bvh
+
+
+def test_import_motion_bvh_keeps_frames_rate_and_subject_size(scene, tmp_path):
+    from addon.body.motion_io import write_bvh
+    from addon.body.procedural import walk
+
+    skeleton = default_skeleton()
+    lengths = skeleton.default_lengths * 1.1
+    poses = walk(skeleton, frames=40, fps=25.0, speed=1.0, heading=0.0, bone_lengths=lengths)
+    path = write_bvh(tmp_path / "walk.bvh", skeleton, poses, bone_lengths=lengths, fps=25.0, units="cm")
+    assert bpy.ops.articula.import_motion(filepath=str(path), units="cm") == {"FINISHED"}
+    arm = scene.objects["walk"]
+    assert len(arm.data.bones) == 15 and arm.animation_data.action is not None
+    assert (scene.frame_start, scene.frame_end) == (1, 40)
+    assert scene.render.fps / scene.render.fps_base == pytest.approx(25.0)
+    _, imported = blender_armature.body_model_from_armature(arm)
+    np.testing.assert_allclose(imported, lengths, atol=1e-4)
+    scene.frame_set(20)
+    np.testing.assert_allclose(blender_armature.read_pose(arm)[:3], poses[19, :3], atol=1e-3)
