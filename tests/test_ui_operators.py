@@ -114,8 +114,9 @@ def test_add_default_body_height_scale(scene):
     _, tall_lengths = blender_armature.body_model_from_armature(tall)
     np.testing.assert_allclose(tall_lengths, 1.15 * plain_lengths, rtol=1e-5, atol=1e-6)
     assert highest_bone_tip(tall) == pytest.approx(1.15 * highest_bone_tip(plain), rel=1e-4)
-    with pytest.raises(TypeError):  # outside 0.8-1.2: rejected by the property itself
-        bpy.ops.articula.add_default_body(height_scale="tall")
+    bpy.ops.articula.add_default_body(height_scale=1.5, with_mesh=False)  # clamped to the 0.8-1.2 range
+    _, clamped = blender_armature.body_model_from_armature(bpy.context.active_object)
+    np.testing.assert_allclose(clamped, 1.2 * plain_lengths, rtol=1e-5, atol=1e-6)
 
 
 # ---------------------------------------------------------------- rigging
