@@ -1,0 +1,168 @@
+"""Headless runner end to end: each command in a subprocess, outputs opened back in a fresh Blender."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from addon.body.calibration_io import read_calibration
+from addon.body.motion_io import write_bvh
+from addon.body.procedural import walk
+from addon.body.skeleton import default_skeleton
+
+ROOT = Path(__file__).resolve().parents[1]
+FIXTURES = ROOT / "tests" / "fixtures"
+
+# Opens a .blend and prints what the tests check: cameras, the armature's action, poses at frames.
+INSPECT = """
+import json, sys
+import bpy
+from addon.blender.armature import read_pose
+bpy.ops.wm.open_mainfile(filepath=sys.argv[1])
+scene = bpy.context.scene
+arm = next((o for o in scene.objects if o.type == "ARMATURE"), None)
+out = {"cameras": sorted(o.name for o in scene.objects if o.type == "CAMERA"),
+       "meshes": sorted(o.name for o in scene.objects if o.type == "MESH"),
+       "armatures": sum(o.type == "ARMATURE" for o in scene.objects),
+       "frame_range": [scene.frame_start, scene.frame_end], "fps": scene.render.fps / scene.render.fps_base}
+if arm is not None and arm.animation_data and arm.animation_data.action:
+    action = arm.animation_data.action
+    curves = [c for layer in action.layers for strip in layer.strips for bag in strip.channelbags
+              for c in bag.fcurves]
+    out["action"] = action.name
+    out["keys"] = sorted({len(c.keyframe_points) for c in curves})
+    out["key_frames"] = sorted({k.co[0] for c in curves for k in c.keyframe_points})
+    out["quaternion_curves"] = sum(c.data_path.endswith("rotation_quaternion") for c in curves)
+    out["poses"] = {}
+    for frame in json.loads(sys.argv[2]):
+        scene.frame_set(frame)
+        out["poses"][frame] = read_pose(arm).tolist()
+print("INSPECT" + json.dumps(out))
+"""
+
+
+def runner(*args, script=False, timeout=120):
+    """Run the runner as ``python -m headless_runner`` or as the Blender entry script."""
+    entry = [str(ROOT / "headless_runner" / "run.py"), "--"] if script else ["-m", "headless_runner"]
+    return subprocess.run([sys.executable, *entry, *map(str, args)], cwd=ROOT, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def inspect(blend, frames=()):
+    done = subprocess.run([sys.executable, "-c", INSPECT, str(blend), json.dumps(list(frames))], cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    line = next(line for line in done.stdout.splitlines() if line.startswith("INSPECT"))
+    return json.loads(line[len("INSPECT"):])
+
+
+def test_help_lists_the_commands():
+    done = runner("--help")
+    assert done.returncode == 0, done.stderr
+    for command in ("demo", "import-motion", "cameras"):
+        assert command in done.stdout
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    done = runner("demo", "--out", out, "--frames", 12, "--no-previews")
+    assert done.returncode == 0, done.stderr
+    return out, done
+
+
+def test_demo_writes_blend_and_summary(demo):
+    out, done = demo
+    summary = json.loads((out / "demo_summary.json").read_text())
+    assert summary["frames"] == 12 and summary["bones"] == 15 and summary["previews"] == []
+    assert len(summary["cameras"]) == 4
+    assert Path(summary["blend"]) == (out / "demo.blend").resolve()
+    assert not list(out.glob("*.png")) and not list(out.glob(".*"))
+    assert "15 bones" in done.stdout and "4 cameras" in done.stdout
+    scene = inspect(out / "demo.blend")
+    assert scene["cameras"] == sorted(summary["cameras"])
+    assert scene["action"] == "walk" and scene["keys"] == [12]
+    assert scene["key_frames"] == list(range(1, 13))
+    assert scene["quaternion_curves"] == 15 * 4
+    assert scene["frame_range"] == [1, 12] and scene["fps"] == pytest.approx(30.0)
+    assert scene["meshes"] == ["Articula Body Mesh"] and scene["armatures"] == 1
+
+
+def test_import_motion_bakes_the_bvh(tmp_path):
+    skeleton = default_skeleton()
+    lengths = skeleton.default_lengths * 1.05
+    poses = walk(skeleton, frames=20, fps=25.0, bone_lengths=lengths)
+    bvh = write_bvh(tmp_path / "walk.bvh", skeleton, poses, bone_lengths=lengths, fps=25.0, units="cm")
+    done = runner("import-motion", bvh, "--out", tmp_path / "walk.blend", "--poses", tmp_path / "walk.npz")
+    assert done.returncode == 0, done.stderr
+    assert "20 frames at 25 fps; mean joint fit 0.0 mm" in done.stdout
+    with np.load(tmp_path / "walk.npz") as saved:
+        assert np.abs(saved["poses"] - poses).max() < 1e-5
+        np.testing.assert_allclose(saved["bone_lengths"], lengths, atol=1e-6)
+        np.testing.assert_allclose(saved["joint_positions"], skeleton.joint_positions(poses, lengths), atol=1e-5)
+        assert list(saved["dof_names"]) == skeleton.dof_names and float(saved["fps"]) == 25.0
+    scene = inspect(tmp_path / "walk.blend", frames=(1, 14))
+    assert scene["action"] == "walk motion" and scene["keys"] == [20]
+    assert scene["frame_range"] == [1, 20] and scene["fps"] == pytest.approx(25.0)
+    assert "walk body" in scene["meshes"] and scene["armatures"] == 1
+    for frame, pose in scene["poses"].items():
+        np.testing.assert_allclose(pose, poses[int(frame) - 1], atol=1e-4)
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["import-motion", "missing/walk.bvh", "--out", "x.blend"], "missing/walk.bvh: file not found"),
+    (["import-motion", "walk.amc", "--out", "x.blend"], "an .amc motion needs --asf"),
+    (["import-motion", FIXTURES / "motion" / "chain.bvh", "--out", "x.blend"],
+     "chain.bvh, joint names: no source joint matches body-model joint(s) neck"),
+    (["cameras", "missing/rig.yml", "--out", "x.blend"], "missing/rig.yml: file not found"),
+    (["cameras", FIXTURES / "calibration" / "rig.yml", "--export", "x.toml"], "--export needs --export-format"),
+])
+def test_bad_input_exits_2_without_traceback(tmp_path, args, needle):
+    done = runner(*[tmp_path / a if isinstance(a, str) and a.endswith((".blend", ".toml")) else a for a in args])
+    assert done.returncode == 2, done.stderr
+    assert needle in done.stderr
+    assert "Traceback" not in done.stderr
+    assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("source, format, name", [("Calib.toml", "pose2sim", "calib.toml"),
+                                                  ("rig.yml", "anipose", "calib.toml"),
+                                                  ("rig.yml", "opencv-json", "calib.json")])
+def test_cameras_export_reads_back(tmp_path, source, format, name):
+    source = FIXTURES / "calibration" / source
+    export, blend = tmp_path / "out" / name, tmp_path / "scene.blend"
+    done = runner("cameras", source, "--export", export, "--export-format", format, "--out", blend)
+    assert done.returncode == 0, done.stderr
+    rig, back = read_calibration(source), read_calibration(export)
+    assert [c.name for c in back.cameras] == [c.name for c in rig.cameras]
+    for camera, copy in zip(rig.cameras, back.cameras):
+        assert (copy.width, copy.height) == (camera.width, camera.height)
+        np.testing.assert_allclose(copy.K, camera.K, rtol=1e-6)
+        np.testing.assert_allclose(copy.R, camera.R, atol=1e-6)
+        np.testing.assert_allclose(copy.t, camera.t, atol=1e-6)
+        np.testing.assert_allclose(copy.dist, camera.dist, atol=1e-7)
+    assert {c.name for c in rig.cameras} <= set(inspect(blend)["cameras"])
+
+
+def test_lossy_pose2sim_export_is_refused(tmp_path):
+    export = tmp_path / "calib.toml"
+    done = runner("cameras", FIXTURES / "calibration" / "rig.yml", "--export", export, "--export-format", "pose2sim")
+    assert done.returncode == 2
+    assert "calib.toml, cam01.distortions: Pose2Sim stores k1, k2, p1, p2 only; k3 = 0.0024" in done.stderr
+    assert "Traceback" not in done.stderr and not list(tmp_path.iterdir())
+
+
+def test_blender_entry_script_propagates_the_status(tmp_path):
+    done = runner("--help", script=True)
+    assert done.returncode == 0, done.stderr
+    assert "import-motion" in done.stdout
+    done = runner("demo", "--out", tmp_path, "--frames", 3, "--cameras", 2, "--no-previews", script=True)
+    assert done.returncode == 0, done.stderr
+    assert json.loads((tmp_path / "demo_summary.json").read_text())["frames"] == 3
+    done = runner("bogus", script=True)
+    assert done.returncode == 2 and "invalid choice: 'bogus'" in done.stderr
+    done = runner("import-motion", tmp_path / "none.bvh", "--out", tmp_path / "x.blend", script=True)
+    assert done.returncode == 2 and "none.bvh: file not found" in done.stderr and "Traceback" not in done.stderr
