@@ -2,7 +2,8 @@
 
 Foundation commands live here; each later capability adds a module to
 ``headless_runner/commands/`` with ``register(subparsers)`` (adding its sub-parser and setting
-``handler=function(args, parser) -> int`` through ``set_defaults``).  Modules are discovered
+``handler=function(args, parser) -> int`` and ``command_parser=<its sub-parser>`` through
+``set_defaults``, so usage errors show the command's own usage).  Modules are discovered
 in name order, so adding a command never touches this file.
 """
 
@@ -53,9 +54,9 @@ def _parser():
     cams.add_argument("--export-format", choices=FORMATS, help="format of --export")
     cams.add_argument("--export-units", choices=("m", "mm"), help="translation unit of --export")
 
-    demo.set_defaults(handler=_demo)
-    motion.set_defaults(handler=_import_motion)
-    cams.set_defaults(handler=_cameras)
+    demo.set_defaults(handler=_demo, command_parser=demo)
+    motion.set_defaults(handler=_import_motion, command_parser=motion)
+    cams.set_defaults(handler=_cameras, command_parser=cams)
     for info in sorted(pkgutil.iter_modules(command_modules.__path__), key=lambda m: m.name):
         importlib.import_module(f"{command_modules.__name__}.{info.name}").register(commands)
     return parser
@@ -68,10 +69,18 @@ def main(argv=None):
     from addon.body.errors import InputError
 
     try:
-        return args.handler(args, parser)
+        return args.handler(args, getattr(args, "command_parser", parser))
     except InputError as error:
         print(f"{PROG} {args.command}: error: {error}", file=sys.stderr)
         return 2
+
+
+def _fresh_scene_unless_file_open():
+    """Start from an empty scene when no .blend was opened (bpy wheel), not the default cube."""
+    import bpy
+
+    if not bpy.data.filepath:
+        bpy.ops.wm.read_factory_settings(use_empty=True)
 
 
 def progress(message):
@@ -116,6 +125,7 @@ def _import_motion(args, parser):
 
     if args.motion.suffix.lower() == ".amc" and args.asf is None:
         parser.error("an .amc motion needs --asf SKELETON.asf")
+    _fresh_scene_unless_file_open()
     progress(f"reading {args.motion}")
     obj, action, result = commands.import_motion(args.motion, skeleton_path=args.asf, units=args.units,
                                                  fps=args.fps, with_mesh=not args.no_mesh, scene=bpy.context.scene)
@@ -143,6 +153,8 @@ def _cameras(args, parser):
         parser.error("give a calibration file to import, --export, or both")
     if args.export and not args.export_format:
         parser.error("--export needs --export-format")
+    if args.calibration is not None:
+        _fresh_scene_unless_file_open()
     scene = bpy.context.scene
     if args.calibration is not None:
         objects = commands.import_calibration(args.calibration, format=args.format, units=args.units, scene=scene)

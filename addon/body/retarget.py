@@ -127,7 +127,7 @@ def match_joints(skeleton, motion):
     position, drive, missing = {}, {}, []
     for j, name in enumerate(skeleton.joint_names):
         pos_candidates, drive_candidates = table.get(name, ([normalise_name(name)], None))
-        found = next((by_name[c] for c in [normalise_name(name)] + pos_candidates if c in by_name), None)
+        found = next((by_name[c] for c in pos_candidates if c in by_name), None)
         if found is None and not skeleton.children[j]:  # an end site: the parent's end
             parent_src = position.get(int(skeleton.parents[j]))
             if parent_src is not None:

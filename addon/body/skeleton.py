@@ -476,7 +476,7 @@ def _mirrored(spec, name, parent):
 
 
 def default_skeleton():
-    """The default 20-joint, 30-DOF body (6 global + 24 joint rotations), T-pose, 1.75 m tall.
+    """The default 20-joint, 30-DOF body (6 global + 24 joint rotations), T-pose, 1.72 m from toe to head top.
 
     Joint names follow the HumanEva / CMU vocabulary (pelvis, spine, neck, shoulders, elbows,
     wrists, hips, knees, ankles) so BVH, ASF/AMC and HumanEva skeletons map onto it by name.
