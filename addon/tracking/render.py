@@ -1,0 +1,231 @@
+"""Silhouette and depth renders of the skinned body through calibrated cameras (thesis §3.6, App. B.1).
+
+The likelihood of the particle filter compares, in every view, the silhouette (and depth) of the
+body model in each particle's pose with the observation (eq. 3.32 ff.).  A *renderer* turns a
+batch of P poses into those images::
+
+    result = renderer.render(poses, bone_lengths, mesh, skeleton, rig, depth=True, boxes=None)
+    result.silhouettes   # P×C×H×W bool
+    result.depth         # P×C×H×W float32, camera-frame z in metres, np.inf where the body is absent
+
+Conventions shared by every backend:
+
+- Pixels follow :mod:`addon.body.cameras` (OpenCV: the centre of pixel (u, v) is at (u, v)); a pixel
+  is covered when its centre lies inside a projected triangle (OpenGL's rule, which Blender's
+  Workbench follows).
+- Lens distortion is applied at the vertices (edges stay straight between projected vertices).
+- Depth is the camera-frame z (distance along the optical axis), as Blender's Z pass.
+- Views of different sizes, or per-camera ``boxes`` ``(x0, y0, x1, y1)`` (end exclusive) that crop
+  the output for the partitioned likelihood, share one array: view ``c`` fills
+  ``[:, c, :h_c, :w_c]`` where ``result.sizes[c] = (h_c, w_c)``; the padding is background.
+
+Backends: :class:`FastRenderer` here (OpenGL on Mesa's llvmpipe through moderngl: all particles of a
+view drawn as the tiles of one mosaic in a single draw call, App. B.1) and the Blender Workbench
+backend in :mod:`addon.blender.render_backend`.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..body.errors import InputError
+from ..body.skinning import skin
+
+NEAR, FAR = 0.05, 100.0  # clip range (metres), Blender's camera defaults used by the Blender backend
+MAX_MOSAIC = 4096  # largest mosaic side in pixels (one float colour + depth buffer: 128 MiB)
+
+
+@dataclass
+class RenderResult:
+    """Silhouettes (P×C×H×W bool), depth (P×C×H×W float32 metres, inf = background, or None),
+    the per-view valid size ``sizes`` (C×2: h, w) and the pixel boxes rendered (C×4: x0, y0, x1, y1)."""
+
+    silhouettes: np.ndarray
+    depth: np.ndarray | None
+    sizes: np.ndarray
+    boxes: np.ndarray
+
+
+def view_boxes(rig, boxes=None):
+    """Integer pixel boxes (C×4) per camera: the whole image, or ``boxes`` clipped to it."""
+    full = np.array([[0, 0, cam.width, cam.height] for cam in rig], dtype=np.int64)
+    if boxes is None:
+        return full
+    boxes = np.asarray(boxes, dtype=float)
+    if boxes.shape != (len(full), 4) or not np.all(np.isfinite(boxes)):
+        raise InputError(f"boxes must be C×4 = {(len(full), 4)} pixel boxes (x0, y0, x1, y1)", source="render",
+                         where="boxes")
+    lo = np.floor(boxes[:, :2]).astype(np.int64)
+    hi = np.ceil(boxes[:, 2:]).astype(np.int64)
+    lo = np.clip(lo, 0, full[:, 2:])
+    hi = np.clip(hi, lo, full[:, 2:])
+    return np.concatenate([lo, hi], axis=1)
+
+
+def empty_result(n_poses, boxes, depth):
+    """Background images for P poses over the given boxes (to be filled by a backend)."""
+    sizes = np.stack([boxes[:, 3] - boxes[:, 1], boxes[:, 2] - boxes[:, 0]], axis=1)
+    H, W = max(int(sizes[:, 0].max()), 1), max(int(sizes[:, 1].max()), 1)
+    shape = (n_poses, len(boxes), H, W)
+    return RenderResult(np.zeros(shape, dtype=bool), np.full(shape, np.inf, dtype=np.float32) if depth else None,
+                        sizes, boxes)
+
+
+def posed_vertices(poses, bone_lengths, mesh, skeleton):
+    """World vertices (P×V×3 float32) of the mesh skinned to P poses (FK eq. A.5, then LBS)."""
+    fk = skeleton.forward_kinematics(poses, bone_lengths)
+    return skin(mesh, skeleton, fk.bone_transforms).astype(np.float32)
+
+
+def camera_uniforms(camera):
+    """What a view needs to project world points: R (3×3), t, (fx, fy, cx, cy), distortion."""
+    K = camera.K
+    return {"R": camera.R, "t": camera.t, "K": np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2]]), "dist": camera.dist}
+
+
+_VERTEX_SHADER = """
+#version 330
+in vec3 position;
+uniform mat3 R;            // world -> camera, row-major in numpy, sent transposed
+uniform vec3 t;
+uniform vec4 K;            // fx, fy, cx, cy
+uniform float dist[5];     // k1 k2 p1 p2 k3
+uniform vec2 box_origin;   // first pixel of the rendered box
+uniform ivec2 tile;        // tile size (w, h)
+uniform int columns;       // tiles per mosaic row
+uniform int vertices_per_pose;
+uniform vec2 mosaic;       // mosaic size in pixels
+uniform vec2 clip_range;   // near, far
+out float camera_z;
+flat out vec4 tile_rect;   // the tile's window rectangle (x0, y0, x1, y1)
+
+void main() {
+    vec3 c = R * position + t;
+    camera_z = c.z;
+    vec2 n = c.xy / c.z;
+    float r2 = dot(n, n);
+    float radial = 1.0 + r2 * (dist[0] + r2 * (dist[1] + r2 * dist[4]));
+    vec2 d = vec2(n.x * radial + 2.0 * dist[2] * n.x * n.y + dist[3] * (r2 + 2.0 * n.x * n.x),
+                  n.y * radial + dist[2] * (r2 + 2.0 * n.y * n.y) + 2.0 * dist[3] * n.x * n.y);
+    vec2 pixel = d * K.xy + K.zw - box_origin;           // OpenCV pixel inside the box
+    int index = gl_VertexID / vertices_per_pose;
+    vec2 corner = vec2(index % columns, index / columns) * vec2(tile);
+    vec2 window = corner + pixel + 0.5;                   // pixel centres at half-integers
+    vec2 ndc = 2.0 * window / mosaic - 1.0;
+    float near = clip_range.x, far = clip_range.y;
+    float z_clip = c.z * (far + near) / (far - near) - 2.0 * far * near / (far - near);
+    gl_Position = vec4(ndc * c.z, z_clip, c.z);
+    tile_rect = vec4(corner, corner + vec2(tile));
+}
+"""
+
+_FRAGMENT_SHADER = """
+#version 330
+in float camera_z;
+flat in vec4 tile_rect;
+out float depth;
+void main() {
+    // a triangle reaching over its tile's edge must not paint the neighbour
+    if (any(lessThan(gl_FragCoord.xy, tile_rect.xy)) || any(greaterThanEqual(gl_FragCoord.xy, tile_rect.zw))) discard;
+    depth = camera_z;
+}
+"""
+
+
+class FastRenderer:
+    """OpenGL rasteriser on a headless EGL context (moderngl; Mesa llvmpipe on a CPU).
+
+    Per view, the P posed meshes are drawn in one call as tiles of a mosaic (App. B.1): a vertex
+    shader projects them through the calibrated camera (distortion included), fragments outside
+    their own tile are discarded, the depth buffer keeps the nearest surface and a float colour
+    buffer receives its camera-frame z.  Coverage is OpenGL's pixel-centre rule, as Blender's.
+    """
+
+    def __init__(self, max_mosaic=MAX_MOSAIC):
+        try:
+            import moderngl
+        except ImportError:
+            raise InputError("the fast renderer needs the moderngl package (pip install moderngl)",
+                             source="render") from None
+        try:
+            self._ctx = moderngl.create_standalone_context(backend="egl")
+        except Exception as exc:  # glcontext raises plain Exceptions when EGL/libGL is missing
+            raise InputError(f"no headless OpenGL 3.3 context through EGL ({exc}); install Mesa's EGL "
+                             "(libegl1, libgl1-mesa-dri) or use the Blender backend", source="render") from None
+        self._moderngl = moderngl
+        self._max_mosaic = int(min(max_mosaic, self._ctx.info["GL_MAX_TEXTURE_SIZE"]))
+        self._program = self._ctx.program(vertex_shader=_VERTEX_SHADER, fragment_shader=_FRAGMENT_SHADER)
+        self._framebuffers = {}
+
+    def release(self):
+        """Free the OpenGL context (the renderer is unusable afterwards)."""
+        for colour, depth, fbo in self._framebuffers.values():
+            fbo.release()
+            colour.release()
+            depth.release()
+        self._framebuffers.clear()
+        self._program.release()
+        self._ctx.release()
+
+    def _framebuffer(self, size):
+        if size not in self._framebuffers:
+            colour = self._ctx.texture(size, 1, dtype="f4")
+            depth = self._ctx.depth_texture(size)
+            self._framebuffers[size] = (colour, depth, self._ctx.framebuffer([colour], depth))
+        return self._framebuffers[size]
+
+    def render(self, poses, bone_lengths, mesh, skeleton, rig, depth=False, boxes=None):
+        """Silhouettes (and depth) of P poses in every camera of ``rig``; see :class:`RenderResult`."""
+        vertices = posed_vertices(poses, bone_lengths, mesh, skeleton)
+        return self.render_vertices(vertices, mesh.triangles, rig, depth=depth, boxes=boxes)
+
+    def render_vertices(self, vertices, triangles, rig, depth=False, boxes=None):
+        """The same for posed world vertices (P×V×3) sharing the triangles (F×3)."""
+        vertices = np.ascontiguousarray(vertices, dtype=np.float32)
+        P, V = vertices.shape[:2]
+        boxes = view_boxes(rig, boxes)
+        result = empty_result(P, boxes, depth)
+        triangles = np.asarray(triangles, dtype=np.int32)
+        ctx, program = self._ctx, self._program
+        ctx.enable(self._moderngl.DEPTH_TEST)
+        ctx.depth_func = "<"
+        for c, camera in enumerate(rig):
+            h, w = (int(s) for s in result.sizes[c])
+            if h == 0 or w == 0:
+                continue
+            columns = max(1, self._max_mosaic // w)
+            rows = max(1, self._max_mosaic // h)
+            per_mosaic = columns * rows
+            for start in range(0, P, per_mosaic):
+                count = min(per_mosaic, P - start)
+                used_rows = -(-count // columns)
+                cols = min(columns, count)
+                size = (cols * w, used_rows * h)
+                colour, _, fbo = self._framebuffer(size)
+                fbo.use()
+                fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+                uniforms = camera_uniforms(camera)
+                program["R"].write(uniforms["R"].T.astype("f4").tobytes())
+                program["t"].value = tuple(uniforms["t"])
+                program["K"].value = tuple(uniforms["K"])
+                program["dist"].value = tuple(uniforms["dist"])
+                program["box_origin"].value = (float(boxes[c, 0]), float(boxes[c, 1]))
+                program["tile"].value = (w, h)
+                program["columns"].value = cols
+                program["vertices_per_pose"].value = V
+                program["mosaic"].value = (float(size[0]), float(size[1]))
+                program["clip_range"].value = (NEAR, FAR)
+                vbo = ctx.buffer(vertices[start:start + count].tobytes())
+                ibo = ctx.buffer((triangles[None] + (np.arange(count, dtype=np.int32) * V)[:, None, None]).tobytes())
+                vao = ctx.vertex_array(program, [(vbo, "3f", "position")], index_buffer=ibo, index_element_size=4)
+                vao.render(self._moderngl.TRIANGLES)
+                image = np.frombuffer(fbo.read(components=1, dtype="f4"), dtype=np.float32).reshape(size[1], size[0])
+                vao.release()
+                ibo.release()
+                vbo.release()
+                tiles = image.reshape(used_rows, h, cols, w).transpose(0, 2, 1, 3).reshape(-1, h, w)[:count]
+                covered = tiles > 0
+                result.silhouettes[start:start + count, c, :h, :w] = covered
+                if depth:
+                    result.depth[start:start + count, c, :h, :w] = np.where(covered, tiles, np.inf)
+        return result
