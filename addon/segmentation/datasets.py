@@ -1,0 +1,69 @@
+"""Labelled mocap for metric learning and evaluation: ASF/AMC with per-frame action labels.
+
+The mocap6 set (../shared/data/mocap6, Fox et al. 2014) labels CMU captures at 10 fps: label
+``n`` covers the 120-Hz frames [12n, 12n + 12), the blocks its data were averaged over.
+"""
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..body.errors import InputError
+from ..body.motion_io import read_asf_amc
+from ..body.retarget import retarget
+from ..body.skeleton import default_skeleton
+from .features import pose_features
+from .pipeline import LabelledSequence
+
+MOCAP6_ACTIONS = ("JumpJack", "Jog", "Squat", "KneeRaise", "ArmCircle", "Twist", "SideReach", "Box", "UpDown",
+                  "ToeTouchOneHand", "SideBend", "ToeTouchTwoHands")
+
+
+@dataclass
+class LabelledMotion:
+    """Joint positions (T×J×3, metres) on the body model, one label per frame, the frame rate."""
+
+    name: str
+    joint_positions: np.ndarray
+    joint_names: tuple
+    labels: np.ndarray
+    fps: float
+
+    def features(self, target_fps, mirror=False):
+        """Eq. 5.1 features and the labels of their frames, as a :class:`LabelledSequence`."""
+        x, frames = pose_features(self.joint_positions, self.joint_names, self.fps, target_fps, mirror=mirror)
+        return LabelledSequence(x, self.labels[frames], self.name + (" (mirrored)" if mirror else ""))
+
+
+def read_label_file(path, frame_count, label_fps, fps):
+    """Per-frame labels (frame_count,) from a whitespace-separated label file at ``label_fps``."""
+    try:
+        values = np.array(Path(path).read_text().split(), dtype=int)
+    except ValueError:
+        raise InputError("labels must be whitespace-separated integers", source=path) from None
+    except OSError as error:
+        raise InputError(f"cannot read the labels ({error.strerror})", source=path) from None
+    block = fps / label_fps
+    index = np.floor(np.arange(frame_count) / block).astype(int)
+    if len(values) == 0 or index[-1] >= len(values) + 1:
+        raise InputError(f"{len(values)} labels at {label_fps:g} fps do not cover {frame_count} frames at {fps:g}",
+                         source=path)
+    return values[np.minimum(index, len(values) - 1)]
+
+
+def load_labelled_amc(asf_path, amc_path, labels_path, label_fps=10.0):
+    """An ASF/AMC capture retargeted onto the default body with its per-frame labels."""
+    motion = read_asf_amc(asf_path, amc_path)
+    moved = retarget(motion, default_skeleton())
+    labels = read_label_file(labels_path, motion.frame_count, label_fps, motion.fps)
+    return LabelledMotion(Path(amc_path).stem, moved.joint_positions, tuple(moved.skeleton.joint_names), labels,
+                          moved.fps)
+
+
+def mocap6_motions(root):
+    """The mocap6 captures that have raw AMC (13_29, 13_30, 13_31, 14_14, 14_20), subject 13's ASF for all."""
+    root = Path(root)
+    asf = root / "cmu_asf" / "13.asf"
+    return [load_labelled_amc(asf, amc, root / "mocap6" / "truelabels" / f"{amc.stem}.txt")
+            for amc in sorted((root / "mocap6" / "amc").glob("*.amc"))]

@@ -1,0 +1,62 @@
+"""Evaluation of a temporal clustering against ground-truth labels (thesis §5.4.2).
+
+M1: every found cluster takes the true label it overlaps most (many-to-one, [RWS10]), accuracy
+over all frames — over-segmentation is not penalised.  M2: the same without the frames within
+0.2 s of a true transition.  M3: the best one-to-one assignment of found clusters to true labels
+(Hungarian, [ZDH08]), so extra or merged clusters cost frames.  Error k: |found k − true k|.
+"""
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from ..body.errors import InputError
+
+
+def _contingency(found, truth):
+    found_values, found_index = np.unique(found, return_inverse=True)
+    true_values, true_index = np.unique(truth, return_inverse=True)
+    table = np.zeros((len(found_values), len(true_values)), dtype=int)
+    np.add.at(table, (found_index, true_index), 1)
+    return table
+
+
+def _check(found, truth):
+    found, truth = np.asarray(found), np.asarray(truth)
+    if found.shape != truth.shape or found.ndim != 1 or len(found) == 0:
+        raise InputError(f"found and true labels must be two 1-D sequences of one length "
+                         f"(got {found.shape} and {truth.shape})", source="metrics")
+    return found, truth
+
+
+def many_to_one_accuracy(found, truth):
+    """M1: fraction of frames whose cluster's majority true label is their own."""
+    found, truth = _check(found, truth)
+    return float(_contingency(found, truth).max(axis=1).sum() / len(found))
+
+
+def transition_mask(truth, fps, margin_s=0.2):
+    """Frames farther than ``margin_s`` seconds from every true label change (T,) bool."""
+    truth = np.asarray(truth)
+    keep = np.ones(len(truth), dtype=bool)
+    margin = int(round(margin_s * fps))
+    for change in np.flatnonzero(truth[1:] != truth[:-1]) + 1:
+        keep[max(0, change - margin):change + margin] = False
+    return keep
+
+
+def hungarian_accuracy(found, truth):
+    """M3: frames on the best one-to-one cluster ↔ label assignment, over all frames."""
+    found, truth = _check(found, truth)
+    table = _contingency(found, truth)
+    rows, cols = linear_sum_assignment(-table)
+    return float(table[rows, cols].sum() / len(found))
+
+
+def evaluate(found, truth, fps, margin_s=0.2):
+    """M1, M2, M3 (fractions) and Error k of one sequence."""
+    found, truth = _check(found, truth)
+    keep = transition_mask(truth, fps, margin_s)
+    return {"M1": many_to_one_accuracy(found, truth),
+            "M2": many_to_one_accuracy(found[keep], truth[keep]) if keep.any() else float("nan"),
+            "M3": hungarian_accuracy(found, truth),
+            "error_k": abs(len(np.unique(found)) - len(np.unique(truth)))}
