@@ -1,0 +1,185 @@
+"""Costs and likelihood of pose particles against multi-view silhouettes (thesis §3.6).
+
+* foreground XOR normalised per view (eq. 3.27 / 3.32), restricted to per-view boxes ψ_v for the
+  approximate partitioning of observations (eq. 3.33);
+* collision penalty from the limb spheres (eq. 3.29, as the penetration depth);
+* the cost → weight map ``w ∝ exp(−β·λ·C)`` (a monotone decreasing map, §3.4.1), computed in the
+  log domain so annealing exponents β (eq. 3.16) multiply the cost.
+
+A *renderer* is any callable ``renderer(poses, bone_lengths, boxes=None) → P×C×H×W`` bool
+silhouettes: :func:`capsule_renderer` (limb capsules drawn with OpenCV, no mesh needed) or
+:func:`mesh_renderer` (the skinned body mesh through :mod:`addon.tracking.render`).
+"""
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..body.errors import InputError
+
+# (from-joint, to-joint, radius in metres) of the default body's limb capsules
+DEFAULT_CAPSULES = (
+    ("pelvis", "spine", 0.13), ("spine", "neck", 0.13), ("neck", "head_top", 0.085),
+    ("spine", "lshoulder", 0.06), ("spine", "rshoulder", 0.06),
+    ("lshoulder", "lelbow", 0.045), ("rshoulder", "relbow", 0.045),
+    ("lelbow", "lwrist", 0.035), ("relbow", "rwrist", 0.035),
+    ("lwrist", "lhand", 0.035), ("rwrist", "rhand", 0.035),
+    ("pelvis", "lhip", 0.08), ("pelvis", "rhip", 0.08),
+    ("lhip", "lknee", 0.07), ("rhip", "rknee", 0.07),
+    ("lknee", "lankle", 0.05), ("rknee", "rankle", 0.05),
+    ("lankle", "ltoe", 0.04), ("rankle", "rtoe", 0.04),
+)
+
+
+def capsule_renderer(skeleton, rig, capsules=DEFAULT_CAPSULES, chunk=64):
+    """A renderer drawing one capsule per limb segment in every camera (OpenCV thick lines).
+
+    The projected radius of a capsule is ``f·r / z`` at the mean depth of its end points.  Used
+    where no mesh is wanted (tests, quick previews) and as the sphere/capsule body of §3.6.3.
+    """
+    starts = np.array([skeleton.joint_index[a] for a, _, _ in capsules])
+    ends = np.array([skeleton.joint_index[b] for _, b, _ in capsules])
+    radii = np.array([r for _, _, r in capsules])
+    cameras = list(rig)
+    H, W = cameras[0].height, cameras[0].width
+    if any((c.height, c.width) != (H, W) for c in cameras):
+        raise InputError("all cameras must share one image size for rendering", source="camera rig")
+
+    def render(poses, bone_lengths, boxes=None):
+        joints = skeleton.joint_positions(poses, bone_lengths)
+        out = np.zeros((len(joints), len(cameras), H, W), dtype=bool)
+        canvas = np.zeros((H, W), dtype=np.uint8)
+        for c, camera in enumerate(cameras):
+            pixels, depth = camera.project_with_depth(joints)
+            a, b = pixels[:, starts], pixels[:, ends]
+            z = np.maximum(0.5 * (depth[:, starts] + depth[:, ends]), 1e-3)
+            thickness = np.maximum(np.rint(2 * camera.K[0, 0] * radii / z), 1).astype(int)
+            a = np.rint(np.clip(a, -4 * W, 4 * W) * 16).astype(np.int64)
+            b = np.rint(np.clip(b, -4 * W, 4 * W) * 16).astype(np.int64)
+            for p in range(len(joints)):
+                canvas[:] = 0
+                for s in range(len(radii)):
+                    cv2.line(canvas, (int(a[p, s, 0]), int(a[p, s, 1])), (int(b[p, s, 0]), int(b[p, s, 1])), 1,
+                             int(thickness[p, s]), cv2.LINE_8, 4)
+                out[p, c] = canvas.view(bool)
+        return out
+
+    render.chunk = chunk
+    return render
+
+
+def mesh_renderer(mesh, skeleton, rig, backend=None):
+    """A renderer of the skinned body mesh through :func:`addon.tracking.render.render`.
+
+    ``backend`` (optional) is a render function with the same signature (e.g. the Blender
+    Workbench backend); silhouettes only.
+    """
+    from . import render as render_module
+
+    draw = backend or render_module.render
+
+    def render(poses, bone_lengths, boxes=None):
+        return draw(poses, bone_lengths, mesh, skeleton, rig, depth=False, boxes=boxes).silhouettes
+
+    render.chunk = 256
+    return render
+
+
+@dataclass(frozen=True)
+class Region:
+    """Per-view pixel boxes ψ_v (C×4 ints: x0, y0, x1, y1, end-exclusive) of one layer (eq. 3.33)."""
+
+    boxes: np.ndarray
+
+
+class SilhouetteLikelihood:
+    """The cost of pose particles against one frame's silhouettes (eq. 3.27, 3.29, 3.33).
+
+    ``C(x) = Σ_v ψ_vᵀ|Z_v − X_v| / ψ_vᵀZ_v + κ·ζ(x)`` over the views with foreground; views
+    whose silhouette is empty are left out (they carry no evidence) and ``available`` is False
+    when no view is left — the filter then keeps its prediction and flags the frame.
+    """
+
+    def __init__(self, silhouettes, skeleton, bone_lengths, renderer, rig, collision_weight=10.0,
+                 scale=20.0, region_margin=0.15):
+        silhouettes = np.asarray(silhouettes)
+        if silhouettes.ndim != 3 or silhouettes.shape[0] != len(rig):
+            raise InputError(f"expected {len(rig)} silhouettes (one per camera) of H×W, got shape "
+                             f"{silhouettes.shape}", source="silhouettes")
+        self.silhouettes = silhouettes.astype(bool)
+        self.skeleton = skeleton
+        self.bone_lengths = np.asarray(bone_lengths, dtype=float)
+        self.renderer = renderer
+        self.rig = rig
+        self.collision_weight = collision_weight
+        self.scale = scale
+        self.region_margin = region_margin
+        self.foreground = self.silhouettes.reshape(len(rig), -1).sum(axis=1)
+        self.views = np.flatnonzero(self.foreground > 0)
+        self.available = len(self.views) > 0
+        self.evaluations = 0
+        H, W = self.silhouettes.shape[1:]
+        self.full = Region(np.tile(np.array([0, 0, W, H]), (len(rig), 1)))
+
+    def cost(self, poses, region=None, bone_lengths=None):
+        """Cost of P poses (P,): normalised XOR inside the boxes plus the collision penalty.
+
+        ``bone_lengths`` (J or P×J) overrides the model's lengths (anthropometric estimation).
+        """
+        poses = np.atleast_2d(poses)
+        region = region or self.full
+        lengths = self.bone_lengths if bone_lengths is None else np.asarray(bone_lengths, dtype=float)
+        self.evaluations += len(poses)
+        chunk = getattr(self.renderer, "chunk", 64)
+        xor = np.zeros(len(poses))
+        for start in range(0, len(poses), chunk):
+            part = lengths if lengths.ndim == 1 else lengths[start:start + chunk]
+            rendered = self.renderer(poses[start:start + chunk], part, boxes=region.boxes)
+            for v in self.views:
+                x0, y0, x1, y1 = region.boxes[v]
+                if x1 <= x0 or y1 <= y0:
+                    continue
+                observed = self.silhouettes[v, y0:y1, x0:x1]
+                normaliser = max(int(observed.sum()), int(0.01 * (x1 - x0) * (y1 - y0)), 1)
+                mismatch = rendered[:, v, y0:y1, x0:x1] ^ observed
+                xor[start:start + chunk] += mismatch.reshape(len(mismatch), -1).sum(axis=1) / normaliser
+        joints = self.skeleton.joint_positions(poses, lengths)
+        return xor + self.collision_weight * self.skeleton.collision_depth(joints, lengths)
+
+    def log_weights(self, costs, beta=1.0):
+        """Log of the annealed likelihood ``p(z|x)^β = exp(−β·λ·C)`` (eq. 3.16)."""
+        return -beta * self.scale * np.asarray(costs)
+
+    def region(self, joints, mean_pose):
+        """Boxes ψ_v around the projected 3D box of ``joints`` at the mean pose (eq. 3.33).
+
+        The 3D box encloses the joints of the layer and their descendants, grown by
+        ``region_margin`` plus a fifth of the subtree's limb length (the part's anthropometric size).
+        """
+        subtree = self.subtree(joints)
+        positions = self.skeleton.joint_positions(mean_pose, self.bone_lengths)[0, subtree]
+        size = self.region_margin + 0.2 * self.bone_lengths[subtree].sum()
+        lo, hi = positions.min(axis=0) - size, positions.max(axis=0) + size
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        boxes = []
+        for camera in self.rig:
+            pixels, depth = camera.project_with_depth(corners)
+            if np.any(depth <= 0):
+                boxes.append([0, 0, camera.width, camera.height])
+                continue
+            x0, y0 = np.floor(pixels.min(axis=0)).astype(int)
+            x1, y1 = np.ceil(pixels.max(axis=0)).astype(int) + 1
+            boxes.append([np.clip(x0, 0, camera.width), np.clip(y0, 0, camera.height),
+                          np.clip(x1, 0, camera.width), np.clip(y1, 0, camera.height)])
+        return Region(np.array(boxes, dtype=int))
+
+    def subtree(self, joints):
+        """The joints and all their descendants (indices, sorted)."""
+        out, stack = set(), list(joints)
+        while stack:
+            j = stack.pop()
+            if j not in out:
+                out.add(j)
+                stack.extend(self.skeleton.children[j])
+        return np.array(sorted(out))

@@ -1,0 +1,143 @@
+"""The filter variants of §3.7.1 at the thesis' budgets, and TOML configuration files.
+
+All variants spend 3500 likelihood evaluations per frame (Table 3.1): SIR 1×3500, APF and
+APF-AD 14×250, HPF 7×500, APO-HPF 8×437 (the 7 hierarchical layers plus the full-body
+re-weighting layer); ``+LocalOpt`` adds Powell's method from the posterior mean (§3.4.5).
+Hierarchical layers (§3.7.1): 0 global translation and rotation (with the spine and neck of our
+model), 1 upper legs, 2 lower legs (knees and ankles), 3 upper right arm, 4 upper left arm,
+5 lower right arm, 6 lower left arm.
+"""
+
+import tomllib
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from ..body.errors import InputError
+from .filter import FilterConfig, Layer
+
+PRESETS = ("SIR", "APF", "APF-AD", "HPF", "APO-HPF")
+LOCAL_OPT = "+LocalOpt"
+EVALUATIONS = 3500
+
+HIERARCHY = (
+    ("global", ("pelvis", "spine", "neck")),
+    ("upper legs", ("lhip", "rhip")),
+    ("lower legs", ("lknee", "rknee", "lankle", "rankle")),
+    ("upper right arm", ("rshoulder",)),
+    ("upper left arm", ("lshoulder",)),
+    ("lower right arm", ("relbow",)),
+    ("lower left arm", ("lelbow",)),
+)
+
+# base diffusion σ per joint (radians; the root: metres for translation, radians for rotation)
+BASE_SIGMA = {"root_t": 0.04, "root_r": 0.06, "spine": 0.06, "neck": 0.08, "shoulder": 0.2, "elbow": 0.2,
+              "hip": 0.15, "knee": 0.2, "ankle": 0.15}
+
+
+def preset_names():
+    """Every preset, with and without local optimisation."""
+    return [name + suffix for name in PRESETS for suffix in ("", LOCAL_OPT)]
+
+
+def base_sigma(skeleton):
+    """Diffusion σ (D,) of the base layer for every DOF (Alg. 4's σ_n)."""
+    sigma = np.empty(skeleton.n_dofs)
+    sigma[:3], sigma[3:6] = BASE_SIGMA["root_t"], BASE_SIGMA["root_r"]
+    for k in range(6, skeleton.n_dofs):
+        joint = skeleton.joint_names[skeleton.dof_joint[k - 6]]
+        kind = joint[1:] if joint[:1] in "lr" and joint[1:] in BASE_SIGMA else joint
+        sigma[k] = BASE_SIGMA.get(kind, 0.1)
+    return sigma
+
+
+def hierarchical_layers(skeleton, particles, apo):
+    """The 7 layers of §3.7.1 (DOF subsets by joint); with ``apo`` each limb layer gets its region."""
+    layers = []
+    for l, (name, joints) in enumerate(HIERARCHY):
+        present = [j for j in joints if j in skeleton.joint_index]
+        dofs = tuple(int(d) for j in present for d in skeleton.joint_dofs(j))
+        region = tuple(skeleton.joint_index[j] for j in present) if apo and l > 0 else None
+        layers.append(Layer(name, dofs, particles, region))
+    covered = {d for layer in layers for d in layer.dofs}
+    rest = tuple(d for d in range(skeleton.n_dofs) if d not in covered)
+    if rest:  # DOFs of joints outside the named hierarchy join the global layer
+        layers[0] = replace(layers[0], dofs=layers[0].dofs + rest)
+    return layers
+
+
+def preset(name, skeleton, evaluations=EVALUATIONS):
+    """A :class:`FilterConfig` for a preset name (``"HPF"``, ``"APO-HPF+LocalOpt"`` …)."""
+    base, local = (name[:-len(LOCAL_OPT)], True) if name.endswith(LOCAL_OPT) else (name, False)
+    if base not in PRESETS:
+        raise InputError(f"unknown preset {name!r}; known: {', '.join(preset_names())}", source="preset")
+    every = tuple(range(skeleton.n_dofs))
+    sigma = base_sigma(skeleton)
+    if base == "SIR":
+        config = FilterConfig((Layer("all", every, 3500),), sigma)
+    elif base in ("APF", "APF-AD"):
+        layers = (Layer("annealing 0", every, 250),) + tuple(Layer(f"annealing {l}", (), 250) for l in range(1, 14))
+        config = FilterConfig(layers, sigma, decay=0.8, annealing="survival", survival_target=0.5,
+                              diffusion="adaptive" if base == "APF-AD" else "gaussian", adaptive_alpha=0.2)
+    elif base == "HPF":
+        config = FilterConfig(tuple(hierarchical_layers(skeleton, 500, apo=False)), sigma, decay=0.5,
+                              annealing="survival", survival_target=0.3)
+    else:
+        layers = hierarchical_layers(skeleton, 437, apo=True) + [Layer("full body", (), 437, propagate=False)]
+        config = FilterConfig(tuple(layers), sigma, decay=0.5, annealing="survival", survival_target=0.3)
+    config = replace(config, local_opt=local)
+    return config if evaluations == EVALUATIONS else config.with_budget(evaluations)
+
+
+def load_config(path, skeleton):
+    """A :class:`FilterConfig` from a TOML file: a ``preset`` to start from, then overrides.
+
+    Keys: ``preset``, ``evaluations``, ``decay``, ``diffusion``, ``adaptive_alpha``,
+    ``adaptive_rho``, ``annealing``, ``beta``, ``beta_rate``, ``survival_target``, ``local_opt``,
+    ``local_opt_evaluations``; a ``[sigma]`` table of DOF name → σ; ``[[layers]]`` tables with
+    ``name``, ``joints`` or ``dofs`` (names), ``particles``, ``region`` (joint names),
+    ``propagate``, ``mirror_share`` replace the preset's layers.
+    """
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise InputError(f"cannot read the configuration: {exc}", source=path) from None
+    config = preset(data.pop("preset", "HPF"), skeleton, int(data.pop("evaluations", EVALUATIONS)))
+    sigma = config.sigma.copy()
+    for dof, value in data.pop("sigma", {}).items():
+        sigma[_dof(skeleton, dof, path)] = float(value)
+    layers = config.layers
+    if "layers" in data:
+        layers = tuple(_layer(skeleton, entry, i, path) for i, entry in enumerate(data.pop("layers")))
+    fields = {"decay", "diffusion", "adaptive_alpha", "adaptive_rho", "annealing", "beta", "beta_rate",
+              "survival_target", "local_opt", "local_opt_evaluations"}
+    unknown = sorted(set(data) - fields)
+    if unknown:
+        raise InputError(f"unknown keys {unknown}; known: preset, evaluations, sigma, layers, {', '.join(sorted(fields))}",
+                         source=path)
+    try:
+        return replace(config, layers=layers, sigma=sigma, **data)
+    except InputError as exc:
+        raise InputError(exc.problem, source=path, where=exc.where) from None
+
+
+def _dof(skeleton, name, path):
+    if name not in skeleton.dof_names:
+        raise InputError(f"unknown DOF {name!r}", source=path, where="sigma")
+    return skeleton.dof_names.index(name)
+
+
+def _layer(skeleton, entry, i, path):
+    where = f"layers[{i}]"
+    try:
+        dofs = [_dof(skeleton, d, path) for d in entry.get("dofs", [])]
+        for joint in entry.get("joints", []):
+            dofs.extend(int(d) for d in skeleton.joint_dofs(skeleton.joint_index[joint]))
+        region = entry.get("region")
+        region = None if region is None else tuple(skeleton.joint_index[j] for j in region)
+        return Layer(str(entry.get("name", f"layer {i}")), tuple(dofs), int(entry["particles"]), region,
+                     bool(entry.get("propagate", True)), float(entry.get("mirror_share", 0.0)))
+    except KeyError as exc:
+        raise InputError(f"unknown joint or missing field {exc.args[0]!r}", source=path, where=where) from None

@@ -1,0 +1,226 @@
+"""The tracking loop: a layered particle filter over a silhouette sequence (thesis §3.4, §3.7).
+
+Initialisation from a first-frame pose; optional estimation of anthropometric scale factors on
+the first frame with the same engine (§3.7, [ACP10]); per frame the posterior-mean pose, the
+per-joint posterior spread (mm), survival rates and annealing exponents per layer.  Every
+frame draws from its own generator seeded by ``(seed, frame)``, so a run resumed from a
+checkpoint gives exactly the result of an uninterrupted run.
+"""
+
+import hashlib
+import json
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..body.errors import InputError
+from ..body.fileio import atomic_path
+from .filter import FilterConfig, Layer, LayeredParticleFilter
+from .likelihood import SilhouetteLikelihood
+
+# anthropometric groups: a scale factor per group multiplies the default lengths of its joints
+LENGTH_GROUPS = (
+    ("torso", ("spine", "neck", "lshoulder", "rshoulder", "lhip", "rhip")),
+    ("head", ("head_top",)),
+    ("upper arms", ("lelbow", "relbow")),
+    ("forearms", ("lwrist", "rwrist", "lhand", "rhand")),
+    ("thighs", ("lknee", "rknee")),
+    ("shins", ("lankle", "rankle", "ltoe", "rtoe")),
+)
+
+
+@dataclass
+class TrackResult:
+    """Per frame: poses (T×D), joint positions (T×J×3, m), posterior spread (T×J, mm),
+    survival rates and β per layer (T×L), evaluations and seconds (T,), and whether the frame had
+    observations; ``frames`` were done of ``len(poses)`` (``complete`` False after a stop)."""
+
+    poses: np.ndarray
+    joint_positions: np.ndarray
+    spread_mm: np.ndarray
+    survival: np.ndarray
+    betas: np.ndarray
+    evaluations: np.ndarray
+    seconds: np.ndarray
+    observed: np.ndarray
+    bone_lengths: np.ndarray
+    frames: int
+
+    @property
+    def complete(self):
+        return self.frames == len(self.poses)
+
+    def arrays(self):
+        """The result as a dict of arrays (for ``np.savez``)."""
+        return {k: getattr(self, k) for k in ("poses", "joint_positions", "spread_mm", "survival", "betas",
+                                              "evaluations", "seconds", "observed", "bone_lengths")} | {
+            "frames": np.array(self.frames)}
+
+
+def validate_initial_pose(skeleton, pose, source="initial pose"):
+    """The first pose as a (D,) vector inside the limits; an InputError naming the DOFs otherwise."""
+    pose = skeleton.validate_poses(pose, source=source)[0]
+    outside = [skeleton.dof_names[k] for k in np.flatnonzero((pose < skeleton.lower - 1e-6) |
+                                                              (pose > skeleton.upper + 1e-6))]
+    if outside:
+        raise InputError(f"outside the joint limits: {', '.join(outside)}", source=source)
+    return pose
+
+
+def joint_spread_mm(skeleton, particles, bone_lengths):
+    """Weighted RMS distance of each joint to its posterior mean (J,), millimetres."""
+    joints = skeleton.joint_positions(particles.states, bone_lengths)
+    mean = np.einsum("p,pjk->jk", particles.weights, joints)
+    return 1000.0 * np.sqrt(np.einsum("p,pj->j", particles.weights, np.sum((joints - mean) ** 2, axis=-1)))
+
+
+class _LengthLikelihood:
+    """The silhouette cost as a function of anthropometric scale factors (G,) at a fixed pose."""
+
+    def __init__(self, likelihood, pose, skeleton):
+        self.likelihood, self.pose, self.default = likelihood, pose, skeleton.default_lengths
+        self.available = likelihood.available
+        self.members = np.zeros((len(LENGTH_GROUPS), skeleton.n_joints))
+        for g, (_, joints) in enumerate(LENGTH_GROUPS):
+            for joint in joints:
+                if joint in skeleton.joint_index:
+                    self.members[g, skeleton.joint_index[joint]] = 1.0
+        self.untouched = 1.0 - self.members.sum(axis=0)
+
+    def lengths(self, factors):
+        """Bone lengths (P×J) for factors (P×G): each group's joints scaled, the rest at default."""
+        return self.default * (np.atleast_2d(factors) @ self.members + self.untouched)
+
+    def cost(self, factors, region=None):
+        factors = np.atleast_2d(factors)
+        return self.likelihood.cost(np.broadcast_to(self.pose, (len(factors), len(self.pose))), region,
+                                    bone_lengths=self.lengths(factors))
+
+    def log_weights(self, costs, beta=1.0):
+        return self.likelihood.log_weights(costs, beta)
+
+
+def estimate_bone_lengths(skeleton, pose, likelihood, rng, particles=200, layers=8, bounds=(0.8, 1.25)):
+    """Bone lengths (J,) by an annealed layered filter on the scale factors of
+    :data:`LENGTH_GROUPS` at a known pose (§3.7); other joints keep their default length."""
+    G = len(LENGTH_GROUPS)
+    config = FilterConfig((Layer("lengths", tuple(range(G)), particles),)
+                          + tuple(Layer(f"annealing {l}", (), particles) for l in range(1, layers)),
+                          np.full(G, 0.06), decay=0.7, annealing="survival", survival_target=0.5)
+    engine = LayeredParticleFilter(config, np.full(G, bounds[0]), np.full(G, bounds[1]))
+    target = _LengthLikelihood(likelihood, pose, skeleton)
+    _, estimate, _ = engine.step(engine.initial_set(np.ones(G), rng), target, rng)
+    return target.lengths(estimate)[0]
+
+
+def _fingerprint(config, seed, initial_pose, n_frames, bone_lengths):
+    text = repr((config, seed, np.asarray(initial_pose).round(9).tolist(), n_frames,
+                 None if bone_lengths is None else np.asarray(bone_lengths).round(9).tolist()))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengths=None, seed=0,
+          estimate_lengths=False, checkpoint=None, checkpoint_every=10, progress=None, should_stop=None,
+          likelihood_options=None):
+    """Track a sequence of multi-view silhouettes (T×C×H×W, or any indexable of C×H×W frames).
+
+    ``renderer(poses, bone_lengths, boxes)`` draws model silhouettes; ``config`` is a
+    :class:`FilterConfig`.  With ``checkpoint`` (a .npz path) the state is saved every
+    ``checkpoint_every`` frames and on a stop, and a matching checkpoint is resumed.
+    ``progress(done, total, result)`` is called after every frame; ``should_stop()`` True stops
+    after the current frame (the result then has ``complete`` False).  Frames without any
+    foreground keep the prediction and are flagged in ``observed``.
+    """
+    T = len(silhouettes)
+    if T == 0:
+        raise InputError("no frames to track", source="silhouettes")
+    initial_pose = validate_initial_pose(skeleton, initial_pose)
+    lengths = skeleton.default_lengths if bone_lengths is None else np.asarray(bone_lengths, dtype=float)
+    options = likelihood_options or {}
+    engine = LayeredParticleFilter(config, skeleton.lower, skeleton.upper, skeleton.mirror_permutation,
+                                   skeleton.mirror_sign)
+    L = len(config.layers)
+    fingerprint = _fingerprint(config, seed, initial_pose, T, None if estimate_lengths else lengths)
+    resumed = _load_checkpoint(checkpoint, fingerprint) if checkpoint else None
+    if resumed is not None:
+        result, particles = resumed
+    else:
+        if estimate_lengths:
+            likelihood = _frame_likelihood(silhouettes, 0, skeleton, lengths, renderer, rig, options)
+            lengths = estimate_bone_lengths(skeleton, initial_pose, likelihood, np.random.default_rng([seed, T]))
+        result = TrackResult(np.zeros((T, skeleton.n_dofs)), np.zeros((T, skeleton.n_joints, 3)),
+                             np.zeros((T, skeleton.n_joints)), np.zeros((T, L)), np.zeros((T, L)),
+                             np.zeros(T, dtype=int), np.zeros(T), np.ones(T, dtype=bool), lengths, 0)
+        particles = engine.initial_set(initial_pose, np.random.default_rng([seed, 0, 0]), spread=0.5)
+    lengths = result.bone_lengths
+    stopped = False
+    for t in range(result.frames, T):
+        start = time.perf_counter()
+        likelihood = _frame_likelihood(silhouettes, t, skeleton, lengths, renderer, rig, options)
+        particles, estimate, diagnostics = engine.step(particles, likelihood, np.random.default_rng([seed, t]))
+        result.poses[t] = estimate
+        result.joint_positions[t] = skeleton.joint_positions(estimate, lengths)[0]
+        result.spread_mm[t] = joint_spread_mm(skeleton, particles, lengths)
+        result.survival[t] = diagnostics.survival
+        result.betas[t] = diagnostics.betas
+        result.evaluations[t] = diagnostics.evaluations
+        result.observed[t] = diagnostics.observed
+        result.seconds[t] = time.perf_counter() - start
+        result.frames = t + 1
+        if progress is not None:
+            progress(t + 1, T, result)
+        stopped = should_stop is not None and should_stop()
+        if checkpoint and (stopped or (t + 1) % checkpoint_every == 0 or t + 1 == T):
+            save_checkpoint(checkpoint, result, particles, fingerprint)
+        if stopped:
+            break
+    return result
+
+
+def _frame_likelihood(silhouettes, t, skeleton, lengths, renderer, rig, options):
+    frame = np.asarray(silhouettes[t])
+    if frame.dtype != bool and not np.all(np.isfinite(frame)):
+        raise InputError("contains NaN values", source="silhouettes", where=f"frame {t}")
+    return SilhouetteLikelihood(frame, skeleton, lengths, renderer, rig, **options)
+
+
+def save_checkpoint(path, result, particles, fingerprint):
+    """Write the partial result, the particle set and the run's fingerprint (atomically)."""
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **result.arrays(), particles=particles.states, weights=particles.weights,
+                     fingerprint=np.array(fingerprint))
+
+
+def _load_checkpoint(path, fingerprint):
+    from pathlib import Path
+
+    from .filter import ParticleSet
+
+    if not Path(path).exists():
+        return None
+    try:
+        data = np.load(path)
+        if str(data["fingerprint"]) != fingerprint:
+            raise InputError("the checkpoint belongs to another run (different frames, pose, seed or settings); "
+                             "delete it or choose another path", source=path)
+        fields = {k: data[k] for k in ("poses", "joint_positions", "spread_mm", "survival", "betas", "evaluations",
+                                       "seconds", "observed", "bone_lengths")}
+        result = TrackResult(**fields, frames=int(data["frames"]))
+        return result, ParticleSet(data["particles"], data["weights"])
+    except (KeyError, ValueError, OSError) as exc:
+        raise InputError(f"unreadable checkpoint: {exc}", source=path) from None
+
+
+def summary(result, skeleton):
+    """A JSON-ready summary: frames, unobserved frames, mean survival per layer, mean s/frame."""
+    done = slice(0, result.frames)
+    return json.loads(json.dumps({
+        "frames": result.frames, "complete": result.complete,
+        "unobserved_frames": np.flatnonzero(~result.observed[done]).tolist(),
+        "mean_survival_per_layer": result.survival[done].mean(axis=0).round(4).tolist(),
+        "mean_spread_mm": dict(zip(skeleton.joint_names, result.spread_mm[done].mean(axis=0).round(1).tolist())),
+        "seconds_per_frame": float(result.seconds[done].mean()),
+        "evaluations_per_frame": float(result.evaluations[done].mean()),
+    }))
