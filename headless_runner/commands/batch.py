@@ -1,0 +1,75 @@
+"""``articula batch FILE.toml``: run many takes, each in its own process, locally or on dask."""
+
+import json
+import os
+import shlex
+import time
+from pathlib import Path
+
+
+def register(subparsers):
+    """Add the ``batch`` command; it can run any command registered beside it."""
+    sub = subparsers.add_parser(
+        "batch", help="run many takes described by a TOML file, each in its own process",
+        description="Run the takes of a TOML batch file ([defaults] → [[sessions]] → [[sessions.takes]]), "
+                    "each as its own runner process, in parallel; one failing take never stops the others.")
+    sub.add_argument("batch_file", type=Path, metavar="FILE.toml", help="the batch file")
+    sub.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                     help="takes run at once (default: the number of CPU cores)")
+    sub.add_argument("--engine", choices=("local", "dask"),
+                     help="local worker processes, or dask.distributed (default: local; dask with --scheduler)")
+    sub.add_argument("--scheduler", metavar="ADDRESS",
+                     help="a running dask scheduler, e.g. tcp://host:8786 (default: a new LocalCluster)")
+    sub.add_argument("--summary", type=Path,
+                     help="the JSON summary to write (default: FILE_summary.json beside the batch file)")
+    sub.add_argument("--dry-run", action="store_true", help="print each take's command line, run nothing")
+    sub.add_argument("--flamenco-job", type=Path, metavar="JOB.json",
+                     help="write a Flamenco job submission (job type articula-batch) instead of running")
+    sub.add_argument("--articula-dir", type=Path,
+                     help="the Articula checkout as the Flamenco workers see it (default: this one)")
+    sub.set_defaults(handler=_batch, command_parser=sub, runner_commands=subparsers.choices)
+
+
+def _batch(args, parser):
+    from addon.body.fileio import write_text_atomic
+    from headless_runner import batch
+    from headless_runner.cli import progress
+
+    if args.workers < 1:
+        parser.error("--workers must be at least 1")
+    if args.scheduler and args.engine == "local":
+        parser.error("--scheduler needs --engine dask")
+    engine = args.engine or ("dask" if args.scheduler else "local")
+    takes = batch.load_batch(args.batch_file, args.runner_commands)
+    if args.dry_run:
+        for take in takes:
+            print(f"# {take.id}\n{shlex.join(take.argv())}")
+        return 0
+    if args.flamenco_job:
+        job = batch.flamenco_job(args.batch_file.resolve(), takes, articula_dir=args.articula_dir)
+        write_text_atomic(args.flamenco_job, json.dumps(job, indent=2))
+        progress(f"wrote {args.flamenco_job}: {len(takes)} takes for the articula-batch Flamenco job type")
+        return 0
+    where = args.scheduler or f"{args.workers} worker{'s' if args.workers > 1 else ''}"
+    progress(f"running {len(takes)} takes from {args.batch_file} on {engine} ({where})")
+    finished = []
+
+    def report(result):
+        finished.append(result)
+        outcome = "ok" if result.status == "ok" else f"FAILED ({result.error})"
+        last = f": {result.stderr_tail[-1]}" if result.stderr_tail else ""
+        progress(f"[{len(finished)}/{len(takes)}] {result.session}/{result.take} {outcome} "
+                 f"in {result.seconds:.1f} s{last}")
+
+    start = time.perf_counter()
+    if engine == "dask":
+        results = batch.run_dask(takes, args.workers, args.scheduler, report)
+    else:
+        results = batch.run_local(takes, args.workers, report)
+    report_data = batch.summary(args.batch_file.resolve(), engine, args.workers, args.scheduler, results,
+                                time.perf_counter() - start)
+    summary_path = args.summary or args.batch_file.with_name(f"{args.batch_file.stem}_summary.json")
+    write_text_atomic(summary_path, json.dumps(report_data, indent=2))
+    progress(f"{report_data['takes_ok']} of {len(takes)} takes ok in {report_data['seconds']:.1f} s; "
+             f"wrote {summary_path}")
+    return 1 if report_data["takes_failed"] else 0
