@@ -49,20 +49,41 @@ def _sample(words, starts, window, gamma, alpha, eta, seed, iterations):
     return topics, float(model.ll_per_word)
 
 
-def frame_labels_from_windows(window_topics, starts, window, frame_count):
+def _runs(labels):
+    change = np.flatnonzero(labels[1:] != labels[:-1]) + 1
+    return np.concatenate([[0], change]), np.concatenate([change, [len(labels)]])
+
+
+def frame_labels_from_windows(window_topics, starts, window, frame_count, min_run=0):
     """Per-frame labels: argmax of the summed topic weights of the windows covering each frame,
-    renumbered 0, 1, … in order of first appearance."""
+    renumbered 0, 1, … in order of first appearance.
+
+    Runs shorter than ``min_run`` frames (shortest first) join the neighbouring run whose
+    behaviour the windows over them weigh more — a minimum behaviour duration, so that a
+    transition between two actions does not become a behaviour of its own.
+    """
     weight = np.zeros((frame_count, window_topics.shape[1]))
     for start, topics in zip(starts, window_topics):
         weight[start:start + window] += topics
     raw = weight.argmax(axis=1)
+    while True:
+        run_starts, run_ends = _runs(raw)
+        lengths = run_ends - run_starts
+        if len(lengths) == 1 or lengths.min() >= min_run:
+            break
+        r = int(np.argmin(lengths))
+        a, b = run_starts[r], run_ends[r]
+        neighbours = [raw[a - 1]] if a > 0 else []
+        neighbours += [raw[b]] if b < frame_count else []
+        raw[a:b] = max(neighbours, key=lambda k: weight[a:b, k].sum())
     order = {value: index for index, value in enumerate(dict.fromkeys(raw.tolist()))}
     return np.array([order[v] for v in raw.tolist()])
 
 
 def hdp_behaviours(words, window=15, overlap=0.5, gamma=0.7, alpha=1.0, eta=0.5, seeds=(0, 1, 2),
-                   iterations=300):
-    """Behaviour labels (T,) of a word sequence (T,) by the HDP over sliding windows."""
+                   iterations=300, min_run=0):
+    """Behaviour labels (T,) of a word sequence (T,) by the HDP over sliding windows;
+    ``min_run`` is the minimum behaviour duration in frames."""
     words = np.asarray(words, dtype=int)
     starts = window_starts(len(words), window, overlap)
     best = None
@@ -70,5 +91,5 @@ def hdp_behaviours(words, window=15, overlap=0.5, gamma=0.7, alpha=1.0, eta=0.5,
         topics, ll = _sample(words, starts, window, gamma, alpha, eta, int(seed), iterations)
         if best is None or ll > best[2]:
             best = (topics, int(seed), ll)
-    labels = frame_labels_from_windows(best[0], starts, window, len(words))
+    labels = frame_labels_from_windows(best[0], starts, window, len(words), min_run)
     return HDPResult(labels, starts, best[1], best[2])

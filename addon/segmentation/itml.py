@@ -106,7 +106,8 @@ def alignment_phases(x, labels, sequence_ids):
     """Each frame's position on a per-class reference segment, by DTW (thesis §5.3.2, alignment).
 
     Segments are runs of one label inside one sequence; every segment of a class is aligned by
-    dynamic time warping to the class' longest segment, whose frames keep their own index.
+    dynamic time warping to the class' longest segment, whose frames keep their own index; a
+    frame warped onto several reference frames takes their mean.
     """
     from dtaidistance import dtw_ndim
 
@@ -125,9 +126,9 @@ def alignment_phases(x, labels, sequence_ids):
             if (start, end) == (ref_start, ref_end):
                 phase[start:end] = np.arange(end - start)
                 continue
-            path = dtw_ndim.warping_path(np.ascontiguousarray(x[start:end]), reference, use_c=True)
-            for a, b in path:
-                phase[start + a] = b
+            path = np.array(dtw_ndim.warping_path(np.ascontiguousarray(x[start:end]), reference, use_c=True))
+            matched_sum = np.bincount(path[:, 0], weights=path[:, 1], minlength=end - start)
+            phase[start:end] = np.round(matched_sum / np.bincount(path[:, 0], minlength=end - start))
     return phase
 
 

@@ -23,7 +23,8 @@ METRIC_KIND = "segmentation-metric"
 @dataclass
 class SegmentationSettings:
     """Parameters of the low- and high-level clustering (thesis §5.4.3 defaults: 21 words,
-    15-frame windows with ½ overlap, (γ, α0) ∈ {(0.7, 1), (1, 2)})."""
+    15-frame windows with ½ overlap, (γ, α0) ∈ {(0.7, 1), (1, 2)}).  ``min_behaviour_s`` is the
+    shortest behaviour kept (seconds; shorter runs join a neighbour) — not in the thesis."""
 
     n_primitives: int = 21
     window: int = 15
@@ -33,6 +34,7 @@ class SegmentationSettings:
     seeds: tuple = (0, 1, 2)
     iterations: int = 300
     feature_fps: float = FEATURE_FPS
+    min_behaviour_s: float = 1.0
 
 
 @dataclass
@@ -159,7 +161,8 @@ def segment_features(features, metric=None, settings=None):
     runs = []
     for gamma, alpha in settings.concentrations:
         result = hdp_behaviours(words, settings.window, settings.overlap, gamma, alpha, settings.eta,
-                                settings.seeds, settings.iterations)
+                                settings.seeds, settings.iterations,
+                                int(round(settings.min_behaviour_s * settings.feature_fps)))
         runs.append({"gamma": gamma, "alpha": alpha, "seed": result.seed, "log_likelihood": result.log_likelihood,
                      "labels": result.labels})
     best = max(runs, key=lambda r: r["log_likelihood"])
