@@ -34,6 +34,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from addon.body.errors import InputError
+from addon.body.fileio import write_text_atomic
 
 LEVEL_KEYS = {"command", "inputs", "args", "blend", "timeout"}
 NAMED_LEVEL_KEYS = LEVEL_KEYS | {"name"}
@@ -76,6 +77,7 @@ class TakeResult:
 
     session: str
     take: str
+    command: str
     command_line: str
     status: str
     exit_code: int | None
@@ -84,6 +86,7 @@ class TakeResult:
     host: str
     error: str | None = None
     stderr_tail: list = field(default_factory=list)
+    log: str | None = None
 
 
 # --- reading the TOML file -------------------------------------------------------------------
@@ -243,30 +246,43 @@ def _name(table, path, where):
 # --- running ----------------------------------------------------------------------------------
 
 
-def run_take(take):
-    """Run one take in its own process and report how it went; never raises for a failed take."""
+def run_take(take, log_dir=None):
+    """Run one take in its own process and report how it went; never raises for a failed take.
+
+    With ``log_dir`` the take's command line, stdout and stderr go to ``SESSION__TAKE.log`` there.
+    """
     argv = take.argv()
     environment = dict(os.environ, PYTHONPATH=os.pathsep.join(
         filter(None, [str(PROJECT_ROOT), os.environ.get("PYTHONPATH")])))
-    started = datetime.now(timezone.utc).isoformat(timespec="seconds")
     start = time.perf_counter()
-    result = dict(session=take.session, take=take.name, command_line=shlex.join(argv), started=started,
-                  host=socket.gethostname())
+    result = dict(session=take.session, take=take.name, command=take.command, command_line=shlex.join(argv),
+                  started=datetime.now(timezone.utc).isoformat(timespec="seconds"), host=socket.gethostname())
+    stdout = stderr = ""
     try:
         done = subprocess.run(argv, cwd=take.workdir, env=environment, capture_output=True, text=True,
                               timeout=take.timeout)
+        stdout, stderr = done.stdout, done.stderr
+        if done.returncode == 0:
+            outcome = dict(status="ok", exit_code=0)
+        else:
+            error = (f"killed by signal {-done.returncode}" if done.returncode < 0
+                     else f"exit status {done.returncode}")
+            outcome = dict(status="failed", exit_code=done.returncode, error=error, stderr_tail=_tail(stderr))
     except subprocess.TimeoutExpired as expired:
-        stderr = expired.stderr.decode(errors="replace") if isinstance(expired.stderr, bytes) else expired.stderr
-        return TakeResult(**result, status="failed", exit_code=None, seconds=_since(start),
-                          error=f"stopped after the {take.timeout:g} s timeout", stderr_tail=_tail(stderr))
+        stdout, stderr = _text(expired.stdout), _text(expired.stderr)
+        outcome = dict(status="failed", exit_code=None, error=f"stopped after the {take.timeout:g} s timeout",
+                       stderr_tail=_tail(stderr))
     except OSError as error:
-        return TakeResult(**result, status="failed", exit_code=None, seconds=_since(start),
-                          error=f"could not start: {error}")
-    if done.returncode == 0:
-        return TakeResult(**result, status="ok", exit_code=0, seconds=_since(start))
-    error = (f"killed by signal {-done.returncode}" if done.returncode < 0 else f"exit status {done.returncode}")
-    return TakeResult(**result, status="failed", exit_code=done.returncode, seconds=_since(start), error=error,
-                      stderr_tail=_tail(done.stderr))
+        outcome = dict(status="failed", exit_code=None, error=f"could not start: {error}")
+    if log_dir is not None:
+        log = Path(log_dir) / f"{take.session}__{take.name}.log"
+        write_text_atomic(log, f"$ {result['command_line']}\n\n--- stdout\n{stdout}\n--- stderr\n{stderr}")
+        result["log"] = str(log)
+    return TakeResult(**result, **outcome, seconds=_since(start))
+
+
+def _text(output):
+    return output.decode(errors="replace") if isinstance(output, bytes) else (output or "")
 
 
 def _since(start):
@@ -274,42 +290,60 @@ def _since(start):
 
 
 def _tail(text):
-    return (text or "").rstrip().splitlines()[-STDERR_TAIL_LINES:]
+    return text.rstrip().splitlines()[-STDERR_TAIL_LINES:]
 
 
-def run_local(takes, workers, on_result):
-    """Run the takes on ``workers`` parallel processes; ``on_result`` sees each result as it finishes."""
+def _lost(take, error):
+    """The result of a take whose runner (a thread or a dask worker) failed, not the take itself."""
+    return TakeResult(session=take.session, take=take.name, command=take.command,
+                      command_line=shlex.join(take.argv()), status="failed", exit_code=None, seconds=0.0,
+                      started="", host="", error=f"not run to the end: {type(error).__name__}: {error}")
+
+
+def run_local(takes, workers, on_result, log_dir=None):
+    """Run the takes, ``workers`` processes at a time; ``on_result`` sees each result as it finishes."""
     results = {}
-    with ThreadPoolExecutor(max_workers=workers) as pool:  # each thread waits on its take's process
-        futures = {pool.submit(run_take, take): take.id for take in takes}
+    with ThreadPoolExecutor(max_workers=workers) as pool:  # each thread only waits on its take's process
+        futures = {pool.submit(run_take, take, log_dir): take for take in takes}
         for future in as_completed(futures):
-            results[futures[future]] = future.result()
-            on_result(results[futures[future]])
+            results[futures[future].id] = _result_or_lost(future, futures[future])
+            on_result(results[futures[future].id])
     return [results[take.id] for take in takes]
 
 
-def run_dask(takes, workers, scheduler, on_result):
+def run_dask(takes, workers, scheduler, on_result, log_dir=None):
     """Run the takes as dask.distributed tasks: on a new LocalCluster, or on ``scheduler`` (a farm)."""
     from dask.distributed import Client, LocalCluster, as_completed as dask_completed
 
     if scheduler:
-        client, cluster = Client(scheduler), None
+        try:
+            client, cluster = Client(scheduler), None
+        except OSError as error:
+            raise InputError(f"cannot reach the dask scheduler: {error}", source=scheduler) from None
     else:
         # Threads suffice: every take is its own process, the worker only waits on it.
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=False, dashboard_address=None)
         client = Client(cluster)
     try:
-        futures = {client.submit(run_take, take, key=f"articula-{take.session}-{take.name}-{time.time_ns()}", pure=False): take.id
+        futures = {client.submit(run_take, take, log_dir, pure=False,
+                                 key=f"articula-{take.session}-{take.name}-{time.time_ns()}"): take
                    for take in takes}
         results = {}
         for future in dask_completed(futures):
-            results[futures[future]] = future.result()
-            on_result(results[futures[future]])
+            results[futures[future].id] = _result_or_lost(future, futures[future])
+            on_result(results[futures[future].id])
         return [results[take.id] for take in takes]
     finally:
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+def _result_or_lost(future, take):
+    try:
+        return future.result()
+    except Exception as error:  # a lost dask worker or a broken runner: the take counts as failed
+        return _lost(take, error)
 
 
 def summary(batch_path, engine, workers, scheduler, results, seconds):

@@ -168,9 +168,41 @@ def check_broken_batch(tmp_path, done, summary_path, engine):
 
 def test_local_batch_finishes_the_others_and_reports_the_broken_take(tmp_path):
     path = write(tmp_path, BROKEN_BATCH)
-    done = run_batch(path, "--workers", "2")
+    done = run_batch(path, "--workers", "2", "--logs", tmp_path / "logs")
     summary = check_broken_batch(tmp_path, done, tmp_path / "batch_summary.json", "local")
     print(f"local batch, 3 takes on 2 workers: {summary['seconds']:.1f} s")
+    broken_log = Path(summary["takes"][2]["log"])
+    assert broken_log == tmp_path / "logs" / "rig__broken.log"
+    assert "--- stderr" in broken_log.read_text() and "file not found" in broken_log.read_text()
+
+    # a take that opens a .blend first: the cameras saved by the first batch, exported again
+    reopen = write(tmp_path, """
+        [[sessions]]
+        name = "again"
+        command = "cameras"
+        blend = "out/rig_plain.blend"
+          [[sessions.takes]]
+          name = "export"
+          args = { export = "out/{session}.json", export_format = "opencv-json" }
+    """, name="reopen.toml")
+    done = run_batch(reopen)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert [c["name"] for c in json.loads((tmp_path / "out" / "again.json").read_text())["cameras"]] == \
+        ["cam01", "cam02"]
+
+
+def test_a_take_past_its_timeout_fails_with_the_reason(tmp_path):
+    (take,) = load(tmp_path, """
+        [[sessions]]
+        name = "s"
+        command = "demo"
+        timeout = 0.2
+          [[sessions.takes]]
+          name = "slow"
+          args = { out = "demo" }
+    """)
+    result = batch.run_take(take)
+    assert (result.status, result.exit_code, result.error) == ("failed", None, "stopped after the 0.2 s timeout")
 
 
 def test_dask_local_cluster_batch(tmp_path):

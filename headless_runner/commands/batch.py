@@ -22,6 +22,8 @@ def register(subparsers):
                      help="a running dask scheduler, e.g. tcp://host:8786 (default: a new LocalCluster)")
     sub.add_argument("--summary", type=Path,
                      help="the JSON summary to write (default: FILE_summary.json beside the batch file)")
+    sub.add_argument("--logs", type=Path, metavar="DIR",
+                     help="write each take's command line, stdout and stderr to DIR/SESSION__TAKE.log")
     sub.add_argument("--dry-run", action="store_true", help="print each take's command line, run nothing")
     sub.add_argument("--flamenco-job", type=Path, metavar="JOB.json",
                      help="write a Flamenco job submission (job type articula-batch) instead of running")
@@ -48,10 +50,10 @@ def _batch(args, parser):
     if args.flamenco_job:
         job = batch.flamenco_job(args.batch_file.resolve(), takes, articula_dir=args.articula_dir)
         write_text_atomic(args.flamenco_job, json.dumps(job, indent=2))
-        progress(f"wrote {args.flamenco_job}: {len(takes)} takes for the articula-batch Flamenco job type")
+        progress(f"wrote {args.flamenco_job}: {_count(takes, 'take')} for the articula-batch Flamenco job type")
         return 0
-    where = args.scheduler or f"{args.workers} worker{'s' if args.workers > 1 else ''}"
-    progress(f"running {len(takes)} takes from {args.batch_file} on {engine} ({where})")
+    where = args.scheduler or _count(range(args.workers), "worker")
+    progress(f"running {_count(takes, 'take')} from {args.batch_file} on {engine} ({where})")
     finished = []
 
     def report(result):
@@ -61,15 +63,20 @@ def _batch(args, parser):
         progress(f"[{len(finished)}/{len(takes)}] {result.session}/{result.take} {outcome} "
                  f"in {result.seconds:.1f} s{last}")
 
+    log_dir = args.logs.resolve() if args.logs else None
     start = time.perf_counter()
     if engine == "dask":
-        results = batch.run_dask(takes, args.workers, args.scheduler, report)
+        results = batch.run_dask(takes, args.workers, args.scheduler, report, log_dir=log_dir)
     else:
-        results = batch.run_local(takes, args.workers, report)
-    report_data = batch.summary(args.batch_file.resolve(), engine, args.workers, args.scheduler, results,
-                                time.perf_counter() - start)
+        results = batch.run_local(takes, args.workers, report, log_dir=log_dir)
+    report_data = batch.summary(args.batch_file.resolve(), engine, None if args.scheduler else args.workers,
+                                args.scheduler, results, time.perf_counter() - start)
     summary_path = args.summary or args.batch_file.with_name(f"{args.batch_file.stem}_summary.json")
     write_text_atomic(summary_path, json.dumps(report_data, indent=2))
     progress(f"{report_data['takes_ok']} of {len(takes)} takes ok in {report_data['seconds']:.1f} s; "
              f"wrote {summary_path}")
     return 1 if report_data["takes_failed"] else 0
+
+
+def _count(items, noun):
+    return f"{len(items)} {noun}{'' if len(items) == 1 else 's'}"
