@@ -32,6 +32,7 @@ from ..body.errors import InputError
 from ..body.skinning import skin
 
 NEAR, FAR = 0.05, 100.0  # clip range (metres), Blender's camera defaults used by the Blender backend
+GL_CLIP_DISTANCE0 = 0x3000
 MAX_MOSAIC = 4096  # largest mosaic side in pixels (one float colour + depth buffer: 128 MiB)
 
 
@@ -77,12 +78,6 @@ def posed_vertices(poses, bone_lengths, mesh, skeleton):
     return skin(mesh, skeleton, fk.bone_transforms).astype(np.float32)
 
 
-def camera_uniforms(camera):
-    """What a view needs to project world points: R (3×3), t, (fx, fy, cx, cy), distortion."""
-    K = camera.K
-    return {"R": camera.R, "t": camera.t, "K": np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2]]), "dist": camera.dist}
-
-
 _VERTEX_SHADER = """
 #version 330
 in vec3 position;
@@ -94,10 +89,11 @@ uniform vec2 box_origin;   // first pixel of the rendered box
 uniform ivec2 tile;        // tile size (w, h)
 uniform int columns;       // tiles per mosaic row
 uniform int vertices_per_pose;
+uniform int first_pose;    // the pose of the mosaic's first tile
 uniform vec2 mosaic;       // mosaic size in pixels
 uniform vec2 clip_range;   // near, far
 out float camera_z;
-flat out vec4 tile_rect;   // the tile's window rectangle (x0, y0, x1, y1)
+out float gl_ClipDistance[4];
 
 void main() {
     vec3 c = R * position + t;
@@ -108,27 +104,27 @@ void main() {
     vec2 d = vec2(n.x * radial + 2.0 * dist[2] * n.x * n.y + dist[3] * (r2 + 2.0 * n.x * n.x),
                   n.y * radial + dist[2] * (r2 + 2.0 * n.y * n.y) + 2.0 * dist[3] * n.x * n.y);
     vec2 pixel = d * K.xy + K.zw - box_origin;           // OpenCV pixel inside the box
-    int index = gl_VertexID / vertices_per_pose;
+    int index = gl_VertexID / vertices_per_pose - first_pose;
     vec2 corner = vec2(index % columns, index / columns) * vec2(tile);
     vec2 window = corner + pixel + 0.5;                   // pixel centres at half-integers
     vec2 ndc = 2.0 * window / mosaic - 1.0;
     float near = clip_range.x, far = clip_range.y;
     float z_clip = c.z * (far + near) / (far - near) - 2.0 * far * near / (far - near);
     gl_Position = vec4(ndc * c.z, z_clip, c.z);
-    tile_rect = vec4(corner, corner + vec2(tile));
+    // clip every triangle to its own tile
+    vec2 lo = 2.0 * corner / mosaic - 1.0, hi = 2.0 * (corner + vec2(tile)) / mosaic - 1.0;
+    gl_ClipDistance[0] = gl_Position.x - lo.x * gl_Position.w;
+    gl_ClipDistance[1] = hi.x * gl_Position.w - gl_Position.x;
+    gl_ClipDistance[2] = gl_Position.y - lo.y * gl_Position.w;
+    gl_ClipDistance[3] = hi.y * gl_Position.w - gl_Position.y;
 }
 """
 
 _FRAGMENT_SHADER = """
 #version 330
 in float camera_z;
-flat in vec4 tile_rect;
 out float depth;
-void main() {
-    // a triangle reaching over its tile's edge must not paint the neighbour
-    if (any(lessThan(gl_FragCoord.xy, tile_rect.xy)) || any(greaterThanEqual(gl_FragCoord.xy, tile_rect.zw))) discard;
-    depth = camera_z;
-}
+void main() { depth = camera_z; }
 """
 
 
@@ -136,8 +132,8 @@ class FastRenderer:
     """OpenGL rasteriser on a headless EGL context (moderngl; Mesa llvmpipe on a CPU).
 
     Per view, the P posed meshes are drawn in one call as tiles of a mosaic (App. B.1): a vertex
-    shader projects them through the calibrated camera (distortion included), fragments outside
-    their own tile are discarded, the depth buffer keeps the nearest surface and a float colour
+    shader projects them through the calibrated camera (distortion included), clip distances keep
+    every triangle inside its own tile, the depth buffer keeps the nearest surface and a float colour
     buffer receives its camera-frame z.  Coverage is OpenGL's pixel-centre rule, as Blender's.
     """
 
@@ -180,52 +176,76 @@ class FastRenderer:
         return self.render_vertices(vertices, mesh.triangles, rig, depth=depth, boxes=boxes)
 
     def render_vertices(self, vertices, triangles, rig, depth=False, boxes=None):
-        """The same for posed world vertices (P×V×3) sharing the triangles (F×3)."""
+        """The same for posed world vertices (P×V×3) sharing the triangles (F×3).
+
+        Back faces are culled when the triangles close consistently oriented, outward-facing
+        surfaces (:func:`closed_outward`): the nearest surface is then always a front face.
+        """
         vertices = np.ascontiguousarray(vertices, dtype=np.float32)
         P, V = vertices.shape[:2]
+        triangles = np.asarray(triangles, dtype=np.int32)
         boxes = view_boxes(rig, boxes)
         result = empty_result(P, boxes, depth)
-        triangles = np.asarray(triangles, dtype=np.int32)
-        ctx, program = self._ctx, self._program
-        ctx.enable(self._moderngl.DEPTH_TEST)
+        if P == 0 or len(triangles) == 0:
+            return result
+        ctx, program, gl = self._ctx, self._program, self._moderngl
+        flags = gl.DEPTH_TEST | (gl.CULL_FACE if closed_outward(vertices[0], triangles) else 0)
+        ctx.enable_only(flags)
+        for plane in range(4):
+            ctx.enable_direct(GL_CLIP_DISTANCE0 + plane)
         ctx.depth_func = "<"
-        for c, camera in enumerate(rig):
-            h, w = (int(s) for s in result.sizes[c])
-            if h == 0 or w == 0:
-                continue
-            columns = max(1, self._max_mosaic // w)
-            rows = max(1, self._max_mosaic // h)
-            per_mosaic = columns * rows
-            for start in range(0, P, per_mosaic):
-                count = min(per_mosaic, P - start)
-                used_rows = -(-count // columns)
-                cols = min(columns, count)
-                size = (cols * w, used_rows * h)
-                colour, _, fbo = self._framebuffer(size)
-                fbo.use()
-                fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
-                uniforms = camera_uniforms(camera)
-                program["R"].write(uniforms["R"].T.astype("f4").tobytes())
-                program["t"].value = tuple(uniforms["t"])
-                program["K"].value = tuple(uniforms["K"])
-                program["dist"].value = tuple(uniforms["dist"])
+        ctx.front_face = "cw"  # rows grow downwards in the mosaic, so outward faces turn clockwise
+        ctx.cull_face = "back"
+        vbo = ctx.buffer(vertices.tobytes())
+        ibo = ctx.buffer((triangles[None] + (np.arange(P, dtype=np.int32) * V)[:, None, None]).tobytes())
+        vao = ctx.vertex_array(program, [(vbo, "3f", "position")], index_buffer=ibo, index_element_size=4)
+        program["vertices_per_pose"].value = V
+        program["clip_range"].value = (NEAR, FAR)
+        try:
+            for c, camera in enumerate(rig):
+                h, w = (int(s) for s in result.sizes[c])
+                if h == 0 or w == 0:
+                    continue
+                program["R"].write(camera.R.T.astype("f4").tobytes())  # GLSL matrices are column-major
+                program["t"].value = tuple(camera.t)
+                program["K"].value = (camera.K[0, 0], camera.K[1, 1], camera.K[0, 2], camera.K[1, 2])
+                program["dist"].value = tuple(camera.dist)
                 program["box_origin"].value = (float(boxes[c, 0]), float(boxes[c, 1]))
                 program["tile"].value = (w, h)
-                program["columns"].value = cols
-                program["vertices_per_pose"].value = V
-                program["mosaic"].value = (float(size[0]), float(size[1]))
-                program["clip_range"].value = (NEAR, FAR)
-                vbo = ctx.buffer(vertices[start:start + count].tobytes())
-                ibo = ctx.buffer((triangles[None] + (np.arange(count, dtype=np.int32) * V)[:, None, None]).tobytes())
-                vao = ctx.vertex_array(program, [(vbo, "3f", "position")], index_buffer=ibo, index_element_size=4)
-                vao.render(self._moderngl.TRIANGLES)
-                image = np.frombuffer(fbo.read(components=1, dtype="f4"), dtype=np.float32).reshape(size[1], size[0])
-                vao.release()
-                ibo.release()
-                vbo.release()
-                tiles = image.reshape(used_rows, h, cols, w).transpose(0, 2, 1, 3).reshape(-1, h, w)[:count]
-                covered = tiles > 0
-                result.silhouettes[start:start + count, c, :h, :w] = covered
-                if depth:
-                    result.depth[start:start + count, c, :h, :w] = np.where(covered, tiles, np.inf)
+                columns = max(1, self._max_mosaic // w)
+                per_mosaic = columns * max(1, self._max_mosaic // h)
+                for start in range(0, P, per_mosaic):
+                    count = min(per_mosaic, P - start)
+                    rows, cols = -(-count // columns), min(columns, count)
+                    size = (cols * w, rows * h)
+                    fbo = self._framebuffer(size)[2]
+                    fbo.use()
+                    fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+                    program["columns"].value = cols
+                    program["first_pose"].value = start
+                    program["mosaic"].value = (float(size[0]), float(size[1]))
+                    vao.render(gl.TRIANGLES, vertices=3 * count * len(triangles), first=3 * start * len(triangles))
+                    image = np.frombuffer(fbo.read(components=1, dtype="f4"), dtype=np.float32)
+                    tiles = image.reshape(rows, h, cols, w).transpose(0, 2, 1, 3).reshape(-1, h, w)[:count]
+                    covered = tiles > 0
+                    result.silhouettes[start:start + count, c, :h, :w] = covered
+                    if depth:
+                        result.depth[start:start + count, c, :h, :w] = np.where(covered, tiles, np.inf)
+        finally:
+            vao.release()
+            ibo.release()
+            vbo.release()
         return result
+
+
+def closed_outward(vertices, triangles):
+    """True when every directed edge has its reverse (a closed, consistently wound surface) and the
+    signed volume is positive (counter-clockwise seen from outside)."""
+    V = len(vertices)
+    edges = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]).astype(np.int64)
+    forward = np.sort(edges[:, 0] * V + edges[:, 1])
+    backward = np.sort(edges[:, 1] * V + edges[:, 0])
+    if not np.array_equal(forward, backward) or np.any(forward[1:] == forward[:-1]):
+        return False
+    a, b, c = (vertices[triangles[:, k]].astype(np.float64) for k in range(3))
+    return bool(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() > 0)

@@ -1,0 +1,335 @@
+"""Synthetic multi-view sequences with ground truth, for testing trackers, recognisers and segmenters.
+
+:func:`synthesise` renders a pose sequence (from :func:`addon.body.procedural.sequence`, a
+retargeted BVH/AMC motion, or any T×D poses) of a body mesh through a camera rig and writes::
+
+    out/
+      calibration.<ext>          the rig (any format of addon.body.calibration_io; jittered when asked)
+      calibration_true.yml       the exact rig (OpenCV YAML), only when the written one is jittered
+      ground_truth.npz           arrays, see below
+      ground_truth.json          the same metadata, human-readable, plus the file layout
+      <camera>/background.png    the background plate (8-bit BGR)
+      <camera>/silhouette/NNNNNN.png   8-bit, 255 = body (noise applied here only)
+      <camera>/depth/NNNNNN.png        16-bit, camera-frame z in millimetres, 0 = background
+      <camera>/rgb/NNNNNN.png          flat colours: body grey-blue, head and hands skin, black background
+      <camera>/composite/NNNNNN.png    the flat body over the background plate
+
+Frames are numbered from 1 (``NNNNNN`` = 000001, as Blender's image sequences).  A dropped frame
+(noise) has no image of any kind for that camera.
+
+``ground_truth.npz`` (read back by :func:`read_ground_truth`): ``poses`` T×D (pose vectors,
+addon.body.skeleton layout), ``joint_positions`` T×J×3 (metres, world), ``bone_lengths`` J,
+``fps`` (), ``labels`` T (action names, str), ``dof_names`` D, ``joint_names`` J, ``camera_names`` C,
+``dropped`` C×T bool, ``clamped`` T bool (frames whose input pose was clamped into the limits).
+``ground_truth.json`` holds ``schema`` (= :data:`SCHEMA`), ``fps``, ``frames``, ``cameras``,
+``calibration`` (file, format, jitter), ``segments`` (label, start, end frame, end exclusive,
+0-based), ``dropped`` (per camera, 0-based frame indices), ``clamped_frames``, ``unseen_cameras``,
+``noise``, ``seed``, ``depth_units`` ("mm"), ``layout`` (path patterns).
+
+Bad input: poses outside the limits are clamped into them (a warning says how many frames);
+cameras that never see the subject warn; an output folder that cannot be written raises
+:class:`InputError` before anything is rendered.  Everything is deterministic given ``seed``.
+"""
+
+import json
+import tempfile
+import warnings
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..body.calibration_io import write_calibration
+from ..body.cameras import Camera, CameraRig
+from ..body.errors import InputError
+from ..body.fileio import atomic_path, write_text_atomic
+from ..body.skeleton import rotation_vector_to_matrix
+from .render import posed_vertices
+
+SCHEMA = "articula.synth/1"
+BODY_BGR = (179, 153, 140)  # the Blender material colours of addon.blender.mesh, as 8-bit BGR
+SKIN_BGR = (128, 158, 217)
+SKIN_PARTS = ("head", "lhand", "rhand")
+LIMBS = {"left arm": ("lshoulder", "lelbow", "lwrist"), "right arm": ("rshoulder", "relbow", "rwrist"),
+         "left leg": ("lhip", "lknee", "lankle"), "right leg": ("rhip", "rknee", "rankle")}
+CALIBRATION_FILES = {"opencv-yaml": "calibration.yml", "opencv-json": "calibration.json",
+                     "pose2sim": "calibration.toml", "anipose": "calibration.toml",
+                     "easymocap": "intri.yml", "qualisys": "calibration.qca.txt"}
+CHUNK_FRAMES = 8
+
+
+@dataclass
+class Noise:
+    """Observation noise: it touches the silhouette images and the written calibration only.
+
+    ``erode``/``dilate``: pixels of morphological erosion / dilation of every silhouette;
+    ``blobs``: mean number of false-positive blobs per silhouette (Poisson), ``blob_radius`` in
+    pixels; ``missing_limbs``: probability that one limb (an arm or a leg) is cut out of a
+    silhouette; ``jitter_degrees``/``jitter_metres``: standard deviation of the rotation and
+    translation error of each written camera; ``drop_frames``: probability that a camera's frame
+    is not written at all.
+    """
+
+    erode: int = 0
+    dilate: int = 0
+    blobs: float = 0.0
+    blob_radius: float = 6.0
+    missing_limbs: float = 0.0
+    jitter_degrees: float = 0.0
+    jitter_metres: float = 0.0
+    drop_frames: float = 0.0
+
+    def __post_init__(self):
+        for name, value in asdict(self).items():
+            if not np.isfinite(value) or value < 0:
+                raise InputError(f"must be a non-negative number, got {value}", source="noise", where=name)
+        for name in ("missing_limbs", "drop_frames"):
+            if getattr(self, name) > 1:
+                raise InputError("is a probability (0..1)", source="noise", where=name)
+
+
+@dataclass
+class GroundTruth:
+    """What :func:`read_ground_truth` returns (see the module docstring for the fields)."""
+
+    poses: np.ndarray
+    joint_positions: np.ndarray
+    bone_lengths: np.ndarray
+    fps: float
+    labels: np.ndarray
+    dof_names: list
+    joint_names: list
+    camera_names: list
+    dropped: np.ndarray
+    clamped: np.ndarray
+
+
+def check_writable(out_dir):
+    """Create ``out_dir`` and prove a file can be written there, or raise InputError."""
+    out_dir = Path(out_dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=out_dir, prefix=".articula-write-test-"):
+            pass
+    except OSError as exc:
+        raise InputError(f"cannot write the output folder ({exc.strerror or exc})", source=str(out_dir)) from None
+    return out_dir
+
+
+def jittered_rig(rig, degrees, metres, rng):
+    """The rig with each camera's pose disturbed by a random rotation (σ ``degrees``) and shift (σ ``metres``)."""
+    cameras = []
+    for camera in rig:
+        dR = rotation_vector_to_matrix(rng.normal(0.0, np.radians(degrees), 3))
+        cameras.append(Camera(camera.name, camera.width, camera.height, camera.K, camera.dist, dR @ camera.R,
+                              camera.t + rng.normal(0.0, metres, 3)))
+    return CameraRig(cameras)
+
+
+def background_plate(width, height, rng):
+    """A smooth, textured 8-bit BGR plate: a gradient, low-frequency colour noise and a few boxes."""
+    y, x = np.mgrid[0:height, 0:width] / max(width, height)
+    base = rng.uniform(60, 190, 3)
+    slope = rng.uniform(-60, 60, (2, 3))
+    plate = base + x[..., None] * slope[0] + y[..., None] * slope[1]
+    coarse = rng.normal(0, 25, (6, 8, 3)).astype(np.float32)
+    plate += cv2.resize(coarse, (width, height), interpolation=cv2.INTER_CUBIC)
+    for _ in range(rng.integers(3, 7)):
+        x0, y0 = rng.integers(0, width), rng.integers(0, height)
+        w, h = rng.integers(width // 20, width // 4 + 2), rng.integers(height // 20, height // 3 + 2)
+        plate[y0:y0 + h, x0:x0 + w] = rng.uniform(30, 230, 3)
+    return np.clip(plate + rng.normal(0, 3, plate.shape), 0, 255).astype(np.uint8)
+
+
+def _part_triangles(mesh, skeleton):
+    """Triangles of the skin-coloured parts, and of each limb (by the vertices' strongest bone)."""
+    parts = mesh.vertex_parts[mesh.triangles]
+    skin = np.isin(parts, [i for i, n in enumerate(mesh.part_names) if n in SKIN_PARTS]).all(axis=1)
+    strongest = np.array(skeleton.bone_names)[mesh.bind_to(skeleton).argmax(axis=1)]
+    limbs = {name: mesh.triangles[np.isin(strongest[mesh.triangles], bones).all(axis=1)]
+             for name, bones in LIMBS.items()}
+    return mesh.triangles[skin], limbs
+
+
+def _visible(part_depth, depth):
+    """Pixels where a part's surface is the nearest one (within 1 mm)."""
+    return np.isfinite(part_depth) & (part_depth <= depth + 1e-3)
+
+
+def _noisy_silhouette(silhouette, limbs, noise, rng):
+    """One silhouette (H×W bool) with the noise of ``noise`` applied; ``limbs`` are visible limb masks."""
+    out = silhouette.copy()
+    if noise.missing_limbs and rng.random() < noise.missing_limbs:
+        out &= ~limbs[rng.integers(len(limbs))]
+    if noise.erode:
+        out = cv2.erode(out.astype(np.uint8), np.ones((3, 3), np.uint8), iterations=int(noise.erode)).astype(bool)
+    if noise.dilate:
+        out = cv2.dilate(out.astype(np.uint8), np.ones((3, 3), np.uint8), iterations=int(noise.dilate)).astype(bool)
+    h, w = out.shape
+    for _ in range(rng.poisson(noise.blobs) if noise.blobs else 0):
+        mask = np.zeros((h, w), np.uint8)
+        centre = (int(rng.integers(0, w)), int(rng.integers(0, h)))
+        axes = tuple(int(max(1, a)) for a in rng.uniform(0.5, 1.5, 2) * noise.blob_radius)
+        cv2.ellipse(mask, centre, axes, float(rng.uniform(0, 180)), 0, 360, 1, -1)
+        out |= mask.astype(bool)
+    return out
+
+
+def _write_png(path, image):
+    ok, data = cv2.imencode(".png", image)
+    if not ok:
+        raise InputError("PNG encoding failed", source=str(path))
+    with atomic_path(path) as tmp:
+        Path(tmp).write_bytes(data.tobytes())
+
+
+def _unseen_cameras(rig, joint_positions):
+    """Names of the cameras in which no joint of any frame projects inside the image, in front."""
+    unseen = []
+    for camera in rig:
+        pixels, z = camera.project_with_depth(joint_positions)
+        inside = (z > 0) & (pixels[..., 0] >= 0) & (pixels[..., 0] < camera.width) \
+            & (pixels[..., 1] >= 0) & (pixels[..., 1] < camera.height)
+        if not inside.any():
+            unseen.append(camera.name)
+    return unseen
+
+
+def synthesise(out_dir, poses, skeleton, mesh, rig, renderer, *, labels=None, bone_lengths=None, fps=30.0,
+               noise=None, seed=0, calibration_format="opencv-yaml", progress=None):
+    """Render and write a synthetic multi-view sequence (layout and schema in the module docstring).
+
+    ``renderer`` is any backend of :mod:`addon.tracking.render`; ``labels`` (T) names the action
+    of every frame (``"unlabelled"`` when None); ``progress`` is called with one-line messages.
+    Returns the ``ground_truth.json`` content as a dict.
+    """
+    out_dir = check_writable(out_dir)
+    noise = noise or Noise()
+    if calibration_format not in CALIBRATION_FILES:
+        raise InputError(f"unknown calibration format {calibration_format!r}; expected one of "
+                         f"{', '.join(CALIBRATION_FILES)}", source="synth", where="calibration_format")
+    poses = skeleton.validate_poses(poses, source="synth poses")
+    T = len(poses)
+    labels = np.array(["unlabelled"] * T if labels is None else [str(label) for label in labels])
+    if len(labels) != T:
+        raise InputError(f"{len(labels)} labels for {T} frames", source="synth", where="labels")
+    lengths = skeleton.default_lengths if bone_lengths is None else np.asarray(bone_lengths, dtype=float)
+    clamped = ~skeleton.within_limits(poses)
+    if clamped.any():
+        warnings.warn(f"{int(clamped.sum())} of {T} poses were outside the joint limits and were clamped", stacklevel=2)
+    poses = skeleton.clip_to_limits(poses)
+    joints = skeleton.joint_positions(poses, lengths)
+    unseen = _unseen_cameras(rig, joints)
+    for name in unseen:
+        warnings.warn(f"camera {name!r} never sees the subject", stacklevel=2)
+
+    streams = np.random.SeedSequence(seed).spawn(4)
+    plate_rng, noise_rng, jitter_rng, drop_rng = (np.random.default_rng(s) for s in streams)
+    dropped = drop_rng.random((len(rig), T)) < noise.drop_frames
+    plates = {camera.name: background_plate(camera.width, camera.height, plate_rng) for camera in rig}
+    for camera in rig:
+        (out_dir / camera.name).mkdir(exist_ok=True)
+        for kind in ("silhouette", "depth", "rgb", "composite"):
+            (out_dir / camera.name / kind).mkdir(exist_ok=True)
+        _write_png(out_dir / camera.name / "background.png", plates[camera.name])
+
+    skin_triangles, limb_triangles = _part_triangles(mesh, skeleton)
+    for start in range(0, T, CHUNK_FRAMES):
+        vertices = posed_vertices(poses[start:start + CHUNK_FRAMES], lengths, mesh, skeleton)
+        full = renderer.render_vertices(vertices, mesh.triangles, rig, depth=True)
+        skin = renderer.render_vertices(vertices, skin_triangles, rig, depth=True)
+        limbs = [renderer.render_vertices(vertices, tris, rig, depth=True) for tris in limb_triangles.values()]
+        for p in range(len(vertices)):
+            frame = start + p
+            for c, camera in enumerate(rig):
+                if dropped[c, frame]:
+                    continue
+                h, w = camera.height, camera.width
+                depth = full.depth[p, c, :h, :w]
+                silhouette = full.silhouettes[p, c, :h, :w]
+                limb_masks = [_visible(limb.depth[p, c, :h, :w], depth) for limb in limbs]
+                observed = _noisy_silhouette(silhouette, limb_masks, noise, noise_rng)
+                rgb = np.zeros((h, w, 3), np.uint8)
+                rgb[silhouette] = BODY_BGR
+                rgb[_visible(skin.depth[p, c, :h, :w], depth)] = SKIN_BGR
+                composite = np.where(silhouette[..., None], rgb, plates[camera.name])
+                millimetres = np.where(silhouette, np.clip(np.round(depth * 1000), 1, 65535), 0).astype(np.uint16)
+                name = f"{frame + 1:06d}.png"
+                folder = out_dir / camera.name
+                _write_png(folder / "silhouette" / name, observed.astype(np.uint8) * 255)
+                _write_png(folder / "depth" / name, millimetres)
+                _write_png(folder / "rgb" / name, rgb)
+                _write_png(folder / "composite" / name, composite)
+        if progress:
+            progress(f"rendered frames {start + 1}–{start + len(vertices)} of {T}")
+
+    calibration_file = out_dir / CALIBRATION_FILES[calibration_format]
+    jittered = noise.jitter_degrees > 0 or noise.jitter_metres > 0
+    written = jittered_rig(rig, noise.jitter_degrees, noise.jitter_metres, jitter_rng) if jittered else rig
+    write_calibration(calibration_file, written, calibration_format)
+    if jittered:
+        write_calibration(out_dir / "calibration_true.yml", rig, "opencv-yaml")
+    segments = _segments(labels)
+    with atomic_path(out_dir / "ground_truth.npz") as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, poses=poses, joint_positions=joints, bone_lengths=lengths, fps=float(fps),
+                                labels=labels, dof_names=np.array(skeleton.dof_names),
+                                joint_names=np.array(skeleton.joint_names), camera_names=np.array(rig.names),
+                                dropped=dropped, clamped=clamped)
+    summary = {"schema": SCHEMA, "fps": float(fps), "frames": T, "cameras": rig.names,
+               "calibration": {"file": calibration_file.name, "format": calibration_format, "jittered": jittered,
+                               "true_file": "calibration_true.yml" if jittered else None},
+               "segments": segments, "dropped": {name: np.flatnonzero(dropped[c]).tolist()
+                                                 for c, name in enumerate(rig.names)},
+               "clamped_frames": np.flatnonzero(clamped).tolist(), "unseen_cameras": unseen,
+               "noise": asdict(noise), "seed": seed, "depth_units": "mm",
+               "layout": {kind: f"{{camera}}/{kind}/{{frame:06d}}.png"
+                          for kind in ("silhouette", "depth", "rgb", "composite")}
+               | {"background": "{camera}/background.png", "arrays": "ground_truth.npz"}}
+    write_text_atomic(out_dir / "ground_truth.json", json.dumps(summary, indent=2))
+    return summary
+
+
+def _segments(labels):
+    """Runs of equal labels as ``[{"label", "start", "end"}]`` (0-based, end exclusive)."""
+    change = np.flatnonzero(labels[1:] != labels[:-1]) + 1
+    starts, ends = np.r_[0, change], np.r_[change, len(labels)]
+    return [{"label": str(labels[s]), "start": int(s), "end": int(e)} for s, e in zip(starts, ends)]
+
+
+def read_ground_truth(path):
+    """Read ``ground_truth.npz`` (or the folder holding it) into a :class:`GroundTruth`."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "ground_truth.npz"
+    fields = ("poses", "joint_positions", "bone_lengths", "fps", "labels", "dof_names", "joint_names",
+              "camera_names", "dropped", "clamped")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            values = {name: data[name] for name in fields}
+    except FileNotFoundError:
+        raise InputError("file not found", source=str(path)) from None
+    except KeyError as exc:
+        raise InputError(f"missing array {exc.args[0]!r}", source=str(path)) from None
+    except (OSError, ValueError) as exc:
+        raise InputError(f"not a ground-truth NPZ ({exc})", source=str(path)) from None
+    T, D = values["poses"].shape
+    J = len(values["joint_names"])
+    expected = {"joint_positions": (T, J, 3), "bone_lengths": (J,), "labels": (T,), "dof_names": (D,),
+                "dropped": (len(values["camera_names"]), T), "clamped": (T,)}
+    for name, shape in expected.items():
+        if values[name].shape != shape:
+            raise InputError(f"expected shape {shape}, got {values[name].shape}", source=str(path), where=name)
+    return GroundTruth(values["poses"], values["joint_positions"], values["bone_lengths"], float(values["fps"]),
+                       values["labels"].astype(str), [str(n) for n in values["dof_names"]],
+                       [str(n) for n in values["joint_names"]], [str(n) for n in values["camera_names"]],
+                       values["dropped"].astype(bool), values["clamped"].astype(bool))
+
+
+def camera_frames(out_dir, camera_name, kind="silhouette"):
+    """Sorted paths of one camera's images of ``kind`` (silhouette, depth, rgb, composite)."""
+    folder = Path(out_dir) / camera_name / kind
+    if not folder.is_dir():
+        raise InputError(f"no {kind} images", source=str(folder))
+    return sorted(folder.glob("*.png"))
