@@ -14,20 +14,20 @@ def register(subparsers):
         description="Run the takes of a TOML batch file ([defaults] → [[sessions]] → [[sessions.takes]]), "
                     "each as its own runner process, in parallel; one failing take never stops the others.")
     sub.add_argument("batch_file", type=Path, metavar="FILE.toml", help="the batch file")
-    sub.add_argument("--workers", type=int, default=os.cpu_count() or 1,
-                     help="takes run at once (default: the number of CPU cores)")
+    sub.add_argument("--workers", type=int, default=os.cpu_count() or 1, metavar="N",
+                     help="takes run at once, locally or on the LocalCluster (default: the CPU cores)")
     sub.add_argument("--engine", choices=("local", "dask"),
                      help="local worker processes, or dask.distributed (default: local; dask with --scheduler)")
     sub.add_argument("--scheduler", metavar="ADDRESS",
                      help="a running dask scheduler, e.g. tcp://host:8786 (default: a new LocalCluster)")
-    sub.add_argument("--summary", type=Path,
+    sub.add_argument("--summary", type=Path, metavar="JSON",
                      help="the JSON summary to write (default: FILE_summary.json beside the batch file)")
     sub.add_argument("--logs", type=Path, metavar="DIR",
                      help="write each take's command line, stdout and stderr to DIR/SESSION__TAKE.log")
     sub.add_argument("--dry-run", action="store_true", help="print each take's command line, run nothing")
     sub.add_argument("--flamenco-job", type=Path, metavar="JOB.json",
                      help="write a Flamenco job submission (job type articula-batch) instead of running")
-    sub.add_argument("--articula-dir", type=Path,
+    sub.add_argument("--articula-dir", type=Path, metavar="DIR",
                      help="the Articula checkout as the Flamenco workers see it (default: this one)")
     sub.set_defaults(handler=_batch, command_parser=sub, runner_commands=subparsers.choices)
 
