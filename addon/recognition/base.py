@@ -1,0 +1,74 @@
+"""What every action classifier shares: scikit-learn conventions over lists of T_i×Ξ sequences.
+
+``fit(X, y)`` takes a list of sequences (one action instance each) and their labels;
+``predict_proba(X)`` returns Q×C class probabilities in ``classes_`` order; ``predict`` the
+most probable class.  Bad input raises :class:`InputError` with the fix in its message; a class
+with a single training example is accepted with a warning (it cannot be cross-checked).
+"""
+
+import warnings
+
+import numpy as np
+from sklearn.base import BaseEstimator, ClassifierMixin
+
+from ..body.errors import InputError
+from .embedding import Embedder
+from .features import validate_sequences
+
+
+class SequenceClassifier(ClassifierMixin, BaseEstimator):
+    """Base of the phase-space classifiers: input checks, labels and the common embedding."""
+
+    def _fit_input(self, X, y):
+        sequences = validate_sequences(X, source=f"{type(self).__name__}.fit")
+        y = np.asarray(y)
+        if y.ndim != 1 or len(y) != len(sequences):
+            raise InputError(f"got {len(sequences)} sequences but {y.size} labels", source=type(self).__name__)
+        self.classes_, encoded = np.unique(y, return_inverse=True)
+        if len(self.classes_) < 2:
+            raise InputError(f"training needs at least 2 action classes (got {self.classes_.tolist()})",
+                             source=type(self).__name__)
+        counts = np.bincount(encoded)
+        single = self.classes_[counts == 1]
+        if len(single):
+            warnings.warn(f"classes with a single training example: {single.tolist()}; their results are "
+                          f"unreliable — add examples", UserWarning, stacklevel=3)
+        self.n_features_in_ = sequences[0].shape[1]
+        return sequences, encoded
+
+    def _fit_embedder(self, sequences, names=None):
+        self.embedder_ = Embedder(self.m, self.max_delay, self.max_dim, self.adaptive_delays).fit(sequences, names)
+        for i, Z in enumerate(sequences):
+            self._check_length(Z, f"training sequence {i}")
+        return self.embedder_
+
+    @property
+    def min_length(self):
+        """Frames a sequence needs to be classified."""
+        return self.embedder_.min_length
+
+    def _check_length(self, Z, source):
+        if len(Z) < self.min_length:
+            raise InputError(f"the sequence has {len(Z)} frames; {type(self).__name__} needs at least "
+                             f"{self.min_length} ({self.embedder_.describe()})", source=source)
+
+    def _predict_input(self, X):
+        if not hasattr(self, "classes_"):
+            raise InputError(f"this {type(self).__name__} is not trained yet; call fit first",
+                             source=type(self).__name__)
+        sequences = validate_sequences(X, source=f"{type(self).__name__}.predict")
+        if sequences[0].shape[1] != self.n_features_in_:
+            raise InputError(f"the model was trained on {self.n_features_in_} channels, got "
+                             f"{sequences[0].shape[1]}", source=type(self).__name__)
+        for i, Z in enumerate(sequences):
+            self._check_length(Z, f"sequence {i}")
+        return sequences
+
+    def predict(self, X):
+        return self.classes_[np.argmax(self.predict_proba(X), axis=1)]
+
+
+def softmax(scores, axis=-1):
+    scores = scores - scores.max(axis=axis, keepdims=True)
+    e = np.exp(scores)
+    return e / e.sum(axis=axis, keepdims=True)

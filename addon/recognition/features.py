@@ -1,0 +1,172 @@
+"""Action features: view-invariant body-model variables (§4.3) and silhouette shapes (§4.6.2).
+
+A feature matrix is T×Ξ, one univariate series z^ξ per column (eq. 4.1–4.2), with ``names``
+and ``groups``: the width of each input-space point, in column order (1 for an angle or a
+scalar, 3 for a joint position) — the forest's relational tests compare whole points (§4.5).
+"""
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from ..body.errors import InputError
+from ..body.skeleton import matrix_to_rotation_vector, rotation_vector_to_matrix
+
+KINDS = ("angles", "tilt", "height", "positions")
+
+
+@dataclass(frozen=True)
+class FeatureSpec:
+    """Which body-model variables to use: ``kinds`` ⊆ KINDS, ``joints`` (names; None = all).
+
+    angles: the joints' DOF angles; tilt: the global rotation without its yaw (rx, ry);
+    height: the pelvis height; positions: view-invariant joint positions (3 columns each).
+    """
+
+    kinds: tuple = ("angles", "tilt", "height")
+    joints: tuple | None = None
+
+    def __post_init__(self):
+        unknown = set(self.kinds) - set(KINDS)
+        if unknown or not self.kinds:
+            raise InputError(f"feature kinds must be a non-empty subset of {KINDS} (got {self.kinds})",
+                             source="features")
+
+    def to_dict(self):
+        return {"kinds": list(self.kinds), "joints": None if self.joints is None else list(self.joints)}
+
+    @classmethod
+    def from_dict(cls, data):
+        joints = data.get("joints")
+        return cls(tuple(data.get("kinds", cls.kinds)), None if joints is None else tuple(joints))
+
+
+@dataclass
+class Features:
+    """T×Ξ values, their column names and input-space point widths (sum = Ξ)."""
+
+    values: np.ndarray
+    names: list
+    groups: list
+
+    def as_dict(self):
+        return asdict(self)
+
+
+def remove_yaw(poses):
+    """Poses with the global yaw and the XY translation removed (§4.3: a treadmill view).
+
+    The yaw is the heading of the pelvis' lateral (+X) axis in the ground plane, robust to
+    bending forward; the remaining global rotation is R' = Rz(−yaw) · R.
+    """
+    poses = np.array(poses, dtype=float)
+    R = rotation_vector_to_matrix(poses[:, 3:6])
+    yaw = np.arctan2(R[:, 1, 0], R[:, 0, 0])
+    c, s = np.cos(-yaw), np.sin(-yaw)
+    Rz = np.zeros_like(R)
+    Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1], Rz[:, 2, 2] = c, -s, s, c, 1.0
+    poses[:, 3:6] = matrix_to_rotation_vector(Rz @ R)
+    poses[:, 0:2] = 0.0
+    return poses
+
+
+def pose_features(poses, skeleton, spec=FeatureSpec(), bone_lengths=None):
+    """View-invariant features (§4.3) of a T×D pose sequence as :class:`Features`."""
+    poses = remove_yaw(skeleton.validate_poses(poses, source="pose features"))
+    joints = list(skeleton.joint_names[1:]) if spec.joints is None else list(spec.joints)
+    unknown = [j for j in joints if j not in skeleton.joint_index]
+    if unknown:
+        raise InputError(f"unknown joints {unknown}; known: {', '.join(skeleton.joint_names)}",
+                         source="features", where="joints")
+    columns, names, groups = [], [], []
+    if "angles" in spec.kinds:
+        for joint in joints:
+            for index in (skeleton.joint_dofs(joint) if skeleton.joint_index[joint] else []):
+                columns.append(poses[:, index])
+                names.append(skeleton.dof_names[index])
+                groups.append(1)
+    if "tilt" in spec.kinds:
+        columns += [poses[:, 3], poses[:, 4]]
+        names += ["root_tilt_x", "root_tilt_y"]
+        groups += [1, 1]
+    if "height" in spec.kinds:
+        columns.append(poses[:, 2])
+        names.append("root_height")
+        groups.append(1)
+    if "positions" in spec.kinds:
+        positions = skeleton.joint_positions(poses, bone_lengths)
+        for joint in joints:
+            j = skeleton.joint_index[joint]
+            columns += [positions[:, j, 0], positions[:, j, 1], positions[:, j, 2]]
+            names += [f"{joint}_x", f"{joint}_y", f"{joint}_z"]
+            groups.append(3)
+    if not columns:
+        raise InputError("the feature selection is empty (no DOFs on the chosen joints)", source="features")
+    return Features(np.column_stack(columns), names, groups)
+
+
+SILHOUETTE_NAMES = [f"{q}_{d}" for q in ("top_left", "top_right", "bottom_left", "bottom_right")
+                    for d in ("width", "height")] + ["width", "height", "medial_height"]
+
+
+def _extent(any_mask):
+    """Length from first to last True along the last axis (0 where none)."""
+    n = any_mask.shape[-1]
+    has = any_mask.any(-1)
+    first = any_mask.argmax(-1)
+    last = n - 1 - any_mask[..., ::-1].argmax(-1)
+    return np.where(has, last - first + 1, 0)
+
+
+def silhouette_features(masks):
+    """The 11 shape features of §4.6.2 for T×H×W foreground masks (pixels), as :class:`Features`.
+
+    Masks are aligned on their centroid; the four quadrants around it give the width and height
+    of their foreground; then the silhouette's width and height, and the medial height (top to
+    bottom foreground along the centroid's column).
+    """
+    masks = np.asarray(masks).astype(bool)
+    if masks.ndim != 3:
+        raise InputError(f"expected T×H×W masks, got shape {masks.shape}", source="silhouette features")
+    counts = masks.sum((1, 2))
+    if np.any(counts == 0):
+        raise InputError(f"empty masks at frames {np.flatnonzero(counts == 0)[:5].tolist()}",
+                         source="silhouette features")
+    T, H, W = masks.shape
+    rows, cols = np.arange(H), np.arange(W)
+    cy = np.rint((masks.sum(2) @ rows) / counts).astype(int)
+    cx = np.rint((masks.sum(1) @ cols) / counts).astype(int)
+    upper = rows[None, :] < cy[:, None]
+    left = cols[None, :] < cx[:, None]
+    features = []
+    for vertical in (upper, ~upper):
+        for horizontal in (left, ~left):
+            quadrant = masks & vertical[:, :, None] & horizontal[:, None, :]
+            features += [_extent(quadrant.any(1)), _extent(quadrant.any(2))]
+    features += [_extent(masks.any(1)), _extent(masks.any(2))]
+    features.append(_extent(masks[np.arange(T), :, cx]))
+    return Features(np.column_stack(features).astype(float), list(SILHOUETTE_NAMES), [1] * 11)
+
+
+def validate_sequences(sequences, source="sequences"):
+    """A list of finite T_i×Ξ float arrays with the same Ξ (a single 2-D array is one sequence)."""
+    if isinstance(sequences, np.ndarray) and sequences.ndim == 2:
+        sequences = [sequences]
+    out = []
+    for i, Z in enumerate(sequences):
+        Z = np.asarray(Z, dtype=float)
+        if Z.ndim == 1:
+            Z = Z[:, None]
+        if Z.ndim != 2:
+            raise InputError(f"sequence {i} must be a T×Ξ array (got shape {Z.shape})", source=source)
+        if not np.all(np.isfinite(Z)):
+            bad = np.argwhere(~np.isfinite(Z))[0]
+            raise InputError(f"sequence {i} holds NaN or infinite values (first at frame {bad[0]}, "
+                             f"channel {bad[1]})", source=source)
+        out.append(Z)
+    if not out:
+        raise InputError("no sequences given", source=source)
+    widths = {Z.shape[1] for Z in out}
+    if len(widths) > 1:
+        raise InputError(f"sequences have different channel counts {sorted(widths)}", source=source)
+    return out
