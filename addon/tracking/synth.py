@@ -22,8 +22,8 @@ addon.body.skeleton layout), ``joint_positions`` T×J×3 (metres, world), ``bone
 ``fps`` (), ``labels`` T (action names, str), ``dof_names`` D, ``joint_names`` J, ``camera_names`` C,
 ``dropped`` C×T bool, ``clamped`` T bool (frames whose input pose was clamped into the limits).
 ``ground_truth.json`` holds ``schema`` (= :data:`SCHEMA`), ``fps``, ``frames``, ``cameras``,
-``calibration`` (file, format, jitter), ``segments`` (label, start, end frame, end exclusive,
-0-based), ``dropped`` (per camera, 0-based frame indices), ``clamped_frames``, ``unseen_cameras``,
+``calibration`` (file, format, jitter), ``segments`` (label, start, end, confidence: 0-based frames,
+end exclusive, as :mod:`addon.body.intervals`), ``dropped`` (per camera, 0-based frame indices), ``clamped_frames``, ``unseen_cameras``,
 ``noise``, ``seed``, ``depth_units`` ("mm"), ``layout`` (path patterns).
 
 Bad input: poses outside the limits are clamped into them (a warning says how many frames);
@@ -44,6 +44,7 @@ from ..body.calibration_io import write_calibration
 from ..body.cameras import Camera, CameraRig
 from ..body.errors import InputError
 from ..body.fileio import atomic_path, write_text_atomic
+from ..body.intervals import intervals_from_labels, intervals_to_dicts
 from ..body.skeleton import rotation_vector_to_matrix
 from .render import posed_vertices
 
@@ -270,7 +271,7 @@ def synthesise(out_dir, poses, skeleton, mesh, rig, renderer, *, labels=None, bo
     write_calibration(calibration_file, written, calibration_format)
     if jittered:
         write_calibration(out_dir / "calibration_true.yml", rig, "opencv-yaml")
-    segments = _segments(labels)
+    segments = intervals_to_dicts(intervals_from_labels(labels))
     with atomic_path(out_dir / "ground_truth.npz") as tmp:
         with open(tmp, "wb") as fh:
             np.savez_compressed(fh, poses=poses, joint_positions=joints, bone_lengths=lengths, fps=float(fps),
@@ -289,13 +290,6 @@ def synthesise(out_dir, poses, skeleton, mesh, rig, renderer, *, labels=None, bo
                | {"background": "{camera}/background.png", "arrays": "ground_truth.npz"}}
     write_text_atomic(out_dir / "ground_truth.json", json.dumps(summary, indent=2))
     return summary
-
-
-def _segments(labels):
-    """Runs of equal labels as ``[{"label", "start", "end"}]`` (0-based, end exclusive)."""
-    change = np.flatnonzero(labels[1:] != labels[:-1]) + 1
-    starts, ends = np.r_[0, change], np.r_[change, len(labels)]
-    return [{"label": str(labels[s]), "start": int(s), "end": int(e)} for s, e in zip(starts, ends)]
 
 
 def read_ground_truth(path):
