@@ -170,7 +170,7 @@ def segment_features(features, metric=None, settings=None):
                         [{k: v for k, v in r.items() if k != "labels"} for r in runs])
 
 
-def segment_motion(joint_positions, joint_names, fps, metric=None, settings=None, label_prefix="behaviour "):
+def segment_motion(joint_positions, joint_names, fps, metric=None, settings=None, label_prefix="B"):
     """Behaviours of a motion (T×J×3 joint positions at ``fps``) as per-source-frame labels and intervals."""
     settings = settings or SegmentationSettings()
     features, frames = pose_features(joint_positions, joint_names, fps, settings.feature_fps)

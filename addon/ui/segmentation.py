@@ -1,0 +1,75 @@
+"""Segment sub-panel: cluster the active armature's action into behaviours (thesis chapter 5).
+
+The operator wraps :func:`addon.blender.segmentation.segment_armature`, shows its stages on the
+window manager's progress indicator and reports :class:`InputError` as an ERROR.
+"""
+
+import bpy
+from bpy.props import IntProperty, StringProperty
+
+from ..blender.segmentation import MARKER_PREFIX, segment_armature
+from ..body.errors import InputError
+from ..segmentation.pipeline import LearnedMetric, SegmentationSettings
+
+
+class ARTICULA_OT_segment_behaviours(bpy.types.Operator):
+    """Cluster the active armature's action into behaviours: colour-coded timeline markers, NLA strips and sequencer strips"""
+
+    bl_idname = "articula.segment_behaviours"
+    bl_label = "Segment Behaviours"
+    bl_options = {"REGISTER", "UNDO"}
+
+    metric_path: StringProperty(name="Metric", subtype="FILE_PATH",
+                                description="Learned ITML metric (.npz); empty: Euclidean distance")
+    primitives: IntProperty(name="Primitives", description="Ward primitives (words) K", default=21, min=2, max=128)
+    window: IntProperty(name="Window", description="HDP window length in 30-Hz frames (½ overlap)",
+                        default=15, min=4, max=60)
+    seeds: IntProperty(name="Seeds", description="HDP runs per concentration pair; the best likelihood wins",
+                       default=3, min=1, max=10)
+
+    @classmethod
+    def poll(cls, context):
+        obj = context.active_object
+        return obj is not None and obj.type == "ARMATURE" and obj.animation_data is not None \
+            and obj.animation_data.action is not None
+
+    def execute(self, context):
+        wm = context.window_manager
+        wm.progress_begin(0, 100)
+        try:
+            metric = LearnedMetric.load(bpy.path.abspath(self.metric_path)) if self.metric_path else None
+            settings = SegmentationSettings(n_primitives=self.primitives, window=self.window,
+                                            seeds=tuple(range(self.seeds)))
+            _, intervals, result = segment_armature(
+                context.active_object, metric=metric, settings=settings, scene=context.scene,
+                progress=lambda fraction, message: wm.progress_update(int(100 * fraction)))
+        except InputError as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        finally:
+            wm.progress_end()
+        self.report({"INFO"}, f"{result.n_behaviours} behaviours in {len(intervals)} intervals")
+        return {"FINISHED"}
+
+
+class ARTICULA_PT_segment(bpy.types.Panel):
+    """Behaviour segmentation of the active armature's motion."""
+
+    bl_idname = "ARTICULA_PT_segment"
+    bl_label = "Segment"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Articula"
+    bl_parent_id = "ARTICULA_PT_motion_analysis"
+
+    def draw(self, context):
+        layout = self.layout
+        col = layout.column(align=True)
+        col.operator(ARTICULA_OT_segment_behaviours.bl_idname, icon="SEQ_STRIP_DUPLICATE")
+        found = sorted({m.name[len(MARKER_PREFIX):] for m in context.scene.timeline_markers
+                        if m.name.startswith(MARKER_PREFIX)})
+        if found:
+            col.label(text=f"{len(found)} behaviours on the timeline", icon="MARKER_HLT")
+
+
+classes = (ARTICULA_OT_segment_behaviours, ARTICULA_PT_segment)

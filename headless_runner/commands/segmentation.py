@@ -1,0 +1,129 @@
+"""``segment``: behaviours of a motion on Blender's timeline plus CSV/JSON (thesis chapter 5);
+``learn-segmentation-metric``: the ITML metric from labelled ASF/AMC captures."""
+
+import csv
+import io
+import json
+import time
+from pathlib import Path
+
+from headless_runner.cli import progress
+
+
+def register(subparsers):
+    seg = subparsers.add_parser("segment", help="cluster a motion into behaviours: timeline markers, NLA strips, "
+                                                "colour strips, CSV/JSON")
+    seg.add_argument("motion", type=Path, help=".bvh, .amc (with --asf) or a .blend with an animated armature")
+    seg.add_argument("--asf", type=Path, help="the ASF skeleton of an .amc motion")
+    seg.add_argument("--armature", help="armature object of a .blend (default: the first animated one)")
+    seg.add_argument("--metric", type=Path, help="learned metric (.npz from learn-segmentation-metric); "
+                                                 "default: Euclidean")
+    seg.add_argument("--primitives", type=int, default=21, help="Ward primitives K (default 21)")
+    seg.add_argument("--window", type=int, default=15, help="HDP window in 30-Hz frames (default 15)")
+    seg.add_argument("--seeds", type=int, default=3, help="HDP seeds per concentration pair (default 3)")
+    seg.add_argument("--out", type=Path, help="the .blend to write")
+    seg.add_argument("--csv", type=Path, help="write the behaviour intervals as CSV")
+    seg.add_argument("--json", type=Path, help="write intervals, per-frame labels and settings as JSON")
+    seg.set_defaults(handler=_segment)
+
+    learn = subparsers.add_parser("learn-segmentation-metric",
+                                  help="learn the ITML pose metric from labelled ASF/AMC captures")
+    learn.add_argument("amc", type=Path, nargs="+", help="labelled .amc captures")
+    learn.add_argument("--asf", type=Path, required=True, help="their ASF skeleton")
+    learn.add_argument("--labels", type=Path, required=True,
+                       help="folder of per-capture label files <capture>.txt (integers at --label-fps)")
+    learn.add_argument("--label-fps", type=float, default=10.0, help="rate of the label files (default 10)")
+    learn.add_argument("--mirror", action="store_true", help="symmetry unbiasing with mirrored poses")
+    learn.add_argument("--align", action="store_true", help="DTW temporal-alignment constraints")
+    learn.add_argument("--triplets", type=int, default=3000, help="random triplets (default 3000)")
+    learn.add_argument("--seed", type=int, default=0)
+    learn.add_argument("--out", type=Path, required=True, help="the metric file (.npz) to write")
+    learn.set_defaults(handler=_learn)
+
+
+def _animated_armature(bpy, name):
+    if name:
+        obj = bpy.data.objects.get(name)
+        if obj is None or obj.type != "ARMATURE":
+            from addon.body.errors import InputError
+
+            raise InputError(f"no armature named {name!r}", source=bpy.data.filepath, where="--armature")
+        return obj
+    for obj in bpy.data.objects:
+        if obj.type == "ARMATURE" and obj.animation_data and obj.animation_data.action:
+            return obj
+    from addon.body.errors import InputError
+
+    raise InputError("no animated armature in the file", source=bpy.data.filepath)
+
+
+def _segment(args, parser):
+    import bpy
+
+    from addon.blender import commands
+    from addon.blender.segmentation import segment_armature
+    from addon.body.fileio import write_text_atomic
+    from addon.body.intervals import intervals_to_dicts
+    from addon.segmentation.pipeline import LearnedMetric, SegmentationSettings, settings_dict
+
+    if args.motion.suffix.lower() == ".amc" and args.asf is None:
+        parser.error("an .amc motion needs --asf SKELETON.asf")
+    if not (args.out or args.csv or args.json):
+        parser.error("give at least one of --out, --csv, --json")
+    if args.seeds < 1:
+        parser.error("--seeds must be at least 1")
+    start = time.perf_counter()
+    metric = LearnedMetric.load(args.metric) if args.metric else None
+    settings = SegmentationSettings(n_primitives=args.primitives, window=args.window, seeds=tuple(range(args.seeds)))
+    if args.motion.suffix.lower() == ".blend":
+        bpy.ops.wm.open_mainfile(filepath=str(args.motion))
+        obj = _animated_armature(bpy, args.armature)
+    else:
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        progress(f"reading {args.motion}")
+        obj, _, _ = commands.import_motion(args.motion, skeleton_path=args.asf, with_mesh=False,
+                                           scene=bpy.context.scene)
+    labels, intervals, result = segment_armature(
+        obj, metric=metric, settings=settings, scene=bpy.context.scene,
+        progress=lambda fraction, message: progress(f"{100 * fraction:3.0f} % {message}"))
+    seconds = round(time.perf_counter() - start, 2)
+    progress(f"{result.n_behaviours} behaviours in {len(intervals)} intervals over {len(labels)} frames "
+             f"({'learned' if metric else 'Euclidean'} metric, {seconds} s)")
+    if args.out:
+        progress(f"wrote {commands.save_blend(args.out)}")
+    if args.csv:
+        text = io.StringIO()
+        writer = csv.writer(text, lineterminator="\n")
+        writer.writerow(["label", "start", "end", "confidence"])
+        writer.writerows([iv.label, iv.start, iv.end, iv.confidence] for iv in intervals)
+        write_text_atomic(args.csv, text.getvalue())
+        progress(f"wrote {args.csv}")
+    if args.json:
+        document = {"motion": str(args.motion), "armature": obj.name, "metric": str(args.metric or "euclidean"),
+                    "n_behaviours": result.n_behaviours, "intervals": intervals_to_dicts(intervals),
+                    "frame_labels": labels.tolist(), "settings": settings_dict(settings),
+                    "hdp_runs": result.runs, "seconds": seconds}
+        write_text_atomic(args.json, json.dumps(document, indent=1))
+        progress(f"wrote {args.json}")
+    return 0
+
+
+def _learn(args, parser):
+    from addon.segmentation.datasets import load_labelled_amc
+    from addon.segmentation.pipeline import learn_metric
+
+    if args.triplets < 10:
+        parser.error("--triplets must be at least 10")
+    motions = []
+    for amc in args.amc:
+        progress(f"reading {amc}")
+        motions.append(load_labelled_amc(args.asf, amc, args.labels / f"{amc.stem}.txt", args.label_fps))
+    sequences = [m.features(30.0) for m in motions]
+    mirrored = [m.features(30.0, mirror=True) for m in motions] if args.mirror else []
+    progress(f"learning the metric from {sum(len(s.labels) for s in sequences)} frames"
+             f"{' + mirrored' if args.mirror else ''}{' with alignment' if args.align else ''}")
+    metric = learn_metric(sequences, mirrored, alignment=args.align, n_triplets=args.triplets,
+                          random_state=args.seed)
+    metric.save(args.out)
+    progress(f"λ = {metric.slack:g} (cross-validated impurity {metric.validation}); wrote {args.out}")
+    return 0
