@@ -54,8 +54,14 @@ class PortraitSet:
         self.starts = np.concatenate([[0], np.cumsum(self.lengths * self.n_variables)[:-1]]).astype(int)
         self.points = np.concatenate([X.reshape(-1, self.m) for X in tensors])
 
-    def rows(self, sequence, variable):
-        return self.starts[sequence] + variable, self.lengths[sequence]
+    @classmethod
+    def from_points(cls, points, lengths, n_variables, m):
+        """Rebuild from the flat arrays (as stored in a model file)."""
+        self = cls.__new__(cls)
+        self.points, self.lengths = np.asarray(points, float), np.asarray(lengths, int)
+        self.n_variables, self.m = int(n_variables), int(m)
+        self.starts = np.concatenate([[0], np.cumsum(self.lengths * self.n_variables)[:-1]]).astype(int)
+        return self
 
 
 def _walk(a, b, pairs_a, pairs_b, variables, delta, periodic):
