@@ -101,7 +101,7 @@ class _LengthLikelihood:
         return self.likelihood.log_weights(costs, beta)
 
 
-def estimate_bone_lengths(skeleton, pose, likelihood, rng, particles=200, layers=8, bounds=(0.8, 1.25)):
+def estimate_bone_lengths(skeleton, pose, likelihood, rng, particles=300, layers=10, bounds=(0.8, 1.25)):
     """Bone lengths (J,) by an annealed layered filter on the scale factors of
     :data:`LENGTH_GROUPS` at a known pose (§3.7); other joints keep their default length."""
     G = len(LENGTH_GROUPS)

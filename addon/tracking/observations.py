@@ -1,0 +1,202 @@
+"""Silhouettes from footage: background subtraction, clean-up, and silhouette files (thesis §3.6.1).
+
+The thesis' model is the running Gaussian average per pixel in RGB [WADP97] with shadow
+suppression [XLP05]: a pixel is foreground when its colour is far from the background mean in
+units of the per-pixel standard deviation, unless it is a *shadow* — darker than the background
+by a bounded factor with nearly the same chromaticity.  OpenCV's MOG2 and KNN subtractors are
+alternatives.  Silhouettes can also be read directly from image folders or videos.
+"""
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..body.errors import InputError
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
+METHODS = ("gaussian", "mog2", "knn")
+
+
+class RunningGaussianBackground:
+    """Per-pixel running Gaussian in RGB: μ ← (1−ρ)μ + ρx, σ² ← (1−ρ)σ² + ρ(x−μ)² on background.
+
+    ``threshold`` is in standard deviations; shadows are pixels whose brightness ratio to the
+    background lies in ``shadow_range`` with chromaticity within ``shadow_chroma`` (they stay
+    background and are not learnt).
+    """
+
+    def __init__(self, background, learning_rate=0.02, threshold=3.0, min_sigma=6.0,
+                 shadow_range=(0.45, 0.95), shadow_chroma=0.04):
+        background = np.asarray(background, dtype=np.float32)
+        if background.ndim != 3 or background.shape[2] != 3:
+            raise InputError(f"a background plate must be H×W×3 colour, got shape {background.shape}",
+                             source="background")
+        self.mean = background.copy()
+        self.var = np.full(background.shape, min_sigma ** 2, dtype=np.float32)
+        self.learning_rate, self.threshold, self.min_sigma = learning_rate, threshold, min_sigma
+        self.shadow_range, self.shadow_chroma = shadow_range, shadow_chroma
+
+    def apply(self, frame):
+        """Foreground mask (H×W bool) of an H×W×3 frame; the model learns the background pixels."""
+        frame = np.asarray(frame, dtype=np.float32)
+        if frame.shape != self.mean.shape:
+            raise InputError(f"frame of shape {frame.shape} does not match the background {self.mean.shape}",
+                             source="footage")
+        diff = frame - self.mean
+        distance = np.sqrt(np.sum(diff ** 2 / np.maximum(self.var, self.min_sigma ** 2), axis=2) / 3.0)
+        foreground = distance > self.threshold
+        shadow = foreground & self.shadows(frame)
+        foreground &= ~shadow
+        learn = ~foreground & ~shadow
+        rho = self.learning_rate
+        self.mean[learn] += rho * diff[learn]
+        self.var[learn] = (1 - rho) * self.var[learn] + rho * diff[learn] ** 2
+        return foreground
+
+    def shadows(self, frame):
+        """Pixels darker than the background by a bounded ratio with unchanged chromaticity [XLP05]."""
+        brightness = frame.sum(axis=2) + 1e-3
+        reference = self.mean.sum(axis=2) + 1e-3
+        ratio = brightness / reference
+        chroma = np.abs(frame / brightness[..., None] - self.mean / reference[..., None]).max(axis=2)
+        return (ratio >= self.shadow_range[0]) & (ratio <= self.shadow_range[1]) & (chroma <= self.shadow_chroma)
+
+
+def subtractor(method, background=None, **options):
+    """A background model with ``apply(frame) → H×W bool``: ``gaussian`` (needs a plate), ``mog2``, ``knn``."""
+    if method == "gaussian":
+        if background is None:
+            raise InputError("the running Gaussian average needs a background plate", source="background")
+        return RunningGaussianBackground(background, **options)
+    if method in ("mog2", "knn"):
+        model = (cv2.createBackgroundSubtractorMOG2(detectShadows=True) if method == "mog2"
+                 else cv2.createBackgroundSubtractorKNN(detectShadows=True))
+        rate = options.get("learning_rate", -1 if background is None else 0.002)
+        if background is not None:  # the plate seeds every mixture component
+            for _ in range(30):
+                model.apply(np.asarray(background, dtype=np.uint8), learningRate=-1)
+
+        class _OpenCV:
+            def apply(self, frame):
+                return model.apply(np.asarray(frame, dtype=np.uint8), learningRate=rate) == 255
+
+        return _OpenCV()
+    raise InputError(f"unknown background method {method!r}; known: {', '.join(METHODS)}", source="background")
+
+
+def clean(mask, open_px=1, close_px=2, min_area=50):
+    """Morphological opening then closing, and removal of blobs smaller than ``min_area`` pixels."""
+    mask = np.asarray(mask, dtype=np.uint8)
+    if open_px:
+        mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE,
+                                                                                (2 * open_px + 1,) * 2))
+    if close_px:
+        mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE,
+                                                                                 (2 * close_px + 1,) * 2))
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    keep = np.zeros(count, dtype=bool)
+    keep[1:] = stats[1:, cv2.CC_STAT_AREA] >= min_area
+    return keep[labels]
+
+
+def foreground_ratio(silhouettes):
+    """Foreground fraction per view and frame (T×C) of T×C×H×W silhouettes — the per-view report."""
+    s = np.asarray(silhouettes, dtype=bool)
+    return s.reshape(s.shape[0], s.shape[1], -1).mean(axis=2)
+
+
+def read_frames(path):
+    """Frames (list of H×W×3 uint8 RGB) of a video file or a folder of images in name order."""
+    path = Path(path)
+    if path.is_dir():
+        files = sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        if not files:
+            raise InputError("no images in the folder", source=path)
+        frames = []
+        for file in files:
+            image = cv2.imread(str(file), cv2.IMREAD_COLOR)
+            if image is None:
+                raise InputError("unreadable image", source=file)
+            frames.append(cv2.cvtColor(image, cv2.COLOR_BGR2RGB))
+        return frames
+    capture = cv2.VideoCapture(str(path))
+    frames = []
+    while capture.isOpened():
+        ok, image = capture.read()
+        if not ok:
+            break
+        frames.append(cv2.cvtColor(image, cv2.COLOR_BGR2RGB))
+    capture.release()
+    if not frames:
+        raise InputError("not a readable video or image folder", source=path)
+    return frames
+
+
+def read_silhouettes(path, size=None):
+    """Silhouettes (T×H×W bool) from a folder of mask images or a mask video (foreground > 127).
+
+    ``size`` (width, height) checks the calibrated image size; masks of another size are resized
+    when their aspect ratio matches, otherwise rejected.
+    """
+    frames = read_frames(path)
+    masks = []
+    for i, frame in enumerate(frames):
+        gray = frame.max(axis=2)
+        if size is not None and (gray.shape[1], gray.shape[0]) != tuple(size):
+            w, h = size
+            if abs(gray.shape[1] / gray.shape[0] - w / h) > 0.01:
+                raise InputError(f"mask is {gray.shape[1]}×{gray.shape[0]}, the camera is calibrated at {w}×{h}",
+                                 source=path, where=f"frame {i}")
+            gray = cv2.resize(gray, (w, h), interpolation=cv2.INTER_NEAREST)
+        masks.append(gray > 127)
+    return np.stack(masks)
+
+
+def silhouettes_from_footage(frames, background=None, method="gaussian", cleanup=True, **options):
+    """Silhouettes (T×H×W bool) of a list of RGB frames by background subtraction and clean-up."""
+    model = subtractor(method, background, **options)
+    masks = [model.apply(frame) for frame in frames]
+    return np.stack([clean(m) if cleanup else m for m in masks])
+
+
+def stack_views(per_view, names):
+    """Silhouettes T×C×H×W from per-camera T×H×W arrays; frame counts and sizes must agree."""
+    counts = {name: len(v) for name, v in zip(names, per_view)}
+    if len(set(counts.values())) != 1:
+        raise InputError("frame counts differ across cameras: " + ", ".join(f"{n}: {c}" for n, c in counts.items()),
+                         source="silhouettes")
+    shapes = {name: v.shape[1:] for name, v in zip(names, per_view)}
+    if len(set(shapes.values())) != 1:
+        raise InputError("image sizes differ across cameras: " + ", ".join(f"{n}: {s[1]}×{s[0]}" for n, s in
+                                                                            shapes.items()), source="silhouettes")
+    return np.stack(per_view, axis=1)
+
+
+def load_views(folders, rig, background_plates=None, method="gaussian"):
+    """Silhouettes T×C×H×W for a rig from one path per camera (``folders``: camera name → path).
+
+    A path holds masks, or footage when ``background_plates`` (camera name → image path) is given
+    (or the method needs no plate).  Every calibrated camera needs a path and vice versa.
+    """
+    missing = [c for c in rig.names if c not in folders]
+    extra = [c for c in folders if c not in rig.names]
+    if missing or extra:
+        raise InputError(("cameras without silhouettes/footage: " + ", ".join(missing) if missing else "") +
+                         ("; " if missing and extra else "") +
+                         ("paths for cameras without calibration: " + ", ".join(extra) if extra else ""),
+                         source="views")
+    views = []
+    for camera in rig:
+        path = folders[camera.name]
+        if background_plates is None and method == "gaussian":
+            views.append(read_silhouettes(path, size=(camera.width, camera.height)))
+            continue
+        plate = None
+        if background_plates is not None:
+            image = cv2.imread(str(background_plates[camera.name]), cv2.IMREAD_COLOR)
+            if image is None:
+                raise InputError("unreadable background plate", source=background_plates[camera.name])
+            plate = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+        views.append(silhouettes_from_footage(read_frames(path), plate, method))
+    return stack_views(views, rig.names)

@@ -1,0 +1,107 @@
+"""End-to-end tracking on a synthetic 4-view walk with known ground truth (thesis §3.7)."""
+
+import numpy as np
+import pytest
+
+from addon.body.cameras import default_ring
+from addon.body.errors import InputError
+from addon.body.procedural import walk
+from addon.body.skeleton import default_skeleton
+from addon.tracking.likelihood import SilhouetteLikelihood, capsule_renderer
+from addon.tracking.presets import preset
+from addon.tracking.track import summary, track
+
+FRAMES = 8
+
+
+@pytest.fixture(scope="module")
+def scene():
+    skeleton = default_skeleton()
+    rig = default_ring(4, width=160, height_px=120)
+    subject = skeleton.default_lengths * 1.06  # a taller subject than the model's default
+    truth = walk(skeleton, frames=FRAMES, fps=30, bone_lengths=subject)
+    renderer = capsule_renderer(skeleton, rig)
+    silhouettes = renderer(truth, subject)
+    return skeleton, rig, renderer, silhouettes, truth, subject
+
+
+def joint_error_mm(skeleton, result, truth, lengths):
+    return 1000 * np.linalg.norm(result.joint_positions - skeleton.joint_positions(truth, lengths), axis=-1).mean()
+
+
+@pytest.fixture(scope="module")
+def hpf_run(scene):
+    skeleton, rig, renderer, silhouettes, truth, subject = scene
+    config = preset("HPF", skeleton, evaluations=700)
+    return track(silhouettes, skeleton, rig, renderer, truth[0], config, estimate_lengths=True, seed=5)
+
+
+def test_hpf_tracks_the_walk_with_estimated_lengths(scene, hpf_run):
+    skeleton, rig, renderer, silhouettes, truth, subject = scene
+    result = hpf_run
+    assert result.complete and result.observed.all()
+    ratio = result.bone_lengths[1:] / skeleton.default_lengths[1:]
+    assert abs(np.median(ratio) - 1.06) < 0.03
+    error = joint_error_mm(skeleton, result, truth, subject)
+    assert error < 80.0, error
+    assert np.all((result.survival > 0.2) & (result.survival <= 1.0))
+    assert np.all(result.evaluations == 700)
+    assert 0 < result.spread_mm.mean() < 100
+    info = summary(result, skeleton)
+    assert info["frames"] == FRAMES and info["unobserved_frames"] == []
+
+
+def test_apf_tracks_and_is_deterministic(scene):
+    skeleton, rig, renderer, silhouettes, truth, subject = scene
+    config = preset("APF", skeleton, evaluations=700)
+    a = track(silhouettes[:4], skeleton, rig, renderer, truth[0], config, bone_lengths=subject, seed=2)
+    b = track(silhouettes[:4], skeleton, rig, renderer, truth[0], config, bone_lengths=subject, seed=2)
+    np.testing.assert_array_equal(a.poses, b.poses)
+    assert joint_error_mm(skeleton, a, truth[:4], subject) < 100.0
+    # β adapted to the target survival rate (eq. 3.17); above it only where β reached its cap of 1
+    assert np.all(a.survival >= 0.49) and np.median(a.survival) == pytest.approx(0.5, abs=0.01)
+    assert np.all(a.survival[a.betas < 1.0] <= 0.51)
+
+
+def test_resume_matches_an_uninterrupted_run(scene, tmp_path):
+    skeleton, rig, renderer, silhouettes, truth, subject = scene
+    config = preset("APO-HPF", skeleton, evaluations=400)
+    args = (silhouettes[:5], skeleton, rig, renderer, truth[0], config)
+    whole = track(*args, bone_lengths=subject, seed=1)
+    checkpoint = tmp_path / "run.npz"
+    seen = []
+    first = track(*args, bone_lengths=subject, seed=1, checkpoint=checkpoint, checkpoint_every=2,
+                  progress=lambda done, total, r: seen.append(done), should_stop=lambda: len(seen) == 3)
+    assert not first.complete and first.frames == 3
+    rest = track(*args, bone_lengths=subject, seed=1, checkpoint=checkpoint)
+    assert rest.complete
+    np.testing.assert_array_equal(rest.poses, whole.poses)
+    np.testing.assert_array_equal(rest.spread_mm, whole.spread_mm)
+    with pytest.raises(InputError, match="another run"):
+        track(*args, bone_lengths=subject, seed=2, checkpoint=checkpoint)
+
+
+def test_empty_silhouette_frame_is_flagged_and_tracking_continues(scene):
+    skeleton, rig, renderer, silhouettes, truth, subject = scene
+    broken = silhouettes[:4].copy()
+    broken[2] = False
+    config = preset("HPF", skeleton, evaluations=400)
+    result = track(broken, skeleton, rig, renderer, truth[0], config, bone_lengths=subject, seed=0)
+    assert result.observed.tolist() == [True, True, False, True]
+    assert result.evaluations[2] == 0
+    assert joint_error_mm(skeleton, result, truth[:4], subject) < 90.0
+
+
+def test_bad_input(scene):
+    skeleton, rig, renderer, silhouettes, truth, subject = scene
+    config = preset("HPF", skeleton, evaluations=100)
+    with pytest.raises(InputError, match="expected 4 silhouettes"):
+        SilhouetteLikelihood(silhouettes[0, :3], skeleton, subject, renderer, rig)
+    outside = truth[0].copy()
+    outside[skeleton.dof_index("lknee_rx")] = -1.0
+    with pytest.raises(InputError, match="initial pose: outside the joint limits: lknee_rx"):
+        track(silhouettes, skeleton, rig, renderer, outside, config)
+    nan = silhouettes[:2].astype(float)
+    nan[1, 0, 0, 0] = np.nan
+    with pytest.raises(InputError, match="silhouettes, frame 1: contains NaN"):
+        track(nan, skeleton, rig, renderer, truth[0], config)
