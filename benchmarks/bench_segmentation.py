@@ -1,0 +1,163 @@
+"""Behaviour segmentation figures (thesis §5.4, layout of Tables 5.1–5.2) with two naive baselines.
+
+mocap6 (../shared/data/mocap6, the five captures with raw AMC): the ITML metric is learned on
+some captures and the others are clustered — leave one capture out, and across subjects
+(13 → 14, 14 → 13).  Rows: Euclidean (I), learned metric (normal, mirror, mirror + align),
+equal time chunks, ruptures change points + distance-threshold clustering (its penalty and
+threshold tuned on the training captures).  Columns: M1, M2, M3 (%), Error k (§5.4.2).
+Synthetic: concatenations of procedural actions with known boundaries, the metric learned on
+other procedural sequences (other subjects' sizes, other orders).  Then seconds per 10 000
+input frames.
+
+Run: .venv/bin/python benchmarks/bench_segmentation.py [--quick] [--only mocap6|synthetic|speed]
+"""
+
+import argparse
+import itertools
+import os
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from addon.body.procedural import ACTIONS, scaled_lengths, sequence  # noqa: E402
+from addon.body.skeleton import default_skeleton  # noqa: E402
+from addon.segmentation.baselines import change_point_clusters, equal_chunks  # noqa: E402
+from addon.segmentation.datasets import LabelledMotion, mocap6_motions  # noqa: E402
+from addon.segmentation.metrics import evaluate  # noqa: E402
+from addon.segmentation.pipeline import SegmentationSettings, learn_metric, segment_features, segment_motion  # noqa: E402
+
+SHARED = Path(__file__).resolve().parents[2] / "shared"
+FPS = 30.0
+VARIANTS = {"normal": (False, False), "mirror": (True, False), "mirror+align": (True, True)}
+CPD_GRID = tuple(itertools.product((5.0, 10.0, 20.0), (0.1, 0.2, 0.35)))
+
+
+def tuned_change_points(training):
+    """(penalty, threshold quantile) of the change-point baseline with the best mean M3 on training."""
+    def score(params):
+        return np.mean([evaluate(change_point_clusters(s.features, *params), s.labels, FPS)["M3"] for s in training])
+    return max(CPD_GRID, key=score)
+
+
+def run_protocol(name, train_motions, test_motions, args, table):
+    train = [m.features(FPS) for m in train_motions]
+    mirrored = [m.features(FPS, mirror=True) for m in train_motions]
+    metrics = {}
+    for variant, (mirror, align) in VARIANTS.items():
+        start = time.perf_counter()
+        metrics[variant] = learn_metric(train, mirrored if mirror else [], alignment=align, slacks=args.slacks,
+                                        n_triplets=args.triplets, random_state=0)
+        print(f"  [{name}] metric {variant}: λ = {metrics[variant].slack:g} "
+              f"({time.perf_counter() - start:.0f} s)", flush=True)
+    cpd = tuned_change_points(train)
+    settings = SegmentationSettings()
+    for motion in test_motions:
+        test = motion.features(FPS)
+        rows = {"I (Euclidean)": segment_features(test.features, None, settings).labels}
+        for variant, metric in metrics.items():
+            rows[f"A {variant}"] = segment_features(test.features, metric, settings).labels
+        rows["equal chunks (10)"] = equal_chunks(len(test.labels), 10)
+        rows[f"change points (pen {cpd[0]:g}, q {cpd[1]:g})"] = change_point_clusters(test.features, *cpd)
+        for row, labels in rows.items():
+            key = "change points" if row.startswith("change points") else row
+            table.setdefault(key, []).append(evaluate(labels, test.labels, FPS))
+        print(f"  [{name}] {motion.name}: true k {len(np.unique(test.labels))}, " + ", ".join(
+            f"{row.split(' (')[0]} M3 {100 * table[row if not row.startswith('change') else 'change points'][-1]['M3']:.0f}"
+            for row in rows), flush=True)
+
+
+def print_table(title, table):
+    print(f"\n{title}\n")
+    print("| method | M1 % | M2 % | M3 % | Error k |\n|---|---|---|---|---|")
+    for row, scores in table.items():
+        mean = {k: np.nanmean([s[k] for s in scores]) for k in scores[0]}
+        print(f"| {row} | {100 * mean['M1']:.1f} | {100 * mean['M2']:.1f} | {100 * mean['M3']:.1f} | "
+              f"{mean['error_k']:.2f} |")
+    print(f"\n({len(next(iter(table.values())))} test sequences)", flush=True)
+
+
+def mocap6(args):
+    motions = mocap6_motions(SHARED / "data")
+    if args.quick:
+        motions = motions[1:4]
+    by_name = {m.name: m for m in motions}
+    loo = {}
+    for held in motions:
+        run_protocol(f"leave {held.name} out", [m for m in motions if m is not held], [held], args, loo)
+    print_table("mocap6, leave one capture out (metric learned on the other captures)", loo)
+    cross = {}
+    subject13 = [m for n, m in by_name.items() if n.startswith("13_")]
+    subject14 = [m for n, m in by_name.items() if n.startswith("14_")]
+    if subject13 and subject14:
+        run_protocol("13 → 14", subject13, subject14, args, cross)
+        run_protocol("14 → 13", subject14, subject13, args, cross)
+        print_table("mocap6, across subjects (learned on 13, clustered 14, and back)", cross)
+    return motions
+
+
+def synthetic_motion(name, segments, seed, skeleton, scale):
+    rng = np.random.default_rng(seed)
+    lengths = scaled_lengths(skeleton, scale)
+    poses, labels = sequence(skeleton, segments, fps=FPS, rng=rng, bone_lengths=lengths)
+    codes = np.array([sorted(ACTIONS).index(label) for label in labels])
+    return LabelledMotion(name, skeleton.joint_positions(poses, lengths), tuple(skeleton.joint_names), codes, FPS)
+
+
+def synthetic(args):
+    skeleton = default_skeleton()
+    actions = sorted(ACTIONS)
+    rng = np.random.default_rng(42)
+    n_train, n_test = (2, 2) if args.quick else (4, 5)
+
+    def random_segments():
+        chosen = rng.choice(actions, size=5, replace=False)
+        return [(str(a), int(rng.integers(90, 200))) for a in chosen]
+
+    train = [synthetic_motion(f"train {i}", [(a, int(rng.integers(90, 150))) for a in rng.permutation(actions)],
+                              100 + i, skeleton, rng.uniform(0.9, 1.1)) for i in range(n_train)]
+    test = [synthetic_motion(f"test {i}", random_segments(), 200 + i, skeleton, rng.uniform(0.9, 1.1))
+            for i in range(n_test)]
+    table = {}
+    run_protocol("synthetic", train, test, args, table)
+    print_table("synthetic procedural concatenations (5 actions of 10, 3–7 s each; metric from other subjects)",
+                table)
+
+
+def speed(motions):
+    print("\nspeed (seconds per 10 000 input frames; a shared 2-core machine, so timings are noisy)\n")
+    points = np.concatenate([m.joint_positions for m in motions])
+    labelled = [m.features(FPS) for m in motions[:2]]
+    metric = learn_metric(labelled, slacks=(10.0,), n_triplets=3000)
+    for name, chosen in (("Euclidean", None), ("learned metric", metric)):
+        start = time.perf_counter()
+        segment_motion(points, motions[0].joint_names, motions[0].fps, chosen, SegmentationSettings())
+        seconds = time.perf_counter() - start
+        print(f"| {name} | {len(points)} frames at {motions[0].fps:g} Hz | {seconds:.2f} s | "
+              f"{1e4 * seconds / len(points):.2f} s per 10 000 frames |")
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer sequences (a smoke run)")
+    parser.add_argument("--only", choices=("mocap6", "synthetic", "speed"))
+    parser.add_argument("--triplets", type=int, default=3000)
+    parser.add_argument("--slacks", type=float, nargs="+", default=(1.0, 10.0, 100.0))
+    args = parser.parse_args()
+    have_data = (SHARED / "data" / "mocap6").is_dir()
+    motions = None
+    if args.only in (None, "mocap6") and have_data:
+        motions = mocap6(args)
+    if args.only in (None, "synthetic"):
+        synthetic(args)
+    if args.only in (None, "speed") and have_data:
+        speed(motions or mocap6_motions(SHARED / "data"))
+    if not have_data:
+        print("../shared/data/mocap6 is absent: mocap6 tables and the speed figure skipped")
+
+
+if __name__ == "__main__":
+    main()
