@@ -59,9 +59,9 @@ class Take:
     def id(self):
         return f"{self.session}/{self.name}"
 
-    def argv(self, python=None):
+    def argv(self):
         """The process to start: the runner (opening ``blend`` first when set) in this Python."""
-        python = python or sys.executable
+        python = sys.executable
         if self.blend:
             return [python, "-m", "headless_runner.batch", self.blend, self.command, *self.arguments]
         return [python, "-m", "headless_runner", self.command, *self.arguments]
@@ -97,7 +97,7 @@ def load_batch(path, command_parsers):
 
     Raises InputError naming the file and the take (or level) and field for any problem.
     """
-    path = Path(path).resolve()
+    path = Path(os.path.abspath(path))
     try:
         document = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
@@ -187,7 +187,8 @@ def _path_options(sub_parser):
 
 
 def _as_path(text, folder):
-    return str((folder / Path(text).expanduser()).resolve())
+    """Absolute and normalised, symbolic links kept (a farm mounts shared storage by its own name)."""
+    return os.path.abspath(folder / Path(text).expanduser())
 
 
 def _fill(value, names, path, where):
@@ -318,7 +319,7 @@ def run_dask(takes, workers, scheduler, on_result, log_dir=None):
     if scheduler:
         try:
             client, cluster = Client(scheduler), None
-        except OSError as error:
+        except (OSError, ValueError) as error:  # unreachable, timed out, or not an address
             raise InputError(f"cannot reach the dask scheduler: {error}", source=scheduler) from None
     else:
         # Threads suffice: every take is its own process, the worker only waits on it.

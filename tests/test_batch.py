@@ -213,6 +213,27 @@ def test_dask_local_cluster_batch(tmp_path):
     print(f"dask LocalCluster batch, 3 takes on 2 workers: {summary['seconds']:.1f} s")
 
 
+def test_dask_scheduler_address_runs_on_that_cluster(tmp_path):
+    distributed = pytest.importorskip("dask.distributed")
+    path = write(tmp_path, f"""
+        [[sessions]]
+        name = "farm"
+        command = "cameras"
+          [[sessions.takes]]
+          name = "rig"
+          inputs = ["{RIG}"]
+          args = {{ out = "{{take}}.blend" }}
+    """)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp",
+                                  dashboard_address=None) as cluster:
+        done = run_batch(path, "--scheduler", cluster.scheduler_address)
+    assert done.returncode == 0, done.stdout + done.stderr
+    summary = json.loads((tmp_path / "batch_summary.json").read_text())
+    assert (summary["engine"], summary["scheduler"], summary["workers"]) == ("dask", cluster.scheduler_address,
+                                                                            None)
+    assert summary["takes"][0]["status"] == "ok" and (tmp_path / "rig.blend").is_file()
+
+
 def test_dry_run_prints_the_command_lines_and_runs_nothing(tmp_path):
     path = write(tmp_path, BROKEN_BATCH)
     done = run_batch(path, "--dry-run")

@@ -48,7 +48,7 @@ def _batch(args, parser):
             print(f"# {take.id}\n{shlex.join(take.argv())}")
         return 0
     if args.flamenco_job:
-        job = batch.flamenco_job(args.batch_file.resolve(), takes, articula_dir=args.articula_dir)
+        job = batch.flamenco_job(args.batch_file.absolute(), takes, articula_dir=args.articula_dir)
         write_text_atomic(args.flamenco_job, json.dumps(job, indent=2))
         progress(f"wrote {args.flamenco_job}: {_count(takes, 'take')} for the articula-batch Flamenco job type")
         return 0
@@ -69,7 +69,7 @@ def _batch(args, parser):
         results = batch.run_dask(takes, args.workers, args.scheduler, report, log_dir=log_dir)
     else:
         results = batch.run_local(takes, args.workers, report, log_dir=log_dir)
-    report_data = batch.summary(args.batch_file.resolve(), engine, None if args.scheduler else args.workers,
+    report_data = batch.summary(args.batch_file.absolute(), engine, None if args.scheduler else args.workers,
                                 args.scheduler, results, time.perf_counter() - start)
     summary_path = args.summary or args.batch_file.with_name(f"{args.batch_file.stem}_summary.json")
     write_text_atomic(summary_path, json.dumps(report_data, indent=2))
