@@ -8,7 +8,7 @@ is the posterior mean (eq. 3.11), optionally refined by Powell's method: layered
 (§3.4.5).  Layers are DOF subsets χ_l whose union is the state (eq. 3.13); overlap is allowed.
 
 The likelihood is any object with ``cost(states, region) → (P,)``, ``log_weights(costs, β)``,
-``region(joints, mean_state)`` and ``available``; the engine holds no global state and draws every
+``region(joints or None, mean_state)`` and ``available``; the engine holds no global state and draws every
 random number from the generator it is given.
 """
 
@@ -227,7 +227,7 @@ class LayeredParticleFilter:
                 diagnostics.betas.append(0.0)
                 filtered = self.sigmas[l] > 0
                 continue
-            region = None if layer.region_joints is None else likelihood.region(layer.region_joints, mean)
+            region = likelihood.region(layer.region_joints, mean)
             costs = likelihood.cost(states, region)
             diagnostics.evaluations += len(states)
             log_likelihood = likelihood.log_weights(costs, 1.0)
@@ -252,11 +252,12 @@ class LayeredParticleFilter:
         scale = np.where(self.config.sigma > 0, self.config.sigma, 1.0)
         lo = (self.lower - start) / scale
         hi = (self.upper - start) / scale
+        region = likelihood.region(None, start)
         count = [0]
 
         def objective(z):
             count[0] += 1
-            return float(likelihood.cost(np.clip(start + z * scale, self.lower, self.upper)[None])[0])
+            return float(likelihood.cost(np.clip(start + z * scale, self.lower, self.upper)[None], region)[0])
 
         result = minimize(objective, np.zeros_like(start), method="Powell", bounds=list(zip(lo, hi)),
                           options={"maxfev": self.config.local_opt_evaluations, "xtol": 1e-2, "ftol": 1e-4})

@@ -37,50 +37,48 @@ def capsule_renderer(skeleton, rig, capsules=DEFAULT_CAPSULES, chunk=64):
 
     The projected radius of a capsule is ``f·r / z`` at the mean depth of its end points.  Used
     where no mesh is wanted (tests, quick previews) and as the sphere/capsule body of §3.6.3.
+    Output follows :mod:`addon.tracking.render`: view ``c``'s box fills ``[:, c, :h_c, :w_c]``.
     """
     starts = np.array([skeleton.joint_index[a] for a, _, _ in capsules])
     ends = np.array([skeleton.joint_index[b] for _, b, _ in capsules])
     radii = np.array([r for _, _, r in capsules])
     cameras = list(rig)
-    H, W = cameras[0].height, cameras[0].width
-    if any((c.height, c.width) != (H, W) for c in cameras):
-        raise InputError("all cameras must share one image size for rendering", source="camera rig")
+    full = np.array([[0, 0, c.width, c.height] for c in cameras])
 
     def render(poses, bone_lengths, boxes=None):
+        boxes = full if boxes is None else np.asarray(boxes, dtype=int)
+        heights, widths = boxes[:, 3] - boxes[:, 1], boxes[:, 2] - boxes[:, 0]
         joints = skeleton.joint_positions(poses, bone_lengths)
-        out = np.zeros((len(joints), len(cameras), H, W), dtype=bool)
-        canvas = np.zeros((H, W), dtype=np.uint8)
+        out = np.zeros((len(joints), len(cameras), max(heights.max(), 1), max(widths.max(), 1)), dtype=bool)
         for c, camera in enumerate(cameras):
+            h, w = heights[c], widths[c]
+            if h <= 0 or w <= 0:
+                continue
+            canvas = np.zeros((h, w), dtype=np.uint8)
             pixels, depth = camera.project_with_depth(joints)
+            pixels = pixels - boxes[c, :2]
             a, b = pixels[:, starts], pixels[:, ends]
             z = np.maximum(0.5 * (depth[:, starts] + depth[:, ends]), 1e-3)
-            thickness = np.maximum(np.rint(2 * camera.K[0, 0] * radii / z), 1).astype(int)
-            a = np.rint(np.clip(a, -4 * W, 4 * W) * 16).astype(np.int64)
-            b = np.rint(np.clip(b, -4 * W, 4 * W) * 16).astype(np.int64)
+            thickness = np.maximum(np.rint(2 * camera.K[0, 0] * radii / z), 1).astype(int).tolist()
+            a = np.rint(np.clip(a, -4 * camera.width, 4 * camera.width) * 16).astype(np.int64).tolist()
+            b = np.rint(np.clip(b, -4 * camera.width, 4 * camera.width) * 16).astype(np.int64).tolist()
             for p in range(len(joints)):
                 canvas[:] = 0
                 for s in range(len(radii)):
-                    cv2.line(canvas, (int(a[p, s, 0]), int(a[p, s, 1])), (int(b[p, s, 0]), int(b[p, s, 1])), 1,
-                             int(thickness[p, s]), cv2.LINE_8, 4)
-                out[p, c] = canvas.view(bool)
+                    cv2.line(canvas, a[p][s], b[p][s], 1, thickness[p][s], cv2.LINE_8, 4)
+                out[p, c, :h, :w] = canvas.view(bool)
         return out
 
     render.chunk = chunk
     return render
 
 
-def mesh_renderer(mesh, skeleton, rig, backend=None):
-    """A renderer of the skinned body mesh through :func:`addon.tracking.render.render`.
-
-    ``backend`` (optional) is a render function with the same signature (e.g. the Blender
-    Workbench backend); silhouettes only.
-    """
-    from . import render as render_module
-
-    draw = backend or render_module.render
+def mesh_renderer(mesh, skeleton, rig, backend):
+    """A renderer of the skinned body mesh through a backend of :mod:`addon.tracking.render`
+    (``backend.render(poses, bone_lengths, mesh, skeleton, rig, depth, boxes)``); silhouettes only."""
 
     def render(poses, bone_lengths, boxes=None):
-        return draw(poses, bone_lengths, mesh, skeleton, rig, depth=False, boxes=boxes).silhouettes
+        return backend.render(poses, bone_lengths, mesh, skeleton, rig, depth=False, boxes=boxes).silhouettes
 
     render.chunk = 256
     return render
@@ -142,7 +140,7 @@ class SilhouetteLikelihood:
                     continue
                 observed = self.silhouettes[v, y0:y1, x0:x1]
                 normaliser = max(int(observed.sum()), int(0.01 * (x1 - x0) * (y1 - y0)), 1)
-                mismatch = rendered[:, v, y0:y1, x0:x1] ^ observed
+                mismatch = rendered[:, v, :y1 - y0, :x1 - x0] ^ observed
                 xor[start:start + chunk] += mismatch.reshape(len(mismatch), -1).sum(axis=1) / normaliser
         joints = self.skeleton.joint_positions(poses, lengths)
         return xor + self.collision_weight * self.skeleton.collision_depth(joints, lengths)
@@ -154,12 +152,14 @@ class SilhouetteLikelihood:
     def region(self, joints, mean_pose):
         """Boxes ψ_v around the projected 3D box of ``joints`` at the mean pose (eq. 3.33).
 
-        The 3D box encloses the joints of the layer and their descendants, grown by
-        ``region_margin`` plus a fifth of the subtree's limb length (the part's anthropometric size).
+        The 3D box encloses the joints of the layer and their descendants (``None``: the whole
+        body), grown by ``region_margin`` plus 0.3 × the part's longest bone (its anthropometric
+        size).  The whole-body box gives the full-image cost up to a constant (the silhouette
+        outside it), so every layer renders and compares only inside a box.
         """
-        subtree = self.subtree(joints)
+        subtree = self.subtree([0] if joints is None else joints)
         positions = self.skeleton.joint_positions(mean_pose, self.bone_lengths)[0, subtree]
-        size = self.region_margin + 0.2 * self.bone_lengths[subtree].sum()
+        size = self.region_margin + 0.3 * self.bone_lengths[subtree].max()
         lo, hi = positions.min(axis=0) - size, positions.max(axis=0) + size
         corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
         boxes = []

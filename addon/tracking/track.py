@@ -100,6 +100,10 @@ class _LengthLikelihood:
     def log_weights(self, costs, beta=1.0):
         return self.likelihood.log_weights(costs, beta)
 
+    def region(self, joints, mean):
+        """The whole image: the subject's extent changes with the factors."""
+        return None
+
 
 def estimate_bone_lengths(skeleton, pose, likelihood, rng, particles=300, layers=10, bounds=(0.8, 1.25)):
     """Bone lengths (J,) by an annealed layered filter on the scale factors of
@@ -224,3 +228,36 @@ def summary(result, skeleton):
         "seconds_per_frame": float(result.seconds[done].mean()),
         "evaluations_per_frame": float(result.evaluations[done].mean()),
     }))
+
+
+def write_outputs(result, skeleton, out_dir, fps=30.0):
+    """Write ``track.npz`` (all arrays), ``joints.csv`` / ``joints.json`` (positions, mm), the
+    per-joint spread side file ``spread.csv`` (mm) and ``summary.json``; returns their paths."""
+    from pathlib import Path
+
+    from ..body.fileio import write_text_atomic
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    done = result.frames
+    joints_mm = 1000.0 * result.joint_positions[:done]
+    header = ["frame"] + [f"{name}_{axis}" for name in skeleton.joint_names for axis in "xyz"]
+    rows = [",".join(header)] + [",".join([str(t)] + [f"{v:.2f}" for v in joints_mm[t].ravel()]) for t in range(done)]
+    paths = {"joints_csv": out_dir / "joints.csv", "joints_json": out_dir / "joints.json",
+             "spread_csv": out_dir / "spread.csv", "summary": out_dir / "summary.json", "arrays": out_dir / "track.npz"}
+    write_text_atomic(paths["joints_csv"], "\n".join(rows) + "\n")
+    write_text_atomic(paths["joints_json"], json.dumps({
+        "units": "mm", "fps": fps, "joint_names": skeleton.joint_names,
+        "frames": [{"frame": t, "observed": bool(result.observed[t]),
+                    "joints": dict(zip(skeleton.joint_names, joints_mm[t].round(2).tolist())),
+                    "spread_mm": dict(zip(skeleton.joint_names, result.spread_mm[t].round(2).tolist()))}
+                   for t in range(done)]}))
+    spread = [",".join(["frame", "observed"] + skeleton.joint_names)] + [
+        ",".join([str(t), str(int(result.observed[t]))] + [f"{v:.2f}" for v in result.spread_mm[t]]) for t in range(done)]
+    write_text_atomic(paths["spread_csv"], "\n".join(spread) + "\n")
+    write_text_atomic(paths["summary"], json.dumps(summary(result, skeleton), indent=2))
+    with atomic_path(paths["arrays"]) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, **result.arrays(), dof_names=np.array(skeleton.dof_names),
+                                joint_names=np.array(skeleton.joint_names))
+    return paths
