@@ -294,11 +294,11 @@ def _tail(text):
     return text.rstrip().splitlines()[-STDERR_TAIL_LINES:]
 
 
-def _lost(take, error):
-    """The result of a take whose runner (a thread or a dask worker) failed, not the take itself."""
+def not_run(take, status, error=None):
+    """The entry of a take still ``pending``, or ``failed`` because its runner (not the take) broke."""
     return TakeResult(session=take.session, take=take.name, command=take.command,
-                      command_line=shlex.join(take.argv()), status="failed", exit_code=None, seconds=0.0,
-                      started="", host="", error=f"not run to the end: {type(error).__name__}: {error}")
+                      command_line=shlex.join(take.argv()), status=status, exit_code=None, seconds=0.0,
+                      started="", host="", error=error)
 
 
 def run_local(takes, workers, on_result, log_dir=None):
@@ -344,15 +344,17 @@ def _result_or_lost(future, take):
     try:
         return future.result()
     except Exception as error:  # a lost dask worker or a broken runner: the take counts as failed
-        return _lost(take, error)
+        return not_run(take, "failed", f"not run to the end: {type(error).__name__}: {error}")
 
 
-def summary(batch_path, engine, workers, scheduler, results, seconds):
-    """The JSON-ready summary of a finished batch."""
-    failed = [r for r in results if r.status != "ok"]
+def summary(batch_path, engine, workers, scheduler, takes, results, seconds):
+    """The JSON-ready summary of a batch; ``results`` maps take ids to the results so far."""
+    entries = [results.get(take.id) or not_run(take, "pending") for take in takes]
+    count = {status: sum(e.status == status for e in entries) for status in ("ok", "failed", "pending")}
     return {"batch": str(batch_path), "engine": engine, "workers": workers, "scheduler": scheduler,
-            "seconds": round(seconds, 3), "takes_total": len(results), "takes_ok": len(results) - len(failed),
-            "takes_failed": len(failed), "takes": [asdict(r) for r in results]}
+            "seconds": round(seconds, 3), "takes_total": len(takes), "takes_ok": count["ok"],
+            "takes_failed": count["failed"], "takes_pending": count["pending"],
+            "takes": [asdict(e) for e in entries]}
 
 
 # --- Flamenco ---------------------------------------------------------------------------------

@@ -147,8 +147,8 @@ def run_batch(*args):
 def check_broken_batch(tmp_path, done, summary_path, engine):
     assert done.returncode == 1, done.stderr
     summary = json.loads(summary_path.read_text())
-    assert (summary["engine"], summary["takes_total"], summary["takes_ok"], summary["takes_failed"]) == \
-        (engine, 3, 2, 1)
+    assert (summary["engine"], summary["takes_total"], summary["takes_ok"], summary["takes_failed"],
+            summary["takes_pending"]) == (engine, 3, 2, 1, 0)
     takes = {t["take"]: t for t in summary["takes"]}
     assert [t["take"] for t in summary["takes"]] == ["plain", "exported", "broken"]
     for name in ("plain", "exported"):
@@ -168,14 +168,14 @@ def check_broken_batch(tmp_path, done, summary_path, engine):
 
 def test_local_batch_finishes_the_others_and_reports_the_broken_take(tmp_path):
     path = write(tmp_path, BROKEN_BATCH)
-    done = run_batch(path, "--workers", "2", "--logs", tmp_path / "logs")
+    done = run_batch(path, "--workers", "3", "--logs", tmp_path / "logs")
     summary = check_broken_batch(tmp_path, done, tmp_path / "batch_summary.json", "local")
-    print(f"local batch, 3 takes on 2 workers: {summary['seconds']:.1f} s")
+    print(f"local batch, 3 takes on 3 workers: {summary['seconds']:.1f} s")
     broken_log = Path(summary["takes"][2]["log"])
     assert broken_log == tmp_path / "logs" / "rig__broken.log"
     assert "--- stderr" in broken_log.read_text() and "file not found" in broken_log.read_text()
 
-    # a take that opens a .blend first: the cameras saved by the first batch, exported again
+    # a take that opens a .blend first (the cameras saved above), on a given dask scheduler address
     reopen = write(tmp_path, """
         [[sessions]]
         name = "again"
@@ -185,10 +185,16 @@ def test_local_batch_finishes_the_others_and_reports_the_broken_take(tmp_path):
           name = "export"
           args = { export = "out/{session}.json", export_format = "opencv-json" }
     """, name="reopen.toml")
-    done = run_batch(reopen)
+    distributed = pytest.importorskip("dask.distributed")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp",
+                                  dashboard_address=None) as cluster:
+        done = run_batch(reopen, "--scheduler", cluster.scheduler_address)
     assert done.returncode == 0, done.stdout + done.stderr
     assert [c["name"] for c in json.loads((tmp_path / "out" / "again.json").read_text())["cameras"]] == \
         ["cam01", "cam02"]
+    summary = json.loads((tmp_path / "reopen_summary.json").read_text())
+    assert (summary["engine"], summary["scheduler"], summary["workers"]) == ("dask", cluster.scheduler_address,
+                                                                            None)
 
 
 def test_a_take_past_its_timeout_fails_with_the_reason(tmp_path):
@@ -208,30 +214,9 @@ def test_a_take_past_its_timeout_fails_with_the_reason(tmp_path):
 def test_dask_local_cluster_batch(tmp_path):
     pytest.importorskip("dask.distributed")
     path = write(tmp_path, BROKEN_BATCH)
-    done = run_batch(path, "--engine", "dask", "--workers", "2", "--summary", tmp_path / "dask.json")
+    done = run_batch(path, "--engine", "dask", "--workers", "3", "--summary", tmp_path / "dask.json")
     summary = check_broken_batch(tmp_path, done, tmp_path / "dask.json", "dask")
-    print(f"dask LocalCluster batch, 3 takes on 2 workers: {summary['seconds']:.1f} s")
-
-
-def test_dask_scheduler_address_runs_on_that_cluster(tmp_path):
-    distributed = pytest.importorskip("dask.distributed")
-    path = write(tmp_path, f"""
-        [[sessions]]
-        name = "farm"
-        command = "cameras"
-          [[sessions.takes]]
-          name = "rig"
-          inputs = ["{RIG}"]
-          args = {{ out = "{{take}}.blend" }}
-    """)
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp",
-                                  dashboard_address=None) as cluster:
-        done = run_batch(path, "--scheduler", cluster.scheduler_address)
-    assert done.returncode == 0, done.stdout + done.stderr
-    summary = json.loads((tmp_path / "batch_summary.json").read_text())
-    assert (summary["engine"], summary["scheduler"], summary["workers"]) == ("dask", cluster.scheduler_address,
-                                                                            None)
-    assert summary["takes"][0]["status"] == "ok" and (tmp_path / "rig.blend").is_file()
+    print(f"dask LocalCluster batch, 3 takes on 3 workers: {summary['seconds']:.1f} s")
 
 
 def test_dry_run_prints_the_command_lines_and_runs_nothing(tmp_path):

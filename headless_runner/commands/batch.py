@@ -54,29 +54,34 @@ def _batch(args, parser):
         return 0
     where = args.scheduler or _count(range(args.workers), "worker")
     progress(f"running {_count(takes, 'take')} from {args.batch_file} on {engine} ({where})")
-    finished = []
+    summary_path = args.summary or args.batch_file.with_name(f"{args.batch_file.stem}_summary.json")
+    workers = None if args.scheduler else args.workers
+    results = {}
+    start = time.perf_counter()
+
+    def write_summary():
+        data = batch.summary(args.batch_file.absolute(), engine, workers, args.scheduler, takes, results,
+                             time.perf_counter() - start)
+        write_text_atomic(summary_path, json.dumps(data, indent=2))
+        return data
 
     def report(result):
-        finished.append(result)
+        results[f"{result.session}/{result.take}"] = result
+        write_summary()  # kept current, so a long batch stopped half-way still says what ran
         outcome = "ok" if result.status == "ok" else f"FAILED ({result.error})"
         last = f": {result.stderr_tail[-1]}" if result.stderr_tail else ""
-        progress(f"[{len(finished)}/{len(takes)}] {result.session}/{result.take} {outcome} "
+        progress(f"[{len(results)}/{len(takes)}] {result.session}/{result.take} {outcome} "
                  f"in {result.seconds:.1f} s{last}")
 
-    log_dir = args.logs.resolve() if args.logs else None
-    start = time.perf_counter()
+    log_dir = args.logs.absolute() if args.logs else None
+    write_summary()
     if engine == "dask":
-        results = batch.run_dask(takes, args.workers, args.scheduler, report, log_dir=log_dir)
+        batch.run_dask(takes, args.workers, args.scheduler, report, log_dir=log_dir)
     else:
-        results = batch.run_local(takes, args.workers, report, log_dir=log_dir)
-    report_data = batch.summary(args.batch_file.absolute(), engine, None if args.scheduler else args.workers,
-                                args.scheduler, results, time.perf_counter() - start)
-    summary_path = args.summary or args.batch_file.with_name(f"{args.batch_file.stem}_summary.json")
-    write_text_atomic(summary_path, json.dumps(report_data, indent=2))
-    progress(f"{report_data['takes_ok']} of {len(takes)} takes ok in {report_data['seconds']:.1f} s; "
-             f"wrote {summary_path}")
-    return 1 if report_data["takes_failed"] else 0
-
+        batch.run_local(takes, args.workers, report, log_dir=log_dir)
+    data = write_summary()
+    progress(f"{data['takes_ok']} of {len(takes)} takes ok in {data['seconds']:.1f} s; wrote {summary_path}")
+    return 1 if data["takes_failed"] else 0
 
 def _count(items, noun):
     return f"{len(items)} {noun}{'' if len(items) == 1 else 's'}"
