@@ -12,7 +12,7 @@ const JOB_TYPE = {
             key: "takes",
             type: "string",
             required: true,
-            description: "JSON list of takes [{name, blend, args}], written by 'articula batch FILE.toml --flamenco-job'",
+            description: "JSON list of takes [{name, blend, args}] from 'articula batch FILE.toml --flamenco-job'",
         },
         {
             key: "articula_dir",

@@ -7,7 +7,8 @@ level wins).  Fields at each level:
 - ``command``: the runner command to run (any registered one, e.g. ``"import-motion"``);
 - ``inputs``: the positional arguments, a list;
 - ``args``: options, a table: ``true`` → ``--flag``, ``false`` → left out (switches an inherited
-  option off, also one the take's command lacks), a list → ``--key v1 v2 …``, anything else → ``--key value``; ``_`` in keys reads ``-``;
+  option off, also one the take's command lacks), a list → ``--key v1 v2 …``, anything else →
+  ``--key value``; ``_`` in keys reads ``-``;
 - ``blend``: a ``.blend`` to open before the command;
 - ``timeout``: seconds before the take is stopped and counted as failed.
 
@@ -16,8 +17,8 @@ Arguments the command declares as paths, and ``blend``, are resolved against the
 folder, which is also each take's working folder.
 
 Each take runs as ``python -m headless_runner CMD …`` in a fresh process, so a crash or Blender
-state in one take never reaches another; takes run in parallel on worker processes
-(``concurrent.futures``) or on a dask.distributed cluster.
+state in one take never reaches another; takes run N processes at a time (a ``concurrent.futures``
+pool whose threads each wait on one take's process) or as tasks on a dask.distributed cluster.
 """
 
 import json

@@ -12,7 +12,7 @@ import pytest
 
 from addon.body.errors import InputError
 from headless_runner import batch
-from headless_runner.cli import _parser
+from headless_runner.cli import _parser, main
 
 ROOT = Path(__file__).resolve().parents[1]
 RIG = ROOT / "tests" / "fixtures" / "calibration" / "rig.yml"
@@ -139,7 +139,15 @@ BROKEN_BATCH = f"""
 """
 
 
+def batch_here(capsys, *args):
+    """The batch command in this process (its takes still run in processes of their own)."""
+    status = main(["batch", *map(str, args)])
+    out = capsys.readouterr()
+    return subprocess.CompletedProcess(args, status, out.out, out.err)
+
+
 def run_batch(*args):
+    """The batch command in a process of its own."""
     return subprocess.run([sys.executable, "-m", "headless_runner", "batch", *map(str, args)], cwd=ROOT,
                           capture_output=True, text=True, timeout=120)
 
@@ -166,11 +174,12 @@ def check_broken_batch(tmp_path, done, summary_path, engine):
     return summary
 
 
-def test_local_batch_finishes_the_others_and_reports_the_broken_take(tmp_path):
+def test_local_batch_finishes_the_others_and_reports_the_broken_take(tmp_path, capsys):
     path = write(tmp_path, BROKEN_BATCH)
-    done = run_batch(path, "--workers", "3", "--logs", tmp_path / "logs")
+    done = batch_here(capsys, path, "--workers", "3", "--logs", tmp_path / "logs")
     summary = check_broken_batch(tmp_path, done, tmp_path / "batch_summary.json", "local")
-    print(f"local batch, 3 takes on 3 workers: {summary['seconds']:.1f} s")
+    with capsys.disabled():
+        print(f"local batch, 3 takes on 3 workers: {summary['seconds']:.1f} s")
     broken_log = Path(summary["takes"][2]["log"])
     assert broken_log == tmp_path / "logs" / "rig__broken.log"
     assert "--- stderr" in broken_log.read_text() and "file not found" in broken_log.read_text()
@@ -211,17 +220,18 @@ def test_a_take_past_its_timeout_fails_with_the_reason(tmp_path):
     assert (result.status, result.exit_code, result.error) == ("failed", None, "stopped after the 0.2 s timeout")
 
 
-def test_dask_local_cluster_batch(tmp_path):
+def test_dask_local_cluster_batch(tmp_path, capsys):
     pytest.importorskip("dask.distributed")
     path = write(tmp_path, BROKEN_BATCH)
-    done = run_batch(path, "--engine", "dask", "--workers", "3", "--summary", tmp_path / "dask.json")
+    done = batch_here(capsys, path, "--engine", "dask", "--workers", "3", "--summary", tmp_path / "dask.json")
     summary = check_broken_batch(tmp_path, done, tmp_path / "dask.json", "dask")
-    print(f"dask LocalCluster batch, 3 takes on 3 workers: {summary['seconds']:.1f} s")
+    with capsys.disabled():
+        print(f"dask LocalCluster batch, 3 takes on 3 workers: {summary['seconds']:.1f} s")
 
 
-def test_dry_run_prints_the_command_lines_and_runs_nothing(tmp_path):
+def test_dry_run_prints_the_command_lines_and_runs_nothing(tmp_path, capsys):
     path = write(tmp_path, BROKEN_BATCH)
-    done = run_batch(path, "--dry-run")
+    done = batch_here(capsys, path, "--dry-run")
     assert done.returncode == 0, done.stderr
     lines = done.stdout.splitlines()
     assert lines[0::2] == ["# rig/plain", "# rig/exported", "# rig/broken"]
@@ -229,9 +239,9 @@ def test_dry_run_prints_the_command_lines_and_runs_nothing(tmp_path):
     assert not (tmp_path / "out").exists() and not (tmp_path / "batch_summary.json").exists()
 
 
-def test_bad_batch_file_exits_2_naming_the_take(tmp_path):
+def test_bad_batch_file_exits_2_naming_the_take(tmp_path, capsys):
     path = write(tmp_path, "[[sessions]]\nname='s'\n[[sessions.takes]]\nname='t'\n")
-    done = run_batch(path)
+    done = batch_here(capsys, path)
     assert done.returncode == 2
     assert f"articula batch: error: {path}, take s/t: no command" in done.stderr
 
@@ -257,11 +267,11 @@ console.log(JSON.stringify({settings: jobType.JOB_TYPE.settings.map((s) => s.key
 
 
 @pytest.mark.skipif(shutil.which("node") is None, reason="node is not installed")
-def test_flamenco_job_type_compiles_the_exported_takes(tmp_path):
+def test_flamenco_job_type_compiles_the_exported_takes(tmp_path, capsys):
     path = write(tmp_path, BROKEN_BATCH + '\n[[sessions]]\nname = "scene"\nblend = "rig.blend"\n'
                                           '  [[sessions.takes]]\n  name = "from_blend"\n  inputs = []\n'
                                           '  args = { export = "o.toml", export_format = "anipose" }\n')
-    done = run_batch(path, "--flamenco-job", tmp_path / "job.json", "--articula-dir", "/farm/articula")
+    done = batch_here(capsys, path, "--flamenco-job", tmp_path / "job.json", "--articula-dir", "/farm/articula")
     assert done.returncode == 0, done.stderr
     job = json.loads((tmp_path / "job.json").read_text())
     assert job["type"] == "articula-batch" and job["settings"]["articula_dir"] == "/farm/articula"
