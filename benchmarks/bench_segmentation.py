@@ -34,6 +34,7 @@ SHARED = Path(__file__).resolve().parents[2] / "shared"
 FPS = 30.0
 VARIANTS = {"normal": (False, False), "mirror": (True, False), "mirror+align": (True, True)}
 CPD_GRID = tuple(itertools.product((5.0, 10.0, 20.0), (0.1, 0.2, 0.35)))
+SEED_SETS = ((0, 1, 2), (3, 4, 5), (6, 7, 8))
 
 
 def tuned_change_points(training):
@@ -54,20 +55,19 @@ def run_protocol(name, train_motions, test_motions, args, table):
         print(f"  [{name}] metric {variant}: λ = {metrics[variant].slack:g} "
               f"({time.perf_counter() - start:.0f} s)", flush=True)
     cpd = tuned_change_points(train)
-    settings = SegmentationSettings()
     for motion in test_motions:
         test = motion.features(FPS)
-        rows = {"I (Euclidean)": segment_features(test.features, None, settings).labels}
-        for variant, metric in metrics.items():
-            rows[f"A {variant}"] = segment_features(test.features, metric, settings).labels
-        rows["equal chunks (10)"] = equal_chunks(len(test.labels), 10)
-        rows[f"change points (pen {cpd[0]:g}, q {cpd[1]:g})"] = change_point_clusters(test.features, *cpd)
-        for row, labels in rows.items():
-            key = "change points" if row.startswith("change points") else row
-            table.setdefault(key, []).append(evaluate(labels, test.labels, FPS))
-        print(f"  [{name}] {motion.name}: true k {len(np.unique(test.labels))}, " + ", ".join(
-            f"{row.split(' (')[0]} M3 {100 * table[row if not row.startswith('change') else 'change points'][-1]['M3']:.0f}"
-            for row in rows), flush=True)
+        rows = {"I (Euclidean)": None, **{f"A {variant}": metric for variant, metric in metrics.items()}}
+        for row, metric in rows.items():  # every HDP seed set counts as one run
+            for seeds in SEED_SETS[:args.seed_sets]:
+                labels = segment_features(test.features, metric, SegmentationSettings(seeds=seeds)).labels
+                table.setdefault(row, []).append(evaluate(labels, test.labels, FPS))
+        table.setdefault("equal chunks (10)", []).append(evaluate(equal_chunks(len(test.labels), 10), test.labels, FPS))
+        table.setdefault("change points (tuned on training)", []).append(
+            evaluate(change_point_clusters(test.features, *cpd), test.labels, FPS))
+        print(f"  [{name}] {motion.name}: true k {len(np.unique(test.labels))}, change points pen {cpd[0]:g} "
+              f"q {cpd[1]:g}; M3 " + ", ".join(f"{row.split(' (')[0]} {100 * scores[-1]['M3']:.0f}"
+                                               for row, scores in table.items()), flush=True)
 
 
 def print_table(title, table):
@@ -77,7 +77,9 @@ def print_table(title, table):
         mean = {k: np.nanmean([s[k] for s in scores]) for k in scores[0]}
         print(f"| {row} | {100 * mean['M1']:.1f} | {100 * mean['M2']:.1f} | {100 * mean['M3']:.1f} | "
               f"{mean['error_k']:.2f} |")
-    print(f"\n({len(next(iter(table.values())))} test sequences)", flush=True)
+    runs = {row: len(scores) for row, scores in table.items()}
+    print(f"\n(means over runs: {runs[next(iter(runs))]} per HDP row — test sequences × seed sets — and "
+          f"{runs[list(runs)[-1]]} per baseline row)", flush=True)
 
 
 def mocap6(args):
@@ -146,6 +148,8 @@ def main():
     parser.add_argument("--only", choices=("mocap6", "synthetic", "speed"))
     parser.add_argument("--triplets", type=int, default=3000)
     parser.add_argument("--slacks", type=float, nargs="+", default=(1.0, 10.0, 100.0))
+    parser.add_argument("--seed-sets", type=int, default=3, choices=(1, 2, 3),
+                        help="HDP seed sets per method and sequence, averaged (default 3)")
     args = parser.parse_args()
     have_data = (SHARED / "data" / "mocap6").is_dir()
     motions = None

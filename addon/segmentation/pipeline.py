@@ -34,7 +34,7 @@ class SegmentationSettings:
     seeds: tuple = (0, 1, 2)
     iterations: int = 300
     feature_fps: float = FEATURE_FPS
-    min_behaviour_s: float = 1.0
+    min_behaviour_s: float = 2.0
 
 
 @dataclass
