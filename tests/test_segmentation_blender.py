@@ -106,6 +106,10 @@ def test_headless_segment_writes_blend_csv_json(tmp_path, capsys):
     assert [r["label"] for r in rows] == [iv["label"] for iv in document["intervals"]]
     assert int(rows[-1]["end"]) == 360
 
+    status, _, err = runner(capsys, "segment", tmp_path / "seg.blend", "--seeds", 1, "--json", tmp_path / "c.json")
+    assert status == 0, err
+    assert json.loads((tmp_path / "c.json").read_text())["armature"] == document["armature"]
+
     short = write_bvh(tmp_path / "short.bvh", SKELETON, procedural_poses()[:8], fps=30.0)
     status, _, err = runner(capsys, "segment", short, "--json", tmp_path / "s.json")
     assert status == 2 and "shorter than one window" in err

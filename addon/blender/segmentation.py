@@ -9,6 +9,7 @@ Markers (``<prefix><behaviour>``) and an NLA track on the armature carry the sam
 import bpy
 import numpy as np
 from bpy_extras import anim_utils
+from scipy.spatial.transform import Rotation
 
 from ..body.errors import InputError
 from ..segmentation.pipeline import segment_motion
@@ -50,8 +51,6 @@ def action_joint_positions(obj, action=None, frame_range=None):
     first, last = frame_range or (int(action.frame_range[0]), int(action.frame_range[1]))
     frames = np.arange(first, last + 1, dtype=float)
     basis = np.broadcast_to(np.eye(4), (len(frames), len(skeleton.bone_names), 4, 4)).copy()
-    from scipy.spatial.transform import Rotation
-
     for b, name in enumerate(skeleton.bone_names):
         path = f'pose.bones["{name}"]'
         quat = _channel_values(channelbag.fcurves, f"{path}.rotation_quaternion", 4, frames, (1, 0, 0, 0))

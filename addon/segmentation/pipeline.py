@@ -98,7 +98,8 @@ def learn_metric(sequences, mirrored=(), alignment=False, slacks=(0.1, 1.0, 10.0
     ``mirrored`` are the left/right mirrored twins of ``sequences`` (symmetry unbiasing,
     same labels); ``alignment`` adds the DTW temporal-alignment constraints.  Folds leave
     one sequence (and its twin) out; the held-out sequence is cut into ``n_primitives`` Ward
-    clusters in the learned metric and scored by eq. 5.4.
+    clusters in the learned metric and scored by eq. 5.4.  With a single sequence or a single
+    λ there is nothing to cross-validate and the first λ is used.
     """
     sequences = list(sequences)
     mirrored = list(mirrored)
