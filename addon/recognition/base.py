@@ -65,7 +65,8 @@ class SequenceClassifier(ClassifierMixin, BaseEstimator):
         return sequences
 
     def predict(self, X):
-        return self.classes_[np.argmax(self.predict_proba(X), axis=1)]
+        proba = self.predict_proba(X)
+        return self.classes_[np.argmax(proba, axis=1)]
 
 
 def softmax(scores, axis=-1):

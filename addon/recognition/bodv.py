@@ -69,7 +69,7 @@ class BagOfDelayVectorsClassifier(SequenceClassifier):
             k = min(self.n_words, len(np.unique(points, axis=0)))
             if self.clustering == "kmeans":
                 seed = int(rng.integers(2**31))
-                km = KMeans(n_clusters=k, n_init=3, random_state=seed).fit(points)
+                km = KMeans(n_clusters=k, n_init=2, random_state=seed).fit(points)
                 self.codebooks_.append(GaussianCodebook(km.cluster_centers_, np.broadcast_to(
                     np.eye(points.shape[1]), (k, points.shape[1], points.shape[1])).copy(), np.zeros(k)))
             else:
@@ -105,7 +105,8 @@ class BagOfDelayVectorsClassifier(SequenceClassifier):
         return np.stack([self._histogram(self.embedder_.embed(Z)) for Z in self._predict_input(X)])
 
     def predict_proba(self, X):
-        scores = self.svm_.decision_function(self._kernel(self.transform(X), self.train_histograms_))
+        histograms = self.transform(X)
+        scores = self.svm_.decision_function(self._kernel(histograms, self.train_histograms_))
         if scores.ndim == 1:
             scores = np.stack([-scores, scores], axis=1)
         return softmax(scores)
