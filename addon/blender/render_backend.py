@@ -18,6 +18,7 @@ backend does).  Boxes use Blender's render border, cropped.
 import multiprocessing
 import os
 import struct
+import sys
 import tempfile
 from pathlib import Path
 
@@ -25,7 +26,7 @@ import bpy
 import numpy as np
 
 from ..body.errors import InputError
-from ..tracking.render import FAR, NEAR, empty_result, posed_vertices, view_boxes
+from ..tracking.render import FAR, NEAR, empty_result, pinhole_vertices, posed_vertices, view_boxes
 from .cameras import create_blender_camera
 
 SCENE_NAME = "Articula render"
@@ -112,22 +113,28 @@ def _render_scene():
     return scene
 
 
-def pinhole_vertices(camera, vertices):
-    """Vertices moved along their rays so that the ideal pinhole of ``camera`` hits their distorted pixel."""
-    if not np.any(camera.dist):
-        return vertices
-    pixels, z = camera.project_with_depth(vertices)
-    normalized = (pixels - camera.K[[0, 1], [2, 2]]) / camera.K[[0, 1], [0, 1]]
-    cam = np.concatenate([normalized * z[..., None], z[..., None]], axis=-1)
-    return ((cam - camera.t) @ camera.R).astype(np.float32)
-
-
 def _depth_channel(channels, path):
     """The Z pass of a Blender multilayer EXR (``<view layer>.Depth.Z``)."""
     for name, values in channels.items():
         if name.endswith("Depth.Z"):
             return values
     raise InputError(f"no Z pass among {', '.join(channels)}", source=path)
+
+
+class _paths_for_workers:  # noqa: N801 - used like a function
+    """Hide Blender's script folder of Python's ``bpy`` from ``sys.path`` while workers are spawned.
+
+    Spawned processes start with the parent's ``sys.path``; the ``bpy`` module of Blender's
+    scripts would then shadow the ``bpy`` wheel (which adds its script folders itself).
+    """
+
+    def __enter__(self):
+        self._saved = list(sys.path)
+        sys.path[:] = [p for p in sys.path if not os.path.isfile(os.path.join(p, "bpy", "__init__.py"))]
+
+    def __exit__(self, *exc):
+        sys.path[:] = self._saved
+        return False
 
 
 class BlenderRenderer:
@@ -140,7 +147,8 @@ class BlenderRenderer:
                                                     dir=scratch_dir or (shm if shm.is_dir() else None))
         self._pool = None
         if self.workers > 0:
-            self._pool = multiprocessing.get_context("spawn").Pool(self.workers)
+            with _paths_for_workers():
+                self._pool = multiprocessing.get_context("spawn").Pool(self.workers)
 
     def close(self):
         """Stop the worker processes and remove the scratch folder."""

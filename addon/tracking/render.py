@@ -78,6 +78,17 @@ def posed_vertices(poses, bone_lengths, mesh, skeleton):
     return skin(mesh, skeleton, fk.bone_transforms).astype(np.float32)
 
 
+def pinhole_vertices(camera, vertices):
+    """Vertices moved along their camera rays so that the ideal pinhole of ``camera`` (no distortion)
+    projects them onto their distorted pixels: how a renderer without lens distortion applies it."""
+    if not np.any(camera.dist):
+        return vertices
+    pixels, z = camera.project_with_depth(vertices)
+    normalized = (pixels - camera.K[[0, 1], [2, 2]]) / camera.K[[0, 1], [0, 1]]
+    cam = np.concatenate([normalized * z[..., None], z[..., None]], axis=-1)
+    return ((cam - camera.t) @ camera.R).astype(np.float32)
+
+
 _VERTEX_SHADER = """
 #version 330
 in vec3 position;
@@ -155,12 +166,13 @@ class FastRenderer:
 
     def release(self):
         """Free the OpenGL context (the renderer is unusable afterwards)."""
-        for colour, depth, fbo in self._framebuffers.values():
-            fbo.release()
-            colour.release()
-            depth.release()
-        self._framebuffers.clear()
-        self._program.release()
+        with self._ctx:
+            for colour, depth, fbo in self._framebuffers.values():
+                fbo.release()
+                colour.release()
+                depth.release()
+            self._framebuffers.clear()
+            self._program.release()
         self._ctx.release()
 
     def _framebuffer(self, size):
@@ -188,6 +200,13 @@ class FastRenderer:
         result = empty_result(P, boxes, depth)
         if P == 0 or len(triangles) == 0:
             return result
+        with self._ctx:  # current on this thread, whatever other GL context (Blender's) was
+            self._draw(vertices, triangles, rig, boxes, result)
+        return result
+
+    def _draw(self, vertices, triangles, rig, boxes, result):
+        P, V = vertices.shape[:2]
+        depth = result.depth is not None
         ctx, program, gl = self._ctx, self._program, self._moderngl
         flags = gl.DEPTH_TEST | (gl.CULL_FACE if closed_outward(vertices[0], triangles) else 0)
         ctx.enable_only(flags)
@@ -235,7 +254,6 @@ class FastRenderer:
             vao.release()
             ibo.release()
             vbo.release()
-        return result
 
 
 def closed_outward(vertices, triangles):
