@@ -1,0 +1,160 @@
+"""From files (or Blender) to trained recognisers and back: what the runner and the UI share.
+
+Inputs are motions — ``.bvh``/``.amc`` (retargeted onto the body model), ``.npz`` with ``poses``
+(``import-motion --poses``) or with a generic ``features`` T×Ξ array (any time series, e.g.
+silhouette features) — and per-frame labels (a JSON interval list or a text file with one
+label per frame).  Channels constant over the training data are dropped (their MI is
+undefined) and the kept names stored in the model, with the feature settings and the frame
+rate; at recognition time a motion at another rate is resampled to the model's.
+"""
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..body.errors import InputError
+from ..body.intervals import Interval, labels_from_intervals
+from .baselines import DTWNearestNeighbor
+from .bodv import BagOfDelayVectorsClassifier
+from .datasets import cut_segments
+from .features import FeatureSpec, pose_features
+from .forest import PhaseSpaceForest
+from .trajectory import TrajectoryMatchingClassifier
+
+METHODS = ("forest", "tm-svm", "tm-weighted", "bodv-kmeans", "bodv-ward", "dtw")
+
+
+def make_classifier(method, m=None, max_delay=10, trees=10, depth=10, patch_length=15, words=16, delta=10,
+                    seed=0, groups=None):
+    """A classifier by name (see METHODS) with the runner's common options."""
+    if method == "forest":
+        return PhaseSpaceForest(n_trees=trees, max_depth=depth, patch_length=patch_length, m=m,
+                                max_delay=max_delay, groups=groups, random_state=seed)
+    if method in ("tm-svm", "tm-weighted"):
+        return TrajectoryMatchingClassifier(method[3:], m=m, delta=delta, max_delay=max_delay, random_state=seed)
+    if method in ("bodv-kmeans", "bodv-ward"):
+        return BagOfDelayVectorsClassifier(n_words=words, clustering=method[5:], m=m, max_delay=max_delay,
+                                           random_state=seed)
+    if method == "dtw":
+        return DTWNearestNeighbor()
+    raise InputError(f"unknown method {method!r}; choose from {', '.join(METHODS)}", source="recognition")
+
+
+def poses_features(poses, skeleton, spec, bone_lengths=None):
+    """(values, names, groups) of a pose sequence."""
+    features = pose_features(poses, skeleton, spec, bone_lengths)
+    return features.values, features.names, features.groups
+
+
+def motion_features(path, skeleton_path=None, spec=FeatureSpec(), fps=None):
+    """Features of one motion file: ``(values T×Ξ, names, groups, fps)``."""
+    from ..body.skeleton import default_skeleton
+
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".npz":
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                contents = {k: data[k] for k in data.files}
+        except (OSError, ValueError) as error:
+            raise InputError(f"cannot read the archive ({error})", source=path) from None
+        rate = float(contents.get("fps", fps or 30.0))
+        if "features" in contents:
+            values = np.asarray(contents["features"], dtype=float)
+            if values.ndim != 2:
+                raise InputError(f"'features' must be T×Ξ (got shape {values.shape})", source=path, where="features")
+            names = [str(n) for n in contents["names"]] if "names" in contents else \
+                [f"feature {i}" for i in range(values.shape[1])]
+            return values, names, [1] * values.shape[1], rate
+        if "poses" in contents:
+            skeleton = default_skeleton()
+            lengths = contents.get("bone_lengths")
+            return (*poses_features(contents["poses"], skeleton, spec, lengths), rate)
+        raise InputError("the archive holds neither 'poses' nor 'features'", source=path)
+    if suffix in (".bvh", ".amc"):
+        from ..body.motion_io import read_motion
+        from ..body.retarget import retarget
+
+        options = {"fps": fps} if fps and suffix == ".amc" else {}
+        result = retarget(read_motion(path, skeleton_path=skeleton_path, **options), default_skeleton())
+        return (*poses_features(result.poses, result.skeleton, spec, result.bone_lengths), float(result.fps))
+    raise InputError(f"unknown motion type {path.suffix!r} (expected .npz, .bvh or .amc)", source=path)
+
+
+def read_frame_labels(path, n_frames):
+    """Per-frame label strings ('' = unlabelled) from a JSON interval list or a per-frame text file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as error:
+        raise InputError(f"cannot read the labels ({error.strerror})", source=path) from None
+    if path.suffix.lower() == ".json":
+        try:
+            items = json.loads(text)
+            intervals = [Interval(str(d["label"]), int(d["start"]), int(d["end"])) for d in items]
+        except (ValueError, KeyError, TypeError) as error:
+            raise InputError(f"expected a list of {{label, start, end}} objects ({error})", source=path) from None
+        codes, names = labels_from_intervals(intervals, n_frames)
+        return np.array([names[c] if c >= 0 else "" for c in codes])
+    tokens = text.split()
+    if len(tokens) != n_frames:
+        raise InputError(f"{len(tokens)} labels for {n_frames} frames", source=path)
+    return np.array(tokens)
+
+
+def resample(values, fps, target_fps):
+    """Linear resampling of a T×Ξ series from ``fps`` to ``target_fps``."""
+    if abs(fps - target_fps) < 1e-6:
+        return values
+    t = np.arange(len(values)) / fps
+    new_t = np.arange(0, t[-1] + 1e-9, 1.0 / target_fps)
+    return np.column_stack([np.interp(new_t, t, values[:, k]) for k in range(values.shape[1])])
+
+
+def training_segments(takes, min_frames=2):
+    """Cut (values, per-frame labels) takes into labelled segments (unlabelled '' frames skipped)."""
+    segments, labels = [], []
+    for values, frame_labels in takes:
+        seg, lab, _ = cut_segments(values, np.asarray(frame_labels), min_frames)
+        keep = lab != ""
+        segments += [s for s, k in zip(seg, keep) if k]
+        labels += list(lab[keep])
+    if not segments:
+        raise InputError("no labelled segments to train on", source="training data")
+    return segments, np.array(labels)
+
+
+def informative_channels(segments, names):
+    """Mask of the channels that vary over the training segments."""
+    stacked = np.concatenate(segments)
+    keep = np.ptp(stacked, axis=0) > 1e-9 * np.maximum(1.0, np.abs(stacked).max(0))
+    if not keep.any():
+        raise InputError("every channel is constant over the training data", source="training data")
+    return keep
+
+
+def train(segments, labels, names, groups, method="forest", spec=None, fps=30.0, **options):
+    """Train a recogniser on labelled segments; returns ``(classifier, feature settings)``."""
+    keep = informative_channels(segments, names)
+    kept_groups, column = [], 0
+    for width in groups:
+        if keep[column:column + width].all():
+            kept_groups.append(width)
+        else:
+            keep[column:column + width] = False
+        column += width
+    classifier = make_classifier(method, groups=tuple(kept_groups) if 3 in kept_groups else None, **options)
+    classifier.fit([s[:, keep] for s in segments], labels)
+    settings = {"spec": None if spec is None else spec.to_dict(), "names": [n for n, k in zip(names, keep) if k],
+                "all_names": list(names), "fps": float(fps), "window": int(np.median([len(s) for s in segments])),
+                "method": method}
+    return classifier, settings
+
+
+def select(values, names, settings, source="motion"):
+    """The model's channels of a feature matrix, by name."""
+    missing = [n for n in settings["names"] if n not in names]
+    if missing:
+        raise InputError(f"the motion lacks the model's channels {missing[:5]}", source=source)
+    return values[:, [names.index(n) for n in settings["names"]]]

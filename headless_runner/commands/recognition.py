@@ -1,0 +1,157 @@
+"""Runner commands ``train-actions`` and ``recognize`` (thesis ch. 4 action recognition).
+
+``train-actions`` reads labelled motions (motion files with label files, or the mocap6 MAT
+file), cuts the labelled segments and trains one recogniser into a safe model file;
+``recognize`` labels an unsegmented motion with intervals (JSON), and — with ``--blend`` —
+imports it on an armature with the intervals as timeline markers and NLA strips.
+"""
+
+import json
+import time
+from pathlib import Path
+
+
+def register(subparsers):
+    from addon.recognition.features import KINDS
+    from addon.recognition.pipeline import METHODS
+
+    train = subparsers.add_parser("train-actions", help="labelled motions → an action recogniser model (.npz)")
+    train.add_argument("motions", type=Path, nargs="+",
+                       help=".bvh/.amc/.npz motions (each with a --labels file), or one mocap6-style .mat")
+    train.add_argument("--labels", type=Path, nargs="*", default=[],
+                       help="per motion: a JSON interval list [{label,start,end}] or a text file of frame labels")
+    train.add_argument("--asf", type=Path, help="the ASF skeleton of .amc motions")
+    train.add_argument("--fps", type=float, help="frame rate of .amc motions (default 120)")
+    train.add_argument("--method", choices=METHODS, default="forest")
+    train.add_argument("--features", default="angles,tilt,height", help=f"comma list of {', '.join(KINDS)}")
+    train.add_argument("--joints", help="comma list of joints (default: all)")
+    train.add_argument("--m", type=int, help="embedding dimension (default: minimum common, §4.4.2)")
+    train.add_argument("--max-delay", type=int, default=10, help="largest embedding delay tried (frames)")
+    train.add_argument("--trees", type=int, default=10)
+    train.add_argument("--depth", type=int, default=10)
+    train.add_argument("--patch", type=int, default=15, help="forest patch length L (frames)")
+    train.add_argument("--words", type=int, default=16, help="BoDV words per variable")
+    train.add_argument("--delta", type=int, default=10, help="trajectory-matching look-ahead δ")
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--out", type=Path, required=True, help="the model file to write (.npz)")
+    train.set_defaults(handler=_train)
+
+    rec = subparsers.add_parser("recognize", help="label an unsegmented motion with a trained recogniser")
+    rec.add_argument("model", type=Path)
+    rec.add_argument("motion", type=Path, help=".bvh/.amc/.npz motion")
+    rec.add_argument("--asf", type=Path, help="the ASF skeleton of an .amc motion")
+    rec.add_argument("--fps", type=float, help="frame rate of an .amc motion (default 120)")
+    rec.add_argument("--min-seconds", type=float, default=0.5, help="shortest interval kept (default 0.5 s)")
+    rec.add_argument("--out", type=Path, required=True, help="intervals as JSON")
+    rec.add_argument("--frames", type=Path, help="also write per-frame class probabilities (.csv)")
+    rec.add_argument("--blend", type=Path, help="also write a .blend: armature + markers + NLA strips (bpy)")
+    rec.set_defaults(handler=_recognize)
+
+
+def _spec(args, parser):
+    from addon.body.errors import InputError
+    from addon.recognition.features import FeatureSpec
+
+    try:
+        return FeatureSpec(tuple(k.strip() for k in args.features.split(",") if k.strip()),
+                           None if not args.joints else tuple(j.strip() for j in args.joints.split(",")))
+    except InputError as error:
+        parser.error(str(error))
+
+
+def _train(args, parser):
+    import numpy as np
+
+    from addon.recognition import pipeline
+    from addon.recognition.datasets import load_mocap6, mocap6_segments
+    from addon.recognition.models import save_recogniser
+    from headless_runner.cli import progress
+
+    spec = _spec(args, parser)
+    if len(args.motions) == 1 and args.motions[0].suffix.lower() == ".mat":
+        segments, labels, _ = mocap6_segments(args.motions[0])
+        names = load_mocap6(args.motions[0])["channels"]
+        groups, fps, spec = [1] * len(names), 10.0, None
+        progress(f"read {len(segments)} labelled segments of {len(set(labels))} actions from {args.motions[0]}")
+    else:
+        if len(args.labels) != len(args.motions):
+            parser.error(f"give one --labels file per motion ({len(args.motions)} motions, {len(args.labels)} labels)")
+        takes, names, groups, fps = [], None, None, None
+        for motion, label_path in zip(args.motions, args.labels):
+            progress(f"reading {motion}")
+            values, take_names, take_groups, take_fps = pipeline.motion_features(motion, args.asf, spec, args.fps)
+            if names is None:
+                names, groups, fps = take_names, take_groups, take_fps
+            elif take_names != names:
+                parser.error(f"{motion} has other feature channels than {args.motions[0]}")
+            else:
+                values = pipeline.resample(values, take_fps, fps)
+            takes.append((values, pipeline.read_frame_labels(label_path, len(values))))
+        segments, labels = pipeline.training_segments(takes)
+        progress(f"{len(segments)} labelled segments of {len(set(labels))} actions, {len(names)} channels at {fps:g} fps")
+    start = time.perf_counter()
+    progress(f"training {args.method}")
+    classifier, settings = pipeline.train(segments, labels, names, groups, args.method, spec, fps, m=args.m,
+                                          max_delay=args.max_delay, trees=args.trees, depth=args.depth,
+                                          patch_length=args.patch, words=args.words, delta=args.delta,
+                                          seed=args.seed)
+    seconds = time.perf_counter() - start
+    dropped = sorted(set(names) - set(settings["names"]))
+    if dropped:
+        progress(f"dropped constant channels: {', '.join(dropped)}")
+    save_recogniser(args.out, classifier, settings)
+    embedder = getattr(classifier, "embedder_", None)
+    detail = f", m={embedder.m_}, delays {np.unique(embedder.delays_).tolist()}" if embedder is not None else ""
+    progress(f"wrote {args.out}: {len(classifier.classes_)} actions ({', '.join(map(str, classifier.classes_))})"
+             f"{detail}; trained in {seconds:.1f} s")
+    return 0
+
+
+def _recognize(args, parser):
+    import numpy as np
+
+    from addon.body.intervals import intervals_to_dicts
+    from addon.body.fileio import write_text_atomic
+    from addon.recognition import pipeline
+    from addon.recognition.features import FeatureSpec
+    from addon.recognition.models import load_recogniser
+    from addon.recognition.timeline import recognise
+    from headless_runner.cli import progress
+
+    classifier, settings = load_recogniser(args.model)
+    spec = FeatureSpec.from_dict(settings["spec"]) if settings.get("spec") else FeatureSpec()
+    progress(f"reading {args.motion}")
+    values, names, _, fps = pipeline.motion_features(args.motion, args.asf, spec, args.fps)
+    values = pipeline.resample(pipeline.select(values, names, settings, str(args.motion)), fps, settings["fps"])
+    intervals, proba = recognise(classifier, values, window=settings.get("window"),
+                                 min_frames=args.min_seconds * settings["fps"])
+    scale = fps / settings["fps"]  # back to the motion's own frames
+    intervals = _rescaled(intervals, scale, int(round(len(values) * scale)))
+    write_text_atomic(args.out, json.dumps({"intervals": intervals_to_dicts(intervals), "fps": fps,
+                                            "classes": [str(c) for c in classifier.classes_]}, indent=2))
+    for iv in intervals:
+        progress(f"{iv.start:6d}–{iv.end:6d}  {iv.label}  ({iv.confidence:.2f})")
+    progress(f"wrote {args.out}: {len(intervals)} intervals")
+    if args.frames:
+        header = "frame," + ",".join(str(c) for c in classifier.classes_)
+        rows = np.column_stack([np.arange(len(proba)), proba])
+        write_text_atomic(args.frames, header + "\n" + "\n".join(
+            ",".join([str(int(r[0]))] + [f"{v:.4f}" for v in r[1:]]) for r in rows) + "\n")
+        progress(f"wrote {args.frames}")
+    if args.blend:
+        from addon.blender.recognition import import_and_label
+
+        blend = import_and_label(args.motion, intervals, args.blend, skeleton_path=args.asf, fps=args.fps)
+        progress(f"wrote {blend} with {len(intervals)} markers and NLA strips")
+    return 0
+
+
+def _rescaled(intervals, scale, length):
+    from addon.body.intervals import Interval
+
+    out = []
+    for iv in intervals:
+        start, end = int(round(iv.start * scale)), min(length, int(round(iv.end * scale)))
+        if end > start:
+            out.append(Interval(iv.label, start, end, iv.confidence))
+    return out
