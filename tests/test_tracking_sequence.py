@@ -7,7 +7,7 @@ from addon.body.cameras import default_ring
 from addon.body.errors import InputError
 from addon.body.procedural import walk
 from addon.body.skeleton import default_skeleton
-from addon.tracking.likelihood import SilhouetteLikelihood, capsule_renderer
+from addon.tracking.likelihood import SilhouetteLikelihood, CapsuleRenderer
 from addon.tracking.presets import preset
 from addon.tracking.track import summary, track
 
@@ -20,7 +20,7 @@ def scene():
     rig = default_ring(4, width=160, height_px=120)
     subject = skeleton.default_lengths * 1.06  # a taller subject than the model's default
     truth = walk(skeleton, frames=FRAMES, fps=30, bone_lengths=subject)
-    renderer = capsule_renderer(skeleton, rig)
+    renderer = CapsuleRenderer(skeleton, rig)
     silhouettes = renderer(truth, subject)
     return skeleton, rig, renderer, silhouettes, truth, subject
 
@@ -105,3 +105,32 @@ def test_bad_input(scene):
     nan[1, 0, 0, 0] = np.nan
     with pytest.raises(InputError, match="silhouettes, frame 1: contains NaN"):
         track(nan, skeleton, rig, renderer, truth[0], config)
+
+
+def test_local_optimisation_refines_the_hierarchical_estimate(scene):
+    skeleton, rig, renderer, silhouettes, truth, subject = scene
+    errors = {}
+    for name in ("HPF", "HPF+LocalOpt"):
+        config = preset(name, skeleton, evaluations=500)
+        result = track(silhouettes[:4], skeleton, rig, renderer, truth[0], config, bone_lengths=subject, seed=4)
+        errors[name] = joint_error_mm(skeleton, result, truth[:4], subject)
+    assert errors["HPF+LocalOpt"] < errors["HPF"] - 5.0, errors
+    assert errors["HPF+LocalOpt"] < 45.0, errors
+
+
+def test_mesh_backend_tracks_through_the_render_interface(scene):
+    pytest.importorskip("moderngl")
+    from addon.body.body_mesh import default_body_mesh
+    from addon.tracking.likelihood import mesh_renderer
+    from addon.tracking.render import FastRenderer
+
+    skeleton, rig, renderer, silhouettes, truth, subject = scene
+    backend = FastRenderer()
+    try:
+        mesh = mesh_renderer(default_body_mesh(skeleton), skeleton, rig, backend)
+        observed = mesh(truth[:2], subject)
+        config = preset("APO-HPF", skeleton, evaluations=160)
+        result = track(observed, skeleton, rig, mesh, truth[0], config, bone_lengths=subject, seed=0)
+    finally:
+        backend.release()
+    assert result.complete and joint_error_mm(skeleton, result, truth[:2], subject) < 60.0

@@ -248,20 +248,26 @@ class LayeredParticleFilter:
         return result, estimate, diagnostics
 
     def local_optimisation(self, start, likelihood):
-        """Powell's conjugate directions from the posterior mean, in σ-scaled coordinates (§3.4.5)."""
+        """Powell's conjugate directions from the posterior mean, in σ-scaled coordinates (§3.4.5).
+
+        Returns the best pose evaluated (never worse than the start) and the evaluations used.
+        """
         scale = np.where(self.config.sigma > 0, self.config.sigma, 1.0)
-        lo = (self.lower - start) / scale
-        hi = (self.upper - start) / scale
         region = likelihood.region(None, start)
-        count = [0]
+        best = {"cost": np.inf, "pose": start, "count": 0}
 
         def objective(z):
-            count[0] += 1
-            return float(likelihood.cost(np.clip(start + z * scale, self.lower, self.upper)[None], region)[0])
+            pose = np.clip(start + z * scale, self.lower, self.upper)
+            cost = float(likelihood.cost(pose[None], region)[0])
+            best["count"] += 1
+            if cost < best["cost"]:
+                best.update(cost=cost, pose=pose)
+            return cost
 
-        result = minimize(objective, np.zeros_like(start), method="Powell", bounds=list(zip(lo, hi)),
-                          options={"maxfev": self.config.local_opt_evaluations, "xtol": 1e-2, "ftol": 1e-4})
-        return np.clip(start + result.x * scale, self.lower, self.upper), count[0]
+        bounds = list(zip((self.lower - start) / scale, (self.upper - start) / scale))
+        minimize(objective, np.zeros_like(start), method="Powell", bounds=bounds,
+                 options={"maxfev": self.config.local_opt_evaluations, "xtol": 1e-2, "ftol": 1e-4})
+        return best["pose"], best["count"]
 
     def _propagate(self, states, l, rng):
         """Gaussian diffusion with Σ_l of Alg. 4, or the adaptive covariance of eq. 3.20."""

@@ -7,7 +7,7 @@
   log domain so annealing exponents β (eq. 3.16) multiply the cost.
 
 A *renderer* is any callable ``renderer(poses, bone_lengths, boxes=None) → P×C×H×W`` bool
-silhouettes: :func:`capsule_renderer` (limb capsules drawn with OpenCV, no mesh needed) or
+silhouettes: :class:`CapsuleRenderer` (limb capsules drawn with OpenCV, no mesh needed) or
 :func:`mesh_renderer` (the skinned body mesh through :mod:`addon.tracking.render`).
 """
 
@@ -32,45 +32,50 @@ DEFAULT_CAPSULES = (
 )
 
 
-def capsule_renderer(skeleton, rig, capsules=DEFAULT_CAPSULES, chunk=64):
+class CapsuleRenderer:
     """A renderer drawing one capsule per limb segment in every camera (OpenCV thick lines).
 
     The projected radius of a capsule is ``f·r / z`` at the mean depth of its end points.  Used
-    where no mesh is wanted (tests, quick previews) and as the sphere/capsule body of §3.6.3.
+    where no mesh is wanted (tests, quick tracking) and as the sphere/capsule body of §3.6.3.
     Output follows :mod:`addon.tracking.render`: view ``c``'s box fills ``[:, c, :h_c, :w_c]``.
     """
-    starts = np.array([skeleton.joint_index[a] for a, _, _ in capsules])
-    ends = np.array([skeleton.joint_index[b] for _, b, _ in capsules])
-    radii = np.array([r for _, _, r in capsules])
-    cameras = list(rig)
-    full = np.array([[0, 0, c.width, c.height] for c in cameras])
 
-    def render(poses, bone_lengths, boxes=None):
-        boxes = full if boxes is None else np.asarray(boxes, dtype=int)
+    chunk = 64
+
+    def __init__(self, skeleton, rig, capsules=DEFAULT_CAPSULES):
+        self.skeleton = skeleton
+        self.cameras = list(rig)
+        self.starts = np.array([skeleton.joint_index[a] for a, _, _ in capsules])
+        self.ends = np.array([skeleton.joint_index[b] for _, b, _ in capsules])
+        self.radii = np.array([r for _, _, r in capsules])
+        self.full = np.array([[0, 0, c.width, c.height] for c in self.cameras])
+
+    def __call__(self, poses, bone_lengths, boxes=None):
+        return self.draw_joints(self.skeleton.joint_positions(poses, bone_lengths), boxes)
+
+    def draw_joints(self, joints, boxes=None):
+        """Silhouettes of posed joint positions (P×J×3)."""
+        boxes = self.full if boxes is None else np.asarray(boxes, dtype=int)
         heights, widths = boxes[:, 3] - boxes[:, 1], boxes[:, 2] - boxes[:, 0]
-        joints = skeleton.joint_positions(poses, bone_lengths)
-        out = np.zeros((len(joints), len(cameras), max(heights.max(), 1), max(widths.max(), 1)), dtype=bool)
-        for c, camera in enumerate(cameras):
+        out = np.zeros((len(joints), len(self.cameras), max(heights.max(), 1), max(widths.max(), 1)), dtype=bool)
+        for c, camera in enumerate(self.cameras):
             h, w = heights[c], widths[c]
             if h <= 0 or w <= 0:
                 continue
             canvas = np.zeros((h, w), dtype=np.uint8)
             pixels, depth = camera.project_with_depth(joints)
             pixels = pixels - boxes[c, :2]
-            a, b = pixels[:, starts], pixels[:, ends]
-            z = np.maximum(0.5 * (depth[:, starts] + depth[:, ends]), 1e-3)
-            thickness = np.maximum(np.rint(2 * camera.K[0, 0] * radii / z), 1).astype(int).tolist()
+            a, b = pixels[:, self.starts], pixels[:, self.ends]
+            z = np.maximum(0.5 * (depth[:, self.starts] + depth[:, self.ends]), 1e-3)
+            thickness = np.maximum(np.rint(2 * camera.K[0, 0] * self.radii / z), 1).astype(int).tolist()
             a = np.rint(np.clip(a, -4 * camera.width, 4 * camera.width) * 16).astype(np.int64).tolist()
             b = np.rint(np.clip(b, -4 * camera.width, 4 * camera.width) * 16).astype(np.int64).tolist()
             for p in range(len(joints)):
                 canvas[:] = 0
-                for s in range(len(radii)):
+                for s in range(len(self.radii)):
                     cv2.line(canvas, a[p][s], b[p][s], 1, thickness[p][s], cv2.LINE_8, 4)
                 out[p, c, :h, :w] = canvas.view(bool)
         return out
-
-    render.chunk = chunk
-    return render
 
 
 def mesh_renderer(mesh, skeleton, rig, backend):
@@ -130,10 +135,15 @@ class SilhouetteLikelihood:
         lengths = self.bone_lengths if bone_lengths is None else np.asarray(bone_lengths, dtype=float)
         self.evaluations += len(poses)
         chunk = getattr(self.renderer, "chunk", 64)
+        joints = self.skeleton.joint_positions(poses, lengths)
         xor = np.zeros(len(poses))
         for start in range(0, len(poses), chunk):
-            part = lengths if lengths.ndim == 1 else lengths[start:start + chunk]
-            rendered = self.renderer(poses[start:start + chunk], part, boxes=region.boxes)
+            part = slice(start, start + chunk)
+            if hasattr(self.renderer, "draw_joints"):
+                rendered = self.renderer.draw_joints(joints[part], boxes=region.boxes)
+            else:
+                rendered = self.renderer(poses[part], lengths if lengths.ndim == 1 else lengths[part],
+                                         boxes=region.boxes)
             for v in self.views:
                 x0, y0, x1, y1 = region.boxes[v]
                 if x1 <= x0 or y1 <= y0:
@@ -142,7 +152,6 @@ class SilhouetteLikelihood:
                 normaliser = max(int(observed.sum()), int(0.01 * (x1 - x0) * (y1 - y0)), 1)
                 mismatch = rendered[:, v, :y1 - y0, :x1 - x0] ^ observed
                 xor[start:start + chunk] += mismatch.reshape(len(mismatch), -1).sum(axis=1) / normaliser
-        joints = self.skeleton.joint_positions(poses, lengths)
         return xor + self.collision_weight * self.skeleton.collision_depth(joints, lengths)
 
     def log_weights(self, costs, beta=1.0):

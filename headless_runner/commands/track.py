@@ -192,10 +192,10 @@ def run(args, parser):
 
 def _renderer(kind, skeleton, rig, lengths):
     """(renderer callable, release function) for a backend name."""
-    from addon.tracking.likelihood import capsule_renderer, mesh_renderer
+    from addon.tracking.likelihood import CapsuleRenderer, mesh_renderer
 
     if kind == "capsule":
-        return capsule_renderer(skeleton, rig), lambda: None
+        return CapsuleRenderer(skeleton, rig), lambda: None
     from addon.body.body_mesh import default_body_mesh
 
     mesh = default_body_mesh(skeleton)
