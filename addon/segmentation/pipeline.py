@@ -91,8 +91,8 @@ def _learn(sequences, slack, alignment, n_triplets, rng, sweeps):
     return learn_itml(x, constraints, slack=slack, max_sweeps=sweeps)
 
 
-def learn_metric(sequences, mirrored=(), alignment=False, slacks=(0.1, 1.0, 10.0), n_primitives=21,
-                 n_triplets=1500, sweeps=20, random_state=0):
+def learn_metric(sequences, mirrored=(), alignment=False, slacks=(1.0, 10.0, 100.0), n_primitives=21,
+                 n_triplets=3000, sweeps=20, random_state=0):
     """ITML metric from labelled sequences, λ by cross-validated cluster impurity (eq. 5.4).
 
     ``mirrored`` are the left/right mirrored twins of ``sequences`` (symmetry unbiasing,
