@@ -84,3 +84,34 @@ def blend_views(scene, rig):
     if all(p.exists() for p in plates.values()):
         return load_views(folders, rig, plates, "gaussian")
     return load_views(folders, rig, None, "mog2")
+
+
+def scene_inputs(scene, armature, silhouettes_dir=None, renderer="capsule"):
+    """Everything :func:`addon.tracking.track.track` needs from a scene: silhouettes (from
+    ``silhouettes_dir``/<camera>/ or the cameras' footage), the body model and first pose of
+    ``armature``, the cameras, and a renderer with its release function."""
+    from pathlib import Path
+
+    from ..body.body_mesh import default_body_mesh
+    from ..tracking.likelihood import CapsuleRenderer, mesh_renderer
+    from ..tracking.observations import load_views
+    from .armature import read_pose
+    from .cameras import rig_from_blender
+
+    skeleton, lengths = body_model_from_armature(armature)
+    rig = rig_from_blender(scene)
+    if silhouettes_dir:
+        root = Path(silhouettes_dir)
+        folders = {n: root / n / "silhouette" if (root / n / "silhouette").is_dir() else root / n for n in rig.names}
+        silhouettes = load_views(folders, rig)
+    else:
+        silhouettes = blend_views(scene, rig)
+    if renderer == "capsule":
+        draw, release = CapsuleRenderer(skeleton, rig), (lambda: None)
+    else:
+        from ..tracking.render import FastRenderer
+
+        backend = FastRenderer()
+        draw, release = mesh_renderer(default_body_mesh(skeleton, lengths), skeleton, rig, backend), backend.release
+    return {"silhouettes": silhouettes, "skeleton": skeleton, "rig": rig, "renderer": draw,
+            "initial_pose": read_pose(armature), "bone_lengths": lengths}, release
