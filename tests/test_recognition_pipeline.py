@@ -139,7 +139,7 @@ def test_mocap6_forest_beats_dtw_and_its_m1_variant():
 
     segments, labels, sequences = mocap6_segments(MOCAP6)
     assert len(segments) == 38 and len(set(labels)) == 12
-    forest = dict(n_trees=5, patches_per_class=100, n_tests=100, patch_length=9, max_delay=2, random_state=0)
+    forest = dict(n_trees=10, patches_per_class=150, n_tests=100, patch_length=9, max_delay=2, random_state=0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         acc = {name: evaluate(model, segments, labels, leave_one_group_out(sequences))["overall"] for name, model in
