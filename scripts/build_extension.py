@@ -6,7 +6,8 @@ Steps:
 1. stage ``addon/`` contents + ``blender_manifest.toml`` into a temporary directory (the
    extension CLI requires ``__init__.py`` beside the manifest);
 2. unless ``--no-wheels``: ``pip download`` binary wheels of the bundled dependencies
-   (scipy, scikit-learn, opencv-python-headless and their pure-Python dependencies; never
+   (scipy, scikit-learn, opencv-python-headless, dtaidistance, tomotopy, ruptures, moderngl
+   and their pure-Python dependencies; never
    numpy, which Blender ships) for each ``--platform`` into the staged ``./wheels`` and
    write ``wheels = [...]`` / ``platforms = [...]`` into the *staged* manifest;
 3. validate and build with the extension CLI shipped inside the bpy wheel
@@ -59,8 +60,9 @@ PLATFORM_TAGS: dict[str, tuple[str, ...]] = {
 # Bundled distributions.  Pure-Python dependencies are listed explicitly because wheels are
 # downloaded with --no-deps (so pip never drags numpy in); the build checks that every
 # runtime requirement of a bundled wheel is bundled too (or is numpy).
-BINARY_PACKAGES = ("scipy", "scikit-learn", "opencv-python-headless")
-PURE_PACKAGES = ("joblib", "threadpoolctl", "narwhals", "cloudpickle")
+BINARY_PACKAGES = ("scipy", "scikit-learn", "opencv-python-headless", "dtaidistance", "tomotopy", "ruptures",
+                   "moderngl", "glcontext")
+PURE_PACKAGES = ("joblib", "threadpoolctl", "narwhals", "cloudpickle", "tomli-w")
 NEVER_BUNDLE = frozenset({"numpy"})  # Blender ships numpy; bundling a second copy breaks bpy.
 # numpy of Blender 4.2 .. 5.0 (the bpy 5.0 wheel requires numpy>=1.26,<2): every bundled
 # wheel's numpy requirement must accept it.
