@@ -129,7 +129,8 @@ def jittered_rig(rig, degrees, metres, rng):
 
 
 def background_plate(width, height, rng):
-    """A smooth, textured 8-bit BGR plate: a gradient, low-frequency colour noise and a few boxes."""
+    """A smooth, textured 8-bit BGR plate: a gradient, low-frequency colour noise and a few boxes
+    (no per-pixel noise, which would make every PNG incompressible)."""
     y, x = np.mgrid[0:height, 0:width] / max(width, height)
     base = rng.uniform(60, 190, 3)
     slope = rng.uniform(-60, 60, (2, 3))
@@ -140,7 +141,7 @@ def background_plate(width, height, rng):
         x0, y0 = rng.integers(0, width), rng.integers(0, height)
         w, h = rng.integers(width // 20, width // 4 + 2), rng.integers(height // 20, height // 3 + 2)
         plate[y0:y0 + h, x0:x0 + w] = rng.uniform(30, 230, 3)
-    return np.clip(plate + rng.normal(0, 3, plate.shape), 0, 255).astype(np.uint8)
+    return np.clip(plate, 0, 255).astype(np.uint8)
 
 
 def _part_triangles(mesh, skeleton):
@@ -161,7 +162,7 @@ def _visible(part_depth, depth):
 def _noisy_silhouette(silhouette, limbs, noise, rng):
     """One silhouette (H×W bool) with the noise of ``noise`` applied; ``limbs`` are visible limb masks."""
     out = silhouette.copy()
-    if noise.missing_limbs and rng.random() < noise.missing_limbs:
+    if limbs and rng.random() < noise.missing_limbs:
         out &= ~limbs[rng.integers(len(limbs))]
     if noise.erode:
         out = cv2.erode(out.astype(np.uint8), np.ones((3, 3), np.uint8), iterations=int(noise.erode)).astype(bool)
@@ -178,7 +179,7 @@ def _noisy_silhouette(silhouette, limbs, noise, rng):
 
 
 def _write_png(path, image):
-    ok, data = cv2.imencode(".png", image)
+    ok, data = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 1])
     if not ok:
         raise InputError("PNG encoding failed", source=str(path))
     with atomic_path(path) as tmp:
@@ -240,7 +241,8 @@ def synthesise(out_dir, poses, skeleton, mesh, rig, renderer, *, labels=None, bo
         vertices = posed_vertices(poses[start:start + CHUNK_FRAMES], lengths, mesh, skeleton)
         full = renderer.render_vertices(vertices, mesh.triangles, rig, depth=True)
         skin = renderer.render_vertices(vertices, skin_triangles, rig, depth=True)
-        limbs = [renderer.render_vertices(vertices, tris, rig, depth=True) for tris in limb_triangles.values()]
+        limbs = [renderer.render_vertices(vertices, tris, rig, depth=True) for tris in limb_triangles.values()] \
+            if noise.missing_limbs else []
         for p in range(len(vertices)):
             frame = start + p
             for c, camera in enumerate(rig):
