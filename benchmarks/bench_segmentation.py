@@ -28,7 +28,8 @@ from addon.body.skeleton import default_skeleton  # noqa: E402
 from addon.segmentation.baselines import change_point_clusters, equal_chunks  # noqa: E402
 from addon.segmentation.datasets import LabelledMotion, mocap6_motions  # noqa: E402
 from addon.segmentation.metrics import evaluate  # noqa: E402
-from addon.segmentation.pipeline import SegmentationSettings, learn_metric, segment_features, segment_motion  # noqa: E402
+from addon.segmentation.pipeline import (SegmentationSettings, learn_metric, segment_features,  # noqa: E402
+                                         segment_motion)
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 FPS = 30.0
@@ -40,7 +41,9 @@ SEED_SETS = ((0, 1, 2), (3, 4, 5), (6, 7, 8))
 def tuned_change_points(training):
     """(penalty, threshold quantile) of the change-point baseline with the best mean M3 on training."""
     def score(params):
-        return np.mean([evaluate(change_point_clusters(s.features, *params), s.labels, FPS)["M3"] for s in training])
+        penalty, quantile = params
+        return np.mean([evaluate(change_point_clusters(s.features, penalty=penalty, threshold_quantile=quantile),
+                                 s.labels, FPS)["M3"] for s in training])
     return max(CPD_GRID, key=score)
 
 
@@ -64,7 +67,8 @@ def run_protocol(name, train_motions, test_motions, args, table):
                 table.setdefault(row, []).append(evaluate(labels, test.labels, FPS))
         table.setdefault("equal chunks (10)", []).append(evaluate(equal_chunks(len(test.labels), 10), test.labels, FPS))
         table.setdefault("change points (tuned on training)", []).append(
-            evaluate(change_point_clusters(test.features, *cpd), test.labels, FPS))
+            evaluate(change_point_clusters(test.features, penalty=cpd[0], threshold_quantile=cpd[1]), test.labels,
+                     FPS))
         print(f"  [{name}] {motion.name}: true k {len(np.unique(test.labels))}, change points pen {cpd[0]:g} "
               f"q {cpd[1]:g}; M3 " + ", ".join(f"{row.split(' (')[0]} {100 * scores[-1]['M3']:.0f}"
                                                for row, scores in table.items()), flush=True)
@@ -72,10 +76,11 @@ def run_protocol(name, train_motions, test_motions, args, table):
 
 def print_table(title, table):
     print(f"\n{title}\n")
-    print("| method | M1 % | M2 % | M3 % | Error k |\n|---|---|---|---|---|")
+    print("| method | M1 % | M2 % | M3 % (± sd over runs) | Error k |\n|---|---|---|---|---|")
     for row, scores in table.items():
         mean = {k: np.nanmean([s[k] for s in scores]) for k in scores[0]}
-        print(f"| {row} | {100 * mean['M1']:.1f} | {100 * mean['M2']:.1f} | {100 * mean['M3']:.1f} | "
+        sd = np.std([s["M3"] for s in scores])
+        print(f"| {row} | {100 * mean['M1']:.1f} | {100 * mean['M2']:.1f} | {100 * mean['M3']:.1f} ± {100 * sd:.1f} | "
               f"{mean['error_k']:.2f} |")
     runs = {row: len(scores) for row, scores in table.items()}
     print(f"\n(means over runs: {runs[next(iter(runs))]} per HDP row — test sequences × seed sets — and "

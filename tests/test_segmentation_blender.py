@@ -12,8 +12,8 @@ bpy = pytest.importorskip("bpy")
 
 import addon.ui  # noqa: E402
 from addon.blender import armature  # noqa: E402
-from addon.blender.segmentation import (MARKER_PREFIX, NLA_TRACK, SEQUENCER_CHANNEL, action_joint_positions,  # noqa: E402
-                                        segment_armature)
+from addon.blender.segmentation import (MARKER_PREFIX, NLA_TRACK, SEQUENCER_CHANNEL,  # noqa: E402
+                                        action_joint_positions, segment_armature)
 from addon.body.motion_io.bvh import write_bvh  # noqa: E402
 from addon.body.procedural import sequence  # noqa: E402
 from addon.body.skeleton import default_skeleton  # noqa: E402

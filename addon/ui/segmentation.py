@@ -13,7 +13,7 @@ from ..segmentation.pipeline import LearnedMetric, SegmentationSettings
 
 
 class ARTICULA_OT_segment_behaviours(bpy.types.Operator):
-    """Cluster the active armature's action into behaviours: colour-coded timeline markers, NLA strips and sequencer strips"""
+    """Cluster the active armature's action into behaviours (markers, NLA strips, colour strips)"""
 
     bl_idname = "articula.segment_behaviours"
     bl_label = "Segment Behaviours"
