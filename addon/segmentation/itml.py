@@ -93,8 +93,8 @@ def triplet_constraints(x, labels, n_triplets, rng, phase=None, phase_tolerance=
     signs, bounds = label_case_bounds(d_ij, d_ik, d_jk, same_ij, same_ik, same_jk)
     if phase is not None:
         p = np.asarray(phase)[triplets]
-        near = lambda a, b: np.abs(p[:, a] - p[:, b]) <= phase_tolerance  # noqa: E731
-        a_signs, a_bounds = alignment_case_bounds(d_ij, d_ik, d_jk, near(0, 1), near(0, 2), near(1, 2))
+        aligned = [np.abs(p[:, a] - p[:, b]) <= phase_tolerance for a, b in ((0, 1), (0, 2), (1, 2))]
+        a_signs, a_bounds = alignment_case_bounds(d_ij, d_ik, d_jk, *aligned)
         same_all = same_ij & same_ik
         signs = np.where(same_all, a_signs, signs)
         bounds = np.where(same_all, a_bounds, bounds)
