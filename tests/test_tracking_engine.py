@@ -135,6 +135,8 @@ def test_presets_spend_the_thesis_budget():
     assert apo.layers[0].region_joints is None and apo.layers[3].region_joints == (skeleton.joint_index["rshoulder"],)
     assert not apo.layers[-1].propagate
     assert preset("APF-AD+LocalOpt", skeleton).diffusion == "adaptive"
+    legs = preset("HPF", skeleton, mirror_share=0.1).layers[1]
+    assert legs.mirror_share == 0.1 and set(skeleton.joint_dofs("rknee")) <= set(legs.mirror_dofs)
     with pytest.raises(InputError, match="unknown preset"):
         preset("XYZ", skeleton)
 
@@ -157,3 +159,20 @@ def test_toml_config_overrides(tmp_path):
     path.write_text('preset = "HPF"\nannealing = "cool"\n')
     with pytest.raises(InputError, match="filter.toml, annealing"):
         load_config(path, skeleton)
+
+
+def test_bimodal_posterior_is_flagged():
+    from addon.tracking.track import posterior_joint_statistics
+
+    skeleton = default_skeleton()
+    pose = skeleton.rest_pose()
+    pose[skeleton.dof_index("lhip_rx")] = -0.5
+    pose[skeleton.dof_index("rhip_rx")] = 0.4
+    swapped = pose.copy()
+    swapped[[skeleton.dof_index("lhip_rx"), skeleton.dof_index("rhip_rx")]] = [0.4, -0.5]
+    states = np.array([pose] * 6 + [swapped] * 4)
+    spread, mass = posterior_joint_statistics(skeleton, ParticleSet(states, np.full(10, 0.1)),
+                                              skeleton.default_lengths)
+    assert mass == pytest.approx(0.4)
+    assert spread[skeleton.joint_index["pelvis"]] == pytest.approx(0.0, abs=1e-9)
+    assert spread[skeleton.joint_index["lknee"]] > 100

@@ -48,6 +48,7 @@ def bake_track(obj, result, frame_start=1, action_name=None):
         fcurve.keyframe_points.foreach_set("co", np.column_stack([frames, result.spread_mm[:done, j]]).ravel())
         fcurve.update()
     obj["articula_track_unobserved_frames"] = [int(frame_start + t) for t in np.flatnonzero(~result.observed[:done])]
+    obj["articula_track_bimodal_frames"] = [int(frame_start + t) for t in np.flatnonzero(result.bimodal[:done])]
     return action
 
 

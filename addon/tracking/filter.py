@@ -30,7 +30,8 @@ class Layer:
     ``region_joints`` (joint indices) restrict the likelihood to boxes around those joints
     (approximate partitioning, eq. 3.33); None evaluates the whole body.  ``propagate`` False
     makes a re-weighting layer (the full-body layer of APO-HPF, §3.6.4).  ``mirror_share`` is the
-    fraction of particles whose χ_l is replaced by the mirrored opposite limb (left/right hypotheses).
+    fraction of particles whose ``mirror_dofs`` (default χ_l) take the mirrored configuration of
+    the opposite limbs: left/right hypotheses kept alive in the particle set.
     """
 
     name: str
@@ -39,6 +40,7 @@ class Layer:
     region_joints: tuple | None = None
     propagate: bool = True
     mirror_share: float = 0.0
+    mirror_dofs: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -286,8 +288,8 @@ class LayeredParticleFilter:
         return np.clip(states, self.lower, self.upper)
 
     def _mirror_hypotheses(self, states, layer, rng):
-        """Give a share of particles the mirrored configuration of the opposite limb on χ_l."""
-        dofs = np.array(layer.dofs)
+        """Give a share of particles the mirrored configuration of the opposite limbs."""
+        dofs = np.array(layer.mirror_dofs or layer.dofs)
         chosen = rng.random(len(states)) < layer.mirror_share
         states = states.copy()
         source = self.mirror_permutation[dofs]

@@ -31,6 +31,11 @@ HIERARCHY = (
     ("lower left arm", ("lelbow",)),
 )
 
+# limb chains swapped wholesale in the mirrored hypotheses of the upper-limb layers
+MIRRORED_LIMBS = {"upper legs": ("lhip", "lknee", "lankle", "rhip", "rknee", "rankle"),
+                  "upper right arm": ("rshoulder", "relbow"), "upper left arm": ("lshoulder", "lelbow")}
+MIRROR_SHARE = 0.0  # off by default: on the synthetic walk 2 % of swapped legs/arms cost ~10 mm (see bench)
+
 # base diffusion σ per joint (radians; the root: metres for translation, radians for rotation)
 BASE_SIGMA = {"root_t": 0.04, "root_r": 0.06, "spine": 0.06, "neck": 0.08, "shoulder": 0.2, "elbow": 0.2,
               "hip": 0.15, "knee": 0.2, "ankle": 0.15}
@@ -52,14 +57,21 @@ def base_sigma(skeleton):
     return sigma
 
 
-def hierarchical_layers(skeleton, particles, apo):
-    """The 7 layers of §3.7.1 (DOF subsets by joint); with ``apo`` each limb layer gets its region."""
+def hierarchical_layers(skeleton, particles, apo, mirror_share=MIRROR_SHARE):
+    """The 7 layers of §3.7.1 (DOF subsets by joint); with ``apo`` each limb layer gets its region.
+
+    The upper-limb layers (upper legs, upper arms) swap whole limbs — the joint and everything
+    below — for ``mirror_share`` of the particles: left/right hypotheses (see :data:`MIRRORED_LIMBS`).
+    """
     layers = []
     for l, (name, joints) in enumerate(HIERARCHY):
         present = [j for j in joints if j in skeleton.joint_index]
         dofs = tuple(int(d) for j in present for d in skeleton.joint_dofs(j))
         region = tuple(skeleton.joint_index[j] for j in present) if apo and l > 0 else None
-        layers.append(Layer(name, dofs, particles, region))
+        limbs = [j for j in MIRRORED_LIMBS.get(name, ()) if j in skeleton.joint_index]
+        mirror = tuple(int(d) for j in limbs for d in skeleton.joint_dofs(j)) if skeleton.mirror_pairs else ()
+        layers.append(Layer(name, dofs, particles, region, mirror_share=mirror_share if mirror else 0.0,
+                            mirror_dofs=mirror))
     covered = {d for layer in layers for d in layer.dofs}
     rest = tuple(d for d in range(skeleton.n_dofs) if d not in covered)
     if rest:  # DOFs of joints outside the named hierarchy join the global layer
@@ -67,8 +79,9 @@ def hierarchical_layers(skeleton, particles, apo):
     return layers
 
 
-def preset(name, skeleton, evaluations=EVALUATIONS):
-    """A :class:`FilterConfig` for a preset name (``"HPF"``, ``"APO-HPF+LocalOpt"`` …)."""
+def preset(name, skeleton, evaluations=EVALUATIONS, mirror_share=MIRROR_SHARE):
+    """A :class:`FilterConfig` for a preset name (``"HPF"``, ``"APO-HPF+LocalOpt"`` …);
+    ``mirror_share`` of the particles carry swapped limbs in the hierarchical upper-limb layers."""
     base, local = (name[:-len(LOCAL_OPT)], True) if name.endswith(LOCAL_OPT) else (name, False)
     if base not in PRESETS:
         raise InputError(f"unknown preset {name!r}; known: {', '.join(preset_names())}", source="preset")
@@ -81,10 +94,10 @@ def preset(name, skeleton, evaluations=EVALUATIONS):
         config = FilterConfig(layers, sigma, decay=0.8, annealing="survival", survival_target=0.5,
                               diffusion="adaptive" if base == "APF-AD" else "gaussian", adaptive_alpha=0.2)
     elif base == "HPF":
-        config = FilterConfig(tuple(hierarchical_layers(skeleton, 500, apo=False)), sigma, decay=0.5,
+        config = FilterConfig(tuple(hierarchical_layers(skeleton, 500, False, mirror_share)), sigma, decay=0.5,
                               annealing="survival", survival_target=0.3)
     else:
-        layers = hierarchical_layers(skeleton, 437, apo=True) + [Layer("full body", (), 437, propagate=False)]
+        layers = hierarchical_layers(skeleton, 437, True, mirror_share) + [Layer("full body", (), 437, propagate=False)]
         config = FilterConfig(tuple(layers), sigma, decay=0.5, annealing="survival", survival_target=0.3)
     config = replace(config, local_opt=local)
     return config if evaluations == EVALUATIONS else config.with_budget(evaluations)
@@ -93,7 +106,7 @@ def preset(name, skeleton, evaluations=EVALUATIONS):
 def load_config(path, skeleton):
     """A :class:`FilterConfig` from a TOML file: a ``preset`` to start from, then overrides.
 
-    Keys: ``preset``, ``evaluations``, ``decay``, ``diffusion``, ``adaptive_alpha``,
+    Keys: ``preset``, ``evaluations``, ``mirror_share``, ``decay``, ``diffusion``, ``adaptive_alpha``,
     ``adaptive_rho``, ``annealing``, ``beta``, ``beta_rate``, ``survival_target``, ``local_opt``,
     ``local_opt_evaluations``; a ``[sigma]`` table of DOF name → σ; ``[[layers]]`` tables with
     ``name``, ``joints`` or ``dofs`` (names), ``particles``, ``region`` (joint names),
@@ -104,7 +117,8 @@ def load_config(path, skeleton):
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except (OSError, tomllib.TOMLDecodeError) as exc:
         raise InputError(f"cannot read the configuration: {exc}", source=path) from None
-    config = preset(data.pop("preset", "HPF"), skeleton, int(data.pop("evaluations", EVALUATIONS)))
+    config = preset(data.pop("preset", "HPF"), skeleton, int(data.pop("evaluations", EVALUATIONS)),
+                    float(data.pop("mirror_share", MIRROR_SHARE)))
     sigma = config.sigma.copy()
     for dof, value in data.pop("sigma", {}).items():
         sigma[_dof(skeleton, dof, path)] = float(value)
@@ -115,7 +129,8 @@ def load_config(path, skeleton):
               "survival_target", "local_opt", "local_opt_evaluations"}
     unknown = sorted(set(data) - fields)
     if unknown:
-        raise InputError(f"unknown keys {unknown}; known: preset, evaluations, sigma, layers, {', '.join(sorted(fields))}",
+        raise InputError(f"unknown keys {unknown}; known: preset, evaluations, mirror_share, sigma, layers, "
+                         f"{', '.join(sorted(fields))}",
                          source=path)
     try:
         return replace(config, layers=layers, sigma=sigma, **data)

@@ -19,6 +19,9 @@ from ..body.fileio import atomic_path
 from .filter import FilterConfig, Layer, LayeredParticleFilter
 from .likelihood import SilhouetteLikelihood
 
+SWAP_CHAINS = ((("lelbow", "lwrist"), ("relbow", "rwrist")), (("lknee", "lankle"), ("rknee", "rankle")))
+BIMODAL_MASS = 0.2
+
 # anthropometric groups: a scale factor per group multiplies the default lengths of its joints
 LENGTH_GROUPS = (
     ("torso", ("spine", "neck", "lshoulder", "rshoulder", "lhip", "rhip")),
@@ -33,8 +36,9 @@ LENGTH_GROUPS = (
 @dataclass
 class TrackResult:
     """Per frame: poses (T×D), joint positions (T×J×3, m), posterior spread (T×J, mm),
-    survival rates and β per layer (T×L), evaluations and seconds (T,), and whether the frame had
-    observations; ``frames`` were done of ``len(poses)`` (``complete`` False after a stop)."""
+    survival rates and β per layer (T×L), evaluations and seconds (T,), whether the frame had
+    observations, and the posterior weight on swapped left/right limbs (``mirrored_mass``, T);
+    ``frames`` were done of ``len(poses)`` (``complete`` False after a stop)."""
 
     poses: np.ndarray
     joint_positions: np.ndarray
@@ -44,6 +48,7 @@ class TrackResult:
     evaluations: np.ndarray
     seconds: np.ndarray
     observed: np.ndarray
+    mirrored_mass: np.ndarray
     bone_lengths: np.ndarray
     frames: int
 
@@ -51,10 +56,16 @@ class TrackResult:
     def complete(self):
         return self.frames == len(self.poses)
 
+    @property
+    def bimodal(self):
+        """Frames whose posterior keeps a left/right-swapped mode (≥ 20 % of the weight)."""
+        return self.mirrored_mass >= BIMODAL_MASS
+
     def arrays(self):
         """The result as a dict of arrays (for ``np.savez``)."""
         return {k: getattr(self, k) for k in ("poses", "joint_positions", "spread_mm", "survival", "betas",
-                                              "evaluations", "seconds", "observed", "bone_lengths")} | {
+                                              "evaluations", "seconds", "observed", "mirrored_mass",
+                                              "bone_lengths")} | {
             "frames": np.array(self.frames)}
 
 
@@ -68,11 +79,26 @@ def validate_initial_pose(skeleton, pose, source="initial pose"):
     return pose
 
 
-def joint_spread_mm(skeleton, particles, bone_lengths):
-    """Weighted RMS distance of each joint to its posterior mean (J,), millimetres."""
+def posterior_joint_statistics(skeleton, particles, bone_lengths):
+    """Per-joint spread (J,, mm: weighted RMS distance to the posterior mean) and the posterior
+    weight of particles whose arms or legs are swapped relative to the best particle's."""
     joints = skeleton.joint_positions(particles.states, bone_lengths)
-    mean = np.einsum("p,pjk->jk", particles.weights, joints)
-    return 1000.0 * np.sqrt(np.einsum("p,pj->j", particles.weights, np.sum((joints - mean) ** 2, axis=-1)))
+    w = particles.weights
+    mean = np.einsum("p,pjk->jk", w, joints)
+    spread = 1000.0 * np.sqrt(np.einsum("p,pj->j", w, np.sum((joints - mean) ** 2, axis=-1)))
+    best = joints[np.argmax(w)]
+    mass = 0.0
+    for left, right in SWAP_CHAINS:
+        li = [skeleton.joint_index[j] for j in left if j in skeleton.joint_index]
+        ri = [skeleton.joint_index[j] for j in right if j in skeleton.joint_index]
+        if not li or len(li) != len(ri):
+            continue
+        straight = np.linalg.norm(joints[:, li] - best[li], axis=-1).sum(1) + \
+            np.linalg.norm(joints[:, ri] - best[ri], axis=-1).sum(1)
+        crossed = np.linalg.norm(joints[:, li] - best[ri], axis=-1).sum(1) + \
+            np.linalg.norm(joints[:, ri] - best[li], axis=-1).sum(1)
+        mass = max(mass, float(w @ (crossed < straight)))
+    return spread, mass
 
 
 class _LengthLikelihood:
@@ -155,7 +181,7 @@ def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengt
             lengths = estimate_bone_lengths(skeleton, initial_pose, likelihood, np.random.default_rng([seed, T]))
         result = TrackResult(np.zeros((T, skeleton.n_dofs)), np.zeros((T, skeleton.n_joints, 3)),
                              np.zeros((T, skeleton.n_joints)), np.zeros((T, L)), np.zeros((T, L)),
-                             np.zeros(T, dtype=int), np.zeros(T), np.ones(T, dtype=bool), lengths, 0)
+                             np.zeros(T, dtype=int), np.zeros(T), np.ones(T, dtype=bool), np.zeros(T), lengths, 0)
         particles = engine.initial_set(initial_pose, np.random.default_rng([seed, 0, 0]), spread=0.5)
     lengths = result.bone_lengths
     stopped = False
@@ -165,7 +191,7 @@ def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengt
         particles, estimate, diagnostics = engine.step(particles, likelihood, np.random.default_rng([seed, t]))
         result.poses[t] = estimate
         result.joint_positions[t] = skeleton.joint_positions(estimate, lengths)[0]
-        result.spread_mm[t] = joint_spread_mm(skeleton, particles, lengths)
+        result.spread_mm[t], result.mirrored_mass[t] = posterior_joint_statistics(skeleton, particles, lengths)
         result.survival[t] = diagnostics.survival
         result.betas[t] = diagnostics.betas
         result.evaluations[t] = diagnostics.evaluations
@@ -210,7 +236,7 @@ def _load_checkpoint(path, fingerprint):
             raise InputError("the checkpoint belongs to another run (different frames, pose, seed or settings); "
                              "delete it or choose another path", source=path)
         fields = {k: data[k] for k in ("poses", "joint_positions", "spread_mm", "survival", "betas", "evaluations",
-                                       "seconds", "observed", "bone_lengths")}
+                                       "seconds", "observed", "mirrored_mass", "bone_lengths")}
         result = TrackResult(**fields, frames=int(data["frames"]))
         return result, ParticleSet(data["particles"], data["weights"])
     except (KeyError, ValueError, OSError) as exc:
@@ -223,6 +249,7 @@ def summary(result, skeleton):
     return json.loads(json.dumps({
         "frames": result.frames, "complete": result.complete,
         "unobserved_frames": np.flatnonzero(~result.observed[done]).tolist(),
+        "bimodal_frames": np.flatnonzero(result.bimodal[done]).tolist(),
         "mean_survival_per_layer": result.survival[done].mean(axis=0).round(4).tolist(),
         "mean_spread_mm": dict(zip(skeleton.joint_names, result.spread_mm[done].mean(axis=0).round(1).tolist())),
         "seconds_per_frame": float(result.seconds[done].mean()),
@@ -248,7 +275,7 @@ def write_outputs(result, skeleton, out_dir, fps=30.0):
     write_text_atomic(paths["joints_csv"], "\n".join(rows) + "\n")
     write_text_atomic(paths["joints_json"], json.dumps({
         "units": "mm", "fps": fps, "joint_names": skeleton.joint_names,
-        "frames": [{"frame": t, "observed": bool(result.observed[t]),
+        "frames": [{"frame": t, "observed": bool(result.observed[t]), "bimodal": bool(result.bimodal[t]),
                     "joints": dict(zip(skeleton.joint_names, joints_mm[t].round(2).tolist())),
                     "spread_mm": dict(zip(skeleton.joint_names, result.spread_mm[t].round(2).tolist()))}
                    for t in range(done)]}))

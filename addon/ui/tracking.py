@@ -123,6 +123,9 @@ class ARTICULA_PT_track(bpy.types.Panel):
         if obj is not None and obj.type == "ARMATURE" and "articula_track_unobserved_frames" in obj:
             unobserved = len(obj["articula_track_unobserved_frames"])
             col.label(text=f"{unobserved} frames without foreground", icon="INFO")
+        if obj is not None and obj.type == "ARMATURE" and "articula_track_bimodal_frames" in obj:
+            bimodal = len(obj["articula_track_bimodal_frames"])
+            col.label(text=f"{bimodal} frames with a left/right ambiguity", icon="MOD_MIRROR")
 
 
 classes = (ARTICULA_OT_track, ARTICULA_PT_track)

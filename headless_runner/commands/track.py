@@ -42,6 +42,8 @@ def register(subparsers):
     parser.add_argument("--renderer", choices=("capsule", "fast", "blender"), default="capsule",
                         help="model renderer: limb capsules (quickest), the body mesh through the fast OpenGL "
                              "backend, or Blender Workbench (default %(default)s)")
+    parser.add_argument("--mirror-share", type=float, default=0.0,
+                        help="share of particles with swapped left/right limbs (hierarchical presets; default 0)")
     parser.add_argument("--estimate-lengths", action="store_true", help="estimate bone lengths on the first frame")
     parser.add_argument("--checkpoint-every", type=int, default=10, help="frames between checkpoints (default 10)")
     parser.add_argument("--seed", type=int, default=0)
@@ -152,7 +154,7 @@ def run(args, parser):
     progress(f"{len(silhouettes)} frames × {len(rig)} cameras ({rig[0].width}×{rig[0].height})")
     pose = _initial_pose(args, parser, skeleton, armature, truth)
     config = load_config(args.config, skeleton) if args.config else preset(args.preset, skeleton,
-                                                                           args.evaluations or 3500)
+                                                                           args.evaluations or 3500, args.mirror_share)
     renderer, release = _renderer(args.renderer, skeleton, rig, lengths)
     args.out.mkdir(parents=True, exist_ok=True)
     checkpoint = args.out / "checkpoint.npz"
@@ -166,6 +168,8 @@ def run(args, parser):
             line += f", error {error:.0f} mm"
         if not result.observed[t]:
             line += " (no foreground: prediction kept)"
+        if result.bimodal[t]:
+            line += f" (bimodal: {result.mirrored_mass[t]:.0%} of the weight on swapped limbs)"
         progress(line)
 
     try:
