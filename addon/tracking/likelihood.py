@@ -78,12 +78,24 @@ class CapsuleRenderer:
         return out
 
 
-def mesh_renderer(mesh, skeleton, rig, backend):
+def mesh_renderer(mesh, skeleton, rig, backend, crop_here=False):
     """A renderer of the skinned body mesh through a backend of :mod:`addon.tracking.render`
-    (``backend.render(poses, bone_lengths, mesh, skeleton, rig, depth, boxes)``); silhouettes only."""
+    (``backend.render(poses, bone_lengths, mesh, skeleton, rig, depth, boxes)``); silhouettes only.
+
+    ``crop_here`` renders whole views and crops the boxes in numpy (for backends whose own box
+    renders are off by a pixel: the Blender backend at 5.0.1).
+    """
 
     def render(poses, bone_lengths, boxes=None):
-        return backend.render(poses, bone_lengths, mesh, skeleton, rig, depth=False, boxes=boxes).silhouettes
+        if not crop_here or boxes is None:
+            return backend.render(poses, bone_lengths, mesh, skeleton, rig, depth=False, boxes=boxes).silhouettes
+        whole = backend.render(poses, bone_lengths, mesh, skeleton, rig, depth=False).silhouettes
+        boxes = np.asarray(boxes, dtype=int)
+        out = np.zeros((len(whole), len(boxes), max((boxes[:, 3] - boxes[:, 1]).max(), 1),
+                        max((boxes[:, 2] - boxes[:, 0]).max(), 1)), dtype=bool)
+        for c, (x0, y0, x1, y1) in enumerate(boxes):
+            out[:, c, :y1 - y0, :x1 - x0] = whole[:, c, y0:y1, x0:x1]
+        return out
 
     render.chunk = 256
     return render

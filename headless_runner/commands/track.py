@@ -211,4 +211,4 @@ def _renderer(kind, skeleton, rig, lengths):
     from addon.blender.render_backend import BlenderRenderer
 
     backend = BlenderRenderer()
-    return mesh_renderer(mesh, skeleton, rig, backend), backend.close
+    return mesh_renderer(mesh, skeleton, rig, backend, crop_here=True), backend.close
