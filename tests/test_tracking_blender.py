@@ -98,3 +98,12 @@ def test_headless_track_on_a_synth_folder(tmp_path, capsys):
     assert main(["track", "--synth", str(synth), "--out", str(tmp_path / "t2"), "--frames", "2",
                  "--init-pose", str(synth / "ground_truth.npz"), "--init-frame", "9"]) == 2
     assert "outside its 3 poses" in capsys.readouterr().err
+    # plain files: a calibration and one silhouette folder per camera; an extra folder is an uncalibrated camera
+    info = json.loads((synth / "ground_truth.json").read_text())
+    plain = ["track", "--calibration", str(synth / info["calibration"]["file"]), "--silhouettes", str(synth),
+             "--init-pose", str(synth / "ground_truth.npz"), "--out", str(tmp_path / "t3"), "--evaluations", "100",
+             "--preset", "HPF", "--no-blend"]
+    assert main(plain) == 0
+    (synth / "cam_7").mkdir()
+    assert main(plain) == 2
+    assert "paths for cameras without calibration: cam_7" in capsys.readouterr().err

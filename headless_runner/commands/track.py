@@ -60,7 +60,9 @@ def _views(args, parser, rig):
         return load_views(folders, rig)
     if args.silhouettes:
         folders = {}
-        for name in rig.names:
+        names = set(rig.names) | {p.name for p in args.silhouettes.iterdir() if p.is_dir()} \
+            if args.silhouettes.is_dir() else rig.names
+        for name in names:
             folder = args.silhouettes / name
             folders[name] = folder / "silhouette" if (folder / "silhouette").is_dir() else folder
         return load_views(folders, rig)
