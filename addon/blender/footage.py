@@ -26,6 +26,15 @@ FOOTAGE_PROPERTY = "articula_footage"
 DEMO_SEGMENTS = (("walk", 45), ("wave", 40), ("jump", 40), ("punch", 35), ("crouch", 50))
 
 
+def demo_segments(frames):
+    """The demo's actions (:data:`DEMO_SEGMENTS`) rescaled to about ``frames`` frames in all (≥ 1 each)."""
+    if frames < len(DEMO_SEGMENTS):
+        raise InputError(f"the demo sequence needs at least {len(DEMO_SEGMENTS)} frames, got {frames}",
+                         source="demo")
+    total = sum(n for _, n in DEMO_SEGMENTS)
+    return tuple((name, max(1, int(round(n * frames / total)))) for name, n in DEMO_SEGMENTS)
+
+
 def attach_footage(camera_objects, folder, kind="composite"):
     """One movie clip per camera from its image sequence, shown as the camera's background.
 

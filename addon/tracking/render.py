@@ -22,6 +22,12 @@ Conventions shared by every backend:
 Backends: :class:`FastRenderer` here (OpenGL on Mesa's llvmpipe through moderngl: all particles of a
 view drawn as the tiles of one mosaic in a single draw call, App. B.1) and the Blender Workbench
 backend in :mod:`addon.blender.render_backend`.
+
+Why moderngl (measured on the default body, 6720 triangles, 160×120, 2 shared cores): one
+``cv2.fillPoly`` call per image with every projected triangle gave 33 silhouettes/s and no depth;
+the Blender backend about 45 renders/s (14 ms CPU each); the moderngl mosaic 250–450 renders/s with
+depth (1.3 ms CPU each) and the same coverage rule as Workbench (IoU 1.000 median).  Back faces are
+culled for closed, outward-wound meshes (a third less CPU, same images).
 """
 
 from dataclasses import dataclass
