@@ -58,8 +58,23 @@ class CapsuleRenderer:
         boxes = self.full if boxes is None else np.asarray(boxes, dtype=int)
         heights, widths = boxes[:, 3] - boxes[:, 1], boxes[:, 2] - boxes[:, 0]
         out = np.zeros((len(joints), len(self.cameras), max(heights.max(), 1), max(widths.max(), 1)), dtype=bool)
+        for c, p, canvas in self._draw(joints, boxes):
+            out[p, c, :heights[c], :widths[c]] = canvas.view(bool)
+        return out
+
+    def xor_counts(self, joints, boxes, observed):
+        """XOR pixel counts (P×C) of posed joints against the observed box crops (C uint8 0/1 images),
+        without building the silhouette array: |M ⊕ S| = |M| + |S| − 2|M ∧ S|."""
+        counts = np.zeros((len(joints), len(self.cameras)))
+        sizes = [cv2.countNonZero(o) if o.size else 0 for o in observed]
+        for c, p, canvas in self._draw(joints, boxes):
+            counts[p, c] = cv2.countNonZero(canvas) + sizes[c] - 2 * cv2.countNonZero(cv2.bitwise_and(canvas, observed[c]))
+        return counts
+
+    def _draw(self, joints, boxes):
+        """Yield (camera, particle, canvas) with the particle's capsules drawn into its box (reused canvas)."""
         for c, camera in enumerate(self.cameras):
-            h, w = heights[c], widths[c]
+            h, w = boxes[c, 3] - boxes[c, 1], boxes[c, 2] - boxes[c, 0]
             if h <= 0 or w <= 0:
                 continue
             canvas = np.zeros((h, w), dtype=np.uint8)
@@ -74,8 +89,7 @@ class CapsuleRenderer:
                 canvas[:] = 0
                 for s in range(len(self.radii)):
                     cv2.line(canvas, a[p][s], b[p][s], 1, thickness[p][s], cv2.LINE_8, 4)
-                out[p, c, :h, :w] = canvas.view(bool)
-        return out
+                yield c, p, canvas
 
 
 def mesh_renderer(mesh, skeleton, rig, backend, crop_here=False):
@@ -146,24 +160,24 @@ class SilhouetteLikelihood:
         region = region or self.full
         lengths = self.bone_lengths if bone_lengths is None else np.asarray(bone_lengths, dtype=float)
         self.evaluations += len(poses)
-        chunk = getattr(self.renderer, "chunk", 64)
         joints = self.skeleton.joint_positions(poses, lengths)
-        xor = np.zeros(len(poses))
-        for start in range(0, len(poses), chunk):
-            part = slice(start, start + chunk)
-            if hasattr(self.renderer, "draw_joints"):
-                rendered = self.renderer.draw_joints(joints[part], boxes=region.boxes)
-            else:
+        views = [v for v in self.views if region.boxes[v, 2] > region.boxes[v, 0] and region.boxes[v, 3] > region.boxes[v, 1]]
+        crops = [self.silhouettes[v, y0:y1, x0:x1] for v, (x0, y0, x1, y1) in enumerate(region.boxes)]
+        normalisers = np.array([max(int(crop.sum()), int(0.01 * crop.size), 1) for crop in crops], dtype=float)
+        if hasattr(self.renderer, "xor_counts"):
+            counts = self.renderer.xor_counts(joints, region.boxes, [np.ascontiguousarray(crop, np.uint8) for crop in crops])
+        else:
+            counts = np.zeros((len(poses), len(crops)))
+            chunk = getattr(self.renderer, "chunk", 64)
+            for start in range(0, len(poses), chunk):
+                part = slice(start, start + chunk)
                 rendered = self.renderer(poses[part], lengths if lengths.ndim == 1 else lengths[part],
                                          boxes=region.boxes)
-            for v in self.views:
-                x0, y0, x1, y1 = region.boxes[v]
-                if x1 <= x0 or y1 <= y0:
-                    continue
-                observed = self.silhouettes[v, y0:y1, x0:x1]
-                normaliser = max(int(observed.sum()), int(0.01 * (x1 - x0) * (y1 - y0)), 1)
-                mismatch = rendered[:, v, :y1 - y0, :x1 - x0] ^ observed
-                xor[start:start + chunk] += mismatch.reshape(len(mismatch), -1).sum(axis=1) / normaliser
+                for v in views:
+                    h, w = crops[v].shape
+                    mismatch = rendered[:, v, :h, :w] ^ crops[v]
+                    counts[part, v] = mismatch.reshape(len(mismatch), -1).sum(axis=1)
+        xor = counts[:, views] @ (1.0 / normalisers[views]) if views else np.zeros(len(poses))
         return xor + self.collision_weight * self.skeleton.collision_depth(joints, lengths)
 
     def log_weights(self, costs, beta=1.0):
