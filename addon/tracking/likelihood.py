@@ -147,7 +147,6 @@ class SilhouetteLikelihood:
         self.foreground = self.silhouettes.reshape(len(rig), -1).sum(axis=1)
         self.views = np.flatnonzero(self.foreground > 0)
         self.available = len(self.views) > 0
-        self.evaluations = 0
         H, W = self.silhouettes.shape[1:]
         self.full = Region(np.tile(np.array([0, 0, W, H]), (len(rig), 1)))
 
@@ -159,7 +158,6 @@ class SilhouetteLikelihood:
         poses = np.atleast_2d(poses)
         region = region or self.full
         lengths = self.bone_lengths if bone_lengths is None else np.asarray(bone_lengths, dtype=float)
-        self.evaluations += len(poses)
         joints = self.skeleton.joint_positions(poses, lengths)
         views = [v for v in self.views if region.boxes[v, 2] > region.boxes[v, 0] and region.boxes[v, 3] > region.boxes[v, 1]]
         crops = [self.silhouettes[v, y0:y1, x0:x1] for v, (x0, y0, x1, y1) in enumerate(region.boxes)]
