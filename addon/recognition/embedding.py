@@ -133,7 +133,7 @@ def _nearest_other(points):
 
 def cao_e_values(z, tau, max_dim):
     """E(m) for m = 1 … max_dim + 1 (Alg. 8 line 8): mean ratio a(i, m) of neighbour distances."""
-    z = _unit(check_series(z, "Cao's method", min_length=max_dim * tau + 3))
+    z = _unit(check_series(z, "Cao's method", min_length=2 * tau + 3))
     E = []
     for m in range(1, max_dim + 2):
         n = len(z) - m * tau
@@ -173,8 +173,10 @@ def minimum_common_dimension(sequences, delays, max_dim=8, saturation=SATURATION
     computed on every univariate series (neighbours within that series) and averaged over the
     series long enough for each m.  Returns ``(m, mean_e1)``.
     """
-    curves = []
+    curves, shortest_need = [], None
     for Z, taus in zip(sequences, delays):
+        need = 2 * int(np.min(taus)) + 3
+        shortest_need = need if shortest_need is None else min(shortest_need, need)
         for xi in range(Z.shape[1]):
             try:
                 curves.append(cao_e1(Z[:, xi], int(taus[xi]), max_dim))
@@ -182,7 +184,8 @@ def minimum_common_dimension(sequences, delays, max_dim=8, saturation=SATURATION
                 continue  # too short for this delay, or constant in this sequence
     curves = [c for c in curves if len(c)]
     if not curves:
-        raise InputError("no training series is long enough for Cao's method (needs ≥ 2 dimensions)",
+        raise InputError(f"no training series is long enough for Cao's method: it needs at least {shortest_need} "
+                         f"frames (2τ + 3); give longer examples or a fixed dimension m",
                          source="minimum common embedding dimension")
     length = max(len(c) for c in curves)
     padded = np.full((len(curves), length), np.nan)
