@@ -32,8 +32,10 @@ cameras that never see the subject warn; an output folder that cannot be written
 """
 
 import json
+import os
 import tempfile
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -179,7 +181,8 @@ def _noisy_silhouette(silhouette, limbs, noise, rng):
 
 
 def _write_png(path, image):
-    ok, data = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    ok, data = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 1,
+                                            cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE])
     if not ok:
         raise InputError("PNG encoding failed", source=str(path))
     with atomic_path(path) as tmp:
@@ -196,6 +199,39 @@ def _unseen_cameras(rig, joint_positions):
         if not inside.any():
             unseen.append(camera.name)
     return unseen
+
+
+def _render_chunk(start, poses, lengths, skeleton, mesh, rig, renderer, noise, noise_rng, dropped, plates,
+                  skin_triangles, limb_triangles, out_dir, writers):
+    """Render frames ``start …`` of the sequence and write their images (through the ``writers`` pool)."""
+    written = []
+    vertices = posed_vertices(poses, lengths, mesh, skeleton)
+    full = renderer.render_vertices(vertices, mesh.triangles, rig, depth=True)
+    skin = renderer.render_vertices(vertices, skin_triangles, rig, depth=True)
+    limbs = [renderer.render_vertices(vertices, tris, rig, depth=True) for tris in limb_triangles.values()] \
+        if noise.missing_limbs else []
+    for p in range(len(vertices)):
+        frame = start + p
+        for c, camera in enumerate(rig):
+            if dropped[c, frame]:
+                continue
+            h, w = camera.height, camera.width
+            depth = full.depth[p, c, :h, :w]
+            silhouette = full.silhouettes[p, c, :h, :w]
+            limb_masks = [_visible(limb.depth[p, c, :h, :w], depth) for limb in limbs]
+            observed = _noisy_silhouette(silhouette, limb_masks, noise, noise_rng)
+            rgb = np.zeros((h, w, 3), np.uint8)
+            rgb[silhouette] = BODY_BGR
+            rgb[_visible(skin.depth[p, c, :h, :w], depth)] = SKIN_BGR
+            composite = np.where(silhouette[..., None], rgb, plates[camera.name])
+            millimetres = np.where(silhouette, np.clip(np.round(depth * 1000), 1, 65535), 0).astype(np.uint16)
+            name = f"{frame + 1:06d}.png"
+            folder = out_dir / camera.name
+            images = {"silhouette": observed.astype(np.uint8) * 255, "depth": millimetres, "rgb": rgb,
+                      "composite": composite}
+            written += [writers.submit(_write_png, folder / kind / name, image) for kind, image in images.items()]
+    for job in written:
+        job.result()  # re-raise any write error here
 
 
 def synthesise(out_dir, poses, skeleton, mesh, rig, renderer, *, labels=None, bone_lengths=None, fps=30.0,
@@ -237,35 +273,12 @@ def synthesise(out_dir, poses, skeleton, mesh, rig, renderer, *, labels=None, bo
         _write_png(out_dir / camera.name / "background.png", plates[camera.name])
 
     skin_triangles, limb_triangles = _part_triangles(mesh, skeleton)
-    for start in range(0, T, CHUNK_FRAMES):
-        vertices = posed_vertices(poses[start:start + CHUNK_FRAMES], lengths, mesh, skeleton)
-        full = renderer.render_vertices(vertices, mesh.triangles, rig, depth=True)
-        skin = renderer.render_vertices(vertices, skin_triangles, rig, depth=True)
-        limbs = [renderer.render_vertices(vertices, tris, rig, depth=True) for tris in limb_triangles.values()] \
-            if noise.missing_limbs else []
-        for p in range(len(vertices)):
-            frame = start + p
-            for c, camera in enumerate(rig):
-                if dropped[c, frame]:
-                    continue
-                h, w = camera.height, camera.width
-                depth = full.depth[p, c, :h, :w]
-                silhouette = full.silhouettes[p, c, :h, :w]
-                limb_masks = [_visible(limb.depth[p, c, :h, :w], depth) for limb in limbs]
-                observed = _noisy_silhouette(silhouette, limb_masks, noise, noise_rng)
-                rgb = np.zeros((h, w, 3), np.uint8)
-                rgb[silhouette] = BODY_BGR
-                rgb[_visible(skin.depth[p, c, :h, :w], depth)] = SKIN_BGR
-                composite = np.where(silhouette[..., None], rgb, plates[camera.name])
-                millimetres = np.where(silhouette, np.clip(np.round(depth * 1000), 1, 65535), 0).astype(np.uint16)
-                name = f"{frame + 1:06d}.png"
-                folder = out_dir / camera.name
-                _write_png(folder / "silhouette" / name, observed.astype(np.uint8) * 255)
-                _write_png(folder / "depth" / name, millimetres)
-                _write_png(folder / "rgb" / name, rgb)
-                _write_png(folder / "composite" / name, composite)
-        if progress:
-            progress(f"rendered frames {start + 1}–{start + len(vertices)} of {T}")
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as writers:  # PNG encoding releases the GIL
+        for start in range(0, T, CHUNK_FRAMES):
+            _render_chunk(start, poses[start:start + CHUNK_FRAMES], lengths, skeleton, mesh, rig, renderer, noise,
+                          noise_rng, dropped, plates, skin_triangles, limb_triangles, out_dir, writers)
+            if progress:
+                progress(f"rendered frames {start + 1}–{min(start + CHUNK_FRAMES, T)} of {T}")
 
     calibration_file = out_dir / CALIBRATION_FILES[calibration_format]
     jittered = noise.jitter_degrees > 0 or noise.jitter_metres > 0
