@@ -86,13 +86,15 @@ def main():
             size, renders = f"{width}x{height}", 4 * args.poses
             for pool in pools.values():  # start the workers (imports, contexts) outside the timing
                 pool.render_vertices(vertices[:2], mesh.triangles, rig, depth=True)
-            wall, cpu, ours = timed(lambda: fast.render_vertices(vertices, mesh.triangles, rig, depth=True),
+            wall, cpu, ours = timed(lambda rig=rig: fast.render_vertices(vertices, mesh.triangles, rig, depth=True),
                                     args.repeats)
             fast_rate = report("fast, 1 process", size, renders, wall, cpu)
-            wall, cpu, theirs = timed(lambda: blender.render_vertices(vertices, mesh.triangles, rig, depth=True), 1)
+            wall, cpu, theirs = timed(
+                lambda rig=rig: blender.render_vertices(vertices, mesh.triangles, rig, depth=True), 1)
             blender_rate = report("blender, 1 process", size, renders, wall, cpu)
             for name, pool in pools.items():
-                wall, _, _ = timed(lambda: pool.render_vertices(vertices, mesh.triangles, rig, depth=True), 1)
+                wall, _, _ = timed(
+                    lambda pool=pool, rig=rig: pool.render_vertices(vertices, mesh.triangles, rig, depth=True), 1)
                 report(name, size, renders, wall, None)
             print(f"{'speed-up (1 process)':24s} {size:8s} {fast_rate / blender_rate:8.1f}×")
             a, b = ours.silhouettes, theirs.silhouettes

@@ -2,6 +2,7 @@
 
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,7 +15,7 @@ from addon.tracking.render import FastRenderer, closed_outward, pinhole_vertices
 
 bpy = pytest.importorskip("bpy")
 
-from addon.blender.render_backend import BlenderRenderer, read_exr_channels  # noqa: E402
+from addon.blender.render_backend import BlenderRenderer, read_exr_channels
 
 SKELETON = default_skeleton()
 MESH = default_body_mesh(SKELETON)
@@ -174,5 +175,5 @@ def test_bad_boxes_and_exr_files_raise_input_errors(fast, tmp_path):
 def test_pure_floors_never_import_bpy():
     code = ("import sys; import addon.tracking.render, addon.tracking.synth, addon.body.procedural; "
             "sys.exit(int(any(m.split('.')[0] in ('bpy', 'mathutils', 'gpu') for m in sys.modules)))")
-    assert subprocess.run([sys.executable, "-c", code], cwd=str(__import__("pathlib").Path(__file__).parents[1])
-                          ).returncode == 0
+    root = Path(__file__).parents[1]
+    assert subprocess.run([sys.executable, "-c", code], cwd=root, check=False).returncode == 0

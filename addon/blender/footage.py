@@ -32,7 +32,7 @@ def demo_segments(frames):
         raise InputError(f"the demo sequence needs at least {len(DEMO_SEGMENTS)} frames, got {frames}",
                          source="demo")
     total = sum(n for _, n in DEMO_SEGMENTS)
-    return tuple((name, max(1, int(round(n * frames / total)))) for name, n in DEMO_SEGMENTS)
+    return tuple((name, max(1, round(n * frames / total))) for name, n in DEMO_SEGMENTS)
 
 
 def attach_footage(camera_objects, folder, kind="composite"):
@@ -104,7 +104,7 @@ def assemble_scene(scene, footage_dir, skeleton, bone_lengths, body_mesh, poses,
     clips = attach_footage(camera_objects, footage_dir)
     markers = timeline.write_markers(scene, intervals_from_labels(labels), frame_start=1)
     scene.frame_start, scene.frame_end = 1, len(poses)
-    scene.render.fps = max(1, int(round(fps)))
+    scene.render.fps = max(1, round(fps))
     scene.render.fps_base = scene.render.fps / fps
     return {"armature": body, "mesh": body_object, "action": action, "cameras": camera_objects, "clips": clips,
             "markers": markers}

@@ -121,7 +121,7 @@ def _depth_channel(channels, path):
     raise InputError(f"no Z pass among {', '.join(channels)}", source=path)
 
 
-class _paths_for_workers:  # noqa: N801 - used like a function
+class _paths_for_workers:  # used like a function
     """Hide Blender's script folder of Python's ``bpy`` from ``sys.path`` while workers are spawned.
 
     Spawned processes start with the parent's ``sys.path``; the ``bpy`` module of Blender's

@@ -326,7 +326,7 @@ def sequence(skeleton, segments, fps=30.0, rng=None, speed=1.0, amplitude=1.0, b
         poses = _turned(poses, heading, position)
         if pieces:
             previous = pieces[-1][-1]
-            n = min(len(poses), max(1, int(round(blend_seconds * fps))))
+            n = min(len(poses), max(1, round(blend_seconds * fps)))
             w = (np.arange(1, n + 1) / (n + 1))[:, None]
             w = w * w * (3 - 2 * w)
             blended = poses[:n].copy()

@@ -162,7 +162,7 @@ class FastRenderer:
                              source="render") from None
         try:
             self._ctx = moderngl.create_standalone_context(backend="egl")
-        except Exception as exc:  # glcontext raises plain Exceptions when EGL/libGL is missing
+        except Exception as exc:  # noqa: BLE001 - glcontext raises plain Exceptions when EGL/libGL is missing
             raise InputError(f"no headless OpenGL 3.3 context through EGL ({exc}); install Mesa's EGL "
                              "(libegl1, libgl1-mesa-dri) or use the Blender backend", source="render") from None
         self._moderngl = moderngl
@@ -200,7 +200,7 @@ class FastRenderer:
         surfaces (:func:`closed_outward`): the nearest surface is then always a front face.
         """
         vertices = np.ascontiguousarray(vertices, dtype=np.float32)
-        P, V = vertices.shape[:2]
+        P = vertices.shape[0]
         triangles = np.asarray(triangles, dtype=np.int32)
         boxes = view_boxes(rig, boxes)
         result = empty_result(P, boxes, depth)

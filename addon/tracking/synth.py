@@ -287,12 +287,11 @@ def synthesise(out_dir, poses, skeleton, mesh, rig, renderer, *, labels=None, bo
     if jittered:
         write_calibration(out_dir / "calibration_true.yml", rig, "opencv-yaml")
     segments = intervals_to_dicts(intervals_from_labels(labels))
-    with atomic_path(out_dir / "ground_truth.npz") as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, poses=poses, joint_positions=joints, bone_lengths=lengths, fps=float(fps),
-                                labels=labels, dof_names=np.array(skeleton.dof_names),
-                                joint_names=np.array(skeleton.joint_names), camera_names=np.array(rig.names),
-                                dropped=dropped, clamped=clamped)
+    with atomic_path(out_dir / "ground_truth.npz") as tmp, open(tmp, "wb") as fh:
+        np.savez_compressed(fh, poses=poses, joint_positions=joints, bone_lengths=lengths, fps=float(fps),
+                            labels=labels, dof_names=np.array(skeleton.dof_names),
+                            joint_names=np.array(skeleton.joint_names), camera_names=np.array(rig.names),
+                            dropped=dropped, clamped=clamped)
     summary = {"schema": SCHEMA, "fps": float(fps), "frames": T, "cameras": rig.names,
                "calibration": {"file": calibration_file.name, "format": calibration_format, "jittered": jittered,
                                "true_file": "calibration_true.yml" if jittered else None},
