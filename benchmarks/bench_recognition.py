@@ -8,7 +8,8 @@ Sets:
   slips), view-invariant angles + tilt + height, leave-one-subject-out.
 
 For each method: overall and class-average accuracy, mean training seconds per fold and test
-milliseconds per input frame (wall clock: on a shared machine these are noisy).  Writes
+milliseconds per input frame, wall clock and process CPU (on a shared machine the wall clock is
+noisy; run with OMP_NUM_THREADS=1 so that CPU time is one core's).  Writes
 ``results.json`` and PNGs (confusion of the forest, E1 curve, forest accuracy vs m, how often
 the forest picks each channel and mode) to ``--out``.
 
@@ -81,9 +82,11 @@ def run(set_name, chosen, out, curves):
         if chosen and name.split()[0] not in chosen and name not in chosen:
             continue
         r = evaluate(model, sequences, labels, leave_one_group_out(groups))
-        results[name] = {k: r[k] for k in ("overall", "class_average", "train_seconds", "ms_per_frame")}
+        results[name] = {k: r[k] for k in ("overall", "class_average", "train_seconds", "train_cpu_seconds",
+                                           "ms_per_frame", "cpu_ms_per_frame")}
         print(f"{name:22s} overall {r['overall']:.3f}  class-avg {r['class_average']:.3f}  "
-              f"train {r['train_seconds']:6.2f} s  test {r['ms_per_frame']:.3f} ms/frame", flush=True)
+              f"train {r['train_seconds']:6.2f} s (cpu {r['train_cpu_seconds']:6.2f})  "
+              f"test {r['ms_per_frame']:.3f} ms/frame (cpu {r['cpu_ms_per_frame']:.3f})", flush=True)
         if name == "forest":
             plot_confusion(out / f"{set_name}_forest_confusion.png", r["confusion"], r["classes"])
     forest = methods(set_name)["forest"].fit(sequences, labels)

@@ -55,17 +55,19 @@ def evaluate(classifier, sequences, labels, splits):
     labels = np.asarray(labels)
     predicted = np.empty(len(labels), dtype=labels.dtype)
     tested = np.zeros(len(labels), bool)
-    train_seconds, test_seconds, test_frames = [], 0.0, 0
+    train_seconds, train_cpu, test_seconds, test_cpu, test_frames = [], [], 0.0, 0.0, 0
     for train, test in splits:
         if len(np.unique(labels[train])) < 2:
             raise InputError("a training split holds fewer than 2 classes", source="evaluate")
         model = clone(classifier)
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         model.fit([sequences[i] for i in train], labels[train])
         train_seconds.append(time.perf_counter() - start)
-        start = time.perf_counter()
+        train_cpu.append(time.process_time() - cpu)
+        start, cpu = time.perf_counter(), time.process_time()
         predicted[test] = model.predict([sequences[i] for i in test])
         test_seconds += time.perf_counter() - start
+        test_cpu += time.process_time() - cpu
         test_frames += sum(len(sequences[i]) for i in test)
         tested[test] = True
     truth, guess = labels[tested], predicted[tested]
@@ -73,7 +75,8 @@ def evaluate(classifier, sequences, labels, splits):
     return {"overall": overall_accuracy(truth, guess), "class_average": class_average_accuracy(truth, guess),
             "confusion": confusion_matrix(truth, guess, labels=names), "classes": names.tolist(),
             "predicted": guess, "truth": truth, "train_seconds": float(np.mean(train_seconds)),
-            "ms_per_frame": 1000.0 * test_seconds / max(test_frames, 1)}
+            "train_cpu_seconds": float(np.mean(train_cpu)), "ms_per_frame": 1000.0 * test_seconds / max(test_frames, 1),
+            "cpu_ms_per_frame": 1000.0 * test_cpu / max(test_frames, 1)}
 
 
 def accuracy_vs_dimension(make_classifier, sequences, labels, splits_factory, dimensions):
