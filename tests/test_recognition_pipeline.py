@@ -147,3 +147,24 @@ def test_mocap6_forest_beats_dtw_and_its_m1_variant():
                 ("dtw", DTWNearestNeighbor()))}
     assert acc["forest"] > acc["dtw"] and acc["forest"] > acc["m=1"], acc
     assert acc["forest"] >= 0.8
+
+
+def test_protocols_metrics_and_figures(tmp_path):
+    import cv2
+
+    from addon.recognition.evaluation import (class_average_accuracy, leave_one_group_out, leave_one_out,
+                                              overall_accuracy, plot_bars, plot_confusion, plot_curve,
+                                              random_splits)
+
+    labels = np.array(["a"] * 6 + ["b"] * 3)
+    assert [test.tolist() for _, test in leave_one_out(3)] == [[0], [1], [2]]
+    assert [test.tolist() for _, test in leave_one_group_out([0, 1, 0])] == [[0, 2], [1]]
+    for train, test in random_splits(labels, n_splits=3, random_state=0):
+        assert np.sum(labels[test] == "a") == 2 and np.sum(labels[test] == "b") == 1
+        assert len(np.intersect1d(train, test)) == 0 and len(train) + len(test) == 9
+    truth, guess = np.array(["a", "a", "a", "b"]), np.array(["a", "a", "a", "a"])
+    assert overall_accuracy(truth, guess) == 0.75 and class_average_accuracy(truth, guess) == 0.5
+    for path in (plot_curve(tmp_path / "e1.png", [1, 2, 3], [0.3, 0.9, 0.95], "E1", "m", "E1"),
+                 plot_bars(tmp_path / "bars.png", ["knee", "hip"], [3, 5], "tests"),
+                 plot_confusion(tmp_path / "cm.png", [[3, 0], [1, 0]], ["a", "b"])):
+        assert cv2.imread(str(path)) is not None

@@ -5,7 +5,7 @@ and ``groups``: the width of each input-space point, in column order (1 for an a
 scalar, 3 for a joint position) — the forest's relational tests compare whole points (§4.5).
 """
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -48,9 +48,6 @@ class Features:
     values: np.ndarray
     names: list
     groups: list
-
-    def as_dict(self):
-        return asdict(self)
 
 
 def remove_yaw(poses):
