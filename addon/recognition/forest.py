@@ -139,7 +139,7 @@ class PhaseSpaceForest(SequenceClassifier):
         return t1, t2, idx1, idx2, mask, modes
 
     def _grow(self, patches, labels, layout, rng):
-        """One tree on a bootstrap sample; nodes as lists (test, threshold, children, distribution)."""
+        """One tree on a bootstrap sample, grown depth-first; nodes are dicts (test, children, distribution)."""
         C, H = len(self.classes_), self.n_thresholds
         sample = rng.integers(len(labels), size=len(labels))
         nodes = []
