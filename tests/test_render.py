@@ -99,6 +99,13 @@ def test_boxes_crop_the_full_render_in_both_backends(fast, blender):
     boxes = np.array([[40, 10, 120, 110], [0, 0, 160, 120], [50.5, 20.2, 99.6, 80], [150, 100, 200, 200]])
     clipped = view_boxes(rig, boxes)
     assert clipped.tolist()[2:] == [[50, 20, 100, 80], [150, 100, 160, 120]]
+    odd = default_ring(4, width=97, height_px=61)  # sizes where border × size falls just short in float32
+    odd_boxes = np.array([[1, 0, 25, 29], [7, 45, 16, 53], [13, 1, 97, 60], [2, 57, 14, 61]])
+    for renderer in (fast, blender):
+        full = renderer.render_vertices(vertices, MESH.triangles, odd)
+        cropped = renderer.render_vertices(vertices, MESH.triangles, odd, boxes=odd_boxes)
+        for c, (x0, y0, x1, y1) in enumerate(odd_boxes):
+            assert np.array_equal(cropped.silhouettes[:, c, :y1 - y0, :x1 - x0], full.silhouettes[:, c, y0:y1, x0:x1])
     for renderer in (fast, blender):
         full = renderer.render_vertices(vertices, MESH.triangles, rig, depth=True)
         cropped = renderer.render_vertices(vertices, MESH.triangles, rig, depth=True, boxes=boxes)

@@ -200,8 +200,10 @@ def _render_here(vertices, triangles, rig, depth, boxes, scratch):
             x0, y0, x1, y1 = boxes[c]
             render = scene.render
             render.use_border = render.use_crop_to_border = (w, h) != (camera.width, camera.height)
-            render.border_min_x, render.border_max_x = x0 / camera.width, x1 / camera.width
-            render.border_min_y, render.border_max_y = 1 - y1 / camera.height, 1 - y0 / camera.height
+            # Blender truncates border × size (float32) to pixels: aim at pixel middles to be exact
+            render.border_min_x, render.border_max_x = (x0 + 0.5) / camera.width, min(1.0, (x1 + 0.5) / camera.width)
+            render.border_min_y = (camera.height - y1 + 0.5) / camera.height
+            render.border_max_y = min(1.0, (camera.height - y0 + 0.5) / camera.height)
             for p in range(len(vertices)):
                 data.vertices.foreach_set("co", pinhole_vertices(camera, vertices[p]).ravel())
                 data.update()
