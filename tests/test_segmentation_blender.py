@@ -79,7 +79,8 @@ def test_behaviours_land_on_the_timeline_colour_coded(animated):
 def test_segment_operator_with_progress_and_errors(animated, tmp_path):
     scene, obj = animated
     addon.ui.register()
-    for cls in ui_segmentation.classes:
+    ours = [cls for cls in ui_segmentation.classes if not getattr(cls, "is_registered", False)]
+    for cls in ours:  # unless the add-on's register() already holds the Segment panel
         bpy.utils.register_class(cls)
     try:
         bpy.context.view_layer.objects.active = obj
@@ -89,7 +90,7 @@ def test_segment_operator_with_progress_and_errors(animated, tmp_path):
         with pytest.raises(RuntimeError, match="bad.npz"):
             bpy.ops.articula.segment_behaviours(metric_path=str(tmp_path / "bad.npz"))
     finally:
-        for cls in reversed(ui_segmentation.classes):
+        for cls in reversed(ours):
             bpy.utils.unregister_class(cls)
         addon.ui.unregister()
 
