@@ -5,7 +5,9 @@ Sets:
   10 fps), leave-one-sequence-out;
 * ``synthetic`` — procedural actions on the body model (10 actions × 4 subjects × 2 takes of
   1–1.7 s at 30 fps, random heading, tempo, amplitude and size, 8° angle noise, 5 % tracking
-  slips), view-invariant angles + tilt + height, leave-one-subject-out.
+  slips), view-invariant angles + tilt + height, leave-one-subject-out;
+* ``synthetic-reversed`` — 3 subjects of that set, each take also played backwards as its own
+  class (20 classes with the same postures: only the dynamics tell them apart).
 
 For each method: overall and class-average accuracy, mean training seconds per fold and test
 milliseconds per input frame, wall clock and process CPU (on a shared machine the wall clock is
@@ -47,14 +49,24 @@ def mocap6_set():
     return segments, labels, groups, load_mocap6(MOCAP6)["channels"]
 
 
-def synthetic_set():
+def synthetic_set(subjects=4):
     skeleton = default_skeleton()
-    poses, labels, groups, lengths = procedural_action_set(skeleton, subjects=4, takes=2, frames=(30, 50),
+    poses, labels, groups, lengths = procedural_action_set(skeleton, subjects=subjects, takes=2, frames=(30, 50),
                                                            noise_degrees=8.0, glitch_rate=0.05, seed=0)
     features = [pose_features(p, skeleton, FeatureSpec(), bl) for p, bl in zip(poses, lengths)]
     values = [f.values for f in features]
     keep = informative_channels(values, features[0].names)
     return [v[:, keep] for v in values], labels, groups, [n for n, k in zip(features[0].names, keep) if k]
+
+
+def reversed_set():
+    """Dynamics only: 3 subjects' takes played forwards and backwards (20 classes, same postures)."""
+    values, labels, groups, names = synthetic_set(subjects=3)
+    return (values + [v[::-1].copy() for v in values], np.r_[labels, [f"{label} reversed" for label in labels]],
+            np.r_[groups, groups], names)
+
+
+SETS = {"mocap6": mocap6_set, "synthetic": synthetic_set, "synthetic-reversed": reversed_set}
 
 
 def methods(set_name):
@@ -74,7 +86,7 @@ def methods(set_name):
 
 
 def run(set_name, chosen, out, curves):
-    sequences, labels, groups, names = mocap6_set() if set_name == "mocap6" else synthetic_set()
+    sequences, labels, groups, names = SETS[set_name]()
     print(f"== {set_name}: {len(sequences)} sequences, {len(set(labels))} classes, {len(names)} channels, "
           f"{sum(map(len, sequences))} frames", flush=True)
     results = {}
@@ -112,7 +124,7 @@ def run(set_name, chosen, out, curves):
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sets", nargs="+", default=["mocap6", "synthetic"], choices=["mocap6", "synthetic"])
+    parser.add_argument("--sets", nargs="+", default=list(SETS), choices=list(SETS))
     parser.add_argument("--methods", nargs="*", help="subset: forest, trajectory, bodv, dtw-1nn, or full names")
     parser.add_argument("--curves", action="store_true", help="also forest accuracy vs m = 1 … 5 (slow)")
     parser.add_argument("--out", type=Path, default=Path("bench_out/recognition"))
