@@ -272,10 +272,15 @@ class LayeredParticleFilter:
         return best["pose"], best["count"]
 
     def _propagate(self, states, l, rng):
-        """Gaussian diffusion with Σ_l of Alg. 4, or the adaptive covariance of eq. 3.20."""
+        """Gaussian diffusion with Σ_l of Alg. 4, or the adaptive covariance of eq. 3.20.
+
+        Adaptive diffusion refines within a frame (layers l ≥ 1); the first layer keeps the
+        Gaussian prediction Σ_0, or a particle set concentrated by the previous frame could not
+        follow the motion (the sample covariance shrinks by α every layer).
+        """
         sigma = self.sigmas[l]
         active = np.flatnonzero(sigma > 0)
-        if self.config.diffusion == "adaptive" and len(states) > 1:
+        if self.config.diffusion == "adaptive" and l > 0 and len(states) > 1:
             x = states[:, active]
             centred = x - x.mean(axis=0)
             cov = self.config.adaptive_alpha / (len(x) - 1) * (
