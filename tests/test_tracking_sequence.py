@@ -51,9 +51,10 @@ def test_hpf_tracks_the_walk_with_estimated_lengths(scene, hpf_run):
     assert info["frames"] == FRAMES and info["unobserved_frames"] == []
 
 
-def test_apf_tracks_and_is_deterministic(scene):
+@pytest.mark.parametrize("name", ["APF", "APF-AD"])
+def test_apf_tracks_and_is_deterministic(scene, name):
     skeleton, rig, renderer, silhouettes, truth, subject = scene
-    config = preset("APF", skeleton, evaluations=700)
+    config = preset(name, skeleton, evaluations=700)
     a = track(silhouettes[:4], skeleton, rig, renderer, truth[0], config, bone_lengths=subject, seed=2)
     b = track(silhouettes[:4], skeleton, rig, renderer, truth[0], config, bone_lengths=subject, seed=2)
     np.testing.assert_array_equal(a.poses, b.poses)
