@@ -28,10 +28,13 @@ def _parser():
         epilog="Inside Blender: blender -b [file.blend] --python headless_runner/run.py -- CMD ...")
     commands = parser.add_subparsers(dest="command", metavar="CMD", required=True)
 
-    demo = commands.add_parser("demo", help="build the embedded default scene: body, armature, cameras, a walk")
+    demo = commands.add_parser("demo", help="synthesise the embedded default multi-action take and build a "
+                                            "tracking-ready scene: body, armature, calibrated cameras with footage")
     demo.add_argument("--out", type=Path, default=Path("demo_out"), help="output folder (default: demo_out)")
-    demo.add_argument("--frames", type=int, default=90, help="frames of the built-in walk (default: 90)")
+    demo.add_argument("--frames", type=int, default=90, help="frames of the synthetic take (default: 90)")
     demo.add_argument("--cameras", type=int, default=4, help="cameras in the ring (default: 4)")
+    demo.add_argument("--width", type=int, default=640, help="camera image width (default: 640)")
+    demo.add_argument("--height", type=int, default=480, help="camera image height (default: 480)")
     demo.add_argument("--no-previews", action="store_true", help="skip the Workbench preview renders")
     demo.add_argument("--seed", type=int, default=0)
 
@@ -91,21 +94,25 @@ def progress(message):
 def _demo(args, parser):
     import bpy
 
-    from addon.blender import commands
+    from addon.blender import commands, footage
 
     start = time.perf_counter()
-    if args.frames < 1 or args.cameras < 1:
-        parser.error("--frames and --cameras must be at least 1")
+    if args.frames < 1 or args.cameras < 1 or args.width < 16 or args.height < 16:
+        parser.error("--frames and --cameras must be at least 1, --width and --height at least 16")
     bpy.ops.wm.read_factory_settings(use_empty=True)
-    progress(f"building the default body, a {args.cameras}-camera ring and a {args.frames}-frame walk")
-    made = commands.build_demo_scene(frames=args.frames, n_cameras=args.cameras, seed=args.seed)
     out = args.out
+    segments = footage.demo_segments(args.frames)
+    progress(f"synthesising {' → '.join(name for name, _ in segments)} ({args.frames} frames) with the default "
+             f"body through a {args.cameras}-camera ring")
+    made = footage.build_synthetic_scene(out / "footage", segments=segments, n_cameras=args.cameras,
+                                         width=args.width, height=args.height, seed=args.seed, progress=progress)
     blend = commands.save_blend(out / "demo.blend")
     progress(f"wrote {blend}")
     previews = [] if args.no_previews else commands.render_previews(out, made["cameras"])
     for path in previews:
         progress(f"wrote {path}")
-    summary = {"blend": str(blend), "frames": args.frames, "cameras": [c.name for c in made["cameras"]],
+    summary = {"blend": str(blend), "frames": args.frames, "actions": [name for name, _ in segments],
+               "footage": str(out / "footage"), "cameras": [c.name for c in made["cameras"]],
                "bones": len(made["armature"].pose.bones), "vertices": len(made["mesh"].data.vertices),
                "previews": [str(p) for p in previews], "seconds": round(time.perf_counter() - start, 2)}
     from addon.body.fileio import write_text_atomic

@@ -69,7 +69,7 @@ def test_help_lists_the_commands():
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
-    done = runner("demo", "--out", out, "--frames", 12, "--no-previews")
+    done = runner("demo", "--out", out, "--frames", 12, "--width", 320, "--height", 240, "--no-previews")
     assert done.returncode == 0, done.stderr
     return out, done
 
@@ -84,7 +84,10 @@ def test_demo_writes_blend_and_summary(demo):
     assert "15 bones" in done.stdout and "4 cameras" in done.stdout
     scene = inspect(out / "demo.blend")
     assert scene["cameras"] == sorted(summary["cameras"])
-    assert scene["action"] == "walk" and scene["keys"] == [12]
+    assert summary["actions"] == ["walk", "wave", "jump", "punch", "crouch"]
+    for camera in summary["cameras"]:
+        assert len(list((out / "footage" / camera / "composite").glob("*.png"))) == 12
+    assert scene["action"] == "ground truth" and scene["keys"] == [12]
     assert scene["key_frames"] == list(range(1, 13))
     assert scene["quaternion_curves"] == 15 * 4
     assert scene["frame_range"] == [1, 12] and scene["fps"] == pytest.approx(30.0)
@@ -159,9 +162,12 @@ def test_blender_entry_script_propagates_the_status(tmp_path):
     done = runner("--help", script=True)
     assert done.returncode == 0, done.stderr
     assert "import-motion" in done.stdout
-    done = runner("demo", "--out", tmp_path, "--frames", 3, "--cameras", 2, "--no-previews", script=True)
+    done = runner("demo", "--out", tmp_path, "--frames", 5, "--cameras", 2, "--width", 160, "--height", 120,
+                  "--no-previews", script=True)
     assert done.returncode == 0, done.stderr
-    assert json.loads((tmp_path / "demo_summary.json").read_text())["frames"] == 3
+    assert json.loads((tmp_path / "demo_summary.json").read_text())["frames"] == 5
+    done = runner("demo", "--out", tmp_path / "short", "--frames", 3, script=True)
+    assert done.returncode == 2 and "at least 5 frames" in done.stderr and "Traceback" not in done.stderr
     done = runner("bogus", script=True)
     assert done.returncode == 2 and "invalid choice: 'bogus'" in done.stderr
     done = runner("import-motion", tmp_path / "none.bvh", "--out", tmp_path / "x.blend", script=True)

@@ -19,7 +19,6 @@ from addon.blender import armature as blender_armature  # noqa: E402
 from addon.blender import mesh as blender_mesh  # noqa: E402
 from addon.body.body_mesh import default_body_mesh  # noqa: E402
 from addon.body.calibration_io import read_calibration  # noqa: E402
-from addon.body.errors import InputError  # noqa: E402
 from addon.body.skeleton import default_skeleton  # noqa: E402
 from addon.ui import operators, panels  # noqa: E402
 

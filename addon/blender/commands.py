@@ -7,15 +7,12 @@ made; bad input raises :class:`InputError` before the scene is touched.
 from pathlib import Path
 
 import bpy
-import numpy as np
 
 from ..body.body_mesh import default_body_mesh
 from ..body.calibration_io import read_calibration, write_calibration
-from ..body.cameras import default_ring
 from ..body.errors import InputError
 from ..body.fileio import atomic_path
 from ..body.motion_io import read_motion
-from ..body.procedural import walk
 from ..body.retarget import retarget
 from ..body.skeleton import default_skeleton
 from . import armature, cameras, mesh
@@ -74,29 +71,6 @@ def save_blend(path):
         if not tmp.exists() or tmp.stat().st_size == 0:
             raise InputError("Blender did not write the file", source=path)
     return path
-
-
-def build_demo_scene(frames=90, fps=30.0, n_cameras=4, seed=0, scene=None):
-    """The embedded default: body, armature, a camera ring and a built-in walk, baked.
-
-    Returns a dict with the objects and the pose sequence; ``seed`` varies the subject's size
-    by up to ±5 % so the demo exercises bone lengths.
-    """
-    scene = scene or bpy.context.scene
-    skeleton = default_skeleton()
-    rng = np.random.default_rng(seed)
-    lengths = skeleton.default_lengths * rng.uniform(0.95, 1.05)
-    body = armature.create_armature(skeleton, lengths, name="Articula Body", collection=scene.collection)
-    body_mesh = mesh.create_body_object(default_body_mesh(skeleton, lengths), body, collection=scene.collection)
-    poses = walk(skeleton, frames=frames, fps=fps, speed=1.0, heading=np.pi / 2, bone_lengths=lengths)
-    poses[:, :2] -= poses[frames // 2, :2]  # the subject crosses the middle of the ring
-    action = armature.bake_poses(body, poses, frame_start=1, action_name="walk")
-    rig = default_ring(n=n_cameras, radius=3.5, height=1.4, target=(0, 0, 0.9))
-    camera_objects = cameras.create_rig(scene, rig)
-    _frame_range(scene, frames, fps)
-    scene.frame_set(frames // 2)
-    return {"armature": body, "mesh": body_mesh, "action": action, "cameras": camera_objects,
-            "poses": poses, "bone_lengths": lengths, "rig": rig}
 
 
 def render_previews(out_dir, camera_objects, width=320, height=240, scene=None):

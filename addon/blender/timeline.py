@@ -5,7 +5,6 @@ frame of index 0.  Markers carry the label (``<prefix><label>``) at each interva
 NLA strips play the armature's action over each interval, named by the label.
 """
 
-import bpy
 
 from ..body.errors import InputError
 from ..body.intervals import Interval
