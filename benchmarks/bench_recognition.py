@@ -30,16 +30,26 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from addon.body.skeleton import default_skeleton  # noqa: E402
-from addon.recognition.baselines import DTWNearestNeighbor  # noqa: E402
-from addon.recognition.bodv import BagOfDelayVectorsClassifier  # noqa: E402
-from addon.recognition.datasets import load_mocap6, mocap6_segments, procedural_action_set  # noqa: E402
-from addon.recognition.evaluation import (accuracy_vs_dimension, evaluate, leave_one_group_out,  # noqa: E402
-                                          plot_bars, plot_confusion, plot_curve)
-from addon.recognition.features import FeatureSpec, pose_features  # noqa: E402
-from addon.recognition.forest import PhaseSpaceForest  # noqa: E402
-from addon.recognition.pipeline import informative_channels  # noqa: E402
-from addon.recognition.trajectory import TrajectoryMatchingClassifier  # noqa: E402
+from addon.body.skeleton import default_skeleton
+from addon.recognition.baselines import DTWNearestNeighbor
+from addon.recognition.bodv import BagOfDelayVectorsClassifier
+from addon.recognition.datasets import (
+    load_mocap6,
+    mocap6_segments,
+    procedural_action_set,
+)
+from addon.recognition.evaluation import (
+    accuracy_vs_dimension,
+    evaluate,
+    leave_one_group_out,
+    plot_bars,
+    plot_confusion,
+    plot_curve,
+)
+from addon.recognition.features import FeatureSpec, pose_features
+from addon.recognition.forest import PhaseSpaceForest
+from addon.recognition.pipeline import informative_channels
+from addon.recognition.trajectory import TrajectoryMatchingClassifier
 
 MOCAP6 = Path(__file__).resolve().parents[2] / "shared" / "data" / "mocap6" / "mocap6.mat"
 

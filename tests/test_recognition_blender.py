@@ -6,14 +6,14 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from addon.blender import recognition as blender_recognition  # noqa: E402
-from addon.blender.armature import bake_poses, create_armature  # noqa: E402
-from addon.blender.timeline import write_markers, write_nla_strips  # noqa: E402
-from addon.body import procedural  # noqa: E402
-from addon.body.errors import InputError  # noqa: E402
-from addon.body.intervals import intervals_from_labels  # noqa: E402
-from addon.body.skeleton import default_skeleton  # noqa: E402
-from addon.ui import recognition as ui_recognition  # noqa: E402
+from addon.blender import recognition as blender_recognition
+from addon.blender.armature import bake_poses, create_armature
+from addon.blender.timeline import write_markers, write_nla_strips
+from addon.body import procedural
+from addon.body.errors import InputError
+from addon.body.intervals import intervals_from_labels
+from addon.body.skeleton import default_skeleton
+from addon.ui import recognition as ui_recognition
 
 SEGMENTS = [("wave", 45), ("jump", 45), ("clap", 45), ("wave", 45), ("jump", 45), ("clap", 45)]
 
@@ -68,7 +68,7 @@ def test_train_from_nla_strips(scene_with_motion, tmp_path):
 
 
 def test_operators_report_errors_and_run(scene_with_motion, tmp_path):
-    scene, obj, labels = scene_with_motion
+    scene, _, labels = scene_with_motion
     for cls in ui_recognition.classes[:2]:
         bpy.utils.register_class(cls)
     try:

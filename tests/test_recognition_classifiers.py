@@ -12,7 +12,10 @@ from addon.body.errors import InputError
 from addon.recognition.baselines import DTWNearestNeighbor
 from addon.recognition.bodv import BagOfDelayVectorsClassifier
 from addon.recognition.forest import PhaseSpaceForest, entropy
-from addon.recognition.trajectory import TrajectoryMatchingClassifier, prediction_distances
+from addon.recognition.trajectory import (
+    TrajectoryMatchingClassifier,
+    prediction_distances,
+)
 
 
 def oscillators(n_per_class=6, seed=0, channels=5):

@@ -6,9 +6,17 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from addon.body.errors import InputError
-from addon.recognition.embedding import (Embedder, cao_e1, delay_vectors, dimension_from_e1, embedding_delay,
-                                         minimum_common_dimension, multivariate_embedding, mutual_information,
-                                         mutual_information_curve)
+from addon.recognition.embedding import (
+    Embedder,
+    cao_e1,
+    delay_vectors,
+    dimension_from_e1,
+    embedding_delay,
+    minimum_common_dimension,
+    multivariate_embedding,
+    mutual_information,
+    mutual_information_curve,
+)
 
 
 def _lorenz_x(n=2500, dt=0.02):
@@ -51,7 +59,7 @@ def test_delay_is_the_first_mi_minimum():
 def test_cao_e1_unfolds_lorenz_and_the_rule_picks_the_settled_dimension():
     z = _lorenz_x()
     e1 = cao_e1(z, embedding_delay(z, 40), max_dim=7)
-    assert e1[1] < 0.6 < 0.9 < e1[2]  # E1(2) still rising; E1(3) near its plateau
+    assert e1[1] < 0.6 and e1[2] > 0.9  # E1(2) still rising; E1(3) near its plateau
     assert dimension_from_e1(e1) in (3, 4)
     assert dimension_from_e1([0.2, 0.5, 0.8, 0.93, 0.97, 0.98]) == 5  # E1(5) > 0.9 and E1(5) − E1(4) < 0.1
     assert dimension_from_e1([0.2, 0.4, 0.6]) == 3  # never settles: the largest known

@@ -12,14 +12,14 @@ import numpy as np
 import pytest
 
 pytest.importorskip("sktime")
-from sklearn.linear_model import RidgeClassifierCV  # noqa: E402
-from sklearn.preprocessing import StandardScaler  # noqa: E402
-from sktime.transformations.panel.rocket import MiniRocketMultivariate  # noqa: E402
+from sklearn.linear_model import RidgeClassifierCV
+from sklearn.preprocessing import StandardScaler
+from sktime.transformations.panel.rocket import MiniRocketMultivariate
 
-from addon.recognition.evaluation import leave_one_group_out  # noqa: E402
+from addon.recognition.evaluation import leave_one_group_out
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from test_recognition_classifiers import oscillators  # noqa: E402
+from test_recognition_classifiers import oscillators
 
 MOCAP6 = Path(__file__).resolve().parents[2] / "shared" / "data" / "mocap6" / "mocap6.mat"
 

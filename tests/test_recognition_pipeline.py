@@ -15,7 +15,12 @@ from addon.body.intervals import intervals_from_labels, intervals_to_dicts
 from addon.body.skeleton import default_skeleton
 from addon.recognition.baselines import DTWNearestNeighbor
 from addon.recognition.bodv import BagOfDelayVectorsClassifier
-from addon.recognition.features import FeatureSpec, pose_features, remove_yaw, silhouette_features
+from addon.recognition.features import (
+    FeatureSpec,
+    pose_features,
+    remove_yaw,
+    silhouette_features,
+)
 from addon.recognition.forest import PhaseSpaceForest
 from addon.recognition.models import load_recogniser, save_recogniser
 from addon.recognition.timeline import merge_short_runs, recognise
@@ -23,7 +28,7 @@ from addon.recognition.trajectory import TrajectoryMatchingClassifier
 from headless_runner.cli import main
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from test_recognition_classifiers import oscillators  # noqa: E402
+from test_recognition_classifiers import oscillators
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 MOCAP6 = SHARED / "data" / "mocap6" / "mocap6.mat"
@@ -152,9 +157,16 @@ def test_mocap6_forest_beats_dtw_and_its_m1_variant():
 def test_protocols_metrics_and_figures(tmp_path):
     import cv2
 
-    from addon.recognition.evaluation import (class_average_accuracy, leave_one_group_out, leave_one_out,
-                                              overall_accuracy, plot_bars, plot_confusion, plot_curve,
-                                              random_splits)
+    from addon.recognition.evaluation import (
+        class_average_accuracy,
+        leave_one_group_out,
+        leave_one_out,
+        overall_accuracy,
+        plot_bars,
+        plot_confusion,
+        plot_curve,
+        random_splits,
+    )
 
     labels = np.array(["a"] * 6 + ["b"] * 3)
     assert [test.tolist() for _, test in leave_one_out(3)] == [[0], [1], [2]]

@@ -22,7 +22,7 @@ _SOURCE_ITEMS = (("markers", "Markers", "Markers named action:<label>, each unti
                  ("strips", "NLA Strips", "Strips of the 'Articula actions' NLA track"))
 
 
-class _progress:  # noqa: N801 - used like a function
+class _progress:
     """The window manager's progress indicator over a ``with`` block; yields a 0–1 callback."""
 
     def __init__(self, context):

@@ -110,8 +110,8 @@ def _train(args, parser):
 def _recognize(args, parser):
     import numpy as np
 
-    from addon.body.intervals import intervals_to_dicts
     from addon.body.fileio import write_text_atomic
+    from addon.body.intervals import intervals_to_dicts
     from addon.recognition import pipeline
     from addon.recognition.features import FeatureSpec
     from addon.recognition.models import load_recogniser
