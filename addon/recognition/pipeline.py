@@ -83,7 +83,8 @@ def motion_features(path, skeleton_path=None, spec=FeatureSpec(), fps=None):
 
 
 def read_frame_labels(path, n_frames):
-    """Per-frame label strings ('' = unlabelled) from a JSON interval list or a per-frame text file."""
+    """Per-frame label strings ('' = unlabelled) from a JSON interval list, a synthetic take's
+    ``ground_truth.json`` (its ``segments``) or a per-frame text file."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
@@ -92,6 +93,8 @@ def read_frame_labels(path, n_frames):
     if path.suffix.lower() == ".json":
         try:
             items = json.loads(text)
+            if isinstance(items, dict) and "segments" in items:
+                items = items["segments"]
             intervals = [Interval(str(d["label"]), int(d["start"]), int(d["end"])) for d in items]
         except (ValueError, KeyError, TypeError) as error:
             raise InputError(f"expected a list of {{label, start, end}} objects ({error})", source=path) from None

@@ -19,7 +19,8 @@ def register(subparsers):
     train.add_argument("motions", type=Path, nargs="+",
                        help=".bvh/.amc/.npz motions (each with a --labels file), or one mocap6-style .mat")
     train.add_argument("--labels", type=Path, nargs="*", default=[],
-                       help="per motion: a JSON interval list [{label,start,end}] or a text file of frame labels")
+                       help="per motion: a JSON interval list [{label,start,end}], a synth ground_truth.json, "
+                            "or a text file of frame labels")
     train.add_argument("--asf", type=Path, help="the ASF skeleton of .amc motions")
     train.add_argument("--fps", type=float, help="frame rate of .amc motions (default 120)")
     train.add_argument("--method", choices=METHODS, default="forest")
