@@ -33,15 +33,20 @@ def armature_summary(obj):
     return f"{obj.name}: {'?' if dofs is None else dofs} DOFs, {bones} bones"
 
 
-class ARTICULA_PT_setup(bpy.types.Panel):
-    """Body model, motion and calibration set-up."""
+class SidebarSubPanel:
+    """Where every Articula sub-panel sits: under Motion Analysis in the 3D Viewport's sidebar."""
 
-    bl_idname = "ARTICULA_PT_setup"
-    bl_label = "Setup"
     bl_space_type = "VIEW_3D"
     bl_region_type = "UI"
     bl_category = "Articula"
     bl_parent_id = "ARTICULA_PT_motion_analysis"
+
+
+class ARTICULA_PT_setup(SidebarSubPanel, bpy.types.Panel):
+    """Body model, motion and calibration set-up."""
+
+    bl_idname = "ARTICULA_PT_setup"
+    bl_label = "Setup"
 
     def draw(self, context):
         layout = self.layout

@@ -11,6 +11,7 @@ from bpy.props import EnumProperty, FloatProperty, IntProperty, StringProperty
 
 from ..blender import recognition as blender_recognition
 from ..body.errors import InputError
+from .panels import SidebarSubPanel
 
 _METHOD_ITEMS = (("forest", "Phase-Space Forest", "Random forest on phase-space patches (§4.5)"),
                  ("tm-svm", "Trajectory Matching (SVM)", "Phase-portrait distances → RBF-SVM (eq. 4.9)"),
@@ -104,15 +105,11 @@ class ARTICULA_OT_recognise_actions(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class ARTICULA_PT_recognise(bpy.types.Panel):
+class ARTICULA_PT_recognise(SidebarSubPanel, bpy.types.Panel):
     """Action recognition in phase space (thesis ch. 4)."""
 
     bl_idname = "ARTICULA_PT_recognise"
     bl_label = "Recognise"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "Articula"
-    bl_parent_id = "ARTICULA_PT_motion_analysis"
 
     def draw(self, context):
         layout = self.layout

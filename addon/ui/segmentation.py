@@ -10,6 +10,7 @@ from bpy.props import IntProperty, StringProperty
 from ..blender.segmentation import MARKER_PREFIX, segment_armature
 from ..body.errors import InputError
 from ..segmentation.pipeline import LearnedMetric, SegmentationSettings
+from .panels import SidebarSubPanel
 
 
 class ARTICULA_OT_segment_behaviours(bpy.types.Operator):
@@ -52,15 +53,11 @@ class ARTICULA_OT_segment_behaviours(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class ARTICULA_PT_segment(bpy.types.Panel):
+class ARTICULA_PT_segment(SidebarSubPanel, bpy.types.Panel):
     """Behaviour segmentation of the active armature's motion."""
 
     bl_idname = "ARTICULA_PT_segment"
     bl_label = "Segment"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "Articula"
-    bl_parent_id = "ARTICULA_PT_motion_analysis"
 
     def draw(self, context):
         layout = self.layout

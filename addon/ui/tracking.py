@@ -16,6 +16,7 @@ from ..blender.tracking import bake_track, export_track, scene_inputs
 from ..body.errors import InputError
 from ..tracking.presets import preset, preset_names
 from ..tracking.track import track
+from .panels import SidebarSubPanel
 
 
 class ARTICULA_OT_track(bpy.types.Operator):
@@ -106,15 +107,11 @@ class ARTICULA_OT_track(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class ARTICULA_PT_track(bpy.types.Panel):
+class ARTICULA_PT_track(SidebarSubPanel, bpy.types.Panel):
     """Markerless tracking with layered particle filters."""
 
     bl_idname = "ARTICULA_PT_track"
     bl_label = "Track"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "Articula"
-    bl_parent_id = "ARTICULA_PT_motion_analysis"
 
     def draw(self, context):
         col = self.layout.column(align=True)
