@@ -6,6 +6,7 @@ frame, as Blender's importer does) and any rotation order (intrinsic, listed ord
 """
 
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -279,7 +280,9 @@ def write_bvh(path, skeleton, poses, bone_lengths=None, fps=30.0, units="m"):
         else:
             lines.append(f"{pad}  CHANNELS 3 Zrotation Xrotation Yrotation")
             local = np.swapaxes(world[:, bone[parent]], -1, -2) @ local
-        columns.append(Rotation.from_matrix(to_file @ local @ to_file.T).as_euler(_EULER, degrees=True))
+        with warnings.catch_warnings():  # at gimbal lock any split of the angles is the same rotation
+            warnings.simplefilter("ignore", UserWarning)
+            columns.append(Rotation.from_matrix(to_file @ local @ to_file.T).as_euler(_EULER, degrees=True))
         for child in skeleton.children[j]:
             joint(child, depth + 1)
         lines.append(f"{pad}}}")
