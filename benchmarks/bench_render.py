@@ -1,6 +1,7 @@
 """Renderer figures: renders/s of the fast and Blender backends (one and two processes) and their agreement.
 
-A render is one silhouette (+ depth) image of one pose in one camera.  200 random valid poses
+A render is one silhouette (+ depth) image of one pose in one camera; the silhouette-only rows are
+what the tracking likelihood asks for.  200 random valid poses
 (``Skeleton.sample_poses``) of the default body, pelvis 0.95 m up, seen by a 4-camera ring at 3.5 m,
 at 160×120 and 320×240; both backends get the same skinned vertices, so the figures are those of
 rasterisation and read-back.  Agreement: silhouette IoU per pose and camera, depth difference
@@ -97,6 +98,12 @@ def main():
                     lambda pool=pool, rig=rig: pool.render_vertices(vertices, mesh.triangles, rig, depth=True), 1)
                 report(name, size, renders, wall, None)
             print(f"{'speed-up (1 process)':24s} {size:8s} {fast_rate / blender_rate:8.1f}×")
+            # silhouettes only: what the tracking likelihood asks for
+            wall, cpu, _ = timed(lambda rig=rig: fast.render_vertices(vertices, mesh.triangles, rig), args.repeats)
+            fast_sil = report("fast, silhouettes only", size, renders, wall, cpu)
+            wall, cpu, _ = timed(lambda rig=rig: blender.render_vertices(vertices, mesh.triangles, rig), 1)
+            blender_sil = report("blender, silhouettes only", size, renders, wall, cpu)
+            print(f"{'speed-up (silhouettes)':24s} {size:8s} {fast_sil / blender_sil:8.1f}×")
             a, b = ours.silhouettes, theirs.silhouettes
             iou = (a & b).sum(axis=(2, 3)) / np.maximum((a | b).sum(axis=(2, 3)), 1)
             both = a & b

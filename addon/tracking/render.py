@@ -181,12 +181,14 @@ class FastRenderer:
             self._program.release()
         self._ctx.release()
 
-    def _framebuffer(self, size):
-        if size not in self._framebuffers:
-            colour = self._ctx.texture(size, 1, dtype="f4")
+    def _framebuffer(self, size, dtype):
+        """A mosaic framebuffer: float camera z ("f4") or, for silhouettes only, one byte ("u1")."""
+        key = (size, dtype)
+        if key not in self._framebuffers:
+            colour = self._ctx.texture(size, 1, dtype=dtype)
             depth = self._ctx.depth_texture(size)
-            self._framebuffers[size] = (colour, depth, self._ctx.framebuffer([colour], depth))
-        return self._framebuffers[size]
+            self._framebuffers[key] = (colour, depth, self._ctx.framebuffer([colour], depth))
+        return self._framebuffers[key]
 
     def render(self, poses, bone_lengths, mesh, skeleton, rig, depth=False, boxes=None):
         """Silhouettes (and depth) of P poses in every camera of ``rig``; see :class:`RenderResult`."""
@@ -213,6 +215,7 @@ class FastRenderer:
     def _draw(self, vertices, triangles, rig, boxes, result):
         P, V = vertices.shape[:2]
         depth = result.depth is not None
+        dtype = "f4" if depth else "u1"  # a byte per pixel is 4× less to read back; z > 0 saturates it
         ctx, program, gl = self._ctx, self._program, self._moderngl
         flags = gl.DEPTH_TEST | (gl.CULL_FACE if closed_outward(vertices[0], triangles) else 0)
         ctx.enable_only(flags)
@@ -243,14 +246,14 @@ class FastRenderer:
                     count = min(per_mosaic, P - start)
                     rows, cols = -(-count // columns), min(columns, count)
                     size = (cols * w, rows * h)
-                    fbo = self._framebuffer(size)[2]
+                    fbo = self._framebuffer(size, dtype)[2]
                     fbo.use()
                     fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
                     program["columns"].value = cols
                     program["first_pose"].value = start
                     program["mosaic"].value = (float(size[0]), float(size[1]))
                     vao.render(gl.TRIANGLES, vertices=3 * count * len(triangles), first=3 * start * len(triangles))
-                    image = np.frombuffer(fbo.read(components=1, dtype="f4"), dtype=np.float32)
+                    image = np.frombuffer(fbo.read(components=1, dtype=dtype), dtype=dtype)
                     tiles = image.reshape(rows, h, cols, w).transpose(0, 2, 1, 3).reshape(-1, h, w)[:count]
                     covered = tiles > 0
                     result.silhouettes[start:start + count, c, :h, :w] = covered
