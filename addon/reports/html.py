@@ -1,0 +1,202 @@
+"""One self-contained HTML page per run: tables plus PNG plots embedded as base64 data URIs.
+
+Loaders read the run's outputs (a ``track`` folder, ``recognize`` intervals, an evaluation's
+confusion matrix, ``segment --json``, a synth ground truth) and raise :class:`InputError`
+naming the file at fault; :func:`build_report` turns whatever was given into sections.
+"""
+
+import base64
+import csv
+import html
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..body.errors import InputError
+from ..body.fileio import write_text_atomic
+from ..body.intervals import Interval, intervals_from_labels
+from . import plots
+
+STYLE = ("body{font-family:sans-serif;max-width:800px;margin:2em auto;color:#222}"
+         "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:2px 8px;text-align:left}"
+         "img{display:block;margin:1em 0;max-width:100%}")
+
+
+def _read_json(path):
+    try:
+        return json.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError("file not found", source=path) from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"not a JSON file ({exc})", source=path) from None
+
+
+def _intervals(document, path):
+    try:
+        return [Interval(str(d["label"]), int(d["start"]), int(d["end"]), float(d.get("confidence", 1.0)))
+                for d in document["intervals"]]
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise InputError(f"malformed intervals ({exc!r})", source=path, where="intervals") from None
+
+
+def load_track(folder):
+    """A ``track --out`` folder → dict of its summary, arrays and per-joint spread (mm)."""
+    folder = Path(folder)
+    summary = _read_json(folder / "summary.json")
+    try:
+        with np.load(folder / "track.npz", allow_pickle=False) as data:
+            arrays = {name: data[name] for name in ("joint_positions", "survival", "observed", "joint_names")}
+    except FileNotFoundError:
+        raise InputError("file not found", source=folder / "track.npz") from None
+    except (OSError, ValueError, KeyError) as exc:
+        raise InputError(f"not a track NPZ ({exc})", source=folder / "track.npz") from None
+    spread_path = folder / "spread.csv"
+    try:
+        with open(spread_path, newline="", encoding="utf-8") as fh:
+            rows = list(csv.reader(fh))
+        joints = rows[0][2:]
+        spread = np.array([[float(v) for v in row[2:]] for row in rows[1:]]).reshape(-1, len(joints))
+    except FileNotFoundError:
+        raise InputError("file not found", source=spread_path) from None
+    except (OSError, IndexError, ValueError) as exc:
+        raise InputError(f"malformed spread table ({exc})", source=spread_path) from None
+    return {"summary": summary, "spread_mm": spread, "joints": joints, **arrays}
+
+
+def load_truth(folder):
+    """A synth folder → its ground truth (joint positions, per-frame action labels)."""
+    from ..tracking.synth import read_ground_truth
+
+    return read_ground_truth(folder)
+
+
+def load_recognition(path):
+    """``recognize --out`` JSON → intervals."""
+    return {"intervals": _intervals(_read_json(path), path)}
+
+
+def load_evaluation(path):
+    """Evaluation JSON ``{classes, confusion[, overall, class_average]}`` → confusion matrix and accuracies."""
+    document = _read_json(path)
+    try:
+        classes = [str(c) for c in document["classes"]]
+        matrix = np.array(document["confusion"], dtype=int)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"malformed evaluation ({exc!r})", source=path) from None
+    if matrix.shape != (len(classes), len(classes)):
+        raise InputError(f"confusion shape {matrix.shape} does not match {len(classes)} classes", source=path,
+                         where="confusion")
+    return {"classes": classes, "confusion": matrix,
+            "accuracies": {k: document[k] for k in ("overall", "class_average") if k in document}}
+
+
+def load_segmentation(path):
+    """``segment --json`` → intervals and the number of behaviours."""
+    document = _read_json(path)
+    intervals = _intervals(document, path)
+    return {"intervals": intervals, "n_behaviours": document.get("n_behaviours", len({iv.label for iv in intervals}))}
+
+
+def _image(png, alt):
+    return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{base64.b64encode(png).decode("ascii")}">'
+
+
+def _table(rows):
+    return "<table>" + "".join(f"<tr><th>{html.escape(str(k))}</th><td>{html.escape(str(v))}</td></tr>"
+                               for k, v in rows) + "</table>"
+
+
+def _frames_list(frames):
+    return ", ".join(map(str, frames)) if frames else "none"
+
+
+def _tracking_section(track, truth):
+    summary, frames = track["summary"], len(track["spread_mm"])
+    parts = ["<h2>Tracking</h2>", _table([
+        ("frames", frames), ("complete", summary.get("complete")),
+        ("seconds per frame", f"{summary.get('seconds_per_frame', float('nan')):.3f}"),
+        ("evaluations per frame", summary.get("evaluations_per_frame")),
+        ("mean spread (mm)", f"{track['spread_mm'].mean():.1f}"),
+        ("frames without foreground", _frames_list(summary.get("unobserved_frames", []))),
+        ("bimodal frames (left/right swap)", _frames_list(summary.get("bimodal_frames", [])))])]
+    if truth is not None:
+        if truth.joint_positions[:frames].shape != track["joint_positions"].shape:
+            raise InputError(f"{len(truth.joint_positions)} frames × {len(truth.joint_names)} joints do not cover "
+                             f"the track's {track['joint_positions'].shape[:2]}", source="ground truth")
+        errors = 1000 * np.linalg.norm(track["joint_positions"] - truth.joint_positions[:frames], axis=-1)
+        parts += [f"<h3>Tracking error</h3><p>Mean joint error {errors.mean():.1f} mm.</p>",
+                  _image(plots.time_series({"mean": errors.mean(1), "max": errors.max(1)},
+                                           "joint error against ground truth", "mm"), "tracking error over time")]
+    survival = track["survival"]
+    parts += ["<h3>Uncertainty</h3>",
+              _image(plots.heat_map(track["spread_mm"].T, track["joints"], "particle spread per joint", "mm"),
+                     "per-joint uncertainty over time"),
+              "<h3>Survival rates</h3>",
+              _image(plots.time_series({f"layer {k + 1}": survival[:, k] for k in range(survival.shape[1])},
+                                       "survival rate per layer", "share"), "survival rates over time"),
+              _image(plots.bars([f"layer {k + 1}" for k in range(survival.shape[1])], survival.mean(0),
+                                "mean survival rate per layer"), "mean survival rate per layer")]
+    return "\n".join(parts)
+
+
+def _truth_intervals(truth):
+    return intervals_from_labels(truth.labels) if truth is not None else None
+
+
+def _timeline_section(heading, name, intervals, truth_intervals, extra_rows):
+    strips = {name: intervals}
+    rows = list(extra_rows)
+    if truth_intervals is not None:
+        strips["ground truth"] = truth_intervals
+    frames = max(iv.end for strip in strips.values() for iv in strip) if any(strips.values()) else 1
+    rows.append(("intervals", len(intervals)))
+    return "\n".join([f"<h2>{heading}</h2>", _table(rows),
+                      _image(plots.timeline(strips, frames, f"{name} intervals"), f"{name} timeline")])
+
+
+def _recognition_section(recognition, evaluation, truth_intervals):
+    parts = []
+    if recognition is not None:
+        rows = []
+        if truth_intervals is not None:
+            frames = max(iv.end for iv in truth_intervals)
+            predicted, truth = np.full(frames, None, object), np.full(frames, None, object)
+            for target, intervals in ((predicted, recognition["intervals"]), (truth, truth_intervals)):
+                for iv in intervals:
+                    target[iv.start:min(iv.end, frames)] = iv.label
+            rows.append(("frames agreeing with ground truth", f"{np.mean(predicted == truth):.1%}"))
+        parts.append(_timeline_section("Recognition", "recognised", recognition["intervals"], truth_intervals, rows))
+    if evaluation is not None:
+        accuracies = [(f"{k.replace('_', ' ')} accuracy", f"{v:.1%}") for k, v in evaluation["accuracies"].items()]
+        parts += ["<h3>Confusion matrix</h3><p>Rows: truth; columns: prediction.</p>",
+                  _table(accuracies) if accuracies else "",
+                  _image(plots.confusion(evaluation["confusion"], evaluation["classes"]), "confusion matrix")]
+    return "\n".join(parts)
+
+
+def build_report(title, track=None, truth=None, recognition=None, evaluation=None, segmentation=None):
+    """The HTML page for whatever loaded inputs are given (None: section left out)."""
+    truth_intervals = _truth_intervals(truth)
+    sections = []
+    if track is not None:
+        sections.append(_tracking_section(track, truth))
+    if recognition is not None or evaluation is not None:
+        sections.append(_recognition_section(recognition, evaluation, truth_intervals))
+    if segmentation is not None:
+        sections.append(_timeline_section("Segmentation", "behaviours", segmentation["intervals"], truth_intervals,
+                                          [("behaviours", segmentation["n_behaviours"])]))
+    return (f"<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>{html.escape(title)}</title>"
+            f"<style>{STYLE}</style></head><body>\n<h1>{html.escape(title)}</h1>\n" + "\n".join(sections)
+            + "\n</body></html>\n")
+
+
+def write_report(path, title, track=None, truth=None, recognition=None, evaluation=None, segmentation=None):
+    """Load the given inputs (paths), build the page and write it atomically; returns the path."""
+    page = build_report(
+        title, track=load_track(track) if track else None, truth=load_truth(truth) if truth else None,
+        recognition=load_recognition(recognition) if recognition else None,
+        evaluation=load_evaluation(evaluation) if evaluation else None,
+        segmentation=load_segmentation(segmentation) if segmentation else None)
+    write_text_atomic(path, page)
+    return path

@@ -1,0 +1,33 @@
+"""``report``: one self-contained HTML page (plots embedded) from a run's tracking, recognition and
+segmentation outputs."""
+
+from pathlib import Path
+
+from headless_runner.cli import progress
+
+
+def register(subparsers):
+    parser = subparsers.add_parser(
+        "report", help="a self-contained HTML report (embedded PNG plots) of tracking, recognition, segmentation",
+        description="Sections appear for the inputs given: --track (tracking error with --truth, per-joint "
+                    "uncertainty, survival rates, flagged frames), --recognition/--evaluation (interval timeline, "
+                    "confusion matrix), --segmentation (behaviour timeline); --truth adds the ground truth.")
+    parser.add_argument("--out", type=Path, required=True, help="the HTML file to write")
+    parser.add_argument("--track", type=Path, help="a folder written by track --out")
+    parser.add_argument("--truth", type=Path, help="the synth folder of the take: joint errors, true action labels")
+    parser.add_argument("--recognition", type=Path, help="intervals JSON written by recognize --out")
+    parser.add_argument("--evaluation", type=Path, help="evaluation JSON {classes, confusion[, overall, class_average]}")
+    parser.add_argument("--segmentation", type=Path, help="JSON written by segment --json")
+    parser.add_argument("--title", default="Articula report", help="page title (default: %(default)s)")
+    parser.set_defaults(handler=run, command_parser=parser)
+
+
+def run(args, parser):
+    from addon.reports.html import write_report
+
+    if not (args.track or args.recognition or args.evaluation or args.segmentation):
+        parser.error("give at least one of --track, --recognition, --evaluation, --segmentation")
+    write_report(args.out, args.title, track=args.track, truth=args.truth, recognition=args.recognition,
+                 evaluation=args.evaluation, segmentation=args.segmentation)
+    progress(f"wrote {args.out}")
+    return 0
