@@ -101,8 +101,8 @@ def _write(path, image):
     return path
 
 
-def plot_curve(path, xs, ys, title, xlabel, ylabel, width=480, height=320):
-    """A line plot with dots (E1 curves, accuracy vs embedding dimension)."""
+def curve_image(xs, ys, title, xlabel, ylabel, width=480, height=320):
+    """A line plot with dots (E1 curves, accuracy vs embedding dimension), as an H×W×3 image."""
     import cv2
 
     img = _canvas(width, height)
@@ -125,11 +125,11 @@ def plot_curve(path, xs, ys, title, xlabel, ylabel, width=480, height=320):
     cv2.putText(img, title, (left, 25), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1)
     cv2.putText(img, xlabel, ((left + right) // 2 - 30, height - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1)
     cv2.putText(img, ylabel, (5, top - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
-    return _write(path, img)
+    return img
 
 
-def plot_bars(path, names, values, title, width=640, height=360):
-    """A bar chart (how often the forest picks each joint, feature or mode: Figs. 4.7–4.9)."""
+def bars_image(names, values, title, width=640, height=360):
+    """A bar chart (how often the forest picks each joint, feature or mode: Figs. 4.7–4.9), as an image."""
     import cv2
 
     img = _canvas(width, height)
@@ -147,11 +147,11 @@ def plot_bars(path, names, values, title, width=640, height=360):
         xc = max(0, min(width - 14, (x0 + x1) // 2 - 7))
         img[bottom + 5:bottom + 105, xc:xc + 14] = np.minimum(img[bottom + 5:bottom + 105, xc:xc + 14], rotated)
     cv2.putText(img, f"{title} (max {peak:g})", (left, 25), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1)
-    return _write(path, img)
+    return img
 
 
-def plot_confusion(path, matrix, names, cell=36):
-    """A confusion matrix as a heat map with counts (rows: truth, columns: prediction)."""
+def confusion_image(matrix, names, cell=36):
+    """A confusion matrix as a heat map with counts (rows: truth, columns: prediction), as an image."""
     import cv2
 
     matrix = np.asarray(matrix)
@@ -176,4 +176,19 @@ def plot_confusion(path, matrix, names, cell=36):
         rotated = cv2.rotate(label, cv2.ROTATE_90_COUNTERCLOCKWISE)
         x = margin + i * cell + cell // 2 - 7
         img[5:margin - 5, x:x + 14] = np.minimum(img[5:margin - 5, x:x + 14], rotated)
-    return _write(path, img)
+    return img
+
+
+def plot_curve(path, *args, **kwargs):
+    """Write :func:`curve_image` to a PNG file."""
+    return _write(path, curve_image(*args, **kwargs))
+
+
+def plot_bars(path, *args, **kwargs):
+    """Write :func:`bars_image` to a PNG file."""
+    return _write(path, bars_image(*args, **kwargs))
+
+
+def plot_confusion(path, *args, **kwargs):
+    """Write :func:`confusion_image` to a PNG file."""
+    return _write(path, confusion_image(*args, **kwargs))

@@ -4,9 +4,6 @@ Bar charts and confusion matrices reuse :mod:`addon.recognition.evaluation`'s fi
 series, heat maps and interval timelines are drawn here.
 """
 
-import tempfile
-from pathlib import Path
-
 import cv2
 import numpy as np
 
@@ -25,20 +22,12 @@ def encode_png(image):
     return data.tobytes()
 
 
-def _from_evaluation(plot, *args, **kwargs):
-    """PNG bytes of one of evaluation's file-writing figures."""
-    with tempfile.TemporaryDirectory() as folder:
-        path = Path(folder) / "figure.png"
-        plot(path, *args, **kwargs)
-        return path.read_bytes()
-
-
 def bars(names, values, title):
-    return _from_evaluation(evaluation.plot_bars, names, values, title)
+    return encode_png(evaluation.bars_image(names, values, title))
 
 
 def confusion(matrix, names):
-    return _from_evaluation(evaluation.plot_confusion, matrix, names)
+    return encode_png(evaluation.confusion_image(matrix, names))
 
 
 def _frame_ticks(img, frames, left, right, bottom):
