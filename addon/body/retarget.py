@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InputError
-from .skeleton import AXES
+from .skeleton import AXES, rotation_vector_to_matrix
 
 # body-model joint -> (candidates for the joint's position, candidates for the segment's rotation);
 # names are normalised (lower case, letters and digits only); left side only, right is derived.
@@ -86,26 +86,18 @@ class RetargetedMotion:
 
 
 def _minimal_rotation(a, b):
-    """The smallest rotations (…×3×3) taking unit directions a (…×3) to b (…×3)."""
-    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
-    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
-    v, c = np.cross(a, b), np.sum(a * b, axis=-1)
-    zero = np.zeros_like(c)
-    vx = np.stack([zero, -v[..., 2], v[..., 1], v[..., 2], zero, -v[..., 0], -v[..., 1], v[..., 0], zero],
-                  axis=-1).reshape(v.shape[:-1] + (3, 3))
-    R = np.eye(3) + vx + vx @ vx / np.maximum(1 + c, 1e-12)[..., None, None]
-    opposite = c < -1 + 1e-9  # half a turn about any perpendicular axis
-    if np.any(opposite):
-        aa = np.atleast_2d(a)[np.atleast_1d(opposite)]
-        axis = np.cross(aa, np.where(np.abs(aa[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
-        axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
-        flipped = 2 * np.einsum("ni,nj->nij", axis, axis) - np.eye(3)
-        R = np.atleast_3d(R) if R.ndim == 2 else R
-        if R.ndim == 2:
-            R = flipped[0]
-        else:
-            R[opposite] = flipped
-    return R
+    """The smallest rotations (…×3×3) taking directions a (…×3) to b (…×3), via the exponential map."""
+    a, b = np.broadcast_arrays(np.asarray(a, float), np.asarray(b, float))
+    shape = a.shape[:-1]
+    a = a.reshape(-1, 3) / np.linalg.norm(a.reshape(-1, 3), axis=-1, keepdims=True)
+    b = b.reshape(-1, 3) / np.linalg.norm(b.reshape(-1, 3), axis=-1, keepdims=True)
+    axis = np.cross(a, b)
+    sin, cos = np.linalg.norm(axis, axis=-1), np.sum(a * b, axis=-1)
+    opposite = (sin < 1e-9) & (cos < 0)  # half a turn about any perpendicular axis
+    perpendicular = np.cross(a, np.where(np.abs(a[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
+    axis = np.where(opposite[:, None], perpendicular, axis)
+    axis /= np.maximum(np.linalg.norm(axis, axis=-1, keepdims=True), 1e-12)
+    return rotation_vector_to_matrix(axis * np.arctan2(sin, cos)[:, None]).reshape(shape + (3, 3))
 
 
 def _frame_rotation(x_from, z_from, x_to, z_to):
@@ -226,7 +218,7 @@ def retarget(motion, skeleton, check_units=True):
             a = np.eye(3)[AXES.index(axes)]
             local_u = np.einsum("tji,tj->ti", world[:, parent], u)
             angle = _signed_angle(local_u, d, a)
-            world[:, j] = world[:, parent] @ _axis_rotation(a, angle)
+            world[:, j] = world[:, parent] @ rotation_vector_to_matrix(angle[:, None] * a)
         else:
             guess = from_rest[:, drive[j]] @ align[j]
             if j == index.get("spine") and {"lshoulder", "rshoulder"} <= set(index):
@@ -276,10 +268,3 @@ def _twist_to_hinge_plane(world_j, skeleton, j, hinge, rest, truth, u):
             pick = outside < best[1]
             best = (np.where(pick[:, None, None], W, best[0]), np.minimum(outside, best[1]))
     world_j[bent] = best[0]
-
-
-def _axis_rotation(axis, angles):
-    """Rotations (T×3×3) by ``angles`` about one unit axis (Rodrigues)."""
-    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    s, c = np.sin(angles)[:, None, None], np.cos(angles)[:, None, None]
-    return np.eye(3) + s * K + (1 - c) * (K @ K)
