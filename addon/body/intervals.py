@@ -26,6 +26,13 @@ class Interval:
                              source="intervals")
 
 
+def label_runs(labels):
+    """Runs of equal consecutive values of a 1-D label array: (starts, ends), ends exclusive."""
+    labels = np.asarray(labels)
+    change = np.flatnonzero(labels[1:] != labels[:-1]) + 1
+    return np.concatenate([[0], change]), np.concatenate([change, [len(labels)]])
+
+
 def intervals_from_labels(labels, confidences=None, names=None):
     """Runs of equal per-frame labels (T,) → intervals; confidence is the run's mean.
 
@@ -36,10 +43,8 @@ def intervals_from_labels(labels, confidences=None, names=None):
     if labels.ndim != 1 or len(labels) == 0:
         raise InputError("per-frame labels must be a non-empty 1-D sequence", source="labels")
     conf = np.ones(len(labels)) if confidences is None else np.asarray(confidences, dtype=float)
-    change = np.flatnonzero(labels[1:] != labels[:-1]) + 1
-    bounds = np.concatenate([[0], change, [len(labels)]])
     out = []
-    for start, end in zip(bounds[:-1], bounds[1:]):
+    for start, end in zip(*label_runs(labels)):
         value = labels[start]
         if np.issubdtype(labels.dtype, np.integer) and value < 0:
             continue

@@ -5,6 +5,7 @@ from pathlib import Path
 import numpy as np
 
 from ..body.errors import InputError
+from ..body.intervals import label_runs
 
 
 def cut_segments(Z, labels, min_length=1):
@@ -13,10 +14,8 @@ def cut_segments(Z, labels, min_length=1):
     Negative integer labels (unlabelled frames) and runs shorter than ``min_length`` are skipped.
     """
     labels = np.asarray(labels)
-    change = np.flatnonzero(labels[1:] != labels[:-1]) + 1
-    bounds = np.concatenate([[0], change, [len(labels)]])
     segments, names, starts = [], [], []
-    for a, b in zip(bounds[:-1], bounds[1:]):
+    for a, b in zip(*label_runs(labels)):
         value = labels[a]
         if (np.issubdtype(labels.dtype, np.integer) and value < 0) or b - a < min_length:
             continue

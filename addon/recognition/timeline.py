@@ -10,7 +10,7 @@ longer neighbour; each interval's confidence is its mean winning probability.
 import numpy as np
 
 from ..body.errors import InputError
-from ..body.intervals import intervals_from_labels
+from ..body.intervals import intervals_from_labels, label_runs
 from .features import validate_sequences
 from .forest import PhaseSpaceForest
 
@@ -41,9 +41,9 @@ def merge_short_runs(labels, min_frames):
     """Relabel runs shorter than ``min_frames`` with the label of their longer neighbour run."""
     labels = np.array(labels)
     while True:
-        change = np.flatnonzero(labels[1:] != labels[:-1]) + 1
-        bounds = np.concatenate([[0], change, [len(labels)]])
-        lengths = np.diff(bounds)
+        starts, ends = label_runs(labels)
+        bounds = np.append(starts, ends[-1])
+        lengths = ends - starts
         if len(lengths) < 2 or lengths.min() >= min_frames:
             return labels
         r = int(np.argmin(lengths))

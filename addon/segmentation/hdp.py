@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..body.errors import InputError
+from ..body.intervals import label_runs
 
 
 @dataclass
@@ -49,11 +50,6 @@ def _sample(words, starts, window, gamma, alpha, eta, seed, iterations):
     return topics, float(model.ll_per_word)
 
 
-def _runs(labels):
-    change = np.flatnonzero(labels[1:] != labels[:-1]) + 1
-    return np.concatenate([[0], change]), np.concatenate([change, [len(labels)]])
-
-
 def frame_labels_from_windows(window_topics, starts, window, frame_count, min_run=0):
     """Per-frame labels: argmax of the summed topic weights of the windows covering each frame,
     renumbered 0, 1, … in order of first appearance.
@@ -67,7 +63,7 @@ def frame_labels_from_windows(window_topics, starts, window, frame_count, min_ru
         weight[start:start + window] += topics
     raw = weight.argmax(axis=1)
     while True:
-        run_starts, run_ends = _runs(raw)
+        run_starts, run_ends = label_runs(raw)
         lengths = run_ends - run_starts
         if len(lengths) == 1 or lengths.min() >= min_run:
             break
