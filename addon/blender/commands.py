@@ -38,11 +38,12 @@ def import_motion(path, skeleton_path=None, units=None, fps=None, with_mesh=True
     if with_mesh:
         mesh.create_body_object(default_body_mesh(result.skeleton, result.bone_lengths), obj,
                                 name=f"{label} body", collection=scene.collection)
-    _frame_range(scene, len(result.poses), result.fps)
+    set_frame_range(scene, len(result.poses), result.fps)
     return obj, action, result
 
 
-def _frame_range(scene, frames, fps):
+def set_frame_range(scene, frames, fps):
+    """Scene frames 1…frames at ``fps`` (fractional rates through fps_base)."""
     scene.frame_start = 1
     scene.frame_end = frames
     scene.render.fps = max(1, int(round(fps)))

@@ -20,7 +20,7 @@ from ..body.intervals import intervals_from_labels
 from ..body.procedural import sequence
 from ..body.skeleton import default_skeleton
 from ..tracking.synth import Noise, synthesise
-from . import armature, cameras, mesh, timeline
+from . import armature, cameras, commands, mesh, timeline
 
 FOOTAGE_PROPERTY = "articula_footage"
 DEMO_SEGMENTS = (("walk", 45), ("wave", 40), ("jump", 40), ("punch", 35), ("crouch", 50))
@@ -103,8 +103,6 @@ def assemble_scene(scene, footage_dir, skeleton, bone_lengths, body_mesh, poses,
     camera_objects = cameras.create_rig(scene, rig)
     clips = attach_footage(camera_objects, footage_dir)
     markers = timeline.write_markers(scene, intervals_from_labels(labels), frame_start=1)
-    scene.frame_start, scene.frame_end = 1, len(poses)
-    scene.render.fps = max(1, round(fps))
-    scene.render.fps_base = scene.render.fps / fps
+    commands.set_frame_range(scene, len(poses), fps)
     return {"armature": body, "mesh": body_object, "action": action, "cameras": camera_objects, "clips": clips,
             "markers": markers}
