@@ -28,17 +28,15 @@ _DEFAULT_CAPSULES = [
 ]
 
 
-def _mirror_name(name):
-    return "r" + name[1:] if name[:1] == "l" and name[1:] in ("shoulder", "elbow", "wrist", "hand", "hip", "knee",
-                                                             "ankle", "toe") else name
+def _capsules(skeleton):
+    """The left-side and middle capsules, plus the right side through the skeleton's mirror map."""
+    def mirror(name):
+        return skeleton.joint_names[skeleton.joint_mirror[skeleton.joint_index[name]]]
 
-
-def _capsules():
     out = list(_DEFAULT_CAPSULES)
     for c in _DEFAULT_CAPSULES:
-        if c[0].startswith("l"):
-            out.append((_mirror_name(c[0]), _mirror_name(c[1]), _mirror_name(c[2]), *c[3:7],
-                        "rhand" if c[7] == "lhand" else c[7]))
+        if mirror(c[0]) != c[0]:
+            out.append((mirror(c[0]), mirror(c[1]), mirror(c[2]), *c[3:7], "rhand" if c[7] == "lhand" else c[7]))
     return out
 
 
@@ -109,7 +107,7 @@ def default_body_mesh(skeleton, bone_lengths=None, segments=14):
     index = skeleton.joint_index
     vertices, triangles, weights, parts = [], [], [], []
     offset = 0
-    for bone, a, b, (ext0, ext1), r0, r1, blend, part in _capsules():
+    for bone, a, b, (ext0, ext1), r0, r1, blend, part in _capsules(skeleton):
         pa, pb = rest[index[a]], rest[index[b]]
         if np.linalg.norm(pb - pa) < 0.01:  # a collapsed segment (e.g. a spine pivot at the pelvis)
             pb = pa + np.array([0.0, 0.0, 0.1 * size])
