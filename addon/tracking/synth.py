@@ -341,3 +341,164 @@ def camera_frames(out_dir, camera_name, kind="silhouette"):
     if not folder.is_dir():
         raise InputError(f"no {kind} images", source=str(folder))
     return sorted(folder.glob("*.png"))
+
+
+# ---------------------------------------------------------------------------------------------------
+# One range sensor facing the subject (thesis App. B): depth-only sequences with sensor noise.
+#
+# :func:`synthesise_depth` writes::
+#
+#     out/
+#       calibration.yml              the one depth camera (OpenCV YAML)
+#       depth/NNNNNN.png             16-bit camera-frame z in millimetres, 0 = no reading; the room
+#                                    (back wall, floor) is in the image unless ``room`` is off
+#       background_depth.png         the room without the subject, noise-free (the sensor's plate)
+#       mask/NNNNNN.png              8-bit, 255 = the subject (ground truth, noise-free)
+#       ground_truth.npz / .json     as :func:`synthesise` (``dropped``: the empty frames)
+
+DEPTH_SCHEMA = "articula.synth-depth/1"
+
+
+@dataclass
+class DepthNoise:
+    """Range-sensor noise for :func:`synthesise_depth`.
+
+    ``sigma_mm``: standard deviation of the depth error at 1 m, growing with z² (structured
+    light, about 1.5 mm·z² for a Kinect-class sensor); ``dropout``: probability that a pixel has
+    no reading; ``edge_dropout``: probability that a pixel next to a depth step larger than
+    ``edge_step`` metres has none (the sensor's shadows at occluding contours); ``holes``: mean
+    number of missing blobs per frame (Poisson) of ``hole_radius`` pixels; ``empty_frames``:
+    probability that a whole frame has no reading.
+    """
+
+    sigma_mm: float = 1.5
+    dropout: float = 0.02
+    edge_dropout: float = 0.5
+    edge_step: float = 0.05
+    holes: float = 0.5
+    hole_radius: float = 3.0
+    empty_frames: float = 0.0
+
+    def __post_init__(self):
+        for name, value in asdict(self).items():
+            if not np.isfinite(value) or value < 0:
+                raise InputError(f"must be a non-negative number, got {value}", source="depth noise", where=name)
+        for name in ("dropout", "edge_dropout", "empty_frames"):
+            if getattr(self, name) > 1:
+                raise InputError("is a probability (0..1)", source="depth noise", where=name)
+
+
+def upper_body_camera(width=160, height=120, distance=1.9, camera_height=1.25, fov_deg=58.0, name="depth"):
+    """A Kinect-like depth camera ``distance`` metres in front of a subject standing at the origin
+    facing −Y, looking horizontally at the chest (58° horizontal field of view)."""
+    return Camera.look_at(name, (0.0, -distance, camera_height), (0.0, 0.0, camera_height), width=width,
+                          height=height, fov_deg=fov_deg)
+
+
+def room_depth(camera, wall_y=1.5, floor_z=0.0):
+    """Depth (H×W, metres; inf where no surface) of a back wall at y = ``wall_y`` and the floor."""
+    v, u = np.mgrid[0:camera.height, 0:camera.width]
+    pixels = np.stack([u, v], axis=-1).astype(float)
+    ray = camera.unproject(pixels, np.ones(pixels.shape[:2])) - camera.center  # world step per metre of z
+    c = camera.center
+    depth = np.full(pixels.shape[:2], np.inf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for axis, level in ((1, wall_y), (2, floor_z)):
+            s = (level - c[axis]) / ray[..., axis]
+            depth = np.where((s > 0) & (s < depth), s, depth)
+    return depth
+
+
+def _noisy_depth(depth, noise, rng):
+    """Depth (H×W metres, inf = nothing) with sensor noise; NaN where the sensor has no reading."""
+    out = depth + rng.standard_normal(depth.shape) * (noise.sigma_mm / 1000.0) * np.where(np.isfinite(depth),
+                                                                                          depth, 0.0) ** 2
+    missing = rng.random(depth.shape) < noise.dropout
+    if noise.edge_dropout:
+        finite = np.where(np.isfinite(depth), depth, 1e3)
+        step = np.zeros(depth.shape, dtype=bool)
+        step[:, 1:] |= np.abs(np.diff(finite, axis=1)) > noise.edge_step
+        step[1:, :] |= np.abs(np.diff(finite, axis=0)) > noise.edge_step
+        step = cv2.dilate(step.astype(np.uint8), np.ones((2, 2), np.uint8)).astype(bool)
+        missing |= step & (rng.random(depth.shape) < noise.edge_dropout)
+    h, w = depth.shape
+    for _ in range(rng.poisson(noise.holes) if noise.holes else 0):
+        mask = np.zeros((h, w), np.uint8)
+        cv2.circle(mask, (int(rng.integers(0, w)), int(rng.integers(0, h))),
+                   int(max(1, rng.uniform(0.5, 1.5) * noise.hole_radius)), 1, -1)
+        missing |= mask.astype(bool)
+    return np.where(missing | ~np.isfinite(out), np.nan, out)
+
+
+def _millimetres(depth):
+    """16-bit millimetres of a depth image in metres; 0 where NaN or inf."""
+    return np.where(np.isfinite(depth), np.clip(np.round(depth * 1000.0), 1, 65535), 0).astype(np.uint16)
+
+
+def synthesise_depth(out_dir, poses, skeleton, mesh, camera, renderer, *, labels=None, bone_lengths=None, fps=30.0,
+                     noise=None, room=True, wall_y=1.5, seed=0, progress=None):
+    """Render and write a depth-only sequence seen by one range sensor (layout above this function).
+
+    ``camera`` is one :class:`Camera` (e.g. :func:`upper_body_camera`); ``renderer`` any backend of
+    :mod:`addon.tracking.render`; ``noise`` a :class:`DepthNoise` (default: the default noise);
+    ``room`` puts a back wall at y = ``wall_y`` and the floor behind the subject.  Returns the
+    ``ground_truth.json`` content as a dict.
+    """
+    out_dir = check_writable(out_dir)
+    noise = DepthNoise() if noise is None else noise
+    if not isinstance(camera, Camera):
+        raise InputError("synthesise_depth takes one Camera", source="synth depth", where="camera")
+    rig = CameraRig([camera])
+    poses = skeleton.validate_poses(poses, source="synth poses")
+    T = len(poses)
+    labels = np.array(["unlabelled"] * T if labels is None else [str(label) for label in labels])
+    if len(labels) != T:
+        raise InputError(f"{len(labels)} labels for {T} frames", source="synth depth", where="labels")
+    lengths = skeleton.default_lengths if bone_lengths is None else np.asarray(bone_lengths, dtype=float)
+    clamped = ~skeleton.within_limits(poses)
+    if clamped.any():
+        warnings.warn(f"{int(clamped.sum())} of {T} poses were outside the joint limits and were clamped", stacklevel=2)
+    poses = skeleton.clip_to_limits(poses)
+    joints = skeleton.joint_positions(poses, lengths)
+    if _unseen_cameras(rig, joints):
+        warnings.warn(f"camera {camera.name!r} never sees the subject", stacklevel=2)
+    noise_rng, drop_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
+    dropped = (drop_rng.random(T) < noise.empty_frames)[None]
+    background = room_depth(camera, wall_y) if room else np.full((camera.height, camera.width), np.inf)
+    for kind in ("depth", "mask"):
+        (out_dir / kind).mkdir(exist_ok=True)
+    _write_png(out_dir / "background_depth.png", _millimetres(background))
+    h, w = camera.height, camera.width
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as writers:
+        for start in range(0, T, CHUNK_FRAMES):
+            chunk = renderer.render(poses[start:start + CHUNK_FRAMES], lengths, mesh, skeleton, rig, depth=True)
+            jobs = []
+            for p in range(len(chunk.depth)):
+                frame = start + p
+                body = chunk.depth[p, 0, :h, :w].astype(float)
+                observed = np.full((h, w), np.nan) if dropped[0, frame] else \
+                    _noisy_depth(np.minimum(body, background), noise, noise_rng)
+                name = f"{frame + 1:06d}.png"
+                jobs.append(writers.submit(_write_png, out_dir / "depth" / name, _millimetres(observed)))
+                jobs.append(writers.submit(_write_png, out_dir / "mask" / name,
+                                           np.isfinite(body).astype(np.uint8) * 255))
+            for job in jobs:
+                job.result()
+            if progress:
+                progress(f"rendered depth frames {start + 1}–{min(start + CHUNK_FRAMES, T)} of {T}")
+    write_calibration(out_dir / "calibration.yml", rig, "opencv-yaml")
+    with atomic_path(out_dir / "ground_truth.npz") as tmp, open(tmp, "wb") as fh:
+        np.savez_compressed(fh, poses=poses, joint_positions=joints, bone_lengths=lengths, fps=float(fps),
+                            labels=labels, dof_names=np.array(skeleton.dof_names),
+                            joint_names=np.array(skeleton.joint_names), camera_names=np.array(rig.names),
+                            dropped=dropped, clamped=clamped)
+    summary = {"schema": DEPTH_SCHEMA, "fps": float(fps), "frames": T, "cameras": rig.names,
+               "calibration": {"file": "calibration.yml", "format": "opencv-yaml", "jittered": False,
+                               "true_file": None},
+               "segments": intervals_to_dicts(intervals_from_labels(labels)),
+               "empty_frames": np.flatnonzero(dropped[0]).tolist(), "clamped_frames": np.flatnonzero(clamped).tolist(),
+               "noise": asdict(noise), "room": bool(room), "wall_y": float(wall_y), "seed": seed, "depth_units": "mm",
+               "layout": {"depth": "depth/{frame:06d}.png", "mask": "mask/{frame:06d}.png",
+                          "background": "background_depth.png", "arrays": "ground_truth.npz"}}
+    write_text_atomic(out_dir / "ground_truth.json", json.dumps(summary, indent=2))
+    return summary
