@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from addon.body.body_mesh import default_body_mesh
+from addon.body.body_mesh import default_body_mesh, tracking_body_mesh
 from addon.body.cameras import Camera, CameraRig, default_ring
 from addon.body.errors import InputError
 from addon.body.skeleton import default_skeleton
@@ -167,6 +167,33 @@ def test_render_poses_skins_the_mesh_and_culls_only_closed_meshes(fast):
     assert np.array_equal(by_pose.silhouettes, open_mesh.silhouettes)
     covered = by_pose.silhouettes
     assert np.median(np.abs(by_pose.depth[covered] - open_mesh.depth[covered])) < 1e-5
+
+
+def test_xor_counts_equal_the_mismatch_of_the_rendered_silhouettes(fast):
+    rig = ring(320, 240)
+    rng = np.random.default_rng(4)
+    poses = SKELETON.sample_poses(40, rng)
+    poses[:, 2] = 0.95
+    boxes = np.array([[100, 0, 225, 240], [90, 20, 230, 200], [0, 0, 0, 0], [150, 100, 320, 240]])
+    observed = [(rng.random((y1 - y0, x1 - x0)) < 0.2).astype(np.uint8) for x0, y0, x1, y1 in boxes]
+    silhouettes = fast.render(poses, None, MESH, SKELETON, rig, boxes=boxes).silhouettes
+    expected = np.stack([(silhouettes[:, c, :y1 - y0, :x1 - x0] ^ (observed[c] > 0)).sum(axis=(1, 2))
+                         for c, (x0, y0, x1, y1) in enumerate(boxes)], axis=1)
+    counts = fast.xor_counts(poses, None, MESH, SKELETON, rig, boxes, observed)
+    assert np.array_equal(counts, expected) and counts[:, 2].max() == 0 and expected[:, 0].min() > 0
+    with pytest.raises(InputError, match="observed crop"):
+        fast.xor_counts(poses, None, MESH, SKELETON, rig, boxes, observed[::-1])
+
+
+def test_tracking_mesh_keeps_the_silhouettes_of_the_default_body(fast):
+    rig = ring(320, 240)
+    poses = SKELETON.sample_poses(60, np.random.default_rng(5))
+    poses[:, 2] = 0.95
+    coarse = tracking_body_mesh(SKELETON)
+    fine = fast.render(poses, None, MESH, SKELETON, rig).silhouettes
+    ours = fast.render(poses, None, coarse, SKELETON, rig).silhouettes
+    assert len(coarse.triangles) * 5 <= len(MESH.triangles)
+    assert np.median(iou(ours, fine)) >= 0.95
 
 
 def test_bad_boxes_and_exr_files_raise_input_errors(fast, tmp_path):

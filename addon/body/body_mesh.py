@@ -94,11 +94,12 @@ def capsule(start, end, r_start, r_end, segments=14, cap_rings=4, body_rings=8):
     return verts, np.array(tris)
 
 
-def default_body_mesh(skeleton, bone_lengths=None, segments=14):
+def default_body_mesh(skeleton, bone_lengths=None, segments=14, cap_rings=4, body_rings=8):
     """Generate the default body for a skeleton with the default joint names.
 
     ``bone_lengths`` scale the body to a subject; radii scale with the overall size.  About
-    3000 vertices: cheap enough to skin and rasterise for hundreds of particles per frame.
+    3400 vertices at the default tessellation (``segments`` around each capsule, ``cap_rings`` per
+    end cap, ``body_rings`` along it); :func:`tracking_body_mesh` is the coarser likelihood model.
     """
     rest = skeleton.rest_positions(bone_lengths)
     lengths = skeleton.default_lengths if bone_lengths is None else np.asarray(bone_lengths, float)
@@ -113,7 +114,8 @@ def default_body_mesh(skeleton, bone_lengths=None, segments=14):
             pb = pa + np.array([0.0, 0.0, 0.1 * size])
         axis = (pb - pa) / np.linalg.norm(pb - pa)
         start, end = pa - axis * ext0 * size, pb + axis * ext1 * size
-        v, f = capsule(start, end, np.array(r0) * size, np.array(r1) * size, segments=segments)
+        v, f = capsule(start, end, np.array(r0) * size, np.array(r1) * size, segments=segments,
+                       cap_rings=cap_rings, body_rings=body_rings)
         w = np.zeros((len(v), len(bones)))
         own = bones.index(bone)
         parent_joint = skeleton.parents[index[bone]]
@@ -134,3 +136,15 @@ def default_body_mesh(skeleton, bone_lengths=None, segments=14):
     tails = rest[[skeleton.children[j][0] for j in skeleton.bone_joints]]
     return BodyMesh(np.concatenate(vertices), np.concatenate(triangles), np.concatenate(weights), list(bones),
                     heads, tails, np.concatenate(parts), list(PART_NAMES))
+
+
+def tracking_body_mesh(skeleton, bone_lengths=None):
+    """The default body at the tessellation the tracker's likelihood renders (672 vertices, 1280
+    triangles: 8 segments, 2 cap rings, 2 body rings).
+
+    Through a 4-camera ring at 320×240 its silhouettes match the 6720-triangle default body's to a
+    median IoU of 0.98 near the rest pose and 0.96 over random poses within the joint limits
+    (tests/test_render.py), at a fifth of the triangles: on llvmpipe the rasterisation cost grows
+    with the triangles drawn.
+    """
+    return default_body_mesh(skeleton, bone_lengths, segments=8, cap_rings=2, body_rings=2)

@@ -53,6 +53,10 @@ class CapsuleRenderer:
     def __call__(self, poses, bone_lengths, boxes=None):
         return self.draw_joints(self.skeleton.joint_positions(poses, bone_lengths), boxes)
 
+    def xor_counts(self, poses, bone_lengths, boxes, observed):
+        """XOR pixel counts (P×C) of P poses against the observed box crops (C uint8 0/1 images)."""
+        return self.joint_xor_counts(self.skeleton.joint_positions(poses, bone_lengths), boxes, observed)
+
     def draw_joints(self, joints, boxes=None):
         """Silhouettes of posed joint positions (P×J×3)."""
         boxes = self.full if boxes is None else np.asarray(boxes, dtype=int)
@@ -62,7 +66,7 @@ class CapsuleRenderer:
             out[p, c, :heights[c], :widths[c]] = canvas.view(bool)
         return out
 
-    def xor_counts(self, joints, boxes, observed):
+    def joint_xor_counts(self, joints, boxes, observed):
         """XOR pixel counts (P×C) of posed joints against the observed box crops (C uint8 0/1 images),
         without building the silhouette array: |M ⊕ S| = |M| + |S| − 2|M ∧ S|."""
         counts = np.zeros((len(joints), len(self.cameras)))
@@ -92,16 +96,26 @@ class CapsuleRenderer:
                 yield c, p, canvas
 
 
-def mesh_renderer(mesh, skeleton, rig, backend, crop_here=False):
-    """A renderer of the skinned body mesh through a backend of :mod:`addon.tracking.render`
-    (``backend.render(poses, bone_lengths, mesh, skeleton, rig, depth, boxes)``); silhouettes only.
+class MeshRenderer:
+    """The skinned body mesh as a likelihood renderer, through a backend of :mod:`addon.tracking.render`
+    (``backend.render(poses, bone_lengths, mesh, skeleton, rig, depth, boxes)``).
 
-    ``crop_here`` renders whole views and crops the boxes in numpy (for backends whose own box
-    renders are off by a pixel: the Blender backend at 5.0.1).
+    Calling it gives silhouettes (P×C×H×W); :meth:`xor_counts` gives the mismatch counts of
+    eq. 3.27 directly — on the GPU side when the backend can (:meth:`FastRenderer.xor_counts`),
+    otherwise from rendered silhouettes in chunks of :attr:`chunk` poses.  ``crop_here`` renders
+    whole views and crops the boxes in numpy (for backends whose own box renders are off by a
+    pixel: the Blender backend at 5.0.1).
     """
 
-    def render(poses, bone_lengths, boxes=None):
-        if not crop_here or boxes is None:
+    chunk = 256
+
+    def __init__(self, mesh, skeleton, rig, backend, crop_here=False):
+        self.mesh, self.skeleton, self.rig, self.backend = mesh, skeleton, rig, backend
+        self.crop_here = crop_here
+
+    def __call__(self, poses, bone_lengths, boxes=None):
+        backend, mesh, skeleton, rig = self.backend, self.mesh, self.skeleton, self.rig
+        if not self.crop_here or boxes is None:
             return backend.render(poses, bone_lengths, mesh, skeleton, rig, depth=False, boxes=boxes).silhouettes
         whole = backend.render(poses, bone_lengths, mesh, skeleton, rig, depth=False).silhouettes
         boxes = np.asarray(boxes, dtype=int)
@@ -111,8 +125,33 @@ def mesh_renderer(mesh, skeleton, rig, backend, crop_here=False):
             out[:, c, :y1 - y0, :x1 - x0] = whole[:, c, y0:y1, x0:x1]
         return out
 
-    render.chunk = 256
-    return render
+    def xor_counts(self, poses, bone_lengths, boxes, observed):
+        """XOR pixel counts (P×C) of P poses against the observed box crops (C 0/1 images)."""
+        if hasattr(self.backend, "xor_counts") and not self.crop_here:
+            return self.backend.xor_counts(poses, bone_lengths, self.mesh, self.skeleton, self.rig, boxes, observed)
+        return rendered_xor_counts(self, poses, bone_lengths, boxes, observed)
+
+
+def mesh_renderer(mesh, skeleton, rig, backend, crop_here=False):
+    """A :class:`MeshRenderer` of ``mesh`` through ``backend``."""
+    return MeshRenderer(mesh, skeleton, rig, backend, crop_here)
+
+
+def rendered_xor_counts(renderer, poses, bone_lengths, boxes, observed):
+    """XOR pixel counts (P×C) from a renderer's silhouettes, drawn in chunks of ``renderer.chunk`` poses."""
+    lengths = np.asarray(bone_lengths, dtype=float)
+    counts = np.zeros((len(poses), len(observed)))
+    chunk = getattr(renderer, "chunk", 64)
+    for start in range(0, len(poses), chunk):
+        part = slice(start, start + chunk)
+        rendered = renderer(poses[part], lengths if lengths.ndim == 1 else lengths[part], boxes=boxes)
+        for v, crop in enumerate(observed):
+            h, w = crop.shape
+            if h == 0 or w == 0:
+                continue
+            mismatch = rendered[:, v, :h, :w] ^ (crop > 0)
+            counts[part, v] = mismatch.reshape(len(mismatch), -1).sum(axis=1)
+    return counts
 
 
 @dataclass(frozen=True)
@@ -162,19 +201,14 @@ class SilhouetteLikelihood:
         views = [v for v in self.views if region.boxes[v, 2] > region.boxes[v, 0] and region.boxes[v, 3] > region.boxes[v, 1]]
         crops = [self.silhouettes[v, y0:y1, x0:x1] for v, (x0, y0, x1, y1) in enumerate(region.boxes)]
         normalisers = np.array([max(int(crop.sum()), int(0.01 * crop.size), 1) for crop in crops], dtype=float)
+        boxes = region.boxes.copy()
+        boxes[np.setdiff1d(np.arange(len(boxes)), views).astype(int)] = 0  # views without evidence: nothing to draw
+        observed = [np.ascontiguousarray(self.silhouettes[v, y0:y1, x0:x1], np.uint8)
+                    for v, (x0, y0, x1, y1) in enumerate(boxes)]
         if hasattr(self.renderer, "xor_counts"):
-            counts = self.renderer.xor_counts(joints, region.boxes, [np.ascontiguousarray(crop, np.uint8) for crop in crops])
+            counts = self.renderer.xor_counts(poses, lengths, boxes, observed)
         else:
-            counts = np.zeros((len(poses), len(crops)))
-            chunk = getattr(self.renderer, "chunk", 64)
-            for start in range(0, len(poses), chunk):
-                part = slice(start, start + chunk)
-                rendered = self.renderer(poses[part], lengths if lengths.ndim == 1 else lengths[part],
-                                         boxes=region.boxes)
-                for v in views:
-                    h, w = crops[v].shape
-                    mismatch = rendered[:, v, :h, :w] ^ crops[v]
-                    counts[part, v] = mismatch.reshape(len(mismatch), -1).sum(axis=1)
+            counts = rendered_xor_counts(self.renderer, poses, lengths, boxes, observed)
         xor = counts[:, views] @ (1.0 / normalisers[views]) if views else np.zeros(len(poses))
         return xor + self.collision_weight * self.skeleton.collision_depth(joints, lengths)
 

@@ -176,17 +176,20 @@ class FastRenderer:
             for colour, depth, fbo in self._framebuffers.values():
                 fbo.release()
                 colour.release()
-                depth.release()
+                if depth is not None:
+                    depth.release()
             self._framebuffers.clear()
             self._program.release()
         self._ctx.release()
 
-    def _framebuffer(self, size, dtype):
-        """A mosaic framebuffer: float camera z ("f4") or, for silhouettes only, one byte ("u1")."""
-        key = (size, dtype)
+    def _framebuffer(self, size, dtype, with_depth, slot):
+        """A mosaic framebuffer: float camera z ("f4") with a depth buffer, or, for silhouettes
+        only, one byte ("u1") and no depth buffer (coverage is the same whatever is nearest);
+        two slots, so that one mosaic is drawn while the other is read."""
+        key = (size, dtype, with_depth, slot)
         if key not in self._framebuffers:
             colour = self._ctx.texture(size, 1, dtype=dtype)
-            depth = self._ctx.depth_texture(size)
+            depth = self._ctx.depth_texture(size) if with_depth else None
             self._framebuffers[key] = (colour, depth, self._ctx.framebuffer([colour], depth))
         return self._framebuffers[key]
 
@@ -209,36 +212,73 @@ class FastRenderer:
         if P == 0 or len(triangles) == 0:
             return result
         with self._ctx:  # current on this thread, whatever other GL context (Blender's) was
-            self._draw(vertices, triangles, rig, boxes, result)
+            for c, start, count, mosaic in self._mosaics(vertices, triangles, rig, boxes, depth):
+                rows, h, cols, w = mosaic.shape
+                tiles = mosaic.transpose(0, 2, 1, 3).reshape(-1, h, w)[:count]
+                covered = tiles > 0
+                result.silhouettes[start:start + count, c, :h, :w] = covered
+                if depth:
+                    result.depth[start:start + count, c, :h, :w] = np.where(covered, tiles, np.inf)
         return result
 
-    def _draw(self, vertices, triangles, rig, boxes, result):
+    def xor_counts(self, poses, bone_lengths, mesh, skeleton, rig, boxes, observed):
+        """Pixel counts |X ⊕ Z| (P×C) of the P poses' silhouettes against the observed silhouettes
+        inside the boxes (``observed[c]``: view c's h_c×w_c crop, nonzero = foreground; eq. 3.27).
+
+        Each mosaic is compared with its view's crop as it is read back, without building the
+        P×C×H×W silhouette array.  Views with an empty box count 0.
+        """
+        vertices = np.ascontiguousarray(posed_vertices(poses, bone_lengths, mesh, skeleton), dtype=np.float32)
+        boxes = view_boxes(rig, boxes)
+        counts = np.zeros((len(vertices), len(boxes)))
+        crops = []
+        for c, (x0, y0, x1, y1) in enumerate(boxes):
+            crop = np.asarray(observed[c])
+            if crop.shape != (y1 - y0, x1 - x0):
+                raise InputError(f"observed crop of view {c} is {crop.shape}, its box {(y1 - y0, x1 - x0)}",
+                                 source="render", where="observed")
+            crops.append(crop > 0)
+        if len(vertices) == 0 or len(mesh.triangles) == 0:
+            return counts + np.array([crop.sum() for crop in crops])
+        with self._ctx:
+            for c, start, count, mosaic in self._mosaics(vertices, np.asarray(mesh.triangles, np.int32), rig, boxes,
+                                                         depth=False):
+                mismatch = (mosaic > 0) != crops[c][None, :, None, :]
+                counts[start:start + count, c] = np.count_nonzero(mismatch, axis=(1, 3)).reshape(-1)[:count]
+        return counts
+
+    def _mosaics(self, vertices, triangles, rig, boxes, depth):
+        """Draw the posed meshes view by view into mosaics; yields (view, first pose, count, pixels)
+        with the mosaic's pixels as rows × h × columns × w (camera z, or nonzero bytes where covered).
+
+        Mosaics alternate between two framebuffers and each is read back only after the next one
+        is drawn: llvmpipe's rasteriser threads fill one while this thread shades the next's vertices.
+        """
         P, V = vertices.shape[:2]
-        depth = result.depth is not None
         dtype = "f4" if depth else "u1"  # a byte per pixel is 4× less to read back; z > 0 saturates it
         ctx, program, gl = self._ctx, self._program, self._moderngl
-        flags = gl.DEPTH_TEST | (gl.CULL_FACE if closed_outward(vertices[0], triangles) else 0)
-        ctx.enable_only(flags)
-        for plane in range(4):
-            ctx.enable_direct(GL_CLIP_DISTANCE0 + plane)
-        ctx.depth_func = "<"
-        ctx.front_face = "cw"  # rows grow downwards in the mosaic, so outward faces turn clockwise
-        ctx.cull_face = "back"
+        flags = (gl.DEPTH_TEST if depth else 0) | (gl.CULL_FACE if closed_outward(vertices[0], triangles) else 0)
         vbo = ctx.buffer(vertices.tobytes())
         ibo = ctx.buffer((triangles[None] + (np.arange(P, dtype=np.int32) * V)[:, None, None]).tobytes())
         vao = ctx.vertex_array(program, [(vbo, "3f", "position")], index_buffer=ibo, index_element_size=4)
         program["vertices_per_pose"].value = V
         program["clip_range"].value = (NEAR, FAR)
+        pending = None
+
+        def read(fbo, c, start, count, slot, shape):
+            return c, start, count, np.frombuffer(fbo.read(components=1, dtype=dtype), dtype=dtype).reshape(shape)
+
         try:
             for c, camera in enumerate(rig):
-                h, w = (int(s) for s in result.sizes[c])
+                x0, y0, x1, y1 = (int(b) for b in boxes[c])
+                h, w = y1 - y0, x1 - x0
                 if h == 0 or w == 0:
                     continue
                 program["R"].write(camera.R.T.astype("f4").tobytes())  # GLSL matrices are column-major
                 program["t"].value = tuple(camera.t)
                 program["K"].value = (camera.K[0, 0], camera.K[1, 1], camera.K[0, 2], camera.K[1, 2])
                 program["dist"].value = tuple(camera.dist)
-                program["box_origin"].value = (float(boxes[c, 0]), float(boxes[c, 1]))
+                program["box_origin"].value = (float(x0), float(y0))
                 program["tile"].value = (w, h)
                 columns = max(1, self._max_mosaic // w)
                 per_mosaic = columns * max(1, self._max_mosaic // h)
@@ -246,19 +286,25 @@ class FastRenderer:
                     count = min(per_mosaic, P - start)
                     rows, cols = -(-count // columns), min(columns, count)
                     size = (cols * w, rows * h)
-                    fbo = self._framebuffer(size, dtype)[2]
+                    slot = 1 - pending[4] if pending else 0
+                    fbo = self._framebuffer(size, dtype, depth, slot)[2]
                     fbo.use()
+                    ctx.enable_only(flags)
+                    for plane in range(4):
+                        ctx.enable_direct(GL_CLIP_DISTANCE0 + plane)
+                    ctx.depth_func = "<"
+                    ctx.front_face = "cw"  # rows grow downwards in the mosaic, so outward faces turn clockwise
+                    ctx.cull_face = "back"
                     fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
                     program["columns"].value = cols
                     program["first_pose"].value = start
                     program["mosaic"].value = (float(size[0]), float(size[1]))
                     vao.render(gl.TRIANGLES, vertices=3 * count * len(triangles), first=3 * start * len(triangles))
-                    image = np.frombuffer(fbo.read(components=1, dtype=dtype), dtype=dtype)
-                    tiles = image.reshape(rows, h, cols, w).transpose(0, 2, 1, 3).reshape(-1, h, w)[:count]
-                    covered = tiles > 0
-                    result.silhouettes[start:start + count, c, :h, :w] = covered
-                    if depth:
-                        result.depth[start:start + count, c, :h, :w] = np.where(covered, tiles, np.inf)
+                    if pending:  # read the previous mosaic while llvmpipe rasterises this one
+                        yield read(*pending)
+                    pending = (fbo, c, start, count, slot, (rows, h, cols, w))
+            if pending:
+                yield read(*pending)
         finally:
             vao.release()
             ibo.release()

@@ -202,9 +202,9 @@ def _renderer(kind, skeleton, rig, lengths):
 
     if kind == "capsule":
         return CapsuleRenderer(skeleton, rig), lambda: None
-    from addon.body.body_mesh import default_body_mesh
+    from addon.body.body_mesh import tracking_body_mesh
 
-    mesh = default_body_mesh(skeleton)
+    mesh = tracking_body_mesh(skeleton)
     if kind == "fast":
         from addon.tracking.render import FastRenderer
 
