@@ -185,6 +185,22 @@ def test_xor_counts_equal_the_mismatch_of_the_rendered_silhouettes(fast):
         fast.xor_counts(poses, None, MESH, SKELETON, rig, boxes, observed[::-1])
 
 
+def test_worker_processes_share_the_views_and_give_the_same_counts(fast):
+    rig = ring(320, 240)
+    rng = np.random.default_rng(6)
+    poses = SKELETON.sample_poses(30, rng)
+    poses[:, 2] = 0.95
+    boxes = np.array([[100, 0, 225, 240], [90, 20, 230, 200], [0, 0, 320, 240], [150, 100, 320, 240]])
+    observed = [(rng.random((y1 - y0, x1 - x0)) < 0.2).astype(np.uint8) for x0, y0, x1, y1 in boxes]
+    pooled = FastRenderer(workers=1)
+    try:
+        for part in (slice(None), slice(0, 1)):
+            assert np.array_equal(pooled.xor_counts(poses[part], None, MESH, SKELETON, rig, boxes, observed),
+                                  fast.xor_counts(poses[part], None, MESH, SKELETON, rig, boxes, observed))
+    finally:
+        pooled.release()
+
+
 def test_tracking_mesh_keeps_the_silhouettes_of_the_default_body(fast):
     rig = ring(320, 240)
     poses = SKELETON.sample_poses(60, np.random.default_rng(5))

@@ -30,6 +30,8 @@ depth (1.3 ms CPU each) and the same coverage rule as Workbench (IoU 1.000 media
 culled for closed, outward-wound meshes (a third less CPU, same images).
 """
 
+import multiprocessing
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -154,7 +156,9 @@ class FastRenderer:
     buffer receives its camera-frame z.  Coverage is OpenGL's pixel-centre rule, as Blender's.
     """
 
-    def __init__(self, max_mosaic=MAX_MOSAIC):
+    def __init__(self, max_mosaic=MAX_MOSAIC, workers=0):
+        """``workers`` extra processes, each with its own OpenGL context, share the particles of
+        :meth:`xor_counts` with this one (llvmpipe shades vertices on one thread per context)."""
         try:
             import moderngl
         except ImportError:
@@ -169,9 +173,13 @@ class FastRenderer:
         self._max_mosaic = int(min(max_mosaic, self._ctx.info["GL_MAX_TEXTURE_SIZE"]))
         self._program = self._ctx.program(vertex_shader=_VERTEX_SHADER, fragment_shader=_FRAGMENT_SHADER)
         self._framebuffers = {}
+        self._workers = [_Worker(max_mosaic) for _ in range(int(workers))]
 
     def release(self):
-        """Free the OpenGL context (the renderer is unusable afterwards)."""
+        """Free the OpenGL context and stop the workers (the renderer is unusable afterwards)."""
+        for worker in self._workers:
+            worker.stop()
+        self._workers = []
         with self._ctx:
             for colour, depth, fbo in self._framebuffers.values():
                 fbo.release()
@@ -226,20 +234,38 @@ class FastRenderer:
         inside the boxes (``observed[c]``: view c's h_c×w_c crop, nonzero = foreground; eq. 3.27).
 
         Each mosaic is compared with its view's crop as it is read back, without building the
-        P×C×H×W silhouette array.  Views with an empty box count 0.
+        P×C×H×W silhouette array.  Views with an empty box count 0.  With workers, the views are
+        shared out between the processes (:func:`view_shares`); every view is drawn exactly as
+        without them, so the counts are the same.
         """
-        vertices = np.ascontiguousarray(posed_vertices(poses, bone_lengths, mesh, skeleton), dtype=np.float32)
+        poses = np.atleast_2d(poses)
         boxes = view_boxes(rig, boxes)
-        counts = np.zeros((len(vertices), len(boxes)))
         crops = []
         for c, (x0, y0, x1, y1) in enumerate(boxes):
             crop = np.asarray(observed[c])
             if crop.shape != (y1 - y0, x1 - x0):
                 raise InputError(f"observed crop of view {c} is {crop.shape}, its box {(y1 - y0, x1 - x0)}",
                                  source="render", where="observed")
-            crops.append(crop > 0)
+            crops.append(np.ascontiguousarray(crop > 0))
+        if not self._workers:
+            return self._xor_counts(poses, bone_lengths, mesh, skeleton, rig, boxes, crops)
+        shares = view_shares(boxes, len(self._workers) + 1)
+        for worker, views in zip(self._workers, shares[1:]):
+            theirs = [crop if v in views else crop[:0, :0] for v, crop in enumerate(crops)]
+            worker.send_counts(mesh, skeleton, rig, only_views(boxes, views), theirs, poses, bone_lengths)
+        try:
+            counts = self._xor_counts(poses, bone_lengths, mesh, skeleton, rig, only_views(boxes, shares[0]), crops)
+        finally:
+            theirs = [worker.receive() for worker in self._workers]  # always drain the pipes
+        return counts + sum(theirs)
+
+    def _xor_counts(self, poses, bone_lengths, mesh, skeleton, rig, boxes, crops):
+        """:meth:`xor_counts` in this process, for checked boxes and boolean crops."""
+        vertices = np.ascontiguousarray(posed_vertices(poses, bone_lengths, mesh, skeleton), dtype=np.float32)
+        counts = np.zeros((len(vertices), len(boxes)))
         if len(vertices) == 0 or len(mesh.triangles) == 0:
-            return counts + np.array([crop.sum() for crop in crops])
+            drawn = (boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])
+            return counts + np.array([crop.sum() if d else 0 for crop, d in zip(crops, drawn)])
         with self._ctx:
             for c, start, count, mosaic in self._mosaics(vertices, np.asarray(mesh.triangles, np.int32), rig, boxes,
                                                          depth=False):
@@ -309,6 +335,84 @@ class FastRenderer:
             vao.release()
             ibo.release()
             vbo.release()
+
+
+def view_shares(boxes, n):
+    """Views split into ``n`` shares of about equal pixel area (largest first, each to the
+    least-loaded share); a list of view-index lists, share 0 first."""
+    areas = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
+    shares, load = [[] for _ in range(n)], np.zeros(n)
+    for view in np.argsort(-areas, kind="stable"):
+        target = int(np.argmin(load))
+        shares[target].append(int(view))
+        load[target] += areas[view]
+    return shares
+
+
+def only_views(boxes, views):
+    """The boxes with every view outside ``views`` emptied (nothing drawn there, counts 0)."""
+    kept = np.zeros_like(boxes)
+    kept[views] = boxes[views]
+    return kept
+
+
+class _Worker:
+    """A process holding its own :class:`FastRenderer`, answering :meth:`FastRenderer.xor_counts`
+    requests over a pipe; the body model and cameras are sent once and cached there."""
+
+    def __init__(self, max_mosaic):
+        context = multiprocessing.get_context("spawn")  # a fresh process: GL contexts do not survive fork
+        self._connection, child = context.Pipe()
+        self._process = context.Process(target=_serve, args=(child, max_mosaic), daemon=True)
+        self._process.start()
+        child.close()
+        self._model = None
+
+    def send_counts(self, mesh, skeleton, rig, boxes, crops, poses, bone_lengths):
+        if self._model is None or any(a is not b for a, b in zip(self._model, (mesh, skeleton, rig))):
+            self._model = (mesh, skeleton, rig)  # held, so the identities stay valid
+            self._connection.send(("model", (mesh, skeleton, rig)))
+        self._connection.send(("counts", (poses, bone_lengths, boxes, crops)))
+
+    def receive(self):
+        status, value = self._connection.recv()
+        if status != "ok":
+            raise InputError(f"render worker failed: {value}", source="render")
+        return value
+
+    def stop(self):
+        try:
+            self._connection.send(("stop", None))
+        except (BrokenPipeError, OSError):
+            pass
+        self._process.join(timeout=10)
+        if self._process.is_alive():
+            self._process.terminate()
+        self._connection.close()
+
+
+def _serve(connection, max_mosaic):
+    """A worker's loop: counts for each request until told to stop."""
+    os.environ.setdefault("LP_NUM_THREADS", "1")  # one rasteriser thread per worker: the processes share the cores
+    renderer = FastRenderer(max_mosaic)
+    model = None
+    try:
+        while True:
+            kind, payload = connection.recv()
+            if kind == "stop":
+                break
+            if kind == "model":
+                model = payload
+                continue
+            poses, lengths, boxes, crops = payload
+            try:
+                connection.send(("ok", renderer._xor_counts(poses, lengths, *model, boxes, crops)))
+            except Exception as exc:  # noqa: BLE001 - reported to the caller, which raises it
+                connection.send(("error", f"{type(exc).__name__}: {exc}"))
+    except EOFError:
+        pass
+    finally:
+        renderer.release()
 
 
 def closed_outward(vertices, triangles):

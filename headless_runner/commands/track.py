@@ -1,6 +1,7 @@
 """``track``: markerless tracking of multi-view silhouettes with a layered particle filter (addon.tracking)."""
 
 import json
+import os
 import time
 from pathlib import Path
 
@@ -42,6 +43,9 @@ def register(subparsers):
     parser.add_argument("--renderer", choices=("capsule", "fast", "blender"), default="capsule",
                         help="model renderer: limb capsules (quickest), the body mesh through the fast OpenGL "
                              "backend, or Blender Workbench (default %(default)s)")
+    parser.add_argument("--workers", type=int, default=max(0, (os.cpu_count() or 1) - 1),
+                        help="extra processes sharing the views of the fast backend (default: one per extra core, "
+                             "%(default)s here)")
     parser.add_argument("--mirror-share", type=float, default=0.0,
                         help="share of particles with swapped left/right limbs (hierarchical presets; default 0)")
     parser.add_argument("--estimate-lengths", action="store_true", help="estimate bone lengths on the first frame")
@@ -157,7 +161,7 @@ def run(args, parser):
     pose = _initial_pose(args, parser, skeleton, armature, truth)
     config = load_config(args.config, skeleton) if args.config else preset(args.preset, skeleton,
                                                                            args.evaluations or 3500, args.mirror_share)
-    renderer, release = _renderer(args.renderer, skeleton, rig, lengths)
+    renderer, release = _renderer(args.renderer, skeleton, rig, lengths, args.workers)
     args.out.mkdir(parents=True, exist_ok=True)
     checkpoint = args.out / "checkpoint.npz"
 
@@ -196,7 +200,7 @@ def run(args, parser):
     return 0
 
 
-def _renderer(kind, skeleton, rig, lengths):
+def _renderer(kind, skeleton, rig, lengths, workers=0):
     """(renderer callable, release function) for a backend name."""
     from addon.tracking.likelihood import CapsuleRenderer, mesh_renderer
 
@@ -208,7 +212,7 @@ def _renderer(kind, skeleton, rig, lengths):
     if kind == "fast":
         from addon.tracking.render import FastRenderer
 
-        backend = FastRenderer()
+        backend = FastRenderer(workers=workers)
         return mesh_renderer(mesh, skeleton, rig, backend), backend.release
     from addon.blender.render_backend import BlenderRenderer
 
