@@ -58,6 +58,8 @@ def test_full_report_has_every_section_and_valid_pngs(run):
     assert "<title>Walk &amp; wave</title>" in page
     assert not re.search(r'(src|href)="(?!data:)', page)  # one file: no external assets
     assert "frames agreeing with ground truth</th><td>95.0%" in page  # frames 20, 21 disagree
+    for reason in ("no foreground in any view", "left/right ambiguity", "survival rate below 0.1"):
+        assert f"<th>frames flagged: {reason}</th><td>" in page
     images = _images(page)
     assert len(images) == 7 and all(image is not None for image in images)
     error, heat, survival, survival_bars, recognised, confusion, behaviours = images

@@ -1,5 +1,6 @@
 """Tracking in Blender: scene inputs, the track baked on the user's armature with per-joint spread,
-side files, the Track panel classes and the headless ``track`` command on a synth folder."""
+heat-scale bone colours that follow the frame, review flags that survive a reload, side files, the
+Track panel classes and the headless ``track`` command on a synth folder."""
 
 import csv
 import json
@@ -11,13 +12,17 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 from addon.blender import armature, cameras  # noqa: E402
-from addon.blender.tracking import SPREAD_PROP, bake_track, export_track, scene_inputs, spread_properties  # noqa: E402
+from addon.blender.tracking import (SPREAD_PROP, bake_track, clear_uncertainty_colours,  # noqa: E402
+                                    colour_uncertainty, export_track, is_tracked, review_list, scene_inputs,
+                                    spread_properties)
+from addon.body.errors import InputError  # noqa: E402
 from addon.body.cameras import default_ring  # noqa: E402
 from addon.body.procedural import walk  # noqa: E402
 from addon.body.skeleton import default_skeleton  # noqa: E402
 from addon.tracking.likelihood import CapsuleRenderer  # noqa: E402
 from addon.tracking.presets import preset  # noqa: E402
-from addon.tracking.track import track  # noqa: E402
+from addon.tracking.review import LOW_SURVIVAL, heat_colours  # noqa: E402
+from addon.tracking.track import TrackResult, track  # noqa: E402
 from addon.ui import tracking as ui_tracking  # noqa: E402
 from headless_runner.cli import main  # noqa: E402
 
@@ -107,3 +112,88 @@ def test_headless_track_on_a_synth_folder(tmp_path, capsys):
     (synth / "cam_7").mkdir()
     assert main(plain) == 2
     assert "paths for cameras without calibration: cam_7" in capsys.readouterr().err
+
+
+def made_up_track(frames=8):
+    """A TrackResult with a known spread ramp, one unobserved, two bimodal and one low-survival frame."""
+    poses = walk(SKELETON, frames=frames, fps=30)
+    spread = np.linspace(0.0, 160.0, frames * SKELETON.n_joints).reshape(frames, SKELETON.n_joints)
+    survival = np.full((frames, 7), 0.3)
+    survival[5, 3] = LOW_SURVIVAL / 2
+    observed = np.ones(frames, dtype=bool)
+    observed[2] = False
+    survival[2] = 1.0
+    mirrored = np.zeros(frames)
+    mirrored[[3, 5]] = 0.4
+    return TrackResult(poses, SKELETON.joint_positions(poses), spread, survival, np.ones((frames, 7)),
+                       np.full(frames, 100), np.zeros(frames), observed, mirrored, SKELETON.default_lengths, frames)
+
+
+def bone_colours(obj, set_name="normal"):
+    return {name: np.array(getattr(obj.pose.bones[name].color.custom, set_name)) for name in SKELETON.bone_names}
+
+
+def expected_colours(spread_row, low, high):
+    """Heat colour of each bone's tail joint (colours are stored as bytes: compare to 1/255)."""
+    return {SKELETON.joint_names[j]: heat_colours(spread_row[SKELETON.children[j][0]], low, high)
+            for j in SKELETON.bone_joints}
+
+
+def test_bone_colours_follow_the_frame_and_the_flags_survive_a_reload(tmp_path):
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    result = made_up_track()
+    obj = armature.create_armature(SKELETON)
+    bake_track(obj, result, frame_start=11, uncertainty_range=(20.0, 120.0))
+    assert is_tracked(obj) and obj.data.show_bone_colors
+    assert {b.color.palette for b in obj.pose.bones} == {"CUSTOM"}
+    for frame in (11, 14, 18):
+        scene.frame_set(frame)
+        expected = expected_colours(result.spread_mm[frame - 11], 20.0, 120.0)
+        for name, colour in bone_colours(obj).items():
+            np.testing.assert_allclose(colour, expected[name], atol=1.5 / 255, err_msg=f"{name} at {frame}")
+        select = bone_colours(obj, "select")["lelbow"]
+        np.testing.assert_allclose(select, expected["lelbow"] + 0.35 * (1 - expected["lelbow"]), atol=1.5 / 255)
+    scene.frame_set(11)
+    first = bone_colours(obj)["lelbow"]
+    scene.frame_set(18)
+    last = bone_colours(obj)["lelbow"]
+    assert first[2] > 0.9 > first[0] and last[0] > 0.9 > last[2]  # blue when sure, red when unsure
+    assert review_list(obj) == [(13, ["unobserved"]), (14, ["bimodal"]), (16, ["bimodal", "low_survival"])]
+
+    # another range re-keys the colours; clearing removes them and restores the theme colours
+    colour_uncertainty(obj, 0.0, 400.0)
+    scene.frame_set(18)
+    np.testing.assert_allclose(bone_colours(obj)["lelbow"], expected_colours(result.spread_mm[7], 0.0, 400.0)["lelbow"],
+                               atol=1.5 / 255)
+    with pytest.raises(InputError, match="low < high"):
+        colour_uncertainty(obj, 50.0, 50.0)
+    clear_uncertainty_colours(obj)
+    assert {b.color.palette for b in obj.pose.bones} == {"DEFAULT"}
+    paths = [c.data_path for c in obj.animation_data.action.layers[0].strips[0].channelbags[0].fcurves]
+    assert not any(".color." in p for p in paths) and any(SPREAD_PROP in p for p in paths)
+
+    colour_uncertainty(obj, 20.0, 120.0)
+    name = obj.name
+    blend = tmp_path / "tracked.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend), copy=True)
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.wm.open_mainfile(filepath=str(blend))
+    obj = bpy.context.scene.objects[name]
+    assert review_list(obj) == [(13, ["unobserved"]), (14, ["bimodal"]), (16, ["bimodal", "low_survival"])]
+    bpy.context.scene.frame_set(16)
+    for name, colour in bone_colours(obj).items():
+        np.testing.assert_allclose(colour, expected_colours(result.spread_mm[5], 20.0, 120.0)[name], atol=1.5 / 255)
+
+
+def test_a_partial_result_is_not_coloured_beyond_its_frames():
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    result = made_up_track()
+    result.frames = 4
+    obj = armature.create_armature(SKELETON)
+    bake_track(obj, result, frame_start=1, uncertainty_range=None)
+    assert {b.color.palette for b in obj.pose.bones} == {"DEFAULT"}
+    assert review_list(obj) == [(3, ["unobserved"]), (4, ["bimodal"])]
+    assert colour_uncertainty(obj) == 4
+    with pytest.raises(InputError, match="track it first"):
+        colour_uncertainty(armature.create_armature(SKELETON, name="untracked"))

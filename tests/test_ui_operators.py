@@ -371,3 +371,202 @@ def test_import_motion_bvh_keeps_frames_rate_and_subject_size(scene, tmp_path):
     np.testing.assert_allclose(imported, lengths, atol=1e-4)
     scene.frame_set(20)
     np.testing.assert_allclose(blender_armature.read_pose(arm)[:3], poses[19, :3], atol=1e-3)
+
+
+# ---------------------------------------------------------------- Track: runs headless, a stop changes nothing
+
+
+def tracking_scene(scene, folder, frames=4):
+    """Three 160×120 cameras with capsule silhouettes of a walk in ``folder``, an armature at its first
+    pose carrying an earlier action, a timeline marker and an NLA track: everything a stop must keep."""
+    import cv2
+
+    from addon.blender import cameras, timeline
+    from addon.body.cameras import default_ring
+    from addon.body.intervals import Interval
+    from addon.body.procedural import walk
+    from addon.tracking.likelihood import CapsuleRenderer
+
+    skeleton = default_skeleton()
+    rig = default_ring(3, width=160, height_px=120)
+    truth = walk(skeleton, frames=frames, fps=30)
+    masks = CapsuleRenderer(skeleton, rig)(truth, skeleton.default_lengths)
+    for c, name in enumerate(rig.names):
+        (folder / name).mkdir(parents=True)
+        for t in range(frames):
+            cv2.imwrite(str(folder / name / f"{t + 1:06d}.png"), masks[t, c].astype(np.uint8) * 255)
+    cameras.create_rig(scene, rig)
+    arm = blender_armature.create_armature(skeleton, name="Subject", collection=scene.collection)
+    blender_armature.bake_poses(arm, truth, frame_start=1, action_name="earlier motion")
+    timeline.write_markers(scene, [Interval("walk", 0, frames)], prefix="action:")
+    timeline.write_nla_strips(arm, [Interval("walk", 0, frames)], "earlier strips")
+    scene.frame_start, scene.frame_end = 1, frames
+    scene.frame_set(1)
+    bpy.context.view_layer.objects.active = arm
+    return arm, truth
+
+
+def scene_state(scene):
+    """Everything a cancelled operator must leave as it was: objects, actions with every key, markers,
+    NLA tracks and strips, active actions, custom properties of objects and pose bones, bone colours."""
+    def keys(action):
+        curves = [c for layer in action.layers for strip in layer.strips for bag in strip.channelbags
+                  for c in bag.fcurves]
+        return sorted((c.data_path, c.array_index, tuple(round(v, 6) for k in c.keyframe_points for v in k.co))
+                      for c in curves)
+
+    objects = {}
+    for obj in bpy.data.objects:
+        data = obj.animation_data
+        objects[obj.name] = {
+            "type": obj.type, "props": {k: str(obj[k]) for k in obj.keys()},
+            "action": data.action.name if data and data.action else None,
+            "nla": [(t.name, [(s.name, s.frame_start, s.frame_end) for s in t.strips]) for t in data.nla_tracks]
+            if data else [],
+            "bones": {b.name: ({k: b[k] for k in b.keys()}, b.color.palette) for b in obj.pose.bones}
+            if obj.pose else {}}
+    return {"objects": objects, "actions": {a.name: keys(a) for a in bpy.data.actions},
+            "markers": sorted((m.name, m.frame) for m in scene.timeline_markers),
+            "frames": (scene.frame_start, scene.frame_end, scene.frame_current)}
+
+
+def test_track_operator_runs_synchronously_in_background(scene, tmp_path):
+    arm, truth = tracking_scene(scene, tmp_path / "sil")
+    assert bpy.ops.articula.track(silhouettes=str(tmp_path / "sil"), preset="HPF", evaluations=150,
+                                  output=str(tmp_path / "out")) == {"FINISHED"}
+    assert arm.animation_data.action.name == "Subject track"
+    skeleton = default_skeleton()
+    tracked = []
+    for frame in range(1, 5):
+        scene.frame_set(frame)
+        tracked.append(blender_armature.read_pose(arm))
+    error = 1000 * np.linalg.norm(skeleton.joint_positions(np.array(tracked)) - skeleton.joint_positions(truth),
+                                  axis=-1).mean()
+    assert error < 80.0
+    assert {b.color.palette for b in arm.pose.bones} == {"CUSTOM"}  # the scene's display is on by default
+    assert json.loads((tmp_path / "out" / "summary.json").read_text())["frames"] == 4
+    assert ("action:walk", 1) in [(m.name, m.frame) for m in scene.timeline_markers]
+
+
+def test_a_stopped_track_leaves_the_scene_unchanged_and_resumes(scene, tmp_path, monkeypatch):
+    """The operator's own worker, stopped after its second frame (as Esc does in the GUI)."""
+    from addon.ui import tracking as ui_tracking
+
+    tracking_scene(scene, tmp_path / "sil")
+    before = scene_state(scene)
+    stopped_after = []
+
+    class StoppedJob(ui_tracking.TrackJob):
+        def run(self, progress=None, should_stop=None):
+            done = []
+
+            def count(frames, total, result):
+                done.append(frames)
+                progress(frames, total, result)
+
+            result = super().run(progress=count, should_stop=lambda: len(done) >= 2 or should_stop())
+            stopped_after.append(result.frames)
+            return result
+
+    monkeypatch.setattr(ui_tracking, "TrackJob", StoppedJob)
+    options = dict(silhouettes=str(tmp_path / "sil"), preset="HPF", evaluations=150, output=str(tmp_path / "out"))
+    assert bpy.ops.articula.track(**options) == {"CANCELLED"}
+    assert stopped_after == [2]
+    assert scene_state(scene) == before
+    assert (tmp_path / "out" / "checkpoint.npz").exists() and not (tmp_path / "out" / "summary.json").exists()
+
+    monkeypatch.setattr(ui_tracking, "TrackJob", ui_tracking.TrackJob.__mro__[1])
+    assert bpy.ops.articula.track(**options) == {"FINISHED"}  # resumes from frame 3
+    resumed = (tmp_path / "out" / "joints.csv").read_text()
+    options["output"] = str(tmp_path / "uninterrupted")
+    arm = bpy.context.active_object
+    arm.animation_data.action = bpy.data.actions["earlier motion"]
+    scene.frame_set(1)
+    assert bpy.ops.articula.track(**options) == {"FINISHED"}
+    assert (tmp_path / "uninterrupted" / "joints.csv").read_text() == resumed
+
+
+def test_track_without_cameras_reports_an_error_and_adds_nothing(scene, tmp_path):
+    bpy.ops.articula.add_default_body(with_mesh=False)
+    before = scene_state(scene)
+    with pytest.raises(RuntimeError, match="camera"):
+        bpy.ops.articula.track(output=str(tmp_path / "out"))
+    assert scene_state(scene) == before
+
+
+# ---------------------------------------------------------------- Track panel: uncertainty display, review list
+
+
+class FakeLayout:
+    """Stands in for UILayout: records labels, properties and operator buttons with their settings."""
+
+    def __init__(self, log):
+        self.log, self.enabled = log, True
+
+    def _child(self, *args, **kwargs):
+        return FakeLayout(self.log)
+
+    row = column = box = _child
+
+    def label(self, text="", icon="NONE"):
+        self.log.append(("label", text))
+
+    def prop(self, data, name, **kwargs):
+        assert hasattr(data, name), name
+        self.log.append(("prop", name))
+
+    def operator(self, idname, text="", icon="NONE", depress=False):
+        button = type("Button", (), {})()
+        self.log.append(("operator", idname, text, button))
+        return button
+
+
+def draw_track_panel(context):
+    log = []
+    panel = type("Panel", (), {"layout": FakeLayout(log)})()
+    addon.ui.tracking.ARTICULA_PT_track.draw(panel, context)
+    return log
+
+
+def test_panel_lists_flagged_frames_and_buttons_jump_there(scene):
+    from addon.blender.tracking import bake_track
+    from addon.body.procedural import walk
+    from addon.tracking.track import TrackResult
+
+    skeleton = default_skeleton()
+    poses = walk(skeleton, frames=6, fps=30)
+    observed = np.array([1, 1, 0, 1, 1, 1], dtype=bool)
+    mirrored = np.array([0, 0, 0, 0.5, 0, 0.3])
+    result = TrackResult(poses, skeleton.joint_positions(poses), np.full((6, skeleton.n_joints), 30.0),
+                         np.full((6, 7), 0.3), np.ones((6, 7)), np.full(6, 10), np.zeros(6), observed, mirrored,
+                         skeleton.default_lengths, 6)
+    bpy.ops.articula.add_default_body(with_mesh=False)
+    arm = bpy.context.active_object
+    bake_track(arm, result, frame_start=1)
+    log = draw_track_panel(bpy.context)
+    assert ("label", "3 frames flagged for review") in log
+    assert ("prop", "show") in log and ("prop", "high_mm") in log
+    jumps = [(entry[2], entry[3].frame) for entry in log if entry[:2] == ("operator", "articula.jump_to_frame")]
+    assert jumps == [("Frame 3: no foreground in any view", 3), ("Frame 4: left/right ambiguity", 4),
+                     ("Frame 6: left/right ambiguity", 6)]
+    for _, frame in jumps:
+        assert bpy.ops.articula.jump_to_frame(frame=frame) == {"FINISHED"}
+        assert scene.frame_current == frame
+    scene.frame_set(1)
+    visited = []
+    while bpy.ops.articula.next_flagged_frame() == {"FINISHED"}:
+        visited.append(scene.frame_current)
+    assert visited == [3, 4, 6]
+    assert bpy.ops.articula.next_flagged_frame(previous=True) == {"FINISHED"} and scene.frame_current == 4
+
+    # the scene's display settings re-colour (or clear) the tracked armatures
+    settings = scene.articula_uncertainty
+    settings.show = False
+    assert {b.color.palette for b in arm.pose.bones} == {"DEFAULT"}
+    settings.show = True
+    settings.low_mm, settings.high_mm = 0.0, 30.0
+    assert {b.color.palette for b in arm.pose.bones} == {"CUSTOM"}
+    np.testing.assert_allclose(arm.pose.bones["lelbow"].color.custom.normal, (1.0, 0.1, 0.05), atol=1.5 / 255)
+
+    untracked = draw_track_panel(type("Context", (), {"scene": scene, "active_object": None})())
+    assert not any(entry[0] == "operator" and entry[1] != "articula.track" for entry in untracked)

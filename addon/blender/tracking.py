@@ -1,19 +1,30 @@
-"""Tracking results on the user's armature: keyframes, per-joint spread, side files (thesis §3.7).
+"""Tracking results on the user's armature: keyframes, per-joint spread, bone colours, review flags,
+side files (thesis §3.7).
 
 The pose sequence is baked in bulk (:func:`addon.blender.armature.bake_poses`); the per-joint
 posterior spread (mm) is keyframed on the pose bones as the custom property
 ``articula_spread_mm`` (end sites: on their parent bone as ``articula_spread_mm_<joint>``), and
-written with the joint positions as CSV/JSON beside the .blend.
+written with the joint positions as CSV/JSON beside the .blend.  Each bone shows the spread of its
+tail joint (the end its rotation places) as a keyframed custom bone colour on a heat scale
+(:func:`colour_uncertainty`), so the colours follow the current frame without the add-on.  The
+frames flagged for review (:mod:`addon.tracking.review`) are stored on the armature object as
+lists of scene frames (``articula_track_<reason>_frames``), saved with the .blend.
 """
 
+import bpy
 import numpy as np
 from bpy_extras import anim_utils
 
 from ..body.errors import InputError
+from ..tracking.review import REASONS, heat_colours, review_frames
 from ..tracking.track import write_outputs
 from .armature import bake_poses, body_model_from_armature
 
 SPREAD_PROP = "articula_spread_mm"
+REVIEW_PROP = "articula_track_{}_frames"
+RANGE_PROP = "articula_uncertainty_range_mm"
+DEFAULT_RANGE_MM = (10.0, 100.0)
+COLOUR_SETS = (("normal", 0.0), ("select", 0.35), ("active", 0.6))  # colour set, share of white mixed in
 
 
 def spread_properties(skeleton):
@@ -27,10 +38,19 @@ def spread_properties(skeleton):
     return out
 
 
-def bake_track(obj, result, frame_start=1, action_name=None):
+def _channelbag(obj):
+    data = obj.animation_data
+    if data is None or data.action is None or data.action_slot is None:
+        return None
+    return anim_utils.action_get_channelbag_for_slot(data.action, data.action_slot)
+
+
+def bake_track(obj, result, frame_start=1, action_name=None, uncertainty_range=DEFAULT_RANGE_MM):
     """Bake a :class:`~addon.tracking.track.TrackResult` on armature ``obj``; returns the action.
 
-    Only the frames done are baked; the spread is keyed per frame on the pose-bone properties.
+    Only the frames done are baked; the spread is keyed per frame on the pose-bone properties,
+    the bones coloured by it (``uncertainty_range`` mm: blue to red; ``None``: no colours) and the
+    review flags stored on the object.
     """
     skeleton, _ = body_model_from_armature(obj)
     if result.poses.shape[1] != skeleton.n_dofs:
@@ -47,9 +67,92 @@ def bake_track(obj, result, frame_start=1, action_name=None):
         fcurve.keyframe_points.add(done)
         fcurve.keyframe_points.foreach_set("co", np.column_stack([frames, result.spread_mm[:done, j]]).ravel())
         fcurve.update()
-    obj["articula_track_unobserved_frames"] = [int(frame_start + t) for t in np.flatnonzero(~result.observed[:done])]
-    obj["articula_track_bimodal_frames"] = [int(frame_start + t) for t in np.flatnonzero(result.bimodal[:done])]
+    flags = review_frames(result.observed[:done], result.mirrored_mass[:done], result.survival[:done])
+    for reason, indices in flags.items():
+        obj[REVIEW_PROP.format(reason)] = [int(frame_start + t) for t in indices]
+    if uncertainty_range is not None:
+        colour_uncertainty(obj, *uncertainty_range)
     return action
+
+
+def review_list(obj):
+    """The frames flagged for review on a tracked armature: sorted ``[(scene frame, [reasons])]``."""
+    flagged = {}
+    for reason in REASONS:
+        for frame in obj.get(REVIEW_PROP.format(reason), ()) if obj is not None else ():
+            flagged.setdefault(int(frame), []).append(reason)
+    return sorted(flagged.items())
+
+
+def is_tracked(obj):
+    """Whether ``obj`` is an armature with a baked track (spread keyframes in its active action)."""
+    if obj is None or obj.type != "ARMATURE":
+        return False
+    channelbag = _channelbag(obj)
+    return channelbag is not None and any(f'"]["{SPREAD_PROP}' in c.data_path for c in channelbag.fcurves)
+
+
+def _colour_paths(bone):
+    return [f'pose.bones["{bone}"].color.custom.{name}' for name, _ in COLOUR_SETS]
+
+
+def clear_uncertainty_colours(obj):
+    """Remove the spread colours of a tracked armature: colour keyframes gone, bones back to the default colours."""
+    skeleton, _ = body_model_from_armature(obj)
+    channelbag = _channelbag(obj)
+    for b, name in enumerate(skeleton.bone_names):
+        obj.pose.bones[name].color.palette = "DEFAULT"
+        if channelbag is not None:
+            for path in _colour_paths(name):
+                for index in range(3):
+                    fcurve = channelbag.fcurves.find(path, index=index)
+                    if fcurve is not None:
+                        channelbag.fcurves.remove(fcurve)
+    if RANGE_PROP in obj:
+        del obj[RANGE_PROP]
+
+
+def colour_uncertainty(obj, low_mm=DEFAULT_RANGE_MM[0], high_mm=DEFAULT_RANGE_MM[1]):
+    """Key every bone's custom colour (normal, select, active) per frame from the spread keyframes of
+    its tail joint on the heat scale of :func:`addon.tracking.review.heat_colours` (``low_mm`` blue,
+    ``high_mm`` red); replaces earlier colour keys.  Returns the number of frames coloured."""
+    if high_mm <= low_mm:
+        raise InputError(f"the uncertainty range needs low < high (got {low_mm:g}–{high_mm:g} mm)", source=obj.name)
+    if not is_tracked(obj):
+        raise InputError("the armature has no tracked spread to colour (track it first)", source=obj.name)
+    clear_uncertainty_colours(obj)
+    skeleton, _ = body_model_from_armature(obj)
+    channelbag = _channelbag(obj)
+    spread_curves = {joint: channelbag.fcurves.find(f'pose.bones["{bone}"]["{prop}"]')
+                     for joint, (bone, prop) in zip(skeleton.joint_names, spread_properties(skeleton))}
+    linear = _interpolation("LINEAR")
+    frames = 0
+    for j in skeleton.bone_joints:
+        name, tail = skeleton.joint_names[j], skeleton.joint_names[skeleton.children[j][0]]
+        source = spread_curves[tail]
+        if source is None:
+            continue
+        keys = np.empty(2 * len(source.keyframe_points))
+        source.keyframe_points.foreach_get("co", keys)
+        keys = keys.reshape(-1, 2)
+        colours = heat_colours(keys[:, 1], low_mm, high_mm)
+        for (set_name, white), path in zip(COLOUR_SETS, _colour_paths(name)):
+            mixed = colours + white * (1.0 - colours)
+            for index in range(3):
+                fcurve = channelbag.fcurves.new(path, index=index, group_name=name)
+                fcurve.keyframe_points.add(len(keys))
+                fcurve.keyframe_points.foreach_set("co", np.column_stack([keys[:, 0], mixed[:, index]]).ravel())
+                fcurve.keyframe_points.foreach_set("interpolation", np.full(len(keys), linear, dtype=np.int32))
+                fcurve.update()
+        obj.pose.bones[name].color.palette = "CUSTOM"
+        frames = max(frames, len(keys))
+    obj.data.show_bone_colors = True
+    obj[RANGE_PROP] = [float(low_mm), float(high_mm)]
+    return frames
+
+
+def _interpolation(name):
+    return bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items[name].value
 
 
 def export_track(obj, result, out_dir, fps=30.0):
@@ -93,7 +196,7 @@ def scene_inputs(scene, armature, silhouettes_dir=None, renderer="capsule"):
     ``armature``, the cameras, and a renderer with its release function."""
     from pathlib import Path
 
-    from ..body.body_mesh import default_body_mesh
+    from ..body.body_mesh import tracking_body_mesh
     from ..tracking.likelihood import CapsuleRenderer, mesh_renderer
     from ..tracking.observations import load_views
     from .armature import read_pose
@@ -113,6 +216,63 @@ def scene_inputs(scene, armature, silhouettes_dir=None, renderer="capsule"):
         from ..tracking.render import FastRenderer
 
         backend = FastRenderer()
-        draw, release = mesh_renderer(default_body_mesh(skeleton, lengths), skeleton, rig, backend), backend.release
+        draw, release = mesh_renderer(tracking_body_mesh(skeleton, lengths), skeleton, rig, backend), backend.release
     return {"silhouettes": silhouettes, "skeleton": skeleton, "rig": rig, "renderer": draw,
             "initial_pose": read_pose(armature), "bone_lengths": lengths}, release
+
+
+class TrackJob:
+    """One tracking run of a scene, split where Blender allows: :meth:`__init__` gathers the inputs
+    from the scene (main thread), :meth:`run` is the pure filter (any thread; no bpy), and
+    :meth:`finish` applies a complete result to the armature and writes the side files (main thread).
+
+    A stopped run (``should_stop``) changes nothing in the scene: its frames stay in the
+    checkpoint ``<out_dir>/checkpoint.npz``, and the next job with the same inputs resumes there.
+    """
+
+    def __init__(self, scene, armature, out_dir, silhouettes_dir=None, renderer="capsule", preset_name="HPF+LocalOpt",
+                 evaluations=3500, seed=0, estimate_lengths=False):
+        from pathlib import Path
+
+        from ..tracking.presets import preset
+
+        self.armature, self.frame_start = armature, scene.frame_start
+        self.fps = scene.render.fps / scene.render.fps_base
+        self.inputs, self._release = scene_inputs(scene, armature, silhouettes_dir, renderer)
+        try:
+            self.config = preset(preset_name, self.inputs["skeleton"], evaluations)
+            self.out_dir = Path(out_dir)
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+        except (InputError, OSError):
+            self._release()
+            raise
+        self.seed, self.estimate_lengths = seed, estimate_lengths
+        self.frames = len(self.inputs["silhouettes"])
+
+    def run(self, progress=None, should_stop=None):
+        """Track every frame (``progress(done, total, result)`` after each; ``should_stop()`` True
+        stops after the current one); returns the :class:`~addon.tracking.track.TrackResult`."""
+        from ..tracking.track import track
+
+        inputs = self.inputs
+        try:
+            return track(inputs["silhouettes"], inputs["skeleton"], inputs["rig"], inputs["renderer"],
+                         inputs["initial_pose"], self.config, bone_lengths=inputs["bone_lengths"], seed=self.seed,
+                         estimate_lengths=self.estimate_lengths, checkpoint=self.out_dir / "checkpoint.npz",
+                         progress=progress, should_stop=should_stop)
+        finally:
+            self.release()
+
+    def release(self):
+        """Free the renderer (idempotent)."""
+        release, self._release = self._release, (lambda: None)
+        release()
+
+    def finish(self, result, uncertainty_range=DEFAULT_RANGE_MM):
+        """Bake a complete result on the armature and write the side files; returns the action, or
+        ``None`` for a stopped (incomplete) result, which leaves the scene untouched."""
+        if not result.complete:
+            return None
+        action = bake_track(self.armature, result, frame_start=self.frame_start, uncertainty_range=uncertainty_range)
+        export_track(self.armature, result, self.out_dir, fps=self.fps)
+        return action

@@ -16,6 +16,7 @@ import numpy as np
 from ..body.errors import InputError
 from ..body.fileio import write_text_atomic
 from ..body.intervals import Interval, intervals_from_labels
+from ..tracking.review import REASONS, review_frames
 from . import plots
 
 STYLE = ("body{font-family:sans-serif;max-width:800px;margin:2em auto;color:#222}"
@@ -46,7 +47,8 @@ def load_track(folder):
     summary = _read_json(folder / "summary.json")
     try:
         with np.load(folder / "track.npz", allow_pickle=False) as data:
-            arrays = {name: data[name] for name in ("joint_positions", "survival", "observed", "joint_names")}
+            arrays = {name: data[name] for name in ("joint_positions", "survival", "observed", "mirrored_mass",
+                                                    "joint_names")}
     except FileNotFoundError:
         raise InputError("file not found", source=folder / "track.npz") from None
     except (OSError, ValueError, KeyError) as exc:
@@ -113,13 +115,13 @@ def _frames_list(frames):
 
 def _tracking_section(track, truth):
     summary, frames = track["summary"], len(track["spread_mm"])
+    flagged = review_frames(track["observed"][:frames], track["mirrored_mass"][:frames], track["survival"][:frames])
     parts = ["<h2>Tracking</h2>", _table([
         ("frames", frames), ("complete", summary.get("complete")),
         ("seconds per frame", f"{summary.get('seconds_per_frame', float('nan')):.3f}"),
         ("evaluations per frame", summary.get("evaluations_per_frame")),
-        ("mean spread (mm)", f"{track['spread_mm'].mean():.1f}"),
-        ("frames without foreground", _frames_list(summary.get("unobserved_frames", []))),
-        ("bimodal frames (left/right swap)", _frames_list(summary.get("bimodal_frames", [])))])]
+        ("mean spread (mm)", f"{track['spread_mm'].mean():.1f}")]
+        + [(f"frames flagged: {text}", _frames_list(flagged[reason])) for reason, text in REASONS.items()])]
     if truth is not None:
         if truth.joint_positions[:frames].shape != track["joint_positions"].shape:
             raise InputError(f"{len(truth.joint_positions)} frames × {len(truth.joint_names)} joints do not cover "

@@ -61,11 +61,13 @@ def _classes():
 def register():
     for cls in _classes():
         bpy.utils.register_class(cls)
+    tracking.register_properties()
     operators.register_menus()
 
 
 def unregister():
     operators.unregister_menus()
+    tracking.unregister_properties()
     for cls in reversed(_classes()):
         if getattr(cls, "is_registered", False):
             bpy.utils.unregister_class(cls)

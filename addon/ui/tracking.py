@@ -1,30 +1,76 @@
 """Track sub-panel: markerless tracking of the scene's cameras onto the active armature (thesis §3.4–3.7).
 
-The operator gathers the inputs (:func:`addon.blender.tracking.scene_inputs`), runs
-:func:`addon.tracking.track.track` in a worker thread (pure numpy: no bpy there), shows the
-frames done on the window manager's progress indicator and stops on Esc — the checkpoint in the
-output folder keeps the frames done, and running again resumes.  The result is baked on the
-armature with the per-joint spread, and the side files are written to the output folder.
+The operator builds a :class:`addon.blender.tracking.TrackJob` (inputs gathered from the scene),
+runs its pure filter in a worker thread (no bpy there), shows the frames done on the window
+manager's progress indicator and stops on Esc.  A stopped run leaves the scene as it was — the
+checkpoint in the output folder keeps the frames done, and running again resumes — while a
+complete run is baked on the armature with the per-joint spread as keyframed heat-scale bone
+colours, and the side files are written to the output folder.  In background mode (no event
+loop) the same job runs synchronously in ``execute``.
+
+Below the button: the uncertainty display (a toggle and the mm range of the heat scale, per
+scene) and the frames flagged for review on the active armature, each a button that jumps there.
 """
 
 import threading
 
 import bpy
-from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
-from ..blender.tracking import bake_track, export_track, scene_inputs
+from ..blender.tracking import (DEFAULT_RANGE_MM, REVIEW_PROP, TrackJob, clear_uncertainty_colours,
+                                colour_uncertainty, is_tracked, review_list)
 from ..body.errors import InputError
-from ..tracking.presets import preset, preset_names
-from ..tracking.track import track
+from ..tracking.presets import preset_names
+from ..tracking.review import REASONS
 from .panels import SidebarSubPanel
+
+REASON_ICONS = {"unobserved": "HIDE_ON", "bimodal": "MOD_MIRROR", "low_survival": "ERROR"}
+MAX_LISTED = 40
+
+
+def uncertainty_range(scene):
+    """The heat-scale range (low, high) mm of the scene's uncertainty display, ``None`` when it is off."""
+    settings = getattr(scene, "articula_uncertainty", None)
+    if settings is None:
+        return DEFAULT_RANGE_MM
+    return (settings.low_mm, settings.high_mm) if settings.show else None
+
+
+def refresh_uncertainty(scene):
+    """Re-colour (or clear) every tracked armature of the scene after the display settings changed."""
+    colours = uncertainty_range(scene)
+    for obj in scene.objects:
+        if not is_tracked(obj):
+            continue
+        if colours is None:
+            clear_uncertainty_colours(obj)
+        elif colours[1] > colours[0]:
+            colour_uncertainty(obj, *colours)
+    scene.frame_set(scene.frame_current)  # evaluate the new colour keys at the frame shown
+
+
+def _refresh(settings, context):
+    refresh_uncertainty(context.scene)
+
+
+class ArticulaUncertaintySettings(bpy.types.PropertyGroup):
+    """How the tracker's per-joint spread shows on the armatures of a scene."""
+
+    show: BoolProperty(name="Show Uncertainty", default=True, update=_refresh,
+                       description="Colour each bone by its tail joint's posterior spread (heat scale, per frame)")
+    low_mm: FloatProperty(name="Low", default=DEFAULT_RANGE_MM[0], min=0.0, soft_max=500.0, unit="NONE",
+                          update=_refresh, description="Spread (mm) shown blue; below it as well")
+    high_mm: FloatProperty(name="High", default=DEFAULT_RANGE_MM[1], min=0.1, soft_max=1000.0, unit="NONE",
+                           update=_refresh, description="Spread (mm) shown red; above it as well")
 
 
 class ARTICULA_OT_track(bpy.types.Operator):
-    """Track the subject seen by the scene's cameras onto the active armature (its pose is the first frame's); Esc stops"""
+    """Track the subject seen by the scene's cameras onto the active armature (its pose is the first frame's); \
+Esc stops and leaves the scene as it was (running again resumes from the checkpoint)"""
 
     bl_idname = "articula.track"
     bl_label = "Track"
-    bl_options = {"REGISTER"}
+    bl_options = {"REGISTER", "UNDO"}
 
     silhouettes: StringProperty(name="Silhouettes", subtype="DIR_PATH",
                                 description="Folder with one silhouette folder per camera; empty: the cameras' footage")
@@ -48,40 +94,33 @@ class ARTICULA_OT_track(bpy.types.Operator):
         return context.window_manager.invoke_props_dialog(self)
 
     def execute(self, context):
-        from pathlib import Path
-
-        self._armature = context.active_object
         try:
-            inputs, self._release = scene_inputs(context.scene, self._armature,
-                                                 bpy.path.abspath(self.silhouettes) or None, self.renderer)
-            config = preset(self.preset, inputs["skeleton"], self.evaluations)
-        except InputError as error:
+            self._job = TrackJob(context.scene, context.active_object, bpy.path.abspath(self.output),
+                                 silhouettes_dir=bpy.path.abspath(self.silhouettes) or None, renderer=self.renderer,
+                                 preset_name=self.preset, evaluations=self.evaluations, seed=self.seed,
+                                 estimate_lengths=self.estimate_lengths)
+        except (InputError, OSError) as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
-        self._out = Path(bpy.path.abspath(self.output))
-        self._out.mkdir(parents=True, exist_ok=True)
-        self._frames = len(inputs["silhouettes"])
         self._state = {"done": 0, "result": None, "error": None, "stop": False}
-        state = self._state
-
-        def work():
-            try:
-                state["result"] = track(
-                    inputs["silhouettes"], inputs["skeleton"], inputs["rig"], inputs["renderer"],
-                    inputs["initial_pose"], config, bone_lengths=inputs["bone_lengths"], seed=self.seed,
-                    estimate_lengths=self.estimate_lengths, checkpoint=self._out / "checkpoint.npz",
-                    progress=lambda done, total, result: state.update(done=done),
-                    should_stop=lambda: state["stop"])
-            except InputError as error:
-                state["error"] = error
-
-        self._thread = threading.Thread(target=work, daemon=True)
+        if bpy.app.background:  # no event loop: the same job, synchronously
+            self._work()
+            return self._finish(context)
+        self._thread = threading.Thread(target=self._work, daemon=True)
         self._thread.start()
         wm = context.window_manager
-        wm.progress_begin(0, self._frames)
+        wm.progress_begin(0, self._job.frames)
         self._timer = wm.event_timer_add(0.5, window=context.window)
         wm.modal_handler_add(self)
         return {"RUNNING_MODAL"}
+
+    def _work(self):
+        state = self._state
+        try:
+            state["result"] = self._job.run(progress=lambda done, total, result: state.update(done=done),
+                                            should_stop=lambda: state["stop"])
+        except InputError as error:
+            state["error"] = error
 
     def modal(self, context, event):
         if event.type == "ESC":
@@ -94,17 +133,69 @@ class ARTICULA_OT_track(bpy.types.Operator):
         wm = context.window_manager
         wm.event_timer_remove(self._timer)
         wm.progress_end()
-        self._release()
+        return self._finish(context)
+
+    def _finish(self, context):
         if self._state["error"] is not None:
             self.report({"ERROR"}, str(self._state["error"]))
             return {"CANCELLED"}
         result = self._state["result"]
-        bake_track(self._armature, result, frame_start=context.scene.frame_start)
-        export_track(self._armature, result, self._out, fps=context.scene.render.fps / context.scene.render.fps_base)
-        status = "done" if result.complete else "stopped (run again to resume)"
-        self.report({"INFO"}, f"tracked {result.frames}/{self._frames} frames, {status}; "
-                              f"{result.seconds[:result.frames].mean():.1f} s/frame")
+        if not result.complete:
+            self.report({"WARNING"}, f"stopped after {result.frames}/{self._job.frames} frames; the scene is "
+                                     f"unchanged, run Track again to resume from {self._job.out_dir}")
+            return {"CANCELLED"}
+        try:
+            self._job.finish(result, uncertainty_range(context.scene))
+        except (InputError, OSError) as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        flagged = len(review_list(self._job.armature))
+        self.report({"INFO"}, f"tracked {result.frames} frames, {result.seconds.mean():.1f} s/frame; "
+                              f"{flagged} frames flagged for review")
         return {"FINISHED"}
+
+
+class ARTICULA_OT_jump_to_frame(bpy.types.Operator):
+    """Go to this frame"""
+
+    bl_idname = "articula.jump_to_frame"
+    bl_label = "Jump to Frame"
+    bl_options = {"REGISTER"}
+
+    frame: IntProperty(name="Frame")
+
+    def execute(self, context):
+        context.scene.frame_set(self.frame)
+        return {"FINISHED"}
+
+
+class ARTICULA_OT_next_flagged_frame(bpy.types.Operator):
+    """Go to the next (or previous) frame flagged for review on the active armature"""
+
+    bl_idname = "articula.next_flagged_frame"
+    bl_label = "Next Flagged Frame"
+    bl_options = {"REGISTER"}
+
+    previous: BoolProperty(name="Previous", default=False)
+
+    @classmethod
+    def poll(cls, context):
+        return bool(review_list(context.active_object)) if context.active_object is not None else False
+
+    def execute(self, context):
+        frames = [frame for frame, _ in review_list(context.active_object)]
+        current = context.scene.frame_current
+        candidates = [f for f in frames if f < current] if self.previous else [f for f in frames if f > current]
+        if not candidates:
+            self.report({"INFO"}, "no flagged frame " + ("before" if self.previous else "after") + f" {current}")
+            return {"CANCELLED"}
+        context.scene.frame_set(candidates[-1] if self.previous else candidates[0])
+        return {"FINISHED"}
+
+
+def has_review(obj):
+    """Whether ``obj`` carries the review flags of a track (any reason, possibly no frames)."""
+    return obj is not None and obj.type == "ARMATURE" and any(REVIEW_PROP.format(r) in obj for r in REASONS)
 
 
 class ARTICULA_PT_track(SidebarSubPanel, bpy.types.Panel):
@@ -114,15 +205,49 @@ class ARTICULA_PT_track(SidebarSubPanel, bpy.types.Panel):
     bl_label = "Track"
 
     def draw(self, context):
-        col = self.layout.column(align=True)
-        col.operator(ARTICULA_OT_track.bl_idname, icon="CON_TRACKTO")
+        layout = self.layout
+        layout.operator(ARTICULA_OT_track.bl_idname, icon="CON_TRACKTO")
+        settings = getattr(context.scene, "articula_uncertainty", None)
+        if settings is not None:
+            box = layout.box()
+            box.prop(settings, "show")
+            row = box.row(align=True)
+            row.enabled = settings.show
+            row.prop(settings, "low_mm")
+            row.prop(settings, "high_mm")
+            box.label(text="mm: blue ≤ low, green, yellow, red ≥ high")
         obj = context.active_object
-        if obj is not None and obj.type == "ARMATURE" and "articula_track_unobserved_frames" in obj:
-            unobserved = len(obj["articula_track_unobserved_frames"])
-            col.label(text=f"{unobserved} frames without foreground", icon="INFO")
-        if obj is not None and obj.type == "ARMATURE" and "articula_track_bimodal_frames" in obj:
-            bimodal = len(obj["articula_track_bimodal_frames"])
-            col.label(text=f"{bimodal} frames with a left/right ambiguity", icon="MOD_MIRROR")
+        if not has_review(obj):
+            return
+        flagged = review_list(obj)
+        box = layout.box()
+        box.label(text=f"{len(flagged)} frames flagged for review", icon="VIEWZOOM")
+        counts = {reason: len(obj.get(REVIEW_PROP.format(reason), ())) for reason in REASONS}
+        for reason, text in REASONS.items():
+            if counts[reason]:
+                box.label(text=f"{counts[reason]}: {text}", icon=REASON_ICONS[reason])
+        if not flagged:
+            return
+        row = box.row(align=True)
+        row.operator(ARTICULA_OT_next_flagged_frame.bl_idname, text="Previous", icon="TRIA_LEFT").previous = True
+        row.operator(ARTICULA_OT_next_flagged_frame.bl_idname, text="Next", icon="TRIA_RIGHT").previous = False
+        col = box.column(align=True)
+        for frame, reasons in flagged[:MAX_LISTED]:
+            col.operator(ARTICULA_OT_jump_to_frame.bl_idname, text=f"Frame {frame}: "
+                         + ", ".join(REASONS[r] for r in reasons), icon=REASON_ICONS[reasons[0]],
+                         depress=frame == context.scene.frame_current).frame = frame
+        if len(flagged) > MAX_LISTED:
+            box.label(text=f"… {len(flagged) - MAX_LISTED} more: use Previous / Next")
 
 
-classes = (ARTICULA_OT_track, ARTICULA_PT_track)
+classes = (ArticulaUncertaintySettings, ARTICULA_OT_track, ARTICULA_OT_jump_to_frame, ARTICULA_OT_next_flagged_frame,
+           ARTICULA_PT_track)
+
+
+def register_properties():
+    bpy.types.Scene.articula_uncertainty = PointerProperty(type=ArticulaUncertaintySettings)
+
+
+def unregister_properties():
+    if hasattr(bpy.types.Scene, "articula_uncertainty"):
+        del bpy.types.Scene.articula_uncertainty

@@ -1,0 +1,40 @@
+"""Frames of a track that deserve a second look, and the heat scale of the per-joint spread.
+
+A frame is flagged for review when no view showed any foreground (the prediction was kept), when
+the posterior keeps a left/right-swapped mode (:attr:`TrackResult.bimodal`), or when a layer's
+survival rate (eq. 3.10) fell below :data:`LOW_SURVIVAL` — few particles carried the weight.
+The survival-adapted presets anneal every layer to a survival target of 0.3 or 0.5 (§3.4.3),
+so there the last flag fires only where no annealing exponent reached the target; with SIR or a
+fixed schedule it marks the frames the filter nearly collapsed on.
+"""
+
+import numpy as np
+
+from .track import BIMODAL_MASS
+
+LOW_SURVIVAL = 0.1
+REASONS = {"unobserved": "no foreground in any view",
+           "bimodal": "left/right ambiguity",
+           "low_survival": f"survival rate below {LOW_SURVIVAL:g}"}
+
+# heat scale stops: (position 0–1, RGB): blue (certain) → cyan → green → yellow → red (uncertain)
+HEAT_STOPS = ((0.0, (0.10, 0.25, 1.00)), (0.25, (0.00, 0.80, 1.00)), (0.5, (0.15, 0.90, 0.20)),
+              (0.75, (1.00, 0.85, 0.00)), (1.0, (1.00, 0.10, 0.05)))
+
+
+def review_frames(observed, mirrored_mass, survival):
+    """0-based frame indices per reason of :data:`REASONS` for the frames done (arrays of length T;
+    ``survival`` T×L)."""
+    observed = np.asarray(observed, dtype=bool)
+    survival = np.asarray(survival, dtype=float).reshape(len(observed), -1)
+    return {"unobserved": np.flatnonzero(~observed).tolist(),
+            "bimodal": np.flatnonzero(np.asarray(mirrored_mass) >= BIMODAL_MASS).tolist(),
+            "low_survival": np.flatnonzero(observed & (survival.min(axis=1, initial=1.0) < LOW_SURVIVAL)).tolist()}
+
+
+def heat_colours(spread_mm, low_mm, high_mm):
+    """RGB (…×3, 0–1) of spreads (mm) on the heat scale: ``low_mm`` and below blue, ``high_mm`` and above red."""
+    span = max(float(high_mm) - float(low_mm), 1e-9)
+    x = np.clip((np.asarray(spread_mm, dtype=float) - low_mm) / span, 0.0, 1.0)
+    positions = [p for p, _ in HEAT_STOPS]
+    return np.stack([np.interp(x, positions, [rgb[k] for _, rgb in HEAT_STOPS]) for k in range(3)], axis=-1)
