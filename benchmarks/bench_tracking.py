@@ -76,7 +76,19 @@ def swapped_frames(skeleton, estimate, truth):
     return swapped
 
 
-def run_preset(name, folder, width, evaluations, frames, seed):
+def make_renderer(kind, skeleton, rig, workers):
+    """(likelihood renderer, release) for ``capsule`` or the ``fast`` mesh backend."""
+    if kind == "capsule":
+        return CapsuleRenderer(skeleton, rig), lambda: None
+    from addon.body.body_mesh import tracking_body_mesh
+    from addon.tracking.likelihood import mesh_renderer
+    from addon.tracking.render import FastRenderer
+
+    backend = FastRenderer(workers=workers)
+    return mesh_renderer(tracking_body_mesh(skeleton), skeleton, rig, backend), backend.release
+
+
+def run_preset(name, folder, width, evaluations, frames, seed, renderer="capsule", workers=0):
     skeleton = default_skeleton()
     truth = read_ground_truth(folder)
     info = json.loads((folder / "ground_truth.json").read_text())
@@ -84,13 +96,19 @@ def run_preset(name, folder, width, evaluations, frames, seed):
     rig = CameraRig([c.scaled(width, width * 3 // 4) for c in rig])
     silhouettes = load_views({n: folder / n / "silhouette" for n in rig.names}, rig)[:frames]
     config = preset(name, skeleton, evaluations)
-    result = track(silhouettes, skeleton, rig, CapsuleRenderer(skeleton, rig), truth.poses[0], config,
-                   estimate_lengths=True, seed=seed)
+    draw, release = make_renderer(renderer, skeleton, rig, workers)
+    cpu = time.process_time()
+    try:
+        result = track(silhouettes, skeleton, rig, draw, truth.poses[0], config, estimate_lengths=True, seed=seed)
+    finally:
+        release()
+    cpu = (time.process_time() - cpu) / frames
     joints = [skeleton.joint_index[j] for j in STANDARD_JOINTS]
     gt = truth.joint_positions[:frames]
     error = 1000 * np.linalg.norm(result.joint_positions[:, joints] - gt[:, joints], axis=-1).mean(axis=1)
     return {"preset": name, "error_mm": error.tolist(), "mean_mm": float(error.mean()), "std_mm": float(error.std()),
-            "s_per_frame": float(result.seconds.mean()), "evaluations": float(result.evaluations.mean()),
+            "s_per_frame": float(result.seconds.mean()), "cpu_s_per_frame": cpu,
+            "evaluations": float(result.evaluations.mean()),
             "survival": float(result.survival.mean()), "survival_range": [float(result.survival.min()),
                                                                            float(result.survival.max())],
             "swap_frames": int(swapped_frames(skeleton, result.joint_positions, gt).sum()),
@@ -126,6 +144,9 @@ def main():
     parser.add_argument("--presets", default=",".join(preset_names()))
     parser.add_argument("--scale", type=float, default=1.05, help="subject size vs the tracker's default body")
     parser.add_argument("--jobs", type=int, default=1, help="presets tracked in parallel processes")
+    parser.add_argument("--renderer", choices=("capsule", "fast"), default="capsule",
+                        help="likelihood model: limb capsules, or the tracking body mesh through the fast backend")
+    parser.add_argument("--workers", type=int, default=0, help="extra processes of the fast backend (per job)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     folder = args.out / "sequence"
@@ -133,15 +154,16 @@ def main():
     names = [n.strip() for n in args.presets.split(",") if n.strip()]
     start = time.perf_counter()
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        futures = [pool.submit(run_preset, n, folder, args.width, args.evaluations, args.frames, args.seed)
-                   for n in names]
+        futures = [pool.submit(run_preset, n, folder, args.width, args.evaluations, args.frames, args.seed,
+                               args.renderer, args.workers) for n in names]
         results = [f.result() for f in futures]
     print(f"{args.frames} frames, 4 cameras at {args.width}×{args.width * 3 // 4}, {args.evaluations} evaluations "
-          f"per frame, capsule model vs mesh subject ×{args.scale}, noisy silhouettes ({args.jobs} jobs)")
-    print(f"{'preset':18s} {'error mm':>16s} {'s/frame':>8s} {'survival':>9s} {'swaps':>6s} {'spread':>7s}")
+          f"per frame, {args.renderer} model (workers {args.workers}) vs mesh subject ×{args.scale}, noisy silhouettes "
+          f"({args.jobs} jobs)")
+    print(f"{'preset':18s} {'error mm':>16s} {'s/frame':>8s} {'cpu s':>6s} {'survival':>9s} {'swaps':>6s} {'spread':>7s}")
     for r in results:
         print(f"{r['preset']:18s} {r['mean_mm']:7.1f} ± {r['std_mm']:5.1f}   {r['s_per_frame']:8.2f} "
-              f"{r['survival']:9.2f} {r['swap_frames']:6d} {r['spread_mm']:7.1f}")
+              f"{r['cpu_s_per_frame']:6.2f} {r['survival']:9.2f} {r['swap_frames']:6d} {r['spread_mm']:7.1f}")
     (args.out / "results.json").write_text(json.dumps(results, indent=2))
     plot(results, args.out / "error_over_time.png", args.frames)
     print(f"wrote {args.out / 'results.json'} and {args.out / 'error_over_time.png'} "

@@ -41,6 +41,7 @@ from ..body.skinning import skin
 
 NEAR, FAR = 0.05, 100.0  # clip range (metres), Blender's camera defaults used by the Blender backend
 GL_CLIP_DISTANCE0 = 0x3000
+COVERED = 255  # a covered pixel in a silhouette mosaic (the byte target saturates camera z > 0)
 MAX_MOSAIC = 4096  # largest mosaic side in pixels (one float colour + depth buffer: 128 MiB)
 
 
@@ -246,31 +247,33 @@ class FastRenderer:
             if crop.shape != (y1 - y0, x1 - x0):
                 raise InputError(f"observed crop of view {c} is {crop.shape}, its box {(y1 - y0, x1 - x0)}",
                                  source="render", where="observed")
-            crops.append(np.ascontiguousarray(crop > 0))
+            crops.append(np.where(crop > 0, np.uint8(COVERED), np.uint8(0)))
+        vertices = np.ascontiguousarray(posed_vertices(poses, bone_lengths, mesh, skeleton), dtype=np.float32)
+        triangles = np.asarray(mesh.triangles, dtype=np.int32)
         if not self._workers:
-            return self._xor_counts(poses, bone_lengths, mesh, skeleton, rig, boxes, crops)
+            return self._xor_counts(vertices, triangles, rig, boxes, crops)
         shares = view_shares(boxes, len(self._workers) + 1)
         for worker, views in zip(self._workers, shares[1:]):
             theirs = [crop if v in views else crop[:0, :0] for v, crop in enumerate(crops)]
-            worker.send_counts(mesh, skeleton, rig, only_views(boxes, views), theirs, poses, bone_lengths)
+            worker.send(("counts", (vertices, triangles, rig, only_views(boxes, views), theirs)))
         try:
-            counts = self._xor_counts(poses, bone_lengths, mesh, skeleton, rig, only_views(boxes, shares[0]), crops)
+            counts = self._xor_counts(vertices, triangles, rig, only_views(boxes, shares[0]), crops)
         finally:
             theirs = [worker.receive() for worker in self._workers]  # always drain the pipes
         return counts + sum(theirs)
 
-    def _xor_counts(self, poses, bone_lengths, mesh, skeleton, rig, boxes, crops):
-        """:meth:`xor_counts` in this process, for checked boxes and boolean crops."""
-        vertices = np.ascontiguousarray(posed_vertices(poses, bone_lengths, mesh, skeleton), dtype=np.float32)
+    def _xor_counts(self, vertices, triangles, rig, boxes, crops):
+        """:meth:`xor_counts` of posed vertices in this process, for checked boxes and crops
+        (``COVERED`` where foreground): a covered pixel reads back as ``COVERED``, so the
+        mismatch is the XOR of the bytes."""
         counts = np.zeros((len(vertices), len(boxes)))
-        if len(vertices) == 0 or len(mesh.triangles) == 0:
+        if len(vertices) == 0 or len(triangles) == 0:
             drawn = (boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])
-            return counts + np.array([crop.sum() if d else 0 for crop, d in zip(crops, drawn)])
+            return counts + np.array([np.count_nonzero(crop) if d else 0 for crop, d in zip(crops, drawn)])
         with self._ctx:
-            for c, start, count, mosaic in self._mosaics(vertices, np.asarray(mesh.triangles, np.int32), rig, boxes,
-                                                         depth=False):
-                mismatch = (mosaic > 0) != crops[c][None, :, None, :]
-                counts[start:start + count, c] = np.count_nonzero(mismatch, axis=(1, 3)).reshape(-1)[:count]
+            for c, start, count, mosaic in self._mosaics(vertices, triangles, rig, boxes, depth=False):
+                mismatch = np.bitwise_xor(mosaic, crops[c][None, :, None, :]).sum(axis=(1, 3), dtype=np.uint32)
+                counts[start:start + count, c] = mismatch.reshape(-1)[:count] // COVERED
         return counts
 
     def _mosaics(self, vertices, triangles, rig, boxes, depth):
@@ -357,8 +360,8 @@ def only_views(boxes, views):
 
 
 class _Worker:
-    """A process holding its own :class:`FastRenderer`, answering :meth:`FastRenderer.xor_counts`
-    requests over a pipe; the body model and cameras are sent once and cached there."""
+    """A process holding its own :class:`FastRenderer`, answering requests for the XOR counts of
+    posed vertices (skinned once, by the caller) over a pipe."""
 
     def __init__(self, max_mosaic):
         context = multiprocessing.get_context("spawn")  # a fresh process: GL contexts do not survive fork
@@ -366,13 +369,9 @@ class _Worker:
         self._process = context.Process(target=_serve, args=(child, max_mosaic), daemon=True)
         self._process.start()
         child.close()
-        self._model = None
 
-    def send_counts(self, mesh, skeleton, rig, boxes, crops, poses, bone_lengths):
-        if self._model is None or any(a is not b for a, b in zip(self._model, (mesh, skeleton, rig))):
-            self._model = (mesh, skeleton, rig)  # held, so the identities stay valid
-            self._connection.send(("model", (mesh, skeleton, rig)))
-        self._connection.send(("counts", (poses, bone_lengths, boxes, crops)))
+    def send(self, request):
+        self._connection.send(request)
 
     def receive(self):
         status, value = self._connection.recv()
@@ -395,18 +394,13 @@ def _serve(connection, max_mosaic):
     """A worker's loop: counts for each request until told to stop."""
     os.environ.setdefault("LP_NUM_THREADS", "1")  # one rasteriser thread per worker: the processes share the cores
     renderer = FastRenderer(max_mosaic)
-    model = None
     try:
         while True:
             kind, payload = connection.recv()
             if kind == "stop":
                 break
-            if kind == "model":
-                model = payload
-                continue
-            poses, lengths, boxes, crops = payload
             try:
-                connection.send(("ok", renderer._xor_counts(poses, lengths, *model, boxes, crops)))
+                connection.send(("ok", renderer._xor_counts(*payload)))
             except Exception as exc:  # noqa: BLE001 - reported to the caller, which raises it
                 connection.send(("error", f"{type(exc).__name__}: {exc}"))
     except EOFError:
