@@ -66,32 +66,83 @@ def test_help_lists_the_commands():
         assert command in done.stdout
 
 
+# Opens the demo's .blend and prints its annotations: scenes, actions, markers, NLA tracks, bone colours.
+DEMO_INSPECT = """
+import json, sys
+import bpy
+bpy.ops.wm.open_mainfile(filepath=sys.argv[1])
+scene = bpy.data.scenes["Scene"]
+arm = scene.objects["Articula Body"]
+scene.frame_set(int(sys.argv[2]))
+training = bpy.data.scenes.get("Training take")
+out = {"scenes": sorted(s.name for s in bpy.data.scenes), "actions": sorted(a.name for a in bpy.data.actions),
+       "action": arm.animation_data.action.name, "markers": sorted(m.name for m in scene.timeline_markers),
+       "nla": sorted(t.name for t in arm.animation_data.nla_tracks),
+       "palettes": sorted({b.color.palette for b in arm.pose.bones}),
+       "colour": list(arm.pose.bones["lelbow"].color.custom.normal),
+       "review": {k: list(arm[k]) for k in arm.keys() if k.startswith("articula_track_")},
+       "training_markers": sorted({m.name for m in training.timeline_markers}),
+       "training_armatures": [o.name for o in training.objects if o.type == "ARMATURE"]}
+print("INSPECT" + json.dumps(out))
+"""
+
+
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
-    done = runner("demo", "--out", out, "--frames", 12, "--width", 320, "--height", 240, "--no-previews")
+    done = runner("demo", "--out", out, "--frames", 60, "--width", 160, "--height", 120, "--cameras", 2,
+                  "--evaluations", 60, "--no-previews", timeout=300)
     assert done.returncode == 0, done.stderr
     return out, done
 
 
-def test_demo_writes_blend_and_summary(demo):
+def test_demo_runs_the_whole_pipeline_into_an_annotated_blend_and_a_report(demo):
+    from addon.tracking.review import heat_colours
+    from addon.tracking.synth import read_ground_truth
+
     out, done = demo
     summary = json.loads((out / "demo_summary.json").read_text())
-    assert summary["frames"] == 12 and summary["bones"] == 15 and summary["previews"] == []
-    assert len(summary["cameras"]) == 4
+    assert summary["frames"] == 60 and summary["bones"] == 15 and summary["previews"] == []
+    assert summary["actions"] == ["walk", "wave", "jump", "punch", "crouch"] and len(summary["cameras"]) == 2
     assert Path(summary["blend"]) == (out / "demo.blend").resolve()
+    outputs = [summary["blend"], summary["report"], *summary["outputs"]["track"].values(),
+               *(v for k, v in summary["outputs"].items() if k != "track")]
+    assert all(Path(path).is_file() for path in outputs), outputs
     assert not list(out.glob("*.png")) and not list(out.glob(".*"))
-    assert "15 bones" in done.stdout and "4 cameras" in done.stdout
-    scene = inspect(out / "demo.blend")
-    assert scene["cameras"] == sorted(summary["cameras"])
-    assert summary["actions"] == ["walk", "wave", "jump", "punch", "crouch"]
-    for camera in summary["cameras"]:
-        assert len(list((out / "footage" / camera / "composite").glob("*.png"))) == 12
-    assert scene["action"] == "ground truth" and scene["keys"] == [12]
-    assert scene["key_frames"] == list(range(1, 13))
-    assert scene["quaternion_curves"] == 15 * 4
-    assert scene["frame_range"] == [1, 12] and scene["fps"] == pytest.approx(30.0)
-    assert scene["meshes"] == ["Articula Body Mesh"] and scene["armatures"] == 1
+    assert "15 bones" in done.stdout and "2 cameras" in done.stdout and "frames labelled right" in done.stdout
+
+    # the figures are those of the files: tracking error against the ground truth, frames recognised right
+    truth = read_ground_truth(out / "footage")
+    with np.load(out / "track" / "track.npz") as track:
+        error = 1000 * np.linalg.norm(track["joint_positions"] - truth.joint_positions, axis=-1).mean()
+        spread = track["spread_mm"]
+    assert summary["tracking"]["mean_joint_error_mm"] == pytest.approx(error, abs=0.05)
+    assert summary["tracking"]["evaluations_per_frame"] == 60
+    recognised = np.full(60, "", dtype=object)
+    for iv in json.loads((out / "recognition.json").read_text())["intervals"]:
+        recognised[iv["start"]:iv["end"]] = iv["label"]
+    assert summary["recognition"]["frame_accuracy"] == pytest.approx(np.mean(recognised == truth.labels), abs=1e-3)
+    assert summary["recognition"]["classes"] == ["crouch", "jump", "punch", "walk", "wave"]
+    assert summary["segmentation"]["behaviours"] >= 1
+    page = Path(summary["report"]).read_text(encoding="utf-8")
+    for heading in ("Tracking", "Tracking error", "Uncertainty", "Recognition", "Confusion matrix", "Segmentation"):
+        assert f">{heading}</h" in page
+
+    done = subprocess.run([sys.executable, "-c", DEMO_INSPECT, str(out / "demo.blend"), "5"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    blend = json.loads(next(line for line in done.stdout.splitlines() if line.startswith("INSPECT"))[7:])
+    assert blend["scenes"] == ["Scene", "Training take"] and blend["training_armatures"] == ["Training Body"]
+    assert blend["training_markers"] == [f"action:{a}" for a in ["crouch", "jump", "punch", "walk", "wave"]]
+    assert blend["action"] == "Articula Body track" and "ground truth" in blend["actions"]
+    assert {"walk", "wave", "jump", "punch", "crouch"} <= set(blend["markers"])  # the ground truth
+    assert any(m.startswith("action:") for m in blend["markers"])  # recognised
+    assert any(m.startswith("Behaviour ") for m in blend["markers"])  # segmented
+    assert blend["nla"] == ["Articula actions", "Articula behaviours"]
+    assert blend["palettes"] == ["CUSTOM"]
+    wrist = truth.joint_names.index("lwrist")  # the forearm bone shows its tail joint's spread at frame 5
+    np.testing.assert_allclose(blend["colour"], heat_colours(spread[4, wrist], 10.0, 100.0), atol=1.5 / 255)
+    assert set(blend["review"]) == {f"articula_track_{r}_frames" for r in ("unobserved", "bimodal", "low_survival")}
 
 
 def test_import_motion_bakes_the_bvh(tmp_path):
@@ -162,12 +213,11 @@ def test_blender_entry_script_propagates_the_status(tmp_path):
     done = runner("--help", script=True)
     assert done.returncode == 0, done.stderr
     assert "import-motion" in done.stdout
-    done = runner("demo", "--out", tmp_path, "--frames", 5, "--cameras", 2, "--width", 160, "--height", 120,
-                  "--no-previews", script=True)
+    done = runner("cameras", FIXTURES / "calibration" / "rig.yml", "--out", tmp_path / "rig.blend", script=True)
     assert done.returncode == 0, done.stderr
-    assert json.loads((tmp_path / "demo_summary.json").read_text())["frames"] == 5
+    assert (tmp_path / "rig.blend").is_file()
     done = runner("demo", "--out", tmp_path / "short", "--frames", 3, script=True)
-    assert done.returncode == 2 and "at least 5 frames" in done.stderr and "Traceback" not in done.stderr
+    assert done.returncode == 2 and "at least 60 frames" in done.stderr and "Traceback" not in done.stderr
     done = runner("bogus", script=True)
     assert done.returncode == 2 and "invalid choice: 'bogus'" in done.stderr
     done = runner("import-motion", tmp_path / "none.bvh", "--out", tmp_path / "x.blend", script=True)

@@ -27,12 +27,16 @@ DEMO_SEGMENTS = (("walk", 45), ("wave", 40), ("jump", 40), ("punch", 35), ("crou
 
 
 def demo_segments(frames):
-    """The demo's actions (:data:`DEMO_SEGMENTS`) rescaled to about ``frames`` frames in all (≥ 1 each)."""
+    """The demo's actions (:data:`DEMO_SEGMENTS`) rescaled to ``frames`` frames in all (≥ 1 each; the
+    rounding remainder goes to the largest fractions)."""
     if frames < len(DEMO_SEGMENTS):
         raise InputError(f"the demo sequence needs at least {len(DEMO_SEGMENTS)} frames, got {frames}",
                          source="demo")
     total = sum(n for _, n in DEMO_SEGMENTS)
-    return tuple((name, max(1, round(n * frames / total))) for name, n in DEMO_SEGMENTS)
+    exact = np.array([n * (frames - len(DEMO_SEGMENTS)) / total for _, n in DEMO_SEGMENTS])
+    lengths = 1 + np.floor(exact).astype(int)
+    lengths[np.argsort(np.floor(exact) - exact)[:frames - lengths.sum()]] += 1
+    return tuple((name, int(n)) for (name, _), n in zip(DEMO_SEGMENTS, lengths))
 
 
 def attach_footage(camera_objects, folder, kind="composite"):
