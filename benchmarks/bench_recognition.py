@@ -59,10 +59,9 @@ def mocap6_set():
     return segments, labels, groups, load_mocap6(MOCAP6)["channels"]
 
 
-def synthetic_set(subjects=4):
+def synthetic_set(subjects=5):
     skeleton = default_skeleton()
-    poses, labels, groups, lengths = procedural_action_set(skeleton, subjects=subjects, takes=2, frames=(30, 50),
-                                                           noise_degrees=8.0, glitch_rate=0.05, seed=0)
+    poses, labels, groups, lengths = procedural_action_set(skeleton, subjects=subjects, seed=0)
     features = [pose_features(p, skeleton, FeatureSpec(), bl) for p, bl in zip(poses, lengths)]
     values = [f.values for f in features]
     keep = informative_channels(values, features[0].names)

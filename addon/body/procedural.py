@@ -339,3 +339,256 @@ def sequence(skeleton, segments, fps=30.0, rng=None, speed=1.0, amplitude=1.0, b
     poses = np.concatenate(pieces)
     poses[:, :2] -= 0.5 * (poses[:, :2].min(axis=0) + poses[:, :2].max(axis=0))  # centred on the origin
     return poses, np.array(labels)
+
+
+# ---------------------------------------------------------------------------------------------
+# Actions that differ from a partner mainly in their dynamics (recognition benchmarks, §4.6).
+# Real action sets hold such pairs — sit down / stand up, pick up / put down, walking forwards /
+# backwards — where the postures overlap and only their order and velocity profile differ.
+# Same signature as :data:`ACTIONS`; kept apart from it so that the ten actions above, and
+# everything built on them, are unchanged.
+
+TRANSITION_LEAD = 0.4  # seconds of stillness before a one-shot transition starts
+TRANSITION_SECONDS = 1.6  # its duration at speed 1
+
+
+def _minimum_jerk(u):
+    """The minimum-jerk 0 → 1 profile 10u³ − 15u⁴ + 6u⁵ of u clipped to [0, 1]."""
+    u = np.clip(u, 0.0, 1.0)
+    return u ** 3 * (10 - 15 * u + 6 * u * u)
+
+
+def _stage(u, start, end):
+    """Minimum-jerk progress of a movement phase running from ``start`` to ``end`` (fractions of u)."""
+    return _minimum_jerk((u - start) / (end - start))
+
+
+def _transition_progress(frames, fps, speed):
+    """u ∈ [0, 1] through a one-shot transition: still for TRANSITION_LEAD s, then TRANSITION_SECONDS/speed."""
+    t = np.arange(frames) / fps
+    return np.clip((t - TRANSITION_LEAD) / (TRANSITION_SECONDS / speed), 0.0, 1.0)
+
+
+def _seat(skeleton, poses, depth, lean, hands):
+    """Chair-sitting posture blend: ``depth`` 0 standing … 1 seated, trunk ``lean`` (rad), ``hands`` on thighs 0…1."""
+    idx = skeleton.dof_index
+    for side in "lr":
+        poses[:, idx(f"{side}hip_rx")] = -np.radians(90) * depth
+        poses[:, idx(f"{side}knee_rx")] = np.radians(90) * depth
+        poses[:, idx(f"{side}ankle_rx")] = np.radians(10) * depth
+        _arm(skeleton, poses, side, -np.radians(35) * hands, np.radians(80) - np.radians(10) * hands, 0.0,
+             -np.radians(15) - np.radians(50) * hands)
+    poses[:, idx("spine_rx")] = lean
+
+
+def sit_down(skeleton, frames=90, fps=30.0, speed=1.0, amplitude=1.0, bone_lengths=None, rng=None):
+    """Stand → sit on an (invisible) chair: trunk and knees flex together, the descent slows to the seat.
+
+    Stand-to-sit in the biomechanics literature: hips, knees and trunk start flexing at once and
+    the lowering is braked (eccentric) towards seat contact; the trunk then comes back to a
+    relaxed 10° lean.  Still for TRANSITION_LEAD s first; seated after TRANSITION_SECONDS/speed.
+    """
+    _check(frames, fps, speed, amplitude, "sit_down")
+    speed, amplitude = _jitter(rng, speed, amplitude)
+    u = _transition_progress(frames, fps, speed)
+    depth = amplitude * _minimum_jerk(u ** 0.8)  # fast start, braked end
+    lean = np.radians(10) * amplitude * _stage(u, 0.5, 1.0) + np.radians(30) * amplitude * np.sin(
+        np.pi * np.clip(u / 0.85, 0, 1)) ** 2
+    poses = np.zeros((frames, skeleton.n_dofs))
+    _seat(skeleton, poses, depth, lean, _stage(u, 0.3, 1.0))
+    return _stand(skeleton, poses, bone_lengths)
+
+
+def stand_up(skeleton, frames=90, fps=30.0, speed=1.0, amplitude=1.0, bone_lengths=None, rng=None):
+    """Sit → stand: the trunk first pitches forward (flexion-momentum phase), then knees and hips extend.
+
+    Sit-to-stand phases: trunk flexion with the seat still loaded (the first third), momentum
+    transfer at seat-off, extension of knees, hips and trunk, and a short stabilisation — so the
+    lean peaks before the body rises, unlike :func:`sit_down`.
+    """
+    _check(frames, fps, speed, amplitude, "stand_up")
+    speed, amplitude = _jitter(rng, speed, amplitude)
+    u = _transition_progress(frames, fps, speed)
+    depth = amplitude * (1 - _stage(u, 0.3, 0.9))
+    lean = amplitude * (np.radians(10) + np.radians(35) * _stage(u, 0.0, 0.35)) * (1 - _stage(u, 0.4, 1.0))
+    poses = np.zeros((frames, skeleton.n_dofs))
+    _seat(skeleton, poses, depth, lean, 1 - _stage(u, 0.0, 0.4))
+    return _stand(skeleton, poses, bone_lengths)
+
+
+def _stoop(skeleton, poses, bend, reach, hold):
+    """Bend down (``bend`` 0…1) reaching with the right hand (``reach``) while holding an object (``hold``).
+
+    Trunk 60°, hips 90° and knees 100° at full bend put the right hand, swung forward and down,
+    0.3 m above the floor and as far in front (an object on a low box); holding, the upper arm
+    hangs and the elbow flexes 75°, the object in front of the waist.  The right arm blends
+    linearly: hanging → holding by ``hold``, then towards the reach by ``reach``.
+    """
+    idx = skeleton.dof_index
+    for side in "lr":
+        poses[:, idx(f"{side}hip_rx")] = -np.radians(90) * bend
+        poses[:, idx(f"{side}knee_rx")] = np.radians(100) * bend
+        poses[:, idx(f"{side}ankle_rx")] = np.radians(15) * bend
+    poses[:, idx("spine_rx")] = np.radians(60) * bend
+    _arm(skeleton, poses, "l", -np.radians(30) * bend, np.radians(80), 0.0, -np.radians(15))
+    carried = np.radians([0.0, 80.0, -15.0]) + np.outer(hold, np.radians([0.0, -10.0, -60.0]))
+    arm = carried + reach[:, None] * (np.radians([-90.0, 30.0, -5.0]) - carried)
+    _arm(skeleton, poses, "r", arm[:, 0], arm[:, 1], 0.0, arm[:, 2])
+
+
+def pick_up(skeleton, frames=90, fps=30.0, speed=1.0, amplitude=1.0, bone_lengths=None, rng=None):
+    """Pick an object up from the floor with the right hand and rise holding it at the waist.
+
+    Reach down briskly (0–40 % of the movement), grasp (a pause), rise slower under the load
+    with the elbow flexing to carry the object in front of the body.
+    """
+    _check(frames, fps, speed, amplitude, "pick_up")
+    speed, amplitude = _jitter(rng, speed, amplitude)
+    u = _transition_progress(frames, fps, speed)
+    bend = amplitude * (_stage(u, 0.0, 0.4) - _stage(u, 0.5, 1.0))
+    reach = _stage(u, 0.05, 0.4) - _stage(u, 0.5, 0.85)
+    hold = _stage(u, 0.45, 0.55)
+    poses = np.zeros((frames, skeleton.n_dofs))
+    _stoop(skeleton, poses, bend, reach, hold)
+    return _stand(skeleton, poses, bone_lengths)
+
+
+def put_down(skeleton, frames=90, fps=30.0, speed=1.0, amplitude=1.0, bone_lengths=None, rng=None):
+    """Put an object held at the waist down on the floor and rise empty-handed.
+
+    Lower carefully (0–55 %, the arm extending only near the floor), release (a pause), rise
+    briskly with the arm hanging — the postures of :func:`pick_up` in the other order and with
+    the other velocity profile.
+    """
+    _check(frames, fps, speed, amplitude, "put_down")
+    speed, amplitude = _jitter(rng, speed, amplitude)
+    u = _transition_progress(frames, fps, speed)
+    bend = amplitude * (_stage(u, 0.0, 0.55) - _stage(u, 0.65, 0.95))
+    reach = _stage(u, 0.3, 0.55) - _stage(u, 0.65, 0.9)
+    hold = 1 - _stage(u, 0.55, 0.65)
+    poses = np.zeros((frames, skeleton.n_dofs))
+    _stoop(skeleton, poses, bend, reach, hold)
+    return _stand(skeleton, poses, bone_lengths)
+
+
+def _time_reversed(poses):
+    """A motion played backwards, its path re-based to start at the origin."""
+    out = poses[::-1].copy()
+    out[:, :2] -= out[0, :2]
+    return out
+
+
+def walk_backward(skeleton, frames=120, fps=30.0, speed=1.0, amplitude=1.0, bone_lengths=None, rng=None):
+    """Walking backwards: the joint-angle patterns of backward walking are close to time-reversed
+    forward walking (Thorstensson 1986; Winter et al. 1989), at 0.8 m/s·speed."""
+    return _time_reversed(walk(skeleton, frames, fps, 0.8 * speed, amplitude, 0.0, bone_lengths, rng))
+
+
+def arm_circles_backward(skeleton, frames=90, fps=30.0, speed=1.0, amplitude=1.0, bone_lengths=None, rng=None):
+    """:func:`arm_circles` drawn the other way round (exactly the time-reversed motion)."""
+    return _time_reversed(arm_circles(skeleton, frames, fps, speed, amplitude, bone_lengths, rng))
+
+
+def _one_arm_gesture(skeleton, frames, fps, speed, amplitude, bone_lengths, rng, source, path):
+    """A right-arm gesture of UTD-MHAD kind: raise the arm (0–25 % of the movement) to the start of
+    ``path``, follow it, lower the arm (80–100 %).  ``path(v, amplitude)`` → (swing, raise) in
+    radians for v ∈ [0, 1] along the gesture; the elbow stays 20° flexed."""
+    _check(frames, fps, speed, amplitude, source)
+    speed, amplitude = _jitter(rng, speed, amplitude)
+    u = _transition_progress(frames, fps, speed)
+    swing, lift = path(np.clip((u - 0.25) / 0.55, 0, 1), amplitude)
+    up = _stage(u, 0.0, 0.25) - _stage(u, 0.8, 1.0)  # hanging (0) … on the path (1)
+    poses = np.zeros((frames, skeleton.n_dofs))
+    _hanging_arms(skeleton, poses)
+    _arm(skeleton, poses, "r", up * swing, np.radians(80) + up * (lift - np.radians(80)), 0.0,
+         -np.radians(15) - np.radians(5) * up)
+    return _stand(skeleton, poses, bone_lengths)
+
+
+def _swipe(v, amplitude, leftwards):
+    """Swing angle along a swipe: a fast stroke across (first 35 %), a slower way back."""
+    stroke = _stage(v, 0.0, 0.35) - _stage(v, 0.35, 1.0)
+    right, left = np.radians(-30), np.radians(-30) - np.radians(90) * amplitude
+    a, b = (right, left) if leftwards else (left, right)
+    return a + (b - a) * stroke, np.full_like(v, np.radians(10))
+
+
+def swipe_left(skeleton, frames=90, fps=30.0, speed=1.0, amplitude=1.0, bone_lengths=None, rng=None):
+    """The right arm, raised at the right side, swipes across to the left and comes back."""
+    return _one_arm_gesture(skeleton, frames, fps, speed, amplitude, bone_lengths, rng, "swipe_left",
+                            lambda v, a: _swipe(v, a, leftwards=True))
+
+
+def swipe_right(skeleton, frames=90, fps=30.0, speed=1.0, amplitude=1.0, bone_lengths=None, rng=None):
+    """The right arm, raised across the body on the left, swipes to the right and comes back —
+    the path of :func:`swipe_left` with the fast stroke the other way."""
+    return _one_arm_gesture(skeleton, frames, fps, speed, amplitude, bone_lengths, rng, "swipe_right",
+                            lambda v, a: _swipe(v, a, leftwards=False))
+
+
+def _circle(v, amplitude, clockwise):
+    """(swing, raise) round a circle of ±25°·amplitude in front of the right shoulder, from its top."""
+    theta = 2 * np.pi * _minimum_jerk(v) * (1 if clockwise else -1)
+    r = np.radians(25) * amplitude
+    return np.radians(-90) - r * np.sin(theta), np.radians(10) - r * np.cos(theta)
+
+
+def draw_circle_clockwise(skeleton, frames=90, fps=30.0, speed=1.0, amplitude=1.0, bone_lengths=None, rng=None):
+    """The right hand draws one circle clockwise (as the subject sees it) in front of the body."""
+    return _one_arm_gesture(skeleton, frames, fps, speed, amplitude, bone_lengths, rng, "draw_circle_clockwise",
+                            lambda v, a: _circle(v, a, clockwise=True))
+
+
+def draw_circle_counterclockwise(skeleton, frames=90, fps=30.0, speed=1.0, amplitude=1.0, bone_lengths=None,
+                                 rng=None):
+    """:func:`draw_circle_clockwise` the other way round."""
+    return _one_arm_gesture(skeleton, frames, fps, speed, amplitude, bone_lengths, rng,
+                            "draw_circle_counterclockwise", lambda v, a: _circle(v, a, clockwise=False))
+
+
+def jog(skeleton, frames=90, fps=30.0, speed=1.0, amplitude=1.0, bone_lengths=None, rng=None):
+    """A jog: :func:`run` at 2 m/s·speed with 0.7 × its excursions — shorter, slower strides, lower knees.
+
+    Jogging and running (as in the KTH set) share every posture; cadence, stride and knee lift
+    tell them apart, and subjects' tempi overlap.
+    """
+    return run(skeleton, frames, fps, 2.0 * speed, 0.7 * amplitude, 0.0, bone_lengths, rng)
+
+
+DYNAMIC_ACTIONS = {
+    "jog": jog,
+    "sit_down": sit_down,
+    "stand_up": stand_up,
+    "pick_up": pick_up,
+    "put_down": put_down,
+    "walk_backward": walk_backward,
+    "arm_circles_backward": arm_circles_backward,
+    "swipe_left": swipe_left,
+    "swipe_right": swipe_right,
+    "draw_circle_clockwise": draw_circle_clockwise,
+    "draw_circle_counterclockwise": draw_circle_counterclockwise,
+}
+PARTNERS = {"jog": "run", "sit_down": "stand_up", "pick_up": "put_down", "walk_backward": "walk",
+            "arm_circles_backward": "arm_circles", "swipe_left": "swipe_right",
+            "draw_circle_clockwise": "draw_circle_counterclockwise"}
+TRANSITIONS = ("sit_down", "stand_up", "pick_up", "put_down", "swipe_left", "swipe_right", "draw_circle_clockwise",
+               "draw_circle_counterclockwise")  # one-shot: still, move, still
+
+
+# ---------------------------------------------------------------------------------------------
+# Standing at ease, for range-sensor sessions (thesis App. B.3: the anthropometric initialisation
+# measures shoulders and arms while the upper arms hang).  Same signature as :data:`ACTIONS`;
+# kept apart from it so that the ten actions above, and everything built on them, are unchanged.
+
+
+def rest(skeleton, frames=60, fps=30.0, speed=1.0, amplitude=1.0, bone_lengths=None, rng=None):
+    """Standing at ease: arms hanging by the sides, the trunk swaying ±2°·amplitude at 0.25 Hz (breathing)."""
+    _check(frames, fps, speed, amplitude, "rest")
+    speed, amplitude = _jitter(rng, speed, amplitude)
+    poses = np.zeros((frames, skeleton.n_dofs))
+    _hanging_arms(skeleton, poses)
+    poses[:, skeleton.dof_index("spine_rx")] = np.radians(2) * amplitude * np.sin(_phase(frames, fps, 0.25 * speed))
+    return _stand(skeleton, poses, bone_lengths)
+
+
+UPPER_BODY_ACTIONS = {"rest": rest}
