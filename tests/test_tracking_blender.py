@@ -12,11 +12,19 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 from addon.blender import armature, cameras  # noqa: E402
-from addon.blender.tracking import (SPREAD_PROP, bake_track, clear_uncertainty_colours,  # noqa: E402
-                                    colour_uncertainty, export_track, is_tracked, review_list, scene_inputs,
-                                    spread_properties)
-from addon.body.errors import InputError  # noqa: E402
+from addon.blender.tracking import (  # noqa: E402
+    SPREAD_PROP,
+    bake_track,
+    clear_uncertainty_colours,
+    colour_uncertainty,
+    export_track,
+    is_tracked,
+    review_list,
+    scene_inputs,
+    spread_properties,
+)
 from addon.body.cameras import default_ring  # noqa: E402
+from addon.body.errors import InputError  # noqa: E402
 from addon.body.procedural import walk  # noqa: E402
 from addon.body.skeleton import default_skeleton  # noqa: E402
 from addon.tracking.likelihood import CapsuleRenderer  # noqa: E402

@@ -419,11 +419,11 @@ def scene_state(scene):
     for obj in bpy.data.objects:
         data = obj.animation_data
         objects[obj.name] = {
-            "type": obj.type, "props": {k: str(obj[k]) for k in obj.keys()},
+            "type": obj.type, "props": {k: str(v) for k, v in obj.items()},
             "action": data.action.name if data and data.action else None,
             "nla": [(t.name, [(s.name, s.frame_start, s.frame_end) for s in t.strips]) for t in data.nla_tracks]
             if data else [],
-            "bones": {b.name: ({k: b[k] for k in b.keys()}, b.color.palette) for b in obj.pose.bones}
+            "bones": {b.name: (dict(b.items()), b.color.palette) for b in obj.pose.bones}
             if obj.pose else {}}
     return {"objects": objects, "actions": {a.name: keys(a) for a in bpy.data.actions},
             "markers": sorted((m.name, m.frame) for m in scene.timeline_markers),
@@ -469,7 +469,7 @@ def test_a_stopped_track_leaves_the_scene_unchanged_and_resumes(scene, tmp_path,
             return result
 
     monkeypatch.setattr(ui_tracking, "TrackJob", StoppedJob)
-    options = dict(silhouettes=str(tmp_path / "sil"), preset="HPF", evaluations=150, output=str(tmp_path / "out"))
+    options = {"silhouettes": str(tmp_path / "sil"), "preset": "HPF", "evaluations": 150, "output": str(tmp_path / "out")}
     assert bpy.ops.articula.track(**options) == {"CANCELLED"}
     assert stopped_after == [2]
     assert scene_state(scene) == before
@@ -570,3 +570,62 @@ def test_panel_lists_flagged_frames_and_buttons_jump_there(scene):
 
     untracked = draw_track_panel(type("Context", (), {"scene": scene, "active_object": None})())
     assert not any(entry[0] == "operator" and entry[1] != "articula.track" for entry in untracked)
+
+
+# ---------------------------------------------------------------- the README's GUI path, button by button
+
+
+def test_gui_path_from_a_synthetic_take_to_an_annotated_blend(scene, tmp_path):
+    """Setup → Add Synthetic Take; Track; Train Actions in 'Training take'; Recognise Actions; Segment Behaviours;
+    save — then the reopened file carries the track, its colours and review flags, actions and behaviours."""
+    from addon.blender.recognition import TRACK_NAME as ACTIONS_TRACK
+    from addon.blender.segmentation import NLA_TRACK as BEHAVIOURS_TRACK
+    from addon.blender.tracking import review_list
+
+    take = tmp_path / "take"
+    assert bpy.ops.articula.add_synthetic_take(directory=str(take), frames=60, cameras=2, width=160,
+                                               height=120) == {"FINISHED"}
+    body = bpy.context.active_object
+    assert body.name == "Articula Body" and (scene.frame_start, scene.frame_end) == (1, 60)
+    assert sorted(o.name for o in scene.objects if o.type == "CAMERA") == ["cam_0", "cam_1"]
+    assert bpy.ops.articula.track(preset="HPF", evaluations=60, output=str(tmp_path / "track")) == {"FINISHED"}
+    assert body.animation_data.action.name == "Articula Body track"
+
+    window, training = bpy.context.window, bpy.data.scenes["Training take"]
+    window.scene = training
+    bpy.context.view_layer.objects.active = training.objects["Training Body"]
+    model = tmp_path / "actions.npz"
+    assert bpy.ops.articula.train_actions(filepath=str(model), trees=4, patch_length=9) == {"FINISHED"}
+    window.scene = scene
+    bpy.context.view_layer.objects.active = body
+    assert bpy.ops.articula.recognise_actions(filepath=str(model)) == {"FINISHED"}
+    assert bpy.ops.articula.segment_behaviours(min_seconds=0.5) == {"FINISHED"}
+    flagged = review_list(body)
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "annotated.blend"))
+
+    bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "annotated.blend"))
+    scene = bpy.data.scenes["Scene"]
+    body = scene.objects["Articula Body"]
+    names = [m.name for m in scene.timeline_markers]
+    assert any(n.startswith("action:") for n in names) and any(n.startswith("Behaviour ") for n in names)
+    assert {ACTIONS_TRACK, BEHAVIOURS_TRACK} <= {t.name for t in body.animation_data.nla_tracks}
+    assert {b.color.palette for b in body.pose.bones} == {"CUSTOM"} and review_list(body) == flagged
+    assert "ground truth" in bpy.data.actions  # the synthetic take's truth is kept beside the track
+
+
+def test_attach_footage_to_the_scenes_cameras(scene, tmp_path):
+    from addon.blender.footage import FOOTAGE_PROPERTY
+
+    take = tmp_path / "take"
+    assert bpy.ops.articula.add_synthetic_take(directory=str(take), frames=5, cameras=2, width=64, height=48,
+                                               training_take=False) == {"FINISHED"}
+    assert list(bpy.data.scenes.keys()) == ["Scene"]
+    before = (object_names(), data_counts())
+    with pytest.raises(RuntimeError, match="no folder <camera>/composite/"):
+        bpy.ops.articula.attach_footage(directory=str(tmp_path))
+    assert (object_names(), data_counts()) == before
+    assert bpy.ops.articula.attach_footage(directory=str(take), kind="silhouette") == {"FINISHED"}
+    camera = scene.objects["cam_1"]
+    assert camera[FOOTAGE_PROPERTY] == str((take / "cam_1" / "silhouette").resolve())
+    assert camera.data.background_images[-1].clip.name == "cam_1 silhouette"
+    assert len(bpy.data.movieclips) == 4

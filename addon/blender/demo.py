@@ -106,8 +106,7 @@ def run_demo(out, frames=150, n_cameras=4, width=640, height=480, seed=0, previe
     made = footage.build_synthetic_scene(out / "footage", segments=segments, n_cameras=n_cameras, width=width,
                                          height=height, seed=seed, progress=report, scene=scene)
     stage("synthesis", began)
-    body, truth_action = made["armature"], made["action"]
-    truth_action.use_fake_user = True  # kept in the file beside the track
+    body = made["armature"]
     truth_joints = read_ground_truth(out / "footage").joint_positions
 
     track_dir = out / "track"

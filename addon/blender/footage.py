@@ -99,11 +99,12 @@ def build_synthetic_scene(out_dir, segments=DEMO_SEGMENTS, n_cameras=4, fps=30.0
 
 
 def assemble_scene(scene, footage_dir, skeleton, bone_lengths, body_mesh, poses, labels, rig, fps):
-    """Armature with ``poses`` baked (action "ground truth"), body mesh, cameras with their footage
+    """Armature with ``poses`` baked (action "ground truth", with a fake user), body mesh, cameras with their footage
     from ``footage_dir`` and one timeline marker per action; the scene's frame range and rate follow."""
     body = armature.create_armature(skeleton, bone_lengths, name="Articula Body", collection=scene.collection)
     body_object = mesh.create_body_object(body_mesh, body, collection=scene.collection)
     action = armature.bake_poses(body, poses, frame_start=1, action_name="ground truth")
+    action.use_fake_user = True  # kept in the file when a track replaces it on the armature
     camera_objects = cameras.create_rig(scene, rig)
     clips = attach_footage(camera_objects, footage_dir)
     markers = timeline.write_markers(scene, intervals_from_labels(labels), frame_start=1)

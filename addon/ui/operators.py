@@ -15,10 +15,10 @@ import os
 from pathlib import Path
 
 import bpy
-from bpy.props import BoolProperty, EnumProperty, FloatProperty, StringProperty
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
-from ..blender import commands
+from ..blender import commands, footage
 from ..blender import mesh as blender_mesh
 from ..blender.armature import SKELETON_PROP, create_armature
 from ..body.body_mesh import default_body_mesh
@@ -46,7 +46,7 @@ _FORMAT_ITEMS = tuple((f, _FORMAT_LABELS.get(f, f), f"{_FORMAT_LABELS.get(f, f)}
 _CALIBRATION_GLOB = "*.yml;*.yaml;*.json;*.toml;*.xml;*.txt"
 
 # ID collections a command may add to; new IDs are removed (objects first) when it fails.
-_ROLLBACK_COLLECTIONS = ("objects", "meshes", "armatures", "cameras", "actions", "materials")
+_ROLLBACK_COLLECTIONS = ("objects", "meshes", "armatures", "cameras", "actions", "materials", "movieclips", "scenes")
 
 
 class _rollback:  # noqa: N801 - used like a function
@@ -334,6 +334,101 @@ class ARTICULA_OT_export_calibration(bpy.types.Operator, ExportHelper):
         return {"FINISHED"}
 
 
+FOOTAGE_KINDS = (("composite", "Composite", "Camera images: background-subtracted for tracking"),
+                 ("silhouette", "Silhouettes", "Foreground masks, used as they are"),
+                 ("rgb", "RGB", "The subject alone on black"))
+
+
+class ARTICULA_OT_attach_footage(bpy.types.Operator):
+    """Show an image sequence behind each camera as a movie clip: <folder>/<camera>/<kind>/000001.png …; \
+Track reads the footage from there"""
+
+    bl_idname = "articula.attach_footage"
+    bl_label = "Attach Footage"
+    bl_options = {"REGISTER", "UNDO"}
+
+    directory: StringProperty(name="Footage Folder", subtype="DIR_PATH",
+                              description="Folder holding one folder per camera, named as the camera")
+    kind: EnumProperty(name="Images", items=FOOTAGE_KINDS, default="composite")
+
+    def invoke(self, context, event):
+        context.window_manager.fileselect_add(self)
+        return {"RUNNING_MODAL"}
+
+    def execute(self, context):
+        folder = Path(bpy.path.abspath(self.directory))
+        cameras = sorted((obj for obj in context.scene.objects if obj.type == "CAMERA"), key=lambda o: o.name)
+        found = [obj for obj in cameras if (folder / obj.name / self.kind).is_dir()]
+        try:
+            if not found:
+                raise InputError(f"no folder <camera>/{self.kind}/ for any of the scene's cameras "
+                                 f"({', '.join(o.name for o in cameras) or 'none'})", source=str(folder))
+            with _rollback():
+                clips = footage.attach_footage(found, folder, self.kind)
+        except InputError as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        missing = sorted({o.name for o in cameras} - {o.name for o in found})
+        self.report({"WARNING"} if missing else {"INFO"}, f"Attached {len(clips)} clips"
+                    + (f"; no footage for {', '.join(missing)}" if missing else ""))
+        return {"FINISHED"}
+
+
+class ARTICULA_OT_add_synthetic_take(bpy.types.Operator):
+    """Synthesise the demo's multi-action take of the default body (walk, wave, jump, punch, crouch) through a \
+camera ring into a folder, and build it here: the armature with the ground truth, the body mesh, the cameras with \
+their footage, action markers; optionally a labelled training take in its own scene"""
+
+    bl_idname = "articula.add_synthetic_take"
+    bl_label = "Add Synthetic Take"
+    bl_options = {"REGISTER", "UNDO"}
+
+    directory: StringProperty(name="Footage Folder", subtype="DIR_PATH", default="//synthetic_take",
+                              description="Where the footage, calibration and ground truth are written")
+    frames: IntProperty(name="Frames", default=150, min=5, soft_max=600)
+    cameras: IntProperty(name="Cameras", default=4, min=1, max=16)
+    width: IntProperty(name="Width", default=640, min=16, soft_max=1920)
+    height: IntProperty(name="Height", default=480, min=16, soft_max=1080)
+    seed: IntProperty(name="Seed", default=0, min=0)
+    training_take: BoolProperty(name="Training Take", default=True,
+                                description="Also add the scene 'Training take': a labelled procedural take with "
+                                            "action:<label> markers for Train Actions")
+
+    def invoke(self, context, event):
+        return context.window_manager.invoke_props_dialog(self)
+
+    def execute(self, context):
+        from ..blender.demo import build_training_take
+
+        scene, wm = context.scene, context.window_manager
+        wm.progress_begin(0, self.frames)
+        rendered = [0]
+
+        def progress(message):
+            rendered[0] += 1
+            wm.progress_update(min(self.frames, rendered[0] * 8))
+
+        try:
+            with _rollback():
+                made = footage.build_synthetic_scene(
+                    Path(bpy.path.abspath(self.directory)), segments=footage.demo_segments(self.frames),
+                    n_cameras=self.cameras, width=self.width, height=self.height, seed=self.seed, scene=scene,
+                    progress=progress)
+                if self.training_take:
+                    build_training_take(scene, fps=made["summary"]["fps"], seed=self.seed + 1)
+        except (InputError, OSError) as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        finally:
+            wm.progress_end()
+        if scene.camera is None:
+            scene.camera = made["cameras"][0]
+        scene.frame_set(scene.frame_start)
+        _make_active(context, made["armature"])
+        self.report({"INFO"}, f"Synthesised {len(made['poses'])} frames through {len(made['cameras'])} cameras")
+        return {"FINISHED"}
+
+
 def calibration_filepath(filepath, format):
     """``filepath`` with its calibration extension swapped for ``format``'s (``.qca.txt`` has two dots)."""
     name = os.path.basename(filepath)
@@ -362,6 +457,8 @@ classes = (
     ARTICULA_OT_import_motion,
     ARTICULA_OT_import_calibration,
     ARTICULA_OT_export_calibration,
+    ARTICULA_OT_attach_footage,
+    ARTICULA_OT_add_synthetic_take,
 )
 
 

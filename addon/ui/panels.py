@@ -64,6 +64,10 @@ class ARTICULA_PT_setup(SidebarSubPanel, bpy.types.Panel):
         col.label(text="Calibration")
         col.operator(operators.ARTICULA_OT_import_calibration.bl_idname, icon="IMPORT")
         col.operator(operators.ARTICULA_OT_export_calibration.bl_idname, icon="EXPORT")
+        col = layout.column(align=True)
+        col.label(text="Footage")
+        col.operator(operators.ARTICULA_OT_attach_footage.bl_idname, icon="CLIP")
+        col.operator(operators.ARTICULA_OT_add_synthetic_take.bl_idname, icon="SCENE_DATA")
 
 
 classes = (ARTICULA_PT_setup,)

@@ -15,10 +15,24 @@ scene) and the frames flagged for review on the active armature, each a button t
 import threading
 
 import bpy
-from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
+from bpy.props import (
+    BoolProperty,
+    EnumProperty,
+    FloatProperty,
+    IntProperty,
+    PointerProperty,
+    StringProperty,
+)
 
-from ..blender.tracking import (DEFAULT_RANGE_MM, REVIEW_PROP, TrackJob, clear_uncertainty_colours,
-                                colour_uncertainty, is_tracked, review_list)
+from ..blender.tracking import (
+    DEFAULT_RANGE_MM,
+    REVIEW_PROP,
+    TrackJob,
+    clear_uncertainty_colours,
+    colour_uncertainty,
+    is_tracked,
+    review_list,
+)
 from ..body.errors import InputError
 from ..tracking.presets import preset_names
 from ..tracking.review import REASONS
