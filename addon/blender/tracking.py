@@ -100,7 +100,7 @@ def clear_uncertainty_colours(obj):
     """Remove the spread colours of a tracked armature: colour keyframes gone, bones back to the default colours."""
     skeleton, _ = body_model_from_armature(obj)
     channelbag = _channelbag(obj)
-    for b, name in enumerate(skeleton.bone_names):
+    for name in skeleton.bone_names:
         obj.pose.bones[name].color.palette = "DEFAULT"
         if channelbag is not None:
             for path in _colour_paths(name):
@@ -136,7 +136,7 @@ def colour_uncertainty(obj, low_mm=DEFAULT_RANGE_MM[0], high_mm=DEFAULT_RANGE_MM
         source.keyframe_points.foreach_get("co", keys)
         keys = keys.reshape(-1, 2)
         colours = heat_colours(keys[:, 1], low_mm, high_mm)
-        for (set_name, white), path in zip(COLOUR_SETS, _colour_paths(name)):
+        for (_, white), path in zip(COLOUR_SETS, _colour_paths(name)):
             mixed = colours + white * (1.0 - colours)
             for index in range(3):
                 fcurve = channelbag.fcurves.new(path, index=index, group_name=name)
