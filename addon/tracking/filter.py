@@ -10,6 +10,13 @@ is the posterior mean (eq. 3.11), optionally refined by Powell's method: layered
 The likelihood is any object with ``cost(states, region) → (P,)``, ``log_weights(costs, β)``,
 ``region(joints or None, mean_state)`` and ``available``; the engine holds no global state and draws every
 random number from the generator it is given.
+
+Detector-driven layers (DD-HPF, §3.5.2): a layer naming ``effectors`` mixes IK particles into its
+propagation when the frame's *guidance* (:class:`addon.tracking.detection.DetectionGuidance`) has
+an assigned detection for them (eq. 3.23).  The IK share α' = 1 − α follows the IK survival rate —
+the posterior weight on IK particles: above 0.5 it grows by ``ik_share_step``, below it shrinks,
+within [``ik_min_share``, 1 − ``ik_min_share``].  A ``refine`` layer re-weights with
+C_fg + κ·C_dd (eq. 3.35, §3.6.5).  Without guidance these layers are plain HPF layers.
 """
 
 from dataclasses import dataclass, field, replace
@@ -31,7 +38,9 @@ class Layer:
     (approximate partitioning, eq. 3.33); None evaluates the whole body.  ``propagate`` False
     makes a re-weighting layer (the full-body layer of APO-HPF, §3.6.4).  ``mirror_share`` is the
     fraction of particles whose ``mirror_dofs`` (default χ_l) take the mirrored configuration of
-    the opposite limbs: left/right hypotheses kept alive in the particle set.
+    the opposite limbs: left/right hypotheses kept alive in the particle set.  ``effectors``
+    (names) get IK particles from their detections and ``refine`` adds the detection cost
+    (detector-driven filters; out of the repr, which fingerprints checkpoints, unless used).
     """
 
     name: str
@@ -41,6 +50,8 @@ class Layer:
     propagate: bool = True
     mirror_share: float = 0.0
     mirror_dofs: tuple = ()
+    effectors: tuple = field(default=(), repr=False)
+    refine: bool = field(default=False, repr=False)
 
 
 @dataclass(frozen=True)
@@ -59,6 +70,10 @@ class FilterConfig:
     survival_target: float = 0.5
     local_opt: bool = False
     local_opt_evaluations: int = 300
+    ik_share: float = field(default=0.5, repr=False)
+    ik_share_step: float = field(default=0.05, repr=False)
+    ik_min_share: float = field(default=0.25, repr=False)
+    kappa: float = field(default=2.0, repr=False)
 
     def __post_init__(self):
         sigma = np.asarray(self.sigma, dtype=float)
@@ -76,6 +91,11 @@ class FilterConfig:
         if not 0 < self.survival_target < 1:
             raise InputError(f"survival target must be in (0, 1), got {self.survival_target}",
                              source="filter config", where="survival_target")
+        if not 0 <= self.ik_min_share <= 0.5 or not self.ik_min_share <= self.ik_share <= 1 - self.ik_min_share:
+            raise InputError(f"IK shares need 0 ≤ ik_min_share ≤ ik_share ≤ 1 − ik_min_share, got "
+                             f"{self.ik_min_share} and {self.ik_share}", source="filter config", where="ik_share")
+        if self.kappa < 0 or self.ik_share_step < 0:
+            raise InputError("kappa and ik_share_step must be ≥ 0", source="filter config", where="kappa")
         covered = set()
         for layer in self.layers:
             if layer.particles < 1:
@@ -90,6 +110,16 @@ class FilterConfig:
         if missing:
             raise InputError(f"layers must cover every variable (eq. 3.13); missing {missing}",
                              source="filter config", where="layers")
+
+    @property
+    def detector_driven(self):
+        """True when some layer uses detections (IK particles or the refinement cost)."""
+        return any(layer.effectors or layer.refine for layer in self.layers)
+
+    def detection_signature(self):
+        """The detection settings left out of the repr (for checkpoint fingerprints)."""
+        return ([(layer.effectors, layer.refine) for layer in self.layers],
+                (self.ik_share, self.ik_share_step, self.ik_min_share, self.kappa))
 
     @property
     def evaluations(self):
@@ -118,12 +148,19 @@ class ParticleSet:
 
 @dataclass
 class FrameDiagnostics:
-    """Per layer: survival rate (eq. 3.10), annealing exponent β; plus the evaluation count."""
+    """Per layer: survival rate (eq. 3.10), annealing exponent β; plus the evaluation count.
+
+    Detector-driven layers add, by layer index, the IK survival rate and the IK share for the
+    next frame, and ``notes`` say where a layer fell back to plain HPF and why.
+    """
 
     survival: list = field(default_factory=list)
     betas: list = field(default_factory=list)
     evaluations: int = 0
     observed: bool = True
+    ik_survival: dict = field(default_factory=dict)
+    ik_share: dict = field(default_factory=dict)
+    notes: list = field(default_factory=list)
 
 
 def survival_rate(weights):
@@ -207,8 +244,12 @@ class LayeredParticleFilter:
         states[0] = state
         return ParticleSet(np.clip(states, self.lower, self.upper), np.full(n, 1.0 / n))
 
-    def step(self, particles, likelihood, rng):
-        """Filter one frame: returns the new particle set, the estimate and diagnostics."""
+    def step(self, particles, likelihood, rng, guidance=None):
+        """Filter one frame: returns the new particle set, the estimate and diagnostics.
+
+        ``guidance`` (the frame's detections, see the module docstring) drives the layers with
+        effectors and the refinement layers; None runs them as plain layers.
+        """
         config = self.config
         diagnostics = FrameDiagnostics(observed=bool(likelihood.available))
         filtered = np.ones(len(config.sigma), dtype=bool)  # at l = 0 the previous frame filtered all
@@ -229,16 +270,21 @@ class LayeredParticleFilter:
                 diagnostics.betas.append(0.0)
                 filtered = self.sigmas[l] > 0
                 continue
-            region = likelihood.region(layer.region_joints, mean)
-            costs = likelihood.cost(states, region)
+            ik, evaluator = None, likelihood
+            if layer.effectors or layer.refine:
+                states, ik, evaluator = self._detector_driven(l, layer, states, likelihood, guidance, rng, diagnostics)
+            region = evaluator.region(layer.region_joints, mean)
+            costs = evaluator.cost(states, region)
             diagnostics.evaluations += len(states)
-            log_likelihood = likelihood.log_weights(costs, 1.0)
+            log_likelihood = evaluator.log_weights(costs, 1.0)
             beta = scheduled_beta(config, l)
             if config.annealing == "survival":
                 beta = survival_beta(log_likelihood, config.survival_target, beta)
             weights = normalise(beta * log_likelihood)
             diagnostics.survival.append(float(survival_rate(weights)))
             diagnostics.betas.append(float(beta))
+            if ik is not None:
+                self._adapt_ik_share(l, weights, ik, guidance, diagnostics)
             filtered = self.sigmas[l] > 0
         result = ParticleSet(states, weights)
         estimate = result.mean()
@@ -248,6 +294,30 @@ class LayeredParticleFilter:
             result = ParticleSet(np.clip(states + (optimised - estimate), self.lower, self.upper), weights)
             estimate = optimised
         return result, estimate, diagnostics
+
+    def _detector_driven(self, l, layer, states, likelihood, guidance, rng, diagnostics):
+        """IK particles and the refinement cost of one layer: (states, IK mask or None, likelihood)."""
+        ik, evaluator, note = None, likelihood, ""
+        if guidance is None:
+            note = "no detector (κ = 0)" if layer.refine else "no detector (plain HPF)"
+        else:
+            if layer.effectors:
+                share = guidance.share(l, self.config.ik_share)
+                states, ik, note = guidance.propose(layer, states, share, rng)
+                states = np.clip(states, self.lower, self.upper)
+            if layer.refine:
+                evaluator, note = guidance.refinement(likelihood, self.config.kappa)
+        if note:
+            diagnostics.notes.append(f"{layer.name}: {note}")
+        return states, ik, evaluator
+
+    def _adapt_ik_share(self, l, weights, ik, guidance, diagnostics):
+        """IK survival rate (weight on IK particles) and the share of IK particles it sets for the next frame."""
+        config = self.config
+        rate = float(weights[ik].sum())
+        share = guidance.share(l, config.ik_share) + (config.ik_share_step if rate > 0.5 else -config.ik_share_step)
+        diagnostics.ik_survival[l] = rate
+        diagnostics.ik_share[l] = float(np.clip(share, config.ik_min_share, 1 - config.ik_min_share))
 
     def local_optimisation(self, start, likelihood):
         """Powell's conjugate directions from the posterior mean, in σ-scaled coordinates (§3.4.5).

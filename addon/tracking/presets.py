@@ -9,6 +9,13 @@ instead of Alg. 5's β = 1, since our cost → weight scale λ is arbitrary; SIR
 Hierarchical layers (§3.7.1): 0 global translation and rotation (with the spine and neck of our
 model), 1 upper legs, 2 lower legs (knees and ankles), 3 upper right arm, 4 upper left arm,
 5 lower right arm, 6 lower left arm.
+
+Detector-driven variants (§3.5.2, §3.7.2) on the same hierarchy: DD-HPF (7 layers × 500) mixes
+IK particles towards the assigned detections into the global (head), leg (feet) and arm (hands)
+layers; DD-HPF+ adds the refinement layer (C_fg + κ·C_dd, §3.6.5) at 8 × 437 (the thesis' 7+1 × 500
+is ``evaluations=4000``); DD-HPF+5+1 filters each arm's shoulder and elbow in one layer, 6 × 583
+(the thesis' 6 × 500 is ``evaluations=3000``).  κ = 2 per metre: a 5 cm end-effector error costs
+as much as a tenth of a silhouette's area of XOR (see benchmarks/bench_detection.py).
 """
 
 import tomllib
@@ -20,7 +27,7 @@ import numpy as np
 from ..body.errors import InputError
 from .filter import FilterConfig, Layer
 
-PRESETS = ("SIR", "APF", "APF-AD", "HPF", "APO-HPF")
+PRESETS = ("SIR", "APF", "APF-AD", "HPF", "APO-HPF", "DD-HPF", "DD-HPF+", "DD-HPF+5+1")
 LOCAL_OPT = "+LocalOpt"
 EVALUATIONS = 3500
 
@@ -37,6 +44,10 @@ HIERARCHY = (
 # limb chains swapped wholesale in the mirrored hypotheses of the upper-limb layers
 MIRRORED_LIMBS = {"upper legs": ("lhip", "lknee", "lankle", "rhip", "rknee", "rankle"),
                   "upper right arm": ("rshoulder", "relbow"), "upper left arm": ("lshoulder", "lelbow")}
+# the end-effectors whose detections drive each hierarchical layer (IK particles, eq. 3.23)
+LAYER_EFFECTORS = {"global": ("head",), "upper legs": ("lfoot", "rfoot"), "lower legs": ("lfoot", "rfoot"),
+                   "upper right arm": ("rhand",), "upper left arm": ("lhand",), "lower right arm": ("rhand",),
+                   "lower left arm": ("lhand",), "right arm": ("rhand",), "left arm": ("lhand",)}
 MIRROR_SHARE = 0.0  # off by default: on the synthetic walk 2 % of swapped legs/arms cost ~10 mm (see bench)
 
 # base diffusion σ per joint (radians; the root: metres for translation, radians for rotation)
@@ -82,6 +93,23 @@ def hierarchical_layers(skeleton, particles, apo, mirror_share=MIRROR_SHARE):
     return layers
 
 
+def detector_driven_layers(skeleton, name, mirror_share=MIRROR_SHARE):
+    """The layers of DD-HPF, DD-HPF+ and DD-HPF+5+1 (see the module docstring)."""
+    particles = {"DD-HPF": 500, "DD-HPF+": 437, "DD-HPF+5+1": 583}[name]
+    layers = hierarchical_layers(skeleton, particles, False, mirror_share)
+    if name == "DD-HPF+5+1":  # shoulder and elbow of one arm in one layer
+        by_name = {layer.name: layer for layer in layers}
+        arms = [replace(by_name[f"upper {side} arm"], name=f"{side} arm",
+                        dofs=by_name[f"upper {side} arm"].dofs + by_name[f"lower {side} arm"].dofs)
+                for side in ("right", "left")]
+        layers = [layer for layer in layers if "arm" not in layer.name] + arms
+    layers = [replace(layer, effectors=tuple(e for e in LAYER_EFFECTORS.get(layer.name, ()) if e in skeleton.effectors))
+              for layer in layers]
+    if name != "DD-HPF":
+        layers.append(Layer("refinement", (), particles, propagate=False, refine=True))
+    return layers
+
+
 def preset(name, skeleton, evaluations=EVALUATIONS, mirror_share=MIRROR_SHARE):
     """A :class:`FilterConfig` for a preset name (``"HPF"``, ``"APO-HPF+LocalOpt"`` …);
     ``mirror_share`` of the particles carry swapped limbs in the hierarchical upper-limb layers."""
@@ -99,6 +127,9 @@ def preset(name, skeleton, evaluations=EVALUATIONS, mirror_share=MIRROR_SHARE):
     elif base == "HPF":
         config = FilterConfig(tuple(hierarchical_layers(skeleton, 500, False, mirror_share)), sigma, decay=0.5,
                               annealing="survival", survival_target=0.3)
+    elif base.startswith("DD-"):
+        config = FilterConfig(tuple(detector_driven_layers(skeleton, base, mirror_share)), sigma, decay=0.5,
+                              annealing="survival", survival_target=0.3)
     else:
         layers = hierarchical_layers(skeleton, 437, True, mirror_share) + [Layer("full body", (), 437, propagate=False)]
         config = FilterConfig(tuple(layers), sigma, decay=0.5, annealing="survival", survival_target=0.3)
@@ -113,7 +144,8 @@ def load_config(path, skeleton):
     ``adaptive_rho``, ``annealing``, ``beta``, ``beta_rate``, ``survival_target``, ``local_opt``,
     ``local_opt_evaluations``; a ``[sigma]`` table of DOF name → σ; ``[[layers]]`` tables with
     ``name``, ``joints`` or ``dofs`` (names), ``particles``, ``region`` (joint names),
-    ``propagate``, ``mirror_share`` replace the preset's layers.
+    ``propagate``, ``mirror_share``, ``effectors`` (names), ``refine`` replace the preset's layers.
+    Detector-driven keys: ``ik_share``, ``ik_share_step``, ``ik_min_share``, ``kappa``.
     """
     path = Path(path)
     try:
@@ -129,7 +161,8 @@ def load_config(path, skeleton):
     if "layers" in data:
         layers = tuple(_layer(skeleton, entry, i, path) for i, entry in enumerate(data.pop("layers")))
     fields = {"decay", "diffusion", "adaptive_alpha", "adaptive_rho", "annealing", "beta", "beta_rate",
-              "survival_target", "local_opt", "local_opt_evaluations"}
+              "survival_target", "local_opt", "local_opt_evaluations", "ik_share", "ik_share_step", "ik_min_share",
+              "kappa"}
     unknown = sorted(set(data) - fields)
     if unknown:
         raise InputError(f"unknown keys {unknown}; known: preset, evaluations, mirror_share, sigma, layers, "
@@ -155,7 +188,13 @@ def _layer(skeleton, entry, i, path):
             dofs.extend(int(d) for d in skeleton.joint_dofs(skeleton.joint_index[joint]))
         region = entry.get("region")
         region = None if region is None else tuple(skeleton.joint_index[j] for j in region)
+        effectors = tuple(str(e) for e in entry.get("effectors", []))
+        unknown = [e for e in effectors if e not in skeleton.effectors]
+        if unknown:
+            raise InputError(f"unknown effectors {unknown}; known: {', '.join(skeleton.effectors)}", source=path,
+                             where=where)
         return Layer(str(entry.get("name", f"layer {i}")), tuple(dofs), int(entry["particles"]), region,
-                     bool(entry.get("propagate", True)), float(entry.get("mirror_share", 0.0)))
+                     bool(entry.get("propagate", True)), float(entry.get("mirror_share", 0.0)),
+                     effectors=effectors, refine=bool(entry.get("refine", False)))
     except KeyError as exc:
         raise InputError(f"unknown joint or missing field {exc.args[0]!r}", source=path, where=where) from None

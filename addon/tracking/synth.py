@@ -71,7 +71,9 @@ class Noise:
     pixels; ``missing_limbs``: probability that one limb (an arm or a leg) is cut out of a
     silhouette; ``jitter_degrees``/``jitter_metres``: standard deviation of the rotation and
     translation error of each written camera; ``drop_frames``: probability that a camera's frame
-    is not written at all.
+    is not written at all.  Footage only (the ``composite`` images; ``rgb`` stays flat, the skin
+    labels): ``shading`` 0..1 darkens the body by its surface's angle to the viewing ray
+    (Lambertian light from the camera), ``colour`` is the σ of per-pixel camera noise (8-bit levels).
     """
 
     erode: int = 0
@@ -82,12 +84,14 @@ class Noise:
     jitter_degrees: float = 0.0
     jitter_metres: float = 0.0
     drop_frames: float = 0.0
+    shading: float = 0.0
+    colour: float = 0.0
 
     def __post_init__(self):
         for name, value in asdict(self).items():
             if not np.isfinite(value) or value < 0:
                 raise InputError(f"must be a non-negative number, got {value}", source="noise", where=name)
-        for name in ("missing_limbs", "drop_frames"):
+        for name in ("missing_limbs", "drop_frames", "shading"):
             if getattr(self, name) > 1:
                 raise InputError("is a probability (0..1)", source="noise", where=name)
 
@@ -201,8 +205,32 @@ def _unseen_cameras(rig, joint_positions):
     return unseen
 
 
+def _shading(depth, camera):
+    """|cos| of the angle between the surface normal and the viewing ray per pixel (H×W, NaN off the
+    body and on its rim), from the depth image (camera-frame z, inf = background)."""
+    v, u = np.mgrid[0:depth.shape[0], 0:depth.shape[1]].astype(float)
+    z = np.where(np.isfinite(depth), depth, np.nan)
+    points = np.stack([(u - camera.K[0, 2]) * z / camera.K[0, 0], (v - camera.K[1, 2]) * z / camera.K[1, 1], z], -1)
+    normal = np.cross(np.gradient(points, axis=1), np.gradient(points, axis=0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cos = np.abs(np.einsum("ijk,ijk->ij", normal, points)) / (np.linalg.norm(normal, axis=-1)
+                                                                  * np.linalg.norm(points, axis=-1))
+    return cos
+
+
+def _footage(rgb, silhouette, depth, plate, camera, noise, rng):
+    """The composite frame: the flat body over the plate, shaded and with camera noise (``noise``)."""
+    composite = np.where(silhouette[..., None], rgb, plate).astype(np.float32)
+    if noise.shading:
+        light = np.nan_to_num(_shading(depth, camera), nan=0.3)
+        composite *= np.where(silhouette, 1.0 - noise.shading * (1.0 - light), 1.0)[..., None]
+    if noise.colour:
+        composite += rng.normal(0.0, noise.colour, composite.shape).astype(np.float32)
+    return np.clip(np.rint(composite), 0, 255).astype(np.uint8)
+
+
 def _render_chunk(start, poses, lengths, skeleton, mesh, rig, renderer, noise, noise_rng, dropped, plates,
-                  skin_triangles, limb_triangles, out_dir, writers):
+                  skin_triangles, limb_triangles, out_dir, writers, colour_rng=None):
     """Render frames ``start …`` of the sequence and write their images (through the ``writers`` pool)."""
     written = []
     vertices = posed_vertices(poses, lengths, mesh, skeleton)
@@ -223,7 +251,10 @@ def _render_chunk(start, poses, lengths, skeleton, mesh, rig, renderer, noise, n
             rgb = np.zeros((h, w, 3), np.uint8)
             rgb[silhouette] = BODY_BGR
             rgb[_visible(skin.depth[p, c, :h, :w], depth)] = SKIN_BGR
-            composite = np.where(silhouette[..., None], rgb, plates[camera.name])
+            if noise.shading or noise.colour:
+                composite = _footage(rgb, silhouette, depth, plates[camera.name], camera, noise, colour_rng)
+            else:
+                composite = np.where(silhouette[..., None], rgb, plates[camera.name])
             millimetres = np.where(silhouette, np.clip(np.round(depth * 1000), 1, 65535), 0).astype(np.uint16)
             name = f"{frame + 1:06d}.png"
             folder = out_dir / camera.name
@@ -262,8 +293,8 @@ def synthesise(out_dir, poses, skeleton, mesh, rig, renderer, *, labels=None, bo
     for name in unseen:
         warnings.warn(f"camera {name!r} never sees the subject", stacklevel=2)
 
-    streams = np.random.SeedSequence(seed).spawn(4)
-    plate_rng, noise_rng, jitter_rng, drop_rng = (np.random.default_rng(s) for s in streams)
+    streams = np.random.SeedSequence(seed).spawn(5)  # the first four as before the footage noise came
+    plate_rng, noise_rng, jitter_rng, drop_rng, colour_rng = (np.random.default_rng(s) for s in streams)
     dropped = drop_rng.random((len(rig), T)) < noise.drop_frames
     plates = {camera.name: background_plate(camera.width, camera.height, plate_rng) for camera in rig}
     for camera in rig:
@@ -276,7 +307,7 @@ def synthesise(out_dir, poses, skeleton, mesh, rig, renderer, *, labels=None, bo
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as writers:  # PNG encoding releases the GIL
         for start in range(0, T, CHUNK_FRAMES):
             _render_chunk(start, poses[start:start + CHUNK_FRAMES], lengths, skeleton, mesh, rig, renderer, noise,
-                          noise_rng, dropped, plates, skin_triangles, limb_triangles, out_dir, writers)
+                          noise_rng, dropped, plates, skin_triangles, limb_triangles, out_dir, writers, colour_rng)
             if progress:
                 progress(f"rendered frames {start + 1}–{min(start + CHUNK_FRAMES, T)} of {T}")
 

@@ -5,6 +5,11 @@ the first frame with the same engine (§3.7, [ACP10]); per frame the posterior-m
 per-joint posterior spread (mm), survival rates and annealing exponents per layer.  Every
 frame draws from its own generator seeded by ``(seed, frame)``, so a run resumed from a
 checkpoint gives exactly the result of an uninterrupted run.
+
+With a *detector* (e.g. :class:`addon.tracking.detection.MultiViewPartDetector` on RGB footage)
+the detector-driven presets (DD-HPF, §3.5.2) get each frame's 3D part candidates, assigned to the
+end-effectors of the previous estimate; the result then also holds the candidates, the IK
+shares and survival rates per layer, and per-frame notes on layers that fell back to plain HPF.
 """
 
 import hashlib
@@ -19,8 +24,10 @@ from ..body.fileio import atomic_path
 from .filter import FilterConfig, Layer, LayeredParticleFilter
 from .likelihood import SilhouetteLikelihood
 
+DETECTION_FIELDS = ("candidates", "ik_share", "ik_survival", "notes")
 SWAP_CHAINS = ((("lelbow", "lwrist"), ("relbow", "rwrist")), (("lknee", "lankle"), ("rknee", "rankle")))
 BIMODAL_MASS = 0.2
+MAX_CANDIDATES = 8
 
 # anthropometric groups: a scale factor per group multiplies the default lengths of its joints
 LENGTH_GROUPS = (
@@ -38,7 +45,9 @@ class TrackResult:
     """Per frame: poses (T×D), joint positions (T×J×3, m), posterior spread (T×J, mm),
     survival rates and β per layer (T×L), evaluations and seconds (T,), whether the frame had
     observations, and the posterior weight on swapped left/right limbs (``mirrored_mass``, T);
-    ``frames`` were done of ``len(poses)`` (``complete`` False after a stop)."""
+    ``frames`` were done of ``len(poses)`` (``complete`` False after a stop).  Detector-driven
+    runs add ``candidates`` (T×8×3, m, NaN-padded), ``ik_share`` and ``ik_survival`` (T×L, NaN
+    for layers without IK particles) and ``notes`` (T strings: fallbacks and rejected detections)."""
 
     poses: np.ndarray
     joint_positions: np.ndarray
@@ -51,6 +60,10 @@ class TrackResult:
     mirrored_mass: np.ndarray
     bone_lengths: np.ndarray
     frames: int
+    candidates: np.ndarray | None = None
+    ik_share: np.ndarray | None = None
+    ik_survival: np.ndarray | None = None
+    notes: list | None = None
 
     @property
     def complete(self):
@@ -66,7 +79,8 @@ class TrackResult:
         return {k: getattr(self, k) for k in ("poses", "joint_positions", "spread_mm", "survival", "betas",
                                               "evaluations", "seconds", "observed", "mirrored_mass",
                                               "bone_lengths")} | {
-            "frames": np.array(self.frames)}
+            "frames": np.array(self.frames)} | {k: np.asarray(getattr(self, k), dtype=str if k == "notes" else float)
+                                                for k in DETECTION_FIELDS if getattr(self, k) is not None}
 
 
 def validate_initial_pose(skeleton, pose, source="initial pose"):
@@ -144,15 +158,17 @@ def estimate_bone_lengths(skeleton, pose, likelihood, rng, particles=300, layers
     return target.lengths(estimate)[0]
 
 
-def _fingerprint(config, seed, initial_pose, n_frames, bone_lengths):
+def _fingerprint(config, seed, initial_pose, n_frames, bone_lengths, detector=None):
     text = repr((config, seed, np.asarray(initial_pose).round(9).tolist(), n_frames,
                  None if bone_lengths is None else np.asarray(bone_lengths).round(9).tolist()))
+    if config.detector_driven:
+        text += repr((config.detection_signature(), getattr(detector, "settings", type(detector).__name__)))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengths=None, seed=0,
           estimate_lengths=False, checkpoint=None, checkpoint_every=10, progress=None, should_stop=None,
-          likelihood_options=None):
+          likelihood_options=None, detector=None, gates=None):
     """Track a sequence of multi-view silhouettes (T×C×H×W, or any indexable of C×H×W frames).
 
     ``renderer(poses, bone_lengths, boxes)`` draws model silhouettes; ``config`` is a
@@ -161,6 +177,10 @@ def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengt
     ``progress(done, total, result)`` is called after every frame; ``should_stop()`` True stops
     after the current frame (the result then has ``complete`` False).  Frames without any
     foreground keep the prediction and are flagged in ``observed``.
+
+    ``detector`` (``detect(t, silhouettes, previous joints, skeleton, bone_lengths) → Detections``
+    and ``parts``, ``rig``) feeds the detector-driven layers of ``config``; ``gates`` overrides the
+    assignment gates Υ per effector (metres).
     """
     T = len(silhouettes)
     if T == 0:
@@ -171,7 +191,7 @@ def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengt
     engine = LayeredParticleFilter(config, skeleton.lower, skeleton.upper, skeleton.mirror_permutation,
                                    skeleton.mirror_sign)
     L = len(config.layers)
-    fingerprint = _fingerprint(config, seed, initial_pose, T, None if estimate_lengths else lengths)
+    fingerprint = _fingerprint(config, seed, initial_pose, T, None if estimate_lengths else lengths, detector)
     resumed = _load_checkpoint(checkpoint, fingerprint) if checkpoint else None
     if resumed is not None:
         result, particles = resumed
@@ -182,13 +202,22 @@ def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengt
         result = TrackResult(np.zeros((T, skeleton.n_dofs)), np.zeros((T, skeleton.n_joints, 3)),
                              np.zeros((T, skeleton.n_joints)), np.zeros((T, L)), np.zeros((T, L)),
                              np.zeros(T, dtype=int), np.zeros(T), np.ones(T, dtype=bool), np.zeros(T), lengths, 0)
+        if config.detector_driven:
+            result.candidates = np.full((T, MAX_CANDIDATES, 3), np.nan)
+            result.ik_share, result.ik_survival = np.full((T, L), np.nan), np.full((T, L), np.nan)
+            result.notes = [""] * T
         particles = engine.initial_set(initial_pose, np.random.default_rng([seed, 0, 0]), spread=0.5)
     lengths = result.bone_lengths
     stopped = False
     for t in range(result.frames, T):
         start = time.perf_counter()
         likelihood = _frame_likelihood(silhouettes, t, skeleton, lengths, renderer, rig, options)
-        particles, estimate, diagnostics = engine.step(particles, likelihood, np.random.default_rng([seed, t]))
+        guidance = None
+        if detector is not None and config.detector_driven and likelihood.available:
+            guidance = _frame_guidance(detector, t, likelihood.silhouettes, result, initial_pose, skeleton, lengths,
+                                       gates)
+        particles, estimate, diagnostics = engine.step(particles, likelihood, np.random.default_rng([seed, t]),
+                                                       guidance)
         result.poses[t] = estimate
         result.joint_positions[t] = skeleton.joint_positions(estimate, lengths)[0]
         result.spread_mm[t], result.mirrored_mass[t] = posterior_joint_statistics(skeleton, particles, lengths)
@@ -196,6 +225,8 @@ def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengt
         result.betas[t] = diagnostics.betas
         result.evaluations[t] = diagnostics.evaluations
         result.observed[t] = diagnostics.observed
+        if result.notes is not None:
+            _record_detection(result, t, guidance, diagnostics)
         result.seconds[t] = time.perf_counter() - start
         result.frames = t + 1
         if progress is not None:
@@ -206,6 +237,33 @@ def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengt
         if stopped:
             break
     return result
+
+
+def _frame_guidance(detector, t, silhouettes, result, initial_pose, skeleton, lengths, gates):
+    """The detections of frame t, assigned from the previous estimate, and the IK shares it carries."""
+    from .detection import frame_guidance
+
+    previous = result.joint_positions[t - 1] if t > 0 else skeleton.joint_positions(initial_pose, lengths)[0]
+    shares = {}
+    if t > 0:
+        shares = {l: float(v) for l, v in enumerate(result.ik_share[t - 1]) if np.isfinite(v)}
+        for l in range(result.ik_share.shape[1]):  # a layer without IK particles last frame keeps its share
+            earlier = result.ik_share[:t, l][np.isfinite(result.ik_share[:t, l])]
+            if l not in shares and len(earlier):
+                shares[l] = float(earlier[-1])
+    return frame_guidance(detector, t, silhouettes, previous, skeleton, lengths, shares, gates)[0]
+
+
+def _record_detection(result, t, guidance, diagnostics):
+    """Candidates, IK shares and survival rates, and the notes of one frame into the result."""
+    if guidance is not None and len(guidance.candidates):
+        kept = guidance.candidates[:MAX_CANDIDATES]
+        result.candidates[t, :len(kept)] = kept
+    for l, share in diagnostics.ik_share.items():
+        result.ik_share[t, l] = share
+        result.ik_survival[t, l] = diagnostics.ik_survival[l]
+    notes = (guidance.notes if guidance is not None else []) + diagnostics.notes
+    result.notes[t] = "; ".join(notes)
 
 
 def _frame_likelihood(silhouettes, t, skeleton, lengths, renderer, rig, options):
@@ -237,6 +295,9 @@ def _load_checkpoint(path, fingerprint):
                              "delete it or choose another path", source=path)
         fields = {k: data[k] for k in ("poses", "joint_positions", "spread_mm", "survival", "betas", "evaluations",
                                        "seconds", "observed", "mirrored_mass", "bone_lengths")}
+        fields |= {k: data[k] for k in DETECTION_FIELDS if k in data}
+        if "notes" in fields:
+            fields["notes"] = [str(note) for note in fields["notes"]]
         result = TrackResult(**fields, frames=int(data["frames"]))
         return result, ParticleSet(data["particles"], data["weights"])
     except (KeyError, ValueError, OSError) as exc:
@@ -254,7 +315,23 @@ def summary(result, skeleton):
         "mean_spread_mm": dict(zip(skeleton.joint_names, result.spread_mm[done].mean(axis=0).round(1).tolist())),
         "seconds_per_frame": float(result.seconds[done].mean()),
         "evaluations_per_frame": float(result.evaluations[done].mean()),
-    }))
+    } | ({"detection": detection_summary(result)} if result.notes is not None else {})))
+
+
+def detection_summary(result):
+    """Detector-driven runs: candidates per frame, mean IK share and survival per layer, fallbacks."""
+    done = slice(0, result.frames)
+    counts = np.isfinite(result.candidates[done, :, 0]).sum(axis=1)
+    shares = result.ik_share[done]
+    share = [round(float(np.mean(col[np.isfinite(col)])), 3) if np.isfinite(col).any() else None for col in shares.T]
+    reasons = {}
+    for note in result.notes[done]:
+        for part in filter(None, (p.strip() for p in str(note).split(";"))):
+            reasons[part] = reasons.get(part, 0) + 1
+    return {"frames_without_candidates": np.flatnonzero(counts == 0).tolist(),
+            "mean_candidates": float(counts.mean()) if len(counts) else 0.0,
+            "mean_ik_share_per_layer": share,
+            "notes": dict(sorted(reasons.items(), key=lambda kv: -kv[1]))}
 
 
 def write_outputs(result, skeleton, out_dir, fps=30.0):
