@@ -20,13 +20,19 @@ Choices (the thesis leaves them open):
   cost reads as a fraction of the part's pixels explained wrongly, whatever the box size; boxes
   with little foreground use 1 % of their area.  The thesis' 1/U is the same up to a constant
   per frame.
+* **Collision weight κ** (default 0.3 per metre of penetration; the silhouette likelihood has 10):
+  depth already penalises a limb sunk into the torso (its pixels explain nothing), and a strong
+  sphere penalty rejects true poses where the limb spheres overlap: in the synthetic punches'
+  guard (fists at the chin, 7 cm into the head's sphere) κ = 10 gave the true pose a cost of
+  0.73 against 0.08 for poses with the hand 10–20 cm off; κ = 0.3 keeps the truth the minimum
+  (0.03 against ≥ 0.05).
 * **Missing depth** (0 or NaN, no reading) is left out of the sum: no evidence either way.
   **Background** (a valid reading that is not the subject: beyond ``max_depth``, or not nearer
   than the background plate by ``margin``) is +∞, which the model must leave empty.
 
 Depth images on disk: 16-bit PNG in millimetres (0 = no reading; what ``synthesise_depth`` and
 Kinect-style sensors write) or ``.npy`` arrays in millimetres or metres.  Units are detected from
-the median reading (a range sensor sees 0.3–10 m: medians below 20 are metres, above 200
+the median reading (a range sensor sees 0.3–10 m: medians below 20 are metres, from 300 up
 millimetres, anything between is rejected as ambiguous); ``units`` forces them.
 """
 
@@ -54,7 +60,7 @@ def depth_units(values, source, units="auto"):
     median = float(np.median(values))
     if median < 20.0:
         return 1.0
-    if median > 200.0:
+    if median >= 300.0:
         return 1e-3
     raise InputError(f"cannot tell the depth units: the median reading is {median:.0f}, neither metres "
                      "(0.3–10) nor millimetres (300–10000); give the units", source=source)
@@ -151,14 +157,16 @@ class MeshDepthRenderer:
                                    boxes=boxes).depth
 
 
-def layer_boxes(skeleton, bone_lengths, rig, joints, mean_pose, margin):
+def layer_boxes(skeleton, bone_lengths, rig, joints, mean_pose, margin, descendants=True):
     """Pixel boxes ψ_v (C×4: x0, y0, x1, y1) around a layer's body part at the mean pose (eq. 3.33).
 
-    The 3D box encloses ``joints`` (None: the root) and their descendants, grown by ``margin``
-    plus 0.3 × the part's longest bone (its anthropometric size); each view gets the 2D box of its
-    projected corners (the whole image when a corner is behind the camera).
+    The 3D box encloses ``joints`` (None: the root) and, with ``descendants``, everything below
+    them, grown by ``margin`` plus 0.3 × the part's longest bone (its anthropometric size); each
+    view gets the 2D box of its projected corners (the whole image when a corner is behind the
+    camera).
     """
-    subtree = subtree_joints(skeleton, [0] if joints is None else joints)
+    joints = [0] if joints is None else joints
+    subtree = subtree_joints(skeleton, joints) if descendants else np.array(sorted(joints))
     positions = skeleton.joint_positions(mean_pose, bone_lengths)[0, subtree]
     size = margin + 0.3 * np.asarray(bone_lengths)[subtree].max()
     lo, hi = positions.min(axis=0) - size, positions.max(axis=0) + size
@@ -208,7 +216,7 @@ class DepthLikelihood:
     """
 
     def __init__(self, depth, skeleton, bone_lengths, renderer, rig, foreground=None, truncation=0.1, scale=20.0,
-                 collision_weight=10.0, region_margin=0.1, min_foreground=30):
+                 collision_weight=0.3, region_margin=0.1, min_foreground=30):
         depth = np.asarray(depth, dtype=np.float32)
         if depth.ndim == 2:
             depth = depth[None]
@@ -262,7 +270,7 @@ class DepthLikelihood:
         """Log of the annealed likelihood ``exp(−β·λ·C)`` (eq. 3.16)."""
         return -beta * self.scale * np.asarray(costs)
 
-    def region(self, joints, mean_pose):
+    def region(self, joints, mean_pose, descendants=True):
         """Boxes ψ_v of a layer's joints (None: the whole body) at the mean pose (:func:`layer_boxes`)."""
         return DepthRegion(layer_boxes(self.skeleton, self.bone_lengths, self.rig, joints, mean_pose,
-                                       self.region_margin))
+                                       self.region_margin, descendants))

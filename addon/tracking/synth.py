@@ -388,6 +388,36 @@ def camera_frames(out_dir, camera_name, kind="silhouette"):
 #       ground_truth.npz / .json     as :func:`synthesise` (``dropped``: the empty frames)
 
 DEPTH_SCHEMA = "articula.synth-depth/1"
+# the default upper-body take: arms out (the fork of the online initialisation), arms hanging (the
+# anthropometric measurements), then fast arm actions
+UPPER_BODY_SEGMENTS = (("arm_circles", 30), ("rest", 20), ("wave", 45), ("punch", 45), ("clap", 45))
+
+
+def upper_body_take(skeleton, segments=UPPER_BODY_SEGMENTS, fps=30.0, rng=None, bone_lengths=None, blend_seconds=0.3):
+    """Poses (T×D) and labels (T) of stationary actions ``[(name, frames), …]`` of
+    :data:`addon.body.procedural.ACTIONS` or ``UPPER_BODY_ACTIONS`` (``rest``), each cross-faded
+    from the previous one's last pose over ``blend_seconds`` (smoothstep, as ``sequence``)."""
+    from ..body.procedural import ACTIONS, UPPER_BODY_ACTIONS, sequence
+
+    if not segments:
+        raise InputError("a take needs at least one (action, frames) segment", source="synth depth")
+    pieces, labels = [], []
+    for name, frames in segments:
+        if name in UPPER_BODY_ACTIONS:
+            poses = UPPER_BODY_ACTIONS[name](skeleton, frames=int(frames), fps=fps, bone_lengths=bone_lengths, rng=rng)
+        elif name in ACTIONS:
+            poses = sequence(skeleton, [(name, int(frames))], fps=fps, rng=rng, bone_lengths=bone_lengths)[0]
+        else:
+            raise InputError(f"unknown action {name!r}; known: {', '.join([*ACTIONS, *UPPER_BODY_ACTIONS])}",
+                             source="synth depth")
+        if pieces:
+            n = min(len(poses), max(1, round(blend_seconds * fps)))
+            w = (np.arange(1, n + 1) / (n + 1))[:, None]
+            w = w * w * (3 - 2 * w)
+            poses[:n, 2:] = w * poses[:n, 2:] + (1 - w) * pieces[-1][-1, 2:]
+        pieces.append(poses)
+        labels += [name] * len(poses)
+    return np.concatenate(pieces), np.array(labels)
 
 
 @dataclass

@@ -1,0 +1,566 @@
+"""Upper-body tracking with one range sensor (thesis App. B): torso / right arm / left arm layers.
+
+Per frame: the depth's foreground (:func:`addon.tracking.depth.depth_foreground`), the depth-SSD
+likelihood in the per-layer boxes (:class:`addon.tracking.depth.DepthLikelihood`), and the
+geodesic extrema of the depth (B.2, :mod:`addon.tracking.geodesic`) assigned to head and hands
+from the previous pose (eq. 3.21).  The layers of B.1 — torso (global position and rotation,
+spine, neck), right arm, left arm — filter in turn (resample, propagate, anneal to a survival
+rate, as :class:`addon.tracking.filter.LayeredParticleFilter`); in an arm layer with an assigned
+hand detection a share of the particles are IK particles (eq. 3.23: swing–twist IK of the arm to
+the detection with random swivel rotations, :mod:`addon.tracking.ik`), and the share follows the
+IK survival rate (more IK particles when they carry more than half the weight, fewer otherwise,
+at least 25 % of each kind).  The head detection is only used for the assignment and the
+initialisation: the head moves rigidly with the torso (B.2).  Without a detection a layer is
+plain HPF.  The legs are not tracked (they keep the initial pose).
+
+Online initialisation (B.3) when no initial pose is given: on the first frame whose three most
+prominent upward extrema form the *fork* (subject facing the sensor, head up, hands to either
+side), the model faces the sensor with its head on the head candidate, the arms are set by IK
+to the hand candidates (a few swivel hypotheses each), and the hypothesis maximising eq. B.1 —
+effector misfit plus the depth cost averaged over the three partitions — is accepted if its
+depth cost is below ``init_threshold``.  Frames before it keep that pose and are flagged.
+
+Anthropometric initialisation (B.3): while the upper arms point at the floor and the back is
+upright, the shoulder breadth (row widths of the depth silhouette, Fig. B.4) and the arms' reach
+(from the tracked shoulder joint to the hand candidate) are measured on the observed depth *and*
+on the model's depth rendered at the estimate; the observed/model ratio (which cancels what the
+measurement itself gets wrong) rescales the shoulder offsets and the arm bones (upper arm,
+forearm and hand alike, the default proportions).  After ``measurements`` valid frames, outliers
+beyond 3 median absolute deviations are dropped and the medians applied.  The thesis measures
+the arm along the geodesic path past its point of highest curvature; on the synthetic takes that
+point is where the path enters the hanging arm — below the shoulder, at a place that moves with
+the body's girth — and read a 1.1× subject as 1.17–1.19× (±5 % per frame), the reach ratio as
+1.04–1.05× (±1 %) from the default-size shoulder, so the reach is used.
+"""
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..body.errors import InputError
+from .depth import DepthLikelihood, MeshDepthRenderer, depth_foreground, read_depth
+from .filter import (
+    FilterConfig,
+    FrameDiagnostics,
+    Layer,
+    LayeredParticleFilter,
+    ParticleSet,
+    layer_sigmas,
+    normalise,
+    scheduled_beta,
+    survival_beta,
+    survival_rate,
+    systematic_resample,
+)
+from .geodesic import assign, fork_labels, geodesic_extrema, shoulder_breadth
+from .ik import ChainIK, effector_chain, effector_positions
+from .presets import base_sigma
+from .track import TrackResult, posterior_joint_statistics
+
+# (layer, joints whose DOFs it brings in, joints whose boxes it evaluates: the torso's own joints —
+# the box of B.1, about a quarter of the image — and each arm's subtree)
+UPPER_BODY_LAYERS = (("torso", ("pelvis", "spine", "neck"), ("pelvis", "spine", "neck", "head_top", "lshoulder",
+                                                             "rshoulder")),
+                     ("right arm", ("rshoulder", "relbow"), ("rshoulder",)),
+                     ("left arm", ("lshoulder", "lelbow"), ("lshoulder",)))
+LAYER_EFFECTORS = {"right arm": "rhand", "left arm": "lhand"}
+EFFECTORS = ("head", "lhand", "rhand")
+UPPER_BODY_JOINTS = ("neck", "head_top", "lshoulder", "lelbow", "lwrist", "lhand", "rshoulder", "relbow",
+                     "rwrist", "rhand")
+PARTICLES = (120, 80, 80)
+ARM_SIGMA = 0.2  # radians per frame for shoulders and elbows (the presets' base σ)
+GATES = {"head": 0.25, "lhand": 0.35, "rhand": 0.35}  # metres (Υ of eq. 3.21: motion per frame + part size)
+# the head candidate (the centroid of the head's top 12 cm of surface) relative to the head's effector point:
+# this far above it and in front of it along the viewing ray (measured on the default body)
+HEAD_ABOVE, HEAD_IN_FRONT = 0.115, 0.05
+IK_SHARE = (0.25, 0.75)  # bounds of the IK-particle share (at least 25 % of each kind)
+IK_SHARE_STEP = 0.1
+MODE_RADIUS = 0.1  # metres: the arm estimate averages the particles this close to the heaviest one
+
+
+def upper_body_config(skeleton, particles=PARTICLES, survival_target=0.3, decay=0.3, arm_sigma=ARM_SIGMA):
+    """The three layers of App. B (torso, right arm, left arm) as a :class:`FilterConfig`.
+
+    Torso: global translation and rotation, spine and neck; the legs' DOFs join it with σ = 0
+    (not tracked).  Boxes: the upper body (spine subtree), each arm.  β adapts to a survival
+    rate of ``survival_target`` as the HPF presets; the arm layers go on diffusing the torso by
+    ν = ``decay`` times its σ (Alg. 4), but never the other arm (:class:`UpperBodyFilter`).
+    """
+    missing = [j for _, joints, _ in UPPER_BODY_LAYERS for j in joints if j not in skeleton.joint_index]
+    if missing:
+        raise InputError(f"the upper-body mode needs the joints {', '.join(missing)}", source="skeleton")
+    if len(particles) != len(UPPER_BODY_LAYERS) or min(particles) < 1:
+        raise InputError(f"give one positive particle count per layer ({len(UPPER_BODY_LAYERS)}), got {particles}",
+                         source="upper-body config", where="particles")
+    sigma = base_sigma(skeleton)
+    for _, joints, _ in UPPER_BODY_LAYERS[1:]:
+        for joint in joints:
+            sigma[skeleton.joint_dofs(joint)] = arm_sigma
+    layers, covered = [], set()
+    for (name, joints, region), n in zip(UPPER_BODY_LAYERS, particles):
+        dofs = [int(d) for j in joints for d in skeleton.joint_dofs(j)]
+        covered.update(dofs)
+        layers.append([name, dofs, int(n), tuple(skeleton.joint_index[j] for j in region)])
+    rest = [d for d in range(skeleton.n_dofs) if d not in covered]
+    sigma[rest] = 0.0
+    layers[0][1] += rest
+    return FilterConfig(tuple(Layer(name, tuple(dofs), n, region) for name, dofs, n, region in layers), sigma,
+                        decay=decay, annealing="survival", survival_target=survival_target)
+
+
+@dataclass
+class LayerDetection:
+    """What one arm layer did with its detection in a frame: IK particles made and their weight."""
+
+    layer: int
+    ik_particles: int = 0
+    ik_weight: float = float("nan")
+
+
+class UpperBodyFilter:
+    """The layered filter of App. B with IK particles in the arm layers (eq. 3.23; module docstring).
+
+    Diffusion follows Alg. 4 except that an arm layer leaves the other arm alone: the arms are
+    siblings below the torso, and diffusing one where only the other's box is evaluated would
+    only blur its posterior (measured: the waving hand lost in the left-arm layer).
+    """
+
+    def __init__(self, skeleton, config, bone_lengths, detector=True, ik_share=0.5):
+        self.skeleton, self.config, self.detector = skeleton, config, detector
+        self.engine = LayeredParticleFilter(config, skeleton.lower, skeleton.upper)
+        self.arm_layers = {l: LAYER_EFFECTORS[layer.name] for l, layer in enumerate(config.layers)
+                           if layer.name in LAYER_EFFECTORS}
+        self.sigmas = layer_sigmas(config)
+        for l in self.arm_layers:
+            for other in self.arm_layers:
+                if other != l:
+                    self.sigmas[l, list(config.layers[other].dofs)] = 0.0
+        self.share = {l: float(ik_share) for l in self.arm_layers}
+        self.set_lengths(bone_lengths)
+
+    def set_lengths(self, bone_lengths):
+        """Use new bone lengths (after the anthropometric initialisation) for the IK chains."""
+        self.bone_lengths = np.asarray(bone_lengths, dtype=float)
+        self.ik = {l: ChainIK(self.skeleton, effector_chain(self.skeleton, name), self.bone_lengths)
+                   for l, name in self.arm_layers.items()}
+
+    def initial_set(self, pose, rng, spread=1.0):
+        return self.engine.initial_set(pose, rng, spread)
+
+    def step(self, particles, likelihood, targets, rng):
+        """Filter one frame; ``targets`` maps effector names to assigned detections (3,).
+
+        Returns the particle set, the estimate, :class:`FrameDiagnostics` and the per-arm-layer
+        :class:`LayerDetection` list.
+        """
+        config = self.config
+        diagnostics = FrameDiagnostics(observed=bool(likelihood.available))
+        used = []
+        filtered = np.ones(len(config.sigma), dtype=bool)
+        states, weights = particles.states, particles.weights
+        estimate = np.zeros(len(config.sigma))
+        for l, layer in enumerate(config.layers):
+            mean = weights @ states
+            index = systematic_resample(weights, layer.particles, rng)
+            resampled = states.copy() if len(states) == layer.particles else states[index]
+            resampled[:, filtered] = states[index][:, filtered]
+            states = self._propagate(resampled, l, rng)
+            filtered = self.sigmas[l] > 0
+            if not likelihood.available:
+                weights = np.full(len(states), 1.0 / len(states))
+                diagnostics.survival.append(1.0)
+                diagnostics.betas.append(0.0)
+                estimate[list(layer.dofs)] = (weights @ states)[list(layer.dofs)]
+                continue
+            ik_rows = np.zeros(0, dtype=int)
+            target = targets.get(self.arm_layers.get(l)) if self.detector else None
+            if target is not None:
+                rows = rng.choice(len(states), round(self.share[l] * len(states)), replace=False)
+                solved, ok = self.ik[l].solve(states[rows], target, rng)
+                ik_rows = rows[ok]
+                states[ik_rows] = solved[ok]
+            costs = likelihood.cost(states, likelihood.region(layer.region_joints, mean, descendants=l > 0))
+            diagnostics.evaluations += len(states)
+            log_likelihood = likelihood.log_weights(costs, 1.0)
+            beta = survival_beta(log_likelihood, config.survival_target, scheduled_beta(config, l))
+            weights = normalise(beta * log_likelihood)
+            diagnostics.survival.append(float(survival_rate(weights)))
+            diagnostics.betas.append(float(beta))
+            if target is not None:
+                used.append(self._adapt(l, ik_rows, weights))
+            estimate[list(layer.dofs)] = self._layer_estimate(l, states, weights)[list(layer.dofs)]
+        return ParticleSet(states, weights), estimate, diagnostics, used
+
+    def _layer_estimate(self, l, states, weights):
+        """The layer's posterior mean (eq. 3.11); in an arm layer, over the particles whose elbow and
+        hand lie within MODE_RADIUS of the heaviest particle's.
+
+        The arm posterior is often bimodal — IK particles at a wrong detection against regular
+        particles at the arm, or an arm in front of against beside the chest — and the mean of two
+        modes' joint angles is a pose in neither (measured: a 0.25 m hand error in one frame of
+        the punches).  The particles themselves keep both modes for the next frame.
+        """
+        if l not in self.arm_layers:
+            return weights @ states
+        name = self.arm_layers[l]
+        joints = self.skeleton.joint_positions(states, self.bone_lengths)[:, [self.skeleton.joint_index[f"{name[0]}elbow"],
+                                                                             self.skeleton.joint_index[name]]]
+        best = joints[np.argmax(weights)]
+        near = np.all(np.linalg.norm(joints - best, axis=-1) <= MODE_RADIUS, axis=1)
+        return (weights[near] / weights[near].sum()) @ states[near]
+
+    def _propagate(self, states, l, rng):
+        sigma = self.sigmas[l]
+        active = np.flatnonzero(sigma > 0)
+        states = states.copy()
+        states[:, active] += rng.standard_normal((len(states), len(active))) * sigma[active]
+        return np.clip(states, self.skeleton.lower, self.skeleton.upper)
+
+    def _adapt(self, l, ik_rows, weights):
+        """IK survival rate → the next frame's IK share (§3.5.2): ±IK_SHARE_STEP around 0.5."""
+        mass = float(weights[ik_rows].sum()) if len(ik_rows) else 0.0
+        step = IK_SHARE_STEP if mass > 0.5 else -IK_SHARE_STEP
+        self.share[l] = float(np.clip(self.share[l] + step, *IK_SHARE))
+        return LayerDetection(l, len(ik_rows), mass)
+
+
+# ------------------------------------------------------------------------------------------ initialisation
+def facing_pose(skeleton, bone_lengths, camera, head):
+    """The rest pose turned to face the camera, moved so that its head sits on the head candidate."""
+    pose = np.zeros(skeleton.n_dofs)
+    towards = camera.center[:2] - head[:2]
+    pose[5] = np.arctan2(towards[0], -towards[1])  # rest facing (0, −1) turned by h is (sin h, −cos h)
+    ray = (head - camera.center) / np.linalg.norm(head - camera.center)
+    centre = effector_positions(skeleton, skeleton.joint_positions(pose, bone_lengths),
+                                [effector_chain(skeleton, "head")])[0, 0]
+    pose[:3] = head + HEAD_IN_FRONT * ray - np.array([0.0, 0.0, HEAD_ABOVE]) - centre
+    return pose
+
+
+def initialise_pose(skeleton, bone_lengths, camera, extrema, labels, likelihood, config, rng, hypotheses=12,
+                    effector_sigma=0.05):
+    """Pose initialisation of B.3 from fork-labelled extrema: ``(pose, depth cost)``.
+
+    Hypotheses: the facing pose with each arm set by IK to its hand (the pure swing and random
+    swivels).  Each is scored by eq. B.1, ``−½‖g − F(x)‖²/σ² − λ·mean_l C_l(x)`` (the joint limits
+    hold by construction); the best is returned with its mean partition cost.
+    """
+    head = extrema.candidates[labels["head"]]
+    pose = facing_pose(skeleton, bone_lengths, camera, head)
+    states = np.repeat(pose[None], hypotheses, axis=0)
+    chains = [effector_chain(skeleton, name) for name in ("rhand", "lhand")]
+    targets = np.array([extrema.candidates[labels[name]] for name in ("rhand", "lhand")])
+    for chain, target in zip(chains, targets):
+        solver = ChainIK(skeleton, chain, bone_lengths)
+        swung, _ = solver.solve(states[:1], target, rng, swivel=False)
+        swivelled, _ = solver.solve(states[1:], target, rng)
+        states = np.concatenate([swung, swivelled])
+    reached = effector_positions(skeleton, skeleton.joint_positions(states, bone_lengths), chains)
+    misfit = np.sum((reached - targets[None]) ** 2, axis=(1, 2)) / effector_sigma ** 2
+    costs = np.mean([likelihood.cost(states, likelihood.region(layer.region_joints, pose, descendants=l > 0))
+                     for l, layer in enumerate(config.layers)], axis=0)
+    best = int(np.argmax(-0.5 * misfit + likelihood.log_weights(costs)))
+    return states[best], float(costs[best])
+
+
+def arms_down(skeleton, pose, bone_lengths, degrees=25.0, upright_degrees=15.0):
+    """Whether both upper arms point at the floor (within ``degrees``) and the back is upright."""
+    joints = skeleton.joint_positions(pose, bone_lengths)[0]
+    index = skeleton.joint_index
+
+    def angle(a, b, direction):
+        v = joints[index[b]] - joints[index[a]]
+        return np.degrees(np.arccos(np.clip(v @ direction / np.linalg.norm(v), -1, 1)))
+
+    down, up = np.array([0.0, 0.0, -1.0]), np.array([0.0, 0.0, 1.0])
+    return (angle("lshoulder", "lelbow", down) < degrees and angle("rshoulder", "relbow", down) < degrees
+            and angle("pelvis", "neck", up) < upright_degrees)
+
+
+class AnthropometricEstimator:
+    """B.3's shoulder-breadth and arm measurements, relative to the model (module docstring).
+
+    ``renderer`` draws the model's depth for the measurements — the fine default body, whose
+    tessellation does not bias them (the coarse tracking body's shoulders read 5 % narrower).
+    """
+
+    def __init__(self, skeleton, renderer, measurements=6):
+        self.skeleton, self.renderer, self.measurements = skeleton, renderer, measurements
+        self.shoulder, self.arms = [], []
+        self.done = False
+
+    def observe(self, camera, pose, bone_lengths, observed_depth, observed_mask, observed_extrema, assigned, source):
+        """Measure one frame (only when the arms hang and the back is upright); True once enough are in."""
+        if self.done or not arms_down(self.skeleton, pose, bone_lengths):
+            return False
+        model_depth = self.renderer(pose[None], bone_lengths)[0, 0].astype(np.float64)
+        model_mask = np.isfinite(model_depth)
+        observed = shoulder_breadth(observed_depth, camera, observed_mask)
+        model = shoulder_breadth(model_depth, camera, model_mask)
+        if observed and model:
+            self.shoulder.append((observed, model))
+        model_extrema = geodesic_extrema(np.where(model_mask, model_depth, np.nan), camera, model_mask, source=source)
+        joints = self.skeleton.joint_positions(pose, bone_lengths)[0]
+        hands = effector_positions(self.skeleton, joints, [effector_chain(self.skeleton, n) for n in ("lhand", "rhand")])
+        model_assigned = assign(model_extrema.candidates, hands, [GATES["lhand"], GATES["rhand"]])
+        for side, o, m in zip("lr", assigned, model_assigned):
+            if o >= 0 and m >= 0:
+                shoulder = joints[self.skeleton.joint_index[f"{side}shoulder"]]
+                reach = np.linalg.norm(observed_extrema.candidates[o] - shoulder)
+                self.arms.append(reach / np.linalg.norm(model_extrema.candidates[m] - shoulder))
+        return len(self.shoulder) >= self.measurements and len(self.arms) >= 2 * self.measurements
+
+    def lengths(self, bone_lengths):
+        """Bone lengths (J,) with the measured shoulder breadth and arm scale applied; marks it done."""
+        self.done = True
+        lengths = np.array(bone_lengths, dtype=float)
+        index, rest = self.skeleton.joint_index, self.skeleton.rest_directions
+        widths = np.array(self.shoulder)
+        ratio = _robust_median(widths[:, 0] / widths[:, 1])
+        half_model = 0.5 * _robust_median(widths[:, 1])
+        for side in "lr":
+            j = index[f"{side}shoulder"]
+            lateral = abs(rest[j, 0]) * lengths[j]  # the shoulder joint's offset across the body
+            wanted = lateral + (ratio - 1.0) * half_model
+            lengths[j] *= wanted / lateral
+        scale = _robust_median(np.array(self.arms))
+        for side in "lr":
+            for joint in ("elbow", "wrist", "hand"):
+                lengths[index[f"{side}{joint}"]] *= scale
+        return lengths
+
+    def summary(self):
+        return {"shoulder_measurements": len(self.shoulder), "arm_measurements": len(self.arms),
+                "shoulder_ratio": _robust_median(np.array([o / m for o, m in self.shoulder])) if self.shoulder else None,
+                "arm_ratio": _robust_median(np.array(self.arms)) if self.arms else None, "applied": self.done}
+
+
+def _robust_median(values, k=3.0):
+    """Median of the values within k median absolute deviations of the median."""
+    values = np.asarray(values, dtype=float)
+    median = np.median(values)
+    mad = np.median(np.abs(values - median)) + 1e-9
+    return float(np.median(values[np.abs(values - median) <= k * mad]))
+
+
+# ------------------------------------------------------------------------------------------ tracking loop
+class DepthSequence:
+    """Depth frames read lazily from files (:func:`addon.tracking.depth.read_depth`), fitted to a camera."""
+
+    def __init__(self, files, camera, units="auto"):
+        self.files, self.camera, self.units = list(files), camera, units
+
+    def __len__(self):
+        return len(self.files)
+
+    def __getitem__(self, t):
+        return read_depth(self.files[t], self.camera, self.units)
+
+
+@dataclass
+class DepthTrackResult:
+    """A :class:`~addon.tracking.track.TrackResult` plus the range-data diagnostics per frame.
+
+    ``detections`` T×3×3 (head, left hand, right hand assigned candidates, NaN where none),
+    ``ik_share`` T×2 (right, left arm), ``ik_weight`` T×2 (posterior weight of the IK particles,
+    NaN without a detection), ``foreground`` T (pixels), ``cpu_seconds`` T (processor time of the
+    frame, all threads: the cost on a shared machine), ``init_frame`` (the frame the online
+    initialisation accepted, 0 with a given pose), ``init_cost``, ``anthropometry`` (B.3 summary).
+    """
+
+    track: TrackResult
+    detections: np.ndarray
+    ik_share: np.ndarray
+    ik_weight: np.ndarray
+    foreground: np.ndarray
+    cpu_seconds: np.ndarray
+    init_frame: int
+    init_cost: float
+    anthropometry: dict = field(default_factory=dict)
+
+    def summary(self):
+        done = self.track.frames
+        return {"init_frame": self.init_frame, "init_cost": self.init_cost,
+                "uninitialised_frames": list(range(min(self.init_frame, done))),
+                "empty_frames": [t for t in range(self.init_frame, done) if not self.track.observed[t]],
+                "detected": {name: int(np.isfinite(self.detections[:done, k, 0]).sum()) for k, name in enumerate(EFFECTORS)},
+                "mean_ik_share": np.nanmean(self.ik_share[:done], axis=0).round(3).tolist() if done else [],
+                "anthropometry": self.anthropometry}
+
+
+def track_upper_body(frames, rig, skeleton, mesh, backend, initial_pose=None, bone_lengths=None, particles=PARTICLES,
+                     detector=True, estimate_lengths=True, background=None, max_depth=None, seed=0,
+                     truncation=0.1, arm_sigma=ARM_SIGMA, init_threshold=0.35, progress=None, should_stop=None):
+    """Track the upper body in a depth sequence from one camera (App. B; module docstring).
+
+    ``frames``: T depth images (H×W metres, NaN = no reading), e.g. a :class:`DepthSequence`;
+    ``rig``: a rig of exactly one camera; ``backend`` renders the mesh (``FastRenderer``);
+    ``initial_pose`` (D,) or None for the online initialisation; ``background`` a depth plate of
+    the empty scene and/or ``max_depth`` (metres) to segment the subject.  Frames without
+    foreground keep the prediction and are flagged.  Returns a :class:`DepthTrackResult`.
+    """
+    if len(rig) != 1:
+        raise InputError(f"the upper-body depth mode takes one depth camera, the calibration has {len(rig)}",
+                         source="calibration")
+    T = len(frames)
+    if T == 0:
+        raise InputError("no depth frames to track", source="depth")
+    camera = rig[0]
+    lengths = skeleton.default_lengths.copy() if bone_lengths is None else np.asarray(bone_lengths, dtype=float)
+    config = upper_body_config(skeleton, particles, arm_sigma=arm_sigma)
+    tracker = UpperBodyFilter(skeleton, config, lengths, detector=detector)
+    renderer = MeshDepthRenderer(mesh, skeleton, rig, backend)
+    L = len(config.layers)
+    track = TrackResult(np.zeros((T, skeleton.n_dofs)), np.zeros((T, skeleton.n_joints, 3)),
+                        np.zeros((T, skeleton.n_joints)), np.zeros((T, L)), np.zeros((T, L)), np.zeros(T, dtype=int),
+                        np.zeros(T), np.zeros(T, dtype=bool), np.zeros(T), lengths, 0)
+    out = DepthTrackResult(track, np.full((T, 3, 3), np.nan), np.full((T, 2), np.nan), np.full((T, 2), np.nan),
+                           np.zeros(T, dtype=int), np.zeros(T), 0, float("nan"))
+    anthropometry = None
+    if estimate_lengths:
+        from ..body.body_mesh import default_body_mesh
+
+        anthropometry = AnthropometricEstimator(skeleton, MeshDepthRenderer(default_body_mesh(skeleton), skeleton, rig,
+                                                                            backend))
+    chains = [effector_chain(skeleton, name) for name in EFFECTORS]
+    particles_set, estimate = None, None
+    if initial_pose is not None:
+        from .track import validate_initial_pose
+
+        estimate = validate_initial_pose(skeleton, initial_pose)
+        particles_set = tracker.initial_set(estimate, np.random.default_rng([seed, 0, 0]), spread=0.5)
+    for t in range(T):
+        start, cpu = time.perf_counter(), time.process_time()
+        rng = np.random.default_rng([seed, t])
+        depth = np.asarray(frames[t], dtype=np.float32)
+        if depth.shape != (camera.height, camera.width):
+            raise InputError(f"depth frame is {depth.shape[1]}×{depth.shape[0]}, the camera is "
+                             f"{camera.width}×{camera.height}", source="depth", where=f"frame {t}")
+        mask = depth_foreground(depth, background, max_depth)
+        out.foreground[t] = int(mask.sum())
+        likelihood = DepthLikelihood(depth, skeleton, tracker.bone_lengths, renderer, rig, mask, truncation=truncation)
+        source = None if estimate is None else _torso_source(skeleton, estimate, tracker.bone_lengths)
+        extrema = geodesic_extrema(depth, camera, mask, source=source) if likelihood.available else None
+        if particles_set is None:  # online initialisation (B.3)
+            labels = fork_labels(extrema) if extrema is not None else None
+            if labels is not None:
+                pose, cost = initialise_pose(skeleton, tracker.bone_lengths, camera, extrema, labels, likelihood,
+                                             config, rng)
+                if cost <= init_threshold:
+                    estimate, out.init_frame, out.init_cost = pose, t, cost
+                    particles_set = tracker.initial_set(pose, np.random.default_rng([seed, t, 0]), spread=0.5)
+            if particles_set is None:
+                track.frames = t + 1
+                _report(progress, t, T, out)
+                if should_stop is not None and should_stop():
+                    break
+                continue
+        if initial_pose is not None and t == 0:
+            out.init_cost = float(np.mean([likelihood.cost(estimate, likelihood.region(
+                layer.region_joints, estimate, descendants=l > 0)) for l, layer in enumerate(config.layers)])) \
+                if likelihood.available else float("nan")
+        targets, assigned = {}, np.full(3, -1)
+        if extrema is not None and len(extrema):
+            assigned = assign_effectors(skeleton, estimate, tracker.bone_lengths, extrema.candidates, chains)
+            for k, name in enumerate(EFFECTORS):
+                if assigned[k] >= 0:
+                    targets[name] = extrema.candidates[assigned[k]]
+                    out.detections[t, k] = targets[name]
+        particles_set, estimate, diagnostics, used = tracker.step(particles_set, likelihood, targets, rng)
+        for detection in used:
+            out.ik_weight[t, 0 if config.layers[detection.layer].name == "right arm" else 1] = detection.ik_weight
+        out.ik_share[t] = [tracker.share[l] for l in sorted(tracker.arm_layers)]
+        if anthropometry is not None and not anthropometry.done and extrema is not None:
+            ready = anthropometry.observe(camera, estimate, tracker.bone_lengths, depth, mask, extrema, assigned[1:],
+                                          source)
+            if ready:
+                tracker.set_lengths(anthropometry.lengths(tracker.bone_lengths))
+                track.bone_lengths = tracker.bone_lengths
+        _record(track, t, skeleton, tracker.bone_lengths, particles_set, estimate, diagnostics,
+                time.perf_counter() - start)
+        out.cpu_seconds[t] = time.process_time() - cpu
+        if t > 0 and out.init_frame == t:  # frames before the initialisation keep its pose
+            track.poses[:t], track.joint_positions[:t] = estimate, track.joint_positions[t]
+        _report(progress, t, T, out)
+        if should_stop is not None and should_stop():
+            break
+    if particles_set is None:
+        raise InputError("no frame showed the subject facing the sensor with head and both hands apart (the "
+                         "online initialisation's fork pattern); give an initial pose", source="depth")
+    out.anthropometry = anthropometry.summary() if anthropometry is not None else {}
+    out.anthropometry["bone_lengths"] = dict(zip(skeleton.joint_names, np.round(tracker.bone_lengths, 4).tolist()))
+    return out
+
+
+def assign_effectors(skeleton, pose, lengths, candidates, chains, side_margin=0.05, reach_margin=1.1):
+    """Candidate index per effector of :data:`EFFECTORS` (−1: none), in two passes.
+
+    First eq. 3.21: closest pairs within the gates around the effectors predicted by the previous
+    pose.  Then, for a hand left without one (its arm lost, or moving faster than the gate), the
+    nearest remaining candidate on its side of the torso (``side_margin`` metres past the
+    sagittal plane) within ``reach_margin`` times the arm's length of its shoulder: a re-entry
+    for the IK particles, which the likelihood weighs like any other.
+    """
+    joints = skeleton.joint_positions(pose, lengths)[0]
+    predicted = effector_positions(skeleton, joints, chains)
+    assigned = assign(candidates, predicted, [GATES[name] for name in EFFECTORS])
+    index = skeleton.joint_index
+    lateral = joints[index["lshoulder"]] - joints[index["rshoulder"]]
+    lateral /= np.linalg.norm(lateral)
+    middle = 0.5 * (joints[index["lshoulder"]] + joints[index["rshoulder"]])
+    for k, name in enumerate(EFFECTORS):
+        if name == "head" or assigned[k] >= 0:
+            continue
+        side = 1.0 if name == "lhand" else -1.0
+        shoulder = joints[index[f"{name[0]}shoulder"]]
+        reach = reach_margin * lengths[[index[f"{name[0]}{j}"] for j in ("elbow", "wrist", "hand")]].sum()
+        free = [m for m in range(len(candidates)) if m not in assigned
+                and side * (candidates[m] - middle) @ lateral > side_margin
+                and np.linalg.norm(candidates[m] - shoulder) <= reach]
+        if free:
+            assigned[k] = min(free, key=lambda m: np.linalg.norm(candidates[m] - predicted[k]))
+    return assigned
+
+
+def _torso_source(skeleton, pose, lengths, drop=0.1):
+    """The geodesic source near the tracked torso: the middle of spine and neck, lowered by ``drop``."""
+    joints = skeleton.joint_positions(pose, lengths)[0]
+    return 0.5 * (joints[skeleton.joint_index["spine"]] + joints[skeleton.joint_index["neck"]]) - [0.0, 0.0, drop]
+
+
+def _record(track, t, skeleton, lengths, particles, estimate, diagnostics, seconds):
+    track.poses[t] = estimate
+    track.joint_positions[t] = skeleton.joint_positions(estimate, lengths)[0]
+    track.spread_mm[t], track.mirrored_mass[t] = posterior_joint_statistics(skeleton, particles, lengths)
+    track.survival[t] = diagnostics.survival
+    track.betas[t] = diagnostics.betas
+    track.evaluations[t] = diagnostics.evaluations
+    track.observed[t] = diagnostics.observed
+    track.seconds[t] = seconds
+    track.frames = t + 1
+
+
+def _report(progress, t, T, out):
+    if progress is not None:
+        progress(t + 1, T, out)
+
+
+LOWER_LEG_BONES = ("lknee", "rknee", "lankle", "rankle")
+
+
+def upper_body_mesh(skeleton, bone_lengths=None):
+    """The tracking body of the upper-body mode: :func:`addon.body.body_mesh.tracking_body_mesh`
+    (the likelihood's coarse tessellation) without shins and feet, which no upper-body box holds."""
+    from ..body.body_mesh import tracking_body_mesh
+    from ..body.skinning import BodyMesh
+
+    mesh = tracking_body_mesh(skeleton, bone_lengths)
+    strongest = np.array(mesh.bone_names)[mesh.weights.argmax(axis=1)]
+    keep = ~np.isin(strongest, LOWER_LEG_BONES)
+    triangles = mesh.triangles[keep[mesh.triangles].all(axis=1)]
+    used = np.unique(triangles)
+    renumber = np.full(mesh.n_vertices, -1)
+    renumber[used] = np.arange(len(used))
+    return BodyMesh(mesh.rest_vertices[used], renumber[triangles], mesh.weights[used], mesh.bone_names,
+                    mesh.rest_bone_heads, mesh.rest_bone_tails, mesh.vertex_parts[used], mesh.part_names)
