@@ -27,7 +27,8 @@ CALIBRATION = FIXTURES / "calibration"
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 CMU_ASF = SHARED / "data" / "cmu_asf" / "13.asf"
 CMU_AMC = SHARED / "data" / "mocap6" / "amc" / "13_30.amc"
-OPERATORS = ("add_default_body", "rig_selected_mesh", "import_motion", "import_calibration", "export_calibration")
+OPERATORS = ("add_default_body", "rig_selected_mesh", "import_motion", "import_calibration", "export_calibration",
+             "attach_footage", "add_synthetic_take")
 
 
 @pytest.fixture(scope="module", autouse=True)
