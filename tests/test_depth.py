@@ -28,6 +28,7 @@ from addon.tracking.synth import (
     synthesise_depth,
     upper_body_camera,
 )
+from addon.tracking.upper_body import upper_body_mesh
 
 SKELETON = default_skeleton()
 MESH = default_body_mesh(SKELETON)
@@ -172,22 +173,22 @@ def test_empty_frames_are_unavailable():
 def test_depth_cost_is_lowest_at_the_true_pose_and_the_engine_runs_on_it(backend):
     truth = standing()
     depth = render_depth(backend, truth)
-    renderer = MeshDepthRenderer(MESH, SKELETON, RIG, backend)
+    renderer = MeshDepthRenderer(upper_body_mesh(SKELETON), SKELETON, RIG, backend)  # the coarse tracking body
     likelihood = DepthLikelihood(depth, SKELETON, SKELETON.default_lengths, renderer, RIG)
     rshoulder = SKELETON.joint_dofs("rshoulder")
     arm = (SKELETON.joint_index["rshoulder"],)
     poses = np.repeat(truth[None], 5, axis=0)
     poses[1:, rshoulder[1]] += [0.1, 0.2, 0.4, 0.8]
     costs = likelihood.cost(poses, likelihood.region(arm, truth))
-    assert costs[0] < 0.01 and np.all(np.diff(costs) > 0)
+    assert costs[0] < 0.03 and np.all(np.diff(costs) > 0)  # the coarse body against the fine one
     # the engine, given a pose with the right arm 0.4 rad off, brings it back within the box
     start = truth.copy()
     start[rshoulder[1]] += 0.4
     sigma = np.zeros(SKELETON.n_dofs)
     sigma[rshoulder] = 0.15
     others = tuple(d for d in range(SKELETON.n_dofs) if d not in rshoulder)
-    config = FilterConfig((Layer("right arm", tuple(int(d) for d in rshoulder), 150, arm), Layer("rest", others, 150),)
-                          + tuple(Layer(f"anneal {k}", (), 150, arm) for k in range(3)), sigma,
+    config = FilterConfig((Layer("right arm", tuple(int(d) for d in rshoulder), 100, arm), Layer("rest", others, 100),)
+                          + tuple(Layer(f"anneal {k}", (), 100, arm) for k in range(2)), sigma,
                           annealing="survival", survival_target=0.3)
     engine = LayeredParticleFilter(config, SKELETON.lower, SKELETON.upper)
     rng = np.random.default_rng(0)

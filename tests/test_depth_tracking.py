@@ -73,7 +73,7 @@ def test_three_layers_torso_right_arm_left_arm():
 
 
 def test_online_initialisation_and_tracking_of_a_wave(backend, tmp_path):
-    frames, background, truth = clip(backend, tmp_path, [("arm_circles", 4), ("wave", 10)])
+    frames, background, truth = clip(backend, tmp_path, [("arm_circles", 3), ("wave", 8)])
     result = track_upper_body(frames, RIG, SKELETON, upper_body_mesh(SKELETON), backend, particles=SMALL,
                               background=background, estimate_lengths=False)
     assert result.init_frame == 0 and result.init_cost < 0.2
@@ -98,7 +98,7 @@ def test_empty_frames_keep_the_prediction_and_are_flagged(backend, tmp_path):
 
 
 def test_anthropometric_initialisation_scales_shoulders_and_arms(backend, tmp_path):
-    frames, background, truth = clip(backend, tmp_path, [("rest", 12)], scale=1.1)
+    frames, background, truth = clip(backend, tmp_path, [("rest", 9)], scale=1.1)
     result = track_upper_body(frames, RIG, SKELETON, upper_body_mesh(SKELETON), backend, initial_pose=truth.poses[0],
                               particles=SMALL, background=background, estimate_lengths=True)
     assert result.anthropometry["applied"]

@@ -42,6 +42,7 @@ import cv2
 import numpy as np
 
 from ..body.errors import InputError
+from ..body.skinning import skin
 from .observations import clean
 
 DEPTH_SUFFIXES = (".png", ".npy")
@@ -146,15 +147,22 @@ class MeshDepthRenderer:
     """Depth of the skinned body mesh for P poses through a backend of :mod:`addon.tracking.render`.
 
     ``renderer(poses, bone_lengths, boxes) → P×C×H×W float32`` camera-frame z (inf = no body),
-    view ``c``'s box in ``[:, c, :h_c, :w_c]``.
+    view ``c``'s box in ``[:, c, :h_c, :w_c]``.  :meth:`depth_and_joints` also returns the joint
+    positions of the one forward-kinematics pass it skins with (the likelihood's collision term
+    needs them).
     """
 
     def __init__(self, mesh, skeleton, rig, backend):
         self.mesh, self.skeleton, self.rig, self.backend = mesh, skeleton, rig, backend
 
     def __call__(self, poses, bone_lengths, boxes=None):
-        return self.backend.render(poses, bone_lengths, self.mesh, self.skeleton, self.rig, depth=True,
-                                   boxes=boxes).depth
+        return self.depth_and_joints(poses, bone_lengths, boxes)[0]
+
+    def depth_and_joints(self, poses, bone_lengths, boxes=None):
+        fk = self.skeleton.forward_kinematics(poses, bone_lengths)
+        vertices = skin(self.mesh, self.skeleton, fk.bone_transforms)
+        depth = self.backend.render_vertices(vertices, self.mesh.triangles, self.rig, depth=True, boxes=boxes).depth
+        return depth, fk.joint_positions
 
 
 def layer_boxes(skeleton, bone_lengths, rig, joints, mean_pose, margin, descendants=True):
@@ -248,13 +256,16 @@ class DepthLikelihood:
         poses = np.atleast_2d(poses)
         region = region or self.full
         lengths = self.bone_lengths if bone_lengths is None else np.asarray(bone_lengths, dtype=float)
-        joints = self.skeleton.joint_positions(poses, lengths)
-        total = self.collision_weight * self.skeleton.collision_depth(joints, lengths)
         views = [v for v in self.views if region.boxes[v, 2] > region.boxes[v, 0] and region.boxes[v, 3] > region.boxes[v, 1]]
+        if hasattr(self.renderer, "depth_and_joints") and views:
+            rendered, joints = self.renderer.depth_and_joints(poses, lengths, boxes=region.boxes)
+        else:
+            rendered = self.renderer(poses, lengths, boxes=region.boxes) if views else None
+            joints = self.skeleton.joint_positions(poses, lengths)
+        total = self.collision_weight * self.skeleton.collision_depth(joints, lengths)
         if not views:
             return total
         tau2 = self.truncation ** 2
-        rendered = self.renderer(poses, lengths, boxes=region.boxes)
         for v in views:
             x0, y0, x1, y1 = region.boxes[v]
             target = self.target[v, y0:y1, x0:x1]

@@ -366,7 +366,8 @@ class DepthTrackResult:
     ``ik_share`` T×2 (right, left arm), ``ik_weight`` T×2 (posterior weight of the IK particles,
     NaN without a detection), ``foreground`` T (pixels), ``cpu_seconds`` T (processor time of the
     frame, all threads: the cost on a shared machine), ``init_frame`` (the frame the online
-    initialisation accepted, 0 with a given pose), ``init_cost``, ``anthropometry`` (B.3 summary).
+    initialisation accepted, 0 with a given pose, −1 while still waiting), ``init_cost``,
+    ``anthropometry`` (B.3 summary).
     """
 
     track: TrackResult
@@ -416,7 +417,7 @@ def track_upper_body(frames, rig, skeleton, mesh, backend, initial_pose=None, bo
                         np.zeros((T, skeleton.n_joints)), np.zeros((T, L)), np.zeros((T, L)), np.zeros(T, dtype=int),
                         np.zeros(T), np.zeros(T, dtype=bool), np.zeros(T), lengths, 0)
     out = DepthTrackResult(track, np.full((T, 3, 3), np.nan), np.full((T, 2), np.nan), np.full((T, 2), np.nan),
-                           np.zeros(T, dtype=int), np.zeros(T), 0, float("nan"))
+                           np.zeros(T, dtype=int), np.zeros(T), 0 if initial_pose is not None else -1, float("nan"))
     anthropometry = None
     if estimate_lengths:
         from ..body.body_mesh import default_body_mesh

@@ -150,7 +150,7 @@ def run_track(args, parser):
     def report(done, total, result):
         t = done - 1
         track = result.track
-        if t < result.init_frame or (t == 0 and pose is None and not track.observed[0]):
+        if result.init_frame < 0:
             progress(f"frame {done}/{total}: waiting for the subject to face the sensor (initialisation)")
             return
         line = f"frame {done}/{total}: {track.seconds[t]:.2f} s, spread {track.spread_mm[t, joints].mean():.0f} mm"
