@@ -9,7 +9,11 @@ rate, as :class:`addon.tracking.filter.LayeredParticleFilter`); in an arm layer 
 hand detection a share of the particles are IK particles (eq. 3.23: swing–twist IK of the arm to
 the detection with random swivel rotations, :mod:`addon.tracking.ik`), and the share follows the
 IK survival rate (more IK particles when they carry more than half the weight, fewer otherwise,
-at least 25 % of each kind).  The head detection is only used for the assignment and the
+at least 25 % of each kind).  When the hand gives no extremum — fists at the chin in the punches'
+guard, where the bent elbows are the extrema instead — an extremum within ``ELBOW_GATE`` of the
+predicted elbow drives IK particles that swing the upper arm onto it (§3.5.2 allows any joint;
+measured on the punch segment from the true pose: 89 mm mean upper-body error against 137 mm
+with hand detections only).  The head detection is only used for the assignment and the
 initialisation: the head moves rigidly with the torso (B.2).  Without a detection a layer is
 plain HPF.  The legs are not tracked (they keep the initial pose).
 
@@ -54,7 +58,7 @@ from .filter import (
     systematic_resample,
 )
 from .geodesic import assign, fork_labels, geodesic_extrema, shoulder_breadth
-from .ik import ChainIK, effector_chain, effector_positions
+from .ik import ChainIK, EffectorChain, effector_chain, effector_positions
 from .presets import base_sigma
 from .track import TrackResult, posterior_joint_statistics
 
@@ -71,6 +75,8 @@ UPPER_BODY_JOINTS = ("neck", "head_top", "lshoulder", "lelbow", "lwrist", "lhand
 PARTICLES = (120, 80, 80)
 ARM_SIGMA = 0.2  # radians per frame for shoulders and elbows (the presets' base σ)
 GATES = {"head": 0.25, "lhand": 0.35, "rhand": 0.35}  # metres (Υ of eq. 3.21: motion per frame + part size)
+ELBOW_GATE = 0.15  # metres: a candidate this close to a predicted elbow (and to no hand) is that elbow
+ELBOW_TOLERANCE = 0.08  # metres an elbow IK particle may miss its candidate by (the surface lies outside the joint)
 # the head candidate (the centroid of the head's top 12 cm of surface) relative to the head's effector point:
 # this far above it and in front of it along the viewing ray (measured on the default body)
 HEAD_ABOVE, HEAD_IN_FRONT = 0.115, 0.05
@@ -144,12 +150,19 @@ class UpperBodyFilter:
         self.bone_lengths = np.asarray(bone_lengths, dtype=float)
         self.ik = {l: ChainIK(self.skeleton, effector_chain(self.skeleton, name), self.bone_lengths)
                    for l, name in self.arm_layers.items()}
+        index = self.skeleton.joint_index
+        self.elbow_ik = {}
+        for l, name in self.arm_layers.items():
+            shoulder, elbow = index[f"{name[0]}shoulder"], index[f"{name[0]}elbow"]
+            chain = EffectorChain(f"{name[0]}elbow", shoulder, -1, shoulder, elbow, 1.0)  # the shoulder swings alone
+            self.elbow_ik[l] = ChainIK(self.skeleton, chain, self.bone_lengths, tolerance=ELBOW_TOLERANCE)
 
     def initial_set(self, pose, rng, spread=1.0):
         return self.engine.initial_set(pose, rng, spread)
 
     def step(self, particles, likelihood, targets, rng):
-        """Filter one frame; ``targets`` maps effector names to assigned detections (3,).
+        """Filter one frame; ``targets`` maps effector names (and ``lelbow``/``relbow``) to assigned
+        detections (3,); an arm layer uses its hand's, else its elbow's.
 
         Returns the particle set, the estimate, :class:`FrameDiagnostics` and the per-arm-layer
         :class:`LayerDetection` list.
@@ -175,9 +188,13 @@ class UpperBodyFilter:
                 continue
             ik_rows = np.zeros(0, dtype=int)
             target = targets.get(self.arm_layers.get(l)) if self.detector else None
+            solver = self.ik.get(l)
+            if target is None and self.detector and l in self.arm_layers:
+                target = targets.get(self.arm_layers[l][0] + "elbow")
+                solver = self.elbow_ik[l]
             if target is not None:
                 rows = rng.choice(len(states), round(self.share[l] * len(states)), replace=False)
-                solved, ok = self.ik[l].solve(states[rows], target, rng)
+                solved, ok = solver.solve(states[rows], target, rng)
                 ik_rows = rows[ok]
                 states[ik_rows] = solved[ok]
             costs = likelihood.cost(states, likelihood.region(layer.region_joints, mean, descendants=l > 0))
@@ -464,6 +481,10 @@ def track_upper_body(frames, rig, skeleton, mesh, backend, initial_pose=None, bo
         targets, assigned = {}, np.full(3, -1)
         if extrema is not None and len(extrema):
             assigned = assign_effectors(skeleton, estimate, tracker.bone_lengths, extrema.candidates, chains)
+            for k, name in enumerate(("lelbow", "relbow")):
+                if assigned[3 + k] >= 0:
+                    targets[name] = extrema.candidates[assigned[3 + k]]
+            assigned = assigned[:3]
             for k, name in enumerate(EFFECTORS):
                 if assigned[k] >= 0:
                     targets[name] = extrema.candidates[assigned[k]]
@@ -495,17 +516,20 @@ def track_upper_body(frames, rig, skeleton, mesh, backend, initial_pose=None, bo
 
 
 def assign_effectors(skeleton, pose, lengths, candidates, chains, side_margin=0.05, reach_margin=1.1):
-    """Candidate index per effector of :data:`EFFECTORS` (−1: none), in two passes.
+    """Candidate index (−1: none) per effector of :data:`EFFECTORS` and then per elbow (left, right),
+    in two passes.
 
-    First eq. 3.21: closest pairs within the gates around the effectors predicted by the previous
-    pose.  Then, for a hand left without one (its arm lost, or moving faster than the gate), the
+    First eq. 3.21: closest pairs within the gates around the effectors (and, with the smaller
+    ``ELBOW_GATE``, the elbows) predicted by the previous pose.  Then, for a hand left without one (its arm lost, or moving faster than the gate), the
     nearest remaining candidate on its side of the torso (``side_margin`` metres past the
     sagittal plane) within ``reach_margin`` times the arm's length of its shoulder: a re-entry
     for the IK particles, which the likelihood weighs like any other.
     """
     joints = skeleton.joint_positions(pose, lengths)[0]
     predicted = effector_positions(skeleton, joints, chains)
-    assigned = assign(candidates, predicted, [GATES[name] for name in EFFECTORS])
+    elbows = joints[[skeleton.joint_index["lelbow"], skeleton.joint_index["relbow"]]]
+    assigned = assign(candidates, np.concatenate([predicted, elbows]),
+                      [GATES[name] for name in EFFECTORS] + [ELBOW_GATE, ELBOW_GATE])
     index = skeleton.joint_index
     lateral = joints[index["lshoulder"]] - joints[index["rshoulder"]]
     lateral /= np.linalg.norm(lateral)
