@@ -175,8 +175,9 @@ def surface_probability(points, eta, rig, maps):
 
 
 def cluster_limits(skeleton, bone_lengths, voxel=VOXEL):
-    """(ϑ_tol, ϑ_min, ϑ_max) of the clustering from anthropometrics: ϑ_tol joins face and
-    diagonal neighbours; ϑ_min is a fifth of a hand's surface, ϑ_max twice the head's (in voxels)."""
+    """(ϑ_tol, ϑ_min, ϑ_max, ϑ_merge) of the clustering from anthropometrics: ϑ_tol joins face and
+    diagonal neighbours; ϑ_min is a fifth of a hand's surface, ϑ_max twice the head's (in voxels);
+    clusters short of views whose centres are closer than a head (ϑ_merge) are one part."""
     lengths = np.asarray(bone_lengths, float)
 
     def length(name, fallback):
@@ -187,32 +188,52 @@ def cluster_limits(skeleton, bone_lengths, voxel=VOXEL):
     head_radius = 0.4 * length("head_top", 0.24)
     hand_area = 2 * np.pi * hand_radius * hand + 4 * np.pi * hand_radius ** 2
     head_area = 4 * np.pi * head_radius ** 2
-    return 1.8 * voxel, max(3, int(0.2 * hand_area / voxel ** 2)), int(2.0 * head_area / voxel ** 2) + 1
+    return (1.8 * voxel, max(3, int(0.2 * hand_area / voxel ** 2)), int(2.0 * head_area / voxel ** 2) + 1,
+            2.0 * head_radius)
 
 
-def cluster_candidates(points, terms, threshold, tolerance, min_size, max_size, min_views=MIN_VIEWS):
+def _groups(points, distance):
+    """Labels of the connected components of points joined within ``distance`` (kd-tree)."""
+    pairs = cKDTree(points).query_pairs(distance, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(points),) * 2)
+    return connected_components(graph, directed=False)
+
+
+def cluster_candidates(points, terms, threshold, tolerance, min_size, max_size, merge=0.0, min_views=MIN_VIEWS):
     """Candidates (U×3): probability-weighted centroids of the Euclidean clusters of the points
     with Prob ≥ Γ (eq. 3.26) whose size is within [ϑ_min, ϑ_max]; with sizes and rejections.
 
     ``terms`` (C×N) are the per-camera terms of Prob (:func:`surface_probability`).  A cluster
-    must also draw at least :data:`VIEW_SHARE` of its probability from each of ``min_views``
-    cameras: a part seen as skin by one camera only is most often a phantom volume of the hull
-    on that camera's ray through a real part (the visual hull of few views has such ghosts).
+    must draw at least :data:`VIEW_SHARE` of its probability from each of ``min_views`` cameras:
+    a part seen as skin by one camera only is most often a phantom volume of the hull on that
+    camera's ray through a real part (the visual hull of few views has such ghosts).  Clusters
+    short of views whose centres lie within ``merge`` of each other are first joined: the faces
+    of one part seen by different cameras, split where no camera sees the surface between them
+    (the head between raised arms).
     """
     prob = terms.sum(axis=0)
     keep = prob >= threshold
     likely, weight = points[keep], prob[keep]
     if not len(likely):
         return Detections(np.zeros((0, 3)), surface_points=len(points))
-    pairs = cKDTree(likely).query_pairs(tolerance, output_type="ndarray")
-    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(likely),) * 2)
-    count, labels = connected_components(graph, directed=False)
-    sizes = np.bincount(labels, minlength=count)
-    mass = np.bincount(labels, weight, count)
-    centroids = np.stack([np.bincount(labels, weight * likely[:, k], count) for k in range(3)], axis=1) / mass[:, None]
-    per_camera = np.stack([np.bincount(labels, t[keep], count) for t in terms]) / mass  # C×clusters
-    views = np.sum(per_camera >= VIEW_SHARE, axis=0)
-    small, large = sizes < min_size, sizes > max_size
+    count, labels = _groups(likely, tolerance)
+
+    def summarise(labels, count):
+        mass = np.bincount(labels, weight, count)
+        centres = np.stack([np.bincount(labels, weight * likely[:, k], count) for k in range(3)], axis=1) / mass[:, None]
+        per_camera = np.stack([np.bincount(labels, t[keep], count) for t in terms]) / mass  # C×clusters
+        return np.bincount(labels, minlength=count), centres, np.sum(per_camera >= VIEW_SHARE, axis=0)
+
+    sizes, centroids, views = summarise(labels, count)
+    lonely = np.flatnonzero((sizes >= min_size) & (views < min_views))
+    if merge > 0 and len(lonely) > 1:  # faces of one part seen by different cameras, split apart
+        joined = np.arange(count)
+        joined[lonely] = lonely[_groups(centroids[lonely], merge)[1]]
+        labels = np.unique(joined, return_inverse=True)[1][labels]
+        count = labels.max() + 1
+        sizes, centroids, views = summarise(labels, count)
+    small = sizes < min_size
+    large = sizes > max_size
     single = ~small & ~large & (views < min_views)
     good = ~small & ~large & ~single
     rejected = {"small clusters": int(small.sum()), "large clusters": int(large.sum()),
@@ -353,7 +374,7 @@ class DetectionGuidance:
         self.candidates = np.asarray(candidates, float).reshape(-1, 3)
         self.targets, self.parts = dict(targets), tuple(parts)
         self.blocked, self.shares, self.notes = dict(blocked or {}), dict(shares or {}), list(notes)
-        self._ik = {}
+        self._ik, self._explored = {}, set()
 
     def share(self, layer_index, default):
         return self.shares.get(layer_index, default)
@@ -365,8 +386,10 @@ class DetectionGuidance:
 
     def propose(self, layer, states, share, rng):
         """Mix IK particles into a layer's propagated particles (eq. 3.23): a share of them, drawn at
-        random, is moved by IK onto each assigned effector of the layer.  Returns the particles,
-        the mask of IK particles (None when the layer falls back to plain HPF) and a note."""
+        random, is moved by IK onto each assigned effector of the layer.  The first layer of an
+        effector in the frame samples swivel angles; later ones (the elbow after the shoulder)
+        take the pure swing, keeping the swivel the earlier layer selected.  Returns the
+        particles, the mask of IK particles (None when the layer falls back to plain HPF) and a note."""
         wanted = [e for e in layer.effectors if e in self.parts]
         reasons = [f"{e}: {self.blocked[e]}" for e in wanted if e in self.blocked]
         active = [e for e in wanted if e in self.targets]
@@ -380,7 +403,9 @@ class DetectionGuidance:
         moved = np.ones(len(chosen), dtype=bool)
         solved_any = False
         for name in active:
-            solved, ok = self._solver(name).solve(states[chosen], self.targets[name], rng)
+            solved, ok = self._solver(name).solve(states[chosen], self.targets[name], rng,
+                                                  swivel=name not in self._explored)
+            self._explored.add(name)
             if ok.mean() < MIN_REACH:
                 reasons.append(f"{name}: target out of reach")
                 continue

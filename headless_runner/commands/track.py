@@ -52,7 +52,79 @@ def register(subparsers):
     parser.add_argument("--checkpoint-every", type=int, default=10, help="frames between checkpoints (default 10)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-blend", action="store_true", help="skip track.blend")
+    parser.add_argument("--rgb", type=Path, help="RGB footage for the part detector of the DD-HPF presets: one folder "
+                                                 "or video per camera (default: --footage, or the synth composites)")
+    parser.add_argument("--skin-model", type=Path, help="skin colour model of the part detector (train-skin output)")
+    parser.add_argument("--skin-train", type=Path,
+                        help="train the skin colour model on this synth folder (saved as skin_colour.npz in --out)")
     parser.set_defaults(handler=run, command_parser=parser)
+
+    skin = subparsers.add_parser(
+        "train-skin", help="train the skin colour model of the DD-HPF part detector (Jones & Rehg histograms)",
+        description="Learn skin and non-skin RGB histograms from synthetic takes (their composite footage, labelled "
+                    "by the flat skin colour of the rgb renders) and/or frames you marked: --images DIR with a mask "
+                    "of the same name in --masks DIR (255 = skin, 0 = not skin, other values unlabelled).")
+    skin.add_argument("--out", type=Path, required=True, help="model file to write (.npz)")
+    skin.add_argument("--synth", type=Path, action="append", default=[], help="a synth folder (repeatable)")
+    skin.add_argument("--images", type=Path, help="folder of marked frames")
+    skin.add_argument("--masks", type=Path, help="folder of their masks")
+    skin.add_argument("--every", type=int, default=5, help="use every N-th synthetic frame (default 5)")
+    skin.add_argument("--base", type=Path, help="add to this model instead of starting empty")
+    skin.set_defaults(handler=train_skin, command_parser=skin)
+
+
+def train_skin(args, parser):
+    from addon.tracking.observations import IMAGE_SUFFIXES
+    from addon.tracking.skin_colour import SkinColourModel, train_from_marked, train_from_synth
+
+    if not args.synth and not args.images:
+        parser.error("give --synth and/or --images with --masks")
+    model = SkinColourModel.load(args.base) if args.base else SkinColourModel()
+    for folder in args.synth:
+        train_from_synth(folder, model, every=args.every)
+        progress(f"learnt the pixels of {folder}")
+    if args.images:
+        if not args.masks:
+            parser.error("--images needs --masks")
+        images = sorted(p for p in args.images.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        masks = [next(iter(sorted(args.masks.glob(image.stem + ".*"))), None) for image in images]
+        unmarked = [image.name for image, mask in zip(images, masks) if mask is None]
+        if unmarked:
+            parser.error(f"no mask in {args.masks} for {', '.join(unmarked)}")
+        train_from_marked(images, masks, model)
+        progress(f"learnt {len(images)} marked frames of {args.images}")
+    progress(f"{int(model.skin.sum())} skin and {int(model.nonskin.sum())} other pixels; "
+             f"wrote {model.save(args.out)}")
+    return 0
+
+
+def _detector(args, parser, rig, config):
+    """The multi-view skin detector of the detector-driven presets (None for the others)."""
+    if not config.detector_driven:
+        return None
+    from addon.body.errors import InputError
+    from addon.tracking.detection import FootageFrames, MultiViewPartDetector
+    from addon.tracking.skin_colour import SkinColourModel, train_from_synth
+
+    if args.skin_model:
+        model = SkinColourModel.load(args.skin_model)
+    elif args.skin_train:
+        model = train_from_synth(args.skin_train)
+        progress(f"trained the skin colour model on {args.skin_train}; wrote {model.save(args.out / 'skin_colour.npz')}")
+    else:
+        raise InputError("the detector-driven presets need a skin colour model: --skin-model or --skin-train",
+                         source="track")
+    footage = args.rgb or args.footage
+    if footage:
+        sources = []
+        for name in rig.names:
+            videos = sorted(footage.glob(f"{name}.*"))
+            sources.append(footage / name if (footage / name).is_dir() or not videos else videos[0])
+    elif args.synth:
+        sources = [args.synth / name / "composite" for name in rig.names]
+    else:
+        raise InputError("the detector-driven presets need RGB footage: --rgb, --footage or --synth", source="track")
+    return MultiViewPartDetector(rig, model, FootageFrames(sources, rig))
 
 
 def _views(args, parser, rig):
@@ -161,8 +233,9 @@ def run(args, parser):
     pose = _initial_pose(args, parser, skeleton, armature, truth)
     config = load_config(args.config, skeleton) if args.config else preset(args.preset, skeleton,
                                                                            args.evaluations or 3500, args.mirror_share)
-    renderer, release = _renderer(args.renderer, skeleton, rig, lengths, args.workers)
     args.out.mkdir(parents=True, exist_ok=True)
+    detector = _detector(args, parser, rig, config)
+    renderer, release = _renderer(args.renderer, skeleton, rig, lengths, args.workers)
     checkpoint = args.out / "checkpoint.npz"
 
     def report(done, total, result):
@@ -176,12 +249,16 @@ def run(args, parser):
             line += " (no foreground: prediction kept)"
         if result.bimodal[t]:
             line += f" (bimodal: {result.mirrored_mass[t]:.0%} of the weight on swapped limbs)"
+        if result.notes is not None:
+            line += f", {int(np.isfinite(result.candidates[t, :, 0]).sum())} part candidates"
+            if result.notes[t]:
+                line += f" ({result.notes[t]})"
         progress(line)
 
     try:
         result = track(silhouettes, skeleton, rig, renderer, pose, config, bone_lengths=lengths, seed=args.seed,
                        estimate_lengths=args.estimate_lengths, checkpoint=checkpoint,
-                       checkpoint_every=args.checkpoint_every, progress=report)
+                       checkpoint_every=args.checkpoint_every, progress=report, detector=detector)
     finally:
         release()
     fps = float(truth.fps) if truth is not None else scene.render.fps / scene.render.fps_base
