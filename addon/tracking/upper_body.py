@@ -72,7 +72,7 @@ LAYER_EFFECTORS = {"right arm": "rhand", "left arm": "lhand"}
 EFFECTORS = ("head", "lhand", "rhand")
 UPPER_BODY_JOINTS = ("neck", "head_top", "lshoulder", "lelbow", "lwrist", "lhand", "rshoulder", "relbow",
                      "rwrist", "rhand")
-PARTICLES = (120, 80, 80)
+PARTICLES = (100, 70, 70)
 ARM_SIGMA = 0.2  # radians per frame for shoulders and elbows (the presets' base σ)
 GATES = {"head": 0.25, "lhand": 0.35, "rhand": 0.35}  # metres (Υ of eq. 3.21: motion per frame + part size)
 ELBOW_GATE = 0.15  # metres: a candidate this close to a predicted elbow (and to no hand) is that elbow
@@ -83,13 +83,15 @@ HEAD_ABOVE, HEAD_IN_FRONT = 0.115, 0.05
 IK_SHARE = (0.25, 0.75)  # bounds of the IK-particle share (at least 25 % of each kind)
 IK_SHARE_STEP = 0.1
 MODE_RADIUS = 0.1  # metres: the arm estimate averages the particles this close to the heaviest one
+INIT_REACH_TOLERANCE = 0.25  # metres: at initialisation an arm too short for its hand still points at it
 
 
 def upper_body_config(skeleton, particles=PARTICLES, survival_target=0.3, decay=0.3, arm_sigma=ARM_SIGMA):
     """The three layers of App. B (torso, right arm, left arm) as a :class:`FilterConfig`.
 
     Torso: global translation and rotation, spine and neck; the legs' DOFs join it with σ = 0
-    (not tracked).  Boxes: the upper body (spine subtree), each arm.  β adapts to a survival
+    (not tracked).  Boxes: the torso's joints and the head (not the arms), each arm with its
+    subtree.  Shoulders and elbows diffuse by ``arm_sigma``.  β adapts to a survival
     rate of ``survival_target`` as the HPF presets; the arm layers go on diffusing the torso by
     ν = ``decay`` times its σ (Alg. 4), but never the other arm (:class:`UpperBodyFilter`).
     """
@@ -117,11 +119,10 @@ def upper_body_config(skeleton, particles=PARTICLES, survival_target=0.3, decay=
 
 @dataclass
 class LayerDetection:
-    """What one arm layer did with its detection in a frame: IK particles made and their weight."""
+    """What one arm layer did with its detection in a frame: the posterior weight of its IK particles."""
 
     layer: int
-    ik_particles: int = 0
-    ik_weight: float = float("nan")
+    ik_weight: float
 
 
 class UpperBodyFilter:
@@ -239,7 +240,7 @@ class UpperBodyFilter:
         mass = float(weights[ik_rows].sum()) if len(ik_rows) else 0.0
         step = IK_SHARE_STEP if mass > 0.5 else -IK_SHARE_STEP
         self.share[l] = float(np.clip(self.share[l] + step, *IK_SHARE))
-        return LayerDetection(l, len(ik_rows), mass)
+        return LayerDetection(l, mass)
 
 
 # ------------------------------------------------------------------------------------------ initialisation
@@ -260,7 +261,8 @@ def initialise_pose(skeleton, bone_lengths, camera, extrema, labels, likelihood,
     """Pose initialisation of B.3 from fork-labelled extrema: ``(pose, depth cost)``.
 
     Hypotheses: the facing pose with each arm set by IK to its hand (the pure swing and random
-    swivels).  Each is scored by eq. B.1, ``−½‖g − F(x)‖²/σ² − λ·mean_l C_l(x)`` (the joint limits
+    swivels; a hand beyond the default arm's reach — a taller subject — still gets the arm
+    pointing at it, within ``INIT_REACH_TOLERANCE``).  Each is scored by eq. B.1, ``−½‖g − F(x)‖²/σ² − λ·mean_l C_l(x)`` (the joint limits
     hold by construction); the best is returned with its mean partition cost.
     """
     head = extrema.candidates[labels["head"]]
@@ -269,7 +271,7 @@ def initialise_pose(skeleton, bone_lengths, camera, extrema, labels, likelihood,
     chains = [effector_chain(skeleton, name) for name in ("rhand", "lhand")]
     targets = np.array([extrema.candidates[labels[name]] for name in ("rhand", "lhand")])
     for chain, target in zip(chains, targets):
-        solver = ChainIK(skeleton, chain, bone_lengths)
+        solver = ChainIK(skeleton, chain, bone_lengths, tolerance=INIT_REACH_TOLERANCE)
         swung, _ = solver.solve(states[:1], target, rng, swivel=False)
         swivelled, _ = solver.solve(states[1:], target, rng)
         states = np.concatenate([swung, swivelled])
