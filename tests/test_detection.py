@@ -8,14 +8,28 @@ from addon.body.cameras import default_ring
 from addon.body.errors import InputError
 from addon.body.procedural import sequence
 from addon.body.skeleton import default_skeleton
-from addon.tracking.detection import (DetectionCostLikelihood, DetectionGuidance, Detections, FootageFrames,
-                                      MultiViewPartDetector, assign, frame_guidance, inside_silhouettes,
-                                      surface_points, visibility, visual_hull)
+from addon.tracking.detection import (
+    DetectionCostLikelihood,
+    DetectionGuidance,
+    Detections,
+    FootageFrames,
+    MultiViewPartDetector,
+    assign,
+    frame_guidance,
+    inside_silhouettes,
+    surface_points,
+    visibility,
+    visual_hull,
+)
 from addon.tracking.filter import FilterConfig, Layer, LayeredParticleFilter
 from addon.tracking.ik import ChainIK, effector_chain, effector_positions
 from addon.tracking.presets import load_config, preset
 from addon.tracking.render import FastRenderer
-from addon.tracking.skin_colour import SkinColourModel, train_from_marked, train_from_synth
+from addon.tracking.skin_colour import (
+    SkinColourModel,
+    train_from_marked,
+    train_from_synth,
+)
 from addon.tracking.synth import Noise, read_ground_truth, synthesise
 
 SKELETON = default_skeleton()
@@ -296,3 +310,25 @@ def test_detector_driven_presets_and_config(tmp_path):
     path.write_text('preset = "DD-HPF"\nik_min_share = 0.6\n')
     with pytest.raises(InputError, match="IK shares"):
         load_config(path, SKELETON)
+
+
+def test_track_takes_rgb_images_and_an_image_detector(takes):
+    from addon.tracking.likelihood import CapsuleRenderer
+    from addon.tracking.observations import load_views
+    from addon.tracking.track import track
+
+    root, rig = takes
+    truth = read_ground_truth(root / "test")
+    silhouettes = load_views({name: root / "test" / name / "silhouette" for name in rig.names}, rig)
+    footage = FootageFrames([root / "test" / name / "composite" for name in rig.names], rig)
+    model = train_from_synth(root / "train", every=1)
+    config = preset("DD-HPF+", SKELETON, 320)
+    result = track(silhouettes, SKELETON, rig, CapsuleRenderer(SKELETON, rig), truth.poses[0], config,
+                   detector=model, images=footage)
+    found = np.isfinite(result.candidates[:, :, 0]).sum(axis=1)
+    assert np.all(found >= 2) and result.complete
+    with pytest.raises(InputError, match="image part detector"):
+        track(silhouettes, SKELETON, rig, CapsuleRenderer(SKELETON, rig), truth.poses[0], config, images=footage)
+    with pytest.raises(InputError, match="2 image frames for 3"):
+        track(silhouettes, SKELETON, rig, CapsuleRenderer(SKELETON, rig), truth.poses[0], config, detector=model,
+              images=[footage[0], footage[1]])

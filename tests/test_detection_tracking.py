@@ -73,7 +73,7 @@ def test_detections_bring_the_fast_arms_back(scene):
 
 
 def test_bad_detections_fall_back_to_plain_hpf(scene):
-    rig, renderer, silhouettes, truth, chains, ends = scene
+    rig, renderer, silhouettes, truth, _, ends = scene
     far = ends[:, :1] + np.array([0.0, 0.0, 1.5])  # above the head: outside every silhouette
     detector = TruthDetector(rig, ends[:, :1] + [0.0, -3.0, 0.0], extra=far)  # the "head" 3 m away: no gate holds it
     result = track(silhouettes[:3], SKELETON, rig, renderer, truth[0], preset("DD-HPF", SKELETON, 350), seed=1,
@@ -85,7 +85,7 @@ def test_bad_detections_fall_back_to_plain_hpf(scene):
 
 
 def test_resume_with_detections_matches_an_uninterrupted_run(scene, tmp_path):
-    rig, renderer, silhouettes, truth, chains, ends = scene
+    rig, renderer, silhouettes, truth, _, ends = scene
     config = preset("DD-HPF+5+1", SKELETON, 400)
     args = (silhouettes[:5], SKELETON, rig, renderer, truth[0], config)
     whole = track(*args, seed=2, detector=TruthDetector(rig, ends))

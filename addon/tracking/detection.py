@@ -7,11 +7,13 @@ Per frame:
    occupancy (the two-step route of §3.5.3.1).
 2. **Visibility** η_c(q) = −r̂_c·n̂_q for points that pass a z-buffer test in camera c, 0 otherwise,
    normalised over the cameras (eq. 3.24; r̂_c is the viewing ray, the per-pixel form of ẑ_c).
-3. **Probability** Prob(q) = Σ_c η_c(q)·T_c(proj_c(q)) from the part detector's maps (eq. 3.25);
-   detections outside the silhouettes never reach a surface point.
+3. **Probability** Prob(q) = Σ_c η_c(q)·T_c(proj_c(q)) from the part detector's maps (eq. 3.25),
+   read inside the observed silhouettes only: detections outside them never reach a surface point.
 4. **Filtering**: Q' = {q : Prob(q) ≥ Γ} (eq. 3.26), Euclidean clusters of Q' (kd-tree, distance
    tolerance ϑ_tol, sizes ϑ_min..ϑ_max from the hand and head surface areas); the centroids are
-   the 3D candidates.
+   the 3D candidates.  Two additions against the phantom volumes of a hull of few views (measured
+   on benchmarks/bench_detection.py): a candidate must be seen as a part by two cameras, and
+   faces of one part that no camera links (the head between raised arms) are joined first.
 5. **Assignment** to end-effectors from the previous pose (eq. 3.21): pairs of least distance
    inside each effector's gate Υ_n, taken greedily until none is left.
 
@@ -53,8 +55,8 @@ DD_CAP = 0.3  # metres: C_dd counts a detection at most this far from its neares
 class Detections:
     """One frame's 3D candidates (U×3, metres) with their cluster sizes and what was rejected.
 
-    ``rejected`` maps a reason ("small clusters", "large clusters") to a count; ``surface_points``
-    is the size of Q.
+    ``rejected`` maps a reason ("small clusters", "large clusters", "seen by too few views") to a
+    count; ``surface_points`` is the size of Q.
     """
 
     candidates: np.ndarray
@@ -324,14 +326,7 @@ def assign(candidates, effectors, gates, admissible=None):
 
 def inside_silhouettes(points, silhouettes, rig, misses=0):
     """(U,) True for 3D points inside the silhouettes of every view that sees them (up to ``misses``)."""
-    points = np.asarray(points, float).reshape(-1, 3)
-    votes, seen = np.zeros(len(points), int), np.zeros(len(points), int)
-    for camera, silhouette in zip(rig, silhouettes):
-        pixels, depth = camera.project_with_depth(points)
-        u, v = np.rint(pixels[:, 0]).astype(np.int64), np.rint(pixels[:, 1]).astype(np.int64)
-        inside = (depth > 0) & (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)
-        seen += inside
-        votes[inside] += np.asarray(silhouette, bool)[v[inside], u[inside]]
+    votes, seen = _votes(np.asarray(points, float).reshape(-1, 3), [np.asarray(s, bool) for s in silhouettes], rig)
     return (seen >= 1) & (votes >= seen - misses)
 
 

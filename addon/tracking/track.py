@@ -168,7 +168,7 @@ def _fingerprint(config, seed, initial_pose, n_frames, bone_lengths, detector=No
 
 def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengths=None, seed=0,
           estimate_lengths=False, checkpoint=None, checkpoint_every=10, progress=None, should_stop=None,
-          likelihood_options=None, detector=None, gates=None):
+          likelihood_options=None, detector=None, images=None, gates=None):
     """Track a sequence of multi-view silhouettes (T×C×H×W, or any indexable of C×H×W frames).
 
     ``renderer(poses, bone_lengths, boxes)`` draws model silhouettes; ``config`` is a
@@ -179,13 +179,25 @@ def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengt
     foreground keep the prediction and are flagged in ``observed``.
 
     ``detector`` (``detect(t, silhouettes, previous joints, skeleton, bone_lengths) → Detections``
-    and ``parts``, ``rig``) feeds the detector-driven layers of ``config``; ``gates`` overrides the
-    assignment gates Υ per effector (metres).
+    and ``parts``, ``rig``) feeds the detector-driven layers of ``config``; or give ``images`` (per
+    frame the C RGB views) and an image part detector (``probability_maps``, e.g. a
+    :class:`addon.tracking.skin_colour.SkinColourModel`) as ``detector``, fused over the views by
+    :class:`addon.tracking.detection.MultiViewPartDetector`.  ``gates`` overrides the assignment
+    gates Υ per effector (metres).
     """
     T = len(silhouettes)
     if T == 0:
         raise InputError("no frames to track", source="silhouettes")
     initial_pose = validate_initial_pose(skeleton, initial_pose)
+    if images is not None:
+        if not hasattr(detector, "probability_maps"):
+            raise InputError("images need an image part detector (e.g. a skin colour model) as detector",
+                             source="track", where="images")
+        if len(images) < T:
+            raise InputError(f"{len(images)} image frames for {T} silhouette frames", source="track", where="images")
+        from .detection import MultiViewPartDetector
+
+        detector = MultiViewPartDetector(rig, detector, images)
     lengths = skeleton.default_lengths if bone_lengths is None else np.asarray(bone_lengths, dtype=float)
     options = likelihood_options or {}
     engine = LayeredParticleFilter(config, skeleton.lower, skeleton.upper, skeleton.mirror_permutation,
