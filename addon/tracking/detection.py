@@ -42,6 +42,7 @@ THRESHOLD = 0.5  # Γ of eq. 3.26
 MARGIN = 0.4  # metres around the previous pose carved for the hull
 MIN_VIEWS = 2  # cameras a candidate must be seen as a part by
 VIEW_SHARE = 0.15  # share of a cluster's probability that makes a camera count as seeing it
+PHANTOM_RADIUS = 0.06  # metres (at least) from a camera ray through a candidate where a one-view cluster is its phantom
 # gates Υ_n (metres): a frame's motion of the part plus its size; wide for hands and feet, which
 # move fast and must be found again after a lost frame (a candidate must also lie within the
 # limb's reach of its root joint, so a wide gate cannot take the other side's hand)
@@ -201,7 +202,22 @@ def _groups(points, distance):
     return connected_components(graph, directed=False)
 
 
-def cluster_candidates(points, terms, threshold, tolerance, min_size, max_size, merge=0.0, min_views=MIN_VIEWS):
+def _phantoms(lonely, accepted, radii, views_of, rig):
+    """Which single-view clusters (centres ``lonely``, their camera ``views_of``) lie on their
+    camera's ray in front of an accepted candidate (centres ``accepted``), within its radius."""
+    out = np.zeros(len(lonely), dtype=bool)
+    if not len(accepted):
+        return out
+    for i, (centre, c) in enumerate(zip(lonely, views_of)):
+        camera = rig[int(c)]
+        pixels, depths = camera.project_with_depth(np.vstack([centre, accepted]))
+        near = np.linalg.norm(pixels[1:] - pixels[0], axis=1) <= camera.K[0, 0] * radii / np.maximum(depths[1:], 1e-3)
+        out[i] = bool(np.any(near & (depths[1:] > depths[0])))
+    return out
+
+
+def cluster_candidates(points, terms, threshold, tolerance, min_size, max_size, merge=0.0, min_views=MIN_VIEWS,
+                       rig=None):
     """Candidates (U×3): probability-weighted centroids of the Euclidean clusters of the points
     with Prob ≥ Γ (eq. 3.26) whose size is within [ϑ_min, ϑ_max]; with sizes and rejections.
 
@@ -211,7 +227,9 @@ def cluster_candidates(points, terms, threshold, tolerance, min_size, max_size, 
     camera's ray through a real part (the visual hull of few views has such ghosts).  Clusters
     short of views whose centres lie within ``merge`` of each other are first joined: the faces
     of one part seen by different cameras, split where no camera sees the surface between them
-    (the head between raised arms).
+    (the head between raised arms).  With the ``rig``, a cluster seen by one camera only is kept
+    unless it lies on that camera's ray in front of a candidate seen by more — a phantom's
+    signature; a hand held in front of the chin is seen by the front camera alone.
     """
     prob = terms.sum(axis=0)
     keep = prob >= threshold
@@ -224,19 +242,30 @@ def cluster_candidates(points, terms, threshold, tolerance, min_size, max_size, 
         mass = np.bincount(labels, weight, count)
         centres = np.stack([np.bincount(labels, weight * likely[:, k], count) for k in range(3)], axis=1) / mass[:, None]
         per_camera = np.stack([np.bincount(labels, t[keep], count) for t in terms]) / mass  # C×clusters
-        return np.bincount(labels, minlength=count), centres, np.sum(per_camera >= VIEW_SHARE, axis=0)
+        return (np.bincount(labels, minlength=count), centres, np.sum(per_camera >= VIEW_SHARE, axis=0),
+                per_camera.argmax(axis=0))
 
-    sizes, centroids, views = summarise(labels, count)
+    def radii(labels, count, centres):
+        """RMS distance of each cluster's points to its centre."""
+        spread = np.bincount(labels, np.sum((likely - centres[labels]) ** 2, axis=1), count)
+        return np.sqrt(spread / np.maximum(np.bincount(labels, minlength=count), 1))
+
+    sizes, centroids, views, best = summarise(labels, count)
     lonely = np.flatnonzero((sizes >= min_size) & (views < min_views))
     if merge > 0 and len(lonely) > 1:  # faces of one part seen by different cameras, split apart
         joined = np.arange(count)
         joined[lonely] = lonely[_groups(centroids[lonely], merge)[1]]
         labels = np.unique(joined, return_inverse=True)[1][labels]
         count = labels.max() + 1
-        sizes, centroids, views = summarise(labels, count)
+        sizes, centroids, views, best = summarise(labels, count)
     small = sizes < min_size
     large = sizes > max_size
     single = ~small & ~large & (views < min_views)
+    if rig is not None and single.any():
+        lonely, seen = np.flatnonzero(single), ~small & ~large & ~single
+        reach = np.maximum(radii(labels, count, centroids)[seen], PHANTOM_RADIUS)
+        phantom = _phantoms(centroids[lonely], centroids[seen], reach, best[lonely], rig)
+        single[lonely[~phantom]] = False
     good = ~small & ~large & ~single
     rejected = {"small clusters": int(small.sum()), "large clusters": int(large.sum()),
                 "seen by too few views": int(single.sum())}
@@ -301,7 +330,7 @@ class MultiViewPartDetector:
             maps.append(np.where(s, inside, cv2.dilate(inside, grow)))
         terms = surface_probability(points, eta, self.rig, maps)
         return cluster_candidates(points, terms, self.threshold, *cluster_limits(skeleton, bone_lengths, self.voxel),
-                                  self.min_views)
+                                  self.min_views, self.rig)
 
 
 def assign(candidates, effectors, gates, admissible=None):

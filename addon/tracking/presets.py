@@ -14,8 +14,9 @@ Detector-driven variants (§3.5.2, §3.7.2) on the same hierarchy: DD-HPF (7 lay
 IK particles towards the assigned detections into the global (head), leg (feet) and arm (hands)
 layers; DD-HPF+ adds the refinement layer (C_fg + κ·C_dd, §3.6.5) at 8 × 437 (the thesis' 7+1 × 500
 is ``evaluations=4000``); DD-HPF+5+1 filters each arm's shoulder and elbow in one layer, 6 × 583
-(the thesis' 6 × 500 is ``evaluations=3000``).  κ = 2 per metre: a 5 cm end-effector error costs
-as much as a tenth of a silhouette's area of XOR (see benchmarks/bench_detection.py).
+(the thesis' 6 × 500 is ``evaluations=3000``).  κ = 2 per metre: every detection 5 cm from its
+nearest end-effector costs as much as an XOR of a tenth of one view's silhouette; 0 and 5 gave
+no better joints on benchmarks/bench_detection.py, and the effector error was lowest at 2.
 """
 
 import tomllib
