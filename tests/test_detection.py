@@ -15,6 +15,7 @@ from addon.tracking.detection import (
     FootageFrames,
     MultiViewPartDetector,
     assign,
+    cluster_candidates,
     frame_guidance,
     inside_silhouettes,
     surface_points,
@@ -332,3 +333,28 @@ def test_track_takes_rgb_images_and_an_image_detector(takes):
     with pytest.raises(InputError, match="2 image frames for 3"):
         track(silhouettes, SKELETON, rig, CapsuleRenderer(SKELETON, rig), truth.poses[0], config, detector=model,
               images=[footage[0], footage[1]])
+
+
+def test_clusters_need_two_views_unless_no_candidate_explains_them():
+    rig = default_ring(4, radius=3.0, height=1.0, target=(0, 0, 1.0), width=200, height_px=150)
+    rng = np.random.default_rng(4)
+
+    def blob(centre, n=60):
+        return np.asarray(centre) + rng.normal(0, 0.015, (n, 3))
+
+    real = blob([0.3, 0.0, 1.2])  # seen as skin by cameras 0 and 1
+    front = rig[0].center + 0.6 * (real.mean(axis=0) - rig[0].center)  # on camera 0's ray, in front of it
+    ghost = blob(front)
+    alone = blob([-0.4, 0.2, 0.8])  # seen by camera 2 only, in front of nothing
+    points = np.concatenate([real, ghost, alone])
+    terms = np.zeros((4, len(points)))
+    terms[0, :60], terms[1, :60] = 0.5, 0.5
+    terms[0, 60:120] = 1.0
+    terms[2, 120:] = 1.0
+    limits = (0.05, 10, 500, 0.0)
+    found = cluster_candidates(points, terms, 0.5, *limits, rig=rig)
+    assert len(found.candidates) == 2 and found.rejected["seen by too few views"] == 1
+    assert np.linalg.norm(found.candidates - real.mean(axis=0), axis=1).min() < 0.01
+    assert np.linalg.norm(found.candidates - alone.mean(axis=0), axis=1).min() < 0.01
+    strict = cluster_candidates(points, terms, 0.5, *limits)  # without the rig: two views or nothing
+    assert len(strict.candidates) == 1 and strict.rejected["seen by too few views"] == 2

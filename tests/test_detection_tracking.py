@@ -82,6 +82,13 @@ def test_bad_detections_fall_back_to_plain_hpf(scene):
         assert "1 detections outside the silhouettes ignored" in note
         assert "upper right arm: rhand: no detection inside its gate (plain HPF)" in note
     assert np.isnan(result.ik_share).all()
+    # a right-hand detection at the left knee: inside the silhouettes, taken through a wide gate, out of reach
+    knee = SKELETON.joint_positions(truth)[:, SKELETON.joint_index["lknee"]][:, None]
+    detector = TruthDetector(rig, np.concatenate([ends[:, :2], knee], axis=1))
+    result = track(silhouettes[:2], SKELETON, rig, renderer, truth[0], preset("DD-HPF", SKELETON, 350), seed=1,
+                   detector=detector, gates={"rhand": 2.0})
+    assert all("upper right arm: rhand: target out of reach (plain HPF)" in note for note in result.notes)
+    assert np.isfinite(result.ik_share[:, 4]).all()  # the left arm still gets its IK particles
 
 
 def test_resume_with_detections_matches_an_uninterrupted_run(scene, tmp_path):
