@@ -43,6 +43,7 @@ import numpy as np
 
 from ..body.errors import InputError
 from ..body.skinning import skin
+from .likelihood import layer_boxes
 from .observations import clean
 
 DEPTH_SUFFIXES = (".png", ".npy")
@@ -163,44 +164,6 @@ class MeshDepthRenderer:
         vertices = skin(self.mesh, self.skeleton, fk.bone_transforms)
         depth = self.backend.render_vertices(vertices, self.mesh.triangles, self.rig, depth=True, boxes=boxes).depth
         return depth, fk.joint_positions
-
-
-def layer_boxes(skeleton, bone_lengths, rig, joints, mean_pose, margin, descendants=True):
-    """Pixel boxes ψ_v (C×4: x0, y0, x1, y1) around a layer's body part at the mean pose (eq. 3.33).
-
-    The 3D box encloses ``joints`` (None: the root) and, with ``descendants``, everything below
-    them, grown by ``margin`` plus 0.3 × the part's longest bone (its anthropometric size); each
-    view gets the 2D box of its projected corners (the whole image when a corner is behind the
-    camera).
-    """
-    joints = [0] if joints is None else joints
-    subtree = subtree_joints(skeleton, joints) if descendants else np.array(sorted(joints))
-    positions = skeleton.joint_positions(mean_pose, bone_lengths)[0, subtree]
-    size = margin + 0.3 * np.asarray(bone_lengths)[subtree].max()
-    lo, hi = positions.min(axis=0) - size, positions.max(axis=0) + size
-    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-    boxes = []
-    for camera in rig:
-        pixels, z = camera.project_with_depth(corners)
-        if np.any(z <= 0):
-            boxes.append([0, 0, camera.width, camera.height])
-            continue
-        x0, y0 = np.floor(pixels.min(axis=0)).astype(int)
-        x1, y1 = np.ceil(pixels.max(axis=0)).astype(int) + 1
-        boxes.append([np.clip(x0, 0, camera.width), np.clip(y0, 0, camera.height),
-                      np.clip(x1, 0, camera.width), np.clip(y1, 0, camera.height)])
-    return np.array(boxes, dtype=int)
-
-
-def subtree_joints(skeleton, joints):
-    """The joints and all their descendants (sorted indices)."""
-    out, stack = set(), [int(j) for j in joints]
-    while stack:
-        j = stack.pop()
-        if j not in out:
-            out.add(j)
-            stack.extend(skeleton.children[j])
-    return np.array(sorted(out))
 
 
 class DepthRegion:
