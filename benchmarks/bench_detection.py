@@ -1,15 +1,20 @@
-"""Detector-driven tracking figures (thesis Table 3.3 on synthetic data): APF, HPF, DD-HPF, DD-HPF+.
+"""Detector-driven tracking figures (thesis Table 3.3 on synthetic data): APF, HPF, DD-HPF, DD-HPF+, DD-HPF+5+1.
 
 Synthetic 4-view sequences of fast arm actions (punch, wave, arm circles, clap at ``--speed``
 times their natural tempo) rendered with the body mesh at other proportions (``--scale``), with
 noisy silhouettes and RGB footage whose head and hands are skin-coloured (shading, camera noise,
-skin-like boxes in the background plates).  The skin colour model (Jones & Rehg) is trained on
-a separate synthetic take of other actions.  Every filter spends the same likelihood evaluations
+coloured boxes in the background plates, some of them skin-like).  The skin colour model (Jones
+& Rehg) is trained on a separate synthetic take of other actions.  Every filter spends the same likelihood evaluations
 per frame (``--evaluations``), tracks with limb capsules at the default proportions and estimates
 the bone lengths on the first frame.  Per filter: mean ± std of the 3D error of the standard
 joints and of the end-effectors (head, hands) in mm, over all frames of all sequences; s/frame;
 and for the detector-driven ones the precision and recall of the 3D hand/head candidates (a
-candidate within ``--match`` metres of a true part is a hit) and how often a layer fell back.
+candidate within ``--match`` metres of a true part is a hit) and the share of frames where some
+layer fell back to plain HPF.
+
+The procedural punch holds its guard with the forearms against the chest, inside the torso's
+collision spheres (eq. 3.29): its ground truth costs 0.9–1.5 in collision penalty, so every filter
+is pushed off the guard there, IK particles on the true hands included.
 
 Run: .venv/bin/python benchmarks/bench_detection.py --frames 30 --jobs 2 --out /tmp/bench_detection
 """
@@ -44,7 +49,7 @@ STANDARD_JOINTS = ("pelvis", "neck", "head_top", "lshoulder", "lelbow", "lwrist"
                    "lhip", "lknee", "lankle", "rhip", "rknee", "rankle")
 ACTIONS = ("punch", "wave", "arm_circles", "clap")
 TRAINING = (("walk", 20), ("jump", 20), ("kick", 20), ("crouch", 20))
-FILTERS = ("APF", "HPF", "DD-HPF", "DD-HPF+")
+FILTERS = ("APF", "HPF", "DD-HPF", "DD-HPF+", "DD-HPF+5+1")
 NOISE = Noise(erode=1, blobs=0.5, blob_radius=4.0, shading=0.5, colour=6.0)
 
 
