@@ -190,6 +190,99 @@ def blend_views(scene, rig):
     return load_views(folders, rig, None, "mog2")
 
 
+def camera_rgb_footage(scene, rig, needed_by="the part detector"):
+    """Per camera of ``rig`` the RGB footage folder attached to it (``articula_footage``): the folder
+    itself, or for a ``silhouette`` folder the ``composite`` folder beside it (a synthetic take);
+    InputError naming the camera when it has none."""
+    from pathlib import Path
+
+    from .footage import FOOTAGE_PROPERTY
+
+    sources = []
+    for camera in rig:
+        obj = scene.objects.get(camera.name)
+        if obj is None or FOOTAGE_PROPERTY not in obj:
+            raise InputError(f"{needed_by} needs RGB footage: the camera has none attached (attach it, or choose "
+                             "an RGB folder)", source=camera.name)
+        folder = Path(obj[FOOTAGE_PROPERTY])
+        if folder.name == "silhouette":
+            if not (folder.parent / "composite").is_dir():
+                raise InputError(f"{needed_by} needs RGB footage, the camera {camera.name!r} shows silhouettes only "
+                                 "(attach its RGB footage, or choose an RGB folder)", source=folder)
+            folder = folder.parent / "composite"
+        sources.append(folder)
+    return sources
+
+
+def scene_part_detector(scene, rig, config, skin_model=None, rgb_dir=None, frames=None, name="the preset"):
+    """The multi-view skin detector of a detector-driven ``config`` (``None`` for the others), as the
+    headless ``track`` builds it: the skin colour model ``skin_model`` (.npz path or model) on the RGB
+    footage ``rgb_dir``/<camera> (folder or video), or else the cameras' attached footage
+    (:func:`camera_rgb_footage`).  ``frames``: the silhouette frames the footage must cover."""
+    from ..tracking.detection import skin_part_detector
+
+    if not config.detector_driven:
+        return None
+    if not skin_model:
+        raise InputError(f"{name} is detector-driven and needs a skin colour model (.npz): train one with Train "
+                         "Skin Colour (or the train-skin command) and choose it", source="track")
+    if rgb_dir:
+        detector = skin_part_detector(rig, skin_model, rgb_dir)
+    else:
+        detector = skin_part_detector(rig, skin_model, sources=camera_rgb_footage(scene, rig, name))
+    if frames is not None and len(detector.images) < frames:
+        raise InputError(f"{len(detector.images)} RGB frames for {frames} silhouette frames",
+                         source=rgb_dir or "the cameras' footage")
+    return detector
+
+
+def synthetic_take_of_cameras(scene):
+    """The synthetic take folder (with ``ground_truth.json``) whose footage the scene's cameras show, or None."""
+    from pathlib import Path
+
+    from .footage import FOOTAGE_PROPERTY
+
+    for obj in scene.objects:
+        if obj.type == "CAMERA" and FOOTAGE_PROPERTY in obj:
+            take = Path(obj[FOOTAGE_PROPERTY]).parent.parent
+            if (take / "ground_truth.json").is_file():
+                return take
+    return None
+
+
+def train_skin_model(out_path, synth_dirs=(), images_dir=None, masks_dir=None, every=5, base=None):
+    """Train the part detector's skin colour model as the headless ``train-skin`` does: the pixels of
+    synthetic takes (:func:`addon.tracking.skin_colour.train_from_synth`) and/or marked frames —
+    each image of ``images_dir`` with the mask of the same name in ``masks_dir``
+    (:func:`~addon.tracking.skin_colour.train_from_marked`) — added to ``base`` (a .npz) or to an
+    empty model; written atomically to ``out_path``.  Returns (model, path)."""
+    from pathlib import Path
+
+    from ..tracking.observations import IMAGE_SUFFIXES
+    from ..tracking.skin_colour import SkinColourModel, train_from_marked, train_from_synth
+
+    if not synth_dirs and not images_dir:
+        raise InputError("give a synthetic take folder and/or a folder of marked frames with their masks",
+                         source="skin colour training")
+    model = SkinColourModel.load(base) if base else SkinColourModel()
+    for folder in synth_dirs:
+        train_from_synth(folder, model, every=every)
+    if images_dir:
+        images_dir = Path(images_dir)
+        if not masks_dir:
+            raise InputError("marked frames need a folder of masks", source=images_dir)
+        if not images_dir.is_dir():
+            raise InputError("folder not found", source=images_dir)
+        masks_dir = Path(masks_dir)
+        images = sorted(p for p in images_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        masks = [next(iter(sorted(masks_dir.glob(image.stem + ".*"))), None) for image in images]
+        unmarked = [image.name for image, mask in zip(images, masks) if mask is None]
+        if unmarked:
+            raise InputError(f"no mask for {', '.join(unmarked)}", source=masks_dir)
+        train_from_marked(images, masks, model)
+    return model, model.save(out_path)
+
+
 def scene_inputs(scene, armature, silhouettes_dir=None, renderer="capsule"):
     """Everything :func:`addon.tracking.track.track` needs from a scene: silhouettes (from
     ``silhouettes_dir``/<camera>/ or the cameras' footage), the body model and first pose of
@@ -228,10 +321,12 @@ class TrackJob:
 
     A stopped run (``should_stop``) changes nothing in the scene: its frames stay in the
     checkpoint ``<out_dir>/checkpoint.npz``, and the next job with the same inputs resumes there.
+    A detector-driven preset (DD-HPF…) needs ``skin_model`` (a train-skin ``.npz``) and RGB footage:
+    ``rgb_dir``/<camera> or the cameras' attached footage (:func:`scene_part_detector`).
     """
 
     def __init__(self, scene, armature, out_dir, silhouettes_dir=None, renderer="capsule", preset_name="HPF+LocalOpt",
-                 evaluations=3500, seed=0, estimate_lengths=False):
+                 evaluations=3500, seed=0, estimate_lengths=False, skin_model=None, rgb_dir=None):
         from pathlib import Path
 
         from ..tracking.presets import preset
@@ -241,6 +336,8 @@ class TrackJob:
         self.inputs, self._release = scene_inputs(scene, armature, silhouettes_dir, renderer)
         try:
             self.config = preset(preset_name, self.inputs["skeleton"], evaluations)
+            self.detector = scene_part_detector(scene, self.inputs["rig"], self.config, skin_model, rgb_dir,
+                                                len(self.inputs["silhouettes"]), preset_name)
             self.out_dir = Path(out_dir)
             self.out_dir.mkdir(parents=True, exist_ok=True)
         except (InputError, OSError):
@@ -259,7 +356,7 @@ class TrackJob:
             return track(inputs["silhouettes"], inputs["skeleton"], inputs["rig"], inputs["renderer"],
                          inputs["initial_pose"], self.config, bone_lengths=inputs["bone_lengths"], seed=self.seed,
                          estimate_lengths=self.estimate_lengths, checkpoint=self.out_dir / "checkpoint.npz",
-                         progress=progress, should_stop=should_stop)
+                         progress=progress, should_stop=should_stop, detector=self.detector)
         finally:
             self.release()
 

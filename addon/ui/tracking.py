@@ -8,11 +8,18 @@ complete run is baked on the armature with the per-joint spread as keyframed hea
 colours, and the side files are written to the output folder.  In background mode (no event
 loop) the same job runs synchronously in ``execute``.
 
+The detector-driven presets (DD-HPF, DD-HPF+, DD-HPF+5+1) also need a skin colour model (``.npz``)
+and RGB footage (a folder with one folder or video per camera, or else the cameras' attached
+footage); Train Skin Colour learns the model from a synthetic take and/or frames the user marked
+and stores its path on the scene (``articula_track.skin_model``), the default of the Track dialog.
+
 Below the button: the uncertainty display (a toggle and the mm range of the heat scale, per
 scene) and the frames flagged for review on the active armature, each a button that jumps there.
 """
 
 import threading
+from functools import cache
+from pathlib import Path
 
 import bpy
 from bpy.props import (
@@ -32,9 +39,11 @@ from ..blender.tracking import (
     colour_uncertainty,
     is_tracked,
     review_list,
+    synthetic_take_of_cameras,
+    train_skin_model,
 )
 from ..body.errors import InputError
-from ..tracking.presets import preset_names
+from ..tracking.presets import preset, preset_names
 from ..tracking.review import REASONS
 from .panels import SidebarSubPanel
 
@@ -63,6 +72,14 @@ def refresh_uncertainty(scene):
     scene.frame_set(scene.frame_current)  # evaluate the new colour keys at the frame shown
 
 
+@cache
+def detector_driven(preset_name):
+    """Whether a preset's layers use part detections (it then needs a skin model and RGB footage)."""
+    from ..body.skeleton import default_skeleton
+
+    return preset(preset_name, default_skeleton()).detector_driven
+
+
 def _refresh(settings, context):
     refresh_uncertainty(context.scene)
 
@@ -76,6 +93,20 @@ class ArticulaUncertaintySettings(bpy.types.PropertyGroup):
                           update=_refresh, description="Spread (mm) shown blue; below it as well")
     high_mm: FloatProperty(name="High", default=DEFAULT_RANGE_MM[1], min=0.1, soft_max=1000.0, unit="NONE",
                            update=_refresh, description="Spread (mm) shown red; above it as well")
+
+
+class ArticulaTrackSettings(bpy.types.PropertyGroup):
+    """Tracking inputs kept on a scene."""
+
+    skin_model: StringProperty(name="Skin Model", subtype="FILE_PATH",
+                               description="Skin colour model (.npz from Train Skin Colour or train-skin) of the "
+                                           "detector-driven presets' part detector; the Track dialog's default")
+
+
+def scene_skin_model(scene):
+    """The scene's skin colour model path ('' when none)."""
+    settings = getattr(scene, "articula_track", None)
+    return settings.skin_model if settings is not None else ""
 
 
 class ARTICULA_OT_track(bpy.types.Operator):
@@ -98,6 +129,12 @@ Esc stops and leaves the scene as it was (running again resumes from the checkpo
     output: StringProperty(name="Output", subtype="DIR_PATH", default="//track",
                            description="Folder for the checkpoint, joints CSV/JSON and spread side file")
     seed: IntProperty(name="Seed", default=0, min=0)
+    skin_model: StringProperty(name="Skin Model", subtype="FILE_PATH",
+                               description="Skin colour model (.npz from Train Skin Colour) of the detector-driven "
+                                           "presets; empty: the scene's")
+    rgb: StringProperty(name="RGB Footage", subtype="DIR_PATH",
+                        description="Folder with one RGB folder or video per camera for the detector-driven "
+                                    "presets' part detector; empty: the cameras' attached footage")
 
     @classmethod
     def poll(cls, context):
@@ -105,14 +142,30 @@ Esc stops and leaves the scene as it was (running again resumes from the checkpo
         return obj is not None and obj.type == "ARMATURE"
 
     def invoke(self, context, event):
+        if scene_skin_model(context.scene):  # the panel's Skin Model (last trained) is the dialog's default
+            self.skin_model = scene_skin_model(context.scene)
         return context.window_manager.invoke_props_dialog(self)
 
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        for name in ("silhouettes", "preset", "evaluations", "renderer", "estimate_lengths", "output", "seed"):
+            layout.prop(self, name)
+            if name == "preset" and detector_driven(self.preset):
+                box = layout.box()
+                box.label(text="Part detector (detector-driven preset)", icon="VIEWZOOM")
+                box.prop(self, "skin_model")
+                box.prop(self, "rgb")
+
     def execute(self, context):
+        skin_model = self.skin_model or scene_skin_model(context.scene)
         try:
             self._job = TrackJob(context.scene, context.active_object, bpy.path.abspath(self.output),
                                  silhouettes_dir=bpy.path.abspath(self.silhouettes) or None, renderer=self.renderer,
                                  preset_name=self.preset, evaluations=self.evaluations, seed=self.seed,
-                                 estimate_lengths=self.estimate_lengths)
+                                 estimate_lengths=self.estimate_lengths,
+                                 skin_model=bpy.path.abspath(skin_model) if skin_model else None,
+                                 rgb_dir=bpy.path.abspath(self.rgb) or None)
         except (InputError, OSError) as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
@@ -166,6 +219,56 @@ Esc stops and leaves the scene as it was (running again resumes from the checkpo
         flagged = len(review_list(self._job.armature))
         self.report({"INFO"}, f"tracked {result.frames} frames, {result.seconds.mean():.1f} s/frame; "
                               f"{flagged} frames flagged for review")
+        return {"FINISHED"}
+
+
+class ARTICULA_OT_train_skin_colour(bpy.types.Operator):
+    """Learn the skin colour model of the detector-driven presets' part detector (Jones & Rehg RGB histograms) from \
+a synthetic take and/or frames you marked, write it as .npz and make it the scene's skin model"""
+
+    bl_idname = "articula.train_skin_colour"
+    bl_label = "Train Skin Colour"
+    bl_options = {"REGISTER"}
+
+    filepath: StringProperty(name="Model File", subtype="FILE_PATH", default="//skin_colour.npz",
+                             description="The skin colour model to write (.npz)")
+    synth: StringProperty(name="Synthetic Take", subtype="DIR_PATH",
+                          description="A synthetic take folder (Add Synthetic Take or the synth command); empty, "
+                                      "without marked frames: the take the scene's cameras show")
+    images: StringProperty(name="Marked Frames", subtype="DIR_PATH",
+                           description="Folder of RGB frames with a mask of the same name in Masks")
+    masks: StringProperty(name="Masks", subtype="DIR_PATH",
+                          description="Folder of masks: 255 = skin, 0 = not skin, other values unlabelled")
+    every: IntProperty(name="Every Nth Frame", default=5, min=1, description="Synthetic frames used: every N-th")
+    add_to_current: BoolProperty(name="Add to Current Model", default=False,
+                                 description="Add the pixels to the scene's current model instead of starting empty")
+
+    def invoke(self, context, event):
+        if not self.synth and not self.images:
+            take = synthetic_take_of_cameras(context.scene)
+            self.synth = str(take) if take is not None else ""
+        return context.window_manager.invoke_props_dialog(self)
+
+    def execute(self, context):
+        scene = context.scene
+        synth, images = bpy.path.abspath(self.synth), bpy.path.abspath(self.images)
+        if not synth and not images:
+            take = synthetic_take_of_cameras(scene)
+            synth = str(take) if take is not None else ""
+        base = bpy.path.abspath(scene_skin_model(scene)) if self.add_to_current and scene_skin_model(scene) else None
+        filepath = bpy.path.abspath(self.filepath)
+        if not Path(filepath).suffix:
+            filepath += ".npz"
+        try:
+            model, path = train_skin_model(filepath, [Path(synth)] if synth else [], images or None,
+                                           bpy.path.abspath(self.masks) or None, every=self.every, base=base)
+        except (InputError, OSError) as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        if hasattr(scene, "articula_track"):
+            scene.articula_track.skin_model = str(path)
+        self.report({"INFO"}, f"learnt {int(model.skin.sum())} skin and {int(model.nonskin.sum())} other pixels; "
+                              f"wrote {path}")
         return {"FINISHED"}
 
 
@@ -254,14 +357,32 @@ class ARTICULA_PT_track(SidebarSubPanel, bpy.types.Panel):
             box.label(text=f"… {len(flagged) - MAX_LISTED} more: use Previous / Next")
 
 
-classes = (ArticulaUncertaintySettings, ARTICULA_OT_track, ARTICULA_OT_jump_to_frame, ARTICULA_OT_next_flagged_frame,
-           ARTICULA_PT_track)
+class ARTICULA_PT_track_detector(SidebarSubPanel, bpy.types.Panel):
+    """The part detector of the detector-driven presets: the scene's skin colour model and its training."""
+
+    bl_idname = "ARTICULA_PT_track_detector"
+    bl_label = "Part Detector (DD-HPF presets)"
+    bl_parent_id = ARTICULA_PT_track.bl_idname
+
+    def draw(self, context):
+        layout = self.layout
+        settings = getattr(context.scene, "articula_track", None)
+        if settings is not None:
+            layout.prop(settings, "skin_model")
+        layout.operator(ARTICULA_OT_train_skin_colour.bl_idname, icon="COLOR")
+        layout.label(text="RGB footage: the cameras' or the Track dialog's folder")
+
+
+classes = (ArticulaUncertaintySettings, ArticulaTrackSettings, ARTICULA_OT_track, ARTICULA_OT_train_skin_colour,
+           ARTICULA_OT_jump_to_frame, ARTICULA_OT_next_flagged_frame, ARTICULA_PT_track, ARTICULA_PT_track_detector)
 
 
 def register_properties():
     bpy.types.Scene.articula_uncertainty = PointerProperty(type=ArticulaUncertaintySettings)
+    bpy.types.Scene.articula_track = PointerProperty(type=ArticulaTrackSettings)
 
 
 def unregister_properties():
-    if hasattr(bpy.types.Scene, "articula_uncertainty"):
-        del bpy.types.Scene.articula_uncertainty
+    for name in ("articula_track", "articula_uncertainty"):
+        if hasattr(bpy.types.Scene, name):
+            delattr(bpy.types.Scene, name)

@@ -103,11 +103,11 @@ def _detector(args, parser, rig, config):
     if not config.detector_driven:
         return None
     from addon.body.errors import InputError
-    from addon.tracking.detection import FootageFrames, MultiViewPartDetector
-    from addon.tracking.skin_colour import SkinColourModel, train_from_synth
+    from addon.tracking.detection import skin_part_detector
+    from addon.tracking.skin_colour import train_from_synth
 
     if args.skin_model:
-        model = SkinColourModel.load(args.skin_model)
+        model = args.skin_model
     elif args.skin_train:
         model = train_from_synth(args.skin_train)
         progress(f"trained the skin colour model on {args.skin_train}; wrote {model.save(args.out / 'skin_colour.npz')}")
@@ -116,15 +116,10 @@ def _detector(args, parser, rig, config):
                          source="track")
     footage = args.rgb or args.footage
     if footage:
-        sources = []
-        for name in rig.names:
-            videos = sorted(footage.glob(f"{name}.*"))
-            sources.append(footage / name if (footage / name).is_dir() or not videos else videos[0])
-    elif args.synth:
-        sources = [args.synth / name / "composite" for name in rig.names]
-    else:
-        raise InputError("the detector-driven presets need RGB footage: --rgb, --footage or --synth", source="track")
-    return MultiViewPartDetector(rig, model, FootageFrames(sources, rig))
+        return skin_part_detector(rig, model, footage)
+    if args.synth:
+        return skin_part_detector(rig, model, sources=[args.synth / name / "composite" for name in rig.names])
+    raise InputError("the detector-driven presets need RGB footage: --rgb, --footage or --synth", source="track")
 
 
 def _views(args, parser, rig):
