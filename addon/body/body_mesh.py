@@ -48,9 +48,12 @@ def _frame(axis):
     return u, np.cross(axis, u)
 
 
-def capsule(start, end, r_start, r_end, segments=14, cap_rings=4, body_rings=8):
+def capsule(start, end, r_start, r_end, segments=14, cap_rings=4, body_rings=8, match_width=False):
     """A closed tapered elliptic capsule between two points.
 
+    ``match_width`` widens the polygonal rings by π / (n·sin(π/n)) so that their mean projected
+    width (perimeter / π) equals the round capsule's diameter: a coarse tessellation then keeps
+    the silhouette area instead of shrinking it (8 % at n = 6).
     Returns vertices (N×3) and outward-wound triangles (F×3).
     """
     start, end = np.asarray(start, float), np.asarray(end, float)
@@ -68,6 +71,9 @@ def capsule(start, end, r_start, r_end, segments=14, cap_rings=4, body_rings=8):
         a = np.pi / 2 * k / cap_rings
         rings.append((np.cos(a), np.sin(a), 1.0, "end"))
     angles = np.linspace(0, 2 * np.pi, segments, endpoint=False)
+    if match_width:
+        widen = np.pi / (segments * np.sin(np.pi / segments))
+        r_start, r_end = np.asarray(r_start) * widen, np.asarray(r_end) * widen
     verts = [start - axis * min(r_start)]
     for offset, scale, t, where in rings:
         rx = (1 - t) * r_start[0] + t * r_end[0]
@@ -94,7 +100,7 @@ def capsule(start, end, r_start, r_end, segments=14, cap_rings=4, body_rings=8):
     return verts, np.array(tris)
 
 
-def default_body_mesh(skeleton, bone_lengths=None, segments=14, cap_rings=4, body_rings=8):
+def default_body_mesh(skeleton, bone_lengths=None, segments=14, cap_rings=4, body_rings=8, match_width=False):
     """Generate the default body for a skeleton with the default joint names.
 
     ``bone_lengths`` scale the body to a subject; radii scale with the overall size.  About
@@ -115,7 +121,7 @@ def default_body_mesh(skeleton, bone_lengths=None, segments=14, cap_rings=4, bod
         axis = (pb - pa) / np.linalg.norm(pb - pa)
         start, end = pa - axis * ext0 * size, pb + axis * ext1 * size
         v, f = capsule(start, end, np.array(r0) * size, np.array(r1) * size, segments=segments,
-                       cap_rings=cap_rings, body_rings=body_rings)
+                       cap_rings=cap_rings, body_rings=body_rings, match_width=match_width)
         w = np.zeros((len(v), len(bones)))
         own = bones.index(bone)
         parent_joint = skeleton.parents[index[bone]]
@@ -139,12 +145,12 @@ def default_body_mesh(skeleton, bone_lengths=None, segments=14, cap_rings=4, bod
 
 
 def tracking_body_mesh(skeleton, bone_lengths=None):
-    """The default body at the tessellation the tracker's likelihood renders (672 vertices, 1280
-    triangles: 8 segments, 2 cap rings, 2 body rings).
+    """The default body at the tessellation the tracker's likelihood renders (960 triangles: 6
+    segments, 2 cap rings, 2 body rings, rings widened to the round capsule's mean width).
 
     Through a 4-camera ring at 320×240 its silhouettes match the 6720-triangle default body's to a
-    median IoU of 0.98 near the rest pose and 0.96 over random poses within the joint limits
-    (tests/test_render.py), at a fifth of the triangles: on llvmpipe the rasterisation cost grows
-    with the triangles drawn.
+    median IoU of 0.96 over random poses within the joint limits (tests/test_render.py; 8
+    segments without widening: 1280 triangles, also 0.96), at a seventh of the triangles: on
+    llvmpipe the cost of a silhouette grows with the triangles drawn (≈ 0.1 µs each).
     """
-    return default_body_mesh(skeleton, bone_lengths, segments=8, cap_rings=2, body_rings=2)
+    return default_body_mesh(skeleton, bone_lengths, segments=6, cap_rings=2, body_rings=2, match_width=True)

@@ -30,8 +30,10 @@ depth (1.3 ms CPU each) and the same coverage rule as Workbench (IoU 1.000 media
 culled for closed, outward-wound meshes (a third less CPU, same images).
 """
 
+import mmap
 import multiprocessing
 import os
+import tempfile
 from dataclasses import dataclass
 
 import numpy as np
@@ -147,6 +149,12 @@ out float depth;
 void main() { depth = camera_z; }
 """
 
+_SILHOUETTE_SHADER = """
+#version 330
+out float covered;
+void main() { covered = 1.0; }
+"""
+
 
 class FastRenderer:
     """OpenGL rasteriser on a headless EGL context (moderngl; Mesa llvmpipe on a CPU).
@@ -173,14 +181,21 @@ class FastRenderer:
         self._moderngl = moderngl
         self._max_mosaic = int(min(max_mosaic, self._ctx.info["GL_MAX_TEXTURE_SIZE"]))
         self._program = self._ctx.program(vertex_shader=_VERTEX_SHADER, fragment_shader=_FRAGMENT_SHADER)
+        # silhouettes only: a constant fragment (no interpolated camera z), COVERED in the byte target
+        self._silhouette_program = self._ctx.program(vertex_shader=_VERTEX_SHADER,
+                                                     fragment_shader=_SILHOUETTE_SHADER)
         self._framebuffers = {}
         self._workers = [_Worker(max_mosaic) for _ in range(int(workers))]
+        self._exchange = _VertexExchange() if self._workers else None
 
     def release(self):
         """Free the OpenGL context and stop the workers (the renderer is unusable afterwards)."""
         for worker in self._workers:
             worker.stop()
         self._workers = []
+        if self._exchange is not None:
+            self._exchange.close()
+            self._exchange = None
         with self._ctx:
             for colour, depth, fbo in self._framebuffers.values():
                 fbo.release()
@@ -189,6 +204,7 @@ class FastRenderer:
                     depth.release()
             self._framebuffers.clear()
             self._program.release()
+            self._silhouette_program.release()
         self._ctx.release()
 
     def _framebuffer(self, size, dtype, with_depth, slot):
@@ -253,9 +269,10 @@ class FastRenderer:
         if not self._workers:
             return self._xor_counts(vertices, triangles, rig, boxes, crops)
         shares = view_shares(boxes, len(self._workers) + 1)
+        posed = self._exchange.put(vertices)
         for worker, views in zip(self._workers, shares[1:]):
             theirs = [crop if v in views else crop[:0, :0] for v, crop in enumerate(crops)]
-            worker.send(("counts", (vertices, triangles, rig, only_views(boxes, views), theirs)))
+            worker.send(("counts", (posed, triangles, rig, only_views(boxes, views), theirs)))
         try:
             counts = self._xor_counts(vertices, triangles, rig, only_views(boxes, shares[0]), crops)
         finally:
@@ -285,7 +302,8 @@ class FastRenderer:
         """
         P, V = vertices.shape[:2]
         dtype = "f4" if depth else "u1"  # a byte per pixel is 4× less to read back; z > 0 saturates it
-        ctx, program, gl = self._ctx, self._program, self._moderngl
+        ctx, gl = self._ctx, self._moderngl
+        program = self._program if depth else self._silhouette_program
         flags = (gl.DEPTH_TEST if depth else 0) | (gl.CULL_FACE if closed_outward(vertices[0], triangles) else 0)
         vbo = ctx.buffer(vertices.tobytes())
         ibo = ctx.buffer((triangles[None] + (np.arange(P, dtype=np.int32) * V)[:, None, None]).tobytes())
@@ -359,9 +377,54 @@ def only_views(boxes, views):
     return kept
 
 
+class _VertexExchange:
+    """Posed vertices (float32) handed to the workers through a memory-mapped file, in /dev/shm
+    where there is one: 500 poses of the tracking mesh (4 MB) cost ≈ 50 ms through a pipe and
+    ≈ 2 ms through shared pages.  The owner writes; workers map it read-only (:func:`_mapped`)."""
+
+    def __init__(self):
+        self._map, self.path = None, None
+
+    def put(self, vertices):
+        """Write ``vertices``; returns ``(path, shape)`` for the workers."""
+        if self._map is None or len(self._map) < vertices.nbytes:
+            self.close()
+            folder = "/dev/shm" if os.path.isdir("/dev/shm") else None
+            fd, self.path = tempfile.mkstemp(prefix="articula-vertices-", dir=folder)
+            try:
+                os.ftruncate(fd, vertices.nbytes)
+                self._map = mmap.mmap(fd, vertices.nbytes)
+            finally:
+                os.close(fd)
+        np.frombuffer(self._map, dtype=np.float32, count=vertices.size)[:] = vertices.ravel()
+        return self.path, vertices.shape
+
+    def close(self):
+        if self._map is not None:
+            self._map.close()
+            self._map = None
+        if self.path is not None:
+            try:
+                os.remove(self.path)
+            except OSError:  # already gone, or still mapped elsewhere (Windows)
+                pass
+            self.path = None
+
+
+def _mapped(cache, path, shape):
+    """A worker's read-only view of the owner's :class:`_VertexExchange` file (kept open in
+    ``cache`` until the owner moves to a larger file)."""
+    if cache.get("path") != path:
+        if cache.get("map") is not None:
+            cache["map"].close()
+        with open(path, "rb") as file:
+            cache["map"], cache["path"] = mmap.mmap(file.fileno(), 0, access=mmap.ACCESS_READ), path
+    return np.frombuffer(cache["map"], dtype=np.float32, count=int(np.prod(shape))).reshape(shape)
+
+
 class _Worker:
     """A process holding its own :class:`FastRenderer`, answering requests for the XOR counts of
-    posed vertices (skinned once, by the caller) over a pipe."""
+    posed vertices (skinned once, by the caller; passed through a :class:`_VertexExchange`)."""
 
     def __init__(self, max_mosaic):
         context = multiprocessing.get_context("spawn")  # a fresh process: GL contexts do not survive fork
@@ -394,18 +457,22 @@ def _serve(connection, max_mosaic):
     """A worker's loop: counts for each request until told to stop."""
     os.environ.setdefault("LP_NUM_THREADS", "1")  # one rasteriser thread per worker: the processes share the cores
     renderer = FastRenderer(max_mosaic)
+    mapping = {}
     try:
         while True:
             kind, payload = connection.recv()
             if kind == "stop":
                 break
             try:
-                connection.send(("ok", renderer._xor_counts(*payload)))
+                (path, shape), *rest = payload
+                connection.send(("ok", renderer._xor_counts(_mapped(mapping, path, shape), *rest)))
             except Exception as exc:  # noqa: BLE001 - reported to the caller, which raises it
                 connection.send(("error", f"{type(exc).__name__}: {exc}"))
     except EOFError:
         pass
     finally:
+        if mapping.get("map") is not None:
+            mapping["map"].close()
         renderer.release()
 
 
