@@ -21,6 +21,7 @@ Run: .venv/bin/python benchmarks/bench_detection.py --frames 30 --jobs 2 --out /
 
 import argparse
 import json
+import multiprocessing
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -166,7 +167,8 @@ def main():
     if not model_path.exists():
         render(args.out / "training", list(TRAINING), args.scale, args.seed + 100, 1.0)
         train_from_synth(args.out / "training", every=4).save(model_path)
-    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+    # spawned, not forked: an OpenGL context made here (rendering the take) does not survive a fork
+    with ProcessPoolExecutor(max_workers=args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
         futures = [pool.submit(run_filter, name, args.out / action, model_path, args.width, args.evaluations,
                                args.frames, args.seed, args.match) for action in actions for name in names]
         rows = [f.result() for f in futures]

@@ -12,6 +12,7 @@ Run: .venv/bin/python benchmarks/bench_tracking.py --frames 30 --out bench_track
 
 import argparse
 import json
+import multiprocessing
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -153,7 +154,8 @@ def main():
     make_sequence(folder, args.frames, 640, args.scale, args.seed)
     names = [n.strip() for n in args.presets.split(",") if n.strip()]
     start = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+    # spawned, not forked: the sequence was rendered here, and an OpenGL context does not survive a fork
+    with ProcessPoolExecutor(max_workers=args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
         futures = [pool.submit(run_preset, n, folder, args.width, args.evaluations, args.frames, args.seed,
                                args.renderer, args.workers) for n in names]
         results = [f.result() for f in futures]

@@ -45,6 +45,7 @@ NEAR, FAR = 0.05, 100.0  # clip range (metres), Blender's camera defaults used b
 GL_CLIP_DISTANCE0 = 0x3000
 COVERED = 255  # a covered pixel in a silhouette mosaic (the byte target saturates camera z > 0)
 MAX_MOSAIC = 4096  # largest mosaic side in pixels (one float colour + depth buffer: 128 MiB)
+HELD_FRAMEBUFFERS = 6  # mosaic framebuffers kept for reuse per renderer
 
 
 @dataclass
@@ -208,15 +209,27 @@ class FastRenderer:
         self._ctx.release()
 
     def _framebuffer(self, size, dtype, with_depth, slot):
-        """A mosaic framebuffer: float camera z ("f4") with a depth buffer, or, for silhouettes
-        only, one byte ("u1") and no depth buffer (coverage is the same whatever is nearest);
-        two slots, so that one mosaic is drawn while the other is read."""
+        """A mosaic framebuffer of at least ``size``: float camera z ("f4") with a depth buffer,
+        or, for silhouettes only, one byte ("u1") and no depth buffer (coverage is the same
+        whatever is nearest); two slots, so that one mosaic is drawn while the other is read.
+
+        Sizes are rounded up to llvmpipe's 64-pixel tiles (the mosaic fills the corner, through
+        the viewport) and the last :data:`HELD_FRAMEBUFFERS` are kept: box sizes change every layer.
+        """
+        limit = self._ctx.info["GL_MAX_TEXTURE_SIZE"]
+        size = tuple(min(-(-int(n) // 64) * 64, limit) for n in size)
         key = (size, dtype, with_depth, slot)
-        if key not in self._framebuffers:
+        held = self._framebuffers.pop(key, None)
+        if held is None:
             colour = self._ctx.texture(size, 1, dtype=dtype)
             depth = self._ctx.depth_texture(size) if with_depth else None
-            self._framebuffers[key] = (colour, depth, self._ctx.framebuffer([colour], depth))
-        return self._framebuffers[key]
+            held = (colour, depth, self._ctx.framebuffer([colour], depth))
+        self._framebuffers[key] = held  # most recently used last
+        while len(self._framebuffers) > HELD_FRAMEBUFFERS:
+            for resource in self._framebuffers.pop(next(iter(self._framebuffers)))[::-1]:
+                if resource is not None:
+                    resource.release()
+        return held
 
     def render(self, poses, bone_lengths, mesh, skeleton, rig, depth=False, boxes=None):
         """Silhouettes (and depth) of P poses in every camera of ``rig``; see :class:`RenderResult`."""
@@ -313,7 +326,8 @@ class FastRenderer:
         pending = None
 
         def read(fbo, c, start, count, slot, shape):
-            return c, start, count, np.frombuffer(fbo.read(components=1, dtype=dtype), dtype=dtype).reshape(shape)
+            pixels = fbo.read(viewport=(0, 0, shape[3] * shape[2], shape[1] * shape[0]), components=1, dtype=dtype)
+            return c, start, count, np.frombuffer(pixels, dtype=dtype).reshape(shape)
 
         try:
             for c, camera in enumerate(rig):
@@ -335,6 +349,7 @@ class FastRenderer:
                     size = (cols * w, rows * h)
                     slot = 1 - pending[4] if pending else 0
                     fbo = self._framebuffer(size, dtype, depth, slot)[2]
+                    fbo.viewport = (0, 0, *size)  # the mosaic fills the corner of a larger framebuffer
                     fbo.use()
                     ctx.enable_only(flags)
                     for plane in range(4):
