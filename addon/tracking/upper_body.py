@@ -577,12 +577,17 @@ LOWER_LEG_BONES = ("lknee", "rknee", "lankle", "rankle")
 
 
 def upper_body_mesh(skeleton, bone_lengths=None):
-    """The tracking body of the upper-body mode: :func:`addon.body.body_mesh.tracking_body_mesh`
-    (the likelihood's coarse tessellation) without shins and feet, which no upper-body box holds."""
-    from ..body.body_mesh import tracking_body_mesh
+    """The tracking body of the upper-body mode: the default body at 8 segments, 2 cap rings and 2
+    body rings, without shins and feet, which no upper-body box holds.
+
+    Depth compares surfaces, not outlines, so the rings stay octagons: the hexagons of
+    :func:`addon.body.body_mesh.tracking_body_mesh` (widened to the silhouette's mean width)
+    shifted the depth of every limb and left the arm-length estimate (B.3) 1 cm further off.
+    """
+    from ..body.body_mesh import default_body_mesh
     from ..body.skinning import BodyMesh
 
-    mesh = tracking_body_mesh(skeleton, bone_lengths)
+    mesh = default_body_mesh(skeleton, bone_lengths, segments=8, cap_rings=2, body_rings=2)
     strongest = np.array(mesh.bone_names)[mesh.weights.argmax(axis=1)]
     keep = ~np.isin(strongest, LOWER_LEG_BONES)
     triangles = mesh.triangles[keep[mesh.triangles].all(axis=1)]
