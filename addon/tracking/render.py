@@ -46,6 +46,9 @@ GL_CLIP_DISTANCE0 = 0x3000
 COVERED = 255  # a covered pixel in a silhouette mosaic (the byte target saturates camera z > 0)
 MAX_MOSAIC = 4096  # largest mosaic side in pixels (one float colour + depth buffer: 128 MiB)
 HELD_FRAMEBUFFERS = 6  # mosaic framebuffers kept for reuse per renderer
+# fewer poses than this are counted in-process: one pose (a local-optimisation step) costs ≈ 4 ms
+# here and 5–9 ms through a worker's round trip
+SMALL_BATCH = 16
 
 
 @dataclass
@@ -186,6 +189,7 @@ class FastRenderer:
         self._silhouette_program = self._ctx.program(vertex_shader=_VERTEX_SHADER,
                                                      fragment_shader=_SILHOUETTE_SHADER)
         self._framebuffers = {}
+        self._outward_key, self._outward = None, False
         self._workers = [_Worker(max_mosaic) for _ in range(int(workers))]
         self._exchange = _VertexExchange() if self._workers else None
 
@@ -279,7 +283,7 @@ class FastRenderer:
             crops.append(np.where(crop > 0, np.uint8(COVERED), np.uint8(0)))
         vertices = np.ascontiguousarray(posed_vertices(poses, bone_lengths, mesh, skeleton), dtype=np.float32)
         triangles = np.asarray(mesh.triangles, dtype=np.int32)
-        if not self._workers:
+        if not self._workers or len(vertices) < SMALL_BATCH:
             return self._xor_counts(vertices, triangles, rig, boxes, crops)
         shares = view_shares(boxes, len(self._workers) + 1)
         posed = self._exchange.put(vertices)
@@ -306,6 +310,14 @@ class FastRenderer:
                 counts[start:start + count, c] = mismatch.reshape(-1)[:count] // COVERED
         return counts
 
+    def _closed_outward(self, vertices, triangles):
+        """:func:`closed_outward`, remembered for the last triangle list (skinning keeps the
+        surface closed and outward: the answer only depends on the triangles)."""
+        key = (triangles.shape, hash(triangles.tobytes()))
+        if self._outward_key != key:
+            self._outward_key, self._outward = key, closed_outward(vertices, triangles)
+        return self._outward
+
     def _mosaics(self, vertices, triangles, rig, boxes, depth):
         """Draw the posed meshes view by view into mosaics; yields (view, first pose, count, pixels)
         with the mosaic's pixels as rows × h × columns × w (camera z, or nonzero bytes where covered).
@@ -317,7 +329,7 @@ class FastRenderer:
         dtype = "f4" if depth else "u1"  # a byte per pixel is 4× less to read back; z > 0 saturates it
         ctx, gl = self._ctx, self._moderngl
         program = self._program if depth else self._silhouette_program
-        flags = (gl.DEPTH_TEST if depth else 0) | (gl.CULL_FACE if closed_outward(vertices[0], triangles) else 0)
+        flags = (gl.DEPTH_TEST if depth else 0) | (gl.CULL_FACE if self._closed_outward(vertices[0], triangles) else 0)
         vbo = ctx.buffer(vertices.tobytes())
         ibo = ctx.buffer((triangles[None] + (np.arange(P, dtype=np.int32) * V)[:, None, None]).tobytes())
         vao = ctx.vertex_array(program, [(vbo, "3f", "position")], index_buffer=ibo, index_element_size=4)
