@@ -3,20 +3,79 @@
 Sets:
 * ``mocap6`` — ../shared/data/mocap6: the 38 labelled segments (12 exercises, 12 channels,
   10 fps), leave-one-sequence-out;
-* ``synthetic`` — procedural actions on the body model (10 actions × 4 subjects × 2 takes of
-  1–1.7 s at 30 fps, random heading, tempo, amplitude and size, 8° angle noise, 5 % tracking
-  slips), view-invariant angles + tilt + height, leave-one-subject-out;
-* ``synthetic-reversed`` — 3 subjects of that set, each take also played backwards as its own
-  class (20 classes with the same postures: only the dynamics tell them apart).
+* ``synthetic`` — :func:`addon.recognition.datasets.procedural_action_set` (seed 0): 20 actions
+  × 5 subjects × 2 takes of 1.5–2.6 s at 30 fps, view-invariant angles + tilt + height (27
+  channels), leave-one-subject-out.
+
+The synthetic set.  Ten periodic procedural actions with per-take jitter and white noise put
+every method at the ceiling (forest 0.975, its m = 1 variant 1.000): one template per class,
+told apart by posture alone.  What makes real sets hard was modelled, each ingredient decided
+before measuring (none tuned to a method):
+
+* performers — each subject has a size and trunk / arm / leg proportions, a habitual tempo and
+  amplitude, posture offsets and per-joint movement gains, and for every action a manner of
+  its own (more offsets and gains); a left-out subject is new in all of them;
+* takes — tempo ×0.9–1.1 about the subject's and drifting ±15 % within the take, any heading;
+  periodic actions cut at any phase, one-shot ones with 0.1–0.5 s annotator margins; wave,
+  pick up and put down done left-handed in 30 % of the takes;
+* the tracker — 5° white and 6° drifting (0.5 s) angle errors, slips of 20–60° lasting 2–8
+  frames starting at 3 % of the frames — about 8° RMS, a markerless tracker's order of error;
+* classes that differ mainly in their dynamics, the pairs of UTD-MHAD and KTH: sit down / stand
+  up, pick up / put down, swipe left / right, draw a circle clockwise / counter-clockwise (same
+  postures, other order and velocity profile), walk forwards / backwards and arm circles
+  either way (time-reversed), jog / run (cadence and stride) — beside walk, jump, wave, punch,
+  kick, crouch and clap.
+
+The former ``synthetic-reversed`` set (every take also played backwards as its own class) is
+gone: whether a method reads the dynamics is now asked by the realistic pairs above.
+
+Forest settings.  mocap6 keeps L = 9, τ ≤ 2 (17-frame segments), Cao's m and 200 tests per
+node (with 500 tests it scores 0.842).  On the synthetic set L, m, the tests per node and the
+vote were chosen by leave-one-subject-out accuracy on a development set of other subjects,
+``procedural_action_set(seed=1)``, never on the benchmark's folds (DTW-1NN there: 0.805):
+
+    L (200 tests)        5      9      15                   21
+    m = 1              0.775  0.795  0.845 (seeds 1, 2: 0.855, 0.855)  0.850
+    m = 3              0.795  0.805  0.825 (seeds 1, 2: 0.825, 0.800)  0.845
+    Cao's m = 6        0.755  0.785  0.745
+    L = 15, 500 tests: m = 1 0.880, m = 2 0.840, m = 3 0.845; m = 1 with the summed-probability
+    vote 0.880, Parzen σ = 14 0.880, 20 trees 0.870.  L = 15, 200 tests, m = 3: depth 15
+    0.820, per-sequence delays 0.745, scalar tests only 0.830, delays from the training set's
+    mean MI curve (5–10 frames instead of 2–4) 0.795; m = 2: 0.830.
+
+Hence L = 15, m = 3 (Cao's rule gives m = 6, whose (m − 1)·τ frames eat much of a 45-frame
+segment; the thesis also lets m be chosen by cross-validation) and 500 tests per node.  The
+m = 1 variant keeps winning by 0.03–0.05: the m = 3 forest restricted to scalar tests already
+loses 0.015 (the embedding drops (m − 1)·τ_max frames of every sequence), and delay vectors of
+τ = 2–4 frames (the MI minimum of tracker-noisy 30 fps series) add nothing that a 15-frame
+patch's input-space tests do not see.  The embedding pays where patches are short against the
+motion: L = 5 (m = 3 0.795 vs m = 1 0.775) and mocap6 at 10 fps.
+
+Results (2-core shared machine, OMP_NUM_THREADS=1; overall accuracy (class average), training
+seconds per fold, test milliseconds per input frame, wall clock):
+
+    method                 mocap6                        synthetic
+    forest                 0.868 (0.583)  4.9 s  0.016   0.850  45 s  0.014
+    forest m=1             0.789 (0.488)  5.3 s  0.015   0.880  58 s  0.017
+    trajectory svm         0.789 (0.479)  0.9 s  0.32    0.765  62 s  9.4
+    trajectory weighted    0.737 (0.451)  0.8 s  0.26    0.685  48 s  7.6
+    trajectory m=1 (DTW)   0.816 (0.528)  0.1 s  0.089   0.790  3.7 s 0.61
+    bodv k-means           0.763 (0.465)  1.0 s  0.078   0.750  14 s  0.15
+    bodv ward              0.789 (0.479)  1.3 s  0.078   0.745  21 s  0.15
+    dtw-1nn                0.789 (0.488)  0 s    0.013   0.825  0 s   0.12
+
+(synthetic classes are balanced: class average = overall.)  The forest beats DTW-1NN and its
+m = 1 variant on mocap6, and DTW-1NN but not its m = 1 variant on the synthetic set.
 
 For each method: overall and class-average accuracy, mean training seconds per fold and test
 milliseconds per input frame, wall clock and process CPU (on a shared machine the wall clock is
 noisy; run with OMP_NUM_THREADS=1 so that CPU time is one core's).  Writes
 ``results.json`` and PNGs (confusion of the forest, E1 curve, forest accuracy vs m, how often
-the forest picks each channel and mode) to ``--out``.
+the forest picks each channel and mode) to ``--out``.  The full run takes about 75 minutes on
+the shared machine (trajectory matching on the synthetic set most of it).
 
-    .venv/bin/python benchmarks/bench_recognition.py --out bench_out/recognition
-    .venv/bin/python benchmarks/bench_recognition.py --sets mocap6 --methods forest dtw
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_recognition.py --out bench_out/recognition
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_recognition.py --sets mocap6 --methods forest dtw-1nn
 """
 
 import argparse
@@ -38,6 +97,7 @@ from addon.recognition.datasets import (
     mocap6_segments,
     procedural_action_set,
 )
+from addon.recognition.embedding import Embedder
 from addon.recognition.evaluation import (
     accuracy_vs_dimension,
     evaluate,
@@ -68,23 +128,21 @@ def synthetic_set(subjects=5):
     return [v[:, keep] for v in values], labels, groups, [n for n, k in zip(features[0].names, keep) if k]
 
 
-def reversed_set():
-    """Dynamics only: 3 subjects' takes played forwards and backwards (20 classes, same postures)."""
-    values, labels, groups, names = synthetic_set(subjects=3)
-    return (values + [v[::-1].copy() for v in values], np.r_[labels, [f"{label} reversed" for label in labels]],
-            np.r_[groups, groups], names)
-
-
-SETS = {"mocap6": mocap6_set, "synthetic": synthetic_set, "synthetic-reversed": reversed_set}
+SETS = {"mocap6": mocap6_set, "synthetic": synthetic_set}
+# Forest settings per set (the module docstring says how each was chosen).
+FOREST = {"mocap6": {"patch_length": 9, "max_delay": 2}, "synthetic": {"patch_length": 15, "m": 3, "n_tests": 500}}
 
 
 def methods(set_name):
-    """Per-set settings: mocap6 at 10 fps has segments of 17 frames, hence L = 9 and τ ≤ 2."""
-    forest = dict(patch_length=9, max_delay=2) if set_name == "mocap6" else dict(patch_length=15)
+    """Per-set settings: mocap6 at 10 fps has segments of 17 frames, hence L = 9, τ ≤ 2 and δ = 5.
+
+    The m = 1 variant of the forest is the same forest with the input space only.
+    """
+    forest = FOREST[set_name]
     delta = 5 if set_name == "mocap6" else 10
     return {
         "forest": PhaseSpaceForest(random_state=0, **forest),
-        "forest m=1": PhaseSpaceForest(m=1, random_state=0, **forest),
+        "forest m=1": PhaseSpaceForest(random_state=0, **{**forest, "m": 1}),
         "trajectory svm": TrajectoryMatchingClassifier("svm", delta=delta),
         "trajectory weighted": TrajectoryMatchingClassifier("weighted", delta=delta),
         "trajectory m=1 (DTW)": TrajectoryMatchingClassifier("svm", m=1),
@@ -111,14 +169,16 @@ def run(set_name, chosen, out, curves):
         if name == "forest":
             plot_confusion(out / f"{set_name}_forest_confusion.png", r["confusion"], r["classes"])
     forest = methods(set_name)["forest"].fit(sequences, labels)
-    e1 = forest.embedder_.e1_
+    cao = Embedder(max_delay=forest.max_delay, max_dim=forest.max_dim).fit(sequences)  # E1 also where m is fixed
+    e1 = cao.e1_
     plot_curve(out / f"{set_name}_e1.png", np.arange(1, len(e1) + 1), e1, f"{set_name}: mean E1 (Cao)", "m", "E1")
     counts = forest.selection_counts(names)
     plot_bars(out / f"{set_name}_forest_channels.png", list(counts["channels"]), list(counts["channels"].values()),
               f"{set_name}: forest tests per channel")
     plot_bars(out / f"{set_name}_forest_modes.png", list(counts["modes"]), list(counts["modes"].values()),
               f"{set_name}: forest tests per mode")
-    summary = {"methods": results, "m": int(forest.embedder_.m_), "delays": forest.embedder_.delays_.tolist(),
+    summary = {"methods": results, "m": int(forest.embedder_.m_), "m_cao": int(cao.m_),
+               "delays": forest.embedder_.delays_.tolist(),
                "e1": np.asarray(e1).tolist(), "forest_selection": counts}
     if curves:
         params = methods(set_name)["forest"].get_params()

@@ -5,7 +5,13 @@ import numpy as np
 import pytest
 
 from addon.body import procedural
-from addon.body.procedural import DYNAMIC_ACTIONS, FEET, FOOT_CLEARANCE, PARTNERS, TRANSITIONS
+from addon.body.procedural import (
+    DYNAMIC_ACTIONS,
+    FEET,
+    FOOT_CLEARANCE,
+    PARTNERS,
+    TRANSITIONS,
+)
 from addon.body.skeleton import default_skeleton
 from addon.recognition.datasets import ONE_HANDED, TrackerNoise, procedural_action_set
 from addon.recognition.features import FeatureSpec, pose_features
@@ -44,7 +50,7 @@ def test_partners_share_postures_in_another_order():
 
 
 def test_generator_is_seeded_and_varies_subjects_takes_and_hands():
-    args = dict(actions=("wave", "sit_down", "jog"), subjects=3, takes=4)
+    args = {"actions": ("wave", "sit_down", "jog"), "subjects": 3, "takes": 4}
     poses, labels, groups, lengths = procedural_action_set(SKELETON, seed=3, **args)
     again, _, _, _ = procedural_action_set(SKELETON, seed=3, **args)
     other, _, _, _ = procedural_action_set(SKELETON, seed=4, **args)

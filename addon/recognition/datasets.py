@@ -5,9 +5,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..body import procedural
 from ..body.errors import InputError
 from ..body.intervals import label_runs
-from ..body import procedural
 
 
 def cut_segments(Z, labels, min_length=1):
@@ -91,6 +91,7 @@ class TrackerNoise:
     tilt_degrees: float = 1.5
 
     def apply(self, motion, fps, rng):
+        """The T×D poses ``motion`` (at ``fps``) as the tracker reports them."""
         out = motion.copy()
         T, K = len(out), out.shape[1] - 6
         out[:, 6:] += np.radians(self.white_degrees) * rng.standard_normal((T, K))
@@ -170,12 +171,12 @@ def _take(skeleton, name, style, fps, seconds, rng):
     speed = style.tempo * rng.uniform(0.9, 1.1)
     amplitude = style.amplitude * rng.uniform(0.9, 1.1)
     if name in procedural.TRANSITIONS:  # 0.1–0.4 s still before, 0.1–0.5 s after
-        offset = int(round(rng.uniform(0.0, 0.3) * fps))
-        n = int(round((procedural.TRANSITION_LEAD + procedural.TRANSITION_SECONDS / speed
-                       + rng.uniform(0.1, 0.5)) * fps)) - offset
+        offset = round(rng.uniform(0.0, 0.3) * fps)
+        n = round((procedural.TRANSITION_LEAD + procedural.TRANSITION_SECONDS / speed
+                   + rng.uniform(0.1, 0.5)) * fps) - offset
     else:  # any start phase, any length in ``seconds``
         offset = int(rng.integers(0, int(fps)))
-        n = int(round(rng.uniform(*seconds) * fps))
+        n = round(rng.uniform(*seconds) * fps)
     motion = action(skeleton, frames=n + offset, fps=fps, speed=speed, amplitude=amplitude,
                     bone_lengths=style.bone_lengths, rng=rng)[offset:]
     if name in ONE_HANDED and rng.random() < LEFT_HANDED_TAKES:
@@ -197,12 +198,14 @@ def procedural_action_set(skeleton, actions=BENCHMARK_ACTIONS, subjects=5, takes
     * takes: tempo and amplitude ×0.9–1.1 around the subject's, a tempo drifting ±15 % within
       the take (:func:`_tempo_drift`), any heading; periodic actions start at any phase and last
       ``seconds``, one-shot transitions (sit down, pick up, …) keep 0.1–0.4 s of stillness
-      before and 0.1–0.5 s after (an annotator's margins);
-    * the default classes pair actions that differ mainly in their dynamics — sit down / stand
-      up, pick up / put down (same postures, other order and velocity profile), walk forwards /
-      backwards and arm circles either way (time-reversed motions) — beside the periodic actions
-      of :data:`addon.body.procedural.ACTIONS` (``sit``, a sit-down-and-stand-up, is left out:
-      it contains two of them);
+      before and 0.1–0.5 s after (an annotator's margins); :data:`ONE_HANDED` actions are done
+      with the left hand in :data:`LEFT_HANDED_TAKES` of the takes;
+    * the default classes (:data:`BENCHMARK_ACTIONS`) pair actions that differ mainly in their
+      dynamics, as UTD-MHAD and KTH do — sit down / stand up, pick up / put down, swipe left /
+      right, draw a circle clockwise / counter-clockwise (same postures, other order and velocity
+      profile), walk forwards / backwards and arm circles either way (time-reversed motions),
+      jog / run — beside the other actions of :data:`addon.body.procedural.ACTIONS` (``sit``, a
+      sit-down-and-stand-up, is left out: it contains two of them);
     * tracker noise (:class:`TrackerNoise`): white and drifting angle errors, multi-frame slips.
 
     Returns ``(poses list, labels, subject of each take, bone lengths of each take)``.
