@@ -89,20 +89,21 @@ class BodyMesh:
             raise InputError(f"missing array {exc.args[0]!r}", source=path) from None
 
 
-def skin(mesh, skeleton, bone_transforms, chunk=256):
+def skin(mesh, skeleton, bone_transforms, chunk=256, dtype=float):
     """Linear-blend skinning of the mesh for P poses: (P×B×4×4) transforms → (P×V×3) vertices.
 
     Each vertex moves by the weighted sum of its bones' transforms, v' = Σ_b w_vb T_b v; the
     per-vertex blend is one matrix product (V×B)·(B×12P), done in chunks of particles.
+    ``dtype=np.float32`` (what a renderer takes) is a third quicker.
     """
-    weights = mesh.bind_to(skeleton)
-    T = np.asarray(bone_transforms, dtype=float)
+    weights = mesh.bind_to(skeleton).astype(dtype)
+    T = np.asarray(bone_transforms, dtype=dtype)
     if T.ndim == 3:
         T = T[None]
     if T.shape[1:] != (weights.shape[1], 4, 4):
         raise InputError(f"bone transforms must be P×{weights.shape[1]}×4×4, got {T.shape}", source="skinning")
-    v = mesh.rest_vertices
-    out = np.empty((T.shape[0], mesh.n_vertices, 3))
+    v = mesh.rest_vertices.astype(dtype)
+    out = np.empty((T.shape[0], mesh.n_vertices, 3), dtype=dtype)
     for start in range(0, T.shape[0], chunk):
         part = T[start:start + chunk, :, :3, :]  # p×B×3×4
         p = part.shape[0]

@@ -90,7 +90,7 @@ def empty_result(n_poses, boxes, depth):
 def posed_vertices(poses, bone_lengths, mesh, skeleton):
     """World vertices (P×V×3 float32) of the mesh skinned to P poses (FK eq. A.5, then LBS)."""
     fk = skeleton.forward_kinematics(poses, bone_lengths)
-    return skin(mesh, skeleton, fk.bone_transforms).astype(np.float32)
+    return skin(mesh, skeleton, fk.bone_transforms, dtype=np.float32)
 
 
 def pinhole_vertices(camera, vertices):
@@ -190,7 +190,10 @@ class FastRenderer:
                                                      fragment_shader=_SILHOUETTE_SHADER)
         self._framebuffers = {}
         self._outward_key, self._outward = None, False
-        self._workers = [_Worker(max_mosaic) for _ in range(int(workers))]
+        # two rasteriser threads per worker at least: its own thread shades the next mosaic's
+        # vertices while they fill the last (with one, a worker finishing its share left a core idle)
+        threads = max(2, (os.cpu_count() or 2) // (int(workers) + 1))
+        self._workers = [_Worker(max_mosaic, threads) for _ in range(int(workers))]
         self._exchange = _VertexExchange() if self._workers else None
 
     def release(self):
@@ -453,10 +456,10 @@ class _Worker:
     """A process holding its own :class:`FastRenderer`, answering requests for the XOR counts of
     posed vertices (skinned once, by the caller; passed through a :class:`_VertexExchange`)."""
 
-    def __init__(self, max_mosaic):
+    def __init__(self, max_mosaic, raster_threads):
         context = multiprocessing.get_context("spawn")  # a fresh process: GL contexts do not survive fork
         self._connection, child = context.Pipe()
-        self._process = context.Process(target=_serve, args=(child, max_mosaic), daemon=True)
+        self._process = context.Process(target=_serve, args=(child, max_mosaic, raster_threads), daemon=True)
         self._process.start()
         child.close()
 
@@ -480,9 +483,9 @@ class _Worker:
         self._connection.close()
 
 
-def _serve(connection, max_mosaic):
+def _serve(connection, max_mosaic, raster_threads):
     """A worker's loop: counts for each request until told to stop."""
-    os.environ.setdefault("LP_NUM_THREADS", "1")  # one rasteriser thread per worker: the processes share the cores
+    os.environ.setdefault("LP_NUM_THREADS", str(raster_threads))  # llvmpipe's rasteriser threads
     renderer = FastRenderer(max_mosaic)
     mapping = {}
     try:
