@@ -78,15 +78,20 @@ def swapped_frames(skeleton, estimate, truth):
 
 
 def make_renderer(kind, skeleton, rig, workers):
-    """(likelihood renderer, release) for ``capsule`` or the ``fast`` mesh backend."""
+    """(likelihood renderer, release) for ``capsule``, the ``fast`` mesh backend or ``blender``."""
     if kind == "capsule":
         return CapsuleRenderer(skeleton, rig), lambda: None
     from addon.body.body_mesh import tracking_body_mesh
     from addon.tracking.likelihood import mesh_renderer
     from addon.tracking.render import FastRenderer
 
-    backend = FastRenderer(workers=workers)
-    return mesh_renderer(tracking_body_mesh(skeleton), skeleton, rig, backend), backend.release
+    if kind == "fast":
+        backend = FastRenderer(workers=workers)
+        return mesh_renderer(tracking_body_mesh(skeleton), skeleton, rig, backend), backend.release
+    from addon.blender.render_backend import BlenderRenderer  # the Workbench backend, in this process
+
+    backend = BlenderRenderer(workers=workers)
+    return mesh_renderer(tracking_body_mesh(skeleton), skeleton, rig, backend, crop_here=True), backend.close
 
 
 def run_preset(name, folder, width, evaluations, frames, seed, renderer="capsule", workers=0):
@@ -145,9 +150,10 @@ def main():
     parser.add_argument("--presets", default=",".join(preset_names()))
     parser.add_argument("--scale", type=float, default=1.05, help="subject size vs the tracker's default body")
     parser.add_argument("--jobs", type=int, default=1, help="presets tracked in parallel processes")
-    parser.add_argument("--renderer", choices=("capsule", "fast"), default="capsule",
-                        help="likelihood model: limb capsules, or the tracking body mesh through the fast backend")
-    parser.add_argument("--workers", type=int, default=0, help="extra processes of the fast backend (per job)")
+    parser.add_argument("--renderer", choices=("capsule", "fast", "blender"), default="capsule",
+                        help="likelihood model: limb capsules, or the tracking body mesh through the fast backend "
+                             "or Blender's Workbench (needs the bpy wheel)")
+    parser.add_argument("--workers", type=int, default=0, help="extra processes of the mesh backend (per job)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     folder = args.out / "sequence"
