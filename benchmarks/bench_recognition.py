@@ -48,8 +48,11 @@ segment; the thesis also lets m be chosen by cross-validation) and 500 tests per
 m = 1 variant keeps winning by 0.03–0.05: the m = 3 forest restricted to scalar tests already
 loses 0.015 (the embedding drops (m − 1)·τ_max frames of every sequence), and delay vectors of
 τ = 2–4 frames (the MI minimum of tracker-noisy 30 fps series) add nothing that a 15-frame
-patch's input-space tests do not see.  The embedding pays where patches are short against the
-motion: L = 5 (m = 3 0.795 vs m = 1 0.775) and mocap6 at 10 fps.
+patch's input-space tests do not see.  Neither lost frames nor fewer tests of each kind explain
+the gap: padding the end of each sequence so the embedding keeps every frame gives m = 3 0.840
+(L = 15, 500 tests), and 1000 tests per node give m = 3 0.830 against m = 1 0.880.  The
+embedding pays where patches are short against the motion: L = 5 (m = 3 0.795 vs m = 1 0.775)
+and mocap6 at 10 fps.
 
 Results (2-core shared machine, OMP_NUM_THREADS=1; overall accuracy (class average), training
 seconds per fold, test milliseconds per input frame, wall clock):
