@@ -53,9 +53,12 @@ class CapsuleRenderer:
     def __call__(self, poses, bone_lengths, boxes=None):
         return self.draw_joints(self.skeleton.joint_positions(poses, bone_lengths), boxes)
 
-    def xor_counts(self, poses, bone_lengths, boxes, observed):
-        """XOR pixel counts (P×C) of P poses against the observed box crops (C uint8 0/1 images)."""
-        return self.joint_xor_counts(self.skeleton.joint_positions(poses, bone_lengths), boxes, observed)
+    def xor_counts(self, poses, bone_lengths, boxes, observed, kinematics=None):
+        """XOR pixel counts (P×C) of P poses against the observed box crops (C uint8 0/1 images);
+        ``kinematics``: their forward kinematics when the caller has it."""
+        if kinematics is None:
+            kinematics = self.skeleton.forward_kinematics(poses, bone_lengths)
+        return self.joint_xor_counts(kinematics.joint_positions, boxes, observed)
 
     def draw_joints(self, joints, boxes=None):
         """Silhouettes of posed joint positions (P×J×3)."""
@@ -125,10 +128,12 @@ class MeshRenderer:
             out[:, c, :y1 - y0, :x1 - x0] = whole[:, c, y0:y1, x0:x1]
         return out
 
-    def xor_counts(self, poses, bone_lengths, boxes, observed):
-        """XOR pixel counts (P×C) of P poses against the observed box crops (C 0/1 images)."""
+    def xor_counts(self, poses, bone_lengths, boxes, observed, kinematics=None):
+        """XOR pixel counts (P×C) of P poses against the observed box crops (C 0/1 images);
+        ``kinematics``: their forward kinematics when the caller has it."""
         if hasattr(self.backend, "xor_counts") and not self.crop_here:
-            return self.backend.xor_counts(poses, bone_lengths, self.mesh, self.skeleton, self.rig, boxes, observed)
+            return self.backend.xor_counts(poses, bone_lengths, self.mesh, self.skeleton, self.rig, boxes, observed,
+                                           kinematics=kinematics)
         return rendered_xor_counts(self, poses, bone_lengths, boxes, observed)
 
 
@@ -197,7 +202,8 @@ class SilhouetteLikelihood:
         poses = np.atleast_2d(poses)
         region = region or self.full
         lengths = self.bone_lengths if bone_lengths is None else np.asarray(bone_lengths, dtype=float)
-        joints = self.skeleton.joint_positions(poses, lengths)
+        kinematics = self.skeleton.forward_kinematics(poses, lengths)  # once: the renderer and ζ share it
+        joints = kinematics.joint_positions
         views = [v for v in self.views if region.boxes[v, 2] > region.boxes[v, 0] and region.boxes[v, 3] > region.boxes[v, 1]]
         crops = [self.silhouettes[v, y0:y1, x0:x1] for v, (x0, y0, x1, y1) in enumerate(region.boxes)]
         normalisers = np.array([max(int(crop.sum()), int(0.01 * crop.size), 1) for crop in crops], dtype=float)
@@ -206,7 +212,7 @@ class SilhouetteLikelihood:
         observed = [np.ascontiguousarray(self.silhouettes[v, y0:y1, x0:x1], np.uint8)
                     for v, (x0, y0, x1, y1) in enumerate(boxes)]
         if hasattr(self.renderer, "xor_counts"):
-            counts = self.renderer.xor_counts(poses, lengths, boxes, observed)
+            counts = self.renderer.xor_counts(poses, lengths, boxes, observed, kinematics=kinematics)
         else:
             counts = rendered_xor_counts(self.renderer, poses, lengths, boxes, observed)
         xor = counts[:, views] @ (1.0 / normalisers[views]) if views else np.zeros(len(poses))

@@ -87,9 +87,10 @@ def empty_result(n_poses, boxes, depth):
                         sizes, boxes)
 
 
-def posed_vertices(poses, bone_lengths, mesh, skeleton):
-    """World vertices (P×V×3 float32) of the mesh skinned to P poses (FK eq. A.5, then LBS)."""
-    fk = skeleton.forward_kinematics(poses, bone_lengths)
+def posed_vertices(poses, bone_lengths, mesh, skeleton, kinematics=None):
+    """World vertices (P×V×3 float32) of the mesh skinned to P poses (FK eq. A.5, then LBS);
+    ``kinematics``: the poses' forward kinematics when the caller has it."""
+    fk = skeleton.forward_kinematics(poses, bone_lengths) if kinematics is None else kinematics
     return skin(mesh, skeleton, fk.bone_transforms, dtype=np.float32)
 
 
@@ -266,9 +267,10 @@ class FastRenderer:
                     result.depth[start:start + count, c, :h, :w] = np.where(covered, tiles, np.inf)
         return result
 
-    def xor_counts(self, poses, bone_lengths, mesh, skeleton, rig, boxes, observed):
+    def xor_counts(self, poses, bone_lengths, mesh, skeleton, rig, boxes, observed, kinematics=None):
         """Pixel counts |X ⊕ Z| (P×C) of the P poses' silhouettes against the observed silhouettes
-        inside the boxes (``observed[c]``: view c's h_c×w_c crop, nonzero = foreground; eq. 3.27).
+        inside the boxes (``observed[c]``: view c's h_c×w_c crop, nonzero = foreground; eq. 3.27);
+        ``kinematics``: the poses' forward kinematics when the caller has it.
 
         Each mosaic is compared with its view's crop as it is read back, without building the
         P×C×H×W silhouette array.  Views with an empty box count 0.  With workers, the views are
@@ -284,7 +286,8 @@ class FastRenderer:
                 raise InputError(f"observed crop of view {c} is {crop.shape}, its box {(y1 - y0, x1 - x0)}",
                                  source="render", where="observed")
             crops.append(np.where(crop > 0, np.uint8(COVERED), np.uint8(0)))
-        vertices = np.ascontiguousarray(posed_vertices(poses, bone_lengths, mesh, skeleton), dtype=np.float32)
+        vertices = np.ascontiguousarray(posed_vertices(poses, bone_lengths, mesh, skeleton, kinematics),
+                                        dtype=np.float32)
         triangles = np.asarray(mesh.triangles, dtype=np.int32)
         if not self._workers or len(vertices) < SMALL_BATCH:
             return self._xor_counts(vertices, triangles, rig, boxes, crops)
