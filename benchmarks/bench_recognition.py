@@ -50,7 +50,9 @@ loses 0.015 (the embedding drops (m − 1)·τ_max frames of every sequence), an
 τ = 2–4 frames (the MI minimum of tracker-noisy 30 fps series) add nothing that a 15-frame
 patch's input-space tests do not see.  Neither lost frames nor fewer tests of each kind explain
 the gap: padding the end of each sequence so the embedding keeps every frame gives m = 3 0.840
-(L = 15, 500 tests), and 1000 tests per node give m = 3 0.830 against m = 1 0.880.  The
+(L = 15, 500 tests), and 1000 tests per node give m = 3 0.830 against m = 1 0.880; embedded
+tests restricted to two delay vectors of the same variable (two points of one reconstructed
+space, not of two) give m = 3 0.835, m = 2 0.840.  The
 embedding pays where patches are short against the motion: L = 5 (m = 3 0.795 vs m = 1 0.775)
 and mocap6 at 10 fps.
 
