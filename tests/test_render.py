@@ -195,7 +195,8 @@ def test_worker_processes_share_the_views_and_give_the_same_counts(fast):
     observed = [(rng.random((y1 - y0, x1 - x0)) < 0.2).astype(np.uint8) for x0, y0, x1, y1 in boxes]
     pooled = FastRenderer(workers=1)
     try:
-        for part in (slice(None), slice(0, 1)):
+        # 20 poses, then 30 (the shared vertex file grows), then one (counted in-process)
+        for part in (slice(0, 20), slice(None), slice(0, 1)):
             assert np.array_equal(pooled.xor_counts(poses[part], None, MESH, SKELETON, rig, boxes, observed),
                                   fast.xor_counts(poses[part], None, MESH, SKELETON, rig, boxes, observed))
     finally:
