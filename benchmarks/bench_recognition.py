@@ -52,7 +52,11 @@ patch's input-space tests do not see.  Neither lost frames nor fewer tests of ea
 the gap: padding the end of each sequence so the embedding keeps every frame gives m = 3 0.840
 (L = 15, 500 tests), and 1000 tests per node give m = 3 0.830 against m = 1 0.880; embedded
 tests restricted to two delay vectors of the same variable (two points of one reconstructed
-space, not of two) give m = 3 0.835, m = 2 0.840.  The
+space, not of two) give m = 3 0.835, m = 2 0.840.  Both forests lose most on the
+time-reversed pairs (circles drawn either way, arm circles forwards / backwards; m = 3 also on
+swipes), and there delay vectors cannot help: eq. 4.15's distance between two delay vectors
+is the same for the series played backwards (both vectors reversed), so only the order of t1
+and t2 in the patch — which the m = 1 tests have too — tells the pair apart.  The
 embedding pays where patches are short against the motion: L = 5 (m = 3 0.795 vs m = 1 0.775)
 and mocap6 at 10 fps.
 
