@@ -11,6 +11,7 @@ from addon.body.body_mesh import default_body_mesh, tracking_body_mesh
 from addon.body.cameras import Camera, CameraRig, default_ring
 from addon.body.errors import InputError
 from addon.body.skeleton import default_skeleton
+from addon.body.skinning import skin
 from addon.tracking.render import FastRenderer, closed_outward, pinhole_vertices, posed_vertices, view_boxes
 
 bpy = pytest.importorskip("bpy")
@@ -229,3 +230,23 @@ def test_pure_floors_never_import_bpy():
             "sys.exit(int(any(m.split('.')[0] in ('bpy', 'mathutils', 'gpu') for m in sys.modules)))")
     root = Path(__file__).parents[1]
     assert subprocess.run([sys.executable, "-c", code], cwd=root, check=False).returncode == 0
+
+
+def test_posed_vertices_follow_other_bone_lengths():
+    """The mesh is fitted to the lengths it is posed at (rest_fit): a subject ×1.1 posed with the
+    default body equals the body generated at ×1.1; unfitted, the hands sat 9 cm off."""
+    poses = SKELETON.sample_poses(6, np.random.default_rng(8))
+    taller = SKELETON.default_lengths * 1.1
+    fitted = posed_vertices(poses, taller, MESH, SKELETON)
+    generated = posed_vertices(poses, taller, default_body_mesh(SKELETON, taller), SKELETON)
+    assert np.abs(fitted - generated).max() < 1e-5  # float32
+    assert np.abs(posed_vertices(poses, None, MESH, SKELETON) - skin(MESH, SKELETON, SKELETON.forward_kinematics(
+        poses).bone_transforms)).max() < 1e-5  # the lengths the mesh was made for: unchanged
+    longer_arm = SKELETON.default_lengths.copy()
+    for joint in ("lelbow", "lwrist"):
+        longer_arm[SKELETON.joint_index[joint]] *= 1.3
+    hand = MESH.vertex_parts == MESH.part_names.index("lhand")
+    joints = SKELETON.joint_positions(poses, longer_arm)
+    centre = posed_vertices(poses, longer_arm, MESH, SKELETON)[:, hand].mean(axis=1)
+    between = 0.5 * (joints[:, SKELETON.joint_index["lwrist"]] + joints[:, SKELETON.joint_index["lhand"]])
+    assert np.linalg.norm(centre - between, axis=1).max() < 0.03

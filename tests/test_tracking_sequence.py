@@ -130,7 +130,7 @@ def test_mesh_backend_tracks_through_the_render_interface(scene):
     try:
         mesh = mesh_renderer(default_body_mesh(skeleton), skeleton, rig, backend)
         observed = mesh(truth[:2], subject)
-        config = preset("APO-HPF", skeleton, evaluations=160)
+        config = preset("APO-HPF", skeleton, evaluations=480)  # measured: 36–58 mm over seeds 0–3 (160: 55–103)
         result = track(observed, skeleton, rig, mesh, truth[0], config, bone_lengths=subject, seed=0)
     finally:
         backend.release()

@@ -89,6 +89,41 @@ class BodyMesh:
             raise InputError(f"missing array {exc.args[0]!r}", source=path) from None
 
 
+def rest_fit(mesh, skeleton, bone_lengths=None):
+    """Affine maps (B×4×4, or P×B×4×4 for per-pose lengths) that carry the mesh's rest geometry
+    onto the skeleton's rest pose at ``bone_lengths``, so that skinning with transforms from
+    :meth:`Skeleton.forward_kinematics` at those lengths keeps every part on its bone.
+
+    About its rest head, each bone's geometry is stretched along the bone by the ratio of its
+    lengths and across it by the ratio of the whole skeletons (as the default body scales its
+    radii with the subject's size), then moved to the bone's new head.  Lengths the mesh was
+    made for give the identity.
+    """
+    order = [skeleton.bone_names.index(name) for name in mesh.bone_names if name in skeleton.bone_names]
+    kept = [i for i, name in enumerate(mesh.bone_names) if name in skeleton.bone_names]
+    rest = skeleton.rest_positions(bone_lengths)
+    heads_new = rest[..., skeleton.bone_joints, :]
+    tails_new = rest[..., [skeleton.children[j][0] for j in skeleton.bone_joints], :]
+    B = len(skeleton.bone_joints)
+    heads, tails = np.zeros((B, 3)), np.zeros((B, 3))
+    heads[order], tails[order] = mesh.rest_bone_heads[kept], mesh.rest_bone_tails[kept]
+    known = np.zeros(B, dtype=bool)
+    known[order] = True
+    old = np.linalg.norm(tails - heads, axis=-1)
+    new = np.linalg.norm(tails_new - heads_new, axis=-1)
+    axis = (tails - heads) / np.maximum(old, 1e-9)[:, None]
+    along = np.where(known & (old > 1e-6), new / np.maximum(old, 1e-9), 1.0)  # …×B
+    across = new.sum(-1, keepdims=True) / max(old[known].sum(), 1e-9)  # …×1
+    across = np.broadcast_to(np.where(known.any(), across, 1.0), along.shape)
+    S = across[..., None, None] * np.eye(3) + (along - across)[..., None, None] * (axis[:, :, None] * axis[:, None, :])
+    A = np.zeros(along.shape + (4, 4))
+    A[..., :3, :3] = S
+    A[..., :3, 3] = np.where(known[:, None], heads_new - np.einsum("...ij,...j->...i", S, heads), 0.0)
+    A[..., ~known, :3, :3] = np.eye(3)
+    A[..., 3, 3] = 1.0
+    return A
+
+
 def skin(mesh, skeleton, bone_transforms, chunk=256, dtype=float):
     """Linear-blend skinning of the mesh for P poses: (P×B×4×4) transforms → (P×V×3) vertices.
 

@@ -42,7 +42,7 @@ import cv2
 import numpy as np
 
 from ..body.errors import InputError
-from ..body.skinning import skin
+from ..body.skinning import rest_fit, skin
 from .likelihood import layer_boxes
 from .observations import clean
 
@@ -161,7 +161,7 @@ class MeshDepthRenderer:
 
     def depth_and_joints(self, poses, bone_lengths, boxes=None):
         fk = self.skeleton.forward_kinematics(poses, bone_lengths)
-        vertices = skin(self.mesh, self.skeleton, fk.bone_transforms)
+        vertices = skin(self.mesh, self.skeleton, fk.bone_transforms @ rest_fit(self.mesh, self.skeleton, bone_lengths))
         depth = self.backend.render_vertices(vertices, self.mesh.triangles, self.rig, depth=True, boxes=boxes).depth
         return depth, fk.joint_positions
 

@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..body.errors import InputError
-from ..body.skinning import skin
+from ..body.skinning import rest_fit, skin
 
 NEAR, FAR = 0.05, 100.0  # clip range (metres), Blender's camera defaults used by the Blender backend
 GL_CLIP_DISTANCE0 = 0x3000
@@ -88,10 +88,11 @@ def empty_result(n_poses, boxes, depth):
 
 
 def posed_vertices(poses, bone_lengths, mesh, skeleton, kinematics=None):
-    """World vertices (P×V×3 float32) of the mesh skinned to P poses (FK eq. A.5, then LBS);
-    ``kinematics``: the poses' forward kinematics when the caller has it."""
+    """World vertices (P×V×3 float32) of the mesh skinned to P poses at ``bone_lengths`` (FK eq.
+    A.5, the mesh fitted to those lengths by :func:`rest_fit`, then LBS); ``kinematics``: the
+    poses' forward kinematics at those lengths when the caller has it."""
     fk = skeleton.forward_kinematics(poses, bone_lengths) if kinematics is None else kinematics
-    return skin(mesh, skeleton, fk.bone_transforms, dtype=np.float32)
+    return skin(mesh, skeleton, fk.bone_transforms @ rest_fit(mesh, skeleton, bone_lengths), dtype=np.float32)
 
 
 def pinhole_vertices(camera, vertices):
