@@ -12,6 +12,7 @@ bpy = pytest.importorskip("bpy")
 import addon.ui  # noqa: E402
 from addon.blender.tracking import TrackJob  # noqa: E402
 from addon.body.errors import InputError  # noqa: E402
+from ui_layout import FakeLayout  # noqa: E402
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -111,46 +112,24 @@ def test_dd_preset_without_a_skin_model_or_rgb_footage_names_what_is_missing(sce
     assert scene_state(scene) == before
 
 
-class RecordingLayout:
-    """Stands in for UILayout: records the properties and operator buttons drawn."""
-
-    def __init__(self, log):
-        self.log = log
-
-    def _child(self, *args, **kwargs):
-        return RecordingLayout(self.log)
-
-    row = column = box = _child
-
-    def label(self, text="", icon="NONE"):
-        self.log.append(("label", text))
-
-    def prop(self, data, name, **kwargs):
-        assert hasattr(data, name), name
-        self.log.append(("prop", name))
-
-    def operator(self, idname, text="", icon="NONE"):
-        self.log.append(("operator", idname))
-
-
 def test_the_detector_inputs_show_for_dd_presets_only(scene):
     from addon.ui import tracking as ui_tracking
 
     def dialog(preset):
         log = []
-        operator = type("Operator", (), {"layout": RecordingLayout(log), "preset": preset})()
+        operator = type("Operator", (), {"layout": FakeLayout(log), "preset": preset})()
         for name in ("silhouettes", "evaluations", "renderer", "estimate_lengths", "output", "seed", "skin_model",
                      "rgb"):
             setattr(operator, name, "")
         ui_tracking.ARTICULA_OT_track.draw(operator, bpy.context)
-        return [name for kind, name in log if kind == "prop"]
+        return [entry[1] for entry in log if entry[0] == "prop"]
 
     assert "skin_model" in dialog("DD-HPF+") and "rgb" in dialog("DD-HPF+")
     assert "skin_model" not in dialog("HPF+LocalOpt") and "rgb" not in dialog("HPF+LocalOpt")
     assert dialog("HPF")[:2] == ["silhouettes", "preset"]
     log = []
-    ui_tracking.ARTICULA_PT_track_detector.draw(type("Panel", (), {"layout": RecordingLayout(log)})(), bpy.context)
-    assert ("prop", "skin_model") in log and ("operator", "articula.train_skin_colour") in log
+    ui_tracking.ARTICULA_PT_track_detector.draw(type("Panel", (), {"layout": FakeLayout(log)})(), bpy.context)
+    assert ("prop", "skin_model") in log and ("operator", "articula.train_skin_colour") in [e[:2] for e in log]
 
 
 def test_train_skin_colour_from_marked_frames_adds_to_the_current_model(scene, take, tmp_path):

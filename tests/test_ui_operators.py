@@ -21,6 +21,7 @@ from addon.body.body_mesh import default_body_mesh  # noqa: E402
 from addon.body.calibration_io import read_calibration  # noqa: E402
 from addon.body.skeleton import default_skeleton  # noqa: E402
 from addon.ui import operators, panels  # noqa: E402
+from ui_layout import FakeLayout  # noqa: E402
 
 FIXTURES = Path(__file__).resolve().parent / "fixtures"
 CALIBRATION = FIXTURES / "calibration"
@@ -496,30 +497,6 @@ def test_track_without_cameras_reports_an_error_and_adds_nothing(scene, tmp_path
 
 
 # ---------------------------------------------------------------- Track panel: uncertainty display, review list
-
-
-class FakeLayout:
-    """Stands in for UILayout: records labels, properties and operator buttons with their settings."""
-
-    def __init__(self, log):
-        self.log, self.enabled = log, True
-
-    def _child(self, *args, **kwargs):
-        return FakeLayout(self.log)
-
-    row = column = box = _child
-
-    def label(self, text="", icon="NONE"):
-        self.log.append(("label", text))
-
-    def prop(self, data, name, **kwargs):
-        assert hasattr(data, name), name
-        self.log.append(("prop", name))
-
-    def operator(self, idname, text="", icon="NONE", depress=False):
-        button = type("Button", (), {})()
-        self.log.append(("operator", idname, text, button))
-        return button
 
 
 def draw_track_panel(context):
