@@ -256,10 +256,7 @@ def train_skin_model(out_path, synth_dirs=(), images_dir=None, masks_dir=None, e
     each image of ``images_dir`` with the mask of the same name in ``masks_dir``
     (:func:`~addon.tracking.skin_colour.train_from_marked`) — added to ``base`` (a .npz) or to an
     empty model; written atomically to ``out_path``.  Returns (model, path)."""
-    from pathlib import Path
-
-    from ..tracking.observations import IMAGE_SUFFIXES
-    from ..tracking.skin_colour import SkinColourModel, train_from_marked, train_from_synth
+    from ..tracking.skin_colour import SkinColourModel, marked_frames, train_from_marked, train_from_synth
 
     if not synth_dirs and not images_dir:
         raise InputError("give a synthetic take folder and/or a folder of marked frames with their masks",
@@ -268,18 +265,9 @@ def train_skin_model(out_path, synth_dirs=(), images_dir=None, masks_dir=None, e
     for folder in synth_dirs:
         train_from_synth(folder, model, every=every)
     if images_dir:
-        images_dir = Path(images_dir)
         if not masks_dir:
             raise InputError("marked frames need a folder of masks", source=images_dir)
-        if not images_dir.is_dir():
-            raise InputError("folder not found", source=images_dir)
-        masks_dir = Path(masks_dir)
-        images = sorted(p for p in images_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
-        masks = [next(iter(sorted(masks_dir.glob(image.stem + ".*"))), None) for image in images]
-        unmarked = [image.name for image, mask in zip(images, masks) if mask is None]
-        if unmarked:
-            raise InputError(f"no mask for {', '.join(unmarked)}", source=masks_dir)
-        train_from_marked(images, masks, model)
+        train_from_marked(*marked_frames(images_dir, masks_dir), model)
     return model, model.save(out_path)
 
 

@@ -23,6 +23,7 @@ from scipy.ndimage import gaussian_filter
 
 from ..body.errors import InputError
 from ..body.fileio import atomic_path
+from .observations import IMAGE_SUFFIXES
 
 MODEL_SCHEMA = "articula.skin-colour/1"
 SKIN_PARTS = ("head", "lhand", "rhand")
@@ -185,3 +186,17 @@ def train_from_marked(images, masks, model=None):
                              source=source)
         model.add(image, mask == 255, (mask == 255) | (mask == 0))
     return model
+
+
+def marked_frames(images_dir, masks_dir):
+    """The images of ``images_dir`` and, for each, the mask of the same name in ``masks_dir``
+    (for :func:`train_from_marked`); an error names the frames without a mask."""
+    images_dir, masks_dir = Path(images_dir), Path(masks_dir)
+    if not images_dir.is_dir():
+        raise InputError("folder not found", source=images_dir)
+    images = sorted(p for p in images_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    masks = [next(iter(sorted(masks_dir.glob(image.stem + ".*"))), None) for image in images]
+    unmarked = [image.name for image, mask in zip(images, masks) if mask is None]
+    if unmarked:
+        raise InputError(f"no mask for {', '.join(unmarked)}", source=masks_dir)
+    return images, masks

@@ -74,8 +74,7 @@ def register(subparsers):
 
 
 def train_skin(args, parser):
-    from addon.tracking.observations import IMAGE_SUFFIXES
-    from addon.tracking.skin_colour import SkinColourModel, train_from_marked, train_from_synth
+    from addon.tracking.skin_colour import SkinColourModel, marked_frames, train_from_marked, train_from_synth
 
     if not args.synth and not args.images:
         parser.error("give --synth and/or --images with --masks")
@@ -86,11 +85,7 @@ def train_skin(args, parser):
     if args.images:
         if not args.masks:
             parser.error("--images needs --masks")
-        images = sorted(p for p in args.images.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
-        masks = [next(iter(sorted(args.masks.glob(image.stem + ".*"))), None) for image in images]
-        unmarked = [image.name for image, mask in zip(images, masks) if mask is None]
-        if unmarked:
-            parser.error(f"no mask in {args.masks} for {', '.join(unmarked)}")
+        images, masks = marked_frames(args.images, args.masks)
         train_from_marked(images, masks, model)
         progress(f"learnt {len(images)} marked frames of {args.images}")
     progress(f"{int(model.skin.sum())} skin and {int(model.nonskin.sum())} other pixels; "
