@@ -185,7 +185,8 @@ class FastRenderer:
             raise InputError(f"no headless OpenGL 3.3 context through EGL ({exc}); install Mesa's EGL "
                              "(libegl1, libgl1-mesa-dri) or use the Blender backend", source="render") from None
         self._moderngl = moderngl
-        self._max_mosaic = int(min(max_mosaic, self._ctx.info["GL_MAX_TEXTURE_SIZE"]))
+        self._texture_limit = int(self._ctx.info["GL_MAX_TEXTURE_SIZE"])
+        self._max_mosaic = min(int(max_mosaic), self._texture_limit)
         self._program = self._ctx.program(vertex_shader=_VERTEX_SHADER, fragment_shader=_FRAGMENT_SHADER)
         # silhouettes only: a constant fragment (no interpolated camera z), COVERED in the byte target
         self._silhouette_program = self._ctx.program(vertex_shader=_VERTEX_SHADER,
@@ -225,8 +226,7 @@ class FastRenderer:
         Sizes are rounded up to llvmpipe's 64-pixel tiles (the mosaic fills the corner, through
         the viewport) and the last :data:`HELD_FRAMEBUFFERS` are kept: box sizes change every layer.
         """
-        limit = self._ctx.info["GL_MAX_TEXTURE_SIZE"]
-        size = tuple(min(-(-int(n) // 64) * 64, limit) for n in size)
+        size = tuple(min(-(-int(n) // 64) * 64, self._texture_limit) for n in size)
         key = (size, dtype, with_depth, slot)
         held = self._framebuffers.pop(key, None)
         if held is None:
