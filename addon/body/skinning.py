@@ -113,8 +113,9 @@ def rest_fit(mesh, skeleton, bone_lengths=None):
     new = np.linalg.norm(tails_new - heads_new, axis=-1)
     axis = (tails - heads) / np.maximum(old, 1e-9)[:, None]
     along = np.where(known & (old > 1e-6), new / np.maximum(old, 1e-9), 1.0)  # …×B
-    across = new.sum(-1, keepdims=True) / max(old[known].sum(), 1e-9)  # …×1
-    across = np.broadcast_to(np.where(known.any(), across, 1.0), along.shape)
+    # the body's size ratio, over the bones the mesh has
+    size = new[..., known].sum(-1, keepdims=True) / old[known].sum() if known.any() else 1.0
+    across = np.broadcast_to(size, along.shape)
     S = across[..., None, None] * np.eye(3) + (along - across)[..., None, None] * (axis[:, :, None] * axis[:, None, :])
     A = np.zeros(along.shape + (4, 4))
     A[..., :3, :3] = S
