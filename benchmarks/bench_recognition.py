@@ -60,6 +60,37 @@ and t2 in the patch — which the m = 1 tests have too — tells the pair apart.
 embedding pays where patches are short against the motion: L = 5 (m = 3 0.795 vs m = 1 0.775)
 and mocap6 at 10 fps.
 
+Forest seeds (session 4).  Ten trees vary with the forest's random_state by more than the
+m = 1 / m = 3 gap, so single runs mislead; ``--seeds N`` repeats both forests over random_state
+0 … N − 1.  Overall accuracy, mean ± sd:
+
+    set (seeds)          forest (m as above)              forest m=1
+    mocap6 (0–4)         0.847 ± 0.022  (0.868 0.816 0.842 0.842 0.868)  0.821 ± 0.022  (0.789 0.816 0.842 0.816 0.842)
+    synthetic (0–2)      0.848 ± 0.003  (0.850 0.845 0.850)   0.862 ± 0.018  (0.880 0.845 0.860)
+    development (0–2)    0.838 (0.845 0.840 0.830)            0.848 (0.880 0.820 0.845)
+    development, 30 trees (0–1)   0.840 (0.850 0.830)         0.858 (0.870 0.845)
+
+The forest is at or above its m = 1 variant in every mocap6 seed and at or below it in every
+synthetic one; DTW-1NN (0.789, 0.825) is below every run of the forest.  More trees do not close the
+synthetic gap.  Two more changes to the tests were tried on the development set and dropped
+(L = 15, 500 tests, seeds 0–2 unless said):
+
+* tests on mean-centred delay vectors, a fourth mode (the delay vector less its own mean: the
+  local trajectory's shape, free of the posture offsets that differ between subjects):
+  0.860 0.825 0.825 — no gain; with m = 2 0.845, m = 4 0.840, and replacing the plain
+  embedded mode 0.845 (seed 0);
+* the second variable of a test drawn from the first one's joint half of the time: m = 3 0.845
+  (with the centred mode), m = 1 0.825 (seed 0); joint positions as 3-D points beside the angles: m = 3 0.825 (with the
+  centred mode), m = 1 0.845.
+
+What no method here sees: draw-a-circle clockwise vs counter-clockwise stays at chance for both
+forests and DTW-1NN (at most 6 of 10 right either way), although one global quantity, the signed area of
+the right shoulder's (rz, ry) loop, separates 18 of the 20 development takes (20 of 20 without
+tracker noise).  Eq. 4.15's tests are Euclidean distances, and the distances within a point
+configuration do not change under a reflection, which is what reverses a loop's orientation;
+only tests across two variables can see it, and neither the centred mode nor drawing both
+variables from one joint made the forests find such tests.
+
 Results (2-core shared machine, OMP_NUM_THREADS=1; overall accuracy (class average), training
 seconds per fold, test milliseconds per input frame, wall clock):
 
@@ -85,6 +116,7 @@ the shared machine (trajectory matching on the synthetic set most of it).
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_recognition.py --out bench_out/recognition
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_recognition.py --sets mocap6 --methods forest dtw-1nn
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_recognition.py --methods forest --seeds 3
 """
 
 import argparse
@@ -142,16 +174,17 @@ SETS = {"mocap6": mocap6_set, "synthetic": synthetic_set}
 FOREST = {"mocap6": {"patch_length": 9, "max_delay": 2}, "synthetic": {"patch_length": 15, "m": 3, "n_tests": 500}}
 
 
-def methods(set_name):
+def methods(set_name, seed=0):
     """Per-set settings: mocap6 at 10 fps has segments of 17 frames, hence L = 9, τ ≤ 2 and δ = 5.
 
-    The m = 1 variant of the forest is the same forest with the input space only.
+    The m = 1 variant of the forest is the same forest with the input space only; ``seed`` is
+    the forests' random_state.
     """
     forest = FOREST[set_name]
     delta = 5 if set_name == "mocap6" else 10
     return {
-        "forest": PhaseSpaceForest(random_state=0, **forest),
-        "forest m=1": PhaseSpaceForest(random_state=0, **{**forest, "m": 1}),
+        "forest": PhaseSpaceForest(random_state=seed, **forest),
+        "forest m=1": PhaseSpaceForest(random_state=seed, **{**forest, "m": 1}),
         "trajectory svm": TrajectoryMatchingClassifier("svm", delta=delta),
         "trajectory weighted": TrajectoryMatchingClassifier("weighted", delta=delta),
         "trajectory m=1 (DTW)": TrajectoryMatchingClassifier("svm", m=1),
@@ -161,7 +194,7 @@ def methods(set_name):
     }
 
 
-def run(set_name, chosen, out, curves):
+def run(set_name, chosen, out, curves, seeds=1):
     sequences, labels, groups, names = SETS[set_name]()
     print(f"== {set_name}: {len(sequences)} sequences, {len(set(labels))} classes, {len(names)} channels, "
           f"{sum(map(len, sequences))} frames", flush=True)
@@ -177,6 +210,12 @@ def run(set_name, chosen, out, curves):
               f"test {r['ms_per_frame']:.3f} ms/frame (cpu {r['cpu_ms_per_frame']:.3f})", flush=True)
         if name == "forest":
             plot_confusion(out / f"{set_name}_forest_confusion.png", r["confusion"], r["classes"])
+        if name.startswith("forest") and seeds > 1:
+            overall = [r["overall"]] + [evaluate(methods(set_name, seed)[name], sequences, labels,
+                                                 leave_one_group_out(groups))["overall"] for seed in range(1, seeds)]
+            results[name]["overall_per_seed"] = overall
+            print(f"{name:22s} overall over random_state 0–{seeds - 1}: {np.mean(overall):.3f} ± "
+                  f"{np.std(overall, ddof=1):.3f}  {[round(a, 3) for a in overall]}", flush=True)
     forest = methods(set_name)["forest"].fit(sequences, labels)
     cao = Embedder(max_delay=forest.max_delay, max_dim=forest.max_dim).fit(sequences)  # E1 also where m is fixed
     e1 = cao.e1_
@@ -205,6 +244,8 @@ def main():
     parser.add_argument("--sets", nargs="+", default=list(SETS), choices=list(SETS))
     parser.add_argument("--methods", nargs="*", help="subset: forest, trajectory, bodv, dtw-1nn, or full names")
     parser.add_argument("--curves", action="store_true", help="also forest accuracy vs m = 1 … 5 (slow)")
+    parser.add_argument("--seeds", type=int, default=1,
+                        help="also the forests' overall accuracy over random_state 0 … N − 1 (mean ± sd)")
     parser.add_argument("--out", type=Path, default=Path("bench_out/recognition"))
     args = parser.parse_args()
     warnings.filterwarnings("ignore", message="classes with a single training example")
@@ -215,7 +256,7 @@ def main():
             print(f"skipping mocap6: {MOCAP6} is absent")
             continue
         start = time.perf_counter()
-        report[set_name] = run(set_name, args.methods, args.out, args.curves)
+        report[set_name] = run(set_name, args.methods, args.out, args.curves, args.seeds)
         report[set_name]["seconds"] = time.perf_counter() - start
     (args.out / "results.json").write_text(json.dumps(report, indent=2))
     print(f"wrote {args.out / 'results.json'}")
