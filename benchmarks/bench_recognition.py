@@ -71,8 +71,8 @@ m = 1 / m = 3 gap, so single runs mislead; ``--seeds N`` repeats both forests ov
     development, 30 trees (0–1)   0.840 (0.850 0.830)         0.858 (0.870 0.845)
 
 The forest is at or above its m = 1 variant in every mocap6 seed and at or below it in every
-synthetic one; DTW-1NN (0.789, 0.825) is below every run of the forest.  More trees do not close the
-synthetic gap.  Two more changes to the tests were tried on the development set and dropped
+synthetic one; DTW-1NN (0.789, 0.825) is below every run of the forest.  More trees do not
+close the synthetic gap.  Three more changes were tried on the development set and dropped
 (L = 15, 500 tests, seeds 0–2 unless said):
 
 * tests on mean-centred delay vectors, a fourth mode (the delay vector less its own mean: the
@@ -80,13 +80,14 @@ synthetic gap.  Two more changes to the tests were tried on the development set 
   0.860 0.825 0.825 — no gain; with m = 2 0.845, m = 4 0.840, and replacing the plain
   embedded mode 0.845 (seed 0);
 * the second variable of a test drawn from the first one's joint half of the time: m = 3 0.845
-  (with the centred mode), m = 1 0.825 (seed 0); joint positions as 3-D points beside the angles: m = 3 0.825 (with the
-  centred mode), m = 1 0.845.
+  (with the centred mode), m = 1 0.825 (seed 0);
+* joint positions as 3-D points beside the angles: m = 3 0.825 (with the centred mode),
+  m = 1 0.845 (seed 0).
 
 What no method here sees: draw-a-circle clockwise vs counter-clockwise stays at chance for both
-forests and DTW-1NN (at most 6 of 10 right either way), although one global quantity, the signed area of
-the right shoulder's (rz, ry) loop, separates 18 of the 20 development takes (20 of 20 without
-tracker noise).  Eq. 4.15's tests are Euclidean distances, and the distances within a point
+forests and DTW-1NN (at most 6 of 10 right either way), although one global quantity, the
+signed area of the right shoulder's (rz, ry) loop, separates 18 of the 20 development takes
+(20 of 20 without tracker noise).  Eq. 4.15's tests are Euclidean distances, and the distances within a point
 configuration do not change under a reflection, which is what reverses a loop's orientation;
 only tests across two variables can see it, and neither the centred mode nor drawing both
 variables from one joint made the forests find such tests.
