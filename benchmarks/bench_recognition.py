@@ -64,11 +64,13 @@ Forest seeds (session 4).  Ten trees vary with the forest's random_state by more
 m = 1 / m = 3 gap, so single runs mislead; ``--seeds N`` repeats both forests over random_state
 0 … N − 1.  Overall accuracy, mean ± sd:
 
-    set (seeds)          forest (m as above)              forest m=1
-    mocap6 (0–4)         0.847 ± 0.022  (0.868 0.816 0.842 0.842 0.868)  0.821 ± 0.022  (0.789 0.816 0.842 0.816 0.842)
-    synthetic (0–2)      0.848 ± 0.003  (0.850 0.845 0.850)   0.862 ± 0.018  (0.880 0.845 0.860)
-    development (0–2)    0.838 (0.845 0.840 0.830)            0.848 (0.880 0.820 0.845)
-    development, 30 trees (0–1)   0.840 (0.850 0.830)         0.858 (0.870 0.845)
+    set (seeds)                  forest (m as above)        forest m=1
+    mocap6 (0–4)                 0.847 ± 0.022              0.821 ± 0.022
+                                 0.868 0.816 0.842 0.842 0.868   0.789 0.816 0.842 0.816 0.842
+    synthetic (0–2)              0.848 ± 0.003              0.862 ± 0.018
+                                 0.850 0.845 0.850          0.880 0.845 0.860
+    development (0–2)            0.838: 0.845 0.840 0.830   0.848: 0.880 0.820 0.845
+    development, 30 trees (0–1)  0.840: 0.850 0.830         0.858: 0.870 0.845
 
 The forest is at or above its m = 1 variant in every mocap6 seed and at or below it in every
 synthetic one; DTW-1NN (0.789, 0.825) is below every run of the forest.  More trees do not
@@ -87,10 +89,10 @@ close the synthetic gap.  Three more changes were tried on the development set a
 What no method here sees: draw-a-circle clockwise vs counter-clockwise stays at chance for both
 forests and DTW-1NN (at most 6 of 10 right either way), although one global quantity, the
 signed area of the right shoulder's (rz, ry) loop, separates 18 of the 20 development takes
-(20 of 20 without tracker noise).  Eq. 4.15's tests are Euclidean distances, and the distances within a point
-configuration do not change under a reflection, which is what reverses a loop's orientation;
-only tests across two variables can see it, and neither the centred mode nor drawing both
-variables from one joint made the forests find such tests.
+(20 of 20 without tracker noise).  Eq. 4.15's tests are Euclidean distances, and the
+distances within a point configuration do not change under a reflection, which is what
+reverses a loop's orientation; only tests across two variables can see it, and neither the
+centred mode nor drawing both variables from one joint made the forests find such tests.
 
 Results (2-core shared machine, OMP_NUM_THREADS=1; overall accuracy (class average), training
 seconds per fold, test milliseconds per input frame, wall clock):
