@@ -177,17 +177,16 @@ SETS = {"mocap6": mocap6_set, "synthetic": synthetic_set}
 FOREST = {"mocap6": {"patch_length": 9, "max_delay": 2}, "synthetic": {"patch_length": 15, "m": 3, "n_tests": 500}}
 
 
-def methods(set_name, seed=0):
+def methods(set_name):
     """Per-set settings: mocap6 at 10 fps has segments of 17 frames, hence L = 9, τ ≤ 2 and δ = 5.
 
-    The m = 1 variant of the forest is the same forest with the input space only; ``seed`` is
-    the forests' random_state.
+    The m = 1 variant of the forest is the same forest with the input space only.
     """
     forest = FOREST[set_name]
     delta = 5 if set_name == "mocap6" else 10
     return {
-        "forest": PhaseSpaceForest(random_state=seed, **forest),
-        "forest m=1": PhaseSpaceForest(random_state=seed, **{**forest, "m": 1}),
+        "forest": PhaseSpaceForest(random_state=0, **forest),
+        "forest m=1": PhaseSpaceForest(random_state=0, **{**forest, "m": 1}),
         "trajectory svm": TrajectoryMatchingClassifier("svm", delta=delta),
         "trajectory weighted": TrajectoryMatchingClassifier("weighted", delta=delta),
         "trajectory m=1 (DTW)": TrajectoryMatchingClassifier("svm", m=1),
@@ -214,8 +213,9 @@ def run(set_name, chosen, out, curves, seeds=1):
         if name == "forest":
             plot_confusion(out / f"{set_name}_forest_confusion.png", r["confusion"], r["classes"])
         if name.startswith("forest") and seeds > 1:
-            overall = [r["overall"]] + [evaluate(methods(set_name, seed)[name], sequences, labels,
-                                                 leave_one_group_out(groups))["overall"] for seed in range(1, seeds)]
+            reseeded = (PhaseSpaceForest(**{**model.get_params(), "random_state": seed}) for seed in range(1, seeds))
+            overall = [r["overall"]] + [evaluate(forest, sequences, labels, leave_one_group_out(groups))["overall"]
+                                        for forest in reseeded]
             results[name]["overall_per_seed"] = overall
             print(f"{name:22s} overall over random_state 0–{seeds - 1}: {np.mean(overall):.3f} ± "
                   f"{np.std(overall, ddof=1):.3f}  {[round(a, 3) for a in overall]}", flush=True)
