@@ -1,14 +1,23 @@
 #!/usr/bin/env bash
 # Articula set-up on Debian/Ubuntu with Python 3.11: checks the system libraries Blender's bpy
 # wheel needs (X11 client libraries and Mesa's software EGL/GL for Workbench renders), creates
-# ./.venv, installs Articula with its dependencies, then runs the demo headless.
-#   scripts/setup.sh            set up and run the demo (writes demo_out/)
-#   scripts/setup.sh --no-demo  set up only (used by CI)
+# ./.venv, installs Articula with the exact, hashed versions of requirements.lock (the tested set;
+# scripts/refresh_lock.sh re-resolves it), then runs the demo headless.
+#   scripts/setup.sh                    set up and run the demo (writes demo_out/)
+#   scripts/setup.sh --no-demo          set up only
+#   scripts/setup.sh --fresh --no-demo  delete .venv first and build it anew from the lock (CI)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 run_demo=1
-[ "${1:-}" = "--no-demo" ] && run_demo=0
+fresh=0
+for arg in "$@"; do
+  case "$arg" in
+    --no-demo) run_demo=0 ;;
+    --fresh) fresh=1 ;;
+    *) echo "setup: unknown option $arg (use --no-demo, --fresh)" >&2; exit 2 ;;
+  esac
+done
 
 python=""
 for candidate in "${PYTHON:-}" python3.11 python3; do
@@ -51,11 +60,27 @@ if [ ${#missing[@]} -gt 0 ]; then
   fi
 fi
 
+[ "$fresh" = 1 ] && rm -rf .venv
 [ -x .venv/bin/python ] || "$python" -m venv .venv
-.venv/bin/python -m pip install --quiet --upgrade pip
-.venv/bin/python -m pip install --quiet -e ".[test]"
+# Every package at the locked version and hash, nothing resolved on the day; then Articula itself,
+# editable, built with the locked setuptools (no build isolation: no unpinned download).
+lock_pip=$(grep -oE '^pip==[^ ]+' requirements.lock)
+pip_install() {  # quiet, without the notes some machines' pip.conf adds about absent local indexes
+  .venv/bin/python -m pip install --quiet --disable-pip-version-check "$@" \
+    2> >(grep -v -e "is ignored: it is neither a file nor a directory" -e "BuildBackendWarning" >&2)
+}
+pip_install "$lock_pip"
+pip_install --require-hashes --no-deps -r requirements.lock
+PYTHONWARNINGS=ignore pip_install --no-deps --no-build-isolation -e .
+# pip check: every requirement met by the locked set (bpy's wheel tag is newer than pip's platform
+# list, so its "not supported on this platform" line is not a conflict)
+conflicts=$(.venv/bin/python -m pip check --disable-pip-version-check 2>&1 | grep -v -e "is not supported on this platform" \
+  -e "is ignored: it is neither" -e "^No broken requirements" || true)
+[ -z "$conflicts" ] || { echo "$conflicts" >&2; echo "setup: the installed set is inconsistent (above)" >&2; exit 1; }
 .venv/bin/python -c "import bpy, numpy; assert numpy.__version__ == '1.26.4', numpy.__version__" \
   || { echo "setup: bpy does not import in .venv (see the error above)" >&2; exit 1; }
+echo "setup: installed from requirements.lock: $(.venv/bin/python -m pip list --format=freeze \
+  --disable-pip-version-check 2>/dev/null | grep -iE '^(bpy|numpy|scipy|scikit-learn|opencv-python-headless|moderngl|dtaidistance|tomotopy|ruptures|dask|pytest|sktime)==' | tr '\n' ' ')"
 
 if [ "$run_demo" = 1 ]; then
   .venv/bin/python -m headless_runner demo --out demo_out
