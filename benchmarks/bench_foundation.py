@@ -1,4 +1,5 @@
-"""Foundation figures: FK poses/s (one core), LBS skinning, keyframe bake, numpy vs Blender skinning.
+"""Foundation figures: FK poses/s (one core), LBS skinning, keyframe bake, numpy vs Blender skinning,
+and the CMU ASF/AMC reader on ../shared/data/mocap6 (seconds per capture, when the data is there).
 
 Run: .venv/bin/python benchmarks/bench_foundation.py
 """
@@ -11,7 +12,10 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
+from pathlib import Path  # noqa: E402
+
 from addon.body.body_mesh import default_body_mesh  # noqa: E402
+from addon.body.motion_io import read_amc, read_asf  # noqa: E402
 from addon.body.skeleton import default_skeleton  # noqa: E402
 from addon.body.skinning import skin  # noqa: E402
 
@@ -37,6 +41,13 @@ def main():
     transforms = skeleton.forward_kinematics(poses).bone_transforms
     t = best_of(lambda: skin(mesh, skeleton, transforms), repeats=3)
     print(f"LBS {mesh.n_vertices} vertices, P=500: {500 / t:8.0f} meshes/s")
+
+    shared = Path(__file__).resolve().parents[2] / "shared" / "data"
+    asf = shared / "cmu_asf" / "13.asf"
+    for amc in sorted((shared / "mocap6" / "amc").glob("*.amc")) if asf.is_file() else []:
+        subject = read_asf(asf)
+        t = best_of(lambda: read_amc(amc, subject), repeats=3)
+        print(f"read_amc {amc.name}: {t:.3f} s")
 
     import bpy
 

@@ -27,7 +27,6 @@ Exit status 0 on success; 1 on a build/validation error, 2 on a usage error.
 from __future__ import annotations
 
 import argparse
-import importlib.metadata
 import importlib.util
 import os
 import shutil
@@ -43,6 +42,7 @@ REPO_ROOT = Path(__file__).resolve().parent.parent
 ADDON_DIR = REPO_ROOT / "addon"
 MANIFEST_NAME = "blender_manifest.toml"
 MANIFEST_PATH = REPO_ROOT / MANIFEST_NAME
+LOCK_PATH = REPO_ROOT / "requirements.lock"  # the tested versions, bundled as they are
 
 PYTHON_VERSION = "3.11"  # Blender 4.2 .. 5.0 embed CPython 3.11.
 
@@ -206,18 +206,31 @@ def _norm(name: str) -> str:
     return name.lower().replace("_", "-").replace(".", "-")
 
 
-def default_requirements(pin_installed: bool = True) -> list[str]:
-    """Requirement strings, pinned to the versions installed here (the tested set) if any."""
-    reqs = []
-    for name in (*BINARY_PACKAGES, *PURE_PACKAGES):
-        version = None
-        if pin_installed:
-            try:
-                version = importlib.metadata.version(name)
-            except importlib.metadata.PackageNotFoundError:
-                pass
-        reqs.append(f"{name}=={version}" if version else name)
-    return reqs
+def locked_versions(lock: Path = LOCK_PATH) -> dict[str, str]:
+    """``{normalised name: version}`` of the ``name==version`` lines of requirements.lock."""
+    try:
+        lines = lock.read_text(encoding="utf-8").splitlines()
+    except OSError as exc:
+        raise BuildError(f"{lock}: cannot read the lock file ({exc.strerror}); "
+                         "scripts/refresh_lock.sh writes it") from None
+    versions = {}
+    for line in lines:
+        head = line.split(";")[0].split("\\")[0].strip()
+        if "==" in head and not head.startswith("#"):
+            name, version = head.split("==", 1)
+            versions[_norm(name)] = version.strip()
+    return versions
+
+
+def default_requirements(pin_locked: bool = True, lock: Path = LOCK_PATH) -> list[str]:
+    """Requirement strings, pinned to requirements.lock (the tested set) unless ``pin_locked`` is off."""
+    if not pin_locked:
+        return [*BINARY_PACKAGES, *PURE_PACKAGES]
+    versions = locked_versions(lock)
+    missing = [name for name in (*BINARY_PACKAGES, *PURE_PACKAGES) if _norm(name) not in versions]
+    if missing:
+        raise BuildError(f"{lock}: no pinned version of {', '.join(missing)}; re-run scripts/refresh_lock.sh")
+    return [f"{name}=={versions[_norm(name)]}" for name in (*BINARY_PACKAGES, *PURE_PACKAGES)]
 
 
 def pip_download(requirements: list[str], platform: str, dest: Path) -> list[Path]:
@@ -347,7 +360,7 @@ def collect_wheels(platforms: list[str], wheels_dir: Path, cache_dir: Path,
 
 def build(output_dir: Path, platforms: list[str] | None = None, wheels: bool = True,
           split_platforms: bool = False, cache_dir: Path | None = None,
-          pin_installed: bool = True, keep_staging: Path | None = None) -> list[Path]:
+          pin_locked: bool = True, keep_staging: Path | None = None) -> list[Path]:
     """Build the extension archive(s) into ``output_dir``; returns their paths."""
     platforms = list(dict.fromkeys(platforms or []))
     for platform in platforms:
@@ -370,7 +383,7 @@ def build(output_dir: Path, platforms: list[str] | None = None, wheels: bool = T
             cache = Path(cache_dir) if cache_dir else _default_cache_dir()
             print(f"downloading wheels for {', '.join(platforms)} (cache {cache})")
             files = collect_wheels(platforms, staging / "wheels", cache,
-                                   default_requirements(pin_installed))
+                                   default_requirements(pin_locked))
             write_manifest_wheels(staging / MANIFEST_NAME,
                                   [f"./wheels/{w.name}" for w in files], platforms)
         validate(staging)
@@ -411,7 +424,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--wheel-cache", type=Path, default=None,
                         help="download cache (default: ~/.cache/articula/wheels)")
     parser.add_argument("--no-pin", action="store_true",
-                        help="bundle the newest wheels instead of the versions installed here")
+                        help="bundle the newest wheels instead of the versions of requirements.lock")
     parser.add_argument("--keep-staging", type=Path, default=None,
                         help="stage into this directory and leave it there (debugging)")
     args = parser.parse_args(argv)
@@ -422,7 +435,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         built = build(args.output_dir, platforms=args.platform, wheels=not args.no_wheels,
                       split_platforms=args.split_platforms, cache_dir=args.wheel_cache,
-                      pin_installed=not args.no_pin, keep_staging=args.keep_staging)
+                      pin_locked=not args.no_pin, keep_staging=args.keep_staging)
     except BuildError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

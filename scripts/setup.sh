@@ -79,8 +79,9 @@ conflicts=$(.venv/bin/python -m pip check --disable-pip-version-check 2>&1 | gre
 [ -z "$conflicts" ] || { echo "$conflicts" >&2; echo "setup: the installed set is inconsistent (above)" >&2; exit 1; }
 .venv/bin/python -c "import bpy, numpy; assert numpy.__version__ == '1.26.4', numpy.__version__" \
   || { echo "setup: bpy does not import in .venv (see the error above)" >&2; exit 1; }
-echo "setup: installed from requirements.lock: $(.venv/bin/python -m pip list --format=freeze \
-  --disable-pip-version-check 2>/dev/null | grep -iE '^(bpy|numpy|scipy|scikit-learn|opencv-python-headless|moderngl|dtaidistance|tomotopy|ruptures|dask|pytest|sktime)==' | tr '\n' ' ')"
+echo "setup: .venv holds requirements.lock's versions:"
+.venv/bin/python -m pip list --format=freeze --exclude-editable --disable-pip-version-check 2>/dev/null \
+  | paste -sd ' ' | fold -s -w 100 | sed 's/^/  /'
 
 if [ "$run_demo" = 1 ]; then
   .venv/bin/python -m headless_runner demo --out demo_out

@@ -14,6 +14,8 @@ from addon.body.errors import InputError
 from headless_runner import batch
 from headless_runner.cli import _parser, main
 
+pytestmark = pytest.mark.bpy
+
 ROOT = Path(__file__).resolve().parents[1]
 RIG = ROOT / "tests" / "fixtures" / "calibration" / "rig.yml"
 
@@ -146,12 +148,6 @@ def batch_here(capsys, *args):
     return subprocess.CompletedProcess(args, status, out.out, out.err)
 
 
-def run_batch(*args):
-    """The batch command in a process of its own."""
-    return subprocess.run([sys.executable, "-m", "headless_runner", "batch", *map(str, args)], cwd=ROOT,
-                          capture_output=True, text=True, timeout=120)
-
-
 def check_broken_batch(tmp_path, done, summary_path, engine):
     assert done.returncode == 1, done.stderr
     summary = json.loads(summary_path.read_text())
@@ -174,7 +170,8 @@ def check_broken_batch(tmp_path, done, summary_path, engine):
     return summary
 
 
-def test_local_batch_finishes_the_others_and_reports_the_broken_take(tmp_path, capsys):
+@pytest.mark.slow
+def test_local_batch_finishes_the_others_and_reports_the_broken_take(tmp_path, capsys, runner):
     path = write(tmp_path, BROKEN_BATCH)
     done = batch_here(capsys, path, "--workers", "3", "--logs", tmp_path / "logs")
     summary = check_broken_batch(tmp_path, done, tmp_path / "batch_summary.json", "local")
@@ -197,7 +194,7 @@ def test_local_batch_finishes_the_others_and_reports_the_broken_take(tmp_path, c
     distributed = pytest.importorskip("dask.distributed")
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp",
                                   dashboard_address=None) as cluster:
-        done = run_batch(reopen, "--scheduler", cluster.scheduler_address)
+        done = runner("batch", reopen, "--scheduler", cluster.scheduler_address)
     assert done.returncode == 0, done.stdout + done.stderr
     assert [c["name"] for c in json.loads((tmp_path / "out" / "again.json").read_text())["cameras"]] == \
         ["cam01", "cam02"]
@@ -220,6 +217,7 @@ def test_a_take_past_its_timeout_fails_with_the_reason(tmp_path):
     assert (result.status, result.exit_code, result.error) == ("failed", None, "stopped after the 0.2 s timeout")
 
 
+@pytest.mark.slow
 def test_dask_local_cluster_batch(tmp_path, capsys):
     pytest.importorskip("dask.distributed")
     path = write(tmp_path, BROKEN_BATCH)

@@ -12,6 +12,8 @@ from addon.body.errors import InputError  # noqa: E402
 from addon.body.skeleton import default_skeleton  # noqa: E402
 from addon.body.skinning import skin  # noqa: E402
 
+pytestmark = pytest.mark.bpy
+
 
 @pytest.fixture
 def scene():

@@ -13,6 +13,8 @@ from addon.body.calibration_io import read_calibration  # noqa: E402
 from addon.body.cameras import Camera, CameraRig, default_ring  # noqa: E402
 from addon.body.errors import InputError  # noqa: E402
 
+pytestmark = pytest.mark.bpy
+
 MARKERS = np.array([[0.0, 0.0, 1.0], [0.35, -0.2, 1.45], [-0.4, 0.3, 0.6], [0.15, 0.4, 1.75], [-0.3, -0.35, 0.25]])
 MARKER_RADIUS = 0.03
 
@@ -71,6 +73,7 @@ def reprojection_errors(scene, camera, path):
     return nearest
 
 
+@pytest.mark.slow
 def test_render_lands_where_camera_projects(scene, tmp_path):
     setup_flat_render(scene)
     add_markers(scene)

@@ -170,6 +170,7 @@ def test_empty_frames_are_unavailable():
         toy_likelihood(np.zeros((100, 100), np.float32))
 
 
+@pytest.mark.slow
 def test_depth_cost_is_lowest_at_the_true_pose_and_the_engine_runs_on_it(backend):
     truth = standing()
     depth = render_depth(backend, truth)

@@ -13,6 +13,8 @@ from headless_runner.cli import main
 pytest.importorskip("moderngl")
 
 
+@pytest.mark.slow
+@pytest.mark.bpy
 def test_synth_depth_and_track_depth_commands(tmp_path, capsys):
     take = tmp_path / "take"
     assert main(["synth-depth", "--out", str(take), "--actions", "arm_circles:3,wave:4"]) == 0
@@ -28,6 +30,8 @@ def test_synth_depth_and_track_depth_commands(tmp_path, capsys):
     assert "frames/s" in capsys.readouterr().out
 
 
+@pytest.mark.slow
+@pytest.mark.bpy
 def test_track_depth_bakes_a_blend(tmp_path):
     pytest.importorskip("bpy")
     take = tmp_path / "take"
@@ -38,6 +42,7 @@ def test_track_depth_bakes_a_blend(tmp_path):
     assert (out / "track.blend").stat().st_size > 0
 
 
+@pytest.mark.bpy
 def test_track_depth_refuses_bad_input(tmp_path, capsys):
     camera = upper_body_camera()
     write_calibration(tmp_path / "two.yml", CameraRig([camera, upper_body_camera(name="b")]), "opencv-yaml")

@@ -72,6 +72,7 @@ def test_three_layers_torso_right_arm_left_arm():
         upper_body_config(SKELETON, (10, 10))
 
 
+@pytest.mark.slow
 def test_online_initialisation_and_tracking_of_a_wave(backend, tmp_path):
     frames, background, truth = clip(backend, tmp_path, [("arm_circles", 3), ("wave", 8)])
     result = track_upper_body(frames, RIG, SKELETON, upper_body_mesh(SKELETON), backend, particles=SMALL,
@@ -85,6 +86,7 @@ def test_online_initialisation_and_tracking_of_a_wave(backend, tmp_path):
     assert result.track.observed.all()
 
 
+@pytest.mark.slow
 def test_empty_frames_keep_the_prediction_and_are_flagged(backend, tmp_path):
     frames, background, truth = clip(backend, tmp_path, [("clap", 8)])
     depth = [frames[t] for t in range(len(frames))]
@@ -97,6 +99,7 @@ def test_empty_frames_keep_the_prediction_and_are_flagged(backend, tmp_path):
     assert errors_mm(result, truth)[[0, 1, 2, 5, 6, 7]].mean() < 45
 
 
+@pytest.mark.slow
 def test_anthropometric_initialisation_scales_shoulders_and_arms(backend, tmp_path):
     frames, background, truth = clip(backend, tmp_path, [("rest", 9)], scale=1.1)
     result = track_upper_body(frames, RIG, SKELETON, upper_body_mesh(SKELETON), backend, initial_pose=truth.poses[0],

@@ -142,6 +142,7 @@ def takes(tmp_path_factory):
     return root, rig
 
 
+@pytest.mark.slow
 def test_skin_model_trained_on_synthetic_renders_finds_head_and_hands_in_3d(takes):
     root, rig = takes
     model = train_from_synth(root / "train", every=1)
@@ -313,6 +314,7 @@ def test_detector_driven_presets_and_config(tmp_path):
         load_config(path, SKELETON)
 
 
+@pytest.mark.slow
 def test_track_takes_rgb_images_and_an_image_detector(takes):
     from addon.tracking.likelihood import CapsuleRenderer
     from addon.tracking.observations import load_views

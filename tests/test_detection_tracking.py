@@ -54,6 +54,7 @@ def errors_mm(result, truth, chains):
             1000 * np.linalg.norm(ends - effector_positions(SKELETON, joints, chains), axis=-1).mean())
 
 
+@pytest.mark.slow
 def test_detections_bring_the_fast_arms_back(scene):
     rig, renderer, silhouettes, truth, chains, ends = scene
     detector = TruthDetector(rig, ends, blind=(5,))
@@ -72,6 +73,7 @@ def test_detections_bring_the_fast_arms_back(scene):
     assert info["frames_without_candidates"] == [5] and info["mean_candidates"] == pytest.approx(3 * 7 / 8)
 
 
+@pytest.mark.slow
 def test_bad_detections_fall_back_to_plain_hpf(scene):
     rig, renderer, silhouettes, truth, _, ends = scene
     far = ends[:, :1] + np.array([0.0, 0.0, 1.5])  # above the head: outside every silhouette
@@ -91,6 +93,7 @@ def test_bad_detections_fall_back_to_plain_hpf(scene):
     assert np.isfinite(result.ik_share[:, 4]).all()  # the left arm still gets its IK particles
 
 
+@pytest.mark.slow
 def test_resume_with_detections_matches_an_uninterrupted_run(scene, tmp_path):
     rig, renderer, silhouettes, truth, _, ends = scene
     config = preset("DD-HPF+5+1", SKELETON, 400)
@@ -111,6 +114,8 @@ def test_resume_with_detections_matches_an_uninterrupted_run(scene, tmp_path):
         track(*args, seed=2, detector=TruthDetector(rig, ends, blind=(1,)), checkpoint=checkpoint)
 
 
+@pytest.mark.slow
+@pytest.mark.bpy
 def test_headless_train_skin_and_dd_hpf_track(tmp_path, capsys):
     pytest.importorskip("bpy")
     from headless_runner.cli import main

@@ -10,12 +10,13 @@ import json
 import os
 import subprocess
 import sys
-import time
 import tomllib
 import zipfile
 from pathlib import Path
 
 import pytest
+
+pytestmark = pytest.mark.bpy
 
 REPO = Path(__file__).resolve().parent.parent
 SCRIPT = REPO / "scripts" / "build_extension.py"
@@ -34,18 +35,15 @@ be = _load_build_module()
 
 # Runs in a fresh interpreter with BLENDER_USER_RESOURCES set; prints one JSON line.
 INSTALL_SCRIPT = r"""
-import json, os, sys, time
+import json, os, sys
 zip_path = sys.argv[1]
-t0 = time.perf_counter()
 import bpy, addon_utils
-t1 = time.perf_counter()
 try:
     result = bpy.ops.extensions.package_install_files(
         filepath=zip_path, repo="user_default", enable_on_install=True)
     error = None
 except RuntimeError as exc:  # raised when the operator reports an ERROR (e.g. register failed)
     result, error = set(), str(exc)
-t2 = time.perf_counter()
 module = "bl_ext.user_default.articula"
 addon = bpy.context.preferences.addons.get(module)
 prefs = addon.preferences if addon is not None else None
@@ -65,8 +63,6 @@ out = {
                      prefs.bl_rna.properties["default_render_backend"].enum_items],
     },
     "repo_dir": repo.directory if repo is not None else None,
-    "import_s": t1 - t0,
-    "install_s": t2 - t1,
 }
 if addon is not None:
     ui = sys.modules.get(module + ".ui")
@@ -99,14 +95,11 @@ def _manifest_version() -> str:
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
     out = tmp_path_factory.mktemp("dist")
-    t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, str(SCRIPT), "--no-wheels", "--output-dir", str(out)],
                           capture_output=True, text=True, timeout=300)
-    elapsed = time.perf_counter() - t0
     assert proc.returncode == 0, proc.stdout + proc.stderr
     zips = sorted(out.glob("*.zip"))
     assert [z.name for z in zips] == [f"articula-{_manifest_version()}.zip"], proc.stdout
-    print(f"\nbuild (--no-wheels): {elapsed:.2f}s")
     return zips[0]
 
 
@@ -143,6 +136,7 @@ def test_cli_found_from_bpy_wheel():
 # Build + validate
 # --------------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_build_archive_contents(built):
     with zipfile.ZipFile(built) as zf:
         names = set(zf.namelist())
@@ -234,6 +228,21 @@ def test_bundle_check(tmp_path):
         be.check_bundle([numpy2], "macos-arm64")
 
 
+def test_bundled_wheels_are_the_locked_and_installed_versions(tmp_path):
+    """The extension bundles requirements.lock's versions: the ones set-up installed and the suite tests."""
+    import importlib.metadata
+
+    for requirement in be.default_requirements():
+        name, version = requirement.split("==")
+        assert importlib.metadata.version(name) == version, name
+    lock = tmp_path / "requirements.lock"
+    lock.write_text("scipy==1.0 \\\n    --hash=sha256:00\n")
+    with pytest.raises(be.BuildError, match="no pinned version of scikit-learn"):
+        be.default_requirements(lock=lock)
+    with pytest.raises(be.BuildError, match="cannot read the lock file"):
+        be.default_requirements(lock=tmp_path / "absent.lock")
+
+
 def test_cli_usage_errors(tmp_path):
     proc = subprocess.run([sys.executable, str(SCRIPT), "--no-wheels", "--platform", "linux-x64",
                            "--output-dir", str(tmp_path)], capture_output=True, text=True)
@@ -249,11 +258,11 @@ def test_cli_usage_errors(tmp_path):
 # Install into Blender
 # --------------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_install_enables_addon(built, tmp_path):
     resources = tmp_path / "blender_user"
     resources.mkdir()
     r = _install(built, resources)
-    print(f"\nimport bpy: {r['import_s']:.2f}s, package_install_files: {r['install_s']:.2f}s")
     log = r["log"]
     assert r["operator"] == ["FINISHED"] and r["error"] is None, log
     # FINISHED is returned even when enabling fails: the enabled state is what counts.
@@ -277,6 +286,7 @@ def test_install_enables_addon(built, tmp_path):
     assert r["panel_after_disable"] is False and r["enabled_after_disable"] is False, log
 
 
+@pytest.mark.slow
 def test_install_check_detects_a_broken_addon(tmp_path):
     """Proves the install test can fail: an add-on whose register() raises is not enabled."""
     staged = _staged(tmp_path)

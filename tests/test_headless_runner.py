@@ -13,8 +13,9 @@ from addon.body.motion_io import write_bvh
 from addon.body.procedural import walk
 from addon.body.skeleton import default_skeleton
 
-ROOT = Path(__file__).resolve().parents[1]
-FIXTURES = ROOT / "tests" / "fixtures"
+from conftest import FIXTURES, ROOT
+
+pytestmark = pytest.mark.bpy
 
 # Opens a .blend and prints what the tests check: cameras, the armature's action, poses at frames.
 INSPECT = """
@@ -44,13 +45,6 @@ print("INSPECT" + json.dumps(out))
 """
 
 
-def runner(*args, script=False, timeout=120):
-    """Run the runner as ``python -m headless_runner`` or as the Blender entry script."""
-    entry = [str(ROOT / "headless_runner" / "run.py"), "--"] if script else ["-m", "headless_runner"]
-    return subprocess.run([sys.executable, *entry, *map(str, args)], cwd=ROOT, capture_output=True, text=True,
-                          timeout=timeout)
-
-
 def inspect(blend, frames=()):
     done = subprocess.run([sys.executable, "-c", INSPECT, str(blend), json.dumps(list(frames))], cwd=ROOT,
                           capture_output=True, text=True, timeout=120)
@@ -59,7 +53,8 @@ def inspect(blend, frames=()):
     return json.loads(line[len("INSPECT"):])
 
 
-def test_help_lists_the_commands():
+@pytest.mark.slow
+def test_help_lists_the_commands(runner):
     done = runner("--help")
     assert done.returncode == 0, done.stderr
     for command in ("demo", "import-motion", "cameras"):
@@ -88,7 +83,7 @@ print("INSPECT" + json.dumps(out))
 
 
 @pytest.fixture(scope="module")
-def demo(tmp_path_factory):
+def demo(tmp_path_factory, runner):
     out = tmp_path_factory.mktemp("demo")
     done = runner("demo", "--out", out, "--frames", 60, "--width", 160, "--height", 120, "--cameras", 2,
                   "--evaluations", 60, "--no-previews", timeout=300)
@@ -96,6 +91,7 @@ def demo(tmp_path_factory):
     return out, done
 
 
+@pytest.mark.slow
 def test_demo_runs_the_whole_pipeline_into_an_annotated_blend_and_a_report(demo):
     from addon.tracking.review import heat_colours
     from addon.tracking.synth import read_ground_truth
@@ -145,7 +141,8 @@ def test_demo_runs_the_whole_pipeline_into_an_annotated_blend_and_a_report(demo)
     assert set(blend["review"]) == {f"articula_track_{r}_frames" for r in ("unobserved", "bimodal", "low_survival")}
 
 
-def test_import_motion_bakes_the_bvh(tmp_path):
+@pytest.mark.slow
+def test_import_motion_bakes_the_bvh(tmp_path, runner):
     skeleton = default_skeleton()
     lengths = skeleton.default_lengths * 1.05
     poses = walk(skeleton, frames=20, fps=25.0, bone_lengths=lengths)
@@ -166,6 +163,7 @@ def test_import_motion_bakes_the_bvh(tmp_path):
         np.testing.assert_allclose(pose, poses[int(frame) - 1], atol=1e-4)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("args, needle", [
     (["import-motion", "missing/walk.bvh", "--out", "x.blend"], "missing/walk.bvh: file not found"),
     (["import-motion", "walk.amc", "--out", "x.blend"], "an .amc motion needs --asf"),
@@ -174,7 +172,7 @@ def test_import_motion_bakes_the_bvh(tmp_path):
     (["cameras", "missing/rig.yml", "--out", "x.blend"], "missing/rig.yml: file not found"),
     (["cameras", FIXTURES / "calibration" / "rig.yml", "--export", "x.toml"], "--export needs --export-format"),
 ])
-def test_bad_input_exits_2_without_traceback(tmp_path, args, needle):
+def test_bad_input_exits_2_without_traceback(tmp_path, args, needle, runner):
     done = runner(*[tmp_path / a if isinstance(a, str) and a.endswith((".blend", ".toml")) else a for a in args])
     assert done.returncode == 2, done.stderr
     assert needle in done.stderr
@@ -182,10 +180,11 @@ def test_bad_input_exits_2_without_traceback(tmp_path, args, needle):
     assert not list(tmp_path.iterdir())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("source, format, name", [("Calib.toml", "pose2sim", "calib.toml"),
                                                   ("rig.yml", "anipose", "calib.toml"),
                                                   ("rig.yml", "opencv-json", "calib.json")])
-def test_cameras_export_reads_back(tmp_path, source, format, name):
+def test_cameras_export_reads_back(tmp_path, source, format, name, runner):
     source = FIXTURES / "calibration" / source
     export, blend = tmp_path / "out" / name, tmp_path / "scene.blend"
     done = runner("cameras", source, "--export", export, "--export-format", format, "--out", blend)
@@ -201,7 +200,8 @@ def test_cameras_export_reads_back(tmp_path, source, format, name):
     assert {c.name for c in rig.cameras} <= set(inspect(blend)["cameras"])
 
 
-def test_lossy_pose2sim_export_is_refused(tmp_path):
+@pytest.mark.slow
+def test_lossy_pose2sim_export_is_refused(tmp_path, runner):
     export = tmp_path / "calib.toml"
     done = runner("cameras", FIXTURES / "calibration" / "rig.yml", "--export", export, "--export-format", "pose2sim")
     assert done.returncode == 2
@@ -209,7 +209,8 @@ def test_lossy_pose2sim_export_is_refused(tmp_path):
     assert "Traceback" not in done.stderr and not list(tmp_path.iterdir())
 
 
-def test_blender_entry_script_propagates_the_status(tmp_path):
+@pytest.mark.slow
+def test_blender_entry_script_propagates_the_status(tmp_path, runner):
     done = runner("--help", script=True)
     assert done.returncode == 0, done.stderr
     assert "import-motion" in done.stdout

@@ -1,6 +1,5 @@
 """BVH and ASF/AMC readers: hand-computed poses, tolerance of real files, CMU data, bad input."""
 
-import time
 from pathlib import Path
 
 import numpy as np
@@ -9,9 +8,9 @@ from scipy.spatial.transform import Rotation
 
 from addon.body.errors import InputError
 from addon.body.motion_io import read_amc, read_asf, read_asf_amc, read_bvh, read_motion
+from conftest import SHARED_DATA as SHARED
 
 FIXTURES = Path(__file__).resolve().parent / "fixtures" / "motion"
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 CMU_ASF = SHARED / "cmu_asf" / "13.asf"
 CMU_AMC = sorted((SHARED / "mocap6" / "amc").glob("*.amc"))
 Y_UP_TO_Z_UP = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
@@ -130,6 +129,7 @@ def test_bvh_unknown_channels_are_skipped(tmp_path):
     np.testing.assert_allclose(motion.world_positions()[1], CHAIN_POSITIONS[1], atol=1e-12)
 
 
+@pytest.mark.slow
 def test_rotations_from_rest_turn_rest_bones_into_posed_bones():
     for motion in (read_bvh(FIXTURES / "chain.bvh"), read_arm(), *([read_cmu(CMU_AMC[0])] if CMU_AMC else [])):
         rest = motion.rest_positions()
@@ -190,7 +190,7 @@ def test_read_motion_dispatches_on_extension():
         read_motion(FIXTURES / "arm.amc")
 
 
-needs_shared = pytest.mark.skipif(not CMU_ASF.exists() or not CMU_AMC, reason="../shared CMU data absent")
+needs_shared = pytest.mark.shared_data("cmu_asf/13.asf", "mocap6/amc")
 CMU_FRAMES = {"13_29": 4592, "13_30": 2465, "13_31": 3017, "14_14": 4653, "14_20": 4644}
 
 
@@ -214,15 +214,13 @@ def test_cmu_subject_13_skeleton_scale():
     assert rest[hip, 0] > 0 > rest[motion.joint_index("rfemur"), 0]  # left is +x (facing -y, Z up)
 
 
+@pytest.mark.slow
 @needs_shared
 @pytest.mark.parametrize("amc_path", CMU_AMC, ids=lambda path: path.stem)
 def test_cmu_motion_sanity(amc_path):
-    started = time.perf_counter()
     motion = read_cmu(amc_path)
-    parse_seconds = time.perf_counter() - started
     assert motion.frame_count == CMU_FRAMES[amc_path.stem]
     assert motion.fps == 120.0
-    assert parse_seconds < 3.0
     positions = motion.world_positions()
     bones = np.linalg.norm(positions[:, 1:] - positions[:, motion.parents[1:]], axis=-1)
     rest_bones = np.linalg.norm(motion.offsets[1:], axis=-1)
@@ -242,6 +240,7 @@ def test_cmu_motion_sanity(amc_path):
         assert 0.9 < root_height < 1.1
 
 
+@pytest.mark.slow
 @needs_shared
 def test_cmu_positions_match_the_acclaim_formula():
     """Joints vs. a direct per-frame evaluation of W = W_parent C M C^-1, end = start + W d l."""

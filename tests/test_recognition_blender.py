@@ -15,6 +15,8 @@ from addon.body.intervals import intervals_from_labels
 from addon.body.skeleton import default_skeleton
 from addon.ui import recognition as ui_recognition
 
+pytestmark = pytest.mark.bpy
+
 SEGMENTS = [("wave", 45), ("jump", 45), ("clap", 45), ("wave", 45), ("jump", 45), ("clap", 45)]
 
 
@@ -39,6 +41,7 @@ def _labels(intervals, n):
     return out
 
 
+@pytest.mark.slow
 def test_train_from_markers_and_recognise_into_markers_and_strips(scene_with_motion, tmp_path):
     scene, obj, labels = scene_with_motion
     write_markers(scene, intervals_from_labels(labels), frame_start=1, prefix="action:")
@@ -55,6 +58,7 @@ def test_train_from_markers_and_recognise_into_markers_and_strips(scene_with_mot
     assert [s.name.split(".")[0] for s in track.strips] == [iv.label for iv in intervals]
 
 
+@pytest.mark.slow
 def test_train_from_nla_strips(scene_with_motion, tmp_path):
     scene, obj, labels = scene_with_motion
     write_nla_strips(obj, intervals_from_labels(labels), blender_recognition.TRACK_NAME, frame_start=1)
@@ -67,6 +71,7 @@ def test_train_from_nla_strips(scene_with_motion, tmp_path):
         blender_recognition.training_intervals(scene, obj, source="markers")
 
 
+@pytest.mark.slow
 def test_operators_report_errors_and_run(scene_with_motion, tmp_path):
     scene, _, labels = scene_with_motion
     for cls in ui_recognition.classes[:2]:

@@ -1,7 +1,7 @@
-"""Phase-space classifiers on generated multivariate signals: Alg. 9 by hand, accuracies, speed
-targets, determinism, scikit-learn conventions, the forest's vote rules, and bad input."""
+"""Phase-space classifiers on generated multivariate signals: Alg. 9 by hand, accuracies,
+determinism, scikit-learn conventions, the forest's vote rules, and bad input (test-time speed:
+benchmarks/bench_recognition.py)."""
 
-import time
 import warnings
 
 import numpy as np
@@ -43,13 +43,9 @@ def data():
     return oscillators(seed=0), oscillators(n_per_class=5, seed=1)
 
 
-def _accuracy_and_speed(model, data):
+def _accuracy(model, data):
     (X, y), (Xt, yt) = data
-    model.fit(X, y)
-    start = time.perf_counter()
-    predicted = model.predict(Xt)
-    ms_per_frame = 1000 * (time.perf_counter() - start) / sum(len(Z) for Z in Xt)
-    return np.mean(predicted == yt), ms_per_frame
+    return np.mean(model.fit(X, y).predict(Xt) == yt)
 
 
 def test_alg9_distance_by_hand():
@@ -67,6 +63,7 @@ def test_alg9_distance_by_hand():
     assert prediction_distances(c, [0], [3], b_wrap, [0], [4], delta=1)[0] == 0.0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("model, least", [
     (PhaseSpaceForest(n_trees=6, patches_per_class=150, random_state=0), 0.95),
     (PhaseSpaceForest(n_trees=6, patches_per_class=150, m=1, random_state=0), 0.85),
@@ -77,13 +74,11 @@ def test_alg9_distance_by_hand():
     (BagOfDelayVectorsClassifier(n_words=12, m=3, clustering="ward", random_state=0), 0.5),
     (DTWNearestNeighbor(), 0.75),
 ])
-def test_accuracy_and_test_time(model, least, data):
-    accuracy, ms = _accuracy_and_speed(model, data)
-    assert accuracy >= least
-    limit = 50.0 if isinstance(model, TrajectoryMatchingClassifier) else 1.0
-    assert ms <= limit * (5 if isinstance(model, DTWNearestNeighbor) else 1)
+def test_accuracy(model, least, data):
+    assert _accuracy(model, data) >= least
 
 
+@pytest.mark.slow
 def test_forest_beats_dtw_on_tracker_like_clips():
     """Noisy clips with slips (6 % of the frames jump on one channel), played forwards and backwards."""
     rng = np.random.default_rng(5)
@@ -108,6 +103,7 @@ def test_forest_beats_dtw_on_tracker_like_clips():
     assert forest_accuracy >= 0.8 and forest_accuracy > dtw_accuracy + 0.05, (forest_accuracy, dtw_accuracy)
 
 
+@pytest.mark.slow
 def test_forest_is_deterministic_and_follows_sklearn_conventions(data):
     (X, y), (Xt, _) = data
     a = PhaseSpaceForest(n_trees=3, patches_per_class=80, random_state=7).fit(X, y)

@@ -49,6 +49,7 @@ def test_partners_share_postures_in_another_order():
         walk[-1, :2], np.zeros(SKELETON.n_dofs - 2)], atol=1e-12)
 
 
+@pytest.mark.slow
 def test_generator_is_seeded_and_varies_subjects_takes_and_hands():
     args = {"actions": ("wave", "sit_down", "jog"), "subjects": 3, "takes": 4}
     poses, labels, groups, lengths = procedural_action_set(SKELETON, seed=3, **args)
@@ -73,6 +74,7 @@ def test_generator_is_seeded_and_varies_subjects_takes_and_hands():
     assert np.degrees(np.abs(noisy[0][:, 6:] - clean[0][:, 6:])).std() > 3
 
 
+@pytest.mark.slow
 def test_forest_tells_reversed_and_transition_pairs_apart():
     """Walking forwards / backwards (time-reversed) and sitting down / standing up (same postures):
     trained on two subjects, tested on a third (chance 0.25)."""

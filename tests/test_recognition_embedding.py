@@ -1,9 +1,14 @@
-"""Time-delay embedding: the MI estimator against analytic values, Alg. 7 delays, Cao's E1 (Alg. 8),
-the 0.9 / 0.1 rule, delay vectors (eq. 4.4 / 4.12), and bad input."""
+"""Time-delay embedding: the MI estimator against analytic values, Alg. 7 delays against the closed-form
+MI curve of a Gaussian process, Cao's E1 (Alg. 8) on the Lorenz attractor from several faithful
+integrations, the 0.9 / 0.1 rule, delay vectors (eq. 4.4 / 4.12), and bad input.
+
+Nothing here asserts one trajectory's numbers: the Lorenz system is chaotic, so any change of
+integrator or floating-point path gives another trajectory; the assertions hold for every one."""
 
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
+from scipy.signal import lfilter
 
 from addon.body.errors import InputError
 from addon.recognition.embedding import (
@@ -19,12 +24,35 @@ from addon.recognition.embedding import (
 )
 
 
-def _lorenz_x(n=2500, dt=0.02):
+def _lorenz_x(start, n=2500, dt=0.02):
+    """x of the Lorenz system (σ 10, ρ 28, β 8/3) on the attractor: 10 s of transient dropped."""
     def f(_, s):
         return [10 * (s[1] - s[0]), s[0] * (28 - s[2]) - s[1], s[0] * s[1] - 8 / 3 * s[2]]
 
-    sol = solve_ivp(f, (0, (n + 500) * dt), [1, 1, 1], t_eval=np.arange(n + 500) * dt, rtol=1e-8)
+    t = np.arange(n + 500) * dt
+    sol = solve_ivp(f, (0, t[-1]), start, t_eval=t, method="DOP853", rtol=1e-10, atol=1e-10)
     return sol.y[0][500:]
+
+
+def _ar2(radius, period, n, seed):
+    """A Gaussian AR(2) process with poles radius·e^{±2πi/period}, and its exact MI curve.
+
+    The autocorrelation follows the Yule–Walker recursion ρ(k) = a1 ρ(k−1) + a2 ρ(k−2); for a
+    Gaussian pair I(τ) = −½ log(1 − ρ(τ)²), so the first MI minimum is known in closed form.
+    """
+    a1, a2 = 2 * radius * np.cos(2 * np.pi / period), -radius ** 2
+    noise = np.random.default_rng(seed).standard_normal(n + 1000)
+    z = lfilter([1.0], [1.0, -a1, -a2], noise)[1000:]
+    rho = [1.0, a1 / (1 - a2)]
+    while len(rho) < 4 * period:
+        rho.append(a1 * rho[-1] + a2 * rho[-2])
+    exact = -0.5 * np.log1p(-np.square(rho[1:]))  # I(τ) for τ = 1, 2, …
+    first_minimum = int(np.flatnonzero(exact[1:] >= exact[:-1])[0] + 1)
+    return z, first_minimum
+
+
+LORENZ_STARTS = [(1.0, 1.0, 1.0), (1.0, 2.0, 3.0), (-5.0, 0.0, 20.0)]
+LORENZ_DELAY = 9  # 0.18 s at dt 0.02: the first MI minimum of Lorenz x found in the literature
 
 
 @pytest.mark.parametrize("rho", [0.5, 0.8, 0.95])
@@ -53,14 +81,26 @@ def test_delay_is_the_first_mi_minimum():
     tau = embedding_delay(z, 20)
     assert 6 <= tau <= 12
     assert curve[tau - 1] < curve[tau - 2] and curve[tau - 1] <= curve[tau]
-    assert 7 <= embedding_delay(_lorenz_x(), 40) <= 11  # Lorenz x, dt 0.02: first minimum ≈ 0.18 s
 
 
-def test_cao_e1_unfolds_lorenz_and_the_rule_picks_the_settled_dimension():
-    z = _lorenz_x()
-    e1 = cao_e1(z, embedding_delay(z, 40), max_dim=7)
-    assert e1[1] < 0.6 and e1[2] > 0.9  # E1(2) still rising; E1(3) near its plateau
+@pytest.mark.parametrize("radius, period", [(0.9, 30), (0.95, 24), (0.97, 40), (0.98, 60)])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_delay_matches_the_closed_form_first_minimum_of_a_gaussian_process(radius, period, seed):
+    z, first_minimum = _ar2(radius, period, 20_000, seed)
+    assert abs(embedding_delay(z, 4 * period - 2) - first_minimum) <= 1
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("start", LORENZ_STARTS, ids=lambda s: "start" + "_".join(f"{v:g}" for v in s))
+def test_cao_e1_unfolds_lorenz_and_the_rule_picks_the_settled_dimension(start):
+    """The attractor (dimension ≈ 2.06) is still folded at m = 2 and unfolded from m = 3 on."""
+    e1 = cao_e1(_lorenz_x(start), LORENZ_DELAY, max_dim=7)
+    assert e1[1] < 0.6 and e1[2] > 0.85  # E1(2) still rising; E1(3) near its plateau
+    assert np.all(e1[3:] > 0.9)
     assert dimension_from_e1(e1) in (3, 4)
+
+
+def test_the_settling_rule():
     assert dimension_from_e1([0.2, 0.5, 0.8, 0.93, 0.97, 0.98]) == 5  # E1(5) > 0.9 and E1(5) − E1(4) < 0.1
     assert dimension_from_e1([0.2, 0.4, 0.6]) == 3  # never settles: the largest known
 

@@ -4,9 +4,7 @@ MiniRocket needs equal lengths: every sequence is resampled to 64 frames.  Skipp
 is not installed; sktime's first use compiles numba kernels (about a minute, cached after).
 """
 
-import sys
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,10 +16,10 @@ from sktime.transformations.panel.rocket import MiniRocketMultivariate
 
 from addon.recognition.evaluation import leave_one_group_out
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from conftest import SHARED_DATA
 from test_recognition_classifiers import oscillators
 
-MOCAP6 = Path(__file__).resolve().parents[2] / "shared" / "data" / "mocap6" / "mocap6.mat"
+MOCAP6 = SHARED_DATA / "mocap6" / "mocap6.mat"
 
 
 def _panel(sequences, length=64):
@@ -48,6 +46,7 @@ class _MiniRocket:
         return self.ridge.predict(self.scaler.transform(self.rocket.transform(panel)))
 
 
+@pytest.mark.slow
 def test_minirocket_reference_on_oscillators():
     (X, y), (Xt, yt) = oscillators(seed=0), oscillators(n_per_class=5, seed=1)
     accuracy = np.mean(_MiniRocket().fit(_panel(X), y).predict(_panel(Xt)) == yt)
@@ -55,7 +54,8 @@ def test_minirocket_reference_on_oscillators():
     assert accuracy >= 0.6
 
 
-@pytest.mark.skipif(not MOCAP6.exists(), reason="../shared/data/mocap6 is absent")
+@pytest.mark.slow
+@pytest.mark.shared_data("mocap6/mocap6.mat")
 def test_minirocket_reference_on_mocap6():
     from addon.recognition.datasets import mocap6_segments
 

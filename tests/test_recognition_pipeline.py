@@ -2,9 +2,7 @@
 train-actions / recognize commands, and mocap6 (skipped when ../shared is absent)."""
 
 import json
-import sys
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -27,11 +25,10 @@ from addon.recognition.timeline import merge_short_runs, recognise
 from addon.recognition.trajectory import TrajectoryMatchingClassifier
 from headless_runner.cli import main
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from conftest import SHARED_DATA
 from test_recognition_classifiers import oscillators
 
-SHARED = Path(__file__).resolve().parents[2] / "shared"
-MOCAP6 = SHARED / "data" / "mocap6" / "mocap6.mat"
+MOCAP6 = SHARED_DATA / "mocap6" / "mocap6.mat"
 
 
 def test_pose_features_are_view_invariant():
@@ -80,6 +77,7 @@ def test_recogniser_files_round_trip(model, tmp_path):
         load_recogniser(tmp_path / "other.npz")
 
 
+@pytest.mark.slow
 def test_continuous_timeline_gives_labelled_intervals():
     X, y = oscillators(n_per_class=6, seed=0)
     Xt, yt = oscillators(n_per_class=1, seed=9)
@@ -106,6 +104,8 @@ def _procedural_take(path, segments, seed):
     return labels
 
 
+@pytest.mark.slow
+@pytest.mark.bpy
 def test_runner_trains_and_recognises_procedural_actions(tmp_path, capsys):
     _procedural_take(tmp_path / "a", [("walk", 75), ("wave", 75), ("jump", 75), ("clap", 75), ("wave", 60)], 0)
     _procedural_take(tmp_path / "b", [("jump", 70), ("clap", 70), ("walk", 70), ("wave", 70)], 1)
@@ -125,6 +125,7 @@ def test_runner_trains_and_recognises_procedural_actions(tmp_path, capsys):
     assert len((tmp_path / "c.csv").read_text().splitlines()) == len(truth) + 1
 
 
+@pytest.mark.bpy
 def test_runner_reports_bad_input(tmp_path, capsys):
     (tmp_path / "short.json").write_text(json.dumps([{"label": "walk", "start": 0, "end": 5},
                                                      {"label": "wave", "start": 5, "end": 10}]))
@@ -136,7 +137,8 @@ def test_runner_reports_bad_input(tmp_path, capsys):
         main(["train-actions", str(tmp_path / "short.npz"), "--out", str(tmp_path / "m.npz")])
 
 
-@pytest.mark.skipif(not MOCAP6.exists(), reason="../shared/data/mocap6 is absent")
+@pytest.mark.slow
+@pytest.mark.shared_data("mocap6/mocap6.mat")
 def test_mocap6_forest_beats_dtw_and_its_m1_variant():
     """Leave-one-sequence-out over the 38 labelled segments (12 exercises, 10 fps)."""
     from addon.recognition.datasets import mocap6_segments

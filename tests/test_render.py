@@ -18,6 +18,8 @@ bpy = pytest.importorskip("bpy")
 
 from addon.blender.render_backend import BlenderRenderer, read_exr_channels
 
+pytestmark = pytest.mark.bpy
+
 SKELETON = default_skeleton()
 MESH = default_body_mesh(SKELETON)
 
@@ -50,6 +52,7 @@ def iou(a, b):
     return (a & b).sum(axis=(-2, -1)) / np.maximum((a | b).sum(axis=(-2, -1)), 1)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("width, height", [(160, 120), (320, 240)])
 def test_fast_backend_agrees_with_blender_workbench(fast, blender, width, height):
     rig = ring(width, height)
@@ -95,6 +98,7 @@ def test_mosaic_tiles_are_independent_of_batching(fast):
     assert np.array_equal(together.depth, again.depth)  # deterministic
 
 
+@pytest.mark.slow
 def test_boxes_crop_the_full_render_in_both_backends(fast, blender):
     rig = ring(160, 120)
     vertices = random_vertices(2, seed=2)
@@ -143,6 +147,7 @@ def test_cameras_of_different_sizes_share_one_padded_array(fast):
     assert result.silhouettes[0, 1, :60, :80].any() and not result.silhouettes[0, 1, 60:].any()
 
 
+@pytest.mark.slow
 def test_blender_worker_processes_render_the_same_images(blender):
     rig = CameraRig([ring(160, 120)[0]])
     vertices = random_vertices(3, seed=5)
@@ -187,6 +192,7 @@ def test_xor_counts_equal_the_mismatch_of_the_rendered_silhouettes(fast):
         fast.xor_counts(poses, None, MESH, SKELETON, rig, boxes, observed[::-1])
 
 
+@pytest.mark.slow
 def test_worker_processes_share_the_views_and_give_the_same_counts(fast):
     rig = ring(320, 240)
     rng = np.random.default_rng(6)
@@ -204,6 +210,7 @@ def test_worker_processes_share_the_views_and_give_the_same_counts(fast):
         pooled.release()
 
 
+@pytest.mark.slow
 def test_tracking_mesh_keeps_the_silhouettes_of_the_default_body(fast):
     rig = ring(320, 240)
     poses = SKELETON.sample_poses(60, np.random.default_rng(5))
@@ -225,6 +232,7 @@ def test_bad_boxes_and_exr_files_raise_input_errors(fast, tmp_path):
         read_exr_channels(bad)
 
 
+@pytest.mark.slow
 def test_pure_floors_never_import_bpy():
     code = ("import sys; import addon.tracking.render, addon.tracking.synth, addon.body.procedural; "
             "sys.exit(int(any(m.split('.')[0] in ('bpy', 'mathutils', 'gpu') for m in sys.modules)))")

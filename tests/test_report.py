@@ -3,9 +3,6 @@
 import base64
 import json
 import re
-import subprocess
-import sys
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -13,24 +10,17 @@ import pytest
 
 from headless_runner.cli import main
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _runner(*args):
-    done = subprocess.run([sys.executable, "-m", "headless_runner", *map(str, args)], cwd=ROOT, capture_output=True,
-                          text=True, timeout=120)
-    assert done.returncode == 0, done.stderr
-    return done
+pytestmark = pytest.mark.bpy
 
 
 @pytest.fixture(scope="module")
-def run(tmp_path_factory):
+def run(tmp_path_factory, runner):
     """A 40-frame walk/wave synth take, 6 tracked frames, recognition/evaluation/segmentation JSON beside it."""
     folder = tmp_path_factory.mktemp("run")
-    _runner("synth", "--out", folder / "take", "--actions", "walk:20,wave:20", "--cameras", "2",
-            "--width", "160", "--height", "120")
-    _runner("track", "--synth", folder / "take", "--preset", "HPF", "--frames", "6", "--evaluations", "300",
-            "--no-blend", "--out", folder / "tracked")
+    runner("synth", "--out", folder / "take", "--actions", "walk:20,wave:20", "--cameras", "2",
+           "--width", "160", "--height", "120", check=True)
+    runner("track", "--synth", folder / "take", "--preset", "HPF", "--frames", "6", "--evaluations", "300",
+           "--no-blend", "--out", folder / "tracked", check=True)
     (folder / "intervals.json").write_text(json.dumps({"intervals": [
         {"label": "walk", "start": 0, "end": 22, "confidence": 0.8}, {"label": "wave", "start": 22, "end": 40}]}))
     (folder / "evaluation.json").write_text(json.dumps(
@@ -46,6 +36,7 @@ def _images(page):
             for data in re.findall(r'src="data:image/png;base64,([A-Za-z0-9+/=]+)"', page)]
 
 
+@pytest.mark.slow
 def test_full_report_has_every_section_and_valid_pngs(run):
     out = run / "report.html"
     assert main(["report", "--out", str(out), "--track", str(run / "tracked"), "--truth", str(run / "take"),
@@ -70,6 +61,7 @@ def test_full_report_has_every_section_and_valid_pngs(run):
     assert survival_bars.shape == (360, 640, 3)
 
 
+@pytest.mark.slow
 def test_sections_follow_the_inputs(run):
     out = run / "segmentation_only.html"
     assert main(["report", "--out", str(out), "--segmentation", str(run / "segmentation.json")]) == 0

@@ -11,9 +11,9 @@ from addon.body.motion_io import read_asf_amc, read_bvh, write_bvh
 from addon.body.procedural import walk
 from addon.body.retarget import retarget
 from addon.body.skeleton import JointSpec, Skeleton, default_skeleton
+from conftest import SHARED_DATA as SHARED
 
 FIXTURES = Path(__file__).resolve().parent / "fixtures" / "motion"
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 CMU_ASF = SHARED / "cmu_asf" / "13.asf"
 CMU_AMC = sorted((SHARED / "mocap6" / "amc").glob("*.amc"))
 
@@ -134,7 +134,7 @@ def test_other_naming_styles_map_the_same(tmp_path, style, names, tips):
         assert result.mapping["head_top"] == "mixamorig:Neck_end"
 
 
-needs_shared = pytest.mark.skipif(not CMU_ASF.exists() or not CMU_AMC, reason="../shared CMU data absent")
+needs_shared = pytest.mark.shared_data("cmu_asf/13.asf", "mocap6/amc")
 
 
 @pytest.fixture(scope="module", params=CMU_AMC, ids=lambda path: path.stem)
@@ -142,6 +142,7 @@ def cmu(request):
     return retarget(read_asf_amc(CMU_ASF, request.param), SKELETON)
 
 
+@pytest.mark.slow
 @needs_shared
 def test_cmu_capture_fits(cmu):
     fit = dict(zip(SKELETON.joint_names, 1000 * cmu.fit_error))

@@ -18,9 +18,11 @@ from addon.body.motion_io.bvh import write_bvh  # noqa: E402
 from addon.body.procedural import sequence  # noqa: E402
 from addon.body.skeleton import default_skeleton  # noqa: E402
 from addon.ui import segmentation as ui_segmentation  # noqa: E402
+from conftest import SHARED_DATA
+
+pytestmark = pytest.mark.bpy
 
 ROOT = Path(__file__).resolve().parents[1]
-SHARED = ROOT.parent / "shared"
 SKELETON = default_skeleton()
 SEGMENTS = [("crouch", 120), ("wave", 120), ("crouch", 120)]
 
@@ -55,6 +57,7 @@ def test_action_is_read_back_as_joint_positions(animated):
     np.testing.assert_allclose(points, SKELETON.joint_positions(procedural_poses()), atol=1e-5)
 
 
+@pytest.mark.slow
 def test_behaviours_land_on_the_timeline_colour_coded(animated):
     scene, obj = animated
     labels, intervals, result = segment_armature(obj, scene=scene)
@@ -95,6 +98,7 @@ def test_segment_operator_with_progress_and_errors(animated, tmp_path):
         addon.ui.unregister()
 
 
+@pytest.mark.slow
 def test_headless_segment_writes_blend_csv_json(tmp_path, capsys):
     bvh = write_bvh(tmp_path / "moves.bvh", SKELETON, procedural_poses(), fps=30.0)
     status, out, err = runner(capsys, "segment", bvh, "--seeds", 1, "--out", tmp_path / "seg.blend",
@@ -116,9 +120,10 @@ def test_headless_segment_writes_blend_csv_json(tmp_path, capsys):
     assert status == 2 and "shorter than one window" in err
 
 
-@pytest.mark.skipif(not (SHARED / "data" / "mocap6").is_dir(), reason="../shared/data/mocap6 is absent")
+@pytest.mark.slow
+@pytest.mark.shared_data("mocap6")
 def test_headless_metric_learning_from_labelled_amc(tmp_path, capsys):
-    data = SHARED / "data"
+    data = SHARED_DATA
     out = tmp_path / "metric.npz"
     status, _, err = runner(capsys, "learn-segmentation-metric", data / "mocap6" / "amc" / "13_30.amc",
                   data / "mocap6" / "amc" / "13_31.amc", "--asf", data / "cmu_asf" / "13.asf",

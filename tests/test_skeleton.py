@@ -53,6 +53,7 @@ def test_default_skeleton_has_thesis_sized_layout(skeleton):
     assert set(skeleton.effectors) == {"head", "lhand", "rhand", "lfoot", "rfoot"}
 
 
+@pytest.mark.slow
 def test_fk_matches_brute_force_twist_products(skeleton):
     rng = np.random.default_rng(1)
     poses = skeleton.sample_poses(25, rng)

@@ -77,6 +77,7 @@ def test_images_agree_with_each_other_and_with_the_renderer(tmp_path, renderer, 
     assert np.array_equal(composite[~silhouette], plate[~silhouette])
 
 
+@pytest.mark.slow
 def test_same_seed_same_files_other_seed_other_noise(tmp_path, renderer, motion):
     noise = Noise(erode=1, blobs=3, missing_limbs=0.5, jitter_degrees=0.5, jitter_metres=0.01, drop_frames=0.2)
     for name, seed in (("a", 4), ("b", 4), ("c", 5)):
@@ -142,6 +143,7 @@ def test_bad_input_fails_early_or_warns(tmp_path, renderer, motion):
         read_ground_truth(tmp_path / "nothing")
 
 
+@pytest.mark.bpy
 def test_synth_command_writes_the_sequence_and_a_blend_with_footage(tmp_path, capsys):
     bpy = pytest.importorskip("bpy")
     from headless_runner.cli import main

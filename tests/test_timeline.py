@@ -36,6 +36,7 @@ def test_model_file_round_trip_and_refusals(tmp_path):
         save_model(tmp_path / "bad.npz", "demo", {}, {"x": np.array([{}], dtype=object)})
 
 
+@pytest.mark.bpy
 def test_markers_and_strips_round_trip():
     bpy = pytest.importorskip("bpy")
     from addon.blender import armature, timeline

@@ -34,9 +34,12 @@ from addon.tracking.track import TrackResult, track  # noqa: E402
 from addon.ui import tracking as ui_tracking  # noqa: E402
 from headless_runner.cli import main  # noqa: E402
 
+pytestmark = pytest.mark.bpy
+
 SKELETON = default_skeleton()
 
 
+@pytest.mark.slow
 def test_track_scene_onto_the_armature(tmp_path):
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene

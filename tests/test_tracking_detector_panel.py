@@ -14,6 +14,8 @@ from addon.blender.tracking import TrackJob  # noqa: E402
 from addon.body.errors import InputError  # noqa: E402
 from ui_layout import FakeLayout  # noqa: E402
 
+pytestmark = pytest.mark.bpy
+
 
 @pytest.fixture(scope="module", autouse=True)
 def registered():
@@ -51,6 +53,7 @@ def scene_state(scene):
     return objects, sorted(bpy.data.actions.keys()), scene.articula_track.skin_model
 
 
+@pytest.mark.slow
 def test_train_skin_colour_then_a_dd_preset_tracks_with_detections(scene, tmp_path):
     model_path = tmp_path / "skin.npz"
     # no folders given: the synthetic take the scene's cameras show

@@ -36,6 +36,7 @@ def hpf_run(scene):
     return track(silhouettes, skeleton, rig, renderer, truth[0], config, estimate_lengths=True, seed=5)
 
 
+@pytest.mark.slow
 def test_hpf_tracks_the_walk_with_estimated_lengths(scene, hpf_run):
     skeleton, rig, renderer, silhouettes, truth, subject = scene
     result = hpf_run
@@ -51,6 +52,7 @@ def test_hpf_tracks_the_walk_with_estimated_lengths(scene, hpf_run):
     assert info["frames"] == FRAMES and info["unobserved_frames"] == []
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["APF", "APF-AD"])
 def test_apf_tracks_and_is_deterministic(scene, name):
     skeleton, rig, renderer, silhouettes, truth, subject = scene
@@ -64,6 +66,7 @@ def test_apf_tracks_and_is_deterministic(scene, name):
     assert np.all(a.survival[a.betas < 1.0] <= 0.51)
 
 
+@pytest.mark.slow
 def test_resume_matches_an_uninterrupted_run(scene, tmp_path):
     skeleton, rig, renderer, silhouettes, truth, subject = scene
     config = preset("APO-HPF", skeleton, evaluations=400)
@@ -82,6 +85,7 @@ def test_resume_matches_an_uninterrupted_run(scene, tmp_path):
         track(*args, bone_lengths=subject, seed=2, checkpoint=checkpoint)
 
 
+@pytest.mark.slow
 def test_empty_silhouette_frame_is_flagged_and_tracking_continues(scene):
     skeleton, rig, renderer, silhouettes, truth, subject = scene
     broken = silhouettes[:4].copy()
@@ -108,6 +112,7 @@ def test_bad_input(scene):
         track(nan, skeleton, rig, renderer, truth[0], config)
 
 
+@pytest.mark.slow
 def test_local_optimisation_refines_the_hierarchical_estimate(scene):
     skeleton, rig, renderer, silhouettes, truth, subject = scene
     errors = {}
@@ -119,6 +124,7 @@ def test_local_optimisation_refines_the_hierarchical_estimate(scene):
     assert errors["HPF+LocalOpt"] < 45.0, errors
 
 
+@pytest.mark.slow
 def test_mesh_backend_tracks_through_the_render_interface(scene):
     pytest.importorskip("moderngl")
     from addon.body.body_mesh import default_body_mesh

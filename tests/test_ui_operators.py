@@ -22,12 +22,14 @@ from addon.body.calibration_io import read_calibration  # noqa: E402
 from addon.body.skeleton import default_skeleton  # noqa: E402
 from addon.ui import operators, panels  # noqa: E402
 from ui_layout import FakeLayout  # noqa: E402
+from conftest import SHARED_DATA
+
+pytestmark = pytest.mark.bpy
 
 FIXTURES = Path(__file__).resolve().parent / "fixtures"
 CALIBRATION = FIXTURES / "calibration"
-SHARED = Path(__file__).resolve().parents[2] / "shared"
-CMU_ASF = SHARED / "data" / "cmu_asf" / "13.asf"
-CMU_AMC = SHARED / "data" / "mocap6" / "amc" / "13_30.amc"
+CMU_ASF = SHARED_DATA / "cmu_asf" / "13.asf"
+CMU_AMC = SHARED_DATA / "mocap6" / "amc" / "13_30.amc"
 OPERATORS = ("add_default_body", "rig_selected_mesh", "import_motion", "import_calibration", "export_calibration",
              "attach_footage", "add_synthetic_take")
 
@@ -203,10 +205,10 @@ def test_failed_rigging_leaves_the_scene_as_it_was(scene, monkeypatch):
 # ---------------------------------------------------------------- motion
 
 
-needs_cmu = pytest.mark.skipif(not (CMU_ASF.is_file() and CMU_AMC.is_file()),
-                               reason="shared CMU data (../shared/data) not available")
+needs_cmu = pytest.mark.shared_data("cmu_asf/13.asf", "mocap6/amc/13_30.amc")
 
 
+@pytest.mark.slow
 @needs_cmu
 def test_import_motion_asf_amc(scene):
     result = bpy.ops.articula.import_motion(filepath=str(CMU_AMC), asf_filepath=str(CMU_ASF))
@@ -222,6 +224,7 @@ def test_import_motion_asf_amc(scene):
     assert bpy.context.view_layer.objects.active == arm
 
 
+@pytest.mark.slow
 @needs_cmu
 def test_import_motion_without_mesh_at_another_rate(scene):
     bpy.ops.articula.import_motion(filepath=str(CMU_AMC), asf_filepath=str(CMU_ASF), with_mesh=False,
@@ -450,6 +453,7 @@ def test_track_operator_runs_synchronously_in_background(scene, tmp_path):
     assert ("action:walk", 1) in [(m.name, m.frame) for m in scene.timeline_markers]
 
 
+@pytest.mark.slow
 def test_a_stopped_track_leaves_the_scene_unchanged_and_resumes(scene, tmp_path, monkeypatch):
     """The operator's own worker, stopped after its second frame (as Esc does in the GUI)."""
     from addon.ui import tracking as ui_tracking
@@ -553,6 +557,7 @@ def test_panel_lists_flagged_frames_and_buttons_jump_there(scene):
 # ---------------------------------------------------------------- the README's GUI path, button by button
 
 
+@pytest.mark.slow
 def test_gui_path_from_a_synthetic_take_to_an_annotated_blend(scene, tmp_path):
     """Setup → Add Synthetic Take; Track; Train Actions in 'Training take'; Recognise Actions; Segment Behaviours;
     save — then the reopened file carries the track, its colours and review flags, actions and behaviours."""
