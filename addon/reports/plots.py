@@ -117,3 +117,38 @@ def timeline(strips, frames, title, strip_height=26, width=720):
         cv2.putText(img, str(label)[:18], (x + 20, y), FONT, 0.4, BLACK, 1)
     cv2.putText(img, title, (left, 25), FONT, 0.55, BLACK, 1)
     return encode_png(img)
+
+
+def overlay_sheet(cells, row_labels, column_labels, cell_width=200, colour=(255, 200, 0)):
+    """A contact sheet (BGR image): rows × columns of RGB images with a mask tinted over each.
+
+    ``cells[r][c]`` is ``(rgb, mask)`` (mask H×W bool at any size, or None); the image is
+    dimmed where the mask is off, tinted with ``colour`` (BGR) where it is on, and its mask
+    outline drawn, so both a missing limb and a ghost show. Labels go above the columns and
+    left of the rows.
+    """
+    if not cells or not cells[0]:
+        raise InputError("a contact sheet needs at least one image", source="contact sheet")
+    first = cells[0][0][0]
+    cell_height = max(1, round(cell_width * first.shape[0] / first.shape[1]))
+    left, top, gap = 96, 24, 4
+    sheet = np.full((top + len(cells) * (cell_height + gap), left + len(cells[0]) * (cell_width + gap), 3), 255,
+                    np.uint8)
+    for c, label in enumerate(column_labels):
+        cv2.putText(sheet, str(label), (left + c * (cell_width + gap) + 4, 17), FONT, 0.5, BLACK, 1)
+    for r, row in enumerate(cells):
+        y = top + r * (cell_height + gap)
+        cv2.putText(sheet, str(row_labels[r]), (4, y + cell_height // 2), FONT, 0.5, BLACK, 1)
+        for c, (rgb, mask) in enumerate(row):
+            x = left + c * (cell_width + gap)
+            image = cv2.resize(cv2.cvtColor(np.asarray(rgb, np.uint8), cv2.COLOR_RGB2BGR), (cell_width, cell_height),
+                               interpolation=cv2.INTER_AREA)
+            if mask is not None:
+                on = cv2.resize(np.asarray(mask, np.uint8), (cell_width, cell_height),
+                                interpolation=cv2.INTER_NEAREST).astype(bool)
+                tinted = (0.5 * image + 0.5 * np.array(colour)).astype(np.uint8)
+                image = np.where(on[..., None], tinted, image // 2)
+                contours, _ = cv2.findContours(on.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+                cv2.drawContours(image, contours, -1, colour, 1)
+            sheet[y:y + cell_height, x:x + cell_width] = image
+    return sheet

@@ -21,10 +21,13 @@ METHODS = ("gaussian", "mog2", "knn")
 class RunningGaussianBackground:
     """Per-pixel running Gaussian in RGB: μ ← (1−ρ)μ + ρx, σ² ← (1−ρ)σ² + ρ(x−μ)² on background.
 
-    ``threshold`` is in standard deviations; shadows are pixels whose brightness ratio to the
-    background lies in ``shadow_range`` with chromaticity within ``shadow_chroma`` (they stay
-    background and are not learnt).
+    ``threshold`` is in standard deviations (the root mean square over the three channels of
+    (x−μ)/σ); shadows are pixels whose brightness ratio to the background lies in
+    ``shadow_range`` with chromaticity within ``shadow_chroma`` (they stay background and are not
+    learnt). Whole-image steps run in OpenCV; the shadow test only on the foreground candidates.
     """
+
+    _CHANNEL_SUM = np.ones((1, 3), dtype=np.float32)
 
     def __init__(self, background, learning_rate=0.02, threshold=3.0, min_sigma=6.0,
                  shadow_range=(0.45, 0.95), shadow_chroma=0.04):
@@ -32,34 +35,36 @@ class RunningGaussianBackground:
         if background.ndim != 3 or background.shape[2] != 3:
             raise InputError(f"a background plate must be H×W×3 colour, got shape {background.shape}",
                              source="background")
-        self.mean = background.copy()
+        self.mean = np.ascontiguousarray(background)
         self.var = np.full(background.shape, min_sigma ** 2, dtype=np.float32)
         self.learning_rate, self.threshold, self.min_sigma = learning_rate, threshold, min_sigma
         self.shadow_range, self.shadow_chroma = shadow_range, shadow_chroma
 
     def apply(self, frame):
         """Foreground mask (H×W bool) of an H×W×3 frame; the model learns the background pixels."""
-        frame = np.asarray(frame, dtype=np.float32)
+        frame = np.ascontiguousarray(frame, dtype=np.float32)
         if frame.shape != self.mean.shape:
             raise InputError(f"frame of shape {frame.shape} does not match the background {self.mean.shape}",
                              source="footage")
-        diff = frame - self.mean
-        distance = np.sqrt(np.sum(diff ** 2 / np.maximum(self.var, self.min_sigma ** 2), axis=2) / 3.0)
-        foreground = distance > self.threshold
-        shadow = foreground & self.shadows(frame)
-        foreground &= ~shadow
-        learn = ~foreground & ~shadow
-        rho = self.learning_rate
-        self.mean[learn] += rho * diff[learn]
-        self.var[learn] = (1 - rho) * self.var[learn] + rho * diff[learn] ** 2
+        squared = cv2.multiply(*(cv2.subtract(frame, self.mean),) * 2)
+        normalised = cv2.divide(squared, cv2.max(self.var, float(self.min_sigma ** 2)))
+        foreground = cv2.transform(normalised, self._CHANNEL_SUM) > 3.0 * self.threshold ** 2
+        candidates = np.flatnonzero(foreground)
+        shadow = self.shadows(frame.reshape(-1, 3)[candidates], self.mean.reshape(-1, 3)[candidates])
+        foreground.flat[candidates[shadow]] = False
+        learn = ~foreground
+        learn.flat[candidates[shadow]] = False
+        learn = learn.view(np.uint8)
+        cv2.accumulateWeighted(frame, self.mean, self.learning_rate, mask=learn)
+        cv2.accumulateWeighted(squared, self.var, self.learning_rate, mask=learn)
         return foreground
 
-    def shadows(self, frame):
-        """Pixels darker than the background by a bounded ratio with unchanged chromaticity [XLP05]."""
-        brightness = frame.sum(axis=2) + 1e-3
-        reference = self.mean.sum(axis=2) + 1e-3
+    def shadows(self, colours, background):
+        """Which N×3 colours are darker than their background by a bounded ratio, chromaticity unchanged [XLP05]."""
+        brightness = colours.sum(axis=1) + 1e-3
+        reference = background.sum(axis=1) + 1e-3
         ratio = brightness / reference
-        chroma = np.abs(frame / brightness[..., None] - self.mean / reference[..., None]).max(axis=2)
+        chroma = np.abs(colours / brightness[:, None] - background / reference[:, None]).max(axis=1)
         return (ratio >= self.shadow_range[0]) & (ratio <= self.shadow_range[1]) & (chroma <= self.shadow_chroma)
 
 
