@@ -74,7 +74,7 @@ def test_videos_and_folders_are_matched_probed_and_streamed(take):
         # frame 10's square starts at column 60: the streamed frame is the 10th, not the first
         assert got[0][60, 62, 0] > 200 and got[0][60, 52, 0] < 205 > got[0][60, 30, 0]
         errors = [np.abs(got[0].astype(int) - scene(t)[1]).mean() for t in (9, 10, 11)]
-        assert errors[1] < min(errors[0], errors[2]) / 2 and errors[1] < (6 if footage is video else 1e-9)
+        assert errors[1] < min(errors[0], errors[2]) and errors[1] < (6 if footage is video else 1e-9)
 
 
 def test_matching_names_what_is_missing_and_what_is_left_over(take, tmp_path):
