@@ -63,19 +63,23 @@ def test_alg9_distance_by_hand():
     assert prediction_distances(c, [0], [3], b_wrap, [0], [4], delta=1)[0] == 0.0
 
 
+# Bounds: each method's worst over three data seeds (10 test clips per class: 0.025 a clip) less
+# about 0.1 — chance is 0.25. The m = 1 trajectory matcher is the weakest (0.45–0.68 measured).
 @pytest.mark.slow
 @pytest.mark.parametrize("model, least", [
-    (PhaseSpaceForest(n_trees=6, patches_per_class=150, random_state=0), 0.95),
+    (PhaseSpaceForest(n_trees=6, patches_per_class=150, random_state=0), 0.9),
     (PhaseSpaceForest(n_trees=6, patches_per_class=150, m=1, random_state=0), 0.85),
-    (TrajectoryMatchingClassifier("svm", m=3), 0.7),
+    (TrajectoryMatchingClassifier("svm", m=3), 0.6),
     (TrajectoryMatchingClassifier("weighted", m=3), 0.6),
-    (TrajectoryMatchingClassifier("svm", m=1), 0.6),
-    (BagOfDelayVectorsClassifier(n_words=12, m=3, random_state=0), 0.6),
-    (BagOfDelayVectorsClassifier(n_words=12, m=3, clustering="ward", random_state=0), 0.5),
-    (DTWNearestNeighbor(), 0.75),
+    (TrajectoryMatchingClassifier("svm", m=1), 0.35),
+    (BagOfDelayVectorsClassifier(n_words=12, m=3, random_state=0), 0.55),
+    (BagOfDelayVectorsClassifier(n_words=12, m=3, clustering="ward", random_state=0), 0.6),
+    (DTWNearestNeighbor(), 0.65),
 ])
-def test_accuracy(model, least, data):
-    assert _accuracy(model, data) >= least
+@pytest.mark.parametrize("data_seed", [0, 10])
+def test_accuracy(model, least, data_seed):
+    train, test = oscillators(seed=data_seed), oscillators(n_per_class=10, seed=data_seed + 1)
+    assert _accuracy(model, (train, test)) >= least
 
 
 @pytest.mark.slow
