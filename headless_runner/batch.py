@@ -377,11 +377,10 @@ def flamenco_takes(takes):
 
 def _open_blend_and_run(argv):
     """``python -m headless_runner.batch FILE.blend CMD …``: open the .blend, then run the command."""
-    import bpy
-
+    from addon.blender.commands import open_blend
     from headless_runner.cli import main
 
-    bpy.ops.wm.open_mainfile(filepath=argv[0])
+    open_blend(argv[0])
     return main(argv[1:])
 
 

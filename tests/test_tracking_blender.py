@@ -20,7 +20,7 @@ from addon.blender.tracking import (  # noqa: E402
     export_track,
     is_tracked,
     review_list,
-    scene_inputs,
+    scene_run,
     spread_properties,
 )
 from addon.body.cameras import default_ring  # noqa: E402
@@ -28,9 +28,8 @@ from addon.body.errors import InputError  # noqa: E402
 from addon.body.procedural import walk  # noqa: E402
 from addon.body.skeleton import default_skeleton  # noqa: E402
 from addon.tracking.likelihood import CapsuleRenderer  # noqa: E402
-from addon.tracking.presets import preset  # noqa: E402
 from addon.tracking.review import LOW_SURVIVAL, heat_colours  # noqa: E402
-from addon.tracking.track import TrackResult, track  # noqa: E402
+from addon.tracking.track import TrackResult  # noqa: E402
 from addon.ui import tracking as ui_tracking  # noqa: E402
 from headless_runner.cli import main  # noqa: E402
 
@@ -50,12 +49,10 @@ def test_track_scene_onto_the_armature(tmp_path):
     cameras.create_rig(scene, rig)
     obj = armature.create_armature(SKELETON)
     armature.set_pose(obj, truth[0])
-    inputs, release = scene_inputs(scene, obj, tmp_path / "sil")
-    np.testing.assert_allclose(inputs["initial_pose"], truth[0], atol=1e-6)
-    assert inputs["silhouettes"].shape == (3, 3, 120, 160)
-    result = track(inputs["silhouettes"], inputs["skeleton"], inputs["rig"], inputs["renderer"],
-                   inputs["initial_pose"], preset("HPF", SKELETON, 300), bone_lengths=inputs["bone_lengths"])
-    release()
+    with scene_run(scene, obj, None, tmp_path / "sil", preset_name="HPF", evaluations=300) as run:
+        np.testing.assert_allclose(run.initial_pose, truth[0], atol=1e-6)
+        assert run.silhouettes.shape == (3, 3, 120, 160) and run.rig.names == rig.names
+        result = run.track()
     error = 1000 * np.linalg.norm(result.joint_positions - SKELETON.joint_positions(truth), axis=-1).mean()
     assert error < 60.0
     action = bake_track(obj, result, frame_start=1)

@@ -231,15 +231,17 @@ def test_import_motion_without_mesh_at_another_rate(scene):
 
 
 def test_find_asf_beside_the_amc(tmp_path):
+    from addon.body.motion_io import find_asf
+
     amc = tmp_path / "13_30.amc"
     amc.write_text("")
-    assert operators.find_asf(amc) is None
+    assert find_asf(amc) is None
     (tmp_path / "other.asf").write_text("")
-    assert operators.find_asf(amc) == tmp_path / "other.asf"  # the folder's only ASF
+    assert find_asf(amc) == tmp_path / "other.asf"  # the folder's only ASF
     (tmp_path / "13.asf").write_text("")
-    assert operators.find_asf(amc) == tmp_path / "13.asf"  # the CMU subject's
+    assert find_asf(amc) == tmp_path / "13.asf"  # the CMU subject's
     (tmp_path / "13_30.asf").write_text("")
-    assert operators.find_asf(amc) == tmp_path / "13_30.asf"
+    assert find_asf(amc) == tmp_path / "13_30.asf"
 
 
 def test_amc_without_a_skeleton_is_refused(scene, tmp_path):

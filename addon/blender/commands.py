@@ -1,7 +1,9 @@
-"""Scene-level actions shared by the UI operators and the headless runner.
+"""Scene-level actions shared by the UI operators and the headless runner: their door to bpy.
 
 Each function takes plain arguments, does the work on the current scene and returns what it
-made; bad input raises :class:`InputError` before the scene is touched.
+made; bad input raises :class:`InputError` before the scene is touched.  The file itself is
+opened, reset and saved here (:func:`open_blend`, :func:`reset_scene`, :func:`save_blend`), its
+armatures found (:func:`find_armature`), and a failed action undone (:class:`rollback`).
 """
 
 from pathlib import Path
@@ -16,6 +18,64 @@ from ..body.motion_io import read_motion
 from ..body.retarget import retarget
 from ..body.skeleton import default_skeleton
 from . import armature, cameras, mesh
+
+
+# ID collections an action may add to; new IDs are removed (objects first) when it fails.
+ROLLBACK_COLLECTIONS = ("objects", "meshes", "armatures", "cameras", "actions", "materials", "movieclips", "scenes")
+
+
+class rollback:  # noqa: N801 - used like a function
+    """Remove the data-blocks added inside the ``with`` block when it raises."""
+
+    def __enter__(self):
+        self.before = {name: set(getattr(bpy.data, name)[:]) for name in ROLLBACK_COLLECTIONS}
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is not None:
+            for name in ROLLBACK_COLLECTIONS:
+                ids = getattr(bpy.data, name)
+                for block in [b for b in ids if b not in self.before[name]]:
+                    ids.remove(block)
+        return False
+
+
+def open_blend(path):
+    """Open a .blend file; returns its scene."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("file not found", source=path)
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    return bpy.context.scene
+
+
+def reset_scene():
+    """Start an empty file (no default cube); returns its scene."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    return bpy.context.scene
+
+
+def current_scene(fresh_unless_open=False):
+    """The scene of the open file; with ``fresh_unless_open`` an empty one when no .blend was opened."""
+    if fresh_unless_open and not bpy.data.filepath:
+        return reset_scene()
+    return bpy.context.scene
+
+
+def find_armature(name=None, scene=None, animated=False):
+    """The armature object ``name`` (of ``scene``, or of the file), or without a name the first
+    animated one (``animated``); InputError naming the file otherwise."""
+    objects = scene.objects if scene is not None else bpy.data.objects
+    source = bpy.data.filepath or (scene.name if scene is not None else "the file")
+    if name:
+        obj = objects.get(name)
+        if obj is None or obj.type != "ARMATURE":
+            raise InputError(f"no armature object {name!r} in the scene", source=source, where="--armature")
+        return obj
+    for obj in objects:
+        if obj.type == "ARMATURE" and (not animated or (obj.animation_data and obj.animation_data.action)):
+            return obj
+    raise InputError(f"no {'animated ' if animated else ''}armature in the file", source=source)
 
 
 def import_motion(path, skeleton_path=None, units=None, fps=None, with_mesh=True, scene=None, name=None):
@@ -48,6 +108,11 @@ def set_frame_range(scene, frames, fps):
     scene.frame_end = frames
     scene.render.fps = max(1, int(round(fps)))
     scene.render.fps_base = scene.render.fps / fps
+
+
+def scene_fps(scene):
+    """The scene's frame rate (fractional rates through fps_base)."""
+    return scene.render.fps / scene.render.fps_base
 
 
 def import_calibration(path, format=None, units=None, scene=None):

@@ -97,8 +97,7 @@ def run_demo(out, frames=150, n_cameras=4, width=640, height=480, seed=0, previe
     def stage(name, began):
         seconds[name] = round(time.perf_counter() - began, 2)
 
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    scene = bpy.context.scene
+    scene = commands.reset_scene()
     segments = footage.demo_segments(frames)
     report(f"synthesising {' → '.join(name for name, _ in segments)} ({sum(n for _, n in segments)} frames) with "
            f"the default body through a {n_cameras}-camera ring")

@@ -27,6 +27,7 @@ import numpy as np
 
 from ..body.errors import InputError
 from ..tracking.render import FAR, NEAR, empty_result, pinhole_vertices, posed_vertices, view_boxes
+from ..tracking.run import MeshBackend
 from .cameras import create_blender_camera
 
 SCENE_NAME = "Articula render"
@@ -227,3 +228,10 @@ def _render_here(vertices, triangles, rig, depth, boxes, scratch):
 def _worker_render(vertices, triangles, rig, depth, boxes, scratch):
     result = _render_here(vertices, triangles, rig, depth, boxes, scratch)
     return result.silhouettes, result.depth
+
+
+def workbench_backend(workers=0):
+    """Workbench as the tracker's mesh backend (:class:`addon.tracking.run.MeshBackend`): box renders
+    cropped from whole views, since its own box renders are off by a pixel at 5.0.1."""
+    backend = BlenderRenderer(workers=workers)
+    return MeshBackend(backend, backend.close, crop_here=True)

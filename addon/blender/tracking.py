@@ -161,79 +161,42 @@ def export_track(obj, result, out_dir, fps=30.0):
     return write_outputs(result, skeleton, out_dir, fps=fps)
 
 
-def blend_views(scene, rig):
-    """Silhouettes T×C×H×W from the footage folders stored on the scene's cameras.
+def save_track_blend(path, result, skeleton, armature=None, frame_start=1, fps=None, name="Articula Track"):
+    """Bake ``result`` on ``armature`` (or on a new armature ``name`` of the result's bone lengths) and
+    save the open file as ``path``; ``fps`` also sets the scene's frame range.  Returns (armature, path)."""
+    from . import commands
+    from .armature import create_armature
 
-    A camera's folder (``articula_footage``, set by :func:`addon.blender.footage.attach_footage`)
-    named ``silhouette`` holds masks; any other (composite, RGB footage) is background-subtracted
-    against ``background.png`` beside it (the running Gaussian average), or by MOG2 without a plate.
-    """
-    from pathlib import Path
-
-    from ..tracking.observations import load_views
-    from .footage import FOOTAGE_PROPERTY
-
-    folders, plates = {}, {}
-    for camera in rig:
-        obj = scene.objects.get(camera.name)
-        if obj is None or FOOTAGE_PROPERTY not in obj:
-            raise InputError("the camera has no footage (attach it, or give --silhouettes/--footage)",
-                             source=camera.name)
-        folder = Path(obj[FOOTAGE_PROPERTY])
-        silhouettes = folder.parent / "silhouette"
-        folders[camera.name] = folder if folder.name == "silhouette" else silhouettes if silhouettes.is_dir() else folder
-        plates[camera.name] = folder.parent / "background.png"
-    if all(f.name == "silhouette" for f in folders.values()):
-        return load_views(folders, rig)
-    if all(p.exists() for p in plates.values()):
-        return load_views(folders, rig, plates, "gaussian")
-    return load_views(folders, rig, None, "mog2")
+    obj = armature or create_armature(skeleton, result.bone_lengths, name=name)
+    bake_track(obj, result, frame_start=frame_start)
+    if fps is not None:
+        commands.set_frame_range(bpy.context.scene, result.frames, fps)
+    return obj, commands.save_blend(path)
 
 
-def camera_rgb_footage(scene, rig, needed_by="the part detector"):
-    """Per camera of ``rig`` the RGB footage folder attached to it (``articula_footage``): the folder
-    itself, or for a ``silhouette`` folder the ``composite`` folder beside it (a synthetic take);
-    InputError naming the camera when it has none."""
+def attached_footage(scene, rig, needed_by="tracking", kind="footage"):
+    """Camera name → the footage folder attached to each camera of ``rig`` (``articula_footage``, set
+    by :func:`addon.blender.footage.attach_footage`); InputError naming a camera without one."""
     from pathlib import Path
 
     from .footage import FOOTAGE_PROPERTY
 
-    sources = []
+    folders = {}
     for camera in rig:
         obj = scene.objects.get(camera.name)
         if obj is None or FOOTAGE_PROPERTY not in obj:
-            raise InputError(f"{needed_by} needs RGB footage: the camera has none attached (attach it, or choose "
-                             "an RGB folder)", source=camera.name)
-        folder = Path(obj[FOOTAGE_PROPERTY])
-        if folder.name == "silhouette":
-            if not (folder.parent / "composite").is_dir():
-                raise InputError(f"{needed_by} needs RGB footage, the camera {camera.name!r} shows silhouettes only "
-                                 "(attach its RGB footage, or choose an RGB folder)", source=folder)
-            folder = folder.parent / "composite"
-        sources.append(folder)
-    return sources
+            raise InputError(f"{needed_by} needs {kind}: the camera has none attached (attach it, or choose a "
+                             f"folder of {kind})", source=camera.name)
+        folders[camera.name] = Path(obj[FOOTAGE_PROPERTY])
+    return folders
 
 
-def scene_part_detector(scene, rig, config, skin_model=None, rgb_dir=None, frames=None, name="the preset"):
-    """The multi-view skin detector of a detector-driven ``config`` (``None`` for the others), as the
-    headless ``track`` builds it: the skin colour model ``skin_model`` (.npz path or model) on the RGB
-    footage ``rgb_dir``/<camera> (folder or video), or else the cameras' attached footage
-    (:func:`camera_rgb_footage`).  ``frames``: the silhouette frames the footage must cover."""
-    from ..tracking.detection import skin_part_detector
+def scene_views(scene, rig):
+    """Silhouettes T×C×H×W of the footage attached to the scene's cameras
+    (:func:`addon.tracking.observations.attached_footage_views`)."""
+    from ..tracking.observations import attached_footage_views
 
-    if not config.detector_driven:
-        return None
-    if not skin_model:
-        raise InputError(f"{name} is detector-driven and needs a skin colour model (.npz): train one with Train "
-                         "Skin Colour (or the train-skin command) and choose it", source="track")
-    if rgb_dir:
-        detector = skin_part_detector(rig, skin_model, rgb_dir)
-    else:
-        detector = skin_part_detector(rig, skin_model, sources=camera_rgb_footage(scene, rig, name))
-    if frames is not None and len(detector.images) < frames:
-        raise InputError(f"{len(detector.images)} RGB frames for {frames} silhouette frames",
-                         source=rgb_dir or "the cameras' footage")
-    return detector
+    return attached_footage_views(attached_footage(scene, rig), rig)
 
 
 def synthetic_take_of_cameras(scene):
@@ -271,87 +234,62 @@ def train_skin_model(out_path, synth_dirs=(), images_dir=None, masks_dir=None, e
     return model, model.save(out_path)
 
 
-def scene_inputs(scene, armature, silhouettes_dir=None, renderer="capsule"):
-    """Everything :func:`addon.tracking.track.track` needs from a scene: silhouettes (from
-    ``silhouettes_dir``/<camera>/ or the cameras' footage), the body model and first pose of
-    ``armature``, the cameras, and a renderer with its release function."""
-    from pathlib import Path
-
-    from ..body.body_mesh import tracking_body_mesh
-    from ..tracking.likelihood import CapsuleRenderer, mesh_renderer
-    from ..tracking.observations import load_views
+def scene_run(scene, armature, out_dir, silhouettes_dir=None, renderer="capsule", preset_name="HPF+LocalOpt",
+              evaluations=3500, seed=0, estimate_lengths=False, skin_model=None, rgb_dir=None):
+    """The :class:`~addon.tracking.run.TrackingRun` of a scene, through the builders the runner's
+    ``track`` uses: the scene's cameras; the silhouettes of ``silhouettes_dir``/<camera>/ or of the
+    cameras' footage; the body model and first pose of ``armature``; for a detector-driven preset the
+    skin colour model ``skin_model`` on the RGB footage ``rgb_dir``/<camera> or the cameras' own."""
+    from ..tracking.observations import attached_rgb_footage, silhouette_views
+    from ..tracking.run import RunSettings, build_run, filter_config, part_detector
     from .armature import read_pose
     from .cameras import rig_from_blender
 
     skeleton, lengths = body_model_from_armature(armature)
     rig = rig_from_blender(scene)
-    if silhouettes_dir:
-        root = Path(silhouettes_dir)
-        folders = {n: root / n / "silhouette" if (root / n / "silhouette").is_dir() else root / n for n in rig.names}
-        silhouettes = load_views(folders, rig)
-    else:
-        silhouettes = blend_views(scene, rig)
-    if renderer == "capsule":
-        draw, release = CapsuleRenderer(skeleton, rig), (lambda: None)
-    else:
-        from ..tracking.render import FastRenderer
-
-        backend = FastRenderer()
-        draw, release = mesh_renderer(tracking_body_mesh(skeleton, lengths), skeleton, rig, backend), backend.release
-    return {"silhouettes": silhouettes, "skeleton": skeleton, "rig": rig, "renderer": draw,
-            "initial_pose": read_pose(armature), "bone_lengths": lengths}, release
+    silhouettes = silhouette_views(silhouettes_dir, rig) if silhouettes_dir else scene_views(scene, rig)
+    config = filter_config(skeleton, preset_name, evaluations)
+    detector = None
+    if config.detector_driven:
+        if not skin_model:
+            raise InputError(f"{preset_name} is detector-driven and needs a skin colour model (.npz): train one with "
+                             "Train Skin Colour (or the train-skin command) and choose it", source="track")
+        sources = None if rgb_dir else attached_rgb_footage(attached_footage(scene, rig, preset_name, "RGB footage"), rig,
+                                                            preset_name)
+        detector = part_detector(config, rig, skin_model, rgb_dir, sources, len(silhouettes), preset_name)
+    settings = RunSettings(config, seed=seed, estimate_lengths=estimate_lengths, out_dir=out_dir)
+    return build_run(rig, silhouettes, skeleton, read_pose(armature), settings, bone_lengths=lengths,
+                     renderer=renderer, detector=detector)
 
 
 class TrackJob:
-    """One tracking run of a scene, split where Blender allows: :meth:`__init__` gathers the inputs
-    from the scene (main thread), :meth:`run` is the pure filter (any thread; no bpy), and
-    :meth:`finish` applies a complete result to the armature and writes the side files (main thread).
+    """One tracking run of a scene, split where Blender allows: :meth:`__init__` builds the
+    :class:`~addon.tracking.run.TrackingRun` from the scene (main thread, :func:`scene_run`),
+    :meth:`run` is the pure filter (any thread; no bpy), and :meth:`finish` applies a complete result
+    to the armature and writes the side files (main thread).
 
     A stopped run (``should_stop``) changes nothing in the scene: its frames stay in the
     checkpoint ``<out_dir>/checkpoint.npz``, and the next job with the same inputs resumes there.
-    A detector-driven preset (DD-HPF…) needs ``skin_model`` (a train-skin ``.npz``) and RGB footage:
-    ``rgb_dir``/<camera> or the cameras' attached footage (:func:`scene_part_detector`).
     """
 
-    def __init__(self, scene, armature, out_dir, silhouettes_dir=None, renderer="capsule", preset_name="HPF+LocalOpt",
-                 evaluations=3500, seed=0, estimate_lengths=False, skin_model=None, rgb_dir=None):
+    def __init__(self, scene, armature, out_dir, **inputs):
         from pathlib import Path
-
-        from ..tracking.presets import preset
 
         self.armature, self.frame_start = armature, scene.frame_start
         self.fps = scene.render.fps / scene.render.fps_base
-        self.inputs, self._release = scene_inputs(scene, armature, silhouettes_dir, renderer)
-        try:
-            self.config = preset(preset_name, self.inputs["skeleton"], evaluations)
-            self.detector = scene_part_detector(scene, self.inputs["rig"], self.config, skin_model, rgb_dir,
-                                                len(self.inputs["silhouettes"]), preset_name)
-            self.out_dir = Path(out_dir)
-            self.out_dir.mkdir(parents=True, exist_ok=True)
-        except (InputError, OSError):
-            self._release()
-            raise
-        self.seed, self.estimate_lengths = seed, estimate_lengths
-        self.frames = len(self.inputs["silhouettes"])
+        self.out_dir = Path(out_dir)
+        self.tracking = scene_run(scene, armature, self.out_dir, **inputs)
+        self.frames = self.tracking.frames
 
     def run(self, progress=None, should_stop=None):
         """Track every frame (``progress(done, total, result)`` after each; ``should_stop()`` True
         stops after the current one); returns the :class:`~addon.tracking.track.TrackResult`."""
-        from ..tracking.track import track
-
-        inputs = self.inputs
-        try:
-            return track(inputs["silhouettes"], inputs["skeleton"], inputs["rig"], inputs["renderer"],
-                         inputs["initial_pose"], self.config, bone_lengths=inputs["bone_lengths"], seed=self.seed,
-                         estimate_lengths=self.estimate_lengths, checkpoint=self.out_dir / "checkpoint.npz",
-                         progress=progress, should_stop=should_stop, detector=self.detector)
-        finally:
-            self.release()
+        with self.tracking:
+            return self.tracking.track(progress=progress, should_stop=should_stop)
 
     def release(self):
         """Free the renderer (idempotent)."""
-        release, self._release = self._release, (lambda: None)
-        release()
+        self.tracking.close()
 
     def finish(self, result, uncertainty_range=DEFAULT_RANGE_MM):
         """Bake a complete result on the armature and write the side files; returns the action, or

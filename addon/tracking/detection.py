@@ -543,12 +543,10 @@ def skin_part_detector(rig, skin_model, footage=None, sources=None):
     (a :class:`addon.tracking.skin_colour.SkinColourModel` or the path of its ``.npz``) fused over
     the rig's RGB footage — ``sources`` (one folder, video or image list per camera) or, from a
     ``footage`` folder, per camera the folder ``<footage>/<camera>`` or else a video ``<footage>/<camera>.*``."""
+    from .observations import camera_footage
     from .skin_colour import SkinColourModel
 
     model = skin_model if isinstance(skin_model, SkinColourModel) else SkinColourModel.load(skin_model)
     if sources is None:
-        footage, sources = Path(footage), []
-        for name in rig.names:
-            videos = sorted(footage.glob(f"{name}.*"))
-            sources.append(footage / name if (footage / name).is_dir() or not videos else videos[0])
+        sources = [camera_footage(footage, name) for name in rig.names]
     return MultiViewPartDetector(rig, model, FootageFrames(sources, rig))

@@ -200,3 +200,69 @@ def load_views(folders, rig, background_plates=None, method="gaussian"):
             plate = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
         views.append(silhouettes_from_footage(read_frames(path), plate, method))
     return stack_views(views, rig.names)
+
+
+def camera_silhouettes(root, camera):
+    """A camera's silhouettes under ``root``: ``<root>/<camera>/silhouette`` (a synthetic take) or ``<root>/<camera>``."""
+    folder = Path(root) / camera
+    return folder / "silhouette" if (folder / "silhouette").is_dir() else folder
+
+
+def camera_footage(root, camera):
+    """A camera's footage under ``root``: the folder ``<root>/<camera>``, or else a video ``<root>/<camera>.*``."""
+    root = Path(root)
+    videos = sorted(root.glob(f"{camera}.*"))
+    return root / camera if (root / camera).is_dir() or not videos else videos[0]
+
+
+def silhouette_views(root, rig):
+    """Silhouettes T×C×H×W from one silhouette folder per camera under ``root``
+    (:func:`camera_silhouettes`); a folder of a camera the rig lacks is an error."""
+    root = Path(root)
+    names = set(rig.names) | ({p.name for p in root.iterdir() if p.is_dir()} if root.is_dir() else set())
+    return load_views({name: camera_silhouettes(root, name) for name in names}, rig)
+
+
+def footage_views(root, rig, backgrounds=None, method="gaussian"):
+    """Silhouettes T×C×H×W of the footage of each camera under ``root`` (:func:`camera_footage`),
+    background-subtracted against ``<backgrounds>/<camera>.png`` (default ``<root>/<camera>/background.png``);
+    a method other than the running Gaussian goes without plates unless every camera has one."""
+    root = Path(root)
+    folders = {name: camera_footage(root, name) for name in rig.names}
+    plates = {name: Path(backgrounds) / f"{name}.png" if backgrounds else root / name / "background.png"
+              for name in rig.names}
+    needs_plates = method == "gaussian" or all(p.exists() for p in plates.values())
+    return load_views(folders, rig, plates if needs_plates else None, method)
+
+
+def attached_footage_views(footage, rig):
+    """Silhouettes T×C×H×W of the footage attached to each camera (``footage``: camera name → folder):
+    a ``silhouette`` folder holds masks, else the ``silhouette`` folder beside it does; otherwise the
+    footage is background-subtracted against ``background.png`` beside it (running Gaussian), or by
+    MOG2 when a camera has no plate."""
+    folders, plates = {}, {}
+    for name in rig.names:
+        folder = Path(footage[name])
+        beside = folder.parent / "silhouette"
+        folders[name] = folder if folder.name == "silhouette" else beside if beside.is_dir() else folder
+        plates[name] = folder.parent / "background.png"
+    if all(f.name == "silhouette" for f in folders.values()):
+        return load_views(folders, rig)
+    if all(p.exists() for p in plates.values()):
+        return load_views(folders, rig, plates, "gaussian")
+    return load_views(folders, rig, None, "mog2")
+
+
+def attached_rgb_footage(footage, rig, needed_by="the part detector"):
+    """Per camera of ``rig`` its RGB footage (``footage``: camera name → attached folder): the folder
+    itself, or for a ``silhouette`` folder the ``composite`` folder beside it (a synthetic take)."""
+    sources = []
+    for name in rig.names:
+        folder = Path(footage[name])
+        if folder.name == "silhouette":
+            if not (folder.parent / "composite").is_dir():
+                raise InputError(f"{needed_by} needs RGB footage, the camera {name!r} shows silhouettes only "
+                                 "(attach its RGB footage, or choose an RGB folder)", source=folder)
+            folder = folder.parent / "composite"
+        sources.append(folder)
+    return sources

@@ -366,6 +366,20 @@ def read_ground_truth(path):
                        values["dropped"].astype(bool), values["clamped"].astype(bool))
 
 
+def read_take_rig(path):
+    """The camera rig a synthetic take folder was written with (its ``calibration`` file, jittered when asked)."""
+    from ..body.calibration_io import read_calibration
+
+    info = Path(path) / "ground_truth.json"
+    try:
+        name = json.loads(info.read_text())["calibration"]["file"]
+    except FileNotFoundError:
+        raise InputError("not a synthetic take (no ground_truth.json)", source=str(path)) from None
+    except (ValueError, KeyError, TypeError) as exc:
+        raise InputError(f"no calibration entry ({exc})", source=str(info)) from None
+    return read_calibration(Path(path) / name)
+
+
 def camera_frames(out_dir, camera_name, kind="silhouette"):
     """Sorted paths of one camera's images of ``kind`` (silhouette, depth, rgb, composite)."""
     folder = Path(out_dir) / camera_name / kind

@@ -3,7 +3,7 @@
 Each operator is a thin wrapper over :mod:`addon.blender.commands` or the ``addon.blender``
 helpers: it turns its properties into arguments, reports :class:`InputError` (and, for file
 writes, :class:`OSError`) as an ERROR and returns ``{'CANCELLED'}``.  Whatever a failed call
-had already added to the file is removed again (:class:`_rollback`), so a cancelled operator
+had already added to the file is removed again (:class:`addon.blender.commands.rollback`), so a cancelled operator
 leaves the scene as it was.  ``execute`` is all that runs headless; ``invoke`` (the file
 browser of :class:`ImportHelper` / :class:`ExportHelper`) only runs in the GUI.
 
@@ -24,6 +24,7 @@ from ..blender.armature import SKELETON_PROP, create_armature
 from ..body.body_mesh import default_body_mesh
 from ..body.calibration_io import FORMATS
 from ..body.errors import InputError
+from ..body.motion_io import find_asf
 from ..body.skeleton import default_skeleton
 
 MOTION_UNITS = (
@@ -44,26 +45,6 @@ _FORMAT_LABELS = {"opencv-yaml": "OpenCV YAML", "opencv-json": "OpenCV JSON", "p
                   "anipose": "anipose / FreeMoCap", "easymocap": "EasyMocap", "qualisys": "Qualisys"}
 _FORMAT_ITEMS = tuple((f, _FORMAT_LABELS.get(f, f), f"{_FORMAT_LABELS.get(f, f)} calibration") for f in FORMATS)
 _CALIBRATION_GLOB = "*.yml;*.yaml;*.json;*.toml;*.xml;*.txt"
-
-# ID collections a command may add to; new IDs are removed (objects first) when it fails.
-_ROLLBACK_COLLECTIONS = ("objects", "meshes", "armatures", "cameras", "actions", "materials", "movieclips", "scenes")
-
-
-class _rollback:  # noqa: N801 - used like a function
-    """Remove the data-blocks added inside the ``with`` block when it raises."""
-
-    def __enter__(self):
-        self.before = {name: set(getattr(bpy.data, name)[:]) for name in _ROLLBACK_COLLECTIONS}
-        return self
-
-    def __exit__(self, exc_type, exc, tb):
-        if exc_type is not None:
-            for name in _ROLLBACK_COLLECTIONS:
-                ids = getattr(bpy.data, name)
-                for block in [b for b in ids if b not in self.before[name]]:
-                    ids.remove(block)
-        return False
-
 
 def _user_units(value):
     return None if value == "AUTO" else value
@@ -114,7 +95,7 @@ class ARTICULA_OT_add_default_body(bpy.types.Operator):
 
     def execute(self, context):
         try:
-            with _rollback():
+            with commands.rollback():
                 armature_obj, _ = add_body(context, self.height_scale, self.with_mesh)
         except InputError as error:
             self.report({"ERROR"}, str(error))
@@ -174,7 +155,7 @@ with automatic weights"""
     def execute(self, context):
         mesh_obj = context.active_object
         try:
-            with _rollback():
+            with commands.rollback():
                 armature_obj = self._armature(context)
                 with _restore_rig_target(mesh_obj):
                     blender_mesh.rig_mesh(mesh_obj, armature_obj)
@@ -204,22 +185,6 @@ with automatic weights"""
         return armature_obj
 
 
-def find_asf(amc_path):
-    """The ASF skeleton beside an AMC file: ``<stem>.asf``, the CMU subject's ``<subject>.asf``
-    (``13_30.amc`` -> ``13.asf``), or the folder's only ``.asf``; ``None`` when none fits."""
-    amc_path = Path(amc_path)
-    folder = amc_path.parent
-    for stem in (amc_path.stem, amc_path.stem.split("_")[0]):
-        for candidate in (folder / f"{stem}.asf", folder / f"{stem}.ASF"):
-            if candidate.is_file():
-                return candidate
-    try:
-        found = [p for p in folder.iterdir() if p.suffix.lower() == ".asf" and p.is_file()]
-    except OSError:
-        return None
-    return found[0] if len(found) == 1 else None
-
-
 class ARTICULA_OT_import_motion(bpy.types.Operator, ImportHelper):
     """Import a BVH or ASF/AMC motion, retargeted onto a new Articula armature"""
 
@@ -247,7 +212,7 @@ class ARTICULA_OT_import_motion(bpy.types.Operator, ImportHelper):
         if is_amc:
             skeleton_path = bpy.path.abspath(self.asf_filepath) if self.asf_filepath else find_asf(path)
         try:
-            with _rollback():
+            with commands.rollback():
                 obj, _, result = commands.import_motion(
                     path, skeleton_path=skeleton_path, units=_user_units(self.units),
                     fps=self.amc_fps if is_amc else None, with_mesh=self.with_mesh, scene=context.scene)
@@ -277,7 +242,7 @@ class ARTICULA_OT_import_calibration(bpy.types.Operator, ImportHelper):
     def execute(self, context):
         path = bpy.path.abspath(self.filepath)
         try:
-            with _rollback():
+            with commands.rollback():
                 cameras = commands.import_calibration(path, format=_user_units(self.format),
                                                       units=_user_units(self.units), scene=context.scene)
         except InputError as error:
@@ -363,7 +328,7 @@ Track reads the footage from there"""
             if not found:
                 raise InputError(f"no folder <camera>/{self.kind}/ for any of the scene's cameras "
                                  f"({', '.join(o.name for o in cameras) or 'none'})", source=str(folder))
-            with _rollback():
+            with commands.rollback():
                 clips = footage.attach_footage(found, folder, self.kind)
         except InputError as error:
             self.report({"ERROR"}, str(error))
@@ -409,7 +374,7 @@ their footage, action markers; optionally a labelled training take in its own sc
             wm.progress_update(min(self.frames, rendered[0] * 8))
 
         try:
-            with _rollback():
+            with commands.rollback():
                 made = footage.build_synthetic_scene(
                     Path(bpy.path.abspath(self.directory)), segments=footage.demo_segments(self.frames),
                     n_cameras=self.cameras, width=self.width, height=self.height, seed=self.seed, scene=scene,

@@ -7,6 +7,7 @@ import json
 import time
 from pathlib import Path
 
+from headless_runner.arguments import asf_of
 from headless_runner.cli import progress
 
 
@@ -41,33 +42,14 @@ def register(subparsers):
     learn.set_defaults(handler=_learn)
 
 
-def _animated_armature(bpy, name):
-    if name:
-        obj = bpy.data.objects.get(name)
-        if obj is None or obj.type != "ARMATURE":
-            from addon.body.errors import InputError
-
-            raise InputError(f"no armature named {name!r}", source=bpy.data.filepath, where="--armature")
-        return obj
-    for obj in bpy.data.objects:
-        if obj.type == "ARMATURE" and obj.animation_data and obj.animation_data.action:
-            return obj
-    from addon.body.errors import InputError
-
-    raise InputError("no animated armature in the file", source=bpy.data.filepath)
-
-
 def _segment(args, parser):
-    import bpy
-
     from addon.blender import commands
     from addon.blender.segmentation import segment_armature
     from addon.body.fileio import write_text_atomic
     from addon.body.intervals import intervals_to_dicts
     from addon.segmentation.pipeline import LearnedMetric, SegmentationSettings, settings_dict
 
-    if args.motion.suffix.lower() == ".amc" and args.asf is None:
-        parser.error("an .amc motion needs --asf SKELETON.asf")
+    asf = asf_of(args.motion, args.asf, parser)
     if not (args.out or args.csv or args.json):
         parser.error("give at least one of --out, --csv, --json")
     if args.seeds < 1:
@@ -76,15 +58,14 @@ def _segment(args, parser):
     metric = LearnedMetric.load(args.metric) if args.metric else None
     settings = SegmentationSettings(n_primitives=args.primitives, window=args.window, seeds=tuple(range(args.seeds)))
     if args.motion.suffix.lower() == ".blend":
-        bpy.ops.wm.open_mainfile(filepath=str(args.motion))
-        obj = _animated_armature(bpy, args.armature)
+        scene = commands.open_blend(args.motion)
+        obj = commands.find_armature(args.armature, animated=True)
     else:
-        bpy.ops.wm.read_factory_settings(use_empty=True)
+        scene = commands.reset_scene()
         progress(f"reading {args.motion}")
-        obj, _, _ = commands.import_motion(args.motion, skeleton_path=args.asf, with_mesh=False,
-                                           scene=bpy.context.scene)
+        obj, _, _ = commands.import_motion(args.motion, skeleton_path=asf, with_mesh=False, scene=scene)
     labels, intervals, result = segment_armature(
-        obj, metric=metric, settings=settings, scene=bpy.context.scene,
+        obj, metric=metric, settings=settings, scene=scene,
         progress=lambda fraction, message: progress(f"{100 * fraction:3.0f} % {message}"))
     seconds = round(time.perf_counter() - start, 2)
     progress(f"{result.n_behaviours} behaviours in {len(intervals)} intervals over {len(labels)} frames "

@@ -4,6 +4,7 @@ import time
 import warnings
 from pathlib import Path
 
+from headless_runner.arguments import asf_of
 from headless_runner.cli import progress
 
 
@@ -71,9 +72,8 @@ def _motion(args, parser):
         from addon.body.motion_io import read_motion
         from addon.body.retarget import retarget
 
-        if args.motion.suffix.lower() == ".amc" and args.asf is None:
-            parser.error("an .amc motion needs --asf SKELETON.asf")
-        result = retarget(read_motion(args.motion, skeleton_path=args.asf), default_skeleton())
+        asf = asf_of(args.motion, args.asf, parser)
+        result = retarget(read_motion(args.motion, skeleton_path=asf), default_skeleton())
         return result.skeleton, result.poses, np.array([args.motion.stem] * len(result.poses)), \
             result.bone_lengths, result.fps
     skeleton = default_skeleton()
@@ -133,10 +133,7 @@ def run(args, parser):
 
 
 def _write_blend(args, skeleton, lengths, body_mesh, poses, labels, rig, fps):
-    import bpy
-
     from addon.blender import commands, footage
 
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    footage.assemble_scene(bpy.context.scene, args.out, skeleton, lengths, body_mesh, poses, labels, rig, fps)
+    footage.assemble_scene(commands.reset_scene(), args.out, skeleton, lengths, body_mesh, poses, labels, rig, fps)
     progress(f"wrote {commands.save_blend(args.blend)}")

@@ -1,10 +1,10 @@
 """``track``: markerless tracking of multi-view silhouettes with a layered particle filter (addon.tracking)."""
 
-import json
 import os
 import time
 from pathlib import Path
 
+from headless_runner.arguments import add_take_arguments, asf_of
 from headless_runner.cli import progress
 
 
@@ -19,9 +19,7 @@ def register(subparsers):
                     "of the open/--blend .blend.  The first pose comes from --init-pose, --init-motion, the "
                     "scene's --armature or the synth ground truth.  Writes track.blend (the pose baked on the "
                     "armature), joints.csv/json, spread.csv, summary.json and track.npz to --out.")
-    parser.add_argument("--out", type=Path, required=True, help="output folder (a checkpoint there is resumed)")
-    parser.add_argument("--synth", type=Path, help="a folder written by the synth command")
-    parser.add_argument("--calibration", type=Path, help="calibration file (any supported format)")
+    add_take_arguments(parser, "synth")
     parser.add_argument("--silhouettes", type=Path, help="folder with one silhouette folder per camera")
     parser.add_argument("--footage", type=Path, help="folder with one footage folder or video per camera")
     parser.add_argument("--backgrounds", type=Path,
@@ -31,12 +29,9 @@ def register(subparsers):
     parser.add_argument("--blend", type=Path, help="open this .blend first (cameras, footage, armature)")
     parser.add_argument("--armature", help="armature object of the .blend: its pose is the first pose, "
                                            "its proportions the body model, and the track is baked on it")
-    parser.add_argument("--init-pose", type=Path, help="first pose: .npy/.json pose vector or .npz with 'poses'")
     parser.add_argument("--init-motion", type=Path, help="first pose from a frame of a .bvh/.amc motion")
     parser.add_argument("--asf", type=Path, help="the ASF skeleton of an --init-motion .amc")
-    parser.add_argument("--init-frame", type=int, default=0, help="frame of --init-pose/--init-motion (default 0)")
     parser.add_argument("--width", type=int, help="track at this image width (cameras and silhouettes scaled)")
-    parser.add_argument("--frames", type=int, help="track only the first N frames")
     parser.add_argument("--preset", choices=preset_names(), default="HPF+LocalOpt", help="filter (default %(default)s)")
     parser.add_argument("--config", type=Path, help="TOML filter configuration (overrides --preset)")
     parser.add_argument("--evaluations", type=int, help="likelihood evaluations per frame (default: the preset's 3500)")
@@ -50,8 +45,6 @@ def register(subparsers):
                         help="share of particles with swapped left/right limbs (hierarchical presets; default 0)")
     parser.add_argument("--estimate-lengths", action="store_true", help="estimate bone lengths on the first frame")
     parser.add_argument("--checkpoint-every", type=int, default=10, help="frames between checkpoints (default 10)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--no-blend", action="store_true", help="skip track.blend")
     parser.add_argument("--rgb", type=Path, help="RGB footage for the part detector of the DD-HPF presets: one folder "
                                                  "or video per camera (default: --footage, or the synth composites)")
     parser.add_argument("--skin-model", type=Path, help="skin colour model of the part detector (train-skin output)")
@@ -93,12 +86,12 @@ def train_skin(args, parser):
     return 0
 
 
-def _detector(args, parser, rig, config):
+def _detector(args, rig, config, frames):
     """The multi-view skin detector of the detector-driven presets (None for the others)."""
     if not config.detector_driven:
         return None
     from addon.body.errors import InputError
-    from addon.tracking.detection import skin_part_detector
+    from addon.tracking.run import part_detector
     from addon.tracking.skin_colour import train_from_synth
 
     if args.skin_model:
@@ -111,122 +104,86 @@ def _detector(args, parser, rig, config):
                          source="track")
     footage = args.rgb or args.footage
     if footage:
-        return skin_part_detector(rig, model, footage)
+        return part_detector(config, rig, model, footage, frames=frames)
     if args.synth:
-        return skin_part_detector(rig, model, sources=[args.synth / name / "composite" for name in rig.names])
+        return part_detector(config, rig, model, sources=[args.synth / name / "composite" for name in rig.names],
+                             frames=frames)
     raise InputError("the detector-driven presets need RGB footage: --rgb, --footage or --synth", source="track")
 
 
-def _views(args, parser, rig):
-    """Silhouettes T×C×H×W and the rig (possibly scaled) from the chosen inputs."""
-    from addon.tracking.observations import load_views
+def _views(args, parser, scene, rig):
+    """Silhouettes T×C×H×W of the chosen inputs: a synth take, silhouette or footage folders, or the
+    footage attached to the scene's cameras."""
+    from addon.blender.tracking import scene_views
+    from addon.tracking.observations import footage_views, silhouette_views
 
-    if args.synth:
-        folders = {name: args.synth / name / "silhouette" for name in rig.names}
-        return load_views(folders, rig)
-    if args.silhouettes:
-        folders = {}
-        names = set(rig.names) | {p.name for p in args.silhouettes.iterdir() if p.is_dir()} \
-            if args.silhouettes.is_dir() else rig.names
-        for name in names:
-            folder = args.silhouettes / name
-            folders[name] = folder / "silhouette" if (folder / "silhouette").is_dir() else folder
-        return load_views(folders, rig)
+    if args.synth or args.silhouettes:
+        return silhouette_views(args.synth or args.silhouettes, rig)
     if args.footage:
-        folders, plates = {}, {}
-        for name in rig.names:
-            videos = sorted(args.footage.glob(f"{name}.*"))
-            folders[name] = args.footage / name if (args.footage / name).is_dir() or not videos else videos[0]
-            plates[name] = (args.backgrounds / f"{name}.png") if args.backgrounds else args.footage / name / "background.png"
-        needs_plates = args.subtraction == "gaussian" or all(p.exists() for p in plates.values())
-        return load_views(folders, rig, plates if needs_plates else None, args.subtraction)
-    parser.error("give --synth, --silhouettes, --footage, or a .blend whose cameras carry footage")
+        return footage_views(args.footage, rig, args.backgrounds, args.subtraction)
+    if scene is None:
+        parser.error("give --synth, --silhouettes, --footage, or a .blend whose cameras carry footage")
+    return scene_views(scene, rig)
 
 
-def _initial_pose(args, parser, skeleton, scene_armature, synth_truth):
-    import numpy as np
-
-    from addon.body.errors import InputError
+def _initial_pose(args, parser, skeleton, armature, truth):
+    from addon.body.pose_files import motion_pose, read_pose_file
 
     if args.init_pose:
-        path = args.init_pose
-        try:
-            if path.suffix == ".json":
-                poses = np.array(json.loads(path.read_text()), dtype=float)
-            else:
-                poses = np.load(path)["poses"] if path.suffix == ".npz" else np.load(path)
-        except (OSError, ValueError, KeyError) as exc:
-            raise InputError(f"cannot read a pose vector or 'poses' array: {exc}", source=path) from None
-        poses = np.atleast_2d(poses)
-        if not 0 <= args.init_frame < len(poses):
-            raise InputError(f"frame {args.init_frame} outside its {len(poses)} poses", source=path)
-        return poses[args.init_frame]
+        return read_pose_file(args.init_pose, args.init_frame)
     if args.init_motion:
-        from addon.body.motion_io import read_motion
-        from addon.body.retarget import retarget
-
-        poses = retarget(read_motion(args.init_motion, skeleton_path=args.asf), skeleton).poses
-        if not 0 <= args.init_frame < len(poses):
-            raise InputError(f"frame {args.init_frame} outside the motion's {len(poses)} frames", source=args.init_motion)
-        return poses[args.init_frame]
-    if scene_armature is not None:
+        return motion_pose(args.init_motion, skeleton, args.init_frame, asf_of(args.init_motion, args.asf, parser))
+    if armature is not None:
         from addon.blender.armature import read_pose
 
-        return read_pose(scene_armature)
-    if synth_truth is not None:
-        return synth_truth.poses[0]
+        return read_pose(armature)
+    if truth is not None:
+        return truth.poses[0]
     parser.error("give the first pose: --init-pose, --init-motion, --armature or --synth")
 
 
+def _renderer(kind):
+    """The renderer option as :func:`addon.tracking.run.build_run` takes it: Blender's Workbench is opened here."""
+    if kind != "blender":
+        return kind
+    from addon.blender.render_backend import workbench_backend
+
+    return workbench_backend()
+
+
 def run(args, parser):
-    import bpy
     import numpy as np
 
     from addon.blender import commands
-    from addon.blender.armature import body_model_from_armature, create_armature
+    from addon.blender.armature import body_model_from_armature
     from addon.blender.cameras import rig_from_blender
-    from addon.blender.tracking import bake_track, blend_views
-    from addon.body.calibration_io import read_calibration
-    from addon.body.errors import InputError
+    from addon.blender.tracking import save_track_blend
     from addon.body.skeleton import default_skeleton
-    from addon.tracking.presets import load_config, preset
+    from addon.tracking.run import RunSettings, build_run, filter_config, read_rig, scaled_rig
     from addon.tracking.synth import read_ground_truth
-    from addon.tracking.track import track, write_outputs
+    from addon.tracking.track import write_outputs
 
     start = time.perf_counter()
-    if args.blend:
-        bpy.ops.wm.open_mainfile(filepath=str(args.blend))
-    scene = bpy.context.scene
-    armature = None
-    if args.armature:
-        armature = scene.objects.get(args.armature)
-        if armature is None or armature.type != "ARMATURE":
-            raise InputError(f"no armature object {args.armature!r} in the scene", source=args.blend or "scene")
+    scene = commands.open_blend(args.blend) if args.blend else commands.current_scene(fresh_unless_open=True)
+    armature = commands.find_armature(args.armature, scene) if args.armature else None
     skeleton, lengths = body_model_from_armature(armature) if armature else (default_skeleton(), None)
     truth = read_ground_truth(args.synth) if args.synth else None
-    if args.synth:
-        info = json.loads((args.synth / "ground_truth.json").read_text())
-        rig = read_calibration(args.synth / info["calibration"]["file"])
-    elif args.calibration:
-        rig = read_calibration(args.calibration)
+    if args.synth or args.calibration:
+        rig = read_rig(args.calibration, args.synth, args.width)
     else:
-        rig = rig_from_blender(scene)
-    if args.width:
-        rig = type(rig)([c.scaled(args.width, round(c.height * args.width / c.width)) for c in rig])
-    if not (args.synth or args.silhouettes or args.footage):
-        silhouettes = blend_views(scene, rig)
-    else:
-        silhouettes = _views(args, parser, rig)
+        rig = scaled_rig(rig_from_blender(scene), args.width)
+    silhouettes = _views(args, parser, scene, rig)
     if args.frames:
         silhouettes = silhouettes[:args.frames]
     progress(f"{len(silhouettes)} frames × {len(rig)} cameras ({rig[0].width}×{rig[0].height})")
     pose = _initial_pose(args, parser, skeleton, armature, truth)
-    config = load_config(args.config, skeleton) if args.config else preset(args.preset, skeleton,
-                                                                           args.evaluations or 3500, args.mirror_share)
+    config = filter_config(skeleton, args.preset, args.evaluations, args.mirror_share, args.config)
     args.out.mkdir(parents=True, exist_ok=True)
-    detector = _detector(args, parser, rig, config)
-    renderer, release = _renderer(args.renderer, skeleton, rig, lengths, args.workers)
-    checkpoint = args.out / "checkpoint.npz"
+    detector = _detector(args, rig, config, len(silhouettes))
+    settings = RunSettings(config, seed=args.seed, estimate_lengths=args.estimate_lengths, out_dir=args.out,
+                           checkpoint_every=args.checkpoint_every)
+    tracking = build_run(rig, silhouettes, skeleton, pose, settings, bone_lengths=lengths,
+                         renderer=_renderer(args.renderer), workers=args.workers, detector=detector)
 
     def report(done, total, result):
         t = done - 1
@@ -245,13 +202,9 @@ def run(args, parser):
                 line += f" ({result.notes[t]})"
         progress(line)
 
-    try:
-        result = track(silhouettes, skeleton, rig, renderer, pose, config, bone_lengths=lengths, seed=args.seed,
-                       estimate_lengths=args.estimate_lengths, checkpoint=checkpoint,
-                       checkpoint_every=args.checkpoint_every, progress=report, detector=detector)
-    finally:
-        release()
-    fps = float(truth.fps) if truth is not None else scene.render.fps / scene.render.fps_base
+    with tracking:
+        result = tracking.track(progress=report)
+    fps = float(truth.fps) if truth is not None else commands.scene_fps(scene)
     paths = write_outputs(result, skeleton, args.out, fps=fps)
     for path in paths.values():
         progress(f"wrote {path}")
@@ -259,29 +212,8 @@ def run(args, parser):
         errors = np.linalg.norm(result.joint_positions - truth.joint_positions[:len(result.poses)], axis=-1) * 1000
         progress(f"mean joint error {errors.mean():.1f} ± {errors.mean(axis=1).std():.1f} mm over {result.frames} frames")
     if not args.no_blend:
-        obj = armature or create_armature(skeleton, result.bone_lengths, name="Articula Track")
-        bake_track(obj, result, frame_start=scene.frame_start)
-        progress(f"baked {result.frames} frames on {obj.name!r}; wrote {commands.save_blend(args.out / 'track.blend')}")
+        obj, blend = save_track_blend(args.out / "track.blend", result, skeleton, armature, scene.frame_start)
+        progress(f"baked {result.frames} frames on {obj.name!r}; wrote {blend}")
     progress(f"done in {time.perf_counter() - start:.1f} s ({result.seconds.mean():.2f} s/frame, "
              f"{result.evaluations.mean():.0f} evaluations/frame)")
     return 0
-
-
-def _renderer(kind, skeleton, rig, lengths, workers=0):
-    """(renderer callable, release function) for a backend name."""
-    from addon.tracking.likelihood import CapsuleRenderer, mesh_renderer
-
-    if kind == "capsule":
-        return CapsuleRenderer(skeleton, rig), lambda: None
-    from addon.body.body_mesh import tracking_body_mesh
-
-    mesh = tracking_body_mesh(skeleton)
-    if kind == "fast":
-        from addon.tracking.render import FastRenderer
-
-        backend = FastRenderer(workers=workers)
-        return mesh_renderer(mesh, skeleton, rig, backend), backend.release
-    from addon.blender.render_backend import BlenderRenderer
-
-    backend = BlenderRenderer()
-    return mesh_renderer(mesh, skeleton, rig, backend, crop_here=True), backend.close

@@ -14,6 +14,7 @@ import time
 import warnings
 from pathlib import Path
 
+from headless_runner.arguments import add_take_arguments
 from headless_runner.cli import progress
 
 
@@ -29,25 +30,18 @@ def register(subparsers):
                     "--background plate (or than --max-depth).  Without --init-pose the pose and the arm and "
                     "shoulder sizes are initialised online while the subject faces the sensor (B.3).  Writes "
                     "joints.csv/json, spread.csv, summary.json, track.npz, depth.json and track.blend to --out.")
-    track.add_argument("--out", type=Path, required=True, help="output folder")
-    track.add_argument("--synth", type=Path, help="a folder written by synth-depth")
-    track.add_argument("--calibration", type=Path, help="calibration file with one camera (any supported format)")
+    add_take_arguments(track, "synth-depth", cameras="one camera, any supported format",
+                       first_pose="first pose (default: online initialisation)", out="output folder")
     track.add_argument("--depth", type=Path, help="folder of depth images (.png 16-bit mm, .npy)")
     track.add_argument("--units", choices=("auto", "mm", "m"), default="auto",
                        help="units of .npy depth (default: detected from the median reading)")
     track.add_argument("--background", type=Path, help="depth image of the scene without the subject")
     track.add_argument("--max-depth", type=float, help="readings farther than this (metres) are background")
-    track.add_argument("--init-pose", type=Path, help="first pose: .npy/.json pose vector or .npz with 'poses' "
-                                                      "(default: online initialisation)")
-    track.add_argument("--init-frame", type=int, default=0, help="row of --init-pose to use (default 0)")
-    track.add_argument("--frames", type=int, help="track only the first N frames")
     track.add_argument("--particles", default=",".join(map(str, PARTICLES)),
                        help="particles of the torso, right-arm and left-arm layers (default %(default)s)")
     track.add_argument("--no-detector", action="store_true", help="no geodesic hand detections (plain HPF layers)")
     track.add_argument("--no-lengths", action="store_true", help="skip the anthropometric initialisation")
     track.add_argument("--truncation", type=float, default=0.1, help="depth residual cap τ in metres (default 0.1)")
-    track.add_argument("--seed", type=int, default=0)
-    track.add_argument("--no-blend", action="store_true", help="skip track.blend")
     track.set_defaults(handler=run_track, command_parser=track)
 
     synth = subparsers.add_parser(
@@ -84,29 +78,12 @@ def _particles(text, parser):
     return counts
 
 
-def _pose_file(path, row):
-    import numpy as np
-
-    from addon.body.errors import InputError
-
-    try:
-        if path.suffix == ".json":
-            poses = np.array(json.loads(path.read_text()), dtype=float)
-        else:
-            poses = np.load(path)["poses"] if path.suffix == ".npz" else np.load(path)
-    except (OSError, ValueError, KeyError) as exc:
-        raise InputError(f"cannot read a pose vector or 'poses' array: {exc}", source=path) from None
-    poses = np.atleast_2d(poses)
-    if not 0 <= row < len(poses):
-        raise InputError(f"row {row} outside its {len(poses)} poses", source=path)
-    return poses[row]
-
-
 def run_track(args, parser):
     import numpy as np
 
     from addon.body.calibration_io import read_calibration
     from addon.body.errors import InputError
+    from addon.body.pose_files import read_pose_file
     from addon.body.skeleton import default_skeleton
     from addon.tracking.depth import depth_files, read_depth
     from addon.tracking.render import FastRenderer
@@ -144,7 +121,7 @@ def run_track(args, parser):
         background = read_depth(args.background, camera, args.units)
     progress(f"{len(frames)} depth frames from {folder} ({camera.width}×{camera.height}, camera {camera.name!r})")
     skeleton = default_skeleton()
-    pose = _pose_file(args.init_pose, args.init_frame) if args.init_pose else None
+    pose = read_pose_file(args.init_pose, args.init_frame) if args.init_pose else None
     joints = [skeleton.joint_index[j] for j in UPPER_BODY_JOINTS]
 
     def report(done, total, result):
@@ -190,17 +167,13 @@ def run_track(args, parser):
     for path in paths.values():
         progress(f"wrote {path}")
     if not args.no_blend:
-        import bpy
-
         from addon.blender import commands
-        from addon.blender.armature import create_armature
-        from addon.blender.tracking import bake_track
+        from addon.blender.tracking import save_track_blend
 
-        bpy.ops.wm.read_factory_settings(use_empty=True)
-        obj = create_armature(skeleton, result.track.bone_lengths, name="Articula Depth Track")
-        bake_track(obj, result.track, frame_start=1)
-        commands.set_frame_range(bpy.context.scene, done, fps)
-        progress(f"baked {done} frames on {obj.name!r}; wrote {commands.save_blend(args.out / 'track.blend')}")
+        commands.reset_scene()
+        obj, blend = save_track_blend(args.out / "track.blend", result.track, skeleton, fps=fps,
+                                      name="Articula Depth Track")
+        progress(f"baked {done} frames on {obj.name!r}; wrote {blend}")
     tracked = result.track.seconds[result.init_frame:done]
     progress(f"done in {time.perf_counter() - start:.1f} s ({tracked.mean():.2f} s/frame, "
              f"{1 / tracked.mean():.1f} frames/s)")

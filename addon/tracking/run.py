@@ -1,0 +1,181 @@
+"""One tracking run: everything :func:`addon.tracking.track.track` needs, built once from plain inputs.
+
+A :class:`TrackingRun` holds the rig, the views (silhouettes T×C×H×W), the renderer, the part
+detector, the body (:class:`Body`: skeleton, bone lengths, the mesh the renderer draws), the first
+pose and the settings (:class:`RunSettings`).  :func:`build_run` makes it from plain inputs; the
+runner's ``track`` (files) and :class:`addon.blender.tracking.TrackJob` (the scene: the Track
+operator, the demo) gather those inputs and call it, so only the adapters differ.  The helpers
+below turn files into those inputs: :func:`read_rig` (a calibration or a synthetic take, scaled),
+:func:`filter_config` (a preset or a TOML file) and :func:`part_detector` (the skin detector of the
+detector-driven presets); the views come from :mod:`addon.tracking.observations` and the first
+pose from :mod:`addon.body.pose_files`.
+"""
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from ..body.errors import InputError
+
+RENDERERS = ("capsule", "fast")
+
+
+@dataclass(frozen=True)
+class MeshBackend:
+    """A body-mesh render backend an adapter opened (Blender's Workbench): how to free it, and whether
+    box renders are cropped from whole views (``crop_here`` of :class:`addon.tracking.likelihood.MeshRenderer`)."""
+
+    backend: Any
+    release: Callable[[], None]
+    crop_here: bool = False
+
+
+@dataclass
+class Body:
+    """The tracked body: skeleton, bone lengths (J,) and the mesh the renderer draws (``None`` for capsules)."""
+
+    skeleton: Any
+    bone_lengths: np.ndarray
+    mesh: Any = None
+
+
+@dataclass
+class RunSettings:
+    """The filter and how to run it: seed, first-frame length estimation, checkpoint folder."""
+
+    config: Any
+    seed: int = 0
+    estimate_lengths: bool = False
+    out_dir: Path | None = None
+    checkpoint_every: int = 10
+
+
+@dataclass
+class TrackingRun:
+    """Everything one tracking run needs; :meth:`track` runs the filter (no bpy), :meth:`close` frees
+    the renderer.  The checkpoint ``<out_dir>/checkpoint.npz`` resumes a stopped run."""
+
+    rig: Any
+    silhouettes: Any
+    renderer: Any
+    detector: Any
+    body: Body
+    initial_pose: np.ndarray
+    settings: RunSettings
+    release: Callable[[], None] = field(default=lambda: None, repr=False)
+
+    @property
+    def frames(self):
+        return len(self.silhouettes)
+
+    @property
+    def checkpoint(self):
+        out_dir = self.settings.out_dir
+        return None if out_dir is None else Path(out_dir) / "checkpoint.npz"
+
+    def track(self, progress=None, should_stop=None):
+        """Track every frame (``progress(done, total, result)``, ``should_stop()``: see
+        :func:`addon.tracking.track.track`); returns the :class:`~addon.tracking.track.TrackResult`."""
+        from .track import track
+
+        settings = self.settings
+        return track(self.silhouettes, self.body.skeleton, self.rig, self.renderer, self.initial_pose,
+                     settings.config, bone_lengths=self.body.bone_lengths, seed=settings.seed,
+                     estimate_lengths=settings.estimate_lengths, checkpoint=self.checkpoint,
+                     checkpoint_every=settings.checkpoint_every, progress=progress, should_stop=should_stop,
+                     detector=self.detector)
+
+    def close(self):
+        """Free the renderer (idempotent)."""
+        release, self.release = self.release, (lambda: None)
+        release()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+
+def read_rig(calibration=None, synth=None, width=None):
+    """The cameras of a calibration file or of a synthetic take folder, scaled to image ``width``."""
+    from ..body.calibration_io import read_calibration
+    from .synth import read_take_rig
+
+    rig = read_take_rig(synth) if synth else read_calibration(calibration)
+    return scaled_rig(rig, width)
+
+
+def scaled_rig(rig, width=None):
+    """``rig`` with every camera scaled to image ``width`` (aspect kept); unchanged without one."""
+    if not width:
+        return rig
+    return type(rig)([c.scaled(width, round(c.height * width / c.width)) for c in rig])
+
+
+def filter_config(skeleton, preset_name="HPF+LocalOpt", evaluations=None, mirror_share=0.0, config_file=None):
+    """The :class:`~addon.tracking.filter.FilterConfig` of a TOML ``config_file``, else of a preset
+    (``evaluations`` per frame, default the preset's)."""
+    from .presets import EVALUATIONS, load_config, preset
+
+    if config_file:
+        return load_config(config_file, skeleton)
+    return preset(preset_name, skeleton, evaluations or EVALUATIONS, mirror_share)
+
+
+def part_detector(config, rig, skin_model, footage=None, sources=None, frames=None, name="the preset"):
+    """The multi-view skin detector of a detector-driven ``config`` (``None`` for the others): the skin
+    colour model ``skin_model`` (.npz path or model) on the RGB ``footage`` folder (one folder or video
+    per camera) or the per-camera ``sources``; ``frames``: the silhouette frames it must cover."""
+    from .detection import skin_part_detector
+
+    if not config.detector_driven:
+        return None
+    if skin_model is None:
+        raise InputError(f"{name} is detector-driven and needs a skin colour model (.npz)", source="track")
+    if footage is None and sources is None:
+        raise InputError(f"{name} is detector-driven and needs RGB footage", source="track")
+    detector = skin_part_detector(rig, skin_model, footage, sources)
+    if frames is not None and len(detector.images) < frames:
+        raise InputError(f"{len(detector.images)} RGB frames for {frames} silhouette frames",
+                         source=footage or "the cameras' footage")
+    return detector
+
+
+def open_renderer(renderer, skeleton, rig, bone_lengths, workers=0):
+    """``(renderer, mesh, release)``: limb capsules (``"capsule"``), the tracking body mesh at
+    ``bone_lengths`` through the fast OpenGL backend (``"fast"``, ``workers`` extra processes), or
+    through an adapter's :class:`MeshBackend`."""
+    from ..body.body_mesh import tracking_body_mesh
+    from .likelihood import CapsuleRenderer, mesh_renderer
+
+    if renderer == "capsule":
+        return CapsuleRenderer(skeleton, rig), None, (lambda: None)
+    if renderer == "fast":
+        from .render import FastRenderer
+
+        backend = FastRenderer(workers=workers)
+        renderer = MeshBackend(backend, backend.release)
+    if not isinstance(renderer, MeshBackend):
+        raise InputError(f"unknown renderer {renderer!r} (one of: {', '.join(RENDERERS)})", source="track")
+    mesh = tracking_body_mesh(skeleton, bone_lengths)
+    return mesh_renderer(mesh, skeleton, rig, renderer.backend, crop_here=renderer.crop_here), mesh, renderer.release
+
+
+def build_run(rig, silhouettes, skeleton, initial_pose, settings, bone_lengths=None, renderer="capsule", workers=0,
+              detector=None):
+    """A :class:`TrackingRun` from plain inputs: the rig and its silhouettes, the skeleton at
+    ``bone_lengths`` (default: its own), the first pose, the :class:`RunSettings`, a renderer
+    (:func:`open_renderer`) and an optional part detector (:func:`part_detector`)."""
+    from .track import validate_initial_pose
+
+    lengths = skeleton.default_lengths if bone_lengths is None else np.asarray(bone_lengths, dtype=float)
+    initial_pose = validate_initial_pose(skeleton, initial_pose)
+    if settings.out_dir is not None:
+        Path(settings.out_dir).mkdir(parents=True, exist_ok=True)
+    draw, mesh, release = open_renderer(renderer, skeleton, rig, lengths, workers)
+    return TrackingRun(rig, silhouettes, draw, detector, Body(skeleton, lengths, mesh), initial_pose, settings,
+                       release)
