@@ -71,7 +71,7 @@ def test_train_skin_colour_then_a_dd_preset_tracks_with_detections(scene, tmp_pa
 
     # the same take as plain HPF: no detection diagnostics at all
     plain = TrackJob(scene, body, tmp_path / "plain", preset_name="HPF", evaluations=60)
-    assert plain.detector is None
+    assert plain.tracking.detector is None
     plain.release()
 
 

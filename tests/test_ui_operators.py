@@ -16,6 +16,7 @@ bpy = pytest.importorskip("bpy")
 
 import addon.ui  # noqa: E402
 from addon.blender import armature as blender_armature  # noqa: E402
+from addon.blender import commands as blender_commands  # noqa: E402
 from addon.blender import mesh as blender_mesh  # noqa: E402
 from addon.body.body_mesh import default_body_mesh  # noqa: E402
 from addon.body.calibration_io import read_calibration  # noqa: E402
@@ -53,7 +54,7 @@ def object_names():
 
 
 def data_counts():
-    return {name: len(getattr(bpy.data, name)) for name in operators._ROLLBACK_COLLECTIONS}
+    return {name: len(getattr(bpy.data, name)) for name in blender_commands.ROLLBACK_COLLECTIONS}
 
 
 def assert_rigs_equal(a, b):
