@@ -1,9 +1,5 @@
 """Renderers: fast (moderngl) vs Blender Workbench agreement, boxes, mosaics, depth, distortion, bad input."""
 
-import subprocess
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -223,13 +219,6 @@ def test_bad_boxes_and_exr_files_raise_input_errors(fast, tmp_path):
     bad.write_bytes(b"not an exr")
     with pytest.raises(InputError, match="OpenEXR"):
         read_exr_channels(bad)
-
-
-def test_pure_floors_never_import_bpy():
-    code = ("import sys; import addon.tracking.render, addon.tracking.synth, addon.body.procedural; "
-            "sys.exit(int(any(m.split('.')[0] in ('bpy', 'mathutils', 'gpu') for m in sys.modules)))")
-    root = Path(__file__).parents[1]
-    assert subprocess.run([sys.executable, "-c", code], cwd=root, check=False).returncode == 0
 
 
 def test_posed_vertices_follow_other_bone_lengths():

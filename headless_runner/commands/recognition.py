@@ -35,7 +35,7 @@ def register(subparsers):
     train.add_argument("--delta", type=int, default=10, help="trajectory-matching look-ahead δ")
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--out", type=Path, required=True, help="the model file to write (.npz)")
-    train.set_defaults(handler=_train)
+    train.set_defaults(handler=_train, command_parser=train)
 
     rec = subparsers.add_parser("recognize", help="label an unsegmented motion with a trained recogniser")
     rec.add_argument("model", type=Path)
@@ -46,7 +46,7 @@ def register(subparsers):
     rec.add_argument("--out", type=Path, required=True, help="intervals as JSON")
     rec.add_argument("--frames", type=Path, help="also write per-frame class probabilities (.csv)")
     rec.add_argument("--blend", type=Path, help="also write a .blend: armature + markers + NLA strips (bpy)")
-    rec.set_defaults(handler=_recognize)
+    rec.set_defaults(handler=_recognize, command_parser=rec)
 
 
 def _spec(args, parser):

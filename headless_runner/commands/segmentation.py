@@ -25,7 +25,7 @@ def register(subparsers):
     seg.add_argument("--out", type=Path, help="the .blend to write")
     seg.add_argument("--csv", type=Path, help="write the behaviour intervals as CSV")
     seg.add_argument("--json", type=Path, help="write intervals, per-frame labels and settings as JSON")
-    seg.set_defaults(handler=_segment)
+    seg.set_defaults(handler=_segment, command_parser=seg)
 
     learn = subparsers.add_parser("learn-segmentation-metric",
                                   help="learn the ITML pose metric from labelled ASF/AMC captures")
@@ -39,7 +39,7 @@ def register(subparsers):
     learn.add_argument("--triplets", type=int, default=3000, help="random triplets (default 3000)")
     learn.add_argument("--seed", type=int, default=0)
     learn.add_argument("--out", type=Path, required=True, help="the metric file (.npz) to write")
-    learn.set_defaults(handler=_learn)
+    learn.set_defaults(handler=_learn, command_parser=learn)
 
 
 def _segment(args, parser):

@@ -1,0 +1,79 @@
+"""One tracking run: the body the renderer draws is the run's own, the command registry, and the
+runner's ``track`` and the Track operator giving the same track on one synthetic take."""
+
+import argparse
+
+import numpy as np
+import pytest
+
+from addon.body.body_mesh import tracking_body_mesh
+from addon.body.cameras import default_ring
+from addon.body.pose_files import read_pose_file
+from addon.body.skeleton import default_skeleton
+from addon.tracking.presets import preset
+from addon.tracking.run import RunSettings, build_run, filter_config
+from headless_runner.commands import command_modules
+
+SKELETON = default_skeleton()
+
+
+def test_the_mesh_is_built_at_the_bodys_lengths():
+    pytest.importorskip("moderngl")
+    rig = default_ring(2, width=80, height_px=60)
+    lengths = SKELETON.default_lengths * 1.1
+    settings = RunSettings(filter_config(SKELETON, "HPF", 60))
+    with build_run(rig, np.zeros((1, 2, 60, 80), bool), SKELETON, np.zeros(SKELETON.n_dofs), settings,
+                   bone_lengths=lengths, renderer="fast") as run:
+        np.testing.assert_allclose(run.body.mesh.rest_vertices, tracking_body_mesh(SKELETON, lengths).rest_vertices)
+        np.testing.assert_allclose(run.body.bone_lengths, lengths)
+    with build_run(rig, np.zeros((1, 2, 60, 80), bool), SKELETON, np.zeros(SKELETON.n_dofs), settings) as run:
+        assert run.body.mesh is None and run.checkpoint is None
+        np.testing.assert_allclose(run.body.bone_lengths, SKELETON.default_lengths)
+    assert repr(settings.config) == repr(preset("HPF", SKELETON, 60))
+
+
+def test_every_command_module_registers_its_command_with_a_handler():
+    for module in command_modules():
+        subparsers = argparse.ArgumentParser().add_subparsers()
+        module.register(subparsers)
+        assert subparsers.choices, module.__name__
+        for name, parser in subparsers.choices.items():
+            assert callable(parser.get_default("handler")) and parser.get_default("command_parser") is parser, name
+
+
+def test_pose_files_name_the_file_when_the_frame_is_missing(tmp_path):
+    from addon.body.errors import InputError
+
+    np.save(tmp_path / "pose.npy", np.zeros(SKELETON.n_dofs))
+    assert read_pose_file(tmp_path / "pose.npy").shape == (SKELETON.n_dofs,)
+    with pytest.raises(InputError, match="pose.npy.*frame 1 outside its 1 poses"):
+        read_pose_file(tmp_path / "pose.npy", 1)
+
+
+def test_the_runner_and_the_operator_give_the_same_track(tmp_path):
+    """One small take written as a .blend (armature 8 % taller than the default body, cameras with their
+    footage); the runner's ``track --blend --armature`` and the Track operator on the opened file."""
+    bpy = pytest.importorskip("bpy")
+    pytest.importorskip("moderngl")
+    import addon.ui
+    from headless_runner.cli import main
+
+    take, blend = tmp_path / "take", tmp_path / "take.blend"
+    assert main(["synth", "--out", str(take), "--actions", "walk:3", "--cameras", "2", "--width", "120",
+                 "--height", "90", "--scale", "1.08", "--blend", str(blend)]) == 0
+    options = {"preset": "HPF", "evaluations": 60, "renderer": "fast"}
+    assert main(["track", "--blend", str(blend), "--armature", "Articula Body", "--out", str(tmp_path / "cli"),
+                 "--workers", "0", "--no-blend", *[f"--{k}={v}" for k, v in options.items()]]) == 0
+
+    addon.ui.register()
+    try:
+        bpy.ops.wm.open_mainfile(filepath=str(blend))
+        bpy.context.view_layer.objects.active = bpy.context.scene.objects["Articula Body"]
+        assert bpy.ops.articula.track(output=str(tmp_path / "operator"), **options) == {"FINISHED"}
+    finally:
+        addon.ui.unregister()
+    with np.load(tmp_path / "cli" / "track.npz") as cli, np.load(tmp_path / "operator" / "track.npz") as operator:
+        assert int(cli["frames"]) == 3
+        np.testing.assert_allclose(cli["bone_lengths"], 1.08 * SKELETON.default_lengths, rtol=1e-5)
+        for name in ("poses", "joint_positions", "spread_mm", "bone_lengths"):
+            np.testing.assert_array_equal(cli[name], operator[name], err_msg=name)
