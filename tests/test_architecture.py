@@ -26,7 +26,7 @@ def imported(path):
         elif isinstance(node, ast.ImportFrom):
             if node.level:
                 base = package[:len(package) - node.level + 1]
-                names = [".".join((*base, node.module)) if node.module else ".".join((*base, a.name)) for a in node.names]
+                names = [".".join((*base, node.module or a.name)) for a in node.names]
             else:
                 names = [node.module]
             for name in names:

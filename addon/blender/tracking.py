@@ -1,5 +1,10 @@
-"""Tracking results on the user's armature: keyframes, per-joint spread, bone colours, review flags,
+"""Tracking in the scene: the run's inputs taken from the scene (:func:`scene_run`, :class:`TrackJob`),
+and the results on the user's armature: keyframes, per-joint spread, bone colours, review flags,
 side files (thesis §3.7).
+
+:func:`scene_run` gathers the cameras, the footage attached to them, the armature's body model and
+pose, and builds the :class:`addon.tracking.run.TrackingRun` with the builders the runner's
+``track`` uses; only where the inputs come from differs.
 
 The pose sequence is baked in bulk (:func:`addon.blender.armature.bake_poses`); the per-joint
 posterior spread (mm) is keyframed on the pose bones as the custom property
@@ -254,8 +259,9 @@ def scene_run(scene, armature, out_dir, silhouettes_dir=None, renderer="capsule"
         if not skin_model:
             raise InputError(f"{preset_name} is detector-driven and needs a skin colour model (.npz): train one with "
                              "Train Skin Colour (or the train-skin command) and choose it", source="track")
-        sources = None if rgb_dir else attached_rgb_footage(attached_footage(scene, rig, preset_name, "RGB footage"), rig,
-                                                            preset_name)
+        sources = None
+        if not rgb_dir:
+            sources = attached_rgb_footage(attached_footage(scene, rig, preset_name, "RGB footage"), rig, preset_name)
         detector = part_detector(config, rig, skin_model, rgb_dir, sources, len(silhouettes), preset_name)
     settings = RunSettings(config, seed=seed, estimate_lengths=estimate_lengths, out_dir=out_dir)
     return build_run(rig, silhouettes, skeleton, read_pose(armature), settings, bone_lengths=lengths,
@@ -270,13 +276,16 @@ class TrackJob:
 
     A stopped run (``should_stop``) changes nothing in the scene: its frames stay in the
     checkpoint ``<out_dir>/checkpoint.npz``, and the next job with the same inputs resumes there.
+    ``inputs`` are the keywords of :func:`scene_run`.
     """
 
     def __init__(self, scene, armature, out_dir, **inputs):
         from pathlib import Path
 
+        from .commands import scene_fps
+
         self.armature, self.frame_start = armature, scene.frame_start
-        self.fps = scene.render.fps / scene.render.fps_base
+        self.fps = scene_fps(scene)
         self.out_dir = Path(out_dir)
         self.tracking = scene_run(scene, armature, self.out_dir, **inputs)
         self.frames = self.tracking.frames

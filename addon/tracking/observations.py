@@ -203,7 +203,7 @@ def load_views(folders, rig, background_plates=None, method="gaussian"):
 
 
 def camera_silhouettes(root, camera):
-    """A camera's silhouettes under ``root``: ``<root>/<camera>/silhouette`` (a synthetic take) or ``<root>/<camera>``."""
+    """A camera's silhouettes: ``<root>/<camera>/silhouette`` (a synthetic take), else ``<root>/<camera>``."""
     folder = Path(root) / camera
     return folder / "silhouette" if (folder / "silhouette").is_dir() else folder
 
