@@ -218,6 +218,58 @@ def synthetic_take_of_cameras(scene):
     return None
 
 
+def save_track_blend(path, result, skeleton, armature=None, frame_start=1, fps=None, name="Articula Track"):
+    """Bake ``result`` on ``armature`` (or on a new armature ``name`` of the result's bone lengths) and
+    save the open file as ``path``; ``fps`` also sets the scene's frame range.  Returns (armature, path)."""
+    from . import commands
+    from .armature import create_armature
+
+    obj = armature or create_armature(skeleton, result.bone_lengths, name=name)
+    bake_track(obj, result, frame_start=frame_start)
+    if fps is not None:
+        commands.set_frame_range(bpy.context.scene, result.frames, fps)
+    return obj, commands.save_blend(path)
+
+
+def attached_footage(scene, rig, needed_by="tracking", kind="footage"):
+    """Camera name → the footage folder attached to each camera of ``rig`` (``articula_footage``, set
+    by :func:`addon.blender.footage.attach_footage`); InputError naming a camera without one."""
+    from pathlib import Path
+
+    from .footage import FOOTAGE_PROPERTY
+
+    folders = {}
+    for camera in rig:
+        obj = scene.objects.get(camera.name)
+        if obj is None or FOOTAGE_PROPERTY not in obj:
+            raise InputError(f"{needed_by} needs {kind}: the camera has none attached (attach it, or choose a "
+                             f"folder of {kind})", source=camera.name)
+        folders[camera.name] = Path(obj[FOOTAGE_PROPERTY])
+    return folders
+
+
+def scene_views(scene, rig):
+    """Silhouettes T×C×H×W of the footage attached to the scene's cameras
+    (:func:`addon.tracking.observations.attached_footage_views`)."""
+    from ..tracking.observations import attached_footage_views
+
+    return attached_footage_views(attached_footage(scene, rig), rig)
+
+
+def synthetic_take_of_cameras(scene):
+    """The synthetic take folder (with ``ground_truth.json``) whose footage the scene's cameras show, or None."""
+    from pathlib import Path
+
+    from .footage import FOOTAGE_PROPERTY
+
+    for obj in scene.objects:
+        if obj.type == "CAMERA" and FOOTAGE_PROPERTY in obj:
+            take = Path(obj[FOOTAGE_PROPERTY]).parent.parent
+            if (take / "ground_truth.json").is_file():
+                return take
+    return None
+
+
 def train_skin_model(out_path, synth_dirs=(), images_dir=None, masks_dir=None, every=5, base=None):
     """Train the part detector's skin colour model as the headless ``train-skin`` does: the pixels of
     synthetic takes (:func:`addon.tracking.skin_colour.train_from_synth`) and/or marked frames —

@@ -200,3 +200,26 @@ def marked_frames(images_dir, masks_dir):
     if unmarked:
         raise InputError(f"no mask for {', '.join(unmarked)}", source=masks_dir)
     return images, masks
+
+
+def train_skin_model(out_path, synth_dirs=(), images_dir=None, masks_dir=None, every=5, base=None, progress=None):
+    """Train the part detector's skin colour model as Train Skin Colour and ``train-skin`` do: the pixels
+    of synthetic takes (:func:`train_from_synth`) and/or marked frames — each image of ``images_dir``
+    with the mask of the same name in ``masks_dir`` (:func:`train_from_marked`) — added to ``base``
+    (a .npz) or to an empty model; written atomically to ``out_path``.  ``progress(message)`` after
+    each source.  Returns (model, path)."""
+    if not synth_dirs and not images_dir:
+        raise InputError("give a synthetic take folder and/or a folder of marked frames with their masks",
+                         source="skin colour training")
+    report = progress or (lambda message: None)
+    model = SkinColourModel.load(base) if base else SkinColourModel()
+    for folder in synth_dirs:
+        train_from_synth(folder, model, every=every)
+        report(f"learnt the pixels of {folder}")
+    if images_dir:
+        if not masks_dir:
+            raise InputError("marked frames need a folder of masks", source=images_dir)
+        images, masks = marked_frames(images_dir, masks_dir)
+        train_from_marked(images, masks, model)
+        report(f"learnt {len(images)} marked frames of {images_dir}")
+    return model, model.save(out_path)

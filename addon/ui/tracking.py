@@ -40,11 +40,11 @@ from ..blender.tracking import (
     is_tracked,
     review_list,
     synthetic_take_of_cameras,
-    train_skin_model,
 )
 from ..body.errors import InputError
 from ..tracking.presets import preset, preset_names
 from ..tracking.review import REASONS
+from ..tracking.skin_colour import train_skin_model
 from .panels import SidebarSubPanel
 
 REASON_ICONS = {"unobserved": "HIDE_ON", "bimodal": "MOD_MIRROR", "low_survival": "ERROR"}

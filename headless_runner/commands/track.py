@@ -67,22 +67,15 @@ def register(subparsers):
 
 
 def train_skin(args, parser):
-    from addon.tracking.skin_colour import SkinColourModel, marked_frames, train_from_marked, train_from_synth
+    from addon.tracking.skin_colour import train_skin_model
 
     if not args.synth and not args.images:
         parser.error("give --synth and/or --images with --masks")
-    model = SkinColourModel.load(args.base) if args.base else SkinColourModel()
-    for folder in args.synth:
-        train_from_synth(folder, model, every=args.every)
-        progress(f"learnt the pixels of {folder}")
-    if args.images:
-        if not args.masks:
-            parser.error("--images needs --masks")
-        images, masks = marked_frames(args.images, args.masks)
-        train_from_marked(images, masks, model)
-        progress(f"learnt {len(images)} marked frames of {args.images}")
-    progress(f"{int(model.skin.sum())} skin and {int(model.nonskin.sum())} other pixels; "
-             f"wrote {model.save(args.out)}")
+    if args.images and not args.masks:
+        parser.error("--images needs --masks")
+    model, path = train_skin_model(args.out, args.synth, args.images, args.masks, every=args.every, base=args.base,
+                                   progress=progress)
+    progress(f"{int(model.skin.sum())} skin and {int(model.nonskin.sum())} other pixels; wrote {path}")
     return 0
 
 
