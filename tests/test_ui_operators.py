@@ -16,6 +16,7 @@ bpy = pytest.importorskip("bpy")
 
 import addon.ui  # noqa: E402
 from addon.blender import armature as blender_armature  # noqa: E402
+from addon.blender import commands as blender_commands  # noqa: E402
 from addon.blender import mesh as blender_mesh  # noqa: E402
 from addon.body.body_mesh import default_body_mesh  # noqa: E402
 from addon.body.calibration_io import read_calibration  # noqa: E402
@@ -55,7 +56,7 @@ def object_names():
 
 
 def data_counts():
-    return {name: len(getattr(bpy.data, name)) for name in operators._ROLLBACK_COLLECTIONS}
+    return {name: len(getattr(bpy.data, name)) for name in blender_commands.ROLLBACK_COLLECTIONS}
 
 
 def assert_rigs_equal(a, b):
@@ -234,15 +235,17 @@ def test_import_motion_without_mesh_at_another_rate(scene):
 
 
 def test_find_asf_beside_the_amc(tmp_path):
+    from addon.body.motion_io import find_asf
+
     amc = tmp_path / "13_30.amc"
     amc.write_text("")
-    assert operators.find_asf(amc) is None
+    assert find_asf(amc) is None
     (tmp_path / "other.asf").write_text("")
-    assert operators.find_asf(amc) == tmp_path / "other.asf"  # the folder's only ASF
+    assert find_asf(amc) == tmp_path / "other.asf"  # the folder's only ASF
     (tmp_path / "13.asf").write_text("")
-    assert operators.find_asf(amc) == tmp_path / "13.asf"  # the CMU subject's
+    assert find_asf(amc) == tmp_path / "13.asf"  # the CMU subject's
     (tmp_path / "13_30.asf").write_text("")
-    assert operators.find_asf(amc) == tmp_path / "13_30.asf"
+    assert find_asf(amc) == tmp_path / "13_30.asf"
 
 
 def test_amc_without_a_skeleton_is_refused(scene, tmp_path):
