@@ -50,6 +50,8 @@ def test_pose_files_name_the_file_when_the_frame_is_missing(tmp_path):
         read_pose_file(tmp_path / "pose.npy", 1)
 
 
+@pytest.mark.bpy
+@pytest.mark.slow
 def test_the_runner_and_the_operator_give_the_same_track(tmp_path):
     """One small take written as a .blend (armature 8 % taller than the default body, cameras with their
     footage); the runner's ``track --blend --armature`` and the Track operator on the opened file."""
