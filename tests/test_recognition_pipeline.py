@@ -32,6 +32,7 @@ from test_recognition_classifiers import oscillators
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 MOCAP6 = SHARED / "data" / "mocap6" / "mocap6.mat"
+FIXTURES = Path(__file__).parent / "fixtures" / "recognition"
 
 
 def test_pose_features_are_view_invariant():
@@ -78,6 +79,16 @@ def test_recogniser_files_round_trip(model, tmp_path):
     np.savez(tmp_path / "other.npz", x=np.zeros(3))
     with pytest.raises(InputError, match="not an Articula model"):
         load_recogniser(tmp_path / "other.npz")
+
+
+@pytest.mark.parametrize("name", ["forest", "tm-svm", "tm-weighted", "bodv-ward", "dtw"])
+def test_model_files_written_before_the_classifier_registry_still_load(name):
+    """Files saved by the isinstance-chain models.py (fixtures) give the same probabilities."""
+    X, _ = oscillators(n_per_class=3, seed=0)
+    loaded, settings = load_recogniser(FIXTURES / f"{name}.npz")
+    with np.load(FIXTURES / "expected_proba.npz") as expected:
+        np.testing.assert_allclose(loaded.predict_proba(X[:4]), expected[name], atol=1e-12)
+    assert settings == {"names": ["a"], "fps": 30.0}
 
 
 def test_continuous_timeline_gives_labelled_intervals():
