@@ -13,6 +13,7 @@ from addon.body import procedural
 from addon.body.errors import InputError
 from addon.body.intervals import intervals_from_labels
 from addon.body.skeleton import default_skeleton
+from addon.recognition.methods import METHODS
 from addon.ui import recognition as ui_recognition
 
 SEGMENTS = [("wave", 45), ("jump", 45), ("clap", 45), ("wave", 45), ("jump", 45), ("clap", 45)]
@@ -83,3 +84,7 @@ def test_operators_report_errors_and_run(scene_with_motion, tmp_path):
     finally:
         for cls in reversed(ui_recognition.classes[:2]):
             bpy.utils.unregister_class(cls)
+
+
+def test_the_method_list_is_the_registry():
+    assert ui_recognition._METHOD_ITEMS == tuple((m.name, m.label, m.description) for m in METHODS.values())

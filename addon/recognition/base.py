@@ -4,6 +4,11 @@
 ``predict_proba(X)`` returns Q×C class probabilities in ``classes_`` order; ``predict`` the
 most probable class.  Bad input raises :class:`InputError` with the fix in its message; a class
 with a single training example is accepted with a warning (it cannot be cross-checked).
+
+A fitted classifier saves and restores itself as plain data for a model file
+(:mod:`addon.recognition.models`): :meth:`SequenceClassifier.get_state` returns JSON-ready
+settings and named arrays, :meth:`SequenceClassifier.from_state` rebuilds the classifier from
+them.  Each subclass adds what it learned through ``_fitted_state`` and ``_restore``.
 """
 
 import warnings
@@ -67,6 +72,44 @@ class SequenceClassifier(ClassifierMixin, BaseEstimator):
     def predict(self, X):
         proba = self.predict_proba(X)
         return self.classes_[np.argmax(proba, axis=1)]
+
+    def get_state(self):
+        """``(settings, arrays)`` of the fitted classifier: a JSON-ready dict and named ndarrays."""
+        params = {k: list(v) if isinstance(v, tuple) else v for k, v in self.get_params().items()}
+        settings = {"params": params, "classes": self.classes_.tolist(), "n_features_in": int(self.n_features_in_)}
+        if hasattr(self, "embedder_"):
+            settings["embedding"] = self.embedder_.to_dict()
+        own, arrays = self._fitted_state()
+        return {**settings, **own}, arrays
+
+    @classmethod
+    def from_state(cls, settings, arrays):
+        """The fitted classifier of :meth:`get_state`'s ``settings`` and ``arrays``."""
+        classifier = cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in settings["params"].items()})
+        classifier.classes_ = np.array(settings["classes"])
+        classifier.n_features_in_ = int(settings["n_features_in"])
+        if "embedding" in settings:
+            classifier.embedder_ = Embedder.from_dict(settings["embedding"])
+        classifier._restore(settings, arrays)
+        return classifier
+
+    def _fitted_state(self):
+        """``(settings, arrays)`` of what the subclass learned, beside the parameters and classes."""
+        raise NotImplementedError
+
+    def _restore(self, settings, arrays):
+        """Set what the subclass learned from :meth:`_fitted_state`'s output."""
+        raise NotImplementedError
+
+
+def ragged(arrays):
+    """One flat array and the lengths of ``arrays`` (for a model file)."""
+    return np.concatenate(arrays), np.array([len(a) for a in arrays])
+
+
+def unragged(flat, lengths):
+    """The arrays of :func:`ragged`."""
+    return np.split(flat, np.cumsum(lengths)[:-1])
 
 
 def softmax(scores, axis=-1):

@@ -10,7 +10,7 @@ import numpy as np
 from dtaidistance import dtw_ndim
 
 from ..body.errors import InputError
-from .base import SequenceClassifier, softmax
+from .base import SequenceClassifier, ragged, softmax, unragged
 from .features import validate_sequences
 
 
@@ -31,6 +31,14 @@ class DTWNearestNeighbor(SequenceClassifier):
         self.span_ = np.where(span > 0, span, 1.0)
         self.templates_ = [self._scale(Z) for Z in sequences]
         return self
+
+    def _fitted_state(self):
+        series, lengths = ragged(self.templates_)
+        return {}, {"y": self.y_, "low": self.low_, "span": self.span_, "series": series, "lengths": lengths}
+
+    def _restore(self, settings, arrays):
+        self.y_, self.low_, self.span_ = arrays["y"], arrays["low"], arrays["span"]
+        self.templates_ = [np.ascontiguousarray(s) for s in unragged(arrays["series"], arrays["lengths"])]
 
     def _scale(self, Z):
         return np.ascontiguousarray((Z - self.low_) / self.span_)

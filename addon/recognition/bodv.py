@@ -81,6 +81,19 @@ class BagOfDelayVectorsClassifier(SequenceClassifier):
         self._fit_svm()
         return self
 
+    def _fitted_state(self):
+        arrays = {"y": self.y_, "histograms": self.train_histograms_}
+        for i, book in enumerate(self.codebooks_):
+            arrays.update({f"means_{i}": book.means, f"covariances_{i}": book.covariances,
+                           f"log_weights_{i}": book.log_weights})
+        return {}, arrays
+
+    def _restore(self, settings, arrays):
+        self.y_, self.train_histograms_ = arrays["y"], arrays["histograms"]
+        self.codebooks_ = [GaussianCodebook(arrays[f"means_{i}"], arrays[f"covariances_{i}"],
+                                            arrays[f"log_weights_{i}"]) for i in range(self.n_features_in_)]
+        self._fit_svm()
+
     def _histogram(self, tensor):
         """Stacked, per-variable normalised word histograms of one embedded sequence."""
         parts = []

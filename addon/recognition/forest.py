@@ -22,6 +22,8 @@ from ..body.errors import InputError
 from .base import SequenceClassifier
 
 MODES = ("scalar", "point", "embedded")
+_TREE_ARRAYS = ("roots_", "t1_", "t2_", "idx1_", "idx2_", "mask_", "threshold_", "left_", "right_", "mode_",
+                "value_")  # the flattened trees (see _store)
 
 
 def entropy(counts):
@@ -197,6 +199,15 @@ class PhaseSpaceForest(SequenceClassifier):
                     t1, t2, i1, i2, msk, thr, mode = node["test"]
                     self.t1_[g], self.t2_[g], self.idx1_[g], self.idx2_[g] = t1, t2, i1, i2
                     self.mask_[g], self.threshold_[g], self.mode_[g] = msk, thr, mode
+        self.depth_ = self.max_depth
+
+    def _fitted_state(self):
+        return {"modes": list(self.modes_)}, {k: getattr(self, k) for k in _TREE_ARRAYS}
+
+    def _restore(self, settings, arrays):
+        self.modes_ = list(settings["modes"])
+        for k in _TREE_ARRAYS:
+            setattr(self, k, arrays[k])
         self.depth_ = self.max_depth
 
     # ------------------------------------------------------------------ testing

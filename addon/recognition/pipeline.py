@@ -15,30 +15,9 @@ import numpy as np
 
 from ..body.errors import InputError
 from ..body.intervals import Interval, labels_from_intervals
-from .baselines import DTWNearestNeighbor
-from .bodv import BagOfDelayVectorsClassifier
 from .datasets import cut_segments
 from .features import FeatureSpec, pose_features
-from .forest import PhaseSpaceForest
-from .trajectory import TrajectoryMatchingClassifier
-
-METHODS = ("forest", "tm-svm", "tm-weighted", "bodv-kmeans", "bodv-ward", "dtw")
-
-
-def make_classifier(method, m=None, max_delay=10, trees=10, depth=10, patch_length=15, words=16, delta=10,
-                    seed=0, groups=None):
-    """A classifier by name (see METHODS) with the runner's common options."""
-    if method == "forest":
-        return PhaseSpaceForest(n_trees=trees, max_depth=depth, patch_length=patch_length, m=m,
-                                max_delay=max_delay, groups=groups, random_state=seed)
-    if method in ("tm-svm", "tm-weighted"):
-        return TrajectoryMatchingClassifier(method[3:], m=m, delta=delta, max_delay=max_delay, random_state=seed)
-    if method in ("bodv-kmeans", "bodv-ward"):
-        return BagOfDelayVectorsClassifier(n_words=words, clustering=method[5:], m=m, max_delay=max_delay,
-                                           random_state=seed)
-    if method == "dtw":
-        return DTWNearestNeighbor()
-    raise InputError(f"unknown method {method!r}; choose from {', '.join(METHODS)}", source="recognition")
+from .methods import make_classifier
 
 
 def poses_features(poses, skeleton, spec, bone_lengths=None):

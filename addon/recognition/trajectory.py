@@ -13,7 +13,7 @@ from dtaidistance import dtw
 from sklearn.svm import SVC
 
 from ..body.errors import InputError
-from .base import SequenceClassifier, softmax
+from .base import SequenceClassifier, ragged, softmax, unragged
 
 PAIR_CHUNK = 4096
 
@@ -163,6 +163,24 @@ class TrajectoryMatchingClassifier(SequenceClassifier):
         self.scales_ = np.maximum(np.median(E[off], axis=0), 1e-12)
         self._fit_fusion(E)
         return self
+
+    def _fitted_state(self):
+        arrays = {"y": self.y_, "scales": self.scales_, "train_distances": self.train_distances_}
+        if self.embedder_.m_ == 1:
+            arrays["series"], arrays["lengths"] = ragged(self.templates_)
+            return {}, arrays
+        arrays.update(points=self.templates_.points, lengths=self.templates_.lengths)
+        return {"portraits": {"n_variables": self.templates_.n_variables, "m": self.templates_.m}}, arrays
+
+    def _restore(self, settings, arrays):
+        self.y_, self.scales_ = arrays["y"], arrays["scales"]
+        if "portraits" in settings:
+            shape = settings["portraits"]
+            self.templates_ = PortraitSet.from_points(arrays["points"], arrays["lengths"], shape["n_variables"],
+                                                      shape["m"])
+        else:
+            self.templates_ = unragged(arrays["series"], arrays["lengths"])
+        self._fit_fusion(arrays["train_distances"])
 
     def _fit_fusion(self, E):
         """The SVM on eq. 4.9 similarities, or the eq. 4.10 weights, from training distances Q×Q×Ξ."""

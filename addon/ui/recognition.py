@@ -11,14 +11,10 @@ from bpy.props import EnumProperty, FloatProperty, IntProperty, StringProperty
 
 from ..blender import recognition as blender_recognition
 from ..body.errors import InputError
+from ..recognition.methods import METHODS
 from .panels import SidebarSubPanel
 
-_METHOD_ITEMS = (("forest", "Phase-Space Forest", "Random forest on phase-space patches (§4.5)"),
-                 ("tm-svm", "Trajectory Matching (SVM)", "Phase-portrait distances → RBF-SVM (eq. 4.9)"),
-                 ("tm-weighted", "Trajectory Matching (Weighted)", "Per-variable weighted fusion (eq. 4.11)"),
-                 ("bodv-kmeans", "BoDV (k-means)", "Bag of delay vectors, k-means words (§4.4.5)"),
-                 ("bodv-ward", "BoDV (Ward)", "Bag of delay vectors, Ward clusters with Gaussians"),
-                 ("dtw", "DTW-1NN", "Baseline: nearest neighbour under windowed DTW"))
+_METHOD_ITEMS = tuple((method.name, method.label, method.description) for method in METHODS.values())
 _SOURCE_ITEMS = (("markers", "Markers", "Markers named action:<label>, each until the next"),
                  ("strips", "NLA Strips", "Strips of the 'Articula actions' NLA track"))
 

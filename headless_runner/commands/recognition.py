@@ -13,7 +13,7 @@ from pathlib import Path
 
 def register(subparsers):
     from addon.recognition.features import KINDS
-    from addon.recognition.pipeline import METHODS
+    from addon.recognition.methods import METHODS
 
     train = subparsers.add_parser("train-actions", help="labelled motions → an action recogniser model (.npz)")
     train.add_argument("motions", type=Path, nargs="+",
