@@ -19,7 +19,7 @@ PROG = "articula"
 
 
 def _parser():
-    from addon.body.calibration_io import FORMATS
+    from addon.body.calibration_io import FORMATS, UNITS
     from addon.tracking.presets import preset_names
 
     parser = argparse.ArgumentParser(
@@ -54,11 +54,11 @@ def _parser():
     cams.add_argument("calibration", type=Path, nargs="?",
                       help="calibration file to import (omit to use the cameras of the open .blend)")
     cams.add_argument("--format", choices=FORMATS, help="format of the input (default: detected)")
-    cams.add_argument("--units", choices=("m", "mm"), help="translation unit of the input file")
+    cams.add_argument("--units", choices=UNITS, help="translation unit of the input file")
     cams.add_argument("--out", type=Path, help="the .blend to write with the cameras")
     cams.add_argument("--export", type=Path, help="write the cameras to this calibration file")
     cams.add_argument("--export-format", choices=FORMATS, help="format of --export")
-    cams.add_argument("--export-units", choices=("m", "mm"), help="translation unit of --export")
+    cams.add_argument("--export-units", choices=UNITS, help="translation unit of --export")
 
     demo.set_defaults(handler=_demo, command_parser=demo)
     motion.set_defaults(handler=_import_motion, command_parser=motion)

@@ -5,9 +5,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from addon.body.calibration_io import FORMATS, detect_format, read_calibration, write_calibration
+from addon.body.calibration_io import (
+    FORMATS,
+    UNITS,
+    detect_format,
+    read_calibration,
+    register_format,
+    write_calibration,
+)
 from addon.body.cameras import Camera, CameraRig, default_ring
 from addon.body.errors import InputError
+from headless_runner.cli import _parser
 
 FIXTURES = Path(__file__).parent / "fixtures" / "calibration"
 CENTERS = {"cam01": [0.0, -3.2, 1.6], "cam02": [2.9, 1.1, 2.1]}
@@ -98,19 +106,35 @@ def assert_same_rig(actual, expected):
             assert np.max(np.abs(getattr(a, field) - getattr(b, field))) < 1e-9, (a.name, field)
 
 
-@pytest.mark.parametrize("format, filename", [
-    ("opencv-yaml", "rig.yml"), ("opencv-json", "rig.json"), ("pose2sim", "Calib.toml"),
-    ("anipose", "calibration.toml"), ("easymocap", "intri.yml"), ("qualisys", "rig.qca.txt"),
-])
-def test_write_then_read_round_trip(tmp_path, format, filename):
+@pytest.mark.parametrize("format", list(FORMATS))
+def test_every_format_writes_then_reads_and_detects_its_own_file(tmp_path, format):
     rig = sample_rig(k3=0.0 if format == "pose2sim" else -0.011)
-    write_calibration(tmp_path / filename, rig, format)
-    assert_same_rig(read_calibration(tmp_path / filename), rig)
-    assert_same_rig(read_calibration(tmp_path / filename, format=format), rig)
+    written = write_calibration(tmp_path / FORMATS[format].file_name, rig, format)
+    assert written == tmp_path / FORMATS[format].file_name and detect_format(written) == format
+    assert_same_rig(read_calibration(written), rig)
+    assert_same_rig(read_calibration(written, format=format), rig)
 
 
-def test_every_format_has_a_round_trip():
-    assert set(FORMATS) == {"opencv-yaml", "opencv-json", "pose2sim", "anipose", "easymocap", "qualisys"}
+def test_the_registry_lists_every_format_once_with_its_label_and_suffix():
+    assert list(FORMATS)[:6] == ["opencv-yaml", "opencv-json", "pose2sim", "anipose", "easymocap", "qualisys"]
+    assert FORMATS["qualisys"].suffix == ".qca.txt" and FORMATS["anipose"].label == "anipose / FreeMoCap"
+    with pytest.raises(ValueError, match="registered twice"):
+        register_format(FORMATS["anipose"])
+
+
+def test_runner_format_and_unit_choices_are_the_registry():
+    cameras = _parser()._subparsers._group_actions[0].choices["cameras"]
+    choices = {action.dest: action.choices for action in cameras._actions if action.choices is not None}
+    assert list(choices["format"]) == list(choices["export_format"]) == list(FORMATS)
+    assert list(choices["units"]) == list(choices["export_units"]) == list(UNITS)
+
+
+def test_qualisys_distortion_is_read_undivided(tmp_path):
+    """QTM's coefficients are used as they stand, not divided by 64 as Pose2Sim does (issue 16:
+    a checkerboard calibration of the real cameras agrees with the undivided values)."""
+    path = edited_copy(tmp_path, "session.qca.txt", 'radialDistortion1="-0.041200"', 'radialDistortion1="-0.256"')
+    k1, k2, p1, p2, k3 = read_calibration(path)["28101"].dist
+    assert (k1, k2, p1, p2, k3) == (-0.256, 0.0187, 0.00052, -0.00031, 0.0024)
 
 
 def test_anipose_writes_millimetres_unless_told(tmp_path):
@@ -203,8 +227,8 @@ def test_opencv_json_missing_camera_matrix(tmp_path):
 def test_missing_file_and_unknown_units(tmp_path):
     with pytest.raises(InputError, match="file not found"):
         read_calibration(tmp_path / "nothing.toml")
-    with pytest.raises(InputError, match="units must be 'm' or 'mm'"):
-        read_calibration(FIXTURES / "calibration.toml", units="cm")
+    with pytest.raises(InputError, match="units must be one of 'm', 'mm'"):
+        read_calibration(FIXTURES / "calibration.toml", units="furlong")
     notes = tmp_path / "notes.txt"
     notes.write_text("cam 1: 1920x1080\n")
     with pytest.raises(InputError, match="cannot tell the calibration format"):

@@ -18,7 +18,7 @@ import addon.ui  # noqa: E402
 from addon.blender import armature as blender_armature  # noqa: E402
 from addon.blender import mesh as blender_mesh  # noqa: E402
 from addon.body.body_mesh import default_body_mesh  # noqa: E402
-from addon.body.calibration_io import read_calibration  # noqa: E402
+from addon.body.calibration_io import FORMATS, UNITS, read_calibration  # noqa: E402
 from addon.body.skeleton import default_skeleton  # noqa: E402
 from addon.ui import operators, panels  # noqa: E402
 from ui_layout import FakeLayout  # noqa: E402
@@ -344,6 +344,13 @@ def test_bad_calibration_file_is_cancelled_and_adds_nothing(scene, tmp_path):
 ])
 def test_export_file_name_follows_the_format(path, format, expected):
     assert operators.calibration_filepath(path, format) == expected
+
+
+def test_calibration_lists_are_the_format_registry():
+    assert [item[0] for item in operators._FORMAT_ITEMS] == list(FORMATS)
+    assert [item[1] for item in operators._FORMAT_ITEMS] == [f.label for f in FORMATS.values()]
+    assert [item[0] for item in operators.CALIBRATION_UNITS] == ["AUTO", *UNITS]
+    assert set(operators._CALIBRATION_GLOB.split(";")) == {p for f in FORMATS.values() for p in f.patterns}
 
 
 def test_summary_of_an_unreadable_skeleton(scene):

@@ -29,15 +29,24 @@ camera, translations in metres); every writer takes one.  Formats and their unit
     (x 64) of the sensor and the image is the ``fov_video`` window (``fov_marker`` when
     absent); ``transform`` holds the camera position and its camera -> world rotation
     (``r11 r12 r13`` is the first column) for a camera looking down -Z with +Y up.  Distortion
-    coefficients are dimensionless and read as they stand (Pose2Sim divides them by 64).
+    coefficients are dimensionless and read as they stand, undivided (Pose2Sim divides them by
+    64; a checkerboard calibration of real Qualisys cameras agrees with the undivided values).
     The camera's ``serial`` is its name; ``viewrotation`` is ignored.
 
-``units`` ("m" or "mm") overrides the translation unit of any format.
+``units`` (a key of :data:`UNITS`) overrides the translation unit of any format.
+
+Each format registers once, at the end of its section, as a :class:`CalibrationFormat` in
+:data:`FORMATS`: reader, writer, detection, UI label, file name and unit.  Reading, writing,
+:func:`detect_format`, the runner's ``--format`` choices and the UI's lists all go through it,
+so a new format is one more section here.
 """
 
+import fnmatch
 import json
 import tomllib
 import xml.etree.ElementTree as ElementTree
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -48,12 +57,54 @@ from .cameras import Camera, CameraRig
 from .errors import InputError
 from .fileio import atomic_path, write_text_atomic
 
-FORMATS = ("opencv-yaml", "opencv-json", "pose2sim", "anipose", "easymocap", "qualisys")
-DEFAULT_UNITS = {"anipose": "mm", "qualisys": "mm"}
-_METRES_PER_UNIT = {"m": 1.0, "mm": 1e-3}
+UNITS = {"m": ("Metres", 1.0), "mm": ("Millimetres", 1e-3)}  # unit: (label, metres per unit)
 _QUALISYS_SUBPIXELS = 64.0
 _OPENCV_FROM_QUALISYS_AXES = np.diag([1.0, -1.0, -1.0])
 _EASYMOCAP_FILES = ("intri.yml", "extri.yml")
+
+
+# ---------------------------------------------------------------- the registry
+
+
+@dataclass(frozen=True)
+class CalibrationFormat:
+    """One calibration layout.
+
+    ``read(path, scale)`` returns a :class:`CameraRig` and ``write(path, rig, scale)`` the path
+    it wrote (``scale``: metres per file unit).  ``patterns`` are the file names it reads
+    (globs, for the UI's file browser).  :func:`detect_format` picks a format with a ``sniff``
+    only when ``sniff(path)`` is true (its file name or content is the format's own), and one
+    without by ``patterns``.  ``file_name`` is what a writer calls the file by default.
+    """
+
+    name: str
+    label: str
+    file_name: str
+    patterns: tuple
+    read: Callable
+    write: Callable
+    sniff: Callable = None
+    units: str = "m"
+
+    @property
+    def suffix(self):
+        """The extension of ``file_name`` (``.qca.txt`` has two dots)."""
+        return self.file_name[self.file_name.index("."):]
+
+
+FORMATS = {}
+
+
+def register_format(calibration_format):
+    """Add a :class:`CalibrationFormat` to :data:`FORMATS` (its name must be new)."""
+    if calibration_format.name in FORMATS:
+        raise ValueError(f"calibration format {calibration_format.name!r} is registered twice")
+    FORMATS[calibration_format.name] = calibration_format
+    return calibration_format
+
+
+def _named(path, *patterns):
+    return any(fnmatch.fnmatch(Path(path).name.lower(), pattern) for pattern in patterns)
 
 
 # ---------------------------------------------------------------- field conversion
@@ -107,11 +158,12 @@ def _rodrigues(R):
     return cv2.Rodrigues(R)[0].ravel()
 
 
-def _scale(format, units, source):
-    units = units or DEFAULT_UNITS.get(format, "m")
-    if units not in _METRES_PER_UNIT:
-        raise InputError(f"units must be 'm' or 'mm', got {units!r}", source=source, where="units")
-    return _METRES_PER_UNIT[units]
+def _scale(calibration_format, units, source):
+    units = units or calibration_format.units
+    if units not in UNITS:
+        raise InputError(f"units must be one of {', '.join(map(repr, UNITS))}, got {units!r}", source=source,
+                         where="units")
+    return UNITS[units][1]
 
 
 def _camera(source, section, fields, name, size, K, dist, rotation, translation, scale):
@@ -248,6 +300,7 @@ def _write_opencv_yaml(path, rig, scale):
             storage.endWriteStruct()
         storage.endWriteStruct()
         storage.release()
+    return path
 
 
 def _write_opencv_json(path, rig, scale):
@@ -255,6 +308,15 @@ def _write_opencv_json(path, rig, scale):
                 "camera_matrix": camera.K.tolist(), "distortion_coefficients": camera.dist.tolist(),
                 "rvec": _rodrigues(camera.R).tolist(), "tvec": (camera.t / scale).tolist()} for camera in rig]
     write_text_atomic(path, json.dumps({"cameras": cameras}, indent=2) + "\n")
+    return path
+
+
+register_format(CalibrationFormat(
+    "opencv-yaml", "OpenCV YAML", "calibration.yml", ("*.yml", "*.yaml", "*.xml"),
+    lambda path, scale: _read_opencv(path, _read_filestorage(path), scale), _write_opencv_yaml))
+register_format(CalibrationFormat(
+    "opencv-json", "OpenCV JSON", "calibration.json", ("*.json",),
+    lambda path, scale: _read_opencv(path, _read_json(path), scale), _write_opencv_json))
 
 
 # ---------------------------------------------------------------- TOML: Pose2Sim, anipose
@@ -277,10 +339,10 @@ def _read_toml_tables(path):
     return tables
 
 
-def _read_toml(path, format, scale):
+def _read_toml(path, scale):
     cameras = []
     for section, table in _read_toml_tables(path).items():
-        if format == "pose2sim" and table.get("fisheye", False):
+        if table.get("fisheye", False):
             raise InputError("fisheye cameras are not supported", source=path, where=f"{section}.fisheye")
         values = [_get(table, key, path, section) for key in ("size", "matrix", "distortions", "rotation",
                                                                "translation")]
@@ -303,12 +365,21 @@ def _write_pose2sim(path, rig, scale):
         tables[camera.name] = {**_toml_camera(camera, scale, camera.dist[:4].tolist()), "fisheye": False}
     tables["metadata"] = {"adjusted": False, "error": 0.0}
     write_text_atomic(path, tomli_w.dumps(tables))
+    return path
 
 
 def _write_anipose(path, rig, scale):
     tables = {f"cam_{index}": _toml_camera(camera, scale, camera.dist.tolist()) for index, camera in enumerate(rig)}
     tables["metadata"] = {"adjusted": False, "error": 0.0}
     write_text_atomic(path, tomli_w.dumps(tables))
+    return path
+
+
+register_format(CalibrationFormat(
+    "pose2sim", "Pose2Sim", "calibration.toml", ("*.toml",), _read_toml, _write_pose2sim,
+    sniff=lambda path: _named(path, "*.toml") and any("fisheye" in t for t in _read_toml_tables(path).values())))
+register_format(CalibrationFormat(
+    "anipose", "anipose / FreeMoCap", "calibration.toml", ("*.toml",), _read_toml, _write_anipose, units="mm"))
 
 
 # ---------------------------------------------------------------- EasyMocap intri.yml + extri.yml
@@ -384,6 +455,22 @@ def _write_easymocap(path, rig, scale):
             extri.write(f"T_{camera.name}", (camera.t / scale).reshape(3, 1))
         intri.release()
         extri.release()
+    return intri_path
+
+
+def _is_easymocap(path):
+    path = Path(path)
+    if path.is_dir() or _named(path, "intri.y*ml", "extri.y*ml"):
+        return True
+    if not _named(path, "*.yml", "*.yaml", "*.xml"):
+        return False
+    data = _read_filestorage(path)
+    return isinstance(data, dict) and "names" in data and "cameras" not in data
+
+
+register_format(CalibrationFormat(
+    "easymocap", "EasyMocap", "intri.yml", ("*.yml", "*.yaml"), _read_easymocap, _write_easymocap,
+    sniff=_is_easymocap))
 
 
 # ---------------------------------------------------------------- Qualisys .qca.txt
@@ -472,30 +559,40 @@ def _write_qualisys(path, rig, scale):
         ElementTree.SubElement(element, "intrinsic", intrinsic)
     ElementTree.indent(root)
     write_text_atomic(path, '<?xml version="1.0" encoding="UTF-8"?>\n' + ElementTree.tostring(root, "unicode") + "\n")
+    return path
+
+
+register_format(CalibrationFormat(
+    "qualisys", "Qualisys", "calibration.qca.txt", ("*.qca.txt", "*.qca", "*.xml"), _read_qualisys, _write_qualisys,
+    sniff=lambda path: _named(path, "*.qca.txt", "*.qca") or (
+        _named(path, "*.xml") and "<calibration" in Path(path).read_text(errors="replace")), units="mm"))
 
 
 # ---------------------------------------------------------------- entry points
 
 
 def detect_format(path):
-    """The calibration format of ``path`` from its name, then its content."""
+    """The calibration format of ``path``: the first whose sniff claims it, else the first by file name."""
     path = Path(path)
-    name = path.name.lower()
-    if path.is_dir() or name in _EASYMOCAP_FILES or name in ("intri.yaml", "extri.yaml"):
-        return "easymocap"
-    if name.endswith((".qca.txt", ".qca")) or (name.endswith(".xml") and
-                                                "<calibration" in path.read_text(errors="replace")):
-        return "qualisys"
-    if name.endswith(".toml"):
-        tables = _read_toml_tables(path)
-        return "pose2sim" if any("fisheye" in table for table in tables.values()) else "anipose"
-    if name.endswith(".json"):
-        return "opencv-json"
-    if name.endswith((".yml", ".yaml", ".xml")):
-        data = _read_filestorage(path)
-        return "easymocap" if isinstance(data, dict) and "names" in data and "cameras" not in data else "opencv-yaml"
+    for calibration_format in FORMATS.values():
+        if calibration_format.sniff is not None:
+            try:
+                if calibration_format.sniff(path):
+                    return calibration_format.name
+            except (InputError, OSError):
+                continue
+    for calibration_format in FORMATS.values():
+        if calibration_format.sniff is None and _named(path, *calibration_format.patterns):
+            return calibration_format.name
     raise InputError(f"cannot tell the calibration format from the name; pass one of {', '.join(FORMATS)}",
                      source=path, where="format")
+
+
+def _format(format, path):
+    if format not in FORMATS:
+        raise InputError(f"unknown format {format!r}; expected one of {', '.join(FORMATS)}", source=path,
+                         where="format")
+    return FORMATS[format]
 
 
 def read_calibration(path, format=None, units=None):
@@ -503,29 +600,12 @@ def read_calibration(path, format=None, units=None):
     path = Path(path)
     if not path.exists():
         raise InputError("file not found", source=path)
-    format = format or detect_format(path)
-    if format not in FORMATS:
-        raise InputError(f"unknown format {format!r}; expected one of {', '.join(FORMATS)}", source=path,
-                         where="format")
-    scale = _scale(format, units, path)
-    if format == "opencv-yaml":
-        return _read_opencv(path, _read_filestorage(path), scale)
-    if format == "opencv-json":
-        return _read_opencv(path, _read_json(path), scale)
-    if format in ("pose2sim", "anipose"):
-        return _read_toml(path, format, scale)
-    if format == "easymocap":
-        return _read_easymocap(path, scale)
-    return _read_qualisys(path, scale)
-
-
-_WRITERS = {"opencv-yaml": _write_opencv_yaml, "opencv-json": _write_opencv_json, "pose2sim": _write_pose2sim,
-            "anipose": _write_anipose, "easymocap": _write_easymocap, "qualisys": _write_qualisys}
+    calibration_format = _format(format or detect_format(path), path)
+    return calibration_format.read(path, _scale(calibration_format, units, path))
 
 
 def write_calibration(path, rig, format, units=None):
-    """Write ``rig`` to ``path`` in ``format`` (EasyMocap: intri.yml and extri.yml in the folder of ``path``)."""
-    if format not in _WRITERS:
-        raise InputError(f"unknown format {format!r}; expected one of {', '.join(FORMATS)}", source=path,
-                         where="format")
-    _WRITERS[format](Path(path), rig, _scale(format, units, path))
+    """Write ``rig`` to ``path`` in ``format``; returns the file written (EasyMocap: ``intri.yml``,
+    beside ``extri.yml``, in the folder of ``path``)."""
+    calibration_format = _format(format, path)
+    return calibration_format.write(Path(path), rig, _scale(calibration_format, units, path))

@@ -42,7 +42,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..body.calibration_io import write_calibration
+from ..body.calibration_io import FORMATS, write_calibration
 from ..body.cameras import Camera, CameraRig
 from ..body.errors import InputError
 from ..body.fileio import atomic_path, write_text_atomic
@@ -56,9 +56,6 @@ SKIN_BGR = (128, 158, 217)
 SKIN_PARTS = ("head", "lhand", "rhand")
 LIMBS = {"left arm": ("lshoulder", "lelbow", "lwrist"), "right arm": ("rshoulder", "relbow", "rwrist"),
          "left leg": ("lhip", "lknee", "lankle"), "right leg": ("rhip", "rknee", "rankle")}
-CALIBRATION_FILES = {"opencv-yaml": "calibration.yml", "opencv-json": "calibration.json",
-                     "pose2sim": "calibration.toml", "anipose": "calibration.toml",
-                     "easymocap": "intri.yml", "qualisys": "calibration.qca.txt"}
 CHUNK_FRAMES = 8
 
 
@@ -275,9 +272,9 @@ def synthesise(out_dir, poses, skeleton, mesh, rig, renderer, *, labels=None, bo
     """
     out_dir = check_writable(out_dir)
     noise = noise or Noise()
-    if calibration_format not in CALIBRATION_FILES:
+    if calibration_format not in FORMATS:
         raise InputError(f"unknown calibration format {calibration_format!r}; expected one of "
-                         f"{', '.join(CALIBRATION_FILES)}", source="synth", where="calibration_format")
+                         f"{', '.join(FORMATS)}", source="synth", where="calibration_format")
     poses = skeleton.validate_poses(poses, source="synth poses")
     T = len(poses)
     labels = np.array(["unlabelled"] * T if labels is None else [str(label) for label in labels])
@@ -311,7 +308,7 @@ def synthesise(out_dir, poses, skeleton, mesh, rig, renderer, *, labels=None, bo
             if progress:
                 progress(f"rendered frames {start + 1}–{min(start + CHUNK_FRAMES, T)} of {T}")
 
-    calibration_file = out_dir / CALIBRATION_FILES[calibration_format]
+    calibration_file = out_dir / FORMATS[calibration_format].file_name
     jittered = noise.jitter_degrees > 0 or noise.jitter_metres > 0
     written = jittered_rig(rig, noise.jitter_degrees, noise.jitter_metres, jitter_rng) if jittered else rig
     write_calibration(calibration_file, written, calibration_format)

@@ -22,7 +22,7 @@ from ..blender import commands, footage
 from ..blender import mesh as blender_mesh
 from ..blender.armature import SKELETON_PROP, create_armature
 from ..body.body_mesh import default_body_mesh
-from ..body.calibration_io import FORMATS
+from ..body.calibration_io import FORMATS, UNITS
 from ..body.errors import InputError
 from ..body.skeleton import default_skeleton
 
@@ -33,17 +33,12 @@ MOTION_UNITS = (
     ("mm", "Millimetres", ""),
     ("inch", "Inches", ""),
 )
-CALIBRATION_UNITS = (
-    ("AUTO", "Auto", "The format's own unit (metres; millimetres for anipose and Qualisys)"),
-    ("m", "Metres", ""),
-    ("mm", "Millimetres", ""),
-)
-CALIBRATION_EXTENSIONS = {"opencv-yaml": ".yml", "opencv-json": ".json", "pose2sim": ".toml",
-                          "anipose": ".toml", "easymocap": ".yml", "qualisys": ".qca.txt"}
-_FORMAT_LABELS = {"opencv-yaml": "OpenCV YAML", "opencv-json": "OpenCV JSON", "pose2sim": "Pose2Sim",
-                  "anipose": "anipose / FreeMoCap", "easymocap": "EasyMocap", "qualisys": "Qualisys"}
-_FORMAT_ITEMS = tuple((f, _FORMAT_LABELS.get(f, f), f"{_FORMAT_LABELS.get(f, f)} calibration") for f in FORMATS)
-_CALIBRATION_GLOB = "*.yml;*.yaml;*.json;*.toml;*.xml;*.txt"
+CALIBRATION_UNITS = (("AUTO", "Auto", "The format's own unit: " + ", ".join(
+                         f"{f.label} {f.units}" for f in FORMATS.values())),
+                     *((unit, label, "") for unit, (label, _) in UNITS.items()))
+CALIBRATION_EXTENSIONS = {name: f.suffix for name, f in FORMATS.items()}
+_FORMAT_ITEMS = tuple((name, f.label, f"{f.label} calibration") for name, f in FORMATS.items())
+_CALIBRATION_GLOB = ";".join(dict.fromkeys(p for f in FORMATS.values() for p in f.patterns))
 
 # ID collections a command may add to; new IDs are removed (objects first) when it fails.
 _ROLLBACK_COLLECTIONS = ("objects", "meshes", "armatures", "cameras", "actions", "materials", "movieclips", "scenes")
