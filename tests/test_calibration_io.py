@@ -227,7 +227,7 @@ def test_opencv_json_missing_camera_matrix(tmp_path):
 def test_missing_file_and_unknown_units(tmp_path):
     with pytest.raises(InputError, match="file not found"):
         read_calibration(tmp_path / "nothing.toml")
-    with pytest.raises(InputError, match="units must be one of 'm', 'mm'"):
+    with pytest.raises(InputError, match="units must be one of 'm', .*got 'furlong'"):
         read_calibration(FIXTURES / "calibration.toml", units="furlong")
     notes = tmp_path / "notes.txt"
     notes.write_text("cam 1: 1920x1080\n")
