@@ -74,6 +74,20 @@ def test_opencv_yaml_and_json_fixtures():
     assert_fixture_rig(read_calibration(FIXTURES / "rig.json"), ["cam01", "cam02"], center_tolerance=1e-8)
 
 
+def test_panoptic_fixture_in_centimetres():
+    rig = read_calibration(FIXTURES / "calibration_panoptic.json")
+    assert_fixture_rig(rig, ["00_01", "00_02"], center_tolerance=1e-8)
+    metres = read_calibration(FIXTURES / "calibration_panoptic.json", units="m")
+    assert np.allclose(metres["00_02"].center, np.array(CENTERS["cam02"]) * 100)
+
+
+def test_panoptic_camera_without_distortion_is_named(tmp_path):
+    path = edited_copy(tmp_path, "calibration_panoptic.json", '"distCoef": [0.0231,-0.0119,0,0.00017,0],', "")
+    with pytest.raises(InputError, match="missing field 'distCoef'") as error:
+        read_calibration(path)
+    assert error.value.source == str(path) and error.value.where == "cameras[1].distCoef"
+
+
 def test_opencv_single_camera_sample_has_identity_pose():
     (camera,) = read_calibration(FIXTURES / "opencv_sample.yml")
     assert camera.name == "opencv_sample" and (camera.width, camera.height) == (1280, 720)
@@ -85,7 +99,7 @@ def test_opencv_single_camera_sample_has_identity_pose():
 @pytest.mark.parametrize("name, expected", [
     ("Calib.toml", "pose2sim"), ("calibration.toml", "anipose"), ("easymocap", "easymocap"),
     ("easymocap/extri.yml", "easymocap"), ("session.qca.txt", "qualisys"), ("rig.yml", "opencv-yaml"),
-    ("rig.json", "opencv-json"),
+    ("rig.json", "opencv-json"), ("calibration_panoptic.json", "panoptic"),
 ])
 def test_detect_format(name, expected):
     assert detect_format(FIXTURES / name) == expected

@@ -32,6 +32,11 @@ camera, translations in metres); every writer takes one.  Formats and their unit
     coefficients are dimensionless and read as they stand, undivided (Pose2Sim divides them by
     64; a checkerboard calibration of real Qualisys cameras agrees with the undivided values).
     The camera's ``serial`` is its name; ``viewrotation`` is ignored.
+``panoptic``
+    ``calibration_<sequence>.json`` of the CMU Panoptic Studio: a ``cameras`` list, each with
+    ``name``, ``resolution`` [w, h], ``K``, ``distCoef`` [k1, k2, p1, p2, k3], ``R`` (3x3,
+    world -> camera) and ``t`` (3x1); centimetres.  ``type``, ``panel`` and ``node`` are written
+    (``hd``, 0, the camera's index) and ignored on reading.
 
 ``units`` (a key of :data:`UNITS`) overrides the translation unit of any format.
 
@@ -57,7 +62,7 @@ from .cameras import Camera, CameraRig
 from .errors import InputError
 from .fileio import atomic_path, write_text_atomic
 
-UNITS = {"m": ("Metres", 1.0), "mm": ("Millimetres", 1e-3)}  # unit: (label, metres per unit)
+UNITS = {"m": ("Metres", 1.0), "cm": ("Centimetres", 1e-2), "mm": ("Millimetres", 1e-3)}  # (label, metres per unit)
 _QUALISYS_SUBPIXELS = 64.0
 _OPENCV_FROM_QUALISYS_AXES = np.diag([1.0, -1.0, -1.0])
 _EASYMOCAP_FILES = ("intri.yml", "extri.yml")
@@ -566,6 +571,42 @@ register_format(CalibrationFormat(
     "qualisys", "Qualisys", "calibration.qca.txt", ("*.qca.txt", "*.qca", "*.xml"), _read_qualisys, _write_qualisys,
     sniff=lambda path: _named(path, "*.qca.txt", "*.qca") or (
         _named(path, "*.xml") and "<calibration" in Path(path).read_text(errors="replace")), units="mm"))
+
+
+# ---------------------------------------------------------------- CMU Panoptic Studio JSON
+
+_PANOPTIC_FIELDS = {"width": "resolution", "height": "resolution", "K": "K", "dist": "distCoef", "R": "R", "t": "t"}
+
+
+def _panoptic_cameras(path):
+    data = _read_json(path)
+    entries = data.get("cameras") if isinstance(data, dict) else None
+    if not isinstance(entries, list) or not entries:
+        raise InputError("expected a non-empty list of cameras", source=path, where="cameras")
+    return entries
+
+
+def _read_panoptic(path, scale):
+    cameras = []
+    for index, entry in enumerate(_panoptic_cameras(path)):
+        section = f"cameras[{index}]"
+        values = [_get(entry, key, path, section) for key in ("resolution", "K", "distCoef", "R", "t")]
+        cameras.append(_camera(path, section, _PANOPTIC_FIELDS, entry.get("name", section), *values, scale))
+    return _rig(cameras, path)
+
+
+def _write_panoptic(path, rig, scale):
+    cameras = [{"name": camera.name, "type": "hd", "resolution": [camera.width, camera.height], "panel": 0,
+                "node": index, "K": camera.K.tolist(), "distCoef": camera.dist.tolist(), "R": camera.R.tolist(),
+                "t": (camera.t / scale).reshape(3, 1).tolist()} for index, camera in enumerate(rig)]
+    write_text_atomic(path, json.dumps({"calibDataSource": "articula", "cameras": cameras}, indent=2) + "\n")
+    return path
+
+
+register_format(CalibrationFormat(
+    "panoptic", "CMU Panoptic", "calibration.json", ("*.json",), _read_panoptic, _write_panoptic,
+    sniff=lambda path: _named(path, "*.json") and any(
+        isinstance(entry, dict) and "distCoef" in entry for entry in _panoptic_cameras(path)), units="cm"))
 
 
 # ---------------------------------------------------------------- entry points
