@@ -88,7 +88,7 @@ class CalibrationFormat:
     patterns: tuple
     read: Callable
     write: Callable
-    sniff: Callable = None
+    sniff: Callable | None = None
     units: str = "m"
 
     @property
