@@ -6,17 +6,17 @@ from headless_runner.cli import progress
 
 
 def register(subparsers):
-    from addon.body.calibration_io import FORMATS
+    from addon.body.calibration_io import FORMATS, UNITS
 
     cams = subparsers.add_parser("cameras", help="calibration file → Blender cameras, and export to any format")
     cams.add_argument("calibration", type=Path, nargs="?",
                       help="calibration file to import (omit to use the cameras of the open .blend)")
     cams.add_argument("--format", choices=FORMATS, help="format of the input (default: detected)")
-    cams.add_argument("--units", choices=("m", "mm"), help="translation unit of the input file")
+    cams.add_argument("--units", choices=UNITS, help="translation unit of the input file")
     cams.add_argument("--out", type=Path, help="the .blend to write with the cameras")
     cams.add_argument("--export", type=Path, help="write the cameras to this calibration file")
     cams.add_argument("--export-format", choices=FORMATS, help="format of --export")
-    cams.add_argument("--export-units", choices=("m", "mm"), help="translation unit of --export")
+    cams.add_argument("--export-units", choices=UNITS, help="translation unit of --export")
     cams.set_defaults(handler=run, command_parser=cams)
 
 
