@@ -11,7 +11,7 @@ from addon.body.calibration_io import read_calibration
 from addon.body.cameras import default_ring
 from addon.body.errors import InputError
 from addon.tracking.footage import (Footage, check_footage, estimate_plate, footage_silhouettes, match_footage,
-                                    prepare_silhouettes, unusable_views)
+                                    unusable_views)
 from addon.tracking.observations import read_silhouettes
 from headless_runner.cli import main
 
