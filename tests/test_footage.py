@@ -186,3 +186,48 @@ def test_silhouettes_command_stops_at_once_on_a_size_mismatch(take, tmp_path, ca
     error = capsys.readouterr().err
     assert f"frames are {W}×{H}, the calibration says {W + 8}×{H}" in error and "--size-policy" in error
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.bpy
+def test_track_from_footage_checks_first_and_scales_masks_with_the_cameras(tmp_path, capsys):
+    """A synthetic take's composites as footage (one image folder per camera, plates given): ``track --footage``
+    at half the width tracks on masks of the scaled cameras' size, and a footage size that disagrees with the
+    calibration stops before any frame is decoded."""
+    import shutil
+
+    from addon.tracking.observations import footage_views, silhouette_views
+    from addon.tracking.synth import read_ground_truth
+
+    take = tmp_path / "take"
+    assert main(["synth", "--out", str(take), "--actions", "walk:8", "--cameras", "2", "--width", "160",
+                 "--height", "120", "--seed", "3"]) == 0
+    calibration = next(take.glob("calibration.*"))
+    rig = read_calibration(calibration)
+    footage, plates = tmp_path / "footage", tmp_path / "plates"
+    plates.mkdir()
+    for name in rig.names:
+        shutil.copytree(take / name / "composite", footage / name)
+        shutil.copy(take / name / "background.png", plates / f"{name}.png")
+    truth = silhouette_views(take, rig)
+    masks, seen = footage_views(footage, rig, plates, count=8, width=80)
+    assert masks.shape == (8, 2, 60, 80) and [(c.width, c.height) for c in seen] == [(80, 60)] * 2
+    small = np.stack([[cv2.resize(truth[t, c].astype(np.uint8), (80, 60)) > 0 for c in range(2)] for t in range(8)])
+    assert np.mean([iou(masks[t, c], small[t, c]) for t in range(8) for c in range(2)]) > 0.8
+    capsys.readouterr()
+    out = tmp_path / "tracked"
+    assert main(["track", "--footage", str(footage), "--backgrounds", str(plates), "--calibration", str(calibration),
+                 "--init-pose", str(take / "ground_truth.npz"), "--width", "80", "--frames", "4", "--preset", "HPF",
+                 "--evaluations", "150", "--no-blend", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "4 frames × 2 cameras (80×60)" in printed and "background subtraction 4/4 frames" in printed
+    with np.load(out / "track.npz") as result:
+        error = np.linalg.norm(result["joint_positions"] - read_ground_truth(take).joint_positions[:4], axis=-1)
+    assert error.mean() < 0.1  # metres: the track stays on the body
+    wrong = tmp_path / "wrong.toml"
+    from addon.body.calibration_io import write_calibration
+
+    write_calibration(wrong, type(rig)([c.scaled(168, 126) for c in rig]), "pose2sim")
+    assert main(["track", "--footage", str(footage), "--calibration", str(wrong), "--init-pose",
+                 str(take / "ground_truth.npz"), "--out", str(tmp_path / "refused")]) == 2
+    assert "frames are 160×120, the calibration says 168×126" in capsys.readouterr().err

@@ -90,9 +90,18 @@ def subtractor(method, background=None, **options):
     raise InputError(f"unknown background method {method!r}; known: {', '.join(METHODS)}", source="background")
 
 
-def clean(mask, open_px=1, close_px=2, min_area=50):
-    """Morphological opening then closing, and removal of blobs smaller than ``min_area`` pixels."""
+def clean(mask, open_px=None, close_px=None, min_area=None):
+    """Morphological opening then closing, and removal of blobs smaller than ``min_area`` pixels.
+
+    By default all three follow the image size, so a silhouette cleans alike at any tracking
+    width: the opening radius is one pixel per 480 of width, rounded (1 at 640; none below 240,
+    where an arm is two pixels wide), the closing radius one per 320 (2 at 640; a gap between arm
+    and torso survives at 160), the smallest blob 1/6000 of the image (50 px at 640×480).
+    """
     mask = np.asarray(mask, dtype=np.uint8)
+    open_px = round(mask.shape[1] / 480) if open_px is None else open_px
+    close_px = max(1, round(mask.shape[1] / 320)) if close_px is None else close_px
+    min_area = max(4, round(mask.size / 6000)) if min_area is None else min_area
     if open_px:
         mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE,
                                                                                 (2 * open_px + 1,) * 2))
@@ -228,16 +237,28 @@ def silhouette_views(root, rig):
     return load_views({name: camera_silhouettes(root, name) for name in names}, rig)
 
 
-def footage_views(root, rig, backgrounds=None, method="gaussian"):
-    """Silhouettes T×C×H×W of the footage of each camera under ``root`` (:func:`camera_footage`),
-    background-subtracted against ``<backgrounds>/<camera>.png`` (default ``<root>/<camera>/background.png``);
-    a method other than the running Gaussian goes without plates unless every camera has one."""
-    root = Path(root)
-    folders = {name: camera_footage(root, name) for name in rig.names}
-    plates = {name: Path(backgrounds) / f"{name}.png" if backgrounds else root / name / "background.png"
-              for name in rig.names}
-    needs_plates = method == "gaussian" or all(p.exists() for p in plates.values())
-    return load_views(folders, rig, plates if needs_plates else None, method)
+def footage_views(root, rig, backgrounds=None, method="gaussian", count=None, size_policy="stop", width=None,
+                  progress=None, should_stop=None):
+    """Silhouettes T×C×H×W of the footage of each camera under ``root`` and the rig they are seen through.
+
+    Footage is matched to the cameras and checked against the calibration before any decoding
+    (:func:`addon.tracking.footage.open_footage`: sizes with ``size_policy``, rates, counts; the
+    first ``count`` frames), the rig scaled to ``width``, and every frame resized to its camera
+    before subtraction. Plates: ``<backgrounds>/<camera>.png``, else a ``background.png`` in a
+    camera's image folder, else estimated from the footage (temporal median). Returns
+    ``(silhouettes, rig)``.
+    """
+    from .footage import footage_silhouettes, open_footage, read_plates
+
+    footage, seen, count = open_footage(root, rig, 0, count, size_policy, width)
+    if backgrounds:
+        plates = read_plates(backgrounds, rig.names)
+    else:
+        plates = {name: cv2.cvtColor(cv2.imread(str(f.path / "background.png")), cv2.COLOR_BGR2RGB)
+                  for name, f in footage.items() if f.files and (f.path / "background.png").is_file()}
+    silhouettes = footage_silhouettes(footage, seen, plates, method, 0, count, progress=progress,
+                                      should_stop=should_stop)[0]
+    return silhouettes, seen
 
 
 def attached_footage_views(footage, rig):

@@ -9,6 +9,7 @@ from headless_runner.cli import progress
 
 
 def register(subparsers):
+    from addon.tracking.footage import SIZE_POLICIES
     from addon.tracking.observations import METHODS
     from addon.tracking.presets import preset_names
 
@@ -23,7 +24,11 @@ def register(subparsers):
     parser.add_argument("--silhouettes", type=Path, help="folder with one silhouette folder per camera")
     parser.add_argument("--footage", type=Path, help="folder with one footage folder or video per camera")
     parser.add_argument("--backgrounds", type=Path,
-                        help="folder of background plates <camera>.png (default: <footage>/<camera>/background.png)")
+                        help="folder of background plates <camera>.png (default: <footage>/<camera>/background.png "
+                             "in an image folder, else estimated from the footage: the temporal median)")
+    parser.add_argument("--size-policy", choices=SIZE_POLICIES, default="stop",
+                        help="--footage frames of another size than calibrated: stop (default), scale the cameras "
+                             "(same aspect), or crop (centred crop/pad: the principal point moves)")
     parser.add_argument("--subtraction", choices=METHODS, default="gaussian",
                         help="background subtraction of --footage (default: running Gaussian average)")
     parser.add_argument("--blend", type=Path, help="open this .blend first (cameras, footage, armature)")
@@ -108,12 +113,10 @@ def _views(args, parser, scene, rig):
     """Silhouettes T×C×H×W of the chosen inputs: a synth take, silhouette or footage folders, or the
     footage attached to the scene's cameras."""
     from addon.blender.tracking import scene_views
-    from addon.tracking.observations import footage_views, silhouette_views
+    from addon.tracking.observations import silhouette_views
 
     if args.synth or args.silhouettes:
         return silhouette_views(args.synth or args.silhouettes, rig)
-    if args.footage:
-        return footage_views(args.footage, rig, args.backgrounds, args.subtraction)
     if scene is None:
         parser.error("give --synth, --silhouettes, --footage, or a .blend whose cameras carry footage")
     return scene_views(scene, rig)
@@ -152,6 +155,7 @@ def run(args, parser):
     from addon.blender.cameras import rig_from_blender
     from addon.blender.tracking import save_track_blend
     from addon.body.skeleton import default_skeleton
+    from addon.tracking.observations import footage_views
     from addon.tracking.run import RunSettings, build_run, filter_config, read_rig, scaled_rig
     from addon.tracking.synth import read_ground_truth
     from addon.tracking.track import write_outputs
@@ -161,13 +165,22 @@ def run(args, parser):
     armature = commands.find_armature(args.armature, scene) if args.armature else None
     skeleton, lengths = body_model_from_armature(armature) if armature else (default_skeleton(), None)
     truth = read_ground_truth(args.synth) if args.synth else None
-    if args.synth or args.calibration:
-        rig = read_rig(args.calibration, args.synth, args.width)
+    if args.footage:  # checked against the calibration, then decoded frame by frame: only --frames of them
+        if not args.calibration and scene is None:
+            parser.error("--footage needs --calibration (or a .blend with the cameras)")
+        silhouettes, rig = footage_views(args.footage, read_rig(args.calibration) if args.calibration
+                                         else rig_from_blender(scene), args.backgrounds, args.subtraction,
+                                         args.frames, args.size_policy, args.width,
+                                         progress=lambda camera, done, total: progress(
+                                             f"{camera}: background subtraction {done}/{total} frames"))
     else:
-        rig = scaled_rig(rig_from_blender(scene), args.width)
-    silhouettes = _views(args, parser, scene, rig)
-    if args.frames:
-        silhouettes = silhouettes[:args.frames]
+        if args.synth or args.calibration:
+            rig = read_rig(args.calibration, args.synth, args.width)
+        else:
+            rig = scaled_rig(rig_from_blender(scene), args.width)
+        silhouettes = _views(args, parser, scene, rig)
+        if args.frames:
+            silhouettes = silhouettes[:args.frames]
     progress(f"{len(silhouettes)} frames × {len(rig)} cameras ({rig[0].width}×{rig[0].height})")
     pose = _initial_pose(args, parser, skeleton, armature, truth)
     config = filter_config(skeleton, args.preset, args.evaluations, args.mirror_share, args.config)
