@@ -53,7 +53,8 @@ if [ "$run_tests" = 1 ]; then
 fi
 
 echo "refresh_lock: changes (old -> new)"
-diff <(grep -oE '^[a-z0-9._-]+==[^ ]+' requirements.lock 2>/dev/null | sort) \
-     <(grep -oE '^[a-z0-9._-]+==[^ ]+' "$work/requirements.lock.new" | sort) | grep -E '^[<>]' || echo "  (none)"
+changes=$(diff <(grep -oE '^[a-z0-9._-]+==[^ ]+' requirements.lock 2>/dev/null | sort) \
+               <(grep -oE '^[a-z0-9._-]+==[^ ]+' "$work/requirements.lock.new" | sort) | grep -E '^[<>]' || true)
+echo "${changes:-  (none)}"
 mv "$work/requirements.lock.new" requirements.lock
 echo "refresh_lock: wrote requirements.lock; run scripts/setup.sh --fresh to use it here"
