@@ -1,0 +1,171 @@
+"""Shape from silhouette: the visual hull of calibrated views, split into people and objects.
+
+The visual hull is the largest volume whose projection lies inside every view's silhouette
+[Laurentini 1994]. It is carved on a voxel grid, coarse to fine: a voxel is kept when every camera
+that sees it has foreground there (with ``tolerance`` views allowed to disagree, for holes in a
+silhouette) and at least two cameras have foreground there. The kept voxels are split into 3D connected
+components — one per person or object in the capture area — so one of them can be chosen (the
+largest, the one nearest a point the user gives) and the others masked out of every view before
+the likelihood sees them. The lowest points of the hull also give the floor.
+"""
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy import ndimage
+
+from ..body.errors import InputError
+
+
+@dataclass(frozen=True)
+class Hull:
+    """Occupied voxel centres (N×3, metres) of a carved hull, the voxel size and their component labels."""
+
+    points: np.ndarray
+    voxel: float
+    labels: np.ndarray  # (N,) component of each point, 0 … K−1, largest first
+
+    @property
+    def n_components(self):
+        return int(self.labels.max()) + 1 if len(self.labels) else 0
+
+    def component(self, k):
+        """The points of component ``k`` (0 is the largest)."""
+        return self.points[self.labels == k]
+
+    def summary(self):
+        """Per component: voxel count, volume (m³), centroid, lowest and highest z — the largest first."""
+        rows = []
+        for k in range(self.n_components):
+            p = self.component(k)
+            rows.append({"voxels": len(p), "volume_m3": len(p) * self.voxel ** 3, "centroid": p.mean(0).tolist(),
+                         "z_min": float(p[:, 2].min()), "z_max": float(p[:, 2].max())})
+        return rows
+
+
+def capture_bounds(rig, floor=0.0, height=2.3, margin=0.5):
+    """A box (3×2, min/max per axis) over the capture area: the cameras' footprint in x and y
+    (cameras surround it), from the floor to ``height`` above it."""
+    centres = np.array([camera.center for camera in rig])
+    low, high = centres[:, :2].min(0) - margin, centres[:, :2].max(0) + margin
+    return np.array([[low[0], high[0]], [low[1], high[1]], [floor - 0.1, floor + height]])
+
+
+def _support(points, silhouettes, rig):
+    """For every point (N×3): how many cameras see it in their image, and how many of those have foreground."""
+    seen = np.zeros(len(points), dtype=np.int16)
+    inside = np.zeros(len(points), dtype=np.int16)
+    for c, camera in enumerate(rig):
+        pixels, depth = camera.project_with_depth(points)
+        x, y = np.floor(pixels[:, 0] + 0.5), np.floor(pixels[:, 1] + 0.5)
+        visible = (depth > 0.05) & (x >= 0) & (y >= 0) & (x < camera.width) & (y < camera.height)
+        xi, yi = x[visible].astype(int), y[visible].astype(int)
+        seen[visible] += 1
+        inside[np.flatnonzero(visible)[silhouettes[c][yi, xi]]] += 1
+    return seen, inside
+
+
+def carve(silhouettes, rig, bounds=None, voxel=0.03, coarse=0.09, tolerance=0):
+    """The visual hull of one frame's views (C×H×W bool, sized as ``rig``'s cameras).
+
+    Carved at ``coarse`` first, then at ``voxel`` inside the kept coarse cells and their
+    neighbours. ``tolerance``: views that may miss a voxel (0: a strict hull). Returns a
+    :class:`Hull` with 26-connected components, the largest first.
+    """
+    silhouettes = np.asarray(silhouettes, dtype=bool)
+    if silhouettes.ndim != 3 or len(silhouettes) != len(rig):
+        raise InputError(f"need one silhouette per camera ({len(rig)}), got an array of shape {silhouettes.shape}",
+                         source="visual hull")
+    for camera, mask in zip(rig, silhouettes):
+        if mask.shape != (camera.height, camera.width):
+            raise InputError(f"the silhouette of {camera.name} is {mask.shape[1]}×{mask.shape[0]}, the camera "
+                             f"{camera.width}×{camera.height}", source="visual hull")
+    bounds = capture_bounds(rig) if bounds is None else np.asarray(bounds, dtype=float)
+    cells = _grid(bounds, coarse)
+    kept = _kept(cells.reshape(-1, 3), silhouettes, rig, tolerance).reshape(cells.shape[:3])
+    kept = ndimage.binary_dilation(kept, iterations=1)
+    steps = int(round(coarse / voxel))
+    fine_voxel = coarse / steps
+    offsets = (np.stack(np.meshgrid(*[np.arange(steps)] * 3, indexing="ij"), -1).reshape(-1, 3) + 0.5) \
+        * fine_voxel - coarse / 2
+    fine = (cells[kept][:, None, :] + offsets[None]).reshape(-1, 3)
+    points = fine[_kept(fine, silhouettes, rig, tolerance)]
+    return Hull(points, fine_voxel, _components(points, bounds[:, 0], fine_voxel))
+
+
+def _grid(bounds, step):
+    axes = [np.arange(low + step / 2, high, step) for low, high in bounds]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+
+
+def _kept(points, silhouettes, rig, tolerance):
+    seen, inside = _support(points, silhouettes, rig)
+    return (inside >= 2) & (inside >= seen - tolerance)
+
+
+def _components(points, origin, voxel):
+    """26-connected components of the voxels at ``points``, relabelled largest first."""
+    if not len(points):
+        return np.zeros(0, dtype=int)
+    index = np.floor((points - origin) / voxel).astype(int)
+    index -= index.min(0)
+    grid = np.zeros(index.max(0) + 1, dtype=bool)
+    grid[tuple(index.T)] = True
+    labelled, count = ndimage.label(grid, structure=np.ones((3, 3, 3)))
+    labels = labelled[tuple(index.T)] - 1
+    order = np.argsort(-np.bincount(labels, minlength=count), kind="stable")
+    rank = np.empty(count, dtype=int)
+    rank[order] = np.arange(count)
+    return rank[labels]
+
+
+def people(hull, min_volume=0.01, min_height=0.8):
+    """Components tall and big enough to be a person (0.01 m³ ≈ a tenth of a body; 0.8 m tall)."""
+    return [k for k, row in enumerate(hull.summary())
+            if row["volume_m3"] >= min_volume and row["z_max"] - row["z_min"] >= min_height]
+
+
+def choose_component(hull, near=None, candidates=None):
+    """The component to track: the one whose centroid is nearest ``near`` (x, y[, z]), else the largest."""
+    candidates = list(range(hull.n_components)) if candidates is None else list(candidates)
+    if not candidates:
+        raise InputError("the visual hull holds no person-sized component: check the silhouettes "
+                         "(contact sheet) and the calibration", source="visual hull")
+    if near is None:
+        return candidates[0]
+    near = np.asarray(near, dtype=float)
+    centroids = np.array([hull.component(k).mean(0)[:len(near)] for k in candidates])
+    return candidates[int(np.argmin(np.linalg.norm(centroids - near, axis=1)))]
+
+
+def projected_mask(points, camera, voxel, dilate_px=2):
+    """Where ``points`` (voxel centres) cover ``camera``'s image: each voxel drawn as a disc of its
+    projected size, then dilated by ``dilate_px`` (H×W bool)."""
+    mask = np.zeros((camera.height, camera.width), np.uint8)
+    if not len(points):
+        return mask.astype(bool)
+    pixels, depth = camera.project_with_depth(points)
+    front = depth > 0.05
+    radius = np.clip(np.ceil(camera.K[0, 0] * voxel * 0.75 / depth[front]), 1, 12).astype(int)
+    for (x, y), r in zip(np.round(pixels[front]).astype(int), radius):
+        cv2.circle(mask, (int(x), int(y)), int(r), 1, -1)
+    if dilate_px:
+        mask = cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * dilate_px + 1,) * 2))
+    return mask.astype(bool)
+
+
+def keep_component(silhouettes, rig, hull, k, dilate_px=3):
+    """Silhouettes (C×H×W) with only the pixels that component ``k`` of ``hull`` explains: the other
+    people and objects are masked out of every view before the likelihood sees them."""
+    chosen = hull.component(k)
+    return np.stack([mask & projected_mask(chosen, camera, hull.voxel, dilate_px)
+                     for mask, camera in zip(np.asarray(silhouettes, dtype=bool), rig)])
+
+
+def floor_height(hull, k=None, quantile=0.02):
+    """The floor under component ``k`` (all components when None): a low quantile of the hull's z."""
+    points = hull.points if k is None else hull.component(k)
+    if not len(points):
+        raise InputError("an empty visual hull has no floor", source="visual hull")
+    return float(np.quantile(points[:, 2], quantile)) - hull.voxel / 2
