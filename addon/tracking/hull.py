@@ -66,31 +66,33 @@ def _support(points, silhouettes, rig):
     return seen, inside
 
 
-def carve(silhouettes, rig, bounds=None, voxel=0.03, coarse=0.09, tolerance=0):
+def carve(silhouettes, rig, bounds=None, voxel=0.03, coarse=0.09, tolerance=0, min_views=3):
     """The visual hull of one frame's views (C×H×W bool, sized as ``rig``'s cameras).
 
     Carved at ``coarse`` first, then at ``voxel`` inside the kept coarse cells and their
-    neighbours. ``tolerance``: views that may miss a voxel (0: a strict hull). Returns a
-    :class:`Hull` with 26-connected components, the largest first.
+    neighbours. ``tolerance``: views that may miss a voxel (0: a strict hull); ``min_views``:
+    cameras that must see a voxel (fewer than all where the cameras' fields of view leave the
+    volume poorly constrained; capped at the number of cameras). Returns a :class:`Hull` with
+    26-connected components, the largest first.
     """
-    silhouettes = np.asarray(silhouettes, dtype=bool)
-    if silhouettes.ndim != 3 or len(silhouettes) != len(rig):
-        raise InputError(f"need one silhouette per camera ({len(rig)}), got an array of shape {silhouettes.shape}",
-                         source="visual hull")
+    if len(silhouettes) != len(rig):
+        raise InputError(f"need one silhouette per camera ({len(rig)}), got {len(silhouettes)}", source="visual hull")
     for camera, mask in zip(rig, silhouettes):
-        if mask.shape != (camera.height, camera.width):
-            raise InputError(f"the silhouette of {camera.name} is {mask.shape[1]}×{mask.shape[0]}, the camera "
-                             f"{camera.width}×{camera.height}", source="visual hull")
+        if np.shape(mask) != (camera.height, camera.width):
+            raise InputError(f"the silhouette of {camera.name} is {np.shape(mask)[1]}×{np.shape(mask)[0]}, the "
+                             f"camera {camera.width}×{camera.height}", source="visual hull")
+    silhouettes = [np.asarray(mask, dtype=bool) for mask in silhouettes]
     bounds = capture_bounds(rig) if bounds is None else np.asarray(bounds, dtype=float)
     cells = _grid(bounds, coarse)
-    kept = _kept(cells.reshape(-1, 3), silhouettes, rig, tolerance).reshape(cells.shape[:3])
+    min_views = max(2, min(min_views, len(rig)))
+    kept = _kept(cells.reshape(-1, 3), silhouettes, rig, tolerance, min_views).reshape(cells.shape[:3])
     kept = ndimage.binary_dilation(kept, iterations=1)
     steps = int(round(coarse / voxel))
     fine_voxel = coarse / steps
     offsets = (np.stack(np.meshgrid(*[np.arange(steps)] * 3, indexing="ij"), -1).reshape(-1, 3) + 0.5) \
         * fine_voxel - coarse / 2
     fine = (cells[kept][:, None, :] + offsets[None]).reshape(-1, 3)
-    points = fine[_kept(fine, silhouettes, rig, tolerance)]
+    points = fine[_kept(fine, silhouettes, rig, tolerance, min_views)]
     return Hull(points, fine_voxel, _components(points, bounds[:, 0], fine_voxel))
 
 
@@ -99,9 +101,9 @@ def _grid(bounds, step):
     return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
 
 
-def _kept(points, silhouettes, rig, tolerance):
+def _kept(points, silhouettes, rig, tolerance, min_views):
     seen, inside = _support(points, silhouettes, rig)
-    return (inside >= 2) & (inside >= seen - tolerance)
+    return (seen >= min_views) & (inside >= 2) & (inside >= seen - tolerance)
 
 
 def _components(points, origin, voxel):
@@ -120,10 +122,31 @@ def _components(points, origin, voxel):
     return rank[labels]
 
 
-def people(hull, min_volume=0.01, min_height=0.8):
-    """Components tall and big enough to be a person (0.01 m³ ≈ a tenth of a body; 0.8 m tall)."""
-    return [k for k, row in enumerate(hull.summary())
-            if row["volume_m3"] >= min_volume and row["z_max"] - row["z_min"] >= min_height]
+def people(hull, rig, silhouettes, min_volume=0.01, min_height=0.8, min_exclusive=0.2):
+    """Components that are people: tall and big enough (0.01 m³ ≈ a tenth of a body; 0.8 m tall),
+    and not *phantoms*.
+
+    With several people, view cones of different people intersect in volumes that every view
+    explains — phantoms of the hull. A component is real when some view shows silhouette pixels
+    that only it explains (at least ``min_exclusive`` of its projection there); a phantom's
+    pixels all belong to the others. The least exclusive component is dropped until every one
+    left is real. Returns component indices, the largest first.
+    """
+    candidates = [k for k, row in enumerate(hull.summary())
+                  if row["volume_m3"] >= min_volume and row["z_max"] - row["z_min"] >= min_height]
+    masks = {k: [projected_mask(hull.component(k), camera, hull.voxel, 0) & np.asarray(view, dtype=bool)
+                 for camera, view in zip(rig, silhouettes)] for k in candidates}
+    while candidates:
+        shares = []
+        for k in candidates:
+            others = [np.any([masks[j][c] for j in candidates if j != k] or [np.zeros_like(m)], axis=0)
+                      for c, m in enumerate(masks[k])]
+            shares.append(max((m & ~o).sum() / max(m.sum(), 1) for m, o in zip(masks[k], others)))
+        weakest = int(np.argmin(shares))
+        if shares[weakest] >= min_exclusive:
+            break
+        candidates.pop(weakest)
+    return candidates
 
 
 def choose_component(hull, near=None, candidates=None):
@@ -163,9 +186,11 @@ def keep_component(silhouettes, rig, hull, k, dilate_px=3):
                      for mask, camera in zip(np.asarray(silhouettes, dtype=bool), rig)])
 
 
-def floor_height(hull, k=None, quantile=0.02):
-    """The floor under component ``k`` (all components when None): a low quantile of the hull's z."""
+def floor_height(hull, k=None, lowest=5):
+    """The floor under component ``k`` (all components when None): the ``lowest``-th lowest voxel's
+    bottom (the feet are a few voxels of a person's thousands; one stray voxel does not count)."""
     points = hull.points if k is None else hull.component(k)
     if not len(points):
         raise InputError("an empty visual hull has no floor", source="visual hull")
-    return float(np.quantile(points[:, 2], quantile)) - hull.voxel / 2
+    rank = min(lowest, len(points)) - 1
+    return float(np.partition(points[:, 2], rank)[rank]) - hull.voxel / 2
