@@ -231,3 +231,25 @@ def test_track_from_footage_checks_first_and_scales_masks_with_the_cameras(tmp_p
     assert main(["track", "--footage", str(footage), "--calibration", str(wrong), "--init-pose",
                  str(take / "ground_truth.npz"), "--out", str(tmp_path / "refused")]) == 2
     assert "frames are 160×120, the calibration says 168×126" in capsys.readouterr().err
+
+
+@pytest.mark.bpy
+def test_prepare_silhouettes_operator(take, tmp_path):
+    bpy = pytest.importorskip("bpy")
+    import addon.ui
+    from addon.body.calibration_io import write_calibration
+
+    folder, rig, truth = take
+    calibration = tmp_path / "calib.toml"
+    write_calibration(calibration, rig, "pose2sim")
+    addon.ui.register()
+    try:
+        assert bpy.ops.articula.prepare_silhouettes(footage=str(folder), calibration=str(calibration),
+                                                    output=str(tmp_path / "out"), frames=20) == {"FINISHED"}
+        with pytest.raises(RuntimeError, match="choose the footage folder"):
+            bpy.ops.articula.prepare_silhouettes(calibration=str(calibration), output=str(tmp_path / "none"))
+    finally:
+        addon.ui.unregister()
+    masks = read_silhouettes(tmp_path / "out" / "cam_1" / "silhouette")
+    assert masks.shape == (20, H, W) and iou(masks[4], truth[4]) > 0.85
+    assert not (tmp_path / "none").exists()

@@ -561,7 +561,8 @@ def test_panel_lists_flagged_frames_and_buttons_jump_there(scene):
     np.testing.assert_allclose(arm.pose.bones["lelbow"].color.custom.normal, (1.0, 0.1, 0.05), atol=1.5 / 255)
 
     untracked = draw_track_panel(type("Context", (), {"scene": scene, "active_object": None})())
-    assert not any(entry[0] == "operator" and entry[1] != "articula.track" for entry in untracked)
+    assert not any(entry[0] == "operator" and entry[1] not in ("articula.track", "articula.prepare_silhouettes")
+                   for entry in untracked)
 
 
 # ---------------------------------------------------------------- the README's GUI path, button by button

@@ -272,6 +272,60 @@ a synthetic take and/or frames you marked, write it as .npz and make it the scen
         return {"FINISHED"}
 
 
+class ARTICULA_OT_prepare_silhouettes(bpy.types.Operator):
+    """Background-subtract the footage of the scene's cameras (or of a calibration file's): one video or image \
+folder per camera → silhouette folders, the plates used and a contact sheet to check them (the silhouettes command)"""
+
+    bl_idname = "articula.prepare_silhouettes"
+    bl_label = "Prepare Silhouettes"
+    bl_options = {"REGISTER"}
+
+    footage: StringProperty(name="Footage", subtype="DIR_PATH",
+                            description="Folder with one video (cam01.mp4) or image folder (cam01/) per camera")
+    calibration: StringProperty(name="Calibration", subtype="FILE_PATH",
+                                description="Calibration file; empty: the scene's cameras")
+    backgrounds: StringProperty(name="Plates", subtype="DIR_PATH",
+                                description="Folder of background plates <camera>.png; empty: estimated from the "
+                                            "footage (temporal median: someone still for over half the clip stays)")
+    output: StringProperty(name="Output", subtype="DIR_PATH", default="//silhouettes",
+                           description="Folder for the silhouettes, plates, calibration and contact sheet; "
+                                       "the Track dialog's Silhouettes folder")
+    width: IntProperty(name="Width", default=0, min=0, description="Silhouette width in pixels; 0: the footage's")
+    frames: IntProperty(name="Frames", default=0, min=0, description="Frames to prepare; 0: all")
+    size_policy: EnumProperty(name="Other Sizes", default="stop", items=[
+        ("stop", "Stop", "Frames of another size than calibrated stop with a message"),
+        ("scale", "Scale", "Scale the cameras to the frames (same aspect ratio)"),
+        ("crop", "Crop or Pad", "The frames are a centred crop or pad: the principal point moves")])
+
+    def invoke(self, context, event):
+        return context.window_manager.invoke_props_dialog(self)
+
+    def execute(self, context):
+        from ..blender.cameras import rig_from_blender
+        from ..body.calibration_io import read_calibration
+        from ..tracking.footage import prepare_silhouettes
+
+        output = bpy.path.abspath(self.output)
+        try:
+            if not self.footage:
+                raise InputError("choose the footage folder (one video or image folder per camera)",
+                                 source="Prepare Silhouettes")
+            rig = (read_calibration(bpy.path.abspath(self.calibration)) if self.calibration
+                   else rig_from_blender(context.scene))
+            summary = prepare_silhouettes(rig, bpy.path.abspath(self.footage), output,
+                                          backgrounds=bpy.path.abspath(self.backgrounds) or None,
+                                          width=self.width or None, count=self.frames or None,
+                                          size_policy=self.size_policy)
+        except (InputError, OSError) as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        flagged = [f"{name}: {camera['flag']}" for name, camera in summary["cameras"].items() if camera.get("flag")]
+        self.report({"WARNING"} if flagged else {"INFO"},
+                    f"{summary['frames']} frames × {len(summary['cameras'])} cameras in {output}; contact sheet "
+                    f"{summary['contact_sheet']}" + (f"; flagged: {'; '.join(flagged)}" if flagged else ""))
+        return {"FINISHED"}
+
+
 class ARTICULA_OT_jump_to_frame(bpy.types.Operator):
     """Go to this frame"""
 
@@ -323,6 +377,7 @@ class ARTICULA_PT_track(SidebarSubPanel, bpy.types.Panel):
 
     def draw(self, context):
         layout = self.layout
+        layout.operator(ARTICULA_OT_prepare_silhouettes.bl_idname, icon="IMAGE_ALPHA")
         layout.operator(ARTICULA_OT_track.bl_idname, icon="CON_TRACKTO")
         settings = getattr(context.scene, "articula_uncertainty", None)
         if settings is not None:
@@ -373,7 +428,8 @@ class ARTICULA_PT_track_detector(SidebarSubPanel, bpy.types.Panel):
         layout.label(text="RGB footage: the cameras' or the Track dialog's folder")
 
 
-classes = (ArticulaUncertaintySettings, ArticulaTrackSettings, ARTICULA_OT_track, ARTICULA_OT_train_skin_colour,
+classes = (ArticulaUncertaintySettings, ArticulaTrackSettings, ARTICULA_OT_prepare_silhouettes, ARTICULA_OT_track,
+           ARTICULA_OT_train_skin_colour,
            ARTICULA_OT_jump_to_frame, ARTICULA_OT_next_flagged_frame, ARTICULA_PT_track, ARTICULA_PT_track_detector)
 
 
