@@ -37,8 +37,8 @@ from addon.tracking.synth import (
     upper_body_camera,
     upper_body_take,
 )
+from addon.tracking.presets import UPPER_BODY_PARTICLES
 from addon.tracking.upper_body import (
-    PARTICLES,
     UPPER_BODY_JOINTS,
     DepthSequence,
     track_upper_body,
@@ -96,7 +96,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("bench_depth_out"))
     parser.add_argument("--width", type=int, default=160, help="depth image width (4:3), default 160×120")
-    parser.add_argument("--particles", default=",".join(map(str, PARTICLES)), help="torso,right,left (default %(default)s)")
+    parser.add_argument("--particles", default=",".join(map(str, UPPER_BODY_PARTICLES)), help="torso,right,left (default %(default)s)")
     parser.add_argument("--scale", type=float, default=1.0, help="subject size vs the tracker's default body")
     parser.add_argument("--variants", default="detector,hpf", help="detector (IK particles), hpf (no detections)")
     parser.add_argument("--given-pose", action="store_true", help="start from the true first pose (no online init)")

@@ -39,7 +39,7 @@ from addon.body.procedural import sequence  # noqa: E402
 from addon.body.skeleton import default_skeleton  # noqa: E402
 from addon.tracking.detection import FootageFrames, MultiViewPartDetector  # noqa: E402
 from addon.tracking.ik import effector_chain, effector_positions  # noqa: E402
-from addon.tracking.likelihood import CapsuleRenderer  # noqa: E402
+from addon.tracking.render import CapsuleRenderer  # noqa: E402
 from addon.tracking.observations import load_views  # noqa: E402
 from addon.tracking.presets import preset  # noqa: E402
 from addon.tracking.skin_colour import SKIN_PARTS, SkinColourModel, train_from_synth  # noqa: E402

@@ -29,7 +29,7 @@ from addon.body.calibration_io import read_calibration  # noqa: E402
 from addon.body.cameras import CameraRig, default_ring  # noqa: E402
 from addon.body.procedural import sequence  # noqa: E402
 from addon.body.skeleton import default_skeleton  # noqa: E402
-from addon.tracking.likelihood import CapsuleRenderer  # noqa: E402
+from addon.tracking.render import CapsuleRenderer  # noqa: E402
 from addon.tracking.observations import load_views  # noqa: E402
 from addon.tracking.presets import preset, preset_names  # noqa: E402
 from addon.tracking.synth import Noise, read_ground_truth, synthesise  # noqa: E402
@@ -82,7 +82,7 @@ def make_renderer(kind, skeleton, rig, workers):
     if kind == "capsule":
         return CapsuleRenderer(skeleton, rig), lambda: None
     from addon.body.body_mesh import tracking_body_mesh
-    from addon.tracking.likelihood import mesh_renderer
+    from addon.tracking.render import mesh_renderer
     from addon.tracking.render import FastRenderer
 
     if kind == "fast":

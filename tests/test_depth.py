@@ -11,16 +11,12 @@ from addon.body.cameras import CameraRig
 from addon.body.errors import InputError
 from addon.body.procedural import sequence
 from addon.body.skeleton import default_skeleton
-from addon.tracking.depth import (
-    DepthLikelihood,
-    DepthRegion,
-    MeshDepthRenderer,
-    depth_foreground,
-    read_depth,
-)
+from addon.tracking.depth import depth_foreground, read_depth
 from addon.tracking.filter import FilterConfig, Layer, LayeredParticleFilter
 from addon.tracking.geodesic import assign, fork_labels, geodesic_extrema
 from addon.tracking.ik import effector_chain, effector_positions
+from addon.tracking.likelihood import DepthLikelihood, Region
+from addon.tracking.render import MeshDepthRenderer
 from addon.tracking.synth import (
     DepthNoise,
     read_ground_truth,
@@ -110,7 +106,10 @@ def test_foreground_from_a_background_plate_and_a_range():
 
 # ------------------------------------------------------------------------------------------ likelihood
 class FlatRenderer:
-    """A toy renderer: every pose is a 20×20 square at depth pose[0] whose left edge is pose[1]."""
+    """A toy depth renderer: every pose is a 20×20 square at depth pose[0] whose left edge is pose[1]."""
+
+    def depth_and_joints(self, poses, lengths, boxes=None):
+        return self(poses, lengths, boxes), NoCollisions().joint_positions(poses, lengths)
 
     def __call__(self, poses, lengths, boxes=None):
         out = np.full((len(poses), 1, 120, 160), np.inf, np.float32)
@@ -141,7 +140,7 @@ def test_depth_cost_is_a_truncated_ssd_over_the_foreground():
     depth = np.full((120, 160), np.nan, np.float32)
     depth[50:70, 60:80] = 2.0  # the observed square, 400 px; everything else: no reading
     likelihood = toy_likelihood(depth, foreground=np.isfinite(depth), truncation=0.1)
-    full = DepthRegion([[0, 0, 160, 120]])
+    full = Region(np.array([[0, 0, 160, 120]]))
     costs = likelihood.cost(np.array([[2.0, 60], [2.05, 60], [2.5, 60], [2.0, 70], [2.0, 0]]), full)
     assert costs[0] == pytest.approx(0.0, abs=1e-6)
     assert costs[1] == pytest.approx(0.25, rel=1e-3)  # (0.05 / 0.1)² per pixel
@@ -155,11 +154,11 @@ def test_background_readings_must_stay_empty_and_boxes_restrict_the_cost():
     depth = np.full((120, 160), 4.0, np.float32)  # a wall everywhere …
     depth[50:70, 60:80] = 2.0  # … and the subject
     likelihood = toy_likelihood(depth, foreground=depth < 3.0)
-    full = DepthRegion([[0, 0, 160, 120]])
+    full = Region(np.array([[0, 0, 160, 120]]))
     costs = likelihood.cost(np.array([[2.0, 60], [2.0, 100]]), full)
     assert costs[0] == pytest.approx(0.0, abs=1e-6)
     assert costs[1] == pytest.approx(2.0, rel=1e-3)  # 400 px missed + 400 px over the wall, per 400 foreground px
-    left = DepthRegion([[0, 0, 90, 120]])  # the box sees the subject but not the model at x = 100
+    left = Region(np.array([[0, 0, 90, 120]]))  # the box sees the subject but not the model at x = 100
     assert likelihood.cost(np.array([[2.0, 100]]), left)[0] == pytest.approx(1.0, rel=1e-3)
 
 

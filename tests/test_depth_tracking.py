@@ -17,11 +17,11 @@ from addon.tracking.synth import (
     upper_body_camera,
     upper_body_take,
 )
+from addon.tracking.presets import upper_body_config
 from addon.tracking.upper_body import (
     UPPER_BODY_JOINTS,
     DepthSequence,
     track_upper_body,
-    upper_body_config,
     upper_body_mesh,
 )
 

@@ -193,7 +193,7 @@ def test_visual_hull_surface_and_visibility_of_a_sphere():
 
 
 class _Likelihood:
-    """A quadratic cost around a known pose (the filter only needs cost, log_weights, region, available)."""
+    """A quadratic cost around a known pose (an addon.tracking.likelihood.Likelihood)."""
 
     available = True
 
@@ -206,8 +206,11 @@ class _Likelihood:
     def log_weights(self, costs, beta=1.0):
         return -beta * 50.0 * costs
 
-    def region(self, joints, mean):
+    def region(self, joints, mean, descendants=True):
         return None
+
+    def joint_positions(self, states):
+        return SKELETON.joint_positions(states)
 
 
 def test_ik_particles_in_the_filter_and_the_share_they_earn():
@@ -268,7 +271,7 @@ class _StubDetector:
 
 
 def test_frame_guidance_handles_bad_detections():
-    from addon.tracking.likelihood import CapsuleRenderer
+    from addon.tracking.render import CapsuleRenderer
 
     rig = default_ring(4, width=160, height_px=120)
     pose = sequence(SKELETON, [("wave", 6)])[0][3]
@@ -314,7 +317,7 @@ def test_detector_driven_presets_and_config(tmp_path):
 
 
 def test_track_takes_rgb_images_and_an_image_detector(takes):
-    from addon.tracking.likelihood import CapsuleRenderer
+    from addon.tracking.render import CapsuleRenderer
     from addon.tracking.observations import load_views
     from addon.tracking.track import track
 

@@ -10,7 +10,7 @@ from addon.body.procedural import sequence
 from addon.body.skeleton import default_skeleton
 from addon.tracking.detection import Detections
 from addon.tracking.ik import effector_chain, effector_positions
-from addon.tracking.likelihood import CapsuleRenderer
+from addon.tracking.render import CapsuleRenderer
 from addon.tracking.presets import preset
 from addon.tracking.track import summary, track
 

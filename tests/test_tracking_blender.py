@@ -27,7 +27,7 @@ from addon.body.cameras import default_ring  # noqa: E402
 from addon.body.errors import InputError  # noqa: E402
 from addon.body.procedural import walk  # noqa: E402
 from addon.body.skeleton import default_skeleton  # noqa: E402
-from addon.tracking.likelihood import CapsuleRenderer  # noqa: E402
+from addon.tracking.render import CapsuleRenderer  # noqa: E402
 from addon.tracking.presets import preset  # noqa: E402
 from addon.tracking.review import LOW_SURVIVAL, heat_colours  # noqa: E402
 from addon.tracking.track import TrackResult, track  # noqa: E402

@@ -24,8 +24,12 @@ class Quadratic:
     def log_weights(self, costs, beta=1.0):
         return -beta * np.asarray(costs)
 
-    def region(self, joints, mean):
+    def region(self, joints, mean, descendants=True):
         return None
+
+    def joint_positions(self, states):
+        """The state itself as one 'joint' (D ≤ 3 here)."""
+        return np.atleast_2d(states)[:, None, :]
 
 
 def test_survival_rate_bounds():

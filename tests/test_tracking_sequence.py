@@ -7,7 +7,8 @@ from addon.body.cameras import default_ring
 from addon.body.errors import InputError
 from addon.body.procedural import walk
 from addon.body.skeleton import default_skeleton
-from addon.tracking.likelihood import SilhouetteLikelihood, CapsuleRenderer
+from addon.tracking.likelihood import SilhouetteLikelihood
+from addon.tracking.render import CapsuleRenderer
 from addon.tracking.presets import preset
 from addon.tracking.track import summary, track
 
@@ -122,7 +123,7 @@ def test_local_optimisation_refines_the_hierarchical_estimate(scene):
 def test_mesh_backend_tracks_through_the_render_interface(scene):
     pytest.importorskip("moderngl")
     from addon.body.body_mesh import default_body_mesh
-    from addon.tracking.likelihood import mesh_renderer
+    from addon.tracking.render import mesh_renderer
     from addon.tracking.render import FastRenderer
 
     skeleton, rig, renderer, silhouettes, truth, subject = scene

@@ -387,7 +387,7 @@ def tracking_scene(scene, folder, frames=4):
     from addon.body.cameras import default_ring
     from addon.body.intervals import Interval
     from addon.body.procedural import walk
-    from addon.tracking.likelihood import CapsuleRenderer
+    from addon.tracking.render import CapsuleRenderer
 
     skeleton = default_skeleton()
     rig = default_ring(3, width=160, height_px=120)

@@ -26,7 +26,15 @@ import bpy
 import numpy as np
 
 from ..body.errors import InputError
-from ..tracking.render import FAR, NEAR, empty_result, pinhole_vertices, posed_vertices, view_boxes
+from ..tracking.render import (
+    FAR,
+    NEAR,
+    empty_result,
+    pinhole_vertices,
+    posed_vertices,
+    silhouette_xor_counts,
+    view_boxes,
+)
 from .cameras import create_blender_camera
 
 SCENE_NAME = "Articula render"
@@ -162,6 +170,11 @@ class BlenderRenderer:
         """Silhouettes (and depth) of P poses in every camera of ``rig`` (:class:`RenderResult`)."""
         vertices = posed_vertices(poses, bone_lengths, mesh, skeleton)
         return self.render_vertices(vertices, mesh.triangles, rig, depth=depth, boxes=boxes)
+
+    def xor_counts(self, poses, bone_lengths, mesh, skeleton, rig, boxes, observed, kinematics=None):
+        """XOR pixel counts (P×C) of the box silhouettes against observed crops (counted in numpy)."""
+        silhouettes = self.render(poses, bone_lengths, mesh, skeleton, rig, boxes=boxes).silhouettes
+        return silhouette_xor_counts(silhouettes, observed)
 
     def render_vertices(self, vertices, triangles, rig, depth=False, boxes=None):
         """The same for posed world vertices (P×V×3) sharing the triangles (F×3)."""

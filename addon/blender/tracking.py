@@ -278,7 +278,7 @@ def scene_inputs(scene, armature, silhouettes_dir=None, renderer="capsule"):
     from pathlib import Path
 
     from ..body.body_mesh import tracking_body_mesh
-    from ..tracking.likelihood import CapsuleRenderer, mesh_renderer
+    from ..tracking.render import CapsuleRenderer, mesh_renderer
     from ..tracking.observations import load_views
     from .armature import read_pose
     from .cameras import rig_from_blender

@@ -361,7 +361,8 @@ def inside_silhouettes(points, silhouettes, rig, misses=0):
 
 class DetectionCostLikelihood:
     """C_rf = C_fg + κ·C_dd (eq. 3.35), C_dd the mean distance from each detection to its nearest
-    end-effector (eq. 3.34, capped at :data:`DD_CAP` so a stray detection adds a constant)."""
+    end-effector (eq. 3.34, capped at :data:`DD_CAP` so a stray detection adds a constant); a
+    :class:`addon.tracking.likelihood.Likelihood` over the wrapped one."""
 
     def __init__(self, likelihood, skeleton, bone_lengths, detections, chains, kappa, cap=DD_CAP):
         self.likelihood, self.skeleton, self.bone_lengths = likelihood, skeleton, bone_lengths
@@ -380,8 +381,11 @@ class DetectionCostLikelihood:
     def log_weights(self, costs, beta=1.0):
         return self.likelihood.log_weights(costs, beta)
 
-    def region(self, joints, mean_state):
-        return self.likelihood.region(joints, mean_state)
+    def region(self, joints, mean_state, descendants=True):
+        return self.likelihood.region(joints, mean_state, descendants)
+
+    def joint_positions(self, states):
+        return self.likelihood.joint_positions(states)
 
 
 class DetectionGuidance:

@@ -7,9 +7,16 @@ logarithmic schedules, or adapted to a target survival rate, eq. 3.17), normalis
 is the posterior mean (eq. 3.11), optionally refined by Powell's method: layered optimisation
 (§3.4.5).  Layers are DOF subsets χ_l whose union is the state (eq. 3.13); overlap is allowed.
 
-The likelihood is any object with ``cost(states, region) → (P,)``, ``log_weights(costs, β)``,
-``region(joints or None, mean_state)`` and ``available``; the engine holds no global state and draws every
-random number from the generator it is given.
+The likelihood is any :class:`addon.tracking.likelihood.Likelihood` (the multi-view silhouettes,
+the depth of one range sensor, the detection-refined cost, the bone-length cost); the guidance any
+:class:`Guidance`.  The engine holds no global state and draws every random number from the
+generator it is given.
+
+Partial-body layers (App. B.1): a layer may leave DOFs alone (``frozen``: no diffusion there,
+e.g. the other arm of the upper-body mode), evaluate only its own joints' box
+(``region_descendants`` False, e.g. the torso without the arms) and, with
+:attr:`FilterConfig.layer_estimates`, give the estimate of its own DOFs (eq. 3.11 over that
+layer's posterior, restricted around the heaviest particle's ``mode_joints``).
 
 Detector-driven layers (DD-HPF, §3.5.2): a layer naming ``effectors`` mixes IK particles into its
 propagation when the frame's *guidance* (:class:`addon.tracking.detection.DetectionGuidance`) has
@@ -20,6 +27,7 @@ C_fg + κ·C_dd (eq. 3.35, §3.6.5).  Without guidance these layers are plain HP
 """
 
 from dataclasses import dataclass, field, replace
+from typing import Protocol
 
 import numpy as np
 from scipy.optimize import minimize
@@ -41,6 +49,11 @@ class Layer:
     the opposite limbs: left/right hypotheses kept alive in the particle set.  ``effectors``
     (names) get IK particles from their detections and ``refine`` adds the detection cost
     (detector-driven filters; out of the repr, which fingerprints checkpoints, unless used).
+
+    Partial-body layers (App. B.1, out of the repr): ``frozen`` DOFs get no diffusion in this
+    layer (σ = 0 in Alg. 4's Σ_l), ``region_descendants`` False boxes only ``region_joints``
+    themselves, and ``mode_joints`` (joint indices) restrict the layer's estimate to the
+    particles whose joints lie within :attr:`FilterConfig.mode_radius` of the heaviest one's.
     """
 
     name: str
@@ -52,11 +65,19 @@ class Layer:
     mirror_dofs: tuple = ()
     effectors: tuple = field(default=(), repr=False)
     refine: bool = field(default=False, repr=False)
+    frozen: tuple = field(default=(), repr=False)
+    region_descendants: bool = field(default=True, repr=False)
+    mode_joints: tuple = field(default=(), repr=False)
 
 
 @dataclass(frozen=True)
 class FilterConfig:
-    """Everything that makes a variant: layers, diffusion, annealing, local optimisation."""
+    """Everything that makes a variant: layers, diffusion, annealing, local optimisation.
+
+    ``layer_estimates`` True takes each layer's DOFs from that layer's posterior (in layer
+    order, the last layer to bring a DOF in wins) instead of the final set's mean (eq. 3.11):
+    the torso of the upper-body mode is not averaged again over the arm layers' weights.
+    """
 
     layers: tuple
     sigma: np.ndarray
@@ -74,6 +95,8 @@ class FilterConfig:
     ik_share_step: float = field(default=0.05, repr=False)
     ik_min_share: float = field(default=0.25, repr=False)
     kappa: float = field(default=2.0, repr=False)
+    layer_estimates: bool = field(default=False, repr=False)
+    mode_radius: float = field(default=0.1, repr=False)
 
     def __post_init__(self):
         sigma = np.asarray(self.sigma, dtype=float)
@@ -101,7 +124,7 @@ class FilterConfig:
             if layer.particles < 1:
                 raise InputError(f"layer {layer.name!r} needs at least one particle", source="filter config",
                                  where="particles")
-            bad = [d for d in layer.dofs if not 0 <= d < len(sigma)]
+            bad = [d for d in layer.dofs + layer.frozen if not 0 <= d < len(sigma)]
             if bad:
                 raise InputError(f"layer {layer.name!r}: DOF indices {bad} outside the {len(sigma)}-D state",
                                  source="filter config", where="dofs")
@@ -187,7 +210,8 @@ def layer_sigmas(config):
     """Diffusion standard deviations per layer (L×D) by Alg. 4.
 
     A variable brought in by layer l' gets σ at l' and ν^(l−l')·σ at later layers (l' the most
-    recent layer that includes it); variables of later layers get 0.
+    recent layer that includes it); variables of later layers, and the layer's ``frozen`` ones,
+    get 0.
     """
     D = len(config.sigma)
     out = np.zeros((len(config.layers), D))
@@ -196,6 +220,7 @@ def layer_sigmas(config):
         last[list(layer.dofs)] = l
         seen = last >= 0
         out[l, seen] = config.sigma[seen] * config.decay ** (l - last[seen])
+        out[l, list(layer.frozen)] = 0.0
     return out
 
 
@@ -223,6 +248,21 @@ def survival_beta(log_likelihood, target, beta_max):
     return float(np.exp(lo))
 
 
+class Guidance(Protocol):
+    """One frame's detections as the engine uses them (DD-HPF, §3.5.2): the multi-view part
+    detections (:class:`addon.tracking.detection.DetectionGuidance`) or the geodesic extrema of
+    one depth image (:class:`addon.tracking.upper_body.GeodesicGuidance`)."""
+
+    def share(self, layer_index, default):
+        """The IK share α' = 1 − α of a layer, carried from the previous frame (``default`` at first)."""
+
+    def propose(self, layer, states, share, rng):
+        """IK particles (eq. 3.23): ``(states, IK mask (P,) bool or None for plain HPF, note)``."""
+
+    def refinement(self, likelihood, kappa):
+        """The refinement layer's likelihood (eq. 3.35) and a note: ``(likelihood, note)``."""
+
+
 class LayeredParticleFilter:
     """The layered particle filter of §3.4.2 on a D-dimensional box-bounded state."""
 
@@ -247,13 +287,14 @@ class LayeredParticleFilter:
     def step(self, particles, likelihood, rng, guidance=None):
         """Filter one frame: returns the new particle set, the estimate and diagnostics.
 
-        ``guidance`` (the frame's detections, see the module docstring) drives the layers with
-        effectors and the refinement layers; None runs them as plain layers.
+        ``guidance`` (the frame's detections, a :class:`Guidance`; see the module docstring)
+        drives the layers with effectors and the refinement layers; None runs them as plain layers.
         """
         config = self.config
         diagnostics = FrameDiagnostics(observed=bool(likelihood.available))
         filtered = np.ones(len(config.sigma), dtype=bool)  # at l = 0 the previous frame filtered all
         states, weights = particles.states, particles.weights
+        layer_estimates = []
         for l, layer in enumerate(config.layers):
             mean = weights @ states
             index = systematic_resample(weights, layer.particles, rng)
@@ -264,16 +305,17 @@ class LayeredParticleFilter:
                 states = self._mirror_hypotheses(states, layer, rng)
             if layer.propagate:
                 states = self._propagate(states, l, rng)
+            filtered = self.sigmas[l] > 0
             if not likelihood.available:
                 weights = np.full(len(states), 1.0 / len(states))
                 diagnostics.survival.append(1.0)
                 diagnostics.betas.append(0.0)
-                filtered = self.sigmas[l] > 0
+                layer_estimates.append(weights @ states)
                 continue
             ik, evaluator = None, likelihood
             if layer.effectors or layer.refine:
                 states, ik, evaluator = self._detector_driven(l, layer, states, likelihood, guidance, rng, diagnostics)
-            region = evaluator.region(layer.region_joints, mean)
+            region = evaluator.region(layer.region_joints, mean, layer.region_descendants)
             costs = evaluator.cost(states, region)
             diagnostics.evaluations += len(states)
             log_likelihood = evaluator.log_weights(costs, 1.0)
@@ -285,15 +327,36 @@ class LayeredParticleFilter:
             diagnostics.betas.append(float(beta))
             if ik is not None:
                 self._adapt_ik_share(l, weights, ik, guidance, diagnostics)
-            filtered = self.sigmas[l] > 0
+            layer_estimates.append(self._layer_estimate(layer, states, weights, likelihood))
         result = ParticleSet(states, weights)
         estimate = result.mean()
+        if config.layer_estimates:
+            for layer, layer_estimate in zip(config.layers, layer_estimates):
+                estimate[list(layer.dofs)] = layer_estimate[list(layer.dofs)]
         if config.local_opt and likelihood.available:
             optimised, used = self.local_optimisation(estimate, likelihood)
             diagnostics.evaluations += used
             result = ParticleSet(np.clip(states + (optimised - estimate), self.lower, self.upper), weights)
             estimate = optimised
         return result, estimate, diagnostics
+
+    def _layer_estimate(self, layer, states, weights, likelihood):
+        """A layer's posterior mean (eq. 3.11); with ``mode_joints``, over the particles whose joints
+        lie within ``mode_radius`` of the heaviest particle's (None unless ``layer_estimates``).
+
+        An arm's posterior is often bimodal — IK particles at a wrong detection against regular
+        particles at the arm, or an arm in front of against beside the chest — and the mean of two
+        modes' joint angles is a pose in neither (measured: a 0.25 m hand error in one frame of
+        the upper-body punches).  The particles themselves keep both modes for the next frame.
+        """
+        if not self.config.layer_estimates:
+            return None
+        if not layer.mode_joints:
+            return weights @ states
+        joints = likelihood.joint_positions(states)[:, list(layer.mode_joints)]
+        best = joints[np.argmax(weights)]
+        near = np.all(np.linalg.norm(joints - best, axis=-1) <= self.config.mode_radius, axis=1)
+        return (weights[near] / weights[near].sum()) @ states[near]
 
     def _detector_driven(self, l, layer, states, likelihood, guidance, rng, diagnostics):
         """IK particles and the refinement cost of one layer: (states, IK mask or None, likelihood)."""
@@ -325,7 +388,7 @@ class LayeredParticleFilter:
         Returns the best pose evaluated (never worse than the start) and the evaluations used.
         """
         scale = np.where(self.config.sigma > 0, self.config.sigma, 1.0)
-        region = likelihood.region(None, start)
+        region = likelihood.region(None, start, True)
         best = {"cost": np.inf, "pose": start, "count": 0}
 
         def objective(z):

@@ -1,4 +1,14 @@
-"""Costs and likelihood of pose particles against multi-view silhouettes (thesis §3.6).
+"""Costs and likelihoods of pose particles: multi-view silhouettes and range data (thesis §3.6, App. B.1).
+
+Every likelihood meets the :class:`Likelihood` protocol, which the particle filter
+(:class:`addon.tracking.filter.LayeredParticleFilter`) relies on: the silhouette likelihood
+(:class:`SilhouetteLikelihood`), the depth likelihood (:class:`DepthLikelihood`), the
+detection-refined cost (:class:`addon.tracking.detection.DetectionCostLikelihood`) and the
+bone-length cost of the anthropometric estimation (``addon.tracking.track``).  Renderers
+(:class:`addon.tracking.render.Renderer`, :class:`addon.tracking.render.DepthRenderer`) draw the
+model for them.
+
+Silhouettes:
 
 * foreground XOR normalised per view (eq. 3.27 / 3.32), restricted to per-view boxes ψ_v for the
   approximate partitioning of observations (eq. 3.33);
@@ -6,158 +16,68 @@
 * the cost → weight map ``w ∝ exp(−β·λ·C)`` (a monotone decreasing map, §3.4.1), computed in the
   log domain so annealing exponents β (eq. 3.16) multiply the cost.
 
-A *renderer* is any callable ``renderer(poses, bone_lengths, boxes=None) → P×C×H×W`` bool
-silhouettes: :class:`CapsuleRenderer` (limb capsules drawn with OpenCV, no mesh needed) or
-:func:`mesh_renderer` (the skinned body mesh through :mod:`addon.tracking.render`).
+Depth: Cost of a particle against one frame's depth in the per-layer boxes ψ_v (eq. 3.33 applied to
+eq. 3.28)::
+
+    C(x) = Σ_v  Σ_{u ∈ ψ_v, D_v(u) valid} min(|D_v(u) − M_v(u)|, τ)²  /  (τ² · max(ψ_vᵀF_v, 1 % of ψ_v))  + κ·ζ(x)
+
+``D`` is the observed depth with the background set to +∞, ``M`` the model's rendered depth
+(+∞ where the body is absent), ``F`` the observed foreground, ζ the collision depth (eq. 3.29).
+
+Choices (the thesis leaves them open):
+
+* **Truncation τ** (default 0.1 m): a pixel's residual is capped at τ, so a pixel where only
+  one of model and observation has the body costs τ², like one XOR pixel, and one wild reading
+  cannot outweigh the rest.  The cost is thus the foreground XOR of eq. 3.33 plus the depth
+  misfit of the pixels both cover — the two costs B.1 computes in one pass.  τ = 0.1 m is about
+  the thickness of a forearm: a limb in front of the torso (where silhouettes say nothing) is
+  still seen; it is well above the sensor noise (≈ 1.5 mm·z²) and the mismatch of a generic body.
+* **Normalisation**: by τ² times the foreground count in the box (as ψᵀZ in eq. 3.33), so the
+  cost reads as a fraction of the part's pixels explained wrongly, whatever the box size; boxes
+  with little foreground use 1 % of their area.  The thesis' 1/U is the same up to a constant
+  per frame.
+* **Collision weight κ** (default 0.3 per metre of penetration; the silhouette likelihood has 10):
+  depth already penalises a limb sunk into the torso (its pixels explain nothing), and a strong
+  sphere penalty rejects true poses where the limb spheres overlap: in the synthetic punches'
+  guard (fists at the chin, 7 cm into the head's sphere) κ = 10 gave the true pose a cost of
+  0.73 against 0.08 for poses with the hand 10–20 cm off; κ = 0.3 keeps the truth the minimum
+  (0.03 against ≥ 0.05).
+* **Missing depth** (0 or NaN, no reading) is left out of the sum: no evidence either way.
+  **Background** (a valid reading that is not the subject: beyond ``max_depth``, or not nearer
+  than the background plate by ``margin``) is +∞, which the model must leave empty.
 """
 
 from dataclasses import dataclass
+from typing import Protocol
 
-import cv2
 import numpy as np
 
 from ..body.errors import InputError
 
-# (from-joint, to-joint, radius in metres) of the default body's limb capsules
-DEFAULT_CAPSULES = (
-    ("pelvis", "spine", 0.13), ("spine", "neck", 0.13), ("neck", "head_top", 0.085),
-    ("spine", "lshoulder", 0.06), ("spine", "rshoulder", 0.06),
-    ("lshoulder", "lelbow", 0.045), ("rshoulder", "relbow", 0.045),
-    ("lelbow", "lwrist", 0.035), ("relbow", "rwrist", 0.035),
-    ("lwrist", "lhand", 0.035), ("rwrist", "rhand", 0.035),
-    ("pelvis", "lhip", 0.08), ("pelvis", "rhip", 0.08),
-    ("lhip", "lknee", 0.07), ("rhip", "rknee", 0.07),
-    ("lknee", "lankle", 0.05), ("rknee", "rankle", 0.05),
-    ("lankle", "ltoe", 0.04), ("rankle", "rtoe", 0.04),
-)
+BACKGROUND = 1.0e3  # metres: the stand-in for +inf in depth residuals (any |D − M| with one side absent exceeds τ)
 
 
-class CapsuleRenderer:
-    """A renderer drawing one capsule per limb segment in every camera (OpenCV thick lines).
+class Likelihood(Protocol):
+    """What the layered filter asks of an observation model (§3.4.1, eq. 3.33).
 
-    The projected radius of a capsule is ``f·r / z`` at the mean depth of its end points.  Used
-    where no mesh is wanted (tests, quick tracking) and as the sphere/capsule body of §3.6.3.
-    Output follows :mod:`addon.tracking.render`: view ``c``'s box fills ``[:, c, :h_c, :w_c]``.
+    ``available`` is False when the frame carries no evidence (the filter keeps its prediction
+    and flags the frame).
     """
 
-    chunk = 64
+    available: bool
 
-    def __init__(self, skeleton, rig, capsules=DEFAULT_CAPSULES):
-        self.skeleton = skeleton
-        self.cameras = list(rig)
-        self.starts = np.array([skeleton.joint_index[a] for a, _, _ in capsules])
-        self.ends = np.array([skeleton.joint_index[b] for _, b, _ in capsules])
-        self.radii = np.array([r for _, _, r in capsules])
-        self.full = np.array([[0, 0, c.width, c.height] for c in self.cameras])
+    def cost(self, states, region=None):
+        """Cost (P,) of P states, inside the region's boxes (None: the whole observation)."""
 
-    def __call__(self, poses, bone_lengths, boxes=None):
-        return self.draw_joints(self.skeleton.joint_positions(poses, bone_lengths), boxes)
+    def log_weights(self, costs, beta=1.0):
+        """Log of the annealed likelihood ``p(z|x)^β`` (eq. 3.16) of costs."""
 
-    def xor_counts(self, poses, bone_lengths, boxes, observed, kinematics=None):
-        """XOR pixel counts (P×C) of P poses against the observed box crops (C uint8 0/1 images);
-        ``kinematics``: their forward kinematics when the caller has it."""
-        if kinematics is None:
-            kinematics = self.skeleton.forward_kinematics(poses, bone_lengths)
-        return self.joint_xor_counts(kinematics.joint_positions, boxes, observed)
+    def region(self, joints, mean_state, descendants=True):
+        """The observation region of a layer's joints (None: the whole body) at the mean state (eq. 3.33);
+        ``descendants`` includes everything below the joints."""
 
-    def draw_joints(self, joints, boxes=None):
-        """Silhouettes of posed joint positions (P×J×3)."""
-        boxes = self.full if boxes is None else np.asarray(boxes, dtype=int)
-        heights, widths = boxes[:, 3] - boxes[:, 1], boxes[:, 2] - boxes[:, 0]
-        out = np.zeros((len(joints), len(self.cameras), max(heights.max(), 1), max(widths.max(), 1)), dtype=bool)
-        for c, p, canvas in self._draw(joints, boxes):
-            out[p, c, :heights[c], :widths[c]] = canvas.view(bool)
-        return out
-
-    def joint_xor_counts(self, joints, boxes, observed):
-        """XOR pixel counts (P×C) of posed joints against the observed box crops (C uint8 0/1 images),
-        without building the silhouette array: |M ⊕ S| = |M| + |S| − 2|M ∧ S|."""
-        counts = np.zeros((len(joints), len(self.cameras)))
-        sizes = [cv2.countNonZero(o) if o.size else 0 for o in observed]
-        for c, p, canvas in self._draw(joints, boxes):
-            counts[p, c] = cv2.countNonZero(canvas) + sizes[c] - 2 * cv2.countNonZero(cv2.bitwise_and(canvas, observed[c]))
-        return counts
-
-    def _draw(self, joints, boxes):
-        """Yield (camera, particle, canvas) with the particle's capsules drawn into its box (reused canvas)."""
-        for c, camera in enumerate(self.cameras):
-            h, w = boxes[c, 3] - boxes[c, 1], boxes[c, 2] - boxes[c, 0]
-            if h <= 0 or w <= 0:
-                continue
-            canvas = np.zeros((h, w), dtype=np.uint8)
-            pixels, depth = camera.project_with_depth(joints)
-            pixels = pixels - boxes[c, :2]
-            a, b = pixels[:, self.starts], pixels[:, self.ends]
-            z = np.maximum(0.5 * (depth[:, self.starts] + depth[:, self.ends]), 1e-3)
-            thickness = np.maximum(np.rint(2 * camera.K[0, 0] * self.radii / z), 1).astype(int).tolist()
-            a = np.rint(np.clip(a, -4 * camera.width, 4 * camera.width) * 16).astype(np.int64).tolist()
-            b = np.rint(np.clip(b, -4 * camera.width, 4 * camera.width) * 16).astype(np.int64).tolist()
-            for p in range(len(joints)):
-                canvas[:] = 0
-                for s in range(len(self.radii)):
-                    cv2.line(canvas, a[p][s], b[p][s], 1, thickness[p][s], cv2.LINE_8, 4)
-                yield c, p, canvas
-
-
-class MeshRenderer:
-    """The skinned body mesh as a likelihood renderer, through a backend of :mod:`addon.tracking.render`
-    (``backend.render(poses, bone_lengths, mesh, skeleton, rig, depth, boxes)``).
-
-    Calling it gives silhouettes (P×C×H×W); :meth:`xor_counts` gives the mismatch counts of
-    eq. 3.27 directly — on the GPU side when the backend can (:meth:`FastRenderer.xor_counts`),
-    otherwise from rendered silhouettes in chunks of :attr:`chunk` poses.  ``crop_here`` renders
-    whole views and crops the boxes in numpy (for backends whose own box renders are off by a
-    pixel: the Blender backend at 5.0.1).
-    """
-
-    chunk = 256
-
-    def __init__(self, mesh, skeleton, rig, backend, crop_here=False):
-        self.mesh, self.skeleton, self.rig, self.backend = mesh, skeleton, rig, backend
-        self.crop_here = crop_here
-
-    def __call__(self, poses, bone_lengths, boxes=None):
-        backend, mesh, skeleton, rig = self.backend, self.mesh, self.skeleton, self.rig
-        if not self.crop_here or boxes is None:
-            return backend.render(poses, bone_lengths, mesh, skeleton, rig, depth=False, boxes=boxes).silhouettes
-        whole = backend.render(poses, bone_lengths, mesh, skeleton, rig, depth=False).silhouettes
-        boxes = np.asarray(boxes, dtype=int)
-        out = np.zeros((len(whole), len(boxes), max((boxes[:, 3] - boxes[:, 1]).max(), 1),
-                        max((boxes[:, 2] - boxes[:, 0]).max(), 1)), dtype=bool)
-        for c, (x0, y0, x1, y1) in enumerate(boxes):
-            out[:, c, :y1 - y0, :x1 - x0] = whole[:, c, y0:y1, x0:x1]
-        return out
-
-    def xor_counts(self, poses, bone_lengths, boxes, observed, kinematics=None):
-        """XOR pixel counts (P×C) of P poses against the observed box crops (C 0/1 images);
-        ``kinematics``: their forward kinematics when the caller has it."""
-        if hasattr(self.backend, "xor_counts") and not self.crop_here:
-            return self.backend.xor_counts(poses, bone_lengths, self.mesh, self.skeleton, self.rig, boxes, observed,
-                                           kinematics=kinematics)
-        return rendered_xor_counts(self, poses, bone_lengths, boxes, observed)
-
-
-def mesh_renderer(mesh, skeleton, rig, backend, crop_here=False):
-    """A :class:`MeshRenderer` of ``mesh`` through ``backend``."""
-    return MeshRenderer(mesh, skeleton, rig, backend, crop_here)
-
-
-def rendered_xor_counts(renderer, poses, bone_lengths, boxes, observed):
-    """XOR pixel counts (P×C) from a renderer's silhouettes, drawn in chunks of ``renderer.chunk`` poses."""
-    lengths = np.asarray(bone_lengths, dtype=float)
-    counts = np.zeros((len(poses), len(observed)))
-    chunk = getattr(renderer, "chunk", 64)
-    for start in range(0, len(poses), chunk):
-        part = slice(start, start + chunk)
-        rendered = renderer(poses[part], lengths if lengths.ndim == 1 else lengths[part], boxes=boxes)
-        for v, crop in enumerate(observed):
-            h, w = crop.shape
-            if h == 0 or w == 0:
-                continue
-            mismatch = rendered[:, v, :h, :w] ^ (crop > 0)
-            counts[part, v] = mismatch.reshape(len(mismatch), -1).sum(axis=1)
-    return counts
-
+    def joint_positions(self, states):
+        """Joint positions (P×J×3) of P states at the model's bone lengths."""
 
 @dataclass(frozen=True)
 class Region:
@@ -194,14 +114,15 @@ class SilhouetteLikelihood:
         H, W = self.silhouettes.shape[1:]
         self.full = Region(np.tile(np.array([0, 0, W, H]), (len(rig), 1)))
 
-    def cost(self, poses, region=None, bone_lengths=None):
-        """Cost of P poses (P,): normalised XOR inside the boxes plus the collision penalty.
+    def cost(self, poses, region=None):
+        """Cost of P poses (P,): normalised XOR inside the boxes plus the collision penalty."""
+        return self.cost_at_lengths(poses, self.bone_lengths, region)
 
-        ``bone_lengths`` (J or P×J) overrides the model's lengths (anthropometric estimation).
-        """
+    def cost_at_lengths(self, poses, bone_lengths, region=None):
+        """:meth:`cost` with other bone lengths (J or P×J; the anthropometric estimation)."""
         poses = np.atleast_2d(poses)
         region = region or self.full
-        lengths = self.bone_lengths if bone_lengths is None else np.asarray(bone_lengths, dtype=float)
+        lengths = np.asarray(bone_lengths, dtype=float)
         kinematics = self.skeleton.forward_kinematics(poses, lengths)  # once: the renderer and ζ share it
         joints = kinematics.joint_positions
         views = [v for v in self.views if region.boxes[v, 2] > region.boxes[v, 0] and region.boxes[v, 3] > region.boxes[v, 1]]
@@ -211,10 +132,7 @@ class SilhouetteLikelihood:
         boxes[np.setdiff1d(np.arange(len(boxes)), views).astype(int)] = 0  # views without evidence: nothing to draw
         observed = [np.ascontiguousarray(self.silhouettes[v, y0:y1, x0:x1], np.uint8)
                     for v, (x0, y0, x1, y1) in enumerate(boxes)]
-        if hasattr(self.renderer, "xor_counts"):
-            counts = self.renderer.xor_counts(poses, lengths, boxes, observed, kinematics=kinematics)
-        else:
-            counts = rendered_xor_counts(self.renderer, poses, lengths, boxes, observed)
+        counts = self.renderer.xor_counts(poses, lengths, boxes, observed, kinematics=kinematics)
         xor = counts[:, views] @ (1.0 / normalisers[views]) if views else np.zeros(len(poses))
         return xor + self.collision_weight * self.skeleton.collision_depth(joints, lengths)
 
@@ -222,15 +140,102 @@ class SilhouetteLikelihood:
         """Log of the annealed likelihood ``p(z|x)^β = exp(−β·λ·C)`` (eq. 3.16)."""
         return -beta * self.scale * np.asarray(costs)
 
-    def region(self, joints, mean_pose):
+    def region(self, joints, mean_pose, descendants=True):
         """Boxes ψ_v around the projected 3D box of ``joints`` at the mean pose (eq. 3.33).
 
-        The 3D box encloses the joints of the layer and their descendants (``None``: the whole
-        body), grown by ``region_margin`` plus 0.3 × the part's longest bone (its anthropometric
-        size).  The whole-body box gives the full-image cost up to a constant (the silhouette
-        outside it), so every layer renders and compares only inside a box.
+        The 3D box encloses the joints of the layer and (with ``descendants``) everything below
+        them (``None``: the whole body), grown by ``region_margin`` plus 0.3 × the part's longest
+        bone (its anthropometric size).  The whole-body box gives the full-image cost up to a
+        constant (the silhouette outside it), so every layer renders and compares only inside a box.
         """
-        return Region(layer_boxes(self.skeleton, self.bone_lengths, self.rig, joints, mean_pose, self.region_margin))
+        return Region(layer_boxes(self.skeleton, self.bone_lengths, self.rig, joints, mean_pose, self.region_margin,
+                                  descendants))
+
+    def joint_positions(self, poses):
+        """Joint positions (P×J×3) at the model's bone lengths."""
+        return self.skeleton.joint_positions(poses, self.bone_lengths)
+
+
+class DepthLikelihood:
+    """The truncated depth SSD of pose particles against one frame (eq. 3.28, 3.33; module docstring).
+
+    A :class:`Likelihood`; ``available`` is False when no view has ``min_foreground``
+    foreground pixels (an empty or missing frame).
+
+    ``depth`` C×H×W (or H×W for one camera), metres, NaN/0 = no reading; ``foreground`` the
+    subject's pixels (default: every reading); ``renderer`` the model's depth, a
+    :class:`addon.tracking.render.DepthRenderer` (e.g. :class:`~addon.tracking.render.MeshDepthRenderer`).
+    """
+
+    def __init__(self, depth, skeleton, bone_lengths, renderer, rig, foreground=None, truncation=0.1, scale=20.0,
+                 collision_weight=0.3, region_margin=0.1, min_foreground=30):
+        depth = np.asarray(depth, dtype=np.float32)
+        if depth.ndim == 2:
+            depth = depth[None]
+        if depth.ndim != 3 or depth.shape[0] != len(rig):
+            raise InputError(f"expected {len(rig)} depth images (one per camera) of H×W, got shape {depth.shape}",
+                             source="depth")
+        for camera, image in zip(rig, depth):
+            if image.shape != (camera.height, camera.width):
+                raise InputError(f"depth image is {image.shape[1]}×{image.shape[0]}, the camera {camera.name!r} "
+                                 f"is {camera.width}×{camera.height}", source="depth")
+        if not truncation > 0:
+            raise InputError(f"the truncation τ must be positive metres, got {truncation}", source="depth likelihood")
+        valid = np.isfinite(depth) & (depth > 0)
+        foreground = valid if foreground is None else np.asarray(foreground, dtype=bool).reshape(depth.shape) & valid
+        self.valid = valid
+        self.foreground = foreground
+        self.target = np.where(foreground, depth, BACKGROUND).astype(np.float32)
+        self.skeleton, self.renderer, self.rig = skeleton, renderer, rig
+        self.bone_lengths = np.asarray(bone_lengths, dtype=float)
+        self.truncation, self.scale = float(truncation), float(scale)
+        self.collision_weight, self.region_margin = collision_weight, region_margin
+        counts = foreground.reshape(len(rig), -1).sum(axis=1)
+        self.views = np.flatnonzero(counts >= min_foreground)
+        self.available = len(self.views) > 0
+        self.full = Region(np.array([[0, 0, c.width, c.height] for c in rig]))
+
+    def cost(self, poses, region=None):
+        """Cost (P,) of P poses inside the region's boxes."""
+        return self.cost_at_lengths(poses, self.bone_lengths, region)
+
+    def cost_at_lengths(self, poses, bone_lengths, region=None):
+        """:meth:`cost` with other bone lengths (J or P×J)."""
+        poses = np.atleast_2d(poses)
+        region = region or self.full
+        lengths = np.asarray(bone_lengths, dtype=float)
+        views = [v for v in self.views if region.boxes[v, 2] > region.boxes[v, 0] and region.boxes[v, 3] > region.boxes[v, 1]]
+        if views:
+            rendered, joints = self.renderer.depth_and_joints(poses, lengths, boxes=region.boxes)
+        else:
+            joints = self.skeleton.joint_positions(poses, lengths)
+        total = self.collision_weight * self.skeleton.collision_depth(joints, lengths)
+        if not views:
+            return total
+        tau2 = self.truncation ** 2
+        for v in views:
+            x0, y0, x1, y1 = region.boxes[v]
+            target = self.target[v, y0:y1, x0:x1]
+            valid = self.valid[v, y0:y1, x0:x1].ravel().astype(np.float32)
+            normaliser = max(float(self.foreground[v, y0:y1, x0:x1].sum()), 0.01 * target.size, 1.0)
+            model = rendered[:, v, :y1 - y0, :x1 - x0]
+            model = np.where(np.isfinite(model), model, np.float32(BACKGROUND))
+            residual = np.minimum(np.abs(model - target), np.float32(self.truncation))
+            total = total + (residual * residual).reshape(len(poses), -1) @ valid / (tau2 * normaliser)
+        return total
+
+    def log_weights(self, costs, beta=1.0):
+        """Log of the annealed likelihood ``exp(−β·λ·C)`` (eq. 3.16)."""
+        return -beta * self.scale * np.asarray(costs)
+
+    def region(self, joints, mean_pose, descendants=True):
+        """Boxes ψ_v of a layer's joints (None: the whole body) at the mean pose (:func:`layer_boxes`)."""
+        return Region(layer_boxes(self.skeleton, self.bone_lengths, self.rig, joints, mean_pose,
+                                  self.region_margin, descendants))
+
+    def joint_positions(self, poses):
+        """Joint positions (P×J×3) at the model's bone lengths."""
+        return self.skeleton.joint_positions(poses, self.bone_lengths)
 
 
 def layer_boxes(skeleton, bone_lengths, rig, joints, mean_pose, margin, descendants=True):

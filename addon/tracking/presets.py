@@ -17,10 +17,17 @@ is ``evaluations=4000``); DD-HPF+5+1 filters each arm's shoulder and elbow in on
 (the thesis' 6 × 500 is ``evaluations=3000``).  κ = 2 per metre: every detection 5 cm from its
 nearest end-effector costs as much as an XOR of a tenth of one view's silhouette; 0 and 5 gave
 no better joints on benchmarks/bench_detection.py, and the effector error was lowest at 2.
+
+The upper-body depth preset (App. B.1, :func:`upper_body_config`): torso, right arm, left arm at
+100/70/70 particles, for one range sensor (:func:`addon.tracking.upper_body.track_upper_body`).
+
+Every preset registers here once (:func:`register`): :data:`PRESETS` maps its name to how it is
+built and which observations it tracks, and everything that lists presets (the CLI's choices,
+the add-on's filter menu) reads :func:`preset_names`.
 """
 
 import tomllib
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -28,9 +35,9 @@ import numpy as np
 from ..body.errors import InputError
 from .filter import FilterConfig, Layer
 
-PRESETS = ("SIR", "APF", "APF-AD", "HPF", "APO-HPF", "DD-HPF", "DD-HPF+", "DD-HPF+5+1")
 LOCAL_OPT = "+LocalOpt"
 EVALUATIONS = 3500
+OBSERVATIONS = ("silhouettes", "depth")
 
 HIERARCHY = (
     ("global", ("pelvis", "spine", "neck")),
@@ -56,9 +63,38 @@ BASE_SIGMA = {"root_t": 0.04, "root_r": 0.06, "spine": 0.06, "neck": 0.08, "shou
               "hip": 0.15, "knee": 0.2, "ankle": 0.15}
 
 
-def preset_names():
-    """Every preset, with and without local optimisation."""
-    return [name + suffix for name in PRESETS for suffix in ("", LOCAL_OPT)]
+@dataclass(frozen=True)
+class Preset:
+    """A registered preset: ``build(skeleton, mirror_share) → FilterConfig`` at ``evaluations``
+    per frame, for ``observations`` (multi-view ``silhouettes`` or one camera's ``depth``)."""
+
+    name: str
+    build: object
+    evaluations: int = EVALUATIONS
+    observations: str = "silhouettes"
+
+
+PRESETS = {}
+
+
+def register(name, evaluations=EVALUATIONS, observations="silhouettes"):
+    """Decorator: register ``build(skeleton, mirror_share) → FilterConfig`` as preset ``name``."""
+    if observations not in OBSERVATIONS:
+        raise ValueError(f"observations must be one of {OBSERVATIONS}, got {observations!r}")
+
+    def decorate(build):
+        if name in PRESETS or name.endswith(LOCAL_OPT):
+            raise ValueError(f"preset name {name!r} is taken or ends with {LOCAL_OPT!r}")
+        PRESETS[name] = Preset(name, build, evaluations, observations)
+        return build
+
+    return decorate
+
+
+def preset_names(observations="silhouettes"):
+    """Every preset for ``observations``, with and without local optimisation (registration order)."""
+    return [name + suffix for name, entry in PRESETS.items() if entry.observations == observations
+            for suffix in ("", LOCAL_OPT)]
 
 
 def base_sigma(skeleton):
@@ -111,31 +147,127 @@ def detector_driven_layers(skeleton, name, mirror_share=MIRROR_SHARE):
     return layers
 
 
-def preset(name, skeleton, evaluations=EVALUATIONS, mirror_share=MIRROR_SHARE):
-    """A :class:`FilterConfig` for a preset name (``"HPF"``, ``"APO-HPF+LocalOpt"`` …);
-    ``mirror_share`` of the particles carry swapped limbs in the hierarchical upper-limb layers."""
+@register("SIR")
+def _sir(skeleton, mirror_share):
+    return FilterConfig((Layer("all", tuple(range(skeleton.n_dofs)), 3500),), base_sigma(skeleton))
+
+
+def _annealed(skeleton, adaptive):
+    layers = (Layer("annealing 0", tuple(range(skeleton.n_dofs)), 250),) + tuple(
+        Layer(f"annealing {l}", (), 250) for l in range(1, 14))
+    return FilterConfig(layers, base_sigma(skeleton), decay=0.8, annealing="survival", survival_target=0.5,
+                        diffusion="adaptive" if adaptive else "gaussian", adaptive_alpha=0.2)
+
+
+@register("APF")
+def _apf(skeleton, mirror_share):
+    return _annealed(skeleton, False)
+
+
+@register("APF-AD")
+def _apf_ad(skeleton, mirror_share):
+    return _annealed(skeleton, True)
+
+
+def _hierarchical(layers, skeleton):
+    return FilterConfig(tuple(layers), base_sigma(skeleton), decay=0.5, annealing="survival", survival_target=0.3)
+
+
+@register("HPF")
+def _hpf(skeleton, mirror_share):
+    return _hierarchical(hierarchical_layers(skeleton, 500, False, mirror_share), skeleton)
+
+
+@register("APO-HPF")
+def _apo_hpf(skeleton, mirror_share):
+    return _hierarchical(hierarchical_layers(skeleton, 437, True, mirror_share)
+                         + [Layer("full body", (), 437, propagate=False)], skeleton)
+
+
+@register("DD-HPF")
+def _dd_hpf(skeleton, mirror_share):
+    return _hierarchical(detector_driven_layers(skeleton, "DD-HPF", mirror_share), skeleton)
+
+
+@register("DD-HPF+")
+def _dd_hpf_refined(skeleton, mirror_share):
+    return _hierarchical(detector_driven_layers(skeleton, "DD-HPF+", mirror_share), skeleton)
+
+
+@register("DD-HPF+5+1")
+def _dd_hpf_arms(skeleton, mirror_share):
+    return _hierarchical(detector_driven_layers(skeleton, "DD-HPF+5+1", mirror_share), skeleton)
+
+
+# --------------------------------------------------------------------------------------- upper body, depth
+# (layer, joints whose DOFs it brings in, joints whose boxes it evaluates: the torso's own joints —
+# the box of B.1, about a quarter of the image — and each arm's subtree)
+UPPER_BODY_LAYERS = (("torso", ("pelvis", "spine", "neck"), ("pelvis", "spine", "neck", "head_top", "lshoulder",
+                                                             "rshoulder")),
+                     ("right arm", ("rshoulder", "relbow"), ("rshoulder",)),
+                     ("left arm", ("lshoulder", "lelbow"), ("lshoulder",)))
+UPPER_BODY_EFFECTORS = {"right arm": "rhand", "left arm": "lhand"}
+UPPER_BODY_PARTICLES = (100, 70, 70)
+ARM_SIGMA = 0.2  # radians per frame for shoulders and elbows (the presets' base σ)
+MODE_RADIUS = 0.1  # metres: an arm's estimate averages the particles this close to the heaviest one (elbow, hand)
+
+
+def upper_body_config(skeleton, particles=UPPER_BODY_PARTICLES, survival_target=0.3, decay=0.3, arm_sigma=ARM_SIGMA):
+    """The three layers of App. B (torso, right arm, left arm) as a :class:`FilterConfig`.
+
+    Torso: global translation and rotation, spine and neck; the legs' DOFs join it with σ = 0
+    (not tracked), and it evaluates the box of its own joints and the head (not the arms).  Each
+    arm: shoulder and elbow (σ = ``arm_sigma``), its subtree's box, IK particles towards its hand
+    (eq. 3.23; share ±0.1 per frame within [0.25, 0.75]), and the estimate from the particles
+    near its heaviest elbow and hand (``mode_joints``).  β adapts to a survival rate of
+    ``survival_target`` as the HPF presets; the arm layers go on diffusing the torso by ν =
+    ``decay`` times its σ (Alg. 4), but never the other arm (``frozen``): the arms are siblings
+    below the torso, and diffusing one where only the other's box is evaluated would only blur
+    its posterior (measured: the waving hand lost in the left-arm layer).  Each DOF's estimate
+    comes from the layer that brings it in (``layer_estimates``).
+    """
+    missing = [j for _, joints, _ in UPPER_BODY_LAYERS for j in joints if j not in skeleton.joint_index]
+    if missing:
+        raise InputError(f"the upper-body mode needs the joints {', '.join(missing)}", source="skeleton")
+    if len(particles) != len(UPPER_BODY_LAYERS) or min(particles) < 1:
+        raise InputError(f"give one positive particle count per layer ({len(UPPER_BODY_LAYERS)}), got {particles}",
+                         source="upper-body config", where="particles")
+    index = skeleton.joint_index
+    sigma = base_sigma(skeleton)
+    dofs = [[int(d) for j in joints for d in skeleton.joint_dofs(j)] for _, joints, _ in UPPER_BODY_LAYERS]
+    for arm in dofs[1:]:
+        sigma[arm] = arm_sigma
+    rest = [d for d in range(skeleton.n_dofs) if not any(d in layer for layer in dofs)]
+    sigma[rest] = 0.0
+    dofs[0] += rest
+    layers = [Layer("torso", tuple(dofs[0]), int(particles[0]), tuple(index[j] for j in UPPER_BODY_LAYERS[0][2]),
+                    region_descendants=False)]
+    for l, (name, _, region) in enumerate(UPPER_BODY_LAYERS[1:], start=1):
+        hand = UPPER_BODY_EFFECTORS[name]
+        layers.append(Layer(name, tuple(dofs[l]), int(particles[l]), tuple(index[j] for j in region),
+                            effectors=(hand,), frozen=tuple(dofs[3 - l]),
+                            mode_joints=(index[f"{hand[0]}elbow"], index[hand])))
+    return FilterConfig(tuple(layers), sigma, decay=decay, annealing="survival", survival_target=survival_target,
+                        ik_share=0.5, ik_share_step=0.1, ik_min_share=0.25, layer_estimates=True,
+                        mode_radius=MODE_RADIUS)
+
+
+@register("UB-Depth", evaluations=sum(UPPER_BODY_PARTICLES), observations="depth")
+def _upper_body_depth(skeleton, mirror_share):
+    return upper_body_config(skeleton)
+
+
+def preset(name, skeleton, evaluations=None, mirror_share=MIRROR_SHARE):
+    """A :class:`FilterConfig` for a registered preset name (``"HPF"``, ``"APO-HPF+LocalOpt"`` …) at
+    ``evaluations`` per frame (None: the preset's own budget); ``mirror_share`` of the particles
+    carry swapped limbs in the hierarchical upper-limb layers."""
     base, local = (name[:-len(LOCAL_OPT)], True) if name.endswith(LOCAL_OPT) else (name, False)
     if base not in PRESETS:
-        raise InputError(f"unknown preset {name!r}; known: {', '.join(preset_names())}", source="preset")
-    every = tuple(range(skeleton.n_dofs))
-    sigma = base_sigma(skeleton)
-    if base == "SIR":
-        config = FilterConfig((Layer("all", every, 3500),), sigma)
-    elif base in ("APF", "APF-AD"):
-        layers = (Layer("annealing 0", every, 250),) + tuple(Layer(f"annealing {l}", (), 250) for l in range(1, 14))
-        config = FilterConfig(layers, sigma, decay=0.8, annealing="survival", survival_target=0.5,
-                              diffusion="adaptive" if base == "APF-AD" else "gaussian", adaptive_alpha=0.2)
-    elif base == "HPF":
-        config = FilterConfig(tuple(hierarchical_layers(skeleton, 500, False, mirror_share)), sigma, decay=0.5,
-                              annealing="survival", survival_target=0.3)
-    elif base.startswith("DD-"):
-        config = FilterConfig(tuple(detector_driven_layers(skeleton, base, mirror_share)), sigma, decay=0.5,
-                              annealing="survival", survival_target=0.3)
-    else:
-        layers = hierarchical_layers(skeleton, 437, True, mirror_share) + [Layer("full body", (), 437, propagate=False)]
-        config = FilterConfig(tuple(layers), sigma, decay=0.5, annealing="survival", survival_target=0.3)
-    config = replace(config, local_opt=local)
-    return config if evaluations == EVALUATIONS else config.with_budget(evaluations)
+        known = [n for observations in OBSERVATIONS for n in preset_names(observations)]
+        raise InputError(f"unknown preset {name!r}; known: {', '.join(known)}", source="preset")
+    entry = PRESETS[base]
+    config = replace(entry.build(skeleton, mirror_share), local_opt=local)
+    return config if evaluations in (None, entry.evaluations) else config.with_budget(evaluations)
 
 
 def load_config(path, skeleton):
@@ -153,7 +285,8 @@ def load_config(path, skeleton):
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except (OSError, tomllib.TOMLDecodeError) as exc:
         raise InputError(f"cannot read the configuration: {exc}", source=path) from None
-    config = preset(data.pop("preset", "HPF"), skeleton, int(data.pop("evaluations", EVALUATIONS)),
+    evaluations = data.pop("evaluations", None)
+    config = preset(data.pop("preset", "HPF"), skeleton, None if evaluations is None else int(evaluations),
                     float(data.pop("mirror_share", MIRROR_SHARE)))
     sigma = config.sigma.copy()
     for dof, value in data.pop("sigma", {}).items():

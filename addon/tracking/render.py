@@ -19,6 +19,12 @@ Conventions shared by every backend:
   the output for the partitioned likelihood, share one array: view ``c`` fills
   ``[:, c, :h_c, :w_c]`` where ``result.sizes[c] = (h_c, w_c)``; the padding is background.
 
+The likelihoods (:mod:`addon.tracking.likelihood`) see renderers through two contracts, declared
+as protocols: :class:`Renderer` (silhouettes and their XOR counts against observed crops, e.g.
+:class:`CapsuleRenderer`, :class:`MeshRenderer`) and :class:`DepthRenderer` (depth and the joints
+of the same forward kinematics, :class:`MeshDepthRenderer`); both draw through a
+:class:`RenderBackend`.
+
 Backends: :class:`FastRenderer` here (OpenGL on Mesa's llvmpipe through moderngl: all particles of a
 view drawn as the tiles of one mosaic in a single draw call, App. B.1) and the Blender Workbench
 backend in :mod:`addon.blender.render_backend`.
@@ -35,7 +41,9 @@ import multiprocessing
 import os
 import tempfile
 from dataclasses import dataclass
+from typing import Protocol
 
+import cv2
 import numpy as np
 
 from ..body.errors import InputError
@@ -521,3 +529,209 @@ def closed_outward(vertices, triangles):
         return False
     a, b, c = (vertices[triangles[:, k]].astype(np.float64) for k in range(3))
     return bool(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() > 0)
+
+
+class RenderBackend(Protocol):
+    """What draws a mesh: :class:`FastRenderer`, or the Blender Workbench backend."""
+
+    def render(self, poses, bone_lengths, mesh, skeleton, rig, depth=False, boxes=None):
+        """A :class:`RenderResult` of P poses of the skinned ``mesh`` in every view (or box)."""
+
+    def render_vertices(self, vertices, triangles, rig, depth=False, boxes=None):
+        """A :class:`RenderResult` of posed vertices (P×V×3)."""
+
+    def xor_counts(self, poses, bone_lengths, mesh, skeleton, rig, boxes, observed, kinematics=None):
+        """XOR pixel counts (P×C) of the rendered silhouettes against observed box crops."""
+
+
+class Renderer(Protocol):
+    """Model silhouettes of pose particles, as the silhouette likelihood (eq. 3.27) needs them."""
+
+    chunk: int
+
+    def __call__(self, poses, bone_lengths, boxes=None):
+        """P×C×H×W bool silhouettes; view ``c``'s box fills ``[:, c, :h_c, :w_c]``."""
+
+    def xor_counts(self, poses, bone_lengths, boxes, observed, kinematics=None):
+        """XOR pixel counts (P×C) against the observed box crops (C uint8 0/1 images);
+        ``kinematics``: the poses' forward kinematics when the caller has it."""
+
+
+class DepthRenderer(Protocol):
+    """Model depth of pose particles, as the depth likelihood (eq. 3.28) needs it."""
+
+    def __call__(self, poses, bone_lengths, boxes=None):
+        """P×C×H×W float32 camera-frame z (inf = no body)."""
+
+    def depth_and_joints(self, poses, bone_lengths, boxes=None):
+        """The depth and the joint positions (P×J×3) of the one forward-kinematics pass it skins with."""
+
+
+# (from-joint, to-joint, radius in metres) of the default body's limb capsules
+DEFAULT_CAPSULES = (
+    ("pelvis", "spine", 0.13), ("spine", "neck", 0.13), ("neck", "head_top", 0.085),
+    ("spine", "lshoulder", 0.06), ("spine", "rshoulder", 0.06),
+    ("lshoulder", "lelbow", 0.045), ("rshoulder", "relbow", 0.045),
+    ("lelbow", "lwrist", 0.035), ("relbow", "rwrist", 0.035),
+    ("lwrist", "lhand", 0.035), ("rwrist", "rhand", 0.035),
+    ("pelvis", "lhip", 0.08), ("pelvis", "rhip", 0.08),
+    ("lhip", "lknee", 0.07), ("rhip", "rknee", 0.07),
+    ("lknee", "lankle", 0.05), ("rknee", "rankle", 0.05),
+    ("lankle", "ltoe", 0.04), ("rankle", "rtoe", 0.04),
+)
+
+
+class CapsuleRenderer:
+    """A renderer drawing one capsule per limb segment in every camera (OpenCV thick lines).
+
+    The projected radius of a capsule is ``f·r / z`` at the mean depth of its end points.  Used
+    where no mesh is wanted (tests, quick tracking) and as the sphere/capsule body of §3.6.3.
+    Output follows :mod:`addon.tracking.render`: view ``c``'s box fills ``[:, c, :h_c, :w_c]``.
+    """
+
+    chunk = 64
+
+    def __init__(self, skeleton, rig, capsules=DEFAULT_CAPSULES):
+        self.skeleton = skeleton
+        self.cameras = list(rig)
+        self.starts = np.array([skeleton.joint_index[a] for a, _, _ in capsules])
+        self.ends = np.array([skeleton.joint_index[b] for _, b, _ in capsules])
+        self.radii = np.array([r for _, _, r in capsules])
+        self.full = np.array([[0, 0, c.width, c.height] for c in self.cameras])
+
+    def __call__(self, poses, bone_lengths, boxes=None):
+        return self.draw_joints(self.skeleton.joint_positions(poses, bone_lengths), boxes)
+
+    def xor_counts(self, poses, bone_lengths, boxes, observed, kinematics=None):
+        """XOR pixel counts (P×C) of P poses against the observed box crops (C uint8 0/1 images);
+        ``kinematics``: their forward kinematics when the caller has it."""
+        if kinematics is None:
+            kinematics = self.skeleton.forward_kinematics(poses, bone_lengths)
+        return self.joint_xor_counts(kinematics.joint_positions, boxes, observed)
+
+    def draw_joints(self, joints, boxes=None):
+        """Silhouettes of posed joint positions (P×J×3)."""
+        boxes = self.full if boxes is None else np.asarray(boxes, dtype=int)
+        heights, widths = boxes[:, 3] - boxes[:, 1], boxes[:, 2] - boxes[:, 0]
+        out = np.zeros((len(joints), len(self.cameras), max(heights.max(), 1), max(widths.max(), 1)), dtype=bool)
+        for c, p, canvas in self._draw(joints, boxes):
+            out[p, c, :heights[c], :widths[c]] = canvas.view(bool)
+        return out
+
+    def joint_xor_counts(self, joints, boxes, observed):
+        """XOR pixel counts (P×C) of posed joints against the observed box crops (C uint8 0/1 images),
+        without building the silhouette array: |M ⊕ S| = |M| + |S| − 2|M ∧ S|."""
+        counts = np.zeros((len(joints), len(self.cameras)))
+        sizes = [cv2.countNonZero(o) if o.size else 0 for o in observed]
+        for c, p, canvas in self._draw(joints, boxes):
+            counts[p, c] = cv2.countNonZero(canvas) + sizes[c] - 2 * cv2.countNonZero(cv2.bitwise_and(canvas, observed[c]))
+        return counts
+
+    def _draw(self, joints, boxes):
+        """Yield (camera, particle, canvas) with the particle's capsules drawn into its box (reused canvas)."""
+        for c, camera in enumerate(self.cameras):
+            h, w = boxes[c, 3] - boxes[c, 1], boxes[c, 2] - boxes[c, 0]
+            if h <= 0 or w <= 0:
+                continue
+            canvas = np.zeros((h, w), dtype=np.uint8)
+            pixels, depth = camera.project_with_depth(joints)
+            pixels = pixels - boxes[c, :2]
+            a, b = pixels[:, self.starts], pixels[:, self.ends]
+            z = np.maximum(0.5 * (depth[:, self.starts] + depth[:, self.ends]), 1e-3)
+            thickness = np.maximum(np.rint(2 * camera.K[0, 0] * self.radii / z), 1).astype(int).tolist()
+            a = np.rint(np.clip(a, -4 * camera.width, 4 * camera.width) * 16).astype(np.int64).tolist()
+            b = np.rint(np.clip(b, -4 * camera.width, 4 * camera.width) * 16).astype(np.int64).tolist()
+            for p in range(len(joints)):
+                canvas[:] = 0
+                for s in range(len(self.radii)):
+                    cv2.line(canvas, a[p][s], b[p][s], 1, thickness[p][s], cv2.LINE_8, 4)
+                yield c, p, canvas
+
+
+class MeshRenderer:
+    """The skinned body mesh as a likelihood renderer, through a backend of :mod:`addon.tracking.render`
+    (``backend.render(poses, bone_lengths, mesh, skeleton, rig, depth, boxes)``).
+
+    Calling it gives silhouettes (P×C×H×W); :meth:`xor_counts` gives the mismatch counts of
+    eq. 3.27 directly through the backend (on the GPU side for :meth:`FastRenderer.xor_counts`),
+    or with ``crop_here`` from rendered silhouettes in chunks of :attr:`chunk` poses.  ``crop_here`` renders
+    whole views and crops the boxes in numpy (for backends whose own box renders are off by a
+    pixel: the Blender backend at 5.0.1).
+    """
+
+    chunk = 256
+
+    def __init__(self, mesh, skeleton, rig, backend, crop_here=False):
+        self.mesh, self.skeleton, self.rig, self.backend = mesh, skeleton, rig, backend
+        self.crop_here = crop_here
+
+    def __call__(self, poses, bone_lengths, boxes=None):
+        backend, mesh, skeleton, rig = self.backend, self.mesh, self.skeleton, self.rig
+        if not self.crop_here or boxes is None:
+            return backend.render(poses, bone_lengths, mesh, skeleton, rig, depth=False, boxes=boxes).silhouettes
+        whole = backend.render(poses, bone_lengths, mesh, skeleton, rig, depth=False).silhouettes
+        boxes = np.asarray(boxes, dtype=int)
+        out = np.zeros((len(whole), len(boxes), max((boxes[:, 3] - boxes[:, 1]).max(), 1),
+                        max((boxes[:, 2] - boxes[:, 0]).max(), 1)), dtype=bool)
+        for c, (x0, y0, x1, y1) in enumerate(boxes):
+            out[:, c, :y1 - y0, :x1 - x0] = whole[:, c, y0:y1, x0:x1]
+        return out
+
+    def xor_counts(self, poses, bone_lengths, boxes, observed, kinematics=None):
+        """XOR pixel counts (P×C) of P poses against the observed box crops (C 0/1 images);
+        ``kinematics``: their forward kinematics when the caller has it."""
+        if not self.crop_here:
+            return self.backend.xor_counts(poses, bone_lengths, self.mesh, self.skeleton, self.rig, boxes, observed,
+                                           kinematics=kinematics)
+        return rendered_xor_counts(self, poses, bone_lengths, boxes, observed)
+
+
+def mesh_renderer(mesh, skeleton, rig, backend, crop_here=False):
+    """A :class:`MeshRenderer` of ``mesh`` through ``backend``."""
+    return MeshRenderer(mesh, skeleton, rig, backend, crop_here)
+
+
+def rendered_xor_counts(renderer, poses, bone_lengths, boxes, observed):
+    """XOR pixel counts (P×C) from a renderer's silhouettes, drawn in chunks of ``renderer.chunk`` poses."""
+    lengths = np.asarray(bone_lengths, dtype=float)
+    counts = np.zeros((len(poses), len(observed)))
+    chunk = renderer.chunk
+    for start in range(0, len(poses), chunk):
+        part = slice(start, start + chunk)
+        rendered = renderer(poses[part], lengths if lengths.ndim == 1 else lengths[part], boxes=boxes)
+        counts[part] = silhouette_xor_counts(rendered, observed)
+    return counts
+
+
+def silhouette_xor_counts(rendered, observed):
+    """XOR pixel counts (P×C) of rendered box silhouettes (P×C×H×W) against the observed crops."""
+    counts = np.zeros((len(rendered), len(observed)))
+    for v, crop in enumerate(observed):
+        h, w = crop.shape
+        if h == 0 or w == 0:
+            continue
+        mismatch = rendered[:, v, :h, :w] ^ (crop > 0)
+        counts[:, v] = mismatch.reshape(len(mismatch), -1).sum(axis=1)
+    return counts
+
+
+class MeshDepthRenderer:
+    """Depth of the skinned body mesh for P poses through a backend of :mod:`addon.tracking.render`.
+
+    ``renderer(poses, bone_lengths, boxes) → P×C×H×W float32`` camera-frame z (inf = no body),
+    view ``c``'s box in ``[:, c, :h_c, :w_c]``.  :meth:`depth_and_joints` also returns the joint
+    positions of the one forward-kinematics pass it skins with (the likelihood's collision term
+    needs them).
+    """
+
+    def __init__(self, mesh, skeleton, rig, backend):
+        self.mesh, self.skeleton, self.rig, self.backend = mesh, skeleton, rig, backend
+
+    def __call__(self, poses, bone_lengths, boxes=None):
+        return self.depth_and_joints(poses, bone_lengths, boxes)[0]
+
+    def depth_and_joints(self, poses, bone_lengths, boxes=None):
+        fk = self.skeleton.forward_kinematics(poses, bone_lengths)
+        vertices = skin(self.mesh, self.skeleton, fk.bone_transforms @ rest_fit(self.mesh, self.skeleton, bone_lengths))
+        depth = self.backend.render_vertices(vertices, self.mesh.triangles, self.rig, depth=True, boxes=boxes).depth
+        return depth, fk.joint_positions

@@ -65,6 +65,28 @@ class TrackResult:
     ik_survival: np.ndarray | None = None
     notes: list | None = None
 
+    @classmethod
+    def allocate(cls, T, skeleton, layers, bone_lengths, observed=True):
+        """An empty result for T frames of a filter with ``layers`` layers (``observed`` until recorded)."""
+        return cls(np.zeros((T, skeleton.n_dofs)), np.zeros((T, skeleton.n_joints, 3)),
+                   np.zeros((T, skeleton.n_joints)), np.zeros((T, layers)), np.zeros((T, layers)),
+                   np.zeros(T, dtype=int), np.zeros(T), np.full(T, observed, dtype=bool), np.zeros(T),
+                   np.asarray(bone_lengths, dtype=float), 0)
+
+    def record(self, t, skeleton, particles, estimate, diagnostics, seconds):
+        """Frame t's estimate, posterior statistics and filter diagnostics, at the result's bone lengths;
+        ``frames`` becomes t + 1."""
+        lengths = self.bone_lengths
+        self.poses[t] = estimate
+        self.joint_positions[t] = skeleton.joint_positions(estimate, lengths)[0]
+        self.spread_mm[t], self.mirrored_mass[t] = posterior_joint_statistics(skeleton, particles, lengths)
+        self.survival[t] = diagnostics.survival
+        self.betas[t] = diagnostics.betas
+        self.evaluations[t] = diagnostics.evaluations
+        self.observed[t] = diagnostics.observed
+        self.seconds[t] = seconds
+        self.frames = t + 1
+
     @property
     def complete(self):
         return self.frames == len(self.poses)
@@ -116,10 +138,11 @@ def posterior_joint_statistics(skeleton, particles, bone_lengths):
 
 
 class _LengthLikelihood:
-    """The silhouette cost as a function of anthropometric scale factors (G,) at a fixed pose."""
+    """The silhouette cost as a function of anthropometric scale factors (G,) at a fixed pose (a
+    :class:`addon.tracking.likelihood.Likelihood` over the factors)."""
 
     def __init__(self, likelihood, pose, skeleton):
-        self.likelihood, self.pose, self.default = likelihood, pose, skeleton.default_lengths
+        self.likelihood, self.pose, self.default, self.skeleton = likelihood, pose, skeleton.default_lengths, skeleton
         self.available = likelihood.available
         self.members = np.zeros((len(LENGTH_GROUPS), skeleton.n_joints))
         for g, (_, joints) in enumerate(LENGTH_GROUPS):
@@ -134,15 +157,22 @@ class _LengthLikelihood:
 
     def cost(self, factors, region=None):
         factors = np.atleast_2d(factors)
-        return self.likelihood.cost(np.broadcast_to(self.pose, (len(factors), len(self.pose))), region,
-                                    bone_lengths=self.lengths(factors))
+        return self.likelihood.cost_at_lengths(self._poses(factors), self.lengths(factors), region)
 
     def log_weights(self, costs, beta=1.0):
         return self.likelihood.log_weights(costs, beta)
 
-    def region(self, joints, mean):
+    def region(self, joints, mean, descendants=True):
         """The whole image: the subject's extent changes with the factors."""
         return None
+
+    def joint_positions(self, factors):
+        """Joint positions (P×J×3) of the fixed pose at the factors' lengths."""
+        factors = np.atleast_2d(factors)
+        return self.skeleton.joint_positions(self._poses(factors), self.lengths(factors))
+
+    def _poses(self, factors):
+        return np.broadcast_to(self.pose, (len(factors), len(self.pose)))
 
 
 def estimate_bone_lengths(skeleton, pose, likelihood, rng, particles=300, layers=10, bounds=(0.8, 1.25)):
@@ -211,9 +241,7 @@ def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengt
         if estimate_lengths:
             likelihood = _frame_likelihood(silhouettes, 0, skeleton, lengths, renderer, rig, options)
             lengths = estimate_bone_lengths(skeleton, initial_pose, likelihood, np.random.default_rng([seed, T]))
-        result = TrackResult(np.zeros((T, skeleton.n_dofs)), np.zeros((T, skeleton.n_joints, 3)),
-                             np.zeros((T, skeleton.n_joints)), np.zeros((T, L)), np.zeros((T, L)),
-                             np.zeros(T, dtype=int), np.zeros(T), np.ones(T, dtype=bool), np.zeros(T), lengths, 0)
+        result = TrackResult.allocate(T, skeleton, L, lengths)
         if config.detector_driven:
             result.candidates = np.full((T, MAX_CANDIDATES, 3), np.nan)
             result.ik_share, result.ik_survival = np.full((T, L), np.nan), np.full((T, L), np.nan)
@@ -230,17 +258,9 @@ def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengt
                                        gates)
         particles, estimate, diagnostics = engine.step(particles, likelihood, np.random.default_rng([seed, t]),
                                                        guidance)
-        result.poses[t] = estimate
-        result.joint_positions[t] = skeleton.joint_positions(estimate, lengths)[0]
-        result.spread_mm[t], result.mirrored_mass[t] = posterior_joint_statistics(skeleton, particles, lengths)
-        result.survival[t] = diagnostics.survival
-        result.betas[t] = diagnostics.betas
-        result.evaluations[t] = diagnostics.evaluations
-        result.observed[t] = diagnostics.observed
         if result.notes is not None:
             _record_detection(result, t, guidance, diagnostics)
-        result.seconds[t] = time.perf_counter() - start
-        result.frames = t + 1
+        result.record(t, skeleton, particles, estimate, diagnostics, time.perf_counter() - start)
         if progress is not None:
             progress(t + 1, T, result)
         stopped = should_stop is not None and should_stop()

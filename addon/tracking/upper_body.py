@@ -1,15 +1,17 @@
 """Upper-body tracking with one range sensor (thesis App. B): torso / right arm / left arm layers.
 
 Per frame: the depth's foreground (:func:`addon.tracking.depth.depth_foreground`), the depth-SSD
-likelihood in the per-layer boxes (:class:`addon.tracking.depth.DepthLikelihood`), and the
+likelihood in the per-layer boxes (:class:`addon.tracking.likelihood.DepthLikelihood`), and the
 geodesic extrema of the depth (B.2, :mod:`addon.tracking.geodesic`) assigned to head and hands
-from the previous pose (eq. 3.21).  The layers of B.1 — torso (global position and rotation,
-spine, neck), right arm, left arm — filter in turn (resample, propagate, anneal to a survival
-rate, as :class:`addon.tracking.filter.LayeredParticleFilter`); in an arm layer with an assigned
-hand detection a share of the particles are IK particles (eq. 3.23: swing–twist IK of the arm to
-the detection with random swivel rotations, :mod:`addon.tracking.ik`), and the share follows the
-IK survival rate (more IK particles when they carry more than half the weight, fewer otherwise,
-at least 25 % of each kind).  When the hand gives no extremum — fists at the chin in the punches'
+from the previous pose (eq. 3.21).  The engine is the one of every mode,
+:class:`addon.tracking.filter.LayeredParticleFilter`, with the upper-body preset
+(:func:`addon.tracking.presets.upper_body_config`, ``UB-Depth``): the layers of B.1 — torso
+(global position and rotation, spine, neck), right arm, left arm — filter in turn (resample,
+propagate, anneal to a survival rate); in an arm layer with an assigned hand detection a share
+of the particles are IK particles (eq. 3.23: swing–twist IK of the arm to the detection with
+random swivel rotations, :mod:`addon.tracking.ik`; :class:`GeodesicGuidance`), and the share
+follows the IK survival rate (more IK particles when they carry more than half the weight, fewer
+otherwise, at least 25 % of each kind).  When the hand gives no extremum — fists at the chin in the punches'
 guard, where the bent elbows are the extrema instead — an extremum within ``ELBOW_GATE`` of the
 predicted elbow drives IK particles that swing the upper arm onto it (§3.5.2 allows any joint;
 measured on the punch segment from the true pose: 89 mm mean upper-body error against 137 mm
@@ -43,204 +45,74 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..body.errors import InputError
-from .depth import DepthLikelihood, MeshDepthRenderer, depth_foreground, read_depth
-from .filter import (
-    FilterConfig,
-    FrameDiagnostics,
-    Layer,
-    LayeredParticleFilter,
-    ParticleSet,
-    layer_sigmas,
-    normalise,
-    scheduled_beta,
-    survival_beta,
-    survival_rate,
-    systematic_resample,
-)
+from .depth import depth_foreground, read_depth
+from .filter import LayeredParticleFilter
 from .geodesic import assign, fork_labels, geodesic_extrema, shoulder_breadth
 from .ik import ChainIK, EffectorChain, effector_chain, effector_positions
-from .presets import base_sigma
-from .track import TrackResult, posterior_joint_statistics
+from .likelihood import DepthLikelihood
+from .presets import ARM_SIGMA, UPPER_BODY_EFFECTORS, UPPER_BODY_PARTICLES, upper_body_config
+from .render import MeshDepthRenderer
+from .track import TrackResult
 
-# (layer, joints whose DOFs it brings in, joints whose boxes it evaluates: the torso's own joints —
-# the box of B.1, about a quarter of the image — and each arm's subtree)
-UPPER_BODY_LAYERS = (("torso", ("pelvis", "spine", "neck"), ("pelvis", "spine", "neck", "head_top", "lshoulder",
-                                                             "rshoulder")),
-                     ("right arm", ("rshoulder", "relbow"), ("rshoulder",)),
-                     ("left arm", ("lshoulder", "lelbow"), ("lshoulder",)))
-LAYER_EFFECTORS = {"right arm": "rhand", "left arm": "lhand"}
 EFFECTORS = ("head", "lhand", "rhand")
 UPPER_BODY_JOINTS = ("neck", "head_top", "lshoulder", "lelbow", "lwrist", "lhand", "rshoulder", "relbow",
                      "rwrist", "rhand")
-PARTICLES = (100, 70, 70)
-ARM_SIGMA = 0.2  # radians per frame for shoulders and elbows (the presets' base σ)
 GATES = {"head": 0.25, "lhand": 0.35, "rhand": 0.35}  # metres (Υ of eq. 3.21: motion per frame + part size)
 ELBOW_GATE = 0.15  # metres: a candidate this close to a predicted elbow (and to no hand) is that elbow
 ELBOW_TOLERANCE = 0.08  # metres an elbow IK particle may miss its candidate by (the surface lies outside the joint)
 # the head candidate (the centroid of the head's top 12 cm of surface) relative to the head's effector point:
 # this far above it and in front of it along the viewing ray (measured on the default body)
 HEAD_ABOVE, HEAD_IN_FRONT = 0.115, 0.05
-IK_SHARE = (0.25, 0.75)  # bounds of the IK-particle share (at least 25 % of each kind)
-IK_SHARE_STEP = 0.1
-MODE_RADIUS = 0.1  # metres: the arm estimate averages the particles this close to the heaviest one
 INIT_REACH_TOLERANCE = 0.25  # metres: at initialisation an arm too short for its hand still points at it
 
 
-def upper_body_config(skeleton, particles=PARTICLES, survival_target=0.3, decay=0.3, arm_sigma=ARM_SIGMA):
-    """The three layers of App. B (torso, right arm, left arm) as a :class:`FilterConfig`.
-
-    Torso: global translation and rotation, spine and neck; the legs' DOFs join it with σ = 0
-    (not tracked).  Boxes: the torso's joints and the head (not the arms), each arm with its
-    subtree.  Shoulders and elbows diffuse by ``arm_sigma``.  β adapts to a survival
-    rate of ``survival_target`` as the HPF presets; the arm layers go on diffusing the torso by
-    ν = ``decay`` times its σ (Alg. 4), but never the other arm (:class:`UpperBodyFilter`).
-    """
-    missing = [j for _, joints, _ in UPPER_BODY_LAYERS for j in joints if j not in skeleton.joint_index]
-    if missing:
-        raise InputError(f"the upper-body mode needs the joints {', '.join(missing)}", source="skeleton")
-    if len(particles) != len(UPPER_BODY_LAYERS) or min(particles) < 1:
-        raise InputError(f"give one positive particle count per layer ({len(UPPER_BODY_LAYERS)}), got {particles}",
-                         source="upper-body config", where="particles")
-    sigma = base_sigma(skeleton)
-    for _, joints, _ in UPPER_BODY_LAYERS[1:]:
-        for joint in joints:
-            sigma[skeleton.joint_dofs(joint)] = arm_sigma
-    layers, covered = [], set()
-    for (name, joints, region), n in zip(UPPER_BODY_LAYERS, particles):
-        dofs = [int(d) for j in joints for d in skeleton.joint_dofs(j)]
-        covered.update(dofs)
-        layers.append([name, dofs, int(n), tuple(skeleton.joint_index[j] for j in region)])
-    rest = [d for d in range(skeleton.n_dofs) if d not in covered]
-    sigma[rest] = 0.0
-    layers[0][1] += rest
-    return FilterConfig(tuple(Layer(name, tuple(dofs), n, region) for name, dofs, n, region in layers), sigma,
-                        decay=decay, annealing="survival", survival_target=survival_target)
+def arm_solvers(skeleton, bone_lengths):
+    """Per hand of :data:`addon.tracking.presets.UPPER_BODY_EFFECTORS`: the IK of its arm onto the
+    hand, and of its upper arm alone onto the elbow (the shoulder swings; ``ELBOW_TOLERANCE``)."""
+    index, solvers = skeleton.joint_index, {}
+    for hand in UPPER_BODY_EFFECTORS.values():
+        shoulder, elbow = index[f"{hand[0]}shoulder"], index[f"{hand[0]}elbow"]
+        chain = EffectorChain(f"{hand[0]}elbow", shoulder, -1, shoulder, elbow, 1.0)
+        solvers[hand] = (ChainIK(skeleton, effector_chain(skeleton, hand), bone_lengths),
+                         ChainIK(skeleton, chain, bone_lengths, tolerance=ELBOW_TOLERANCE))
+    return solvers
 
 
-@dataclass
-class LayerDetection:
-    """What one arm layer did with its detection in a frame: the posterior weight of its IK particles."""
+class GeodesicGuidance:
+    """One depth frame's assigned geodesic extrema as the engine's guidance (a
+    :class:`addon.tracking.filter.Guidance`; eq. 3.21, 3.23).
 
-    layer: int
-    ik_weight: float
-
-
-class UpperBodyFilter:
-    """The layered filter of App. B with IK particles in the arm layers (eq. 3.23; module docstring).
-
-    Diffusion follows Alg. 4 except that an arm layer leaves the other arm alone: the arms are
-    siblings below the torso, and diffusing one where only the other's box is evaluated would
-    only blur its posterior (measured: the waving hand lost in the left-arm layer).
+    ``targets`` maps ``lhand``/``rhand`` (and ``lelbow``/``relbow``) to their assigned candidate
+    (3,); ``solvers`` are :func:`arm_solvers`; ``shares`` the IK share per arm layer carried from
+    the previous frame.  An arm layer uses its hand's detection, else its elbow's.
     """
 
-    def __init__(self, skeleton, config, bone_lengths, detector=True, ik_share=0.5):
-        self.skeleton, self.config, self.detector = skeleton, config, detector
-        self.engine = LayeredParticleFilter(config, skeleton.lower, skeleton.upper)
-        self.arm_layers = {l: LAYER_EFFECTORS[layer.name] for l, layer in enumerate(config.layers)
-                           if layer.name in LAYER_EFFECTORS}
-        self.sigmas = layer_sigmas(config)
-        for l in self.arm_layers:
-            for other in self.arm_layers:
-                if other != l:
-                    self.sigmas[l, list(config.layers[other].dofs)] = 0.0
-        self.share = {l: float(ik_share) for l in self.arm_layers}
-        self.set_lengths(bone_lengths)
+    def __init__(self, solvers, targets, shares):
+        self.solvers, self.targets, self.shares = solvers, targets, shares
 
-    def set_lengths(self, bone_lengths):
-        """Use new bone lengths (after the anthropometric initialisation) for the IK chains."""
-        self.bone_lengths = np.asarray(bone_lengths, dtype=float)
-        self.ik = {l: ChainIK(self.skeleton, effector_chain(self.skeleton, name), self.bone_lengths)
-                   for l, name in self.arm_layers.items()}
-        index = self.skeleton.joint_index
-        self.elbow_ik = {}
-        for l, name in self.arm_layers.items():
-            shoulder, elbow = index[f"{name[0]}shoulder"], index[f"{name[0]}elbow"]
-            chain = EffectorChain(f"{name[0]}elbow", shoulder, -1, shoulder, elbow, 1.0)  # the shoulder swings alone
-            self.elbow_ik[l] = ChainIK(self.skeleton, chain, self.bone_lengths, tolerance=ELBOW_TOLERANCE)
+    def share(self, layer_index, default):
+        return self.shares.get(layer_index, default)
 
-    def initial_set(self, pose, rng, spread=1.0):
-        return self.engine.initial_set(pose, rng, spread)
+    def propose(self, layer, states, share, rng):
+        """IK particles: exactly ``round(share·P)`` particles, drawn at random, moved by IK onto the
+        detection (random swivels); None as the mask when the arm has no detection (plain HPF)."""
+        hand = layer.effectors[0]
+        (hand_ik, elbow_ik), target = self.solvers[hand], self.targets.get(hand)
+        solver = hand_ik
+        if target is None:
+            target, solver = self.targets.get(f"{hand[0]}elbow"), elbow_ik
+        if target is None:
+            return states, None, ""
+        rows = rng.choice(len(states), round(share * len(states)), replace=False)
+        solved, ok = solver.solve(states[rows], target, rng)
+        states, ik = states.copy(), np.zeros(len(states), dtype=bool)
+        states[rows[ok]] = solved[ok]
+        ik[rows[ok]] = True
+        return states, ik, ""
 
-    def step(self, particles, likelihood, targets, rng):
-        """Filter one frame; ``targets`` maps effector names (and ``lelbow``/``relbow``) to assigned
-        detections (3,); an arm layer uses its hand's, else its elbow's.
-
-        Returns the particle set, the estimate, :class:`FrameDiagnostics` and the per-arm-layer
-        :class:`LayerDetection` list.
-        """
-        config = self.config
-        diagnostics = FrameDiagnostics(observed=bool(likelihood.available))
-        used = []
-        filtered = np.ones(len(config.sigma), dtype=bool)
-        states, weights = particles.states, particles.weights
-        estimate = np.zeros(len(config.sigma))
-        for l, layer in enumerate(config.layers):
-            mean = weights @ states
-            index = systematic_resample(weights, layer.particles, rng)
-            resampled = states.copy() if len(states) == layer.particles else states[index]
-            resampled[:, filtered] = states[index][:, filtered]
-            states = self._propagate(resampled, l, rng)
-            filtered = self.sigmas[l] > 0
-            if not likelihood.available:
-                weights = np.full(len(states), 1.0 / len(states))
-                diagnostics.survival.append(1.0)
-                diagnostics.betas.append(0.0)
-                estimate[list(layer.dofs)] = (weights @ states)[list(layer.dofs)]
-                continue
-            ik_rows = np.zeros(0, dtype=int)
-            target = targets.get(self.arm_layers.get(l)) if self.detector else None
-            solver = self.ik.get(l)
-            if target is None and self.detector and l in self.arm_layers:
-                target = targets.get(self.arm_layers[l][0] + "elbow")
-                solver = self.elbow_ik[l]
-            if target is not None:
-                rows = rng.choice(len(states), round(self.share[l] * len(states)), replace=False)
-                solved, ok = solver.solve(states[rows], target, rng)
-                ik_rows = rows[ok]
-                states[ik_rows] = solved[ok]
-            costs = likelihood.cost(states, likelihood.region(layer.region_joints, mean, descendants=l > 0))
-            diagnostics.evaluations += len(states)
-            log_likelihood = likelihood.log_weights(costs, 1.0)
-            beta = survival_beta(log_likelihood, config.survival_target, scheduled_beta(config, l))
-            weights = normalise(beta * log_likelihood)
-            diagnostics.survival.append(float(survival_rate(weights)))
-            diagnostics.betas.append(float(beta))
-            if target is not None:
-                used.append(self._adapt(l, ik_rows, weights))
-            estimate[list(layer.dofs)] = self._layer_estimate(l, states, weights)[list(layer.dofs)]
-        return ParticleSet(states, weights), estimate, diagnostics, used
-
-    def _layer_estimate(self, l, states, weights):
-        """The layer's posterior mean (eq. 3.11); in an arm layer, over the particles whose elbow and
-        hand lie within MODE_RADIUS of the heaviest particle's.
-
-        The arm posterior is often bimodal — IK particles at a wrong detection against regular
-        particles at the arm, or an arm in front of against beside the chest — and the mean of two
-        modes' joint angles is a pose in neither (measured: a 0.25 m hand error in one frame of
-        the punches).  The particles themselves keep both modes for the next frame.
-        """
-        if l not in self.arm_layers:
-            return weights @ states
-        name = self.arm_layers[l]
-        joints = self.skeleton.joint_positions(states, self.bone_lengths)[:, [self.skeleton.joint_index[f"{name[0]}elbow"],
-                                                                             self.skeleton.joint_index[name]]]
-        best = joints[np.argmax(weights)]
-        near = np.all(np.linalg.norm(joints - best, axis=-1) <= MODE_RADIUS, axis=1)
-        return (weights[near] / weights[near].sum()) @ states[near]
-
-    def _propagate(self, states, l, rng):
-        sigma = self.sigmas[l]
-        active = np.flatnonzero(sigma > 0)
-        states = states.copy()
-        states[:, active] += rng.standard_normal((len(states), len(active))) * sigma[active]
-        return np.clip(states, self.skeleton.lower, self.skeleton.upper)
-
-    def _adapt(self, l, ik_rows, weights):
-        """IK survival rate → the next frame's IK share (§3.5.2): ±IK_SHARE_STEP around 0.5."""
-        mass = float(weights[ik_rows].sum()) if len(ik_rows) else 0.0
-        step = IK_SHARE_STEP if mass > 0.5 else -IK_SHARE_STEP
-        self.share[l] = float(np.clip(self.share[l] + step, *IK_SHARE))
-        return LayerDetection(l, mass)
+    def refinement(self, likelihood, kappa):
+        """The upper-body preset has no refinement layer: the likelihood as it is."""
+        return likelihood, ""
 
 
 # ------------------------------------------------------------------------------------------ initialisation
@@ -277,10 +149,15 @@ def initialise_pose(skeleton, bone_lengths, camera, extrema, labels, likelihood,
         states = np.concatenate([swung, swivelled])
     reached = effector_positions(skeleton, skeleton.joint_positions(states, bone_lengths), chains)
     misfit = np.sum((reached - targets[None]) ** 2, axis=(1, 2)) / effector_sigma ** 2
-    costs = np.mean([likelihood.cost(states, likelihood.region(layer.region_joints, pose, descendants=l > 0))
-                     for l, layer in enumerate(config.layers)], axis=0)
+    costs = partition_costs(likelihood, config, states, pose)
     best = int(np.argmax(-0.5 * misfit + likelihood.log_weights(costs)))
     return states[best], float(costs[best])
+
+
+def partition_costs(likelihood, config, states, pose):
+    """The mean depth cost (P,) of states over the layers' partitions, at the boxes of ``pose`` (eq. B.1)."""
+    return np.mean([likelihood.cost(states, likelihood.region(layer.region_joints, pose, layer.region_descendants))
+                    for layer in config.layers], axis=0)
 
 
 def arms_down(skeleton, pose, bone_lengths, degrees=25.0, upright_degrees=15.0):
@@ -409,16 +286,18 @@ class DepthTrackResult:
                 "anthropometry": self.anthropometry}
 
 
-def track_upper_body(frames, rig, skeleton, mesh, backend, initial_pose=None, bone_lengths=None, particles=PARTICLES,
-                     detector=True, estimate_lengths=True, background=None, max_depth=None, seed=0,
-                     truncation=0.1, arm_sigma=ARM_SIGMA, init_threshold=0.35, progress=None, should_stop=None):
+def track_upper_body(frames, rig, skeleton, mesh, backend, initial_pose=None, bone_lengths=None,
+                     particles=UPPER_BODY_PARTICLES, detector=True, estimate_lengths=True, background=None,
+                     max_depth=None, seed=0, truncation=0.1, arm_sigma=ARM_SIGMA, init_threshold=0.35, progress=None,
+                     should_stop=None):
     """Track the upper body in a depth sequence from one camera (App. B; module docstring).
 
     ``frames``: T depth images (H×W metres, NaN = no reading), e.g. a :class:`DepthSequence`;
     ``rig``: a rig of exactly one camera; ``backend`` renders the mesh (``FastRenderer``);
     ``initial_pose`` (D,) or None for the online initialisation; ``background`` a depth plate of
     the empty scene and/or ``max_depth`` (metres) to segment the subject.  Frames without
-    foreground keep the prediction and are flagged.  Returns a :class:`DepthTrackResult`.
+    foreground keep the prediction and are flagged.  Every frame draws from its own generator
+    seeded by ``(seed, frame)``.  Returns a :class:`DepthTrackResult`.
     """
     if len(rig) != 1:
         raise InputError(f"the upper-body depth mode takes one depth camera, the calibration has {len(rig)}",
@@ -429,12 +308,10 @@ def track_upper_body(frames, rig, skeleton, mesh, backend, initial_pose=None, bo
     camera = rig[0]
     lengths = skeleton.default_lengths.copy() if bone_lengths is None else np.asarray(bone_lengths, dtype=float)
     config = upper_body_config(skeleton, particles, arm_sigma=arm_sigma)
-    tracker = UpperBodyFilter(skeleton, config, lengths, detector=detector)
+    engine = LayeredParticleFilter(config, skeleton.lower, skeleton.upper)
     renderer = MeshDepthRenderer(mesh, skeleton, rig, backend)
-    L = len(config.layers)
-    track = TrackResult(np.zeros((T, skeleton.n_dofs)), np.zeros((T, skeleton.n_joints, 3)),
-                        np.zeros((T, skeleton.n_joints)), np.zeros((T, L)), np.zeros((T, L)), np.zeros(T, dtype=int),
-                        np.zeros(T), np.zeros(T, dtype=bool), np.zeros(T), lengths, 0)
+    arm_layers = [l for l, layer in enumerate(config.layers) if layer.effectors]
+    track = TrackResult.allocate(T, skeleton, len(config.layers), lengths, observed=False)
     out = DepthTrackResult(track, np.full((T, 3, 3), np.nan), np.full((T, 2), np.nan), np.full((T, 2), np.nan),
                            np.zeros(T, dtype=int), np.zeros(T), 0 if initial_pose is not None else -1, float("nan"))
     anthropometry = None
@@ -444,12 +321,14 @@ def track_upper_body(frames, rig, skeleton, mesh, backend, initial_pose=None, bo
         anthropometry = AnthropometricEstimator(skeleton, MeshDepthRenderer(default_body_mesh(skeleton), skeleton, rig,
                                                                             backend))
     chains = [effector_chain(skeleton, name) for name in EFFECTORS]
+    solvers = arm_solvers(skeleton, track.bone_lengths)
+    shares = {l: config.ik_share for l in arm_layers}
     particles_set, estimate = None, None
     if initial_pose is not None:
         from .track import validate_initial_pose
 
         estimate = validate_initial_pose(skeleton, initial_pose)
-        particles_set = tracker.initial_set(estimate, np.random.default_rng([seed, 0, 0]), spread=0.5)
+        particles_set = engine.initial_set(estimate, np.random.default_rng([seed, 0, 0]), spread=0.5)
     for t in range(T):
         start, cpu = time.perf_counter(), time.process_time()
         rng = np.random.default_rng([seed, t])
@@ -459,17 +338,17 @@ def track_upper_body(frames, rig, skeleton, mesh, backend, initial_pose=None, bo
                              f"{camera.width}×{camera.height}", source="depth", where=f"frame {t}")
         mask = depth_foreground(depth, background, max_depth)
         out.foreground[t] = int(mask.sum())
-        likelihood = DepthLikelihood(depth, skeleton, tracker.bone_lengths, renderer, rig, mask, truncation=truncation)
-        source = None if estimate is None else _torso_source(skeleton, estimate, tracker.bone_lengths)
+        likelihood = DepthLikelihood(depth, skeleton, track.bone_lengths, renderer, rig, mask, truncation=truncation)
+        source = None if estimate is None else _torso_source(skeleton, estimate, track.bone_lengths)
         extrema = geodesic_extrema(depth, camera, mask, source=source) if likelihood.available else None
         if particles_set is None:  # online initialisation (B.3)
             labels = fork_labels(extrema) if extrema is not None else None
             if labels is not None:
-                pose, cost = initialise_pose(skeleton, tracker.bone_lengths, camera, extrema, labels, likelihood,
+                pose, cost = initialise_pose(skeleton, track.bone_lengths, camera, extrema, labels, likelihood,
                                              config, rng)
                 if cost <= init_threshold:
                     estimate, out.init_frame, out.init_cost = pose, t, cost
-                    particles_set = tracker.initial_set(pose, np.random.default_rng([seed, t, 0]), spread=0.5)
+                    particles_set = engine.initial_set(pose, np.random.default_rng([seed, t, 0]), spread=0.5)
             if particles_set is None:
                 track.frames = t + 1
                 _report(progress, t, T, out)
@@ -477,12 +356,11 @@ def track_upper_body(frames, rig, skeleton, mesh, backend, initial_pose=None, bo
                     break
                 continue
         if initial_pose is not None and t == 0:
-            out.init_cost = float(np.mean([likelihood.cost(estimate, likelihood.region(
-                layer.region_joints, estimate, descendants=l > 0)) for l, layer in enumerate(config.layers)])) \
+            out.init_cost = float(partition_costs(likelihood, config, estimate[None], estimate)[0]) \
                 if likelihood.available else float("nan")
         targets, assigned = {}, np.full(3, -1)
         if extrema is not None and len(extrema):
-            assigned = assign_effectors(skeleton, estimate, tracker.bone_lengths, extrema.candidates, chains)
+            assigned = assign_effectors(skeleton, estimate, track.bone_lengths, extrema.candidates, chains)
             for k, name in enumerate(("lelbow", "relbow")):
                 if assigned[3 + k] >= 0:
                     targets[name] = extrema.candidates[assigned[3 + k]]
@@ -491,18 +369,19 @@ def track_upper_body(frames, rig, skeleton, mesh, backend, initial_pose=None, bo
                 if assigned[k] >= 0:
                     targets[name] = extrema.candidates[assigned[k]]
                     out.detections[t, k] = targets[name]
-        particles_set, estimate, diagnostics, used = tracker.step(particles_set, likelihood, targets, rng)
-        for detection in used:
-            out.ik_weight[t, 0 if config.layers[detection.layer].name == "right arm" else 1] = detection.ik_weight
-        out.ik_share[t] = [tracker.share[l] for l in sorted(tracker.arm_layers)]
+        guidance = GeodesicGuidance(solvers, targets, shares) if detector else None
+        particles_set, estimate, diagnostics = engine.step(particles_set, likelihood, rng, guidance)
+        shares.update(diagnostics.ik_share)
+        for l, weight in diagnostics.ik_survival.items():
+            out.ik_weight[t, arm_layers.index(l)] = weight
+        out.ik_share[t] = [shares[l] for l in arm_layers]
         if anthropometry is not None and not anthropometry.done and extrema is not None:
-            ready = anthropometry.observe(camera, estimate, tracker.bone_lengths, depth, mask, extrema, assigned[1:],
+            ready = anthropometry.observe(camera, estimate, track.bone_lengths, depth, mask, extrema, assigned[1:],
                                           source)
             if ready:
-                tracker.set_lengths(anthropometry.lengths(tracker.bone_lengths))
-                track.bone_lengths = tracker.bone_lengths
-        _record(track, t, skeleton, tracker.bone_lengths, particles_set, estimate, diagnostics,
-                time.perf_counter() - start)
+                track.bone_lengths = anthropometry.lengths(track.bone_lengths)
+                solvers = arm_solvers(skeleton, track.bone_lengths)
+        track.record(t, skeleton, particles_set, estimate, diagnostics, time.perf_counter() - start)
         out.cpu_seconds[t] = time.process_time() - cpu
         if t > 0 and out.init_frame == t:  # frames before the initialisation keep its pose
             track.poses[:t], track.joint_positions[:t] = estimate, track.joint_positions[t]
@@ -513,7 +392,7 @@ def track_upper_body(frames, rig, skeleton, mesh, backend, initial_pose=None, bo
         raise InputError("no frame showed the subject facing the sensor with head and both hands apart (the "
                          "online initialisation's fork pattern); give an initial pose", source="depth")
     out.anthropometry = anthropometry.summary() if anthropometry is not None else {}
-    out.anthropometry["bone_lengths"] = dict(zip(skeleton.joint_names, np.round(tracker.bone_lengths, 4).tolist()))
+    out.anthropometry["bone_lengths"] = dict(zip(skeleton.joint_names, np.round(track.bone_lengths, 4).tolist()))
     return out
 
 
@@ -554,18 +433,6 @@ def _torso_source(skeleton, pose, lengths, drop=0.1):
     """The geodesic source near the tracked torso: the middle of spine and neck, lowered by ``drop``."""
     joints = skeleton.joint_positions(pose, lengths)[0]
     return 0.5 * (joints[skeleton.joint_index["spine"]] + joints[skeleton.joint_index["neck"]]) - [0.0, 0.0, drop]
-
-
-def _record(track, t, skeleton, lengths, particles, estimate, diagnostics, seconds):
-    track.poses[t] = estimate
-    track.joint_positions[t] = skeleton.joint_positions(estimate, lengths)[0]
-    track.spread_mm[t], track.mirrored_mass[t] = posterior_joint_statistics(skeleton, particles, lengths)
-    track.survival[t] = diagnostics.survival
-    track.betas[t] = diagnostics.betas
-    track.evaluations[t] = diagnostics.evaluations
-    track.observed[t] = diagnostics.observed
-    track.seconds[t] = seconds
-    track.frames = t + 1
 
 
 def _report(progress, t, T, out):

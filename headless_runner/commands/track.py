@@ -269,7 +269,7 @@ def run(args, parser):
 
 def _renderer(kind, skeleton, rig, lengths, workers=0):
     """(renderer callable, release function) for a backend name."""
-    from addon.tracking.likelihood import CapsuleRenderer, mesh_renderer
+    from addon.tracking.render import CapsuleRenderer, mesh_renderer
 
     if kind == "capsule":
         return CapsuleRenderer(skeleton, rig), lambda: None

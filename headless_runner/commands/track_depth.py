@@ -20,7 +20,7 @@ from headless_runner.cli import progress
 def register(subparsers):
     from addon.body.procedural import ACTIONS, UPPER_BODY_ACTIONS
     from addon.tracking.synth import UPPER_BODY_SEGMENTS
-    from addon.tracking.upper_body import PARTICLES
+    from addon.tracking.presets import UPPER_BODY_PARTICLES as PARTICLES
 
     track = subparsers.add_parser(
         "track-depth", help="track the upper body in depth images from one range sensor (App. B)",
