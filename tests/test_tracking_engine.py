@@ -7,7 +7,7 @@ from addon.body.errors import InputError
 from addon.body.skeleton import default_skeleton
 from addon.tracking.filter import (FilterConfig, Layer, LayeredParticleFilter, ParticleSet, layer_sigmas,
                                    normalise, scheduled_beta, survival_beta, survival_rate, systematic_resample)
-from addon.tracking.presets import load_config, preset, preset_names
+from addon.tracking.presets import PRESETS, load_config, preset, preset_names, register, upper_body_config
 
 
 class Quadratic:
@@ -144,6 +144,71 @@ def test_presets_spend_the_thesis_budget():
     assert legs.mirror_share == 0.1 and set(skeleton.joint_dofs("rknee")) <= set(legs.mirror_dofs)
     with pytest.raises(InputError, match="unknown preset"):
         preset("XYZ", skeleton)
+
+
+def test_presets_register_in_one_place():
+    skeleton = default_skeleton()
+    assert "UB-Depth" in preset_names("depth") and "UB-Depth" not in preset_names()
+    depth = preset("UB-Depth", skeleton)
+    assert depth.layers == upper_body_config(skeleton).layers and depth.evaluations == 240
+    try:
+        @register("ONE-LAYER", evaluations=100)
+        def one_layer(skeleton, mirror_share):
+            return FilterConfig((Layer("all", tuple(range(skeleton.n_dofs)), 100),), np.full(skeleton.n_dofs, 0.1))
+
+        assert preset_names()[-2:] == ["ONE-LAYER", "ONE-LAYER+LocalOpt"]
+        assert preset("ONE-LAYER+LocalOpt", skeleton, 50).local_opt and preset("ONE-LAYER", skeleton, 50).evaluations == 50
+        with pytest.raises(ValueError, match="taken"):
+            register("ONE-LAYER")(one_layer)
+    finally:
+        PRESETS.pop("ONE-LAYER", None)
+
+
+def test_partial_body_layers_frozen_dofs_and_layer_estimates():
+    config = FilterConfig((Layer("a", (0,), 10), Layer("b", (1,), 10, frozen=(0,)), Layer("c", (2,), 10)),
+                          np.ones(3), decay=0.5)
+    np.testing.assert_allclose(layer_sigmas(config), [[1, 0, 0], [0, 1, 0], [0.25, 0.5, 1]])
+    # each layer's DOFs from its own posterior: a later layer's weights leave them as they were
+    target = np.array([0.3, -0.2, 0.1])
+    layers = (Layer("a", (0,), 300), Layer("b", (1, 2), 300, frozen=(0,)))
+    for estimates in (False, True):
+        engine = LayeredParticleFilter(FilterConfig(layers, np.full(3, 0.2), layer_estimates=estimates),
+                                       np.full(3, -1.0), np.full(3, 1.0))
+        rng = np.random.default_rng(0)
+        particles, estimate, _ = engine.step(engine.initial_set(np.zeros(3), rng), Quadratic(target), rng)
+        assert np.linalg.norm(estimate - target) < 0.1
+        if estimates:
+            np.testing.assert_allclose(estimate[1:], particles.mean()[1:])
+            assert estimate[0] != particles.mean()[0]
+        else:
+            np.testing.assert_allclose(estimate, particles.mean())
+
+
+def test_observation_models_and_renderers_meet_the_protocols():
+    from addon.body.cameras import default_ring
+    from addon.tracking.detection import DetectionCostLikelihood, DetectionGuidance
+    from addon.tracking.filter import Guidance
+    from addon.tracking.likelihood import DepthLikelihood, Likelihood, SilhouetteLikelihood
+    from addon.tracking.render import (CapsuleRenderer, DepthRenderer, FastRenderer, MeshDepthRenderer, MeshRenderer,
+                                       RenderBackend, Renderer)
+    from addon.tracking.track import _LengthLikelihood
+    from addon.tracking.upper_body import GeodesicGuidance
+
+    skeleton = default_skeleton()
+    rig = default_ring(2, width=40, height_px=30)
+    capsules = CapsuleRenderer(skeleton, rig)
+    silhouettes = SilhouetteLikelihood(np.zeros((2, 30, 40), bool), skeleton, skeleton.default_lengths, capsules, rig)
+    depth = DepthLikelihood(np.full((2, 30, 40), np.nan), skeleton, skeleton.default_lengths,
+                            MeshDepthRenderer(None, skeleton, rig, None), rig)
+    for likelihood in (silhouettes, depth, _LengthLikelihood(silhouettes, np.zeros(skeleton.n_dofs), skeleton),
+                       DetectionCostLikelihood(silhouettes, skeleton, skeleton.default_lengths, np.zeros((1, 3)), [],
+                                               2.0)):
+        assert isinstance(likelihood, Likelihood)
+    assert isinstance(capsules, Renderer) and isinstance(MeshRenderer(None, skeleton, rig, None), Renderer)
+    assert isinstance(MeshDepthRenderer(None, skeleton, rig, None), DepthRenderer)
+    assert issubclass(FastRenderer, RenderBackend)
+    assert isinstance(GeodesicGuidance({}, {}, {}), Guidance)
+    assert isinstance(DetectionGuidance(skeleton, skeleton.default_lengths, np.zeros((0, 3)), {}, ()), Guidance)
 
 
 def test_toml_config_overrides(tmp_path):

@@ -27,7 +27,7 @@ C_fg + κ·C_dd (eq. 3.35, §3.6.5).  Without guidance these layers are plain HP
 """
 
 from dataclasses import dataclass, field, replace
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 from scipy.optimize import minimize
@@ -248,6 +248,7 @@ def survival_beta(log_likelihood, target, beta_max):
     return float(np.exp(lo))
 
 
+@runtime_checkable
 class Guidance(Protocol):
     """One frame's detections as the engine uses them (DD-HPF, §3.5.2): the multi-view part
     detections (:class:`addon.tracking.detection.DetectionGuidance`) or the geodesic extrema of

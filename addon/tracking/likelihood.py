@@ -48,7 +48,7 @@ Choices (the thesis leaves them open):
 """
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -57,6 +57,7 @@ from ..body.errors import InputError
 BACKGROUND = 1.0e3  # metres: the stand-in for +inf in depth residuals (any |D − M| with one side absent exceeds τ)
 
 
+@runtime_checkable
 class Likelihood(Protocol):
     """What the layered filter asks of an observation model (§3.4.1, eq. 3.33).
 

@@ -41,7 +41,7 @@ import multiprocessing
 import os
 import tempfile
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 import cv2
 import numpy as np
@@ -531,6 +531,7 @@ def closed_outward(vertices, triangles):
     return bool(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() > 0)
 
 
+@runtime_checkable
 class RenderBackend(Protocol):
     """What draws a mesh: :class:`FastRenderer`, or the Blender Workbench backend."""
 
@@ -544,6 +545,7 @@ class RenderBackend(Protocol):
         """XOR pixel counts (P×C) of the rendered silhouettes against observed box crops."""
 
 
+@runtime_checkable
 class Renderer(Protocol):
     """Model silhouettes of pose particles, as the silhouette likelihood (eq. 3.27) needs them."""
 
@@ -557,6 +559,7 @@ class Renderer(Protocol):
         ``kinematics``: the poses' forward kinematics when the caller has it."""
 
 
+@runtime_checkable
 class DepthRenderer(Protocol):
     """Model depth of pose particles, as the depth likelihood (eq. 3.28) needs it."""
 
