@@ -1,4 +1,5 @@
-"""One layered particle filter engine; its configuration selects SIR, APF, APF-AD, HPF, APO-HPF (§3.4).
+"""One layered particle filter engine; its configuration selects SIR, APF, APF-AD, HPF, APO-HPF (§3.4),
+the detector-driven DD-HPF variants (§3.5.2) and the upper-body depth mode (App. B).
 
 Per frame and layer l (Alg. 3 and 5): resample the variables filtered so far (systematic,
 Alg. 2), propagate with Gaussian diffusion (covariances of Alg. 4 with decay ν, or adaptive
@@ -19,8 +20,9 @@ e.g. the other arm of the upper-body mode), evaluate only its own joints' box
 layer's posterior, restricted around the heaviest particle's ``mode_joints``).
 
 Detector-driven layers (DD-HPF, §3.5.2): a layer naming ``effectors`` mixes IK particles into its
-propagation when the frame's *guidance* (:class:`addon.tracking.detection.DetectionGuidance`) has
-an assigned detection for them (eq. 3.23).  The IK share α' = 1 − α follows the IK survival rate —
+propagation when the frame's *guidance* (a :class:`Guidance`: multi-view part detections,
+:class:`addon.tracking.detection.DetectionGuidance`, or one depth image's geodesic extrema,
+:class:`addon.tracking.upper_body.GeodesicGuidance`) has an assigned detection for them (eq. 3.23).  The IK share α' = 1 − α follows the IK survival rate —
 the posterior weight on IK particles: above 0.5 it grows by ``ik_share_step``, below it shrinks,
 within [``ik_min_share``, 1 − ``ik_min_share``].  A ``refine`` layer re-weights with
 C_fg + κ·C_dd (eq. 3.35, §3.6.5).  Without guidance these layers are plain HPF layers.

@@ -80,6 +80,7 @@ class Likelihood(Protocol):
     def joint_positions(self, states):
         """Joint positions (P×J×3) of P states at the model's bone lengths."""
 
+
 @dataclass(frozen=True)
 class Region:
     """Per-view pixel boxes ψ_v (C×4 ints: x0, y0, x1, y1, end-exclusive) of one layer (eq. 3.33)."""
