@@ -211,6 +211,46 @@ def test_observation_models_and_renderers_meet_the_protocols():
     assert isinstance(DetectionGuidance(skeleton, skeleton.default_lengths, np.zeros((0, 3)), {}, ()), Guidance)
 
 
+def test_every_mode_is_a_frame_model_of_the_one_sequence_loop():
+    from addon.tracking.track import FrameModel, SilhouetteFrames, TrackResult, run_sequence
+    from addon.tracking.upper_body import DepthFrames
+
+    assert issubclass(SilhouetteFrames, FrameModel) and issubclass(DepthFrames, FrameModel)
+
+    skeleton = default_skeleton()
+    target = np.full(skeleton.n_dofs, 0.05)
+
+    class Toy:
+        """A mode that waits for frame 1 to start (as an online initialisation) and counts its frames."""
+
+        def __init__(self, start):
+            self.start, self.updates, self.done_frames = start, [], []
+
+        def frame(self, t, rng, particles):
+            if particles is None and t > 0:
+                particles = self.start
+            return Quadratic(target), None, particles
+
+        def update(self, t, particles, estimate, diagnostics, guidance):
+            self.updates.append(t)
+
+        def done(self, t, particles):
+            self.done_frames.append(t)
+
+    config = FilterConfig((Layer("all", tuple(range(skeleton.n_dofs)), 50),), np.full(skeleton.n_dofs, 0.02))
+    engine = LayeredParticleFilter(config, skeleton.lower, skeleton.upper)
+    runs = []
+    for _ in range(2):
+        result = TrackResult.allocate(4, skeleton, 1, skeleton.default_lengths, observed=False)
+        toy = Toy(engine.initial_set(np.zeros(skeleton.n_dofs), np.random.default_rng(0)))
+        last = run_sequence(engine, toy, result, skeleton, None, seed=5,
+                            should_stop=lambda toy=toy: len(toy.done_frames) == 3)
+        assert toy.updates == [1, 2] and toy.done_frames == [0, 1, 2] and last is not None
+        assert result.frames == 3 and result.observed.tolist() == [False, True, True, False]
+        runs.append(result.poses)
+    np.testing.assert_array_equal(runs[0], runs[1])  # frame t draws from (seed, t): deterministic
+
+
 def test_toml_config_overrides(tmp_path):
     skeleton = default_skeleton()
     path = tmp_path / "filter.toml"

@@ -1,5 +1,8 @@
 """The tracking loop: a layered particle filter over a silhouette sequence (thesis §3.4, §3.7).
 
+:func:`run_sequence` is the sequence loop of every mode (this one, and the depth mode of
+:mod:`addon.tracking.upper_body`); a mode is a :class:`FrameModel`.
+
 Initialisation from a first-frame pose; optional estimation of anthropometric scale factors on
 the first frame with the same engine (§3.7, [ACP10]); per frame the posterior-mean pose, the
 per-joint posterior spread (mm), survival rates and annealing exponents per layer.  Every
@@ -16,6 +19,7 @@ import hashlib
 import json
 import time
 from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -247,28 +251,92 @@ def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengt
             result.ik_share, result.ik_survival = np.full((T, L), np.nan), np.full((T, L), np.nan)
             result.notes = [""] * T
         particles = engine.initial_set(initial_pose, np.random.default_rng([seed, 0, 0]), spread=0.5)
-    lengths = result.bone_lengths
-    stopped = False
-    for t in range(result.frames, T):
-        start = time.perf_counter()
-        likelihood = _frame_likelihood(silhouettes, t, skeleton, lengths, renderer, rig, options)
-        guidance = None
-        if detector is not None and config.detector_driven and likelihood.available:
-            guidance = _frame_guidance(detector, t, likelihood.silhouettes, result, initial_pose, skeleton, lengths,
-                                       gates)
-        particles, estimate, diagnostics = engine.step(particles, likelihood, np.random.default_rng([seed, t]),
-                                                       guidance)
-        if result.notes is not None:
-            _record_detection(result, t, guidance, diagnostics)
-        result.record(t, skeleton, particles, estimate, diagnostics, time.perf_counter() - start)
-        if progress is not None:
-            progress(t + 1, T, result)
-        stopped = should_stop is not None and should_stop()
-        if checkpoint and (stopped or (t + 1) % checkpoint_every == 0 or t + 1 == T):
+    frames = SilhouetteFrames(silhouettes, skeleton, renderer, rig, options, config, result, initial_pose, detector,
+                              gates, progress)
+
+    def save(t, particles, stopped):
+        if stopped or (t + 1) % checkpoint_every == 0 or t + 1 == T:
             save_checkpoint(checkpoint, result, particles, fingerprint)
+
+    run_sequence(engine, frames, result, skeleton, particles, seed, should_stop, save if checkpoint else None)
+    return result
+
+
+@runtime_checkable
+class FrameModel(Protocol):
+    """What a tracking mode gives the sequence loop (:func:`run_sequence`) frame by frame: the
+    multi-view silhouettes (:class:`SilhouetteFrames`) or one range sensor's depth
+    (:class:`addon.tracking.upper_body.DepthFrames`)."""
+
+    def frame(self, t, rng, particles):
+        """Frame t's likelihood, guidance (or None) and the particle set to filter it from: None while
+        the mode cannot start yet (an online initialisation still waiting), and the frame is skipped."""
+
+    def update(self, t, particles, estimate, diagnostics, guidance):
+        """The mode's own records of a filtered frame, before the result records the frame."""
+
+    def done(self, t, particles):
+        """After frame t, filtered (``particles`` not None) or skipped: progress reports."""
+
+
+def run_sequence(engine, model, result, skeleton, particles, seed, should_stop=None, save=None):
+    """The sequence loop of every tracking mode (§3.4.2, §3.7), from frame ``result.frames`` on.
+
+    Frame t draws every random number from its own generator seeded by ``(seed, t)``, so a run
+    resumed from a checkpoint gives exactly the result of an uninterrupted run.  The
+    :class:`FrameModel` gives the frame's likelihood and guidance, the engine
+    (:class:`addon.tracking.filter.LayeredParticleFilter`) filters it, the result records it
+    (:meth:`TrackResult.record`).  ``should_stop()`` True stops after the current frame;
+    ``save(t, particles, stopped)`` checkpoints.  Returns the last particle set (None: never started).
+    """
+    for t in range(result.frames, len(result.poses)):
+        start = time.perf_counter()
+        rng = np.random.default_rng([seed, t])
+        likelihood, guidance, particles = model.frame(t, rng, particles)
+        if particles is None:
+            result.frames = t + 1
+        else:
+            particles, estimate, diagnostics = engine.step(particles, likelihood, rng, guidance)
+            model.update(t, particles, estimate, diagnostics, guidance)
+            result.record(t, skeleton, particles, estimate, diagnostics, time.perf_counter() - start)
+        model.done(t, particles)
+        stopped = should_stop is not None and should_stop()
+        if save is not None:
+            save(t, particles, stopped)
         if stopped:
             break
-    return result
+    return particles
+
+
+class SilhouetteFrames:
+    """The multi-view silhouette mode as a :class:`FrameModel`: each frame's
+    :class:`~addon.tracking.likelihood.SilhouetteLikelihood` and, for a detector-driven ``config``
+    with a ``detector``, its assigned detections (:class:`addon.tracking.detection.DetectionGuidance`)."""
+
+    def __init__(self, silhouettes, skeleton, renderer, rig, options, config, result, initial_pose, detector=None,
+                 gates=None, progress=None):
+        self.silhouettes, self.skeleton, self.renderer, self.rig, self.options = (silhouettes, skeleton, renderer, rig,
+                                                                                  options)
+        self.config, self.result, self.initial_pose = config, result, initial_pose
+        self.detector, self.gates, self.progress = detector, gates, progress
+
+    def frame(self, t, rng, particles):
+        lengths = self.result.bone_lengths
+        likelihood = _frame_likelihood(self.silhouettes, t, self.skeleton, lengths, self.renderer, self.rig,
+                                       self.options)
+        guidance = None
+        if self.detector is not None and self.config.detector_driven and likelihood.available:
+            guidance = _frame_guidance(self.detector, t, likelihood.silhouettes, self.result, self.initial_pose,
+                                       self.skeleton, lengths, self.gates)
+        return likelihood, guidance, particles
+
+    def update(self, t, particles, estimate, diagnostics, guidance):
+        if self.result.notes is not None:
+            _record_detection(self.result, t, guidance, diagnostics)
+
+    def done(self, t, particles):
+        if self.progress is not None:
+            self.progress(t + 1, len(self.result.poses), self.result)
 
 
 def _frame_guidance(detector, t, silhouettes, result, initial_pose, skeleton, lengths, gates):

@@ -52,7 +52,7 @@ from .ik import ChainIK, EffectorChain, effector_chain, effector_positions
 from .likelihood import DepthLikelihood
 from .presets import ARM_SIGMA, UPPER_BODY_EFFECTORS, UPPER_BODY_PARTICLES, upper_body_config
 from .render import MeshDepthRenderer
-from .track import TrackResult
+from .track import TrackResult, run_sequence, validate_initial_pose
 
 EFFECTORS = ("head", "lhand", "rhand")
 UPPER_BODY_JOINTS = ("neck", "head_top", "lshoulder", "lelbow", "lwrist", "lhand", "rshoulder", "relbow",
@@ -305,12 +305,10 @@ def track_upper_body(frames, rig, skeleton, mesh, backend, initial_pose=None, bo
     T = len(frames)
     if T == 0:
         raise InputError("no depth frames to track", source="depth")
-    camera = rig[0]
     lengths = skeleton.default_lengths.copy() if bone_lengths is None else np.asarray(bone_lengths, dtype=float)
     config = upper_body_config(skeleton, particles, arm_sigma=arm_sigma)
     engine = LayeredParticleFilter(config, skeleton.lower, skeleton.upper)
     renderer = MeshDepthRenderer(mesh, skeleton, rig, backend)
-    arm_layers = [l for l, layer in enumerate(config.layers) if layer.effectors]
     track = TrackResult.allocate(T, skeleton, len(config.layers), lengths, observed=False)
     out = DepthTrackResult(track, np.full((T, 3, 3), np.nan), np.full((T, 2), np.nan), np.full((T, 2), np.nan),
                            np.zeros(T, dtype=int), np.zeros(T), 0 if initial_pose is not None else -1, float("nan"))
@@ -320,47 +318,73 @@ def track_upper_body(frames, rig, skeleton, mesh, backend, initial_pose=None, bo
 
         anthropometry = AnthropometricEstimator(skeleton, MeshDepthRenderer(default_body_mesh(skeleton), skeleton, rig,
                                                                             backend))
-    chains = [effector_chain(skeleton, name) for name in EFFECTORS]
-    solvers = arm_solvers(skeleton, track.bone_lengths)
-    shares = {l: config.ik_share for l in arm_layers}
-    particles_set, estimate = None, None
+    first = None  # the particle set to start from: none until the online initialisation accepts a pose
     if initial_pose is not None:
-        from .track import validate_initial_pose
+        initial_pose = validate_initial_pose(skeleton, initial_pose)
+        first = engine.initial_set(initial_pose, np.random.default_rng([seed, 0, 0]), spread=0.5)
+    model = DepthFrames(frames, skeleton, renderer, rig, config, out, initial_pose, engine, seed, detector,
+                        anthropometry, background, max_depth, truncation, init_threshold, progress)
+    if run_sequence(engine, model, track, skeleton, first, seed, should_stop) is None:
+        raise InputError("no frame showed the subject facing the sensor with head and both hands apart (the "
+                         "online initialisation's fork pattern); give an initial pose", source="depth")
+    out.anthropometry = anthropometry.summary() if anthropometry is not None else {}
+    out.anthropometry["bone_lengths"] = dict(zip(skeleton.joint_names, np.round(track.bone_lengths, 4).tolist()))
+    return out
 
-        estimate = validate_initial_pose(skeleton, initial_pose)
-        particles_set = engine.initial_set(estimate, np.random.default_rng([seed, 0, 0]), spread=0.5)
-    for t in range(T):
-        start, cpu = time.perf_counter(), time.process_time()
-        rng = np.random.default_rng([seed, t])
-        depth = np.asarray(frames[t], dtype=np.float32)
+
+class DepthFrames:
+    """The single-depth-camera mode as a :class:`addon.tracking.track.FrameModel` (module docstring).
+
+    Per frame: the foreground and the :class:`~addon.tracking.likelihood.DepthLikelihood`, the
+    geodesic extrema assigned to head, hands and elbows (:class:`GeodesicGuidance`, with
+    ``detector``), the online initialisation (B.3) until it accepts a pose, and the anthropometric
+    measurements until they are applied; the records of :class:`DepthTrackResult` beside the
+    track's.
+    """
+
+    def __init__(self, frames, skeleton, renderer, rig, config, out, initial_pose, engine, seed, detector=True,
+                 anthropometry=None, background=None, max_depth=None, truncation=0.1, init_threshold=0.35,
+                 progress=None):
+        self.frames, self.skeleton, self.renderer, self.rig, self.config, self.out = (frames, skeleton, renderer, rig,
+                                                                                      config, out)
+        self.engine, self.seed, self.detector, self.anthropometry = engine, seed, detector, anthropometry
+        self.background, self.max_depth, self.truncation = background, max_depth, truncation
+        self.init_threshold, self.progress = init_threshold, progress
+        self.given_pose, self.estimate = initial_pose is not None, initial_pose
+        self.chains = [effector_chain(skeleton, name) for name in EFFECTORS]
+        self.solvers = arm_solvers(skeleton, out.track.bone_lengths)
+        self.arm_layers = [l for l, layer in enumerate(config.layers) if layer.effectors]
+        self.shares = {l: config.ik_share for l in self.arm_layers}
+
+    def frame(self, t, rng, particles):
+        self.cpu = time.process_time()
+        skeleton, out, camera, lengths = self.skeleton, self.out, self.rig[0], self.out.track.bone_lengths
+        depth = np.asarray(self.frames[t], dtype=np.float32)
         if depth.shape != (camera.height, camera.width):
             raise InputError(f"depth frame is {depth.shape[1]}×{depth.shape[0]}, the camera is "
                              f"{camera.width}×{camera.height}", source="depth", where=f"frame {t}")
-        mask = depth_foreground(depth, background, max_depth)
+        mask = depth_foreground(depth, self.background, self.max_depth)
         out.foreground[t] = int(mask.sum())
-        likelihood = DepthLikelihood(depth, skeleton, track.bone_lengths, renderer, rig, mask, truncation=truncation)
-        source = None if estimate is None else _torso_source(skeleton, estimate, track.bone_lengths)
+        likelihood = DepthLikelihood(depth, skeleton, lengths, self.renderer, self.rig, mask,
+                                     truncation=self.truncation)
+        source = None if self.estimate is None else _torso_source(skeleton, self.estimate, lengths)
         extrema = geodesic_extrema(depth, camera, mask, source=source) if likelihood.available else None
-        if particles_set is None:  # online initialisation (B.3)
+        self.depth, self.mask, self.extrema, self.source = depth, mask, extrema, source
+        if particles is None:  # online initialisation (B.3)
             labels = fork_labels(extrema) if extrema is not None else None
-            if labels is not None:
-                pose, cost = initialise_pose(skeleton, track.bone_lengths, camera, extrema, labels, likelihood,
-                                             config, rng)
-                if cost <= init_threshold:
-                    estimate, out.init_frame, out.init_cost = pose, t, cost
-                    particles_set = engine.initial_set(pose, np.random.default_rng([seed, t, 0]), spread=0.5)
-            if particles_set is None:
-                track.frames = t + 1
-                _report(progress, t, T, out)
-                if should_stop is not None and should_stop():
-                    break
-                continue
-        if initial_pose is not None and t == 0:
-            out.init_cost = float(partition_costs(likelihood, config, estimate[None], estimate)[0]) \
+            if labels is None:
+                return likelihood, None, None
+            pose, cost = initialise_pose(skeleton, lengths, camera, extrema, labels, likelihood, self.config, rng)
+            if cost > self.init_threshold:
+                return likelihood, None, None
+            self.estimate, out.init_frame, out.init_cost = pose, t, cost
+            particles = self.engine.initial_set(pose, np.random.default_rng([self.seed, t, 0]), spread=0.5)
+        if self.given_pose and t == 0:
+            out.init_cost = float(partition_costs(likelihood, self.config, self.estimate[None], self.estimate)[0]) \
                 if likelihood.available else float("nan")
         targets, assigned = {}, np.full(3, -1)
         if extrema is not None and len(extrema):
-            assigned = assign_effectors(skeleton, estimate, track.bone_lengths, extrema.candidates, chains)
+            assigned = assign_effectors(skeleton, self.estimate, lengths, extrema.candidates, self.chains)
             for k, name in enumerate(("lelbow", "relbow")):
                 if assigned[3 + k] >= 0:
                     targets[name] = extrema.candidates[assigned[3 + k]]
@@ -369,31 +393,31 @@ def track_upper_body(frames, rig, skeleton, mesh, backend, initial_pose=None, bo
                 if assigned[k] >= 0:
                     targets[name] = extrema.candidates[assigned[k]]
                     out.detections[t, k] = targets[name]
-        guidance = GeodesicGuidance(solvers, targets, shares) if detector else None
-        particles_set, estimate, diagnostics = engine.step(particles_set, likelihood, rng, guidance)
-        shares.update(diagnostics.ik_share)
+        self.assigned = assigned
+        return likelihood, GeodesicGuidance(self.solvers, targets, self.shares) if self.detector else None, particles
+
+    def update(self, t, particles, estimate, diagnostics, guidance):
+        out, track = self.out, self.out.track
+        self.estimate = estimate
+        self.shares.update(diagnostics.ik_share)
         for l, weight in diagnostics.ik_survival.items():
-            out.ik_weight[t, arm_layers.index(l)] = weight
-        out.ik_share[t] = [shares[l] for l in arm_layers]
-        if anthropometry is not None and not anthropometry.done and extrema is not None:
-            ready = anthropometry.observe(camera, estimate, track.bone_lengths, depth, mask, extrema, assigned[1:],
-                                          source)
-            if ready:
+            out.ik_weight[t, self.arm_layers.index(l)] = weight
+        out.ik_share[t] = [self.shares[l] for l in self.arm_layers]
+        anthropometry = self.anthropometry
+        if anthropometry is not None and not anthropometry.done and self.extrema is not None:
+            if anthropometry.observe(self.rig[0], estimate, track.bone_lengths, self.depth, self.mask, self.extrema,
+                                     self.assigned[1:], self.source):
                 track.bone_lengths = anthropometry.lengths(track.bone_lengths)
-                solvers = arm_solvers(skeleton, track.bone_lengths)
-        track.record(t, skeleton, particles_set, estimate, diagnostics, time.perf_counter() - start)
-        out.cpu_seconds[t] = time.process_time() - cpu
-        if t > 0 and out.init_frame == t:  # frames before the initialisation keep its pose
-            track.poses[:t], track.joint_positions[:t] = estimate, track.joint_positions[t]
-        _report(progress, t, T, out)
-        if should_stop is not None and should_stop():
-            break
-    if particles_set is None:
-        raise InputError("no frame showed the subject facing the sensor with head and both hands apart (the "
-                         "online initialisation's fork pattern); give an initial pose", source="depth")
-    out.anthropometry = anthropometry.summary() if anthropometry is not None else {}
-    out.anthropometry["bone_lengths"] = dict(zip(skeleton.joint_names, np.round(track.bone_lengths, 4).tolist()))
-    return out
+                self.solvers = arm_solvers(self.skeleton, track.bone_lengths)
+
+    def done(self, t, particles):
+        out, track = self.out, self.out.track
+        if particles is not None:
+            out.cpu_seconds[t] = time.process_time() - self.cpu
+            if t > 0 and out.init_frame == t:  # frames before the initialisation keep its pose
+                track.poses[:t], track.joint_positions[:t] = self.estimate, track.joint_positions[t]
+        if self.progress is not None:
+            self.progress(t + 1, len(track.poses), out)
 
 
 def assign_effectors(skeleton, pose, lengths, candidates, chains, side_margin=0.05, reach_margin=1.1):
@@ -433,11 +457,6 @@ def _torso_source(skeleton, pose, lengths, drop=0.1):
     """The geodesic source near the tracked torso: the middle of spine and neck, lowered by ``drop``."""
     joints = skeleton.joint_positions(pose, lengths)[0]
     return 0.5 * (joints[skeleton.joint_index["spine"]] + joints[skeleton.joint_index["neck"]]) - [0.0, 0.0, drop]
-
-
-def _report(progress, t, T, out):
-    if progress is not None:
-        progress(t + 1, T, out)
 
 
 LOWER_LEG_BONES = ("lknee", "rknee", "lankle", "rankle")
