@@ -22,9 +22,10 @@ layer's posterior, restricted around the heaviest particle's ``mode_joints``).
 Detector-driven layers (DD-HPF, §3.5.2): a layer naming ``effectors`` mixes IK particles into its
 propagation when the frame's *guidance* (a :class:`Guidance`: multi-view part detections,
 :class:`addon.tracking.detection.DetectionGuidance`, or one depth image's geodesic extrema,
-:class:`addon.tracking.upper_body.GeodesicGuidance`) has an assigned detection for them (eq. 3.23).  The IK share α' = 1 − α follows the IK survival rate —
-the posterior weight on IK particles: above 0.5 it grows by ``ik_share_step``, below it shrinks,
-within [``ik_min_share``, 1 − ``ik_min_share``].  A ``refine`` layer re-weights with
+:class:`addon.tracking.upper_body.GeodesicGuidance`) has an assigned detection for them
+(eq. 3.23).  The IK share α' = 1 − α follows the IK survival rate — the posterior weight on IK
+particles: above 0.5 it grows by ``ik_share_step``, below it shrinks, within [``ik_min_share``,
+1 − ``ik_min_share``].  A ``refine`` layer re-weights with
 C_fg + κ·C_dd (eq. 3.35, §3.6.5).  Without guidance these layers are plain HPF layers.
 """
 

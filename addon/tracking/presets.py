@@ -243,9 +243,9 @@ def upper_body_config(skeleton, particles=UPPER_BODY_PARTICLES, survival_target=
     layers = [Layer("torso", tuple(dofs[0]), int(particles[0]), tuple(index[j] for j in UPPER_BODY_LAYERS[0][2]),
                     region_descendants=False)]
     for l, (name, _, region) in enumerate(UPPER_BODY_LAYERS[1:], start=1):
-        hand = UPPER_BODY_EFFECTORS[name]
+        hand, other_arm = UPPER_BODY_EFFECTORS[name], dofs[3 - l]  # layers 1 and 2 are the two arms
         layers.append(Layer(name, tuple(dofs[l]), int(particles[l]), tuple(index[j] for j in region),
-                            effectors=(hand,), frozen=tuple(dofs[3 - l]),
+                            effectors=(hand,), frozen=tuple(other_arm),
                             mode_joints=(index[f"{hand[0]}elbow"], index[hand])))
     return FilterConfig(tuple(layers), sigma, decay=decay, annealing="survival", survival_target=survival_target,
                         ik_share=0.5, ik_share_step=0.1, ik_min_share=0.25, layer_estimates=True,

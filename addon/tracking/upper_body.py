@@ -11,9 +11,10 @@ propagate, anneal to a survival rate); in an arm layer with an assigned hand det
 of the particles are IK particles (eq. 3.23: swing–twist IK of the arm to the detection with
 random swivel rotations, :mod:`addon.tracking.ik`; :class:`GeodesicGuidance`), and the share
 follows the IK survival rate (more IK particles when they carry more than half the weight, fewer
-otherwise, at least 25 % of each kind).  When the hand gives no extremum — fists at the chin in the punches'
-guard, where the bent elbows are the extrema instead — an extremum within ``ELBOW_GATE`` of the
-predicted elbow drives IK particles that swing the upper arm onto it (§3.5.2 allows any joint;
+otherwise, at least 25 % of each kind).  When the hand gives no extremum — fists at the chin in
+the punches' guard, where the bent elbows are the extrema instead — an extremum within
+``ELBOW_GATE`` of the predicted elbow drives IK particles that swing the upper arm onto it
+(§3.5.2 allows any joint;
 measured on the punch segment from the true pose: 89 mm mean upper-body error against 137 mm
 with hand detections only).  The head detection is only used for the assignment and the
 initialisation: the head moves rigidly with the torso (B.2).  Without a detection a layer is
