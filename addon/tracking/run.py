@@ -150,7 +150,7 @@ def open_renderer(renderer, skeleton, rig, bone_lengths, workers=0):
     ``bone_lengths`` through the fast OpenGL backend (``"fast"``, ``workers`` extra processes), or
     through an adapter's :class:`MeshBackend`."""
     from ..body.body_mesh import tracking_body_mesh
-    from .likelihood import CapsuleRenderer, mesh_renderer
+    from .render import CapsuleRenderer, mesh_renderer
 
     if renderer == "capsule":
         return CapsuleRenderer(skeleton, rig), None, (lambda: None)
