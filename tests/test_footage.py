@@ -253,3 +253,25 @@ def test_prepare_silhouettes_operator(take, tmp_path):
     masks = read_silhouettes(tmp_path / "out" / "cam_1" / "silhouette")
     assert masks.shape == (20, H, W) and iou(masks[4], truth[4]) > 0.85
     assert not (tmp_path / "none").exists()
+
+
+def test_cameras_of_different_sizes_share_one_canvas_through_to_the_likelihood(tmp_path):
+    """cam_1's frames are 8 px narrower than calibrated (a centred crop): with --size-policy crop its
+    camera is 152 px wide, its masks sit in the top-left of the 160 px canvas, and the likelihood takes them."""
+    from addon.body.skeleton import default_skeleton
+    from addon.tracking.likelihood import SilhouetteLikelihood
+    from addon.tracking.observations import footage_views
+    from addon.tracking.render import CapsuleRenderer
+
+    frames = [scene(t)[1] for t in range(T)]
+    write_folder(tmp_path / "footage" / "cam_0", frames)
+    write_folder(tmp_path / "footage" / "cam_1", [f[:, 4:-4] for f in frames])
+    rig = default_ring(2, width=W, height_px=H)
+    masks, seen = footage_views(tmp_path / "footage", rig, size_policy="crop")
+    assert masks.shape == (T, 2, H, W) and [c.width for c in seen] == [W, W - 8]
+    assert not masks[:, 1, :, W - 8:].any()
+    assert iou(masks[12, 1, :, :W - 8], scene(12)[2][:, 4:-4]) > 0.85
+    skeleton = default_skeleton()
+    likelihood = SilhouetteLikelihood(masks[0], skeleton, skeleton.default_lengths, CapsuleRenderer(skeleton, seen),
+                                      seen)
+    assert np.isfinite(likelihood.cost(skeleton.rest_pose()[None])).all()

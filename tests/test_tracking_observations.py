@@ -82,5 +82,16 @@ def test_silhouette_folders_per_camera(tmp_path):
 def test_bad_footage():
     with pytest.raises(InputError, match="needs a background plate"):
         silhouettes_from_footage([np.zeros((4, 4, 3))], None, method="gaussian")
-    with pytest.raises(InputError, match="image sizes differ"):
-        stack_views([np.zeros((2, 4, 4), bool), np.zeros((2, 5, 4), bool)], ["a", "b"])
+    stacked = stack_views([np.ones((2, 4, 4), bool), np.ones((2, 5, 3), bool)], ["a", "b"])
+    assert stacked.shape == (2, 2, 5, 4)  # one canvas; each view in its top-left corner
+    assert stacked[:, 0].sum() == 2 * 16 and stacked[:, 1].sum() == 2 * 15 and not stacked[:, 1, :, 3].any()
+
+
+def test_the_likelihood_refuses_masks_of_another_size_than_their_cameras():
+    from addon.body.skeleton import default_skeleton
+    from addon.tracking.likelihood import SilhouetteLikelihood
+
+    skeleton = default_skeleton()
+    rig = default_ring(2, width=80, height_px=60)
+    with pytest.raises(InputError, match="silhouettes of 160×120 for cameras of cam_0: 80×60, cam_1: 80×60"):
+        SilhouetteLikelihood(np.zeros((2, 120, 160), bool), skeleton, skeleton.default_lengths, None, rig)

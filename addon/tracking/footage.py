@@ -241,8 +241,10 @@ def footage_silhouettes(footage, rig, plates=None, method="gaussian", start=0, c
             if progress is not None and (index + 1 == total or (index + 1) % 25 == 0):
                 progress(camera.name, index + 1, total)
         views.append(np.stack(masks))
-    silhouettes = np.stack(views, axis=1)
-    ratios = silhouettes.reshape(silhouettes.shape[0], silhouettes.shape[1], -1).mean(axis=2)
+    from .observations import stack_views
+
+    silhouettes = stack_views(views, rig.names)
+    ratios = np.stack([v.reshape(len(v), -1).mean(axis=1) for v in views], axis=1)
     return silhouettes, ratios, plates
 
 

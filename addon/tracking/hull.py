@@ -77,11 +77,11 @@ def carve(silhouettes, rig, bounds=None, voxel=0.03, coarse=0.09, tolerance=0, m
     """
     if len(silhouettes) != len(rig):
         raise InputError(f"need one silhouette per camera ({len(rig)}), got {len(silhouettes)}", source="visual hull")
-    for camera, mask in zip(rig, silhouettes):
-        if np.shape(mask) != (camera.height, camera.width):
+    for camera, mask in zip(rig, silhouettes):  # a shared canvas holds each view in its top-left corner
+        if np.shape(mask)[0] < camera.height or np.shape(mask)[1] < camera.width:
             raise InputError(f"the silhouette of {camera.name} is {np.shape(mask)[1]}×{np.shape(mask)[0]}, the "
                              f"camera {camera.width}×{camera.height}", source="visual hull")
-    silhouettes = [np.asarray(mask, dtype=bool) for mask in silhouettes]
+    silhouettes = [np.asarray(mask, dtype=bool)[:camera.height, :camera.width] for mask, camera in zip(silhouettes, rig)]
     bounds = capture_bounds(rig) if bounds is None else np.asarray(bounds, dtype=float)
     cells = _grid(bounds, coarse)
     min_views = max(2, min(min_views, len(rig)))
@@ -134,7 +134,8 @@ def people(hull, rig, silhouettes, min_volume=0.01, min_height=0.8, min_exclusiv
     """
     candidates = [k for k, row in enumerate(hull.summary())
                   if row["volume_m3"] >= min_volume and row["z_max"] - row["z_min"] >= min_height]
-    masks = {k: [projected_mask(hull.component(k), camera, hull.voxel, 0) & np.asarray(view, dtype=bool)
+    masks = {k: [projected_mask(hull.component(k), camera, hull.voxel, 0)
+                 & np.asarray(view, dtype=bool)[:camera.height, :camera.width]
                  for camera, view in zip(rig, silhouettes)] for k in candidates}
     while candidates:
         shares = []
@@ -182,8 +183,10 @@ def keep_component(silhouettes, rig, hull, k, dilate_px=3):
     """Silhouettes (C×H×W) with only the pixels that component ``k`` of ``hull`` explains: the other
     people and objects are masked out of every view before the likelihood sees them."""
     chosen = hull.component(k)
-    return np.stack([mask & projected_mask(chosen, camera, hull.voxel, dilate_px)
-                     for mask, camera in zip(np.asarray(silhouettes, dtype=bool), rig)])
+    kept = np.array(silhouettes, dtype=bool)
+    for mask, camera in zip(kept, rig):
+        mask[:camera.height, :camera.width] &= projected_mask(chosen, camera, hull.voxel, dilate_px)
+    return kept
 
 
 def floor_height(hull, k=None, lowest=5):

@@ -102,6 +102,11 @@ class SilhouetteLikelihood:
         if silhouettes.ndim != 3 or silhouettes.shape[0] != len(rig):
             raise InputError(f"expected {len(rig)} silhouettes (one per camera) of H×W, got shape "
                              f"{silhouettes.shape}", source="silhouettes")
+        canvas = (max(c.height for c in rig), max(c.width for c in rig))
+        if silhouettes.shape[1:] != canvas:  # e.g. full-size masks with cameras scaled to a tracking width
+            raise InputError(f"silhouettes of {silhouettes.shape[2]}×{silhouettes.shape[1]} for cameras of " + ", ".join(
+                f"{c.name}: {c.width}×{c.height}" for c in rig) + " (masks and cameras must be scaled alike)",
+                source="silhouettes")
         self.silhouettes = silhouettes.astype(bool)
         self.skeleton = skeleton
         self.bone_lengths = np.asarray(bone_lengths, dtype=float)
@@ -113,8 +118,7 @@ class SilhouetteLikelihood:
         self.foreground = self.silhouettes.reshape(len(rig), -1).sum(axis=1)
         self.views = np.flatnonzero(self.foreground > 0)
         self.available = len(self.views) > 0
-        H, W = self.silhouettes.shape[1:]
-        self.full = Region(np.tile(np.array([0, 0, W, H]), (len(rig), 1)))
+        self.full = Region(np.array([[0, 0, c.width, c.height] for c in rig]))
 
     def cost(self, poses, region=None):
         """Cost of P poses (P,): normalised XOR inside the boxes plus the collision penalty."""

@@ -175,16 +175,22 @@ def silhouettes_from_footage(frames, background=None, method="gaussian", cleanup
 
 
 def stack_views(per_view, names):
-    """Silhouettes T×C×H×W from per-camera T×H×W arrays; frame counts and sizes must agree."""
+    """Silhouettes T×C×H×W from per-camera T×h_c×w_c arrays; frame counts must agree.
+
+    Views of cameras calibrated at other sizes share one canvas, the largest height × the largest
+    width, each in its top-left corner (what the renderers draw: view c's box is ``[:h_c, :w_c]``).
+    """
     counts = {name: len(v) for name, v in zip(names, per_view)}
     if len(set(counts.values())) != 1:
         raise InputError("frame counts differ across cameras: " + ", ".join(f"{n}: {c}" for n, c in counts.items()),
                          source="silhouettes")
-    shapes = {name: v.shape[1:] for name, v in zip(names, per_view)}
-    if len(set(shapes.values())) != 1:
-        raise InputError("image sizes differ across cameras: " + ", ".join(f"{n}: {s[1]}×{s[0]}" for n, s in
-                                                                            shapes.items()), source="silhouettes")
-    return np.stack(per_view, axis=1)
+    canvas = (max(v.shape[1] for v in per_view), max(v.shape[2] for v in per_view))
+    if all(v.shape[1:] == canvas for v in per_view):
+        return np.stack(per_view, axis=1)
+    stacked = np.zeros((len(per_view[0]), len(per_view), *canvas), dtype=per_view[0].dtype)
+    for c, view in enumerate(per_view):
+        stacked[:, c, :view.shape[1], :view.shape[2]] = view
+    return stacked
 
 
 def load_views(folders, rig, background_plates=None, method="gaussian"):
