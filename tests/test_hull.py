@@ -9,7 +9,7 @@ from addon.body.cameras import default_ring
 from addon.body.errors import InputError
 from addon.body.procedural import crouch, walk
 from addon.body.skeleton import default_skeleton
-from addon.tracking.hull import carve, choose_component, floor_height, keep_component, people
+from addon.tracking.hull import carve, choose_component, floor_height, follow_person, keep_component, people
 from addon.tracking.observations import silhouette_views
 from addon.tracking.synth import read_ground_truth, synthesise
 
@@ -92,3 +92,13 @@ def test_bad_views_are_refused():
         carve([np.zeros((60, 80), bool), np.zeros((30, 40), bool)], rig)
     with pytest.raises(InputError, match="no person-sized component"):
         choose_component(carve(np.zeros((2, 60, 80), bool), rig), candidates=[])
+
+
+@pytest.mark.slow
+def test_following_a_person_keeps_them_and_drops_the_other_in_every_frame(two_people):
+    rig, (walker, _), (walker_views, croucher_views) = two_people
+    kept, centres = follow_person(walker_views | croucher_views, rig, near=walker.joint_positions[0, 0, :2])
+    np.testing.assert_allclose(centres, walker.joint_positions[:, 0, :2], atol=0.15)
+    only_croucher = croucher_views & ~walker_views
+    assert (kept & only_croucher).sum() < 0.05 * only_croucher.sum()
+    assert (kept & walker_views).sum() > 0.97 * walker_views.sum()

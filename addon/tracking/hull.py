@@ -197,3 +197,23 @@ def floor_height(hull, k=None, lowest=5):
         raise InputError("an empty visual hull has no floor", source="visual hull")
     rank = min(lowest, len(points)) - 1
     return float(np.partition(points[:, 2], rank)[rank]) - hull.voxel / 2
+
+
+def follow_person(silhouettes, rig, near, voxel=0.04, progress=None):
+    """Silhouettes T×C×H×W with, in every frame, only the person nearest where they were the frame
+    before (starting ``near``, x y): the others and the objects are masked out of every view.
+    Returns ``(silhouettes, centres T×2)``; a frame whose hull holds no person keeps its views."""
+    kept = np.array(silhouettes, dtype=bool)
+    centres = np.zeros((len(kept), 2))
+    centre = np.asarray(near, dtype=float)[:2]
+    for t, views in enumerate(kept):
+        hull = carve(views, rig, voxel=voxel)
+        found = people(hull, rig, views)
+        if found:
+            k = choose_component(hull, near=centre, candidates=found)
+            kept[t] = keep_component(views, rig, hull, k)
+            centre = hull.component(k)[:, :2].mean(axis=0)
+        centres[t] = centre
+        if progress is not None and ((t + 1) % 25 == 0 or t + 1 == len(kept)):
+            progress(t + 1, len(kept))
+    return kept, centres

@@ -1,11 +1,25 @@
 """``track``: markerless tracking of multi-view silhouettes with a layered particle filter (addon.tracking)."""
 
+import argparse
 import os
 import time
 from pathlib import Path
 
+import numpy as np
+
 from headless_runner.arguments import add_take_arguments, asf_of
 from headless_runner.cli import progress
+
+
+def _floor_point(text):
+    """``X,Y`` in metres → [x, y] (an argparse type)."""
+    try:
+        point = [float(v) for v in text.split(",")]
+    except ValueError:
+        point = []
+    if len(point) != 2 or not all(map(np.isfinite, point)):
+        raise argparse.ArgumentTypeError(f"expected X,Y in metres (e.g. -1.2,0.4), got {text!r}")
+    return point
 
 
 def register(subparsers):
@@ -18,8 +32,10 @@ def register(subparsers):
         description="Inputs: a synth folder (--synth), or a calibration file with one silhouette or footage folder "
                     "per camera (--silhouettes / --footage DIR holding DIR/<camera>/), or the cameras and footage "
                     "of the open/--blend .blend.  The first pose comes from --init-pose, --init-motion, the "
-                    "scene's --armature or the synth ground truth.  Writes track.blend (the pose baked on the "
-                    "armature), joints.csv/json, spread.csv, summary.json and track.npz to --out.")
+                    "scene's --armature or the synth ground truth; with none of them it is estimated from the "
+                    "visual hull of frame 0 (the largest person, or the one nearest --person).  Writes track.blend "
+                    "(the pose baked on the armature), joints.csv/json, spread.csv, summary.json and track.npz "
+                    "(and first_pose.json when estimated) to --out.")
     add_take_arguments(parser, "synth")
     parser.add_argument("--silhouettes", type=Path, help="folder with one silhouette folder per camera")
     parser.add_argument("--footage", type=Path, help="folder with one footage folder or video per camera")
@@ -35,6 +51,9 @@ def register(subparsers):
     parser.add_argument("--armature", help="armature object of the .blend: its pose is the first pose, "
                                            "its proportions the body model, and the track is baked on it")
     parser.add_argument("--init-motion", type=Path, help="first pose from a frame of a .bvh/.amc motion")
+    parser.add_argument("--person", type=_floor_point, metavar="X,Y",
+                        help="without a first pose: track the person nearest this floor point (metres; default: "
+                             "the largest in the visual hull of frame 0)")
     parser.add_argument("--asf", type=Path, help="the ASF skeleton of an --init-motion .amc")
     parser.add_argument("--width", type=int, help="track at this image width (cameras and silhouettes scaled)")
     parser.add_argument("--preset", choices=preset_names(), default="HPF+LocalOpt", help="filter (default %(default)s)")
@@ -135,7 +154,32 @@ def _initial_pose(args, parser, skeleton, armature, truth):
         return read_pose(armature)
     if truth is not None:
         return truth.poses[0]
-    parser.error("give the first pose: --init-pose, --init-motion, --armature or --synth")
+    return None  # estimated from the silhouettes
+
+
+def _first_pose_from_silhouettes(args, skeleton, rig, silhouettes, lengths):
+    """The automatic first pose (addon.tracking.first_pose) and, with several people in the capture
+    area, every frame's silhouettes reduced to the chosen one; its summary in OUT/first_pose.json."""
+    import json
+
+    from addon.body.fileio import write_text_atomic
+    from addon.tracking.first_pose import estimate_first_pose
+    from addon.tracking.hull import follow_person
+    from addon.tracking.presets import preset
+    from addon.tracking.render import CapsuleRenderer
+
+    progress("no first pose given: estimating it from the visual hull of frame 0")
+    found = estimate_first_pose(silhouettes[0], rig, skeleton, CapsuleRenderer(skeleton, rig),
+                                preset("HPF", skeleton, evaluations=2500), near=args.person, seed=args.seed)
+    s = found.summary
+    progress(f"first pose: person {s['component']} of {s['people_found']} at ({s['centre_m'][0]:.2f}, "
+             f"{s['centre_m'][1]:.2f}) m, {s['height_m']:.2f} m tall, facing {s['heading_deg']:.0f}°, cost {s['cost']:.3f}")
+    if s["people_found"] > 1 or args.person is not None:
+        silhouettes, _ = follow_person(silhouettes, rig, s["centre_m"], progress=lambda done, total: progress(
+            f"other people masked out: {done}/{total} frames"))
+    write_text_atomic(args.out / "first_pose.json", json.dumps({**s, "pose": found.pose.tolist(),
+                                                                 "bone_lengths": found.bone_lengths.tolist()}, indent=1))
+    return found.pose, lengths if lengths is not None else found.bone_lengths, silhouettes
 
 
 def _renderer(kind):
@@ -184,6 +228,8 @@ def run(args, parser):
     progress(f"{len(silhouettes)} frames × {len(rig)} cameras ({rig[0].width}×{rig[0].height})")
     pose = _initial_pose(args, parser, skeleton, armature, truth)
     config = filter_config(skeleton, args.preset, args.evaluations, args.mirror_share, args.config)
+    if pose is None:
+        pose, lengths, silhouettes = _first_pose_from_silhouettes(args, skeleton, rig, silhouettes, lengths)
     args.out.mkdir(parents=True, exist_ok=True)
     detector = _detector(args, rig, config, len(silhouettes))
     settings = RunSettings(config, seed=args.seed, estimate_lengths=args.estimate_lengths, out_dir=args.out,
