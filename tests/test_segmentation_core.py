@@ -7,28 +7,33 @@ from addon.body.errors import InputError
 from addon.body.procedural import sequence
 from addon.body.skeleton import default_skeleton
 from addon.segmentation import baselines, features, hdp, itml, metrics, primitives
+from addon.segmentation.datasets import LabelledMotion
+from addon.segmentation.motion import ARRAY_MODEL, BodyMotion, FeatureSpace, motion_features
 from addon.segmentation.pipeline import (LabelledSequence, LearnedMetric, SegmentationSettings, learn_metric,
                                          segment_features, segment_motion)
 
 SKELETON = default_skeleton()
 
 
+def procedural_motion(segments, seed, fps=30.0):
+    poses, names = sequence(SKELETON, segments, fps=fps, rng=np.random.default_rng(seed))
+    return BodyMotion(SKELETON, poses, SKELETON.default_lengths, fps), names
+
+
 def procedural(segments, seed):
-    poses, names = sequence(SKELETON, segments, fps=30.0, rng=np.random.default_rng(seed))
-    return SKELETON.joint_positions(poses), names
+    motion, names = procedural_motion(segments, seed)
+    return motion.joint_positions, names
 
 
 @pytest.fixture(scope="module")
 def training():
-    """Two labelled procedural sequences and their mirrored twins, as features at 30 Hz."""
+    """Two labelled procedural sequences and their mirrored twins, as features at 30 Hz (the one path)."""
     out, mirrored = [], []
     for seed, order in ((1, ("walk", "wave", "crouch", "punch")), (2, ("punch", "crouch", "walk", "wave"))):
-        points, names = procedural([(a, 90) for a in order], seed)
-        labels = np.unique(names, return_inverse=True)[1]
-        x, _ = features.pose_features(points, SKELETON.joint_names, 30.0)
-        xm, _ = features.pose_features(points, SKELETON.joint_names, 30.0, mirror=True)
-        out.append(LabelledSequence(x, labels))
-        mirrored.append(LabelledSequence(xm, labels))
+        motion, names = procedural_motion([(a, 90) for a in order], seed)
+        labelled = LabelledMotion(f"train {seed}", motion, np.unique(names, return_inverse=True)[1])
+        out.append(labelled.features())
+        mirrored.append(labelled.features(mirror=True))
     return out, mirrored
 
 
@@ -163,11 +168,11 @@ def test_baselines():
 def test_segmentation_of_procedural_actions(training):
     sequences, mirrored = training
     metric = learn_metric(sequences, mirrored, slacks=(10.0,), n_triplets=500, sweeps=10)
-    points, names = procedural([("crouch", 120), ("wave", 120), ("walk", 120), ("crouch", 120)], 7)
+    motion, names = procedural_motion([("crouch", 120), ("wave", 120), ("walk", 120), ("crouch", 120)], 7)
     truth = np.unique(names, return_inverse=True)[1]
     settings = SegmentationSettings(n_primitives=12, seeds=(0, 1))
-    labels, intervals, result = segment_motion(points, SKELETON.joint_names, 30.0, metric, settings)
-    assert len(labels) == len(points) and intervals[0].start == 0 and intervals[-1].end == len(points)
+    labels, intervals, result = segment_motion(motion, metric, settings)
+    assert len(labels) == len(truth) and intervals[0].start == 0 and intervals[-1].end == len(truth)
     scores = metrics.evaluate(labels, truth, 30.0)
     # data seeds 7–12 gave M3 0.70–0.95 (identical over tomotopy's SSE2/AVX2/AVX-512 builds and thread counts)
     assert scores["M3"] > 0.65 and scores["error_k"] <= 1
@@ -188,3 +193,81 @@ def test_bad_input_is_refused_clearly(training):
         segment_features(sequences[0].features[:, :10], LearnedMetric(np.eye(126), 1.0, False, False))
     with pytest.raises(InputError, match="missing"):
         features.pose_features(np.zeros((20, 3, 3)), ("a", "b", "c"), 30.0)
+
+
+def test_m2_masks_around_the_true_segments_even_between_two_of_one_label():
+    from addon.body.intervals import Interval
+
+    truth = np.array([0] * 10 + [0] * 10 + [1] * 10)  # two adjacent segments of label 0, then label 1
+    segments = [Interval("a", 0, 10), Interval("a", 10, 20), Interval("b", 20, 30)]
+    boundaries = metrics.segment_boundaries(segments)
+    assert list(boundaries) == [10, 20]
+    keep = metrics.transition_mask(truth, fps=10.0, margin_s=0.2, boundaries=boundaries)
+    assert list(np.flatnonzero(~keep)) == [8, 9, 10, 11, 18, 19, 20, 21]
+    # label changes alone see only the boundary at 20
+    assert list(np.flatnonzero(~metrics.transition_mask(truth, 10.0, 0.2))) == [18, 19, 20, 21]
+    found = np.array([0] * 9 + [1] * 3 + [0] * 8 + [1] * 10)  # errors only around the hidden boundary
+    assert metrics.evaluate(found, truth, 10.0, boundaries=boundaries)["M2"] == 1.0
+    assert metrics.evaluate(found, truth, 10.0)["M2"] < 1.0
+    with pytest.raises(InputError, match="inside the 30 frames"):
+        metrics.transition_mask(truth, 10.0, boundaries=[30])
+
+
+@pytest.mark.parametrize("options, message", [
+    ({"n_primitives": 1}, "primitives must be at least 2 \\(got 1\\)"),
+    ({"n_primitives": -1}, "primitives must be at least 2"),
+    ({"window": 1}, "at least 2 30-Hz feature frames \\(got 1\\)"),
+    ({"seeds": ()}, "at least one HDP seed")])
+def test_settings_are_validated(options, message):
+    with pytest.raises(InputError, match=message):
+        SegmentationSettings(**options)
+    with pytest.raises(InputError, match="at least one HDP seed"):
+        hdp.hdp_behaviours(np.zeros(40, dtype=int), seeds=())
+
+
+def test_a_short_motion_is_refused_in_its_own_frames_and_rate():
+    motion, _ = procedural_motion([("wave", 40)], 0, fps=120.0)  # 40 frames at 120 Hz: 10 feature frames
+    with pytest.raises(InputError, match="40 frames at 120 fps .*window of 15 frames at 30 Hz .*60 frames"):
+        segment_motion(motion, settings=SegmentationSettings(seeds=(0,)))
+
+
+def test_one_feature_path_for_every_source(tmp_path):
+    motion, _ = procedural_motion([("wave", 60)], 0, fps=60.0)
+    found = motion_features(motion)
+    assert found.space == FeatureSpace() and found.features.shape == (30, 126)
+    np.testing.assert_array_equal(found.frames, np.arange(0, 60, 2))
+    track = tmp_path / "track.npz"
+    np.savez(track, poses=motion.poses, bone_lengths=motion.bone_lengths, joint_names=np.array(SKELETON.joint_names))
+    from_track = motion_features(track, fps=60.0)
+    np.testing.assert_array_equal(from_track.features, found.features)
+    assert from_track.space == found.space
+    with pytest.raises(InputError, match="frame rate is unknown"):
+        motion_features(track)
+    array = motion_features(motion.joint_positions, joint_names=SKELETON.joint_names, fps=60.0)
+    np.testing.assert_allclose(array.features, found.features)
+    assert array.space.body_model == ARRAY_MODEL != found.space.body_model
+    angles = motion_features(motion, FeatureSpace(kind="angles"))
+    assert angles.features.shape == (30, SKELETON.n_dofs - 6) and angles.space.joints == tuple(SKELETON.dof_names[6:])
+    with pytest.raises(InputError, match="joint angles need a motion on the body model"):
+        motion_features(motion.joint_positions, FeatureSpace(kind="angles"), joint_names=SKELETON.joint_names,
+                        fps=60.0)
+    assert list(found.to_source_frames(np.arange(30))[:5]) == [0, 0, 1, 1, 2]
+
+
+def test_a_metric_from_another_space_is_refused(training, tmp_path):
+    sequences, _ = training
+    metric = learn_metric(sequences, slacks=(10.0,), n_triplets=200, sweeps=3)
+    assert metric.space == FeatureSpace()
+    back = LearnedMetric.load(metric.save(tmp_path / "metric.npz"))
+    assert back.space == metric.space
+    motion, _ = procedural_motion([("wave", 90), ("crouch", 90)], 3)
+    with pytest.raises(InputError, match="learned on pose features .* on the articula body model.*"
+                                         "these are pose features .* joint positions \\(given array\\)"):
+        segment_motion(motion.joint_positions, back, SegmentationSettings(seeds=(0,)),
+                       joint_names=SKELETON.joint_names, fps=30.0)
+    with pytest.raises(InputError, match="records no feature space"):
+        segment_motion(motion, LearnedMetric(metric.matrix, 10.0, False, False), SegmentationSettings(seeds=(0,)))
+    array_sequence = LabelledSequence(sequences[0].features, sequences[0].labels, "array",
+                                      FeatureSpace(body_model=ARRAY_MODEL))
+    with pytest.raises(InputError, match="different feature spaces"):
+        learn_metric([sequences[0], array_sequence], slacks=(10.0,))

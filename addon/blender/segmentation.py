@@ -12,6 +12,7 @@ from bpy_extras import anim_utils
 from scipy.spatial.transform import Rotation
 
 from ..body.errors import InputError
+from ..segmentation.motion import BodyMotion
 from ..segmentation.pipeline import segment_motion
 from . import armature, timeline
 
@@ -37,8 +38,9 @@ def _channel_values(fcurves, data_path, count, frames, default):
     return values
 
 
-def action_joint_positions(obj, action=None, frame_range=None):
-    """Joint positions (T×J×3, model frame) of the armature over ``frame_range`` (first, last) of its action."""
+def action_body_motion(obj, fps, action=None, frame_range=None):
+    """The armature's poses over ``frame_range`` (first, last) of its action as a :class:`BodyMotion`
+    at ``fps``, and the first frame: the same body model a file is retargeted onto."""
     skeleton, lengths = armature.body_model_from_armature(obj)
     data = obj.animation_data
     action = action or (data.action if data else None)
@@ -61,7 +63,7 @@ def action_joint_positions(obj, action=None, frame_range=None):
     world = np.broadcast_to(np.eye(3), (len(frames), skeleton.n_joints, 3, 3)).copy()
     world[:, skeleton.bone_joints] = G[:, :, :3, :3]
     poses = skeleton.pose_from_world_rotations(G[:, 0, :3, 3], world)
-    return skeleton.joint_positions(poses, lengths), skeleton.joint_names, first
+    return BodyMotion(skeleton, poses, lengths, fps, obj.name), first
 
 
 def write_colour_strips(scene, intervals, frame_start=1, channel=SEQUENCER_CHANNEL):
@@ -91,20 +93,24 @@ def show_behaviours(scene, obj, intervals, frame_start=1, action=None):
     return {"markers": markers, "nla_strips": strips, "colour_strips": colours}
 
 
-def segment_armature(obj, metric=None, settings=None, scene=None, frame_range=None, progress=None):
-    """Segment the armature's action into behaviours and put them on the timeline.
+def segment_armature(obj, metric=None, settings=None, scene=None, frame_range=None, progress=None, source=None):
+    """Segment a motion into behaviours and put them on the armature's timeline.
 
-    Returns ``(per_frame_labels, intervals, segmentation)``; ``progress(fraction, message)`` is
-    called between the stages.
+    The motion is ``source`` (the :class:`BodyMotion` or retargeted motion baked on ``obj`` from
+    frame 1, exact where the action's float keys are not) or else the armature's action, read
+    back as poses; either way the
+    features come from :func:`segment_motion`'s one feature path.  Returns ``(per_frame_labels,
+    intervals, segmentation)``; ``progress(fraction, message)`` is called between the stages.
     """
     scene = scene or bpy.context.scene
     report = progress or (lambda fraction, message: None)
     report(0.0, "reading the action")
     action = obj.animation_data.action if obj.animation_data else None
-    points, names, first = action_joint_positions(obj, action, frame_range)
-    fps = scene.render.fps / scene.render.fps_base
-    report(0.3, f"clustering {len(points)} frames")
-    labels, intervals, result = segment_motion(points, names, fps, metric=metric, settings=settings)
+    first = 1
+    if source is None:
+        source, first = action_body_motion(obj, scene.render.fps / scene.render.fps_base, action, frame_range)
+    report(0.3, "clustering")
+    labels, intervals, result = segment_motion(source, metric=metric, settings=settings, source_name=obj.name)
     report(0.9, f"{result.n_behaviours} behaviours: writing markers and strips")
     show_behaviours(scene, obj, intervals, frame_start=first, action=action)
     report(1.0, "done")

@@ -10,10 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ..body.errors import InputError
-from ..body.motion_io import read_asf_amc
-from ..body.retarget import retarget
-from ..body.skeleton import default_skeleton
-from .features import pose_features
+from .motion import BodyMotion, motion_features, read_body_motion
 from .pipeline import LabelledSequence
 
 MOCAP6_ACTIONS = ("JumpJack", "Jog", "Squat", "KneeRaise", "ArmCircle", "Twist", "SideReach", "Box", "UpDown",
@@ -22,18 +19,21 @@ MOCAP6_ACTIONS = ("JumpJack", "Jog", "Squat", "KneeRaise", "ArmCircle", "Twist",
 
 @dataclass
 class LabelledMotion:
-    """Joint positions (T×J×3, metres) on the body model, one label per frame, the frame rate."""
+    """A motion on the body model (:class:`BodyMotion`) with one label per frame."""
 
     name: str
-    joint_positions: np.ndarray
-    joint_names: tuple
+    motion: BodyMotion
     labels: np.ndarray
-    fps: float
 
-    def features(self, target_fps, mirror=False):
-        """Eq. 5.1 features and the labels of their frames, as a :class:`LabelledSequence`."""
-        x, frames = pose_features(self.joint_positions, self.joint_names, self.fps, target_fps, mirror=mirror)
-        return LabelledSequence(x, self.labels[frames], self.name + (" (mirrored)" if mirror else ""))
+    @property
+    def fps(self):
+        return self.motion.fps
+
+    def features(self, space=None, mirror=False):
+        """Features of the one feature path (:func:`motion_features`) and the labels of their frames."""
+        found = motion_features(self.motion, space, mirror=mirror)
+        return LabelledSequence(found.features, self.labels[found.frames],
+                                self.name + (" (mirrored)" if mirror else ""), found.space)
 
 
 def read_label_file(path, frame_count, label_fps, fps):
@@ -53,12 +53,10 @@ def read_label_file(path, frame_count, label_fps, fps):
 
 
 def load_labelled_amc(asf_path, amc_path, labels_path, label_fps=10.0):
-    """An ASF/AMC capture retargeted onto the default body with its per-frame labels."""
-    motion = read_asf_amc(asf_path, amc_path)
-    moved = retarget(motion, default_skeleton())
-    labels = read_label_file(labels_path, motion.frame_count, label_fps, motion.fps)
-    return LabelledMotion(Path(amc_path).stem, moved.joint_positions, tuple(moved.skeleton.joint_names), labels,
-                          moved.fps)
+    """An ASF/AMC capture on the body model (:func:`read_body_motion`) with its per-frame labels."""
+    motion = read_body_motion(amc_path, skeleton_path=asf_path)
+    labels = read_label_file(labels_path, len(motion.poses), label_fps, motion.fps)
+    return LabelledMotion(Path(amc_path).stem, motion, labels)
 
 
 def mocap6_motions(root):

@@ -28,7 +28,10 @@ class HDPResult:
 
 def window_starts(frame_count, window, overlap=0.5):
     """Start frames of windows of ``window`` frames with the given overlap, the last one ending the sequence."""
-    if window < 2 or frame_count < window:
+    if window < 2:
+        raise InputError(f"the window must be at least 2 frames (got {window})", source="segmentation",
+                         where="window")
+    if frame_count < window:
         raise InputError(f"the sequence has {frame_count} frames, shorter than one window of {window}",
                          source="segmentation", where="window")
     hop = max(1, int(round(window * (1.0 - overlap))))
@@ -81,6 +84,8 @@ def hdp_behaviours(words, window=15, overlap=0.5, gamma=0.7, alpha=1.0, eta=0.5,
     """Behaviour labels (T,) of a word sequence (T,) by the HDP over sliding windows;
     ``min_run`` is the minimum behaviour duration in frames."""
     words = np.asarray(words, dtype=int)
+    if len(tuple(seeds)) == 0:
+        raise InputError("give at least one HDP seed", source="segmentation", where="seeds")
     starts = window_starts(len(words), window, overlap)
     best = None
     for seed in seeds:

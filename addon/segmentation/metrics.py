@@ -2,7 +2,9 @@
 
 M1: every found cluster takes the true label it overlaps most (many-to-one, [RWS10]), accuracy
 over all frames — over-segmentation is not penalised.  M2: the same without the frames within
-0.2 s of a true transition.  M3: the best one-to-one assignment of found clusters to true labels
+0.2 s of a ground-truth segment boundary ("we simply remove 0.2 seconds around the transition");
+the boundaries are the ground truth's own segments, so two adjacent segments of one label still
+have a boundary between them (per-frame labels alone give only the label changes).  M3: the best one-to-one assignment of found clusters to true labels
 (Hungarian, [ZDH08]), so extra or merged clusters cost frames.  Error k: |found k − true k|.
 """
 
@@ -34,13 +36,28 @@ def many_to_one_accuracy(found, truth):
     return float(_contingency(found, truth).max(axis=1).sum() / len(found))
 
 
-def transition_mask(truth, fps, margin_s=0.2):
-    """Frames farther than ``margin_s`` seconds from every true label change (T,) bool."""
+def label_changes(truth):
+    """Frames where the label changes (the boundaries per-frame labels can tell)."""
     truth = np.asarray(truth)
+    return np.flatnonzero(truth[1:] != truth[:-1]) + 1
+
+
+def segment_boundaries(intervals):
+    """Ground-truth segment boundaries: the start frame of every interval but the first."""
+    return np.array(sorted(iv.start for iv in intervals)[1:], dtype=int)
+
+
+def transition_mask(truth, fps, margin_s=0.2, boundaries=None):
+    """Frames farther than ``margin_s`` seconds from every ground-truth segment boundary (T,) bool;
+    ``boundaries`` are the first frames of the true segments (default: the label changes)."""
+    truth = np.asarray(truth)
+    boundaries = label_changes(truth) if boundaries is None else np.asarray(boundaries, dtype=int)
+    if np.any((boundaries <= 0) | (boundaries >= len(truth))):
+        raise InputError(f"segment boundaries must lie inside the {len(truth)} frames", source="metrics")
     keep = np.ones(len(truth), dtype=bool)
     margin = int(round(margin_s * fps))
-    for change in np.flatnonzero(truth[1:] != truth[:-1]) + 1:
-        keep[max(0, change - margin):change + margin] = False
+    for boundary in boundaries:
+        keep[max(0, boundary - margin):boundary + margin] = False
     return keep
 
 
@@ -52,10 +69,10 @@ def hungarian_accuracy(found, truth):
     return float(table[rows, cols].sum() / len(found))
 
 
-def evaluate(found, truth, fps, margin_s=0.2):
-    """M1, M2, M3 (fractions) and Error k of one sequence."""
+def evaluate(found, truth, fps, margin_s=0.2, boundaries=None):
+    """M1, M2, M3 (fractions) and Error k of one sequence; ``boundaries`` as in :func:`transition_mask`."""
     found, truth = _check(found, truth)
-    keep = transition_mask(truth, fps, margin_s)
+    keep = transition_mask(truth, fps, margin_s, boundaries)
     return {"M1": many_to_one_accuracy(found, truth),
             "M2": many_to_one_accuracy(found[keep], truth[keep]) if keep.any() else float("nan"),
             "M3": hungarian_accuracy(found, truth),

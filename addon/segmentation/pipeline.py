@@ -12,9 +12,10 @@ import numpy as np
 from ..body.errors import InputError
 from ..body.intervals import intervals_from_labels
 from ..body.model_io import load_model, save_model
-from .features import FEATURE_FPS, check_not_constant, pose_features
+from .features import FEATURE_FPS, check_not_constant
 from .hdp import hdp_behaviours
 from .itml import alignment_phases, learn_itml, metric_transform, triplet_constraints
+from .motion import FeatureSpace, motion_features
 from .primitives import cluster_impurity, fit_primitives, quantise, ward_labels
 
 METRIC_KIND = "segmentation-metric"
@@ -24,7 +25,9 @@ METRIC_KIND = "segmentation-metric"
 class SegmentationSettings:
     """Parameters of the low- and high-level clustering (thesis §5.4.3 defaults: 21 words,
     15-frame windows with ½ overlap, (γ, α0) ∈ {(0.7, 1), (1, 2)}).  ``min_behaviour_s`` is the
-    shortest behaviour kept (seconds; shorter runs join a neighbour) — not in the thesis."""
+    shortest behaviour kept (seconds; shorter runs join a neighbour) — not in the thesis, fixed
+    at 2 s before any scoring (the shortest mocap6 behaviour lasts about 4 s).  ``window`` is in
+    frames at ``feature_fps``; ``features`` is the :class:`FeatureSpace` kind."""
 
     n_primitives: int = 21
     window: int = 15
@@ -35,6 +38,26 @@ class SegmentationSettings:
     iterations: int = 300
     feature_fps: float = FEATURE_FPS
     min_behaviour_s: float = 2.0
+    features: str = "pose"
+
+    def __post_init__(self):
+        rate = f"{self.feature_fps:g}-Hz feature frames"
+        problems = [f"primitives must be at least 2 (got {self.n_primitives})" if self.n_primitives < 2 else "",
+                    f"the window must be at least 2 {rate} (got {self.window})" if self.window < 2 else "",
+                    "give at least one HDP seed" if len(tuple(self.seeds)) == 0 else "",
+                    "give at least one (γ, α0) pair" if len(tuple(self.concentrations)) == 0 else "",
+                    f"the overlap must be in [0, 1) (got {self.overlap})" if not 0 <= self.overlap < 1 else "",
+                    f"the shortest behaviour must be ≥ 0 s (got {self.min_behaviour_s})"
+                    if self.min_behaviour_s < 0 else ""]
+        problems = [p for p in problems if p]
+        if problems:
+            raise InputError("; ".join(problems), source="segmentation settings")
+        self.seeds = tuple(int(s) for s in self.seeds)
+
+    @property
+    def space(self):
+        """The feature kind and rate these settings ask for (the joints and body model follow the motion)."""
+        return FeatureSpace(self.features, self.feature_fps)
 
 
 @dataclass
@@ -44,17 +67,20 @@ class LabelledSequence:
     features: np.ndarray
     labels: np.ndarray
     name: str = ""
+    space: FeatureSpace | None = None
 
 
 @dataclass
 class LearnedMetric:
-    """A (D×D), the chosen λ, and the cross-validated impurity (eq. 5.4) of every λ tried."""
+    """A (D×D), the chosen λ, the cross-validated impurity (eq. 5.4) of every λ tried, and the
+    feature space it was learned in (None: unknown, so it is refused by :func:`segment_motion`)."""
 
     matrix: np.ndarray
     slack: float
     mirror: bool
     alignment: bool
     validation: dict = field(default_factory=dict)
+    space: FeatureSpace | None = None
 
     @property
     def transform(self):
@@ -63,7 +89,8 @@ class LearnedMetric:
     def save(self, path):
         """Write the metric in the safe versioned model format."""
         settings = {"slack": self.slack, "mirror": self.mirror, "alignment": self.alignment,
-                    "validation": {str(k): v for k, v in self.validation.items()}}
+                    "validation": {str(k): v for k, v in self.validation.items()},
+                    "feature_space": self.space.to_dict() if self.space else None}
         return save_model(path, METRIC_KIND, settings, {"matrix": self.matrix})
 
     @classmethod
@@ -72,9 +99,18 @@ class LearnedMetric:
         if "matrix" not in arrays or arrays["matrix"].ndim != 2 or \
                 arrays["matrix"].shape[0] != arrays["matrix"].shape[1]:
             raise InputError("the metric file has no square 'matrix'", source=path, where="matrix")
+        space = settings.get("feature_space")
         return cls(arrays["matrix"].astype(float), float(settings.get("slack", 1.0)),
                    bool(settings.get("mirror", False)), bool(settings.get("alignment", False)),
-                   {float(k): v for k, v in settings.get("validation", {}).items()})
+                   {float(k): v for k, v in settings.get("validation", {}).items()},
+                   FeatureSpace.from_dict(space, source=path) if space else None)
+
+    def require_space(self, space, source="metric"):
+        """An InputError unless the metric was learned in ``space`` (eq. 5.2 compares one space's vectors)."""
+        if self.space is None:
+            raise InputError("the metric records no feature space (learned before spaces were recorded); "
+                             "learn it again with learn-segmentation-metric", source=source, where="feature space")
+        self.space.require(space, source=source)
 
 
 def _stack(sequences, alignment):
@@ -108,6 +144,11 @@ def learn_metric(sequences, mirrored=(), alignment=False, slacks=(1.0, 10.0, 100
                          source="metric learning", where="labels")
     if mirrored and len(mirrored) != len(sequences):
         raise InputError("give one mirrored twin per training sequence", source="metric learning")
+    spaces = {s.space for s in sequences + mirrored}
+    if len(spaces) > 1:
+        raise InputError("the training sequences come from different feature spaces: "
+                         + "; ".join(sorted(str(s.describe() if s else "unknown") for s in spaces)),
+                         source="metric learning", where="feature space")
     validation = {}
     if len(slacks) > 1 and len(sequences) > 1:
         for slack in slacks:
@@ -125,7 +166,7 @@ def learn_metric(sequences, mirrored=(), alignment=False, slacks=(1.0, 10.0, 100
     else:
         best = float(slacks[0])
     A = _learn(sequences + mirrored, best, alignment, n_triplets, np.random.default_rng(random_state), sweeps)
-    return LearnedMetric(A, best, bool(mirrored), alignment, validation)
+    return LearnedMetric(A, best, bool(mirrored), alignment, validation, spaces.pop())
 
 
 @dataclass
@@ -157,8 +198,7 @@ def segment_features(features, metric=None, settings=None):
             raise InputError(f"the metric is for {metric.matrix.shape[0]}-D features, these are {x.shape[1]}-D",
                              source="segmentation", where="metric")
         x = x @ metric.transform.T
-    n_words = min(settings.n_primitives, len(np.unique(x, axis=0)))
-    words = quantise(x, fit_primitives(x, max(n_words, 2)))
+    words = quantise(x, fit_primitives(x, min(settings.n_primitives, len(np.unique(x, axis=0)))))
     runs = []
     for gamma, alpha in settings.concentrations:
         result = hdp_behaviours(words, settings.window, settings.overlap, gamma, alpha, settings.eta,
@@ -171,13 +211,25 @@ def segment_features(features, metric=None, settings=None):
                         [{k: v for k, v in r.items() if k != "labels"} for r in runs])
 
 
-def segment_motion(joint_positions, joint_names, fps, metric=None, settings=None, label_prefix="B"):
-    """Behaviours of a motion (T×J×3 joint positions at ``fps``) as per-source-frame labels and intervals."""
+def segment_motion(source, metric=None, settings=None, label_prefix="B", source_name=None, **source_options):
+    """Behaviours of any motion source (see :func:`motion_features`) as per-source-frame labels and intervals.
+
+    The features come from the one feature path; a ``metric`` learned in another space is refused.
+    Returns ``(per_frame_labels, intervals, segmentation)``.
+    """
     settings = settings or SegmentationSettings()
-    features, frames = pose_features(joint_positions, joint_names, fps, settings.feature_fps)
-    result = segment_features(features, metric, settings)
-    per_frame = result.labels[np.minimum(np.searchsorted(frames, np.arange(len(joint_positions)), side="right") - 1,
-                                         len(frames) - 1)]
+    motion = motion_features(source, settings.space, **source_options)
+    name = source_name or motion.name or "motion"
+    if metric is not None:
+        metric.require_space(motion.space, source=name)
+    if len(motion.features) < settings.window:
+        window_s = settings.window / settings.feature_fps
+        raise InputError(f"the motion has {motion.frame_count} frames at {motion.fps:g} fps "
+                         f"({motion.frame_count / motion.fps:.2f} s), shorter than one HDP window of "
+                         f"{settings.window} frames at {settings.feature_fps:g} Hz ({window_s:.2f} s, "
+                         f"{int(np.ceil(window_s * motion.fps))} frames of the motion)", source=name, where="window")
+    result = segment_features(motion.features, metric, settings)
+    per_frame = motion.to_source_frames(result.labels)
     names = [f"{label_prefix}{i + 1}" for i in range(result.n_behaviours)]
     return per_frame, intervals_from_labels(per_frame, names=names), result
 

@@ -27,6 +27,8 @@ class ARTICULA_OT_segment_behaviours(bpy.types.Operator):
                         default=15, min=4, max=60)
     seeds: IntProperty(name="Seeds", description="HDP runs per concentration pair; the best likelihood wins",
                        default=3, min=1, max=10)
+    seed: IntProperty(name="First Seed", description="The first HDP seed (seeds First Seed … + Seeds − 1)",
+                      default=0, min=0)
     min_seconds: FloatProperty(name="Shortest Behaviour", description="Shorter behaviour runs join a neighbour",
                                default=SegmentationSettings.min_behaviour_s, min=0.0, soft_max=10.0,
                                unit="TIME_ABSOLUTE")
@@ -43,7 +45,8 @@ class ARTICULA_OT_segment_behaviours(bpy.types.Operator):
         try:
             metric = LearnedMetric.load(bpy.path.abspath(self.metric_path)) if self.metric_path else None
             settings = SegmentationSettings(n_primitives=self.primitives, window=self.window,
-                                            seeds=tuple(range(self.seeds)), min_behaviour_s=self.min_seconds)
+                                            seeds=tuple(range(self.seed, self.seed + self.seeds)),
+                                            min_behaviour_s=self.min_seconds)
             _, intervals, result = segment_armature(
                 context.active_object, metric=metric, settings=settings, scene=context.scene,
                 progress=lambda fraction, message: wm.progress_update(int(100 * fraction)))

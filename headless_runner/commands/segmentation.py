@@ -22,6 +22,8 @@ def register(subparsers):
     seg.add_argument("--primitives", type=int, default=21, help="Ward primitives K (default 21)")
     seg.add_argument("--window", type=int, default=15, help="HDP window in 30-Hz frames (default 15)")
     seg.add_argument("--seeds", type=int, default=3, help="HDP seeds per concentration pair (default 3)")
+    seg.add_argument("--seed", type=int, default=0, help="the first HDP seed: seeds --seed … --seed + --seeds − 1 "
+                                                         "(default 0)")
     seg.add_argument("--out", type=Path, help="the .blend to write")
     seg.add_argument("--csv", type=Path, help="write the behaviour intervals as CSV")
     seg.add_argument("--json", type=Path, help="write intervals, per-frame labels and settings as JSON")
@@ -54,18 +56,26 @@ def _segment(args, parser):
         parser.error("give at least one of --out, --csv, --json")
     if args.seeds < 1:
         parser.error("--seeds must be at least 1")
+    if args.primitives < 2:
+        parser.error(f"--primitives must be at least 2 (got {args.primitives})")
+    if args.window < 2:
+        parser.error(f"--window counts 30-Hz feature frames whatever the motion's frame rate: at least 2 "
+                     f"(0.067 s), got {args.window} ({args.window / 30:.3f} s)")
     start = time.perf_counter()
     metric = LearnedMetric.load(args.metric) if args.metric else None
-    settings = SegmentationSettings(n_primitives=args.primitives, window=args.window, seeds=tuple(range(args.seeds)))
+    space = {"features": metric.space.kind, "feature_fps": metric.space.fps} if metric and metric.space else {}
+    settings = SegmentationSettings(n_primitives=args.primitives, window=args.window,
+                                    seeds=tuple(range(args.seed, args.seed + args.seeds)), **space)
+    source = None
     if args.motion.suffix.lower() == ".blend":
         scene = commands.open_blend(args.motion)
         obj = commands.find_armature(args.armature, animated=True)
     else:
         scene = commands.reset_scene()
         progress(f"reading {args.motion}")
-        obj, _, _ = commands.import_motion(args.motion, skeleton_path=asf, with_mesh=False, scene=scene)
+        obj, _, source = commands.import_motion(args.motion, skeleton_path=asf, with_mesh=False, scene=scene)
     labels, intervals, result = segment_armature(
-        obj, metric=metric, settings=settings, scene=scene,
+        obj, metric=metric, settings=settings, scene=scene, source=source,
         progress=lambda fraction, message: progress(f"{100 * fraction:3.0f} % {message}"))
     seconds = round(time.perf_counter() - start, 2)
     progress(f"{result.n_behaviours} behaviours in {len(intervals)} intervals over {len(labels)} frames "
@@ -99,8 +109,8 @@ def _learn(args, parser):
     for amc in args.amc:
         progress(f"reading {amc}")
         motions.append(load_labelled_amc(args.asf, amc, args.labels / f"{amc.stem}.txt", args.label_fps))
-    sequences = [m.features(30.0) for m in motions]
-    mirrored = [m.features(30.0, mirror=True) for m in motions] if args.mirror else []
+    sequences = [m.features() for m in motions]
+    mirrored = [m.features(mirror=True) for m in motions] if args.mirror else []
     progress(f"learning the metric from {sum(len(s.labels) for s in sequences)} frames"
              f"{' + mirrored' if args.mirror else ''}{' with alignment' if args.align else ''}")
     metric = learn_metric(sequences, mirrored, alignment=args.align, n_triplets=args.triplets,
