@@ -13,7 +13,7 @@ bpy = pytest.importorskip("bpy")
 import addon.ui  # noqa: E402
 from addon.blender import armature  # noqa: E402
 from addon.blender.segmentation import (MARKER_PREFIX, NLA_TRACK, SEQUENCER_CHANNEL,  # noqa: E402
-                                        action_joint_positions, segment_armature)
+                                        action_body_motion, segment_armature)
 from addon.body.motion_io.bvh import write_bvh  # noqa: E402
 from addon.body.procedural import sequence  # noqa: E402
 from addon.body.skeleton import default_skeleton  # noqa: E402
@@ -50,11 +50,11 @@ def runner(capsys, *args):
     return status, out, err
 
 
-def test_action_is_read_back_as_joint_positions(animated):
+def test_action_is_read_back_as_the_body_model(animated):
     _, obj = animated
-    points, names, first = action_joint_positions(obj)
-    assert first == 1 and names == SKELETON.joint_names
-    np.testing.assert_allclose(points, SKELETON.joint_positions(procedural_poses()), atol=1e-5)
+    motion, first = action_body_motion(obj, 30.0)
+    assert first == 1 and motion.skeleton.joint_names == SKELETON.joint_names and motion.fps == 30.0
+    np.testing.assert_allclose(motion.joint_positions, SKELETON.joint_positions(procedural_poses()), atol=1e-5)
 
 
 @pytest.mark.slow
@@ -117,7 +117,40 @@ def test_headless_segment_writes_blend_csv_json(tmp_path, capsys):
 
     short = write_bvh(tmp_path / "short.bvh", SKELETON, procedural_poses()[:8], fps=30.0)
     status, _, err = runner(capsys, "segment", short, "--json", tmp_path / "s.json")
-    assert status == 2 and "shorter than one window" in err
+    assert status == 2 and "8 frames at 30 fps" in err and "shorter than one HDP window" in err
+    for option, value, message in (("--primitives", 1, "--primitives must be at least 2"),
+                                   ("--window", 1, "--window counts 30-Hz feature frames")):
+        with pytest.raises(SystemExit):
+            runner(capsys, "segment", bvh, option, value, "--json", tmp_path / "s.json")
+        assert message in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_cli_and_api_give_identical_labels_and_refuse_a_foreign_metric(tmp_path, capsys):
+    from addon.segmentation.datasets import LabelledMotion
+    from addon.segmentation.motion import ARRAY_MODEL, BodyMotion, FeatureSpace
+    from addon.segmentation.pipeline import LearnedMetric, SegmentationSettings, learn_metric, segment_motion
+
+    poses, names = sequence(SKELETON, [("crouch", 150), ("wave", 150), ("walk", 150)], fps=60.0,
+                            rng=np.random.default_rng(3))
+    bvh = write_bvh(tmp_path / "moves.bvh", SKELETON, poses, fps=60.0)
+    train = LabelledMotion("train", BodyMotion(SKELETON, poses, SKELETON.default_lengths, 60.0),
+                           np.unique(names, return_inverse=True)[1])
+    metric_path = learn_metric([train.features()], slacks=(10.0,), n_triplets=300, sweeps=5).save(
+        tmp_path / "metric.npz")
+    status, _, err = runner(capsys, "segment", bvh, "--metric", metric_path, "--seed", 5, "--seeds", 2,
+                            "--json", tmp_path / "cli.json")
+    assert status == 0, err
+    document = json.loads((tmp_path / "cli.json").read_text())
+    assert document["settings"]["seeds"] == [5, 6]
+    labels, _, _ = segment_motion(bvh, LearnedMetric.load(metric_path), SegmentationSettings(seeds=(5, 6)))
+    np.testing.assert_array_equal(document["frame_labels"], labels)
+
+    foreign = LearnedMetric.load(metric_path)
+    foreign.space = FeatureSpace(body_model=ARRAY_MODEL)  # e.g. learned on a source's own joint positions
+    status, _, err = runner(capsys, "segment", bvh, "--metric", foreign.save(tmp_path / "foreign.npz"),
+                            "--json", tmp_path / "f.json")
+    assert status == 2 and "the metric was learned on pose features" in err and "learn the metric again" in err
 
 
 @pytest.mark.slow
