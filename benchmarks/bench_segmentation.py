@@ -1,4 +1,13 @@
-"""Behaviour segmentation figures (thesis §5.4, layout of Tables 5.1–5.2) with two naive baselines.
+"""Behaviour segmentation figures (thesis §5.4, layout of Tables 5.1–5.2) with naive baselines.
+
+Across subjects through the CLI, as users run it (``--only cli``): ``learn-segmentation-metric
+--mirror`` on one subject's mocap6 captures, then ``segment --metric`` (and Euclidean) on the other
+subject's (13 → 14, 14 → 13); five seed sets, set k = metric ``--seed k`` and HDP ``--seed 3k
+--seeds 3``; mean ± sd over the seed sets of the per-set mean over the scored captures.  Scored
+at the captures' 120 Hz with their per-frame labels.  Nothing is tuned on the scored captures:
+the settings are the defaults (``min_behaviour_s`` = 2 s fixed beforehand), the change-point
+baselines' penalty and threshold are chosen on the training subject's captures.  Baselines get the
+method's features (eq. 5.1 on the body model, the one feature path) and the joint angles.
 
 mocap6 (../shared/data/mocap6, the five captures with raw AMC): the ITML metric is learned on
 some captures and the others are clustered — leave one capture out, and across subjects
@@ -9,12 +18,15 @@ Synthetic: concatenations of procedural actions with known boundaries, the metri
 other procedural sequences (other subjects' sizes, other orders).  Then seconds per 10 000
 input frames.
 
-Run: .venv/bin/python benchmarks/bench_segmentation.py [--quick] [--only mocap6|synthetic|speed]
+Run: .venv/bin/python benchmarks/bench_segmentation.py [--quick] [--only cli|mocap6|synthetic|speed] [--out DIR]
 """
 
 import argparse
 import itertools
+import json
 import os
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -26,13 +38,17 @@ import numpy as np  # noqa: E402
 from addon.body.procedural import ACTIONS, scaled_lengths, sequence  # noqa: E402
 from addon.body.skeleton import default_skeleton  # noqa: E402
 from addon.segmentation.baselines import change_point_clusters, equal_chunks  # noqa: E402
-from addon.segmentation.datasets import LabelledMotion, mocap6_motions  # noqa: E402
+from addon.segmentation.datasets import LabelledMotion, load_labelled_amc, mocap6_motions  # noqa: E402
 from addon.segmentation.metrics import evaluate  # noqa: E402
+from addon.segmentation.motion import BodyMotion, FeatureSpace, motion_features  # noqa: E402
 from addon.segmentation.pipeline import (SegmentationSettings, learn_metric, segment_features,  # noqa: E402
                                          segment_motion)
 
-SHARED = Path(__file__).resolve().parents[2] / "shared"
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared"
 FPS = 30.0
+ANGLES = FeatureSpace(kind="angles")
+CLI_SEED_SETS = 5
 VARIANTS = {"normal": (False, False), "mirror": (True, False), "mirror+align": (True, True)}
 CPD_GRID = tuple(itertools.product((5.0, 10.0, 20.0), (0.1, 0.2, 0.35)))
 SEED_SETS = ((0, 1, 2), (3, 4, 5), (6, 7, 8))
@@ -48,8 +64,8 @@ def tuned_change_points(training):
 
 
 def run_protocol(name, train_motions, test_motions, args, table):
-    train = [m.features(FPS) for m in train_motions]
-    mirrored = [m.features(FPS, mirror=True) for m in train_motions]
+    train = [m.features() for m in train_motions]
+    mirrored = [m.features(mirror=True) for m in train_motions]
     metrics = {}
     for variant, (mirror, align) in VARIANTS.items():
         start = time.perf_counter()
@@ -59,7 +75,7 @@ def run_protocol(name, train_motions, test_motions, args, table):
               f"({time.perf_counter() - start:.0f} s)", flush=True)
     cpd = tuned_change_points(train)
     for motion in test_motions:
-        test = motion.features(FPS)
+        test = motion.features()
         rows = {"I (Euclidean)": None, **{f"A {variant}": metric for variant, metric in metrics.items()}}
         for row, metric in rows.items():  # every HDP seed set counts as one run
             for seeds in SEED_SETS[:args.seed_sets]:
@@ -73,6 +89,76 @@ def run_protocol(name, train_motions, test_motions, args, table):
               f"q {cpd[1]:g}; M3 " + ", ".join(f"{row.split(' (')[0]} {100 * scores[-1]['M3']:.0f}"
                                                for row, scores in table.items()), flush=True)
 
+
+
+def cli(*args):
+    """The headless runner as a user runs it (a subprocess); its stderr on failure."""
+    done = subprocess.run([sys.executable, "-m", "headless_runner", *map(str, args)], cwd=ROOT, capture_output=True,
+                          text=True)
+    if done.returncode != 0:
+        raise RuntimeError(f"headless_runner {' '.join(map(str, args[:2]))} failed:\n{done.stderr}")
+    return done.stdout
+
+
+def per_frame_baseline(motion, space, params):
+    """Change-point labels at the motion's own frames from features of ``space``."""
+    found = motion_features(motion.motion, space)
+    return found.to_source_frames(change_point_clusters(found.features, penalty=params[0],
+                                                        threshold_quantile=params[1]))
+
+
+def cross_subject_cli(args):
+    """Learn on one subject, segment the other (13 ↔ 14) through the CLI; 5 seed sets."""
+    data = SHARED / "data"
+    asf, labels = data / "cmu_asf" / "13.asf", data / "mocap6" / "truelabels"
+    amcs = sorted((data / "mocap6" / "amc").glob("*.amc"))
+    by_subject = {s: [a for a in amcs if a.stem.startswith(s + "_")] for s in ("13", "14")}
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    motions = {a.stem: load_labelled_amc(asf, a, labels / f"{a.stem}.txt") for a in amcs}
+    seed_sets = range(2 if args.quick else CLI_SEED_SETS)
+    runs = {}  # row -> seed set -> [scores per scored capture]
+
+    def score(row, k, found, name):
+        runs.setdefault(row, {}).setdefault(k, []).append(evaluate(found, motions[name].labels, motions[name].fps))
+
+    def segment(amc, k, metric=None):
+        result = out / f"{amc.stem}_{metric.stem if metric else 'euclidean'}_set{k}.json"
+        cli("segment", amc, "--asf", asf, *(("--metric", metric) if metric else ()), "--seed", 3 * k,
+            "--seeds", 3, "--json", result)
+        return np.array(json.loads(result.read_text())["frame_labels"])
+
+    for train_subject, test_subject in (("13", "14"), ("14", "13")):
+        train = [motions[a.stem] for a in by_subject[train_subject]]
+        cpd = {"pose": tuned_change_points([m.features() for m in train]),
+               "angles": tuned_change_points([m.features(ANGLES) for m in train])}
+        print(f"  [{train_subject} → {test_subject}] change points tuned on {train_subject}: {cpd}", flush=True)
+        for k in seed_sets:
+            metric = out / f"metric_{train_subject}_set{k}.npz"
+            cli("learn-segmentation-metric", *by_subject[train_subject], "--asf", asf, "--labels", labels, "--mirror",
+                "--seed", k, "--out", metric)
+            for amc in by_subject[test_subject]:
+                score("A mirror (learned, CLI)", k, segment(amc, k, metric), amc.stem)
+                score("I (Euclidean, CLI)", k, segment(amc, k), amc.stem)
+                motion = motions[amc.stem]
+                score("equal chunks (10)", k, equal_chunks(len(motion.labels), 10), amc.stem)
+                score("change points, eq. 5.1 features", k, per_frame_baseline(motion, None, cpd["pose"]), amc.stem)
+                score("change points, joint angles", k, per_frame_baseline(motion, ANGLES, cpd["angles"]), amc.stem)
+                print(f"  [{train_subject} → {test_subject}] set {k} {amc.stem}: M3 " + ", ".join(
+                    f"{row.split(' (')[0].split(',')[0]} {100 * sets[k][-1]['M3']:.0f}" for row, sets in runs.items()
+                    if k in sets), flush=True)
+    lines = [f"cross-subject through the CLI (13 ↔ 14, {len(seed_sets)} seed sets; mean ± sd over seed sets of the "
+             f"mean over the {sum(map(len, by_subject.values()))} scored captures)", "",
+             "| method | M1 % | M2 % | M3 % | Error k |", "|---|---|---|---|---|"]
+    for row, sets in runs.items():
+        per_set = {key: [np.nanmean([s[key] for s in scores]) for scores in sets.values()]
+                   for key in ("M1", "M2", "M3", "error_k")}
+        cells = [f"{100 * np.mean(v):.1f} ± {100 * np.std(v):.1f}" for v in (per_set[m] for m in ("M1", "M2", "M3"))]
+        lines.append(f"| {row} | {' | '.join(cells)} | {np.mean(per_set['error_k']):.2f} ± "
+                     f"{np.std(per_set['error_k']):.2f} |")
+    text = "\n".join(lines)
+    (out / "cross_subject_cli.md").write_text(text + "\n")
+    print("\n" + text, flush=True)
 
 def print_table(title, table):
     print(f"\n{title}\n")
@@ -111,7 +197,7 @@ def synthetic_motion(name, segments, seed, skeleton, scale):
     lengths = scaled_lengths(skeleton, scale)
     poses, labels = sequence(skeleton, segments, fps=FPS, rng=rng, bone_lengths=lengths)
     codes = np.array([sorted(ACTIONS).index(label) for label in labels])
-    return LabelledMotion(name, skeleton.joint_positions(poses, lengths), tuple(skeleton.joint_names), codes, FPS)
+    return LabelledMotion(name, BodyMotion(skeleton, poses, lengths, FPS, name), codes)
 
 
 def synthetic(args):
@@ -136,21 +222,25 @@ def synthetic(args):
 
 def speed(motions):
     print("\nspeed (seconds per 10 000 input frames; a shared 2-core machine, so timings are noisy)\n")
-    points = np.concatenate([m.joint_positions for m in motions])
-    labelled = [m.features(FPS) for m in motions[:2]]
+    first = motions[0].motion
+    joined = BodyMotion(first.skeleton, np.concatenate([m.motion.poses for m in motions]), first.bone_lengths,
+                        first.fps, "all captures")
+    labelled = [m.features() for m in motions[:2]]
     metric = learn_metric(labelled, slacks=(10.0,), n_triplets=3000)
     for name, chosen in (("Euclidean", None), ("learned metric", metric)):
         start = time.perf_counter()
-        segment_motion(points, motions[0].joint_names, motions[0].fps, chosen, SegmentationSettings())
+        segment_motion(joined, chosen, SegmentationSettings())
         seconds = time.perf_counter() - start
-        print(f"| {name} | {len(points)} frames at {motions[0].fps:g} Hz | {seconds:.2f} s | "
-              f"{1e4 * seconds / len(points):.2f} s per 10 000 frames |")
+        print(f"| {name} | {len(joined.poses)} frames at {first.fps:g} Hz | {seconds:.2f} s | "
+              f"{1e4 * seconds / len(joined.poses):.2f} s per 10 000 frames |")
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer sequences (a smoke run)")
-    parser.add_argument("--only", choices=("mocap6", "synthetic", "speed"))
+    parser.add_argument("--only", choices=("cli", "mocap6", "synthetic", "speed"))
+    parser.add_argument("--out", type=Path, default=Path("/tmp/bench20"),
+                        help="metrics, segment JSON and the CLI table (default /tmp/bench20)")
     parser.add_argument("--triplets", type=int, default=3000)
     parser.add_argument("--slacks", type=float, nargs="+", default=(1.0, 10.0, 100.0))
     parser.add_argument("--seed-sets", type=int, default=3, choices=(1, 2, 3),
@@ -158,6 +248,8 @@ def main():
     args = parser.parse_args()
     have_data = (SHARED / "data" / "mocap6").is_dir()
     motions = None
+    if args.only in (None, "cli") and have_data:
+        cross_subject_cli(args)
     if args.only in (None, "mocap6") and have_data:
         motions = mocap6(args)
     if args.only in (None, "synthetic"):

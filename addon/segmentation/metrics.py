@@ -4,8 +4,9 @@ M1: every found cluster takes the true label it overlaps most (many-to-one, [RWS
 over all frames — over-segmentation is not penalised.  M2: the same without the frames within
 0.2 s of a ground-truth segment boundary ("we simply remove 0.2 seconds around the transition");
 the boundaries are the ground truth's own segments, so two adjacent segments of one label still
-have a boundary between them (per-frame labels alone give only the label changes).  M3: the best one-to-one assignment of found clusters to true labels
-(Hungarian, [ZDH08]), so extra or merged clusters cost frames.  Error k: |found k − true k|.
+have a boundary between them (per-frame labels alone give only the label changes).  M3: the
+best one-to-one assignment of found clusters to true labels (Hungarian, [ZDH08]), so extra or
+merged clusters cost frames.  Error k: |found k − true k|.
 """
 
 import numpy as np
