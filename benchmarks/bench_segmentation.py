@@ -5,7 +5,7 @@ Across subjects through the CLI, as users run it (``--only cli``): ``learn-segme
 subject's (13 → 14, 14 → 13); five seed sets, set k = metric ``--seed k`` and HDP ``--seed 3k
 --seeds 3``; mean ± sd over the seed sets of the per-set mean over the scored captures.  Scored
 at the captures' 120 Hz with their per-frame labels.  Nothing is tuned on the scored captures:
-the settings are the defaults (``min_behaviour_s`` = 2 s fixed beforehand), the change-point
+the settings are the defaults (``min_behaviour_s`` = 2 s, fixed, not tuned here), the change-point
 baselines' penalty and threshold are chosen on the training subject's captures.  Baselines get the
 method's features (eq. 5.1 on the body model, the one feature path) and the joint angles.
 

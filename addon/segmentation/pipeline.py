@@ -25,9 +25,8 @@ METRIC_KIND = "segmentation-metric"
 class SegmentationSettings:
     """Parameters of the low- and high-level clustering (thesis §5.4.3 defaults: 21 words,
     15-frame windows with ½ overlap, (γ, α0) ∈ {(0.7, 1), (1, 2)}).  ``min_behaviour_s`` is the
-    shortest behaviour kept (seconds; shorter runs join a neighbour) — not in the thesis, fixed
-    at 2 s and held fixed in the benchmarks (never tuned on the scored captures).  ``window`` is in
-    frames at ``feature_fps``; ``features`` is the :class:`FeatureSpace` kind."""
+    shortest behaviour kept (seconds; shorter runs join a neighbour) — not in the thesis; 2 s,
+    a fixed default that no benchmark tunes.  ``window`` is in frames at ``feature_fps``; ``features`` is the :class:`FeatureSpace` kind."""
 
     n_primitives: int = 21
     window: int = 15
