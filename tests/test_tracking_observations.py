@@ -95,3 +95,25 @@ def test_the_likelihood_refuses_masks_of_another_size_than_their_cameras():
     rig = default_ring(2, width=80, height_px=60)
     with pytest.raises(InputError, match="silhouettes of 160×120 for cameras of cam_0: 80×60, cam_1: 80×60"):
         SilhouetteLikelihood(np.zeros((2, 120, 160), bool), skeleton, skeleton.default_lengths, None, rig)
+
+
+def test_the_floor_penalises_joints_under_it_and_nothing_else():
+    from addon.body.skeleton import default_skeleton
+    from addon.tracking.likelihood import SilhouetteLikelihood
+    from addon.tracking.render import CapsuleRenderer
+
+    skeleton = default_skeleton()
+    rig = default_ring(2, width=80, height_px=60)
+    frame = np.zeros((2, 60, 80), bool)
+    frame[:, 20:40, 30:50] = True
+    renderer = CapsuleRenderer(skeleton, rig)
+    standing = skeleton.rest_pose()
+    standing[2] = 0.95  # feet above z = 0
+    sunk = standing.copy()
+    sunk[2] -= 0.2
+    free, floored = (SilhouetteLikelihood(frame, skeleton, skeleton.default_lengths, renderer, rig, floor=floor)
+                     for floor in (None, 0.0))
+    assert floored.cost(standing[None])[0] == pytest.approx(free.cost(standing[None])[0])
+    under = np.clip(-skeleton.joint_positions(sunk[None])[0, :, 2], 0, None).sum()
+    assert under > 0
+    assert floored.cost(sunk[None])[0] == pytest.approx(free.cost(sunk[None])[0] + 20.0 * under)

@@ -93,11 +93,13 @@ class SilhouetteLikelihood:
 
     ``C(x) = Σ_v ψ_vᵀ|Z_v − X_v| / ψ_vᵀZ_v + κ·ζ(x)`` over the views with foreground; views
     whose silhouette is empty are left out (they carry no evidence) and ``available`` is False
-    when no view is left — the filter then keeps its prediction and flags the frame.
+    when no view is left — the filter then keeps its prediction and flags the frame. With a
+    ``floor`` height (m), joints below it add ``floor_weight`` × their summed depth under it, so
+    the body stays above the ground (not in the thesis: silhouettes alone let a body sink).
     """
 
     def __init__(self, silhouettes, skeleton, bone_lengths, renderer, rig, collision_weight=10.0,
-                 scale=20.0, region_margin=0.15):
+                 scale=20.0, region_margin=0.15, floor=None, floor_weight=20.0):
         silhouettes = np.asarray(silhouettes)
         if silhouettes.ndim != 3 or silhouettes.shape[0] != len(rig):
             raise InputError(f"expected {len(rig)} silhouettes (one per camera) of H×W, got shape "
@@ -113,6 +115,7 @@ class SilhouetteLikelihood:
         self.renderer = renderer
         self.rig = rig
         self.collision_weight = collision_weight
+        self.floor, self.floor_weight = floor, floor_weight
         self.scale = scale
         self.region_margin = region_margin
         self.foreground = self.silhouettes.reshape(len(rig), -1).sum(axis=1)
@@ -140,7 +143,10 @@ class SilhouetteLikelihood:
                     for v, (x0, y0, x1, y1) in enumerate(boxes)]
         counts = self.renderer.xor_counts(poses, lengths, boxes, observed, kinematics=kinematics)
         xor = counts[:, views] @ (1.0 / normalisers[views]) if views else np.zeros(len(poses))
-        return xor + self.collision_weight * self.skeleton.collision_depth(joints, lengths)
+        cost = xor + self.collision_weight * self.skeleton.collision_depth(joints, lengths)
+        if self.floor is not None:  # joints under the floor: their summed depth, metres (like ζ)
+            cost = cost + self.floor_weight * np.clip(self.floor - joints[..., 2], 0.0, None).sum(axis=-1)
+        return cost
 
     def log_weights(self, costs, beta=1.0):
         """Log of the annealed likelihood ``p(z|x)^β = exp(−β·λ·C)`` (eq. 3.16)."""

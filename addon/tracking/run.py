@@ -50,6 +50,7 @@ class RunSettings:
     estimate_lengths: bool = False
     out_dir: Path | None = None
     checkpoint_every: int = 10
+    floor: float | None = 0.0  # the world's z = 0 (calibrations put the floor there); None: no floor
 
 
 @dataclass
@@ -85,7 +86,8 @@ class TrackingRun:
                      settings.config, bone_lengths=self.body.bone_lengths, seed=settings.seed,
                      estimate_lengths=settings.estimate_lengths, checkpoint=self.checkpoint,
                      checkpoint_every=settings.checkpoint_every, progress=progress, should_stop=should_stop,
-                     detector=self.detector)
+                     detector=self.detector,
+                     likelihood_options=None if settings.floor is None else {"floor": settings.floor})
 
     def close(self):
         """Free the renderer (idempotent)."""

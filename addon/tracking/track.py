@@ -192,9 +192,11 @@ def estimate_bone_lengths(skeleton, pose, likelihood, rng, particles=300, layers
     return target.lengths(estimate)[0]
 
 
-def _fingerprint(config, seed, initial_pose, n_frames, bone_lengths, detector=None):
+def _fingerprint(config, seed, initial_pose, n_frames, bone_lengths, detector=None, options=None):
     text = repr((config, seed, np.asarray(initial_pose).round(9).tolist(), n_frames,
                  None if bone_lengths is None else np.asarray(bone_lengths).round(9).tolist()))
+    if options:  # likelihood options (the floor …): another objective is another run
+        text += repr(sorted(options.items()))
     if config.detector_driven:
         text += repr((config.detection_signature(), getattr(detector, "settings", type(detector).__name__)))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
@@ -237,7 +239,7 @@ def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengt
     engine = LayeredParticleFilter(config, skeleton.lower, skeleton.upper, skeleton.mirror_permutation,
                                    skeleton.mirror_sign)
     L = len(config.layers)
-    fingerprint = _fingerprint(config, seed, initial_pose, T, None if estimate_lengths else lengths, detector)
+    fingerprint = _fingerprint(config, seed, initial_pose, T, None if estimate_lengths else lengths, detector, options)
     resumed = _load_checkpoint(checkpoint, fingerprint) if checkpoint else None
     if resumed is not None:
         result, particles = resumed

@@ -22,6 +22,16 @@ def _floor_point(text):
     return point
 
 
+def _floor_height(text):
+    """A floor height in metres, or ``none`` (an argparse type)."""
+    if text.strip().lower() == "none":
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a height in metres or 'none', got {text!r}") from None
+
+
 def register(subparsers):
     from addon.tracking.footage import SIZE_POLICIES
     from addon.tracking.observations import METHODS
@@ -51,6 +61,9 @@ def register(subparsers):
     parser.add_argument("--armature", help="armature object of the .blend: its pose is the first pose, "
                                            "its proportions the body model, and the track is baked on it")
     parser.add_argument("--init-motion", type=Path, help="first pose from a frame of a .bvh/.amc motion")
+    parser.add_argument("--floor", type=_floor_height, default=0.0, metavar="Z|none",
+                        help="keep every joint above this floor height (m; default 0: the calibration's world); "
+                             "none: no floor")
     parser.add_argument("--person", type=_floor_point, metavar="X,Y",
                         help="without a first pose: track the person nearest this floor point (metres; default: "
                              "the largest in the visual hull of frame 0)")
@@ -233,7 +246,7 @@ def run(args, parser):
     args.out.mkdir(parents=True, exist_ok=True)
     detector = _detector(args, rig, config, len(silhouettes))
     settings = RunSettings(config, seed=args.seed, estimate_lengths=args.estimate_lengths, out_dir=args.out,
-                           checkpoint_every=args.checkpoint_every)
+                           checkpoint_every=args.checkpoint_every, floor=args.floor)
     tracking = build_run(rig, silhouettes, skeleton, pose, settings, bone_lengths=lengths,
                          renderer=_renderer(args.renderer), workers=args.workers, detector=detector)
 
