@@ -23,7 +23,7 @@ from scipy.spatial.transform import Rotation
 
 from ..body.errors import InputError
 from ..body.procedural import FEET, FOOT_CLEARANCE, walk
-from .hull import carve, choose_component, floor_height, keep_component, people
+from .hull import choose_component, floor_height, keep_component, people_hull
 from .likelihood import SilhouetteLikelihood
 
 HEADINGS = np.deg2rad(np.arange(0, 360, 30))
@@ -80,8 +80,7 @@ def estimate_first_pose(silhouettes, rig, skeleton, renderer, config, near=None,
     """
     from .track import track
 
-    hull = carve(silhouettes, rig, voxel=voxel)
-    found = people(hull, rig, silhouettes)
+    hull, found = people_hull(silhouettes, rig, voxel)
     k = choose_component(hull, near=near, candidates=found)
     person = hull.component(k)
     floor = floor_height(hull, k)

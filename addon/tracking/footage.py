@@ -216,7 +216,8 @@ def footage_silhouettes(footage, rig, plates=None, method="gaussian", start=0, c
     tracking width): each frame is resized to its camera's size *before* background subtraction
     (thesis §3.6.1; the running Gaussian with shadow suppression by default), so masks, cameras
     and renders share one size. ``plates``: camera name → H×W×3 RGB plate at the footage's size;
-    cameras without one get :func:`estimate_plate`. ``progress(camera, done, total)`` is called
+    cameras without one get :func:`estimate_plate` over the whole clip (people move more over a
+    longer span than the frames subtracted). ``progress(camera, done, total)`` is called
     every few frames; ``should_stop()`` returning true stops with :class:`InterruptedError`.
     Returns ``(silhouettes, foreground ratios T×C, plates used)``.
     """
@@ -228,8 +229,8 @@ def footage_silhouettes(footage, rig, plates=None, method="gaussian", start=0, c
         source = footage[camera.name]
         total = count if count is not None else source.frame_count - start
         size = (camera.width, camera.height)
-        if camera.name not in plates and method == "gaussian":
-            plates[camera.name] = estimate_plate(source, start, total)
+        if camera.name not in plates and method == "gaussian":  # over the whole clip: the more motion, the better
+            plates[camera.name] = estimate_plate(source)
         plate = plates.get(camera.name)
         model = subtractor(method, None if plate is None else _resized(plate, size))
         masks = []

@@ -122,6 +122,17 @@ def _components(points, origin, voxel):
     return rank[labels]
 
 
+def people_hull(silhouettes, rig, voxel=0.03):
+    """``(hull, people)`` of one frame: the strict hull, or — when holes in real silhouettes carve
+    every person away — the hull that lets one view miss (from three cameras on)."""
+    for tolerance in (0, 1) if len(rig) >= 3 else (0,):
+        hull = carve(silhouettes, rig, voxel=voxel, tolerance=tolerance)
+        found = people(hull, rig, silhouettes)
+        if found:
+            break
+    return hull, found
+
+
 def people(hull, rig, silhouettes, min_volume=0.01, min_height=0.8, min_exclusive=0.2):
     """Components that are people: tall and big enough (0.01 m³ ≈ a tenth of a body; 0.8 m tall),
     and not *phantoms*.
@@ -207,8 +218,7 @@ def follow_person(silhouettes, rig, near, voxel=0.04, progress=None):
     centres = np.zeros((len(kept), 2))
     centre = np.asarray(near, dtype=float)[:2]
     for t, views in enumerate(kept):
-        hull = carve(views, rig, voxel=voxel)
-        found = people(hull, rig, views)
+        hull, found = people_hull(views, rig, voxel)
         if found:
             k = choose_component(hull, near=centre, candidates=found)
             kept[t] = keep_component(views, rig, hull, k)
