@@ -16,7 +16,7 @@ import numpy as np
 from ..body.errors import InputError
 from ..body.fileio import write_text_atomic
 from ..body.intervals import Interval, intervals_from_labels
-from ..tracking.review import REASONS, review_frames
+from ..tracking.review import LOW_SURVIVAL, REASONS, review_frames
 from . import plots
 
 STYLE = ("body{font-family:sans-serif;max-width:800px;margin:2em auto;color:#222}"
@@ -47,8 +47,8 @@ def load_track(folder):
     summary = _read_json(folder / "summary.json")
     try:
         with np.load(folder / "track.npz", allow_pickle=False) as data:
-            arrays = {name: data[name] for name in ("joint_positions", "survival", "observed", "mirrored_mass",
-                                                    "joint_names")}
+            arrays = {name: data[name] for name in ("poses", "joint_positions", "bone_lengths", "survival", "observed",
+                                                    "mirrored_mass", "joint_names", "dof_names")}
     except FileNotFoundError:
         raise InputError("file not found", source=folder / "track.npz") from None
     except (OSError, ValueError, KeyError) as exc:
@@ -74,8 +74,9 @@ def load_truth(folder):
 
 
 def load_recognition(path):
-    """``recognize --out`` JSON → intervals."""
-    return {"intervals": _intervals(_read_json(path), path)}
+    """``recognize --out`` JSON → intervals (and the frame rate when it is given)."""
+    document = _read_json(path)
+    return {"intervals": _intervals(document, path), "fps": document.get("fps")}
 
 
 def load_evaluation(path):
@@ -113,9 +114,23 @@ def _frames_list(frames):
     return ", ".join(map(str, frames)) if frames else "none"
 
 
-def _tracking_section(track, truth):
+def _flagged(track):
+    frames = len(track["spread_mm"])
+    return review_frames(track["observed"][:frames], track["mirrored_mass"][:frames], track["survival"][:frames])
+
+
+def _overview_section(sheet):
+    return "\n".join([
+        "<h2>Overview</h2>",
+        "<p>Every camera (columns) at every few frames (rows): the tracked body's silhouette outlined in gold, "
+        "its skeleton in white with the joints in magenta, the frame's mean joint error where ground truth exists, "
+        "and a red border on the frames flagged for review.</p>",
+        _image(plots.encode_png(sheet), "the tracked body over the footage")])
+
+
+def _tracking_section(track, truth, fps):
     summary, frames = track["summary"], len(track["spread_mm"])
-    flagged = review_frames(track["observed"][:frames], track["mirrored_mass"][:frames], track["survival"][:frames])
+    flagged = _flagged(track)
     parts = ["<h2>Tracking</h2>", _table([
         ("frames", frames), ("complete", summary.get("complete")),
         ("seconds per frame", f"{summary.get('seconds_per_frame', float('nan')):.3f}"),
@@ -127,18 +142,22 @@ def _tracking_section(track, truth):
             raise InputError(f"{len(truth.joint_positions)} frames × {len(truth.joint_names)} joints do not cover "
                              f"the track's {track['joint_positions'].shape[:2]}", source="ground truth")
         errors = 1000 * np.linalg.norm(track["joint_positions"] - truth.joint_positions[:frames], axis=-1)
-        parts += [f"<h3>Tracking error</h3><p>Mean joint error {errors.mean():.1f} mm.</p>",
-                  _image(plots.time_series({"mean": errors.mean(1), "max": errors.max(1)},
-                                           "joint error against ground truth", "mm"), "tracking error over time")]
+        any_flagged = sorted({f for found in flagged.values() for f in found})
+        parts += [f"<h3>Tracking error</h3><p>Mean joint error {errors.mean():.1f} mm; frames flagged for review "
+                  "are shaded.</p>",
+                  _image(plots.time_series({"mean over joints": errors.mean(1), "worst joint": errors.max(1)},
+                                           "joint error against the ground truth", "joint error (mm)",
+                                           flagged=any_flagged, fps=fps), "tracking error over time")]
     survival = track["survival"]
-    parts += ["<h3>Uncertainty</h3>",
-              _image(plots.heat_map(track["spread_mm"].T, track["joints"], "particle spread per joint", "mm"),
-                     "per-joint uncertainty over time"),
-              "<h3>Survival rates</h3>",
-              _image(plots.time_series({f"layer {k + 1}": survival[:, k] for k in range(survival.shape[1])},
-                                       "survival rate per layer", "share"), "survival rates over time"),
-              _image(plots.bars([f"layer {k + 1}" for k in range(survival.shape[1])], survival.mean(0),
-                                "mean survival rate per layer"), "mean survival rate per layer")]
+    parts += ["<h3>Uncertainty</h3><p>The posterior's spread per joint: bright joints are poorly constrained.</p>",
+              _image(plots.heat_map(track["spread_mm"].T, track["joints"], "particle spread per joint",
+                                    "spread (mm)"), "per-joint uncertainty over time"),
+              "<h3>Survival rates</h3><p>The share of particles carrying the weight after each layer's "
+              f"resampling; below {LOW_SURVIVAL:g} the frame is flagged for review.</p>",
+              _image(plots.small_multiples({f"layer {k + 1}": survival[:, k] for k in range(survival.shape[1])},
+                                           "survival rate per layer", "survival rate",
+                                           references=[(LOW_SURVIVAL, f"review below {LOW_SURVIVAL:g}",
+                                                        plots.REVIEW_COLOUR)]), "survival rates over time")]
     return "\n".join(parts)
 
 
@@ -146,21 +165,24 @@ def _truth_intervals(truth):
     return intervals_from_labels(truth.labels) if truth is not None else None
 
 
-def _timeline_section(heading, name, intervals, truth_intervals, extra_rows):
-    strips = {name: intervals}
-    rows = list(extra_rows)
+def _timeline_section(recognition, segmentation, truth_intervals, fps):
+    strips = {}
     if truth_intervals is not None:
-        strips["ground truth"] = truth_intervals
-    frames = max(iv.end for strip in strips.values() for iv in strip) if any(strips.values()) else 1
-    rows.append(("intervals", len(intervals)))
-    return "\n".join([f"<h2>{heading}</h2>", _table(rows),
-                      _image(plots.timeline(strips, frames, f"{name} intervals"), f"{name} timeline")])
+        strips["true action"] = truth_intervals
+    if recognition is not None:
+        strips["recognised action"] = recognition["intervals"]
+    if segmentation is not None:
+        strips["behaviour"] = segmentation["intervals"]
+    frames = max((iv.end for strip in strips.values() for iv in strip), default=1)
+    return "\n".join(["<h2>Timeline</h2><p>Actions and behaviours over the take; the opacity of a recognised "
+                      "interval is its confidence.</p>",
+                      _image(plots.timeline(strips, frames, "actions and behaviours", fps=fps), "timeline")])
 
 
 def _recognition_section(recognition, evaluation, truth_intervals):
     parts = []
     if recognition is not None:
-        rows = []
+        rows = [("intervals", len(recognition["intervals"]))]
         if truth_intervals is not None:
             frames = max(iv.end for iv in truth_intervals)
             predicted, truth = np.full(frames, None, object), np.full(frames, None, object)
@@ -168,7 +190,7 @@ def _recognition_section(recognition, evaluation, truth_intervals):
                 for iv in intervals:
                     target[iv.start:min(iv.end, frames)] = iv.label
             rows.append(("frames agreeing with ground truth", f"{np.mean(predicted == truth):.1%}"))
-        parts.append(_timeline_section("Recognition", "recognised", recognition["intervals"], truth_intervals, rows))
+        parts += ["<h2>Recognition</h2>", _table(rows)]
     if evaluation is not None:
         accuracies = [(f"{k.replace('_', ' ')} accuracy", f"{v:.1%}") for k, v in evaluation["accuracies"].items()]
         parts += ["<h3>Confusion matrix</h3><p>Rows: truth; columns: prediction.</p>",
@@ -177,28 +199,43 @@ def _recognition_section(recognition, evaluation, truth_intervals):
     return "\n".join(parts)
 
 
-def build_report(title, track=None, truth=None, recognition=None, evaluation=None, segmentation=None):
-    """The HTML page for whatever loaded inputs are given (None: section left out)."""
+def build_report(title, track=None, truth=None, recognition=None, evaluation=None, segmentation=None, sheet=None):
+    """The HTML page for whatever loaded inputs are given (None: section left out); ``sheet``: the
+    contact sheet of :func:`addon.reports.overlays.track_overlays` (BGR), shown first."""
     truth_intervals = _truth_intervals(truth)
+    fps = truth.fps if truth is not None else (recognition or {}).get("fps")
     sections = []
+    if sheet is not None:
+        sections.append(_overview_section(sheet))
     if track is not None:
-        sections.append(_tracking_section(track, truth))
+        sections.append(_tracking_section(track, truth, fps))
+    if recognition is not None or segmentation is not None:
+        sections.append(_timeline_section(recognition, segmentation, truth_intervals, fps))
     if recognition is not None or evaluation is not None:
         sections.append(_recognition_section(recognition, evaluation, truth_intervals))
     if segmentation is not None:
-        sections.append(_timeline_section("Segmentation", "behaviours", segmentation["intervals"], truth_intervals,
-                                          [("behaviours", segmentation["n_behaviours"])]))
+        sections.append("<h2>Segmentation</h2>" + _table([("behaviours", segmentation["n_behaviours"]),
+                                                          ("intervals", len(segmentation["intervals"]))]))
     return (f"<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>{html.escape(title)}</title>"
             f"<style>{STYLE}</style></head><body>\n<h1>{html.escape(title)}</h1>\n" + "\n".join(sections)
             + "\n</body></html>\n")
 
 
-def write_report(path, title, track=None, truth=None, recognition=None, evaluation=None, segmentation=None):
-    """Load the given inputs (paths), build the page and write it atomically; returns the path."""
-    page = build_report(
-        title, track=load_track(track) if track else None, truth=load_truth(truth) if truth else None,
-        recognition=load_recognition(recognition) if recognition else None,
-        evaluation=load_evaluation(evaluation) if evaluation else None,
-        segmentation=load_segmentation(segmentation) if segmentation else None)
-    write_text_atomic(path, page)
+def write_report(path, title, track=None, truth=None, recognition=None, evaluation=None, segmentation=None,
+                 overlay=None):
+    """Load the given inputs (paths), build the page and write it atomically; returns the path.
+
+    ``overlay`` (with ``track``): the keywords of :func:`addon.reports.overlays.track_overlays` past
+    the track and the truth — ``footage_dir`` and ``rig`` at least — for the contact sheet on top.
+    """
+    from .overlays import track_overlays
+
+    loaded = {"track": load_track(track) if track else None, "truth": load_truth(truth) if truth else None,
+              "recognition": load_recognition(recognition) if recognition else None,
+              "evaluation": load_evaluation(evaluation) if evaluation else None,
+              "segmentation": load_segmentation(segmentation) if segmentation else None}
+    sheet = None
+    if overlay is not None and loaded["track"] is not None:
+        sheet, _ = track_overlays(loaded["track"], truth=loaded["truth"], **overlay)
+    write_text_atomic(path, build_report(title, sheet=sheet, **loaded))
     return path

@@ -1,122 +1,193 @@
-"""PNG figures for reports, drawn with OpenCV and returned as PNG bytes.
+"""PNG figures for reports: plots drawn with matplotlib (Agg), contact sheets with OpenCV.
 
-Bar charts and confusion matrices reuse :mod:`addon.recognition.evaluation`'s figures; time
-series, heat maps and interval timelines are drawn here.
+Every plot is a fixed-size figure (pixels at :data:`DPI`) saved without a timestamp or software
+tag, so the same inputs give the same bytes.  Plots carry axis titles with units; several
+series of one kind are small multiples (one panel each) rather than overlaid curves.
 """
+
+import io
 
 import cv2
 import numpy as np
+from matplotlib.colors import to_rgb
+from matplotlib.figure import Figure
 
 from ..body.errors import InputError
-from ..recognition import evaluation
 
+DPI = 100
+PNG_METADATA = {"Software": None}
 FONT = cv2.FONT_HERSHEY_SIMPLEX
 BLACK = (0, 0, 0)
+REVIEW_COLOUR = "#d62728"
+STYLE = {"font.size": 9, "axes.titlesize": 10, "axes.labelsize": 9, "legend.fontsize": 8,
+         "xtick.labelsize": 8, "ytick.labelsize": 8}
 
 
 def encode_png(image):
-    """An image (H×W×3 uint8) → PNG bytes."""
+    """An image (H×W×3 uint8, BGR) → PNG bytes."""
     ok, data = cv2.imencode(".png", image)
     if not ok:
         raise InputError("cannot encode the PNG", source="report")
     return data.tobytes()
 
 
-def bars(names, values, title):
-    return encode_png(evaluation.bars_image(names, values, title))
+def _figure(width, height, rows=1, columns=1, **subplots):
+    """A ``width``×``height`` px figure with a constrained layout and its axes grid."""
+    figure = Figure(figsize=(width / DPI, height / DPI), dpi=DPI, layout="constrained")
+    axes = figure.subplots(rows, columns, squeeze=False, **subplots)
+    return figure, axes
 
 
-def confusion(matrix, names):
-    return encode_png(evaluation.confusion_image(matrix, names))
+def _png(figure):
+    """The figure as PNG bytes: fixed DPI, no metadata that changes between runs."""
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=DPI, metadata=PNG_METADATA)
+    return buffer.getvalue()
 
 
-def _frame_ticks(img, frames, left, right, bottom):
-    for frame in np.unique(np.linspace(0, frames - 1, min(frames, 6)).round().astype(int)):
-        x = int(left + frame / max(frames - 1, 1) * (right - left))
-        cv2.line(img, (x, bottom), (x, bottom + 4), BLACK, 1)
-        cv2.putText(img, str(frame), (x - 6, bottom + 18), FONT, 0.4, BLACK, 1)
+def _shade_frames(ax, frames, label="flagged for review"):
+    """Shade single frames (0-based) as one-frame spans; one legend entry."""
+    for k, frame in enumerate(frames):
+        ax.axvspan(frame - 0.5, frame + 0.5, color=REVIEW_COLOUR, alpha=0.15, lw=0, label=label if k == 0 else None)
 
 
-def time_series(series, title, ylabel, width=640, height=320):
-    """Lines over frames: ``series`` maps a name to a (T,) array (NaN leaves a gap)."""
-    img = np.full((height, width, 3), 255, np.uint8)
-    left, right, top, bottom = 60, width - 130, 40, height - 40
-    values = np.concatenate([np.asarray(v, float).ravel() for v in series.values()])
-    finite = values[np.isfinite(values)]
-    y_hi = float(finite.max()) * 1.05 if finite.size and finite.max() > 0 else 1.0
-    frames = max(len(v) for v in series.values())
-    cv2.rectangle(img, (left, top), (right, bottom), BLACK, 1)
-    for value in np.linspace(0, y_hi, 5):
-        y = int(bottom - value / y_hi * (bottom - top))
-        cv2.putText(img, f"{value:.3g}", (5, y + 4), FONT, 0.4, BLACK, 1)
-    _frame_ticks(img, frames, left, right, bottom)
-    for k, (name, ys) in enumerate(series.items()):
-        colour = _hue(k, len(series), brightness=190)
-        ys = np.asarray(ys, float)
-        xs = left + np.arange(len(ys)) / max(frames - 1, 1) * (right - left)
-        points = np.stack([xs, bottom - np.nan_to_num(ys) / y_hi * (bottom - top)], 1).astype(np.int32)
-        for run in np.split(np.arange(len(ys)), np.flatnonzero(~np.isfinite(ys)) + 1):
-            run = run[np.isfinite(ys[run])]
-            if len(run):
-                cv2.polylines(img, [points[run]], False, colour, 2)
-        cv2.putText(img, str(name)[:16], (right + 10, top + 15 + 18 * k), FONT, 0.4, colour, 1)
-    cv2.putText(img, title, (left, 25), FONT, 0.55, BLACK, 1)
-    cv2.putText(img, "frame", ((left + right) // 2 - 20, height - 5), FONT, 0.45, BLACK, 1)
-    cv2.putText(img, ylabel, (5, top - 8), FONT, 0.4, BLACK, 1)
-    return encode_png(img)
+def _seconds_axis(ax, fps):
+    if fps:
+        top = ax.secondary_xaxis("top", functions=(lambda f: f / fps, lambda s: s * fps))
+        top.set_xlabel("time (s)")
 
 
-def heat_map(matrix, row_names, title, unit, row_height=14, width=720):
-    """Rows × frames as colour (OpenCV's inferno map), with a colour-bar range in ``unit``."""
+def time_series(series, title, ylabel, xlabel="frame", flagged=(), fps=None, width=720, height=300):
+    """Lines over frames: ``series`` maps a name to a (T,) array (NaN leaves a gap); ``flagged``
+    frames are shaded."""
+    figure, axes = _figure(width, height)
+    ax = axes[0, 0]
+    for name, values in series.items():
+        values = np.asarray(values, float)
+        ax.plot(np.arange(len(values)), values, lw=1.5, label=str(name))
+    _shade_frames(ax, flagged)
+    ax.set(title=title, xlabel=xlabel, ylabel=ylabel)
+    ax.set_ylim(bottom=0)
+    ax.margins(x=0)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper left", ncols=len(series) + bool(len(flagged)))
+    _seconds_axis(ax, fps)
+    return _png(figure)
+
+
+def small_multiples(series, title, ylabel, references=(), ylim=(0.0, 1.0), xlabel="frame", width=720, panel_height=110,
+                    columns=2):
+    """One panel per series (shared axes) instead of overlaid curves; ``references`` are
+    ``(value, label, colour)`` horizontal lines drawn in every panel."""
+    names = list(series)
+    rows = -(-len(names) // columns)
+    figure, axes = _figure(width, 60 + rows * panel_height, rows, columns, sharex=True, sharey=True)
+    for k, ax in enumerate(axes.ravel()):
+        if k >= len(names):
+            ax.set_visible(False)
+            continue
+        values = np.asarray(series[names[k]], float)
+        ax.plot(np.arange(len(values)), values, lw=1.2, color="#1f77b4")
+        for value, label, colour in references:
+            ax.axhline(value, color=colour, lw=1, ls="--", label=label)
+        ax.set_title(str(names[k]), loc="left", pad=2)
+        ax.set_ylim(*ylim)
+        ax.margins(x=0)
+        ax.grid(alpha=0.3)
+    for k in range(len(names), rows * columns):  # a bottom panel left empty: ticks on the one above it
+        axes[k // columns - 1, k % columns].xaxis.set_tick_params(labelbottom=True)
+    figure.supxlabel(xlabel, fontsize=9)
+    figure.supylabel(ylabel, fontsize=9)
+    if references:
+        figure.legend(*axes[0, 0].get_legend_handles_labels(), loc="outside upper right", ncols=len(references))
+    figure.suptitle(title)
+    return _png(figure)
+
+
+def heat_map(matrix, row_names, title, unit, xlabel="frame", row_height=16, width=720):
+    """Rows × frames as colour (viridis), with a colour bar in ``unit``."""
     matrix = np.asarray(matrix, float)
-    rows, frames = matrix.shape
-    left, top, right = 90, 40, width - 20
-    bottom = top + rows * row_height
-    img = np.full((bottom + 40, width, 3), 255, np.uint8)
-    lo, hi = float(np.nanmin(matrix)), float(np.nanmax(matrix))
-    scaled = np.round(255 * (matrix - lo) / max(hi - lo, 1e-12)).astype(np.uint8)
-    colours = cv2.applyColorMap(scaled, cv2.COLORMAP_INFERNO)
-    img[top:bottom, left:right] = cv2.resize(colours, (right - left, bottom - top), interpolation=cv2.INTER_NEAREST)
-    for i, name in enumerate(row_names):
-        cv2.putText(img, str(name)[:12], (5, top + i * row_height + row_height - 3), FONT, 0.35, BLACK, 1)
-    _frame_ticks(img, frames, left, right, bottom)
-    cv2.putText(img, f"{title} ({lo:.3g}-{hi:.3g} {unit}, dark to bright)", (left, 25), FONT, 0.5, BLACK, 1)
-    return encode_png(img)
+    figure, axes = _figure(width, 90 + len(row_names) * row_height)
+    ax = axes[0, 0]
+    image = ax.imshow(matrix, aspect="auto", interpolation="nearest", cmap="viridis",
+                      extent=(-0.5, matrix.shape[1] - 0.5, len(row_names) - 0.5, -0.5))
+    ax.set_yticks(range(len(row_names)), [str(n) for n in row_names])
+    ax.set(title=title, xlabel=xlabel)
+    figure.colorbar(image, ax=ax, label=unit, pad=0.01)
+    return _png(figure)
 
 
-def _hue(index, count, saturation=170, brightness=230):
-    """The BGR colour ``index`` of ``count`` spread around the hue circle."""
-    hsv = np.array([[[180 * index // max(count, 1), saturation, brightness]]], np.uint8)
-    return tuple(int(c) for c in cv2.cvtColor(hsv, cv2.COLOR_HSV2BGR)[0, 0])
+def confusion(matrix, names, unit="frames", size=None):
+    """A confusion matrix (rows: truth, columns: prediction) with its counts written in the cells."""
+    matrix = np.asarray(matrix)
+    size = size or 200 + 45 * len(names)
+    figure, axes = _figure(size + 90, size)
+    ax = axes[0, 0]
+    image = ax.imshow(matrix, cmap="Blues", vmin=0)
+    ticks = range(len(names))
+    ax.set_xticks(ticks, [str(n) for n in names], rotation=45, ha="right", rotation_mode="anchor")
+    ax.set_yticks(ticks, [str(n) for n in names])
+    high = matrix.max() if matrix.size else 0
+    for (i, j), value in np.ndenumerate(matrix):
+        ax.text(j, i, str(value), ha="center", va="center", color="white" if value > high / 2 else "black")
+    ax.set(title="confusion matrix", xlabel="predicted action", ylabel="true action")
+    figure.colorbar(image, ax=ax, label=unit, shrink=0.8)
+    return _png(figure)
 
 
-def label_colour(label, labels):
-    """A distinct BGR colour for each of the sorted ``labels``."""
-    return _hue(sorted(labels).index(label), len(labels))
+def label_colours(labels):
+    """A distinct RGB colour (0–1) per label, in sorted order (tab10, then tab20's light shades)."""
+    from matplotlib import colormaps
+
+    palette = list(colormaps["tab10"].colors) + list(colormaps["tab20"].colors[1::2])
+    return {label: to_rgb(palette[k % len(palette)]) for k, label in enumerate(sorted(labels))}
 
 
-def timeline(strips, frames, title, strip_height=26, width=720):
-    """Interval strips over frames: ``strips`` maps a row name to intervals; a legend per label."""
+def timeline(strips, frames, title, fps=None, width=720, strip_height=34):
+    """Interval strips over frames: ``strips`` maps a row name to intervals (top to bottom); each
+    interval's opacity is its confidence, a legend gives the labels."""
+    names = list(strips)
     labels = sorted({iv.label for intervals in strips.values() for iv in intervals})
-    left, top, right = 110, 40, width - 20
-    bottom = top + len(strips) * (strip_height + 6)
-    legend_rows = (len(labels) + 3) // 4
-    img = np.full((bottom + 40 + 20 * legend_rows, width, 3), 255, np.uint8)
-    scale = (right - left) / max(frames, 1)
-    for row, (name, intervals) in enumerate(strips.items()):
-        y = top + row * (strip_height + 6)
-        cv2.rectangle(img, (left, y), (right, y + strip_height), (220, 220, 220), -1)
-        for iv in intervals:
-            x0, x1 = int(left + iv.start * scale), int(left + min(iv.end, frames) * scale)
-            cv2.rectangle(img, (x0, y), (max(x1 - 1, x0), y + strip_height), label_colour(iv.label, labels), -1)
-        cv2.putText(img, str(name)[:14], (5, y + strip_height // 2 + 4), FONT, 0.4, BLACK, 1)
-    _frame_ticks(img, frames + 1, left, right, bottom)  # interval ends are exclusive: the edge is `frames`
-    for k, label in enumerate(labels):
-        x, y = left + (k % 4) * 150, bottom + 40 + 20 * (k // 4)
-        cv2.rectangle(img, (x, y - 11), (x + 14, y + 1), label_colour(label, labels), -1)
-        cv2.putText(img, str(label)[:18], (x + 20, y), FONT, 0.4, BLACK, 1)
-    cv2.putText(img, title, (left, 25), FONT, 0.55, BLACK, 1)
-    return encode_png(img)
+    colours = label_colours(labels)
+    figure, axes = _figure(width, 130 + strip_height * len(names) + 14 * (len(labels) // 6))
+    ax = axes[0, 0]
+    for row, name in enumerate(names):
+        for iv in strips[name]:
+            ax.broken_barh([(iv.start - 0.5, iv.end - iv.start)], (row - 0.4, 0.8), color=colours[iv.label],
+                           alpha=0.25 + 0.75 * float(np.clip(iv.confidence, 0, 1)), lw=0)
+    ax.set_yticks(range(len(names)), names)
+    ax.set_ylim(len(names) - 0.5, -0.5)
+    ax.set_xlim(-0.5, frames - 0.5)
+    ax.set(title=title, xlabel="frame")
+    ax.grid(axis="x", alpha=0.3)
+    _seconds_axis(ax, fps)
+    from matplotlib.patches import Patch
+
+    handles = [Patch(color=colours[label], label=label) for label in labels]
+    handles += [Patch(color="0.3", alpha=alpha, label=f"confidence {value}") for value, alpha in
+                (("0.2", 0.4), ("1.0", 1.0))]
+    figure.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 6), frameon=False)
+    return _png(figure)
+
+
+def sheet(cells, row_labels, column_labels):
+    """A contact sheet (BGR): rows × columns of equal-size BGR images, labels above the columns and
+    left of the rows."""
+    if not cells or not cells[0]:
+        raise InputError("a contact sheet needs at least one image", source="contact sheet")
+    cell_height, cell_width = cells[0][0].shape[:2]
+    left, top, gap = 96, 24, 4
+    out = np.full((top + len(cells) * (cell_height + gap), left + len(cells[0]) * (cell_width + gap), 3), 255,
+                  np.uint8)
+    for c, label in enumerate(column_labels):
+        cv2.putText(out, str(label), (left + c * (cell_width + gap) + 4, 17), FONT, 0.5, BLACK, 1, cv2.LINE_AA)
+    for r, row in enumerate(cells):
+        y = top + r * (cell_height + gap)
+        cv2.putText(out, str(row_labels[r]), (4, y + cell_height // 2), FONT, 0.5, BLACK, 1, cv2.LINE_AA)
+        for c, image in enumerate(row):
+            x = left + c * (cell_width + gap)
+            out[y:y + cell_height, x:x + cell_width] = image
+    return out
 
 
 def overlay_sheet(cells, row_labels, column_labels, cell_width=200, colour=(255, 200, 0)):
@@ -131,16 +202,10 @@ def overlay_sheet(cells, row_labels, column_labels, cell_width=200, colour=(255,
         raise InputError("a contact sheet needs at least one image", source="contact sheet")
     first = cells[0][0][0]
     cell_height = max(1, round(cell_width * first.shape[0] / first.shape[1]))
-    left, top, gap = 96, 24, 4
-    sheet = np.full((top + len(cells) * (cell_height + gap), left + len(cells[0]) * (cell_width + gap), 3), 255,
-                    np.uint8)
-    for c, label in enumerate(column_labels):
-        cv2.putText(sheet, str(label), (left + c * (cell_width + gap) + 4, 17), FONT, 0.5, BLACK, 1)
-    for r, row in enumerate(cells):
-        y = top + r * (cell_height + gap)
-        cv2.putText(sheet, str(row_labels[r]), (4, y + cell_height // 2), FONT, 0.5, BLACK, 1)
-        for c, (rgb, mask) in enumerate(row):
-            x = left + c * (cell_width + gap)
+    images = []
+    for row in cells:
+        images.append([])
+        for rgb, mask in row:
             image = cv2.resize(cv2.cvtColor(np.asarray(rgb, np.uint8), cv2.COLOR_RGB2BGR), (cell_width, cell_height),
                                interpolation=cv2.INTER_AREA)
             if mask is not None:
@@ -150,5 +215,5 @@ def overlay_sheet(cells, row_labels, column_labels, cell_width=200, colour=(255,
                 image = np.where(on[..., None], tinted, image // 2)
                 contours, _ = cv2.findContours(on.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
                 cv2.drawContours(image, contours, -1, colour, 1)
-            sheet[y:y + cell_height, x:x + cell_width] = image
-    return sheet
+            images[-1].append(image)
+    return sheet(images, row_labels, column_labels)
