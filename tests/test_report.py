@@ -41,24 +41,29 @@ def test_full_report_has_every_section_and_valid_pngs(run):
     out = run / "report.html"
     assert main(["report", "--out", str(out), "--track", str(run / "tracked"), "--truth", str(run / "take"),
                  "--recognition", str(run / "intervals.json"), "--evaluation", str(run / "evaluation.json"),
-                 "--segmentation", str(run / "segmentation.json"), "--title", "Walk & wave"]) == 0
+                 "--segmentation", str(run / "segmentation.json"), "--title", "Walk & wave",
+                 "--footage", str(run / "take"), "--every", "2", "--videos", str(run / "videos")]) == 0
     page = out.read_text(encoding="utf-8")
-    for heading in ("Tracking", "Tracking error", "Uncertainty", "Survival rates", "Recognition",
-                    "Confusion matrix", "Segmentation"):
-        assert f">{heading}</h" in page
+    headings = ("Overview", "Tracking", "Tracking error", "Uncertainty", "Survival rates", "Timeline", "Recognition",
+                "Confusion matrix", "Segmentation")
+    positions = [page.index(f">{heading}</h") for heading in headings]
+    assert positions == sorted(positions)  # the contact sheet opens the page
     assert "<title>Walk &amp; wave</title>" in page
     assert not re.search(r'(src|href)="(?!data:)', page)  # one file: no external assets
     assert "frames agreeing with ground truth</th><td>95.0%" in page  # frames 20, 21 disagree
     for reason in ("no foreground in any view", "left/right ambiguity", "survival rate below 0.1"):
         assert f"<th>frames flagged: {reason}</th><td>" in page
     images = _images(page)
-    assert len(images) == 7 and all(image is not None for image in images)
-    error, heat, survival, survival_bars, recognised, confusion, behaviours = images
-    assert error.shape == (320, 640, 3) and survival.shape == (320, 640, 3)
-    assert heat.shape[1] == 720 and heat.shape[0] > 20 * 14  # a row per joint
-    assert confusion.shape[0] == confusion.shape[1]
-    assert recognised.shape[1] == behaviours.shape[1] == 720
-    assert survival_bars.shape == (360, 640, 3)
+    assert len(images) == 6 and all(image is not None for image in images)
+    sheet, error, heat, survival, timeline, confusion = images
+    assert sheet.shape == (24 + 4 * (180 + 4), 96 + 2 * (240 + 4), 3)  # frames 0, 2, 4, 5 × 2 cameras
+    assert error.shape == (300, 720, 3) and survival.shape[1] == 720
+    assert heat.shape == (90 + 20 * 16, 720, 3)  # a row per joint
+    assert timeline.shape == (130 + 3 * 34, 720, 3)  # truth, recognised, behaviours
+    assert confusion.shape == (290, 380, 3)
+    for camera in ("cam_0", "cam_1"):
+        assert cv2.VideoCapture(str(run / "videos" / f"{camera}.mp4")).get(cv2.CAP_PROP_FRAME_COUNT) == 6
+    assert (run / "videos" / "contact_sheet.png").exists()
 
 
 @pytest.mark.slow
@@ -67,13 +72,13 @@ def test_sections_follow_the_inputs(run):
     assert main(["report", "--out", str(out), "--segmentation", str(run / "segmentation.json")]) == 0
     page = out.read_text(encoding="utf-8")
     assert ">Segmentation</h2>" in page and ">Tracking</h2>" not in page and ">Recognition</h2>" not in page
-    assert len(_images(page)) == 1
+    assert len(_images(page)) == 1  # the timeline
 
     out = run / "track_only.html"
     assert main(["report", "--out", str(out), "--track", str(run / "tracked")]) == 0
     page = out.read_text(encoding="utf-8")
     assert ">Uncertainty</h3>" in page and "Tracking error" not in page  # no ground truth given
-    assert len(_images(page)) == 3
+    assert len(_images(page)) == 2
 
 
 @pytest.mark.parametrize("make_input, flag, message", [
@@ -89,6 +94,13 @@ def test_bad_input_names_the_file(tmp_path, capsys, make_input, flag, message):
     assert main(["report", "--out", str(out), flag, str(make_input(tmp_path))]) == 2
     assert message in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_overlays_need_the_track_and_the_cameras(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main(["report", "--out", str(tmp_path / "report.html"), "--segmentation", str(tmp_path / "s.json"),
+              "--footage", str(tmp_path)])
+    assert "overlays need --track, --footage and the cameras" in capsys.readouterr().err
 
 
 def test_report_needs_an_input(tmp_path, capsys):

@@ -236,6 +236,7 @@ def write_report(path, title, track=None, truth=None, recognition=None, evaluati
               "segmentation": load_segmentation(segmentation) if segmentation else None}
     sheet = None
     if overlay is not None and loaded["track"] is not None:
-        sheet, _ = track_overlays(loaded["track"], truth=loaded["truth"], **overlay)
+        fps = {"fps": loaded["truth"].fps} if loaded["truth"] is not None else {}
+        sheet, _ = track_overlays(loaded["track"], truth=loaded["truth"], **(fps | overlay))
     write_text_atomic(path, build_report(title, sheet=sheet, **loaded))
     return path
