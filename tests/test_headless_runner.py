@@ -121,8 +121,13 @@ def test_demo_runs_the_whole_pipeline_into_an_annotated_blend_and_a_report(demo)
     assert summary["recognition"]["classes"] == ["crouch", "jump", "punch", "walk", "wave"]
     assert summary["segmentation"]["behaviours"] >= 1
     page = Path(summary["report"]).read_text(encoding="utf-8")
-    for heading in ("Tracking", "Tracking error", "Uncertainty", "Recognition", "Confusion matrix", "Segmentation"):
-        assert f">{heading}</h" in page
+    headings = ("Overview", "Tracking", "Tracking error", "Uncertainty", "Timeline", "Recognition", "Confusion matrix",
+                "Segmentation")
+    positions = [page.index(f">{heading}</h") for heading in headings]
+    assert positions == sorted(positions)  # the report opens with the contact sheet
+    assert Path(summary["overlays"]["contact_sheet"]).is_file()
+    assert sorted(summary["overlays"]["videos"]) == summary["cameras"]
+    assert all(Path(path).is_file() for path in summary["overlays"]["videos"].values())
 
     done = subprocess.run([sys.executable, "-c", DEMO_INSPECT, str(out / "demo.blend"), "5"], cwd=ROOT,
                           capture_output=True, text=True, timeout=120)

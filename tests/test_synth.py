@@ -161,7 +161,11 @@ def test_synth_command_writes_the_sequence_and_a_blend_with_footage(tmp_path, ca
     cameras = [o for o in bpy.context.scene.objects if o.type == "CAMERA"]
     assert sorted(c.name for c in cameras) == ["cam_0", "cam_1"]
     for camera in cameras:
-        assert camera.data.background_images[0].clip.frame_duration == 8
+        background = camera.data.background_images[0]
+        assert background.clip.frame_duration == 8 and camera.data.show_background_images
+        assert (background.display_depth, background.frame_method, background.alpha) == ("BACK", "FIT", 1.0)
+    body = next(o for o in bpy.context.scene.objects if o.type == "ARMATURE")
+    assert body.show_in_front and all(c.show_wire for c in body.children if c.type == "MESH")
     assert [m.name for m in sorted(bpy.context.scene.timeline_markers, key=lambda m: m.frame)] == ["clap", "kick"]
     assert main(["synth", "--out", str(tmp_path / "bad"), "--actions", "dance:3"]) == 2
     assert "unknown action 'dance'" in capsys.readouterr().err

@@ -6,7 +6,9 @@ as the Track button), trains an action recogniser on a separate procedural take 
 "Training take" with its ``action:<label>`` markers (:func:`addon.blender.recognition.train_from_timeline`,
 as Train Actions), labels the tracked motion (:func:`~addon.blender.recognition.recognise_armature`,
 as Recognise Actions), segments it into behaviours (:func:`addon.blender.segmentation.segment_armature`,
-as Segment Behaviours), saves the .blend and writes the HTML report (:func:`addon.reports.html.write_report`).
+as Segment Behaviours), saves the .blend and writes the HTML report (:func:`addon.reports.html.write_report`),
+which opens with the contact sheet of the tracked body over the footage; ``overlays/`` holds that sheet
+and one overlay video per camera.
 The ground-truth motion stays in the file as the action "ground truth"; its markers are the bare
 action names, the recognised ones ``action:<label>``, the behaviours ``Behaviour B<n>``.
 """
@@ -42,7 +44,8 @@ RECOGNITION_FEATURES = FeatureSpec(("positions",), ("head_top", "lelbow", "relbo
 RECOGNISER = {"method": "forest", "trees": 10, "patch_length": 9}
 # the demo's actions last about a second: behaviours down to half a second (the default keeps 2 s)
 SEGMENTATION = SegmentationSettings(min_behaviour_s=0.5)
-MIN_FRAMES = 60  # the forest needs its delay-embedded patch (≈40 frames here) inside the take
+MIN_FRAMES = 60
+OVERLAY_EVERY = 15  # contact sheet rows: every 15th frame (ten rows for the 150-frame take)  # the forest needs its delay-embedded patch (≈40 frames here) inside the take
 
 
 def build_training_take(scene, segments=TRAINING_SEGMENTS, fps=30.0, seed=1, name=TRAINING_SCENE):
@@ -160,9 +163,14 @@ def run_demo(out, frames=150, n_cameras=4, width=640, height=480, seed=0, previe
     stage("previews", began)
     from ..reports.html import write_report
 
+    report("drawing the tracked body over the footage: contact sheet and one overlay video per camera")
+    began = time.perf_counter()
     page = write_report(out / "report.html", "Articula demo", track=track_dir, truth=out / "footage",
                         recognition=out / "recognition.json", evaluation=out / "recognition_evaluation.json",
-                        segmentation=out / "segmentation.json")
+                        segmentation=out / "segmentation.json",
+                        overlay={"footage_dir": out / "footage", "rig": made["rig"], "renderer": "fast",
+                                 "every": OVERLAY_EVERY, "videos_dir": out / "overlays"})
+    stage("report", began)
     report(f"wrote {page}")
     flagged = {reason: len(body.get(REVIEW_PROP.format(reason), ())) for reason in REASONS}
     summary = {
@@ -170,6 +178,8 @@ def run_demo(out, frames=150, n_cameras=4, width=640, height=480, seed=0, previe
         "actions": [name for name, _ in segments], "footage": str((out / "footage").resolve()),
         "cameras": [c.name for c in made["cameras"]], "bones": len(body.pose.bones),
         "vertices": len(made["mesh"].data.vertices), "previews": [str(p) for p in preview_paths],
+        "overlays": {"contact_sheet": str((out / "overlays" / "contact_sheet.png").resolve()),
+                     "videos": {c.name: str((out / "overlays" / f"{c.name}.mp4").resolve()) for c in made["cameras"]}},
         "outputs": {"track": {k: str(Path(v).resolve()) for k, v in _track_files(track_dir).items()},
                     "model": str(model.resolve()), "recognition": str((out / "recognition.json").resolve()),
                     "recognition_evaluation": str((out / "recognition_evaluation.json").resolve()),

@@ -2,7 +2,8 @@
 
 :func:`attach_footage` loads ``<folder>/<camera>/<kind>/NNNNNN.png`` (the layout of
 :mod:`addon.tracking.synth`) as one movie clip per camera and shows it as that camera's
-background; :func:`build_synthetic_scene` makes a whole tracking-ready scene: a multi-action
+background (behind the armature and the mesh, :func:`show_fit`: looking through a camera shows the
+fit); :func:`build_synthetic_scene` makes a whole tracking-ready scene: a multi-action
 procedural sequence of the default body rendered through a camera ring, the armature with the
 motion baked (the ground truth), the body mesh, the calibrated cameras with their footage and one
 timeline marker per action.
@@ -64,9 +65,21 @@ def attach_footage(camera_objects, folder, kind="composite"):
         background.source = "MOVIE_CLIP"
         background.clip = clip
         background.alpha = 1.0
+        background.display_depth = "BACK"
+        background.frame_method = "FIT"
         obj[FOOTAGE_PROPERTY] = str(folder_of_camera.resolve())
         clips.append(clip)
     return clips
+
+
+def show_fit(armature_object):
+    """Make the fit visible through the cameras: the armature drawn in front of everything, its body
+    meshes shaded with their wireframe, the footage behind them (:func:`attach_footage`)."""
+    armature_object.show_in_front = True
+    for child in armature_object.children:
+        if child.type == "MESH":
+            child.show_wire = True
+            child.hide_viewport = False
 
 
 def build_synthetic_scene(out_dir, segments=DEMO_SEGMENTS, n_cameras=4, fps=30.0, width=640, height=480, seed=0,
@@ -107,6 +120,7 @@ def assemble_scene(scene, footage_dir, skeleton, bone_lengths, body_mesh, poses,
     action.use_fake_user = True  # kept in the file when a track replaces it on the armature
     camera_objects = cameras.create_rig(scene, rig)
     clips = attach_footage(camera_objects, footage_dir)
+    show_fit(body)
     markers = timeline.write_markers(scene, intervals_from_labels(labels), frame_start=1)
     commands.set_frame_range(scene, len(poses), fps)
     return {"armature": body, "mesh": body_object, "action": action, "cameras": camera_objects, "clips": clips,

@@ -24,6 +24,7 @@ from ..body.errors import InputError
 from ..tracking.review import REASONS, heat_colours, review_frames
 from ..tracking.track import write_outputs
 from .armature import bake_poses, body_model_from_armature
+from .footage import show_fit
 
 SPREAD_PROP = "articula_spread_mm"
 REVIEW_PROP = "articula_track_{}_frames"
@@ -251,7 +252,7 @@ class TrackJob:
     """One tracking run of a scene, split where Blender allows: :meth:`__init__` builds the
     :class:`~addon.tracking.run.TrackingRun` from the scene (main thread, :func:`scene_run`),
     :meth:`run` is the pure filter (any thread; no bpy), and :meth:`finish` applies a complete result
-    to the armature and writes the side files (main thread).
+    to the armature (shown in front of the cameras' footage) and writes the side files (main thread).
 
     A stopped run (``should_stop``) changes nothing in the scene: its frames stay in the
     checkpoint ``<out_dir>/checkpoint.npz``, and the next job with the same inputs resumes there.
@@ -286,4 +287,5 @@ class TrackJob:
             return None
         action = bake_track(self.armature, result, frame_start=self.frame_start, uncertainty_range=uncertainty_range)
         export_track(self.armature, result, self.out_dir, fps=self.fps)
+        show_fit(self.armature)
         return action

@@ -104,7 +104,7 @@ def draw_overlay(image, silhouette, joints, skeleton, caption=None, reasons=()):
 
 def _label(image, text, origin, scale, colour):
     """Text with a dark halo, readable on any footage."""
-    cv2.putText(image, text, origin, FONT, scale, (0, 0, 0), 3, cv2.LINE_AA)
+    cv2.putText(image, text, origin, FONT, scale, (0, 0, 0), 2, cv2.LINE_AA)
     cv2.putText(image, text, origin, FONT, scale, colour, 1, cv2.LINE_AA)
 
 
