@@ -622,3 +622,77 @@ def test_attach_footage_to_the_scenes_cameras(scene, tmp_path):
     assert camera[FOOTAGE_PROPERTY] == str((take / "cam_1" / "silhouette").resolve())
     assert camera.data.background_images[-1].clip.name == "cam_1 silhouette"
     assert len(bpy.data.movieclips) == 4
+
+
+# ---------------------------------------------------------------- Recognise, Segment: cancellable jobs
+
+
+def stopping_after(job_class, checks):
+    """``job_class`` whose run is stopped from its ``checks``-th ``should_stop`` call on (as Esc does)."""
+    class Stopped(job_class):
+        def run(self, progress=None, should_stop=None):
+            calls = []
+
+            def stop():
+                calls.append(1)
+                return len(calls) >= checks or should_stop()
+
+            return super().run(progress=progress, should_stop=stop)
+
+    return Stopped
+
+
+@pytest.fixture
+def labelled_motion(scene, tmp_path):
+    """An armature with a labelled wave/crouch take, a recogniser trained on it, an earlier marker."""
+    from addon.blender import recognition, timeline
+    from addon.body.intervals import Interval, intervals_from_labels
+    from addon.body.procedural import sequence
+
+    skeleton = default_skeleton()
+    poses, labels = sequence(skeleton, [("wave", 60), ("crouch", 60), ("wave", 60)], fps=30.0,
+                             rng=np.random.default_rng(0))
+    arm = blender_armature.create_armature(skeleton, name="Performer", collection=scene.collection)
+    blender_armature.bake_poses(arm, poses, frame_start=1, action_name="take")
+    scene.frame_start, scene.frame_end, scene.render.fps = 1, len(poses), 30
+    timeline.write_markers(scene, intervals_from_labels(labels), frame_start=1, prefix="action:")
+    model = tmp_path / "actions.npz"
+    recognition.train_from_timeline(scene, arm, model, trees=4, patch_length=9)
+    for marker in list(scene.timeline_markers):
+        scene.timeline_markers.remove(marker)
+    timeline.write_markers(scene, [Interval("earlier", 0, 10)], prefix="note:")
+    scene.frame_set(7)
+    bpy.context.view_layer.objects.active = arm
+    return arm, model
+
+
+@pytest.mark.slow
+def test_a_stopped_recognition_leaves_the_scene_unchanged(labelled_motion, monkeypatch):
+    from addon.blender import recognition
+
+    scene = bpy.context.scene
+    _, model = labelled_motion
+    before = scene_state(scene)
+    job = recognition.RecogniseJob
+    monkeypatch.setattr(recognition, "RecogniseJob", stopping_after(job, 2))  # after the labelling, before writing
+    assert bpy.ops.articula.recognise_actions(filepath=str(model)) == {"CANCELLED"}
+    assert scene_state(scene) == before
+    monkeypatch.setattr(recognition, "RecogniseJob", job)
+    assert bpy.ops.articula.recognise_actions(filepath=str(model)) == {"FINISHED"}
+    assert any(m.name.startswith("action:") for m in scene.timeline_markers)
+
+
+@pytest.mark.slow
+def test_a_stopped_segmentation_leaves_the_scene_unchanged(labelled_motion, monkeypatch):
+    from addon.ui import segmentation as ui_segmentation
+
+    scene = bpy.context.scene
+    before = scene_state(scene)
+    job = ui_segmentation.SegmentJob
+    monkeypatch.setattr(ui_segmentation, "SegmentJob", stopping_after(job, 2))  # after the first HDP pair
+    assert bpy.ops.articula.segment_behaviours(seeds=1, min_seconds=0.5) == {"CANCELLED"}
+    assert scene_state(scene) == before
+    assert not (scene.sequence_editor and len(scene.sequence_editor.strips))  # no colour strips
+    monkeypatch.setattr(ui_segmentation, "SegmentJob", job)
+    assert bpy.ops.articula.segment_behaviours(seeds=1, min_seconds=0.5) == {"FINISHED"}
+    assert any(m.name.startswith("Behaviour ") for m in scene.timeline_markers)

@@ -79,20 +79,50 @@ def write_recognition(scene, obj, intervals, prefix=MARKER_PREFIX, track_name=TR
     return markers, strips
 
 
+class RecogniseJob:
+    """Recognition of an armature's motion split where Blender allows: :meth:`__init__` reads the model
+    and the motion's features (main thread), :meth:`run` labels them (any thread; no bpy; ``None`` once
+    ``should_stop()`` is True), :meth:`finish` writes the intervals as markers and strips (main thread).
+    A stopped run leaves the scene as it was."""
+
+    def __init__(self, scene, obj, model_path, min_seconds=0.5, progress=None):
+        self.scene, self.obj = scene, obj
+        self.classifier, self.settings = load_recogniser(model_path)
+        settings = self.settings
+        spec = FeatureSpec.from_dict(settings["spec"]) if settings.get("spec") else FeatureSpec()
+        values, names, _ = armature_features(obj, scene, spec, progress=progress)
+        self.fps = scene.render.fps / scene.render.fps_base
+        self.values = pipeline.resample(pipeline.select(values, names, settings, obj.name), self.fps, settings["fps"])
+        self.min_frames = min_seconds * settings["fps"]
+
+    def run(self, progress=None, should_stop=None):
+        """The recognised intervals in scene frames, or ``None`` when stopped."""
+        stop = should_stop or (lambda: False)
+        if stop():
+            return None
+        intervals, _ = recognise(self.classifier, self.values, window=self.settings.get("window"),
+                                 min_frames=self.min_frames)
+        if progress is not None:
+            progress(1.0)
+        if stop():
+            return None
+        scale = self.fps / self.settings["fps"]
+        return [type(iv)(iv.label, int(round(iv.start * scale)), int(round(iv.end * scale)), iv.confidence)
+                for iv in intervals if round(iv.end * scale) > round(iv.start * scale)]
+
+    def finish(self, intervals):
+        """Write the intervals on the timeline (undone if that fails); returns them."""
+        from .commands import rollback
+
+        with rollback():
+            write_recognition(self.scene, self.obj, intervals)
+        return intervals
+
+
 def recognise_armature(scene, obj, model_path, min_seconds=0.5, progress=None):
     """Label the armature's motion with a saved recogniser; writes markers and strips, returns intervals."""
-    classifier, settings = load_recogniser(model_path)
-    spec = FeatureSpec.from_dict(settings["spec"]) if settings.get("spec") else FeatureSpec()
-    values, names, _ = armature_features(obj, scene, spec, progress=progress)
-    fps = scene.render.fps / scene.render.fps_base
-    values = pipeline.resample(pipeline.select(values, names, settings, obj.name), fps, settings["fps"])
-    intervals, _ = recognise(classifier, values, window=settings.get("window"),
-                             min_frames=min_seconds * settings["fps"])
-    scale = fps / settings["fps"]
-    intervals = [type(iv)(iv.label, int(round(iv.start * scale)), int(round(iv.end * scale)), iv.confidence)
-                 for iv in intervals if round(iv.end * scale) > round(iv.start * scale)]
-    write_recognition(scene, obj, intervals)
-    return intervals
+    job = RecogniseJob(scene, obj, model_path, min_seconds, progress)
+    return job.finish(job.run())
 
 
 def import_and_label(motion_path, intervals, blend_path, skeleton_path=None, fps=None):

@@ -11,7 +11,7 @@ import numpy as np
 from bpy_extras import anim_utils
 from scipy.spatial.transform import Rotation
 
-from ..body.errors import InputError
+from ..body.errors import InputError, Stopped
 from ..segmentation.pipeline import segment_motion
 from . import armature, timeline
 
@@ -91,21 +91,50 @@ def show_behaviours(scene, obj, intervals, frame_start=1, action=None):
     return {"markers": markers, "nla_strips": strips, "colour_strips": colours}
 
 
+class SegmentJob:
+    """Segmentation of an armature's action split where Blender allows: :meth:`__init__` reads the
+    joint positions (main thread), :meth:`run` clusters them (any thread; no bpy; ``None`` once
+    ``should_stop()`` is True, checked between the HDP runs), :meth:`finish` puts the behaviours on
+    the timeline (main thread).  A stopped run leaves the scene as it was."""
+
+    def __init__(self, obj, metric=None, settings=None, scene=None, frame_range=None):
+        self.obj, self.metric, self.settings = obj, metric, settings
+        self.scene = scene or bpy.context.scene
+        self.action = obj.animation_data.action if obj.animation_data else None
+        self.points, self.names, self.first = action_joint_positions(obj, self.action, frame_range)
+        self.fps = self.scene.render.fps / self.scene.render.fps_base
+
+    def run(self, progress=None, should_stop=None):
+        """``(per_frame_labels, intervals, segmentation)``, or ``None`` when stopped; ``progress(fraction,
+        message)`` between the stages."""
+        report = progress or (lambda fraction, message: None)
+        report(0.3, f"clustering {len(self.points)} frames")
+        try:
+            return segment_motion(self.points, self.names, self.fps, metric=self.metric, settings=self.settings,
+                                  should_stop=should_stop)
+        except Stopped:
+            return None
+
+    def finish(self, segmented):
+        """Show the behaviours (markers, NLA track, colour strips; undone if that fails); returns ``segmented``."""
+        from .commands import rollback
+
+        with rollback():
+            show_behaviours(self.scene, self.obj, segmented[1], frame_start=self.first, action=self.action)
+        return segmented
+
+
 def segment_armature(obj, metric=None, settings=None, scene=None, frame_range=None, progress=None):
     """Segment the armature's action into behaviours and put them on the timeline.
 
     Returns ``(per_frame_labels, intervals, segmentation)``; ``progress(fraction, message)`` is
     called between the stages.
     """
-    scene = scene or bpy.context.scene
     report = progress or (lambda fraction, message: None)
     report(0.0, "reading the action")
-    action = obj.animation_data.action if obj.animation_data else None
-    points, names, first = action_joint_positions(obj, action, frame_range)
-    fps = scene.render.fps / scene.render.fps_base
-    report(0.3, f"clustering {len(points)} frames")
-    labels, intervals, result = segment_motion(points, names, fps, metric=metric, settings=settings)
-    report(0.9, f"{result.n_behaviours} behaviours: writing markers and strips")
-    show_behaviours(scene, obj, intervals, frame_start=first, action=action)
+    job = SegmentJob(obj, metric, settings, scene, frame_range)
+    segmented = job.run(progress=report)
+    report(0.9, f"{segmented[2].n_behaviours} behaviours: writing markers and strips")
+    job.finish(segmented)
     report(1.0, "done")
-    return labels, intervals, result
+    return segmented

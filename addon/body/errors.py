@@ -21,3 +21,7 @@ class InputError(ValueError):
         if self.where is not None:
             prefix.append(f"line {self.where}" if isinstance(self.where, int) else str(self.where))
         return (", ".join(prefix) + ": " if prefix else "") + self.problem
+
+
+class Stopped(Exception):
+    """A long run stopped on request (``should_stop()`` returned True); ``args[0]`` names the run."""

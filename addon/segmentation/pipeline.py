@@ -9,7 +9,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from ..body.errors import InputError
+from ..body.errors import InputError, Stopped
 from ..body.intervals import intervals_from_labels
 from ..body.model_io import load_model, save_model
 from .features import FEATURE_FPS, check_not_constant, pose_features
@@ -138,11 +138,12 @@ class Segmentation:
     runs: list
 
 
-def segment_features(features, metric=None, settings=None):
+def segment_features(features, metric=None, settings=None, should_stop=None):
     """Behaviours (per feature row) of a T×D feature sequence; ``metric`` None means Euclidean.
 
     Each (γ, α0) pair of ``settings.concentrations`` is sampled with every seed; the run with
-    the best log-likelihood per word over all of them gives the labels.
+    the best log-likelihood per word over all of them gives the labels.  ``should_stop()`` True
+    before a pair raises :class:`~addon.body.errors.Stopped`.
     """
     settings = settings or SegmentationSettings()
     x = np.asarray(features, dtype=float)
@@ -161,6 +162,8 @@ def segment_features(features, metric=None, settings=None):
     words = quantise(x, fit_primitives(x, max(n_words, 2)))
     runs = []
     for gamma, alpha in settings.concentrations:
+        if should_stop is not None and should_stop():
+            raise Stopped("segmentation")
         result = hdp_behaviours(words, settings.window, settings.overlap, gamma, alpha, settings.eta,
                                 settings.seeds, settings.iterations,
                                 int(round(settings.min_behaviour_s * settings.feature_fps)))
@@ -171,11 +174,12 @@ def segment_features(features, metric=None, settings=None):
                         [{k: v for k, v in r.items() if k != "labels"} for r in runs])
 
 
-def segment_motion(joint_positions, joint_names, fps, metric=None, settings=None, label_prefix="B"):
-    """Behaviours of a motion (T×J×3 joint positions at ``fps``) as per-source-frame labels and intervals."""
+def segment_motion(joint_positions, joint_names, fps, metric=None, settings=None, label_prefix="B", should_stop=None):
+    """Behaviours of a motion (T×J×3 joint positions at ``fps``) as per-source-frame labels and intervals
+    (``should_stop``: see :func:`segment_features`)."""
     settings = settings or SegmentationSettings()
     features, frames = pose_features(joint_positions, joint_names, fps, settings.feature_fps)
-    result = segment_features(features, metric, settings)
+    result = segment_features(features, metric, settings, should_stop)
     per_frame = result.labels[np.minimum(np.searchsorted(frames, np.arange(len(joint_positions)), side="right") - 1,
                                          len(frames) - 1)]
     names = [f"{label_prefix}{i + 1}" for i in range(result.n_behaviours)]

@@ -2,8 +2,8 @@
 
 Training reads the active armature's motion over the scene range and the intervals drawn as
 markers ``action:<label>`` (each runs to the next) or as strips of the "Articula actions" NLA
-track; recognition writes its result back the same way.  Progress shows on the window's
-progress indicator.  Errors are reported, never raised (headless: the ``bpy.ops`` call raises).
+track; recognition writes its result back the same way, as a cancellable job (:mod:`addon.ui.jobs`:
+Esc stops it and leaves the scene as it was).  Progress shows on the window's progress indicator.  Errors are reported, never raised (headless: the ``bpy.ops`` call raises).
 """
 
 import bpy
@@ -12,6 +12,7 @@ from bpy.props import EnumProperty, FloatProperty, IntProperty, StringProperty
 from ..blender import recognition as blender_recognition
 from ..body.errors import InputError
 from ..recognition.methods import METHODS
+from .jobs import JobOperator
 from .panels import SidebarSubPanel
 
 _METHOD_ITEMS = tuple((method.name, method.label, method.description) for method in METHODS.values())
@@ -74,12 +75,14 @@ class ARTICULA_OT_train_actions(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class ARTICULA_OT_recognise_actions(bpy.types.Operator):
-    """Label the active armature's motion with a trained recogniser (markers and NLA strips)"""
+class ARTICULA_OT_recognise_actions(JobOperator, bpy.types.Operator):
+    """Label the active armature's motion with a trained recogniser (markers and NLA strips); Esc stops and \
+leaves the scene as it was"""
 
     bl_idname = "articula.recognise_actions"
     bl_label = "Recognise Actions"
     bl_options = {"REGISTER", "UNDO"}
+    job_name = "recognising"
 
     filepath: StringProperty(name="Model File", description="A recogniser trained by Articula (.npz)",
                              default="//actions.npz", subtype="FILE_PATH")
@@ -92,11 +95,14 @@ class ARTICULA_OT_recognise_actions(bpy.types.Operator):
             return {"CANCELLED"}
         try:
             with _progress(context) as progress:
-                intervals = blender_recognition.recognise_armature(
-                    context.scene, obj, bpy.path.abspath(self.filepath), self.min_seconds, progress)
+                job = blender_recognition.RecogniseJob(context.scene, obj, bpy.path.abspath(self.filepath),
+                                                       self.min_seconds, progress)
         except (InputError, OSError) as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
+        return self.start(context, job)
+
+    def done(self, context, intervals):
         self.report({"INFO"}, f"{len(intervals)} intervals: {', '.join(iv.label for iv in intervals)}")
         return {"FINISHED"}
 

@@ -1,24 +1,28 @@
 """Segment sub-panel: cluster the active armature's action into behaviours (thesis chapter 5).
 
-The operator wraps :func:`addon.blender.segmentation.segment_armature`, shows its stages on the
-window manager's progress indicator and reports :class:`InputError` as an ERROR.
+The operator runs :class:`addon.blender.segmentation.SegmentJob` as a cancellable job
+(:mod:`addon.ui.jobs`: progress on the window manager's indicator, Esc stops it and leaves the
+scene as it was) and reports :class:`InputError` as an ERROR.
 """
 
 import bpy
 from bpy.props import FloatProperty, IntProperty, StringProperty
 
-from ..blender.segmentation import MARKER_PREFIX, segment_armature
+from ..blender.segmentation import MARKER_PREFIX, SegmentJob
 from ..body.errors import InputError
 from ..segmentation.pipeline import LearnedMetric, SegmentationSettings
+from .jobs import JobOperator
 from .panels import SidebarSubPanel
 
 
-class ARTICULA_OT_segment_behaviours(bpy.types.Operator):
-    """Cluster the active armature's action into behaviours (markers, NLA strips, colour strips)"""
+class ARTICULA_OT_segment_behaviours(JobOperator, bpy.types.Operator):
+    """Cluster the active armature's action into behaviours (markers, NLA strips, colour strips); Esc stops and \
+leaves the scene as it was"""
 
     bl_idname = "articula.segment_behaviours"
     bl_label = "Segment Behaviours"
     bl_options = {"REGISTER", "UNDO"}
+    job_name = "segmenting"
 
     metric_path: StringProperty(name="Metric", subtype="FILE_PATH",
                                 description="Learned ITML metric (.npz); empty: Euclidean distance")
@@ -38,20 +42,18 @@ class ARTICULA_OT_segment_behaviours(bpy.types.Operator):
             and obj.animation_data.action is not None
 
     def execute(self, context):
-        wm = context.window_manager
-        wm.progress_begin(0, 100)
         try:
             metric = LearnedMetric.load(bpy.path.abspath(self.metric_path)) if self.metric_path else None
             settings = SegmentationSettings(n_primitives=self.primitives, window=self.window,
                                             seeds=tuple(range(self.seeds)), min_behaviour_s=self.min_seconds)
-            _, intervals, result = segment_armature(
-                context.active_object, metric=metric, settings=settings, scene=context.scene,
-                progress=lambda fraction, message: wm.progress_update(int(100 * fraction)))
+            job = SegmentJob(context.active_object, metric=metric, settings=settings, scene=context.scene)
         except InputError as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
-        finally:
-            wm.progress_end()
+        return self.start(context, job)
+
+    def done(self, context, segmented):
+        _, intervals, result = segmented
         self.report({"INFO"}, f"{result.n_behaviours} behaviours in {len(intervals)} intervals")
         return {"FINISHED"}
 
