@@ -61,8 +61,10 @@ PLATFORM_TAGS: dict[str, tuple[str, ...]] = {
 # downloaded with --no-deps (so pip never drags numpy in); the build checks that every
 # runtime requirement of a bundled wheel is bundled too (or is numpy).
 BINARY_PACKAGES = ("scipy", "scikit-learn", "opencv-python-headless", "dtaidistance", "tomotopy", "ruptures",
-                   "moderngl", "glcontext")
-PURE_PACKAGES = ("joblib", "threadpoolctl", "narwhals", "cloudpickle", "tomli-w")
+                   "moderngl", "glcontext", "matplotlib", "contourpy", "kiwisolver", "pillow", "fonttools")
+# matplotlib (report figures) needs cycler, pyparsing, python-dateutil (→ tzdata), packaging besides the above
+PURE_PACKAGES = ("joblib", "threadpoolctl", "narwhals", "cloudpickle", "tomli-w", "cycler", "pyparsing",
+                 "python-dateutil", "tzdata", "packaging")
 NEVER_BUNDLE = frozenset({"numpy"})  # Blender ships numpy; bundling a second copy breaks bpy.
 # numpy of Blender 4.2 .. 5.0 (the bpy 5.0 wheel requires numpy>=1.26,<2): every bundled
 # wheel's numpy requirement must accept it.

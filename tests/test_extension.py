@@ -228,6 +228,19 @@ def test_bundle_check(tmp_path):
         be.check_bundle([numpy2], "macos-arm64")
 
 
+def test_bundle_holds_what_the_installed_packages_require_at_run_time(tmp_path):
+    """The installed dists' run-time requirements (matplotlib's included) pass the bundle check offline."""
+    import importlib.metadata
+
+    wheels = []
+    for name in (*be.BINARY_PACKAGES, *be.PURE_PACKAGES):
+        dist = importlib.metadata.distribution(name)
+        wheels.append(_fake_wheel(tmp_path, name.replace("-", "_"), dist.version, dist.requires or []))
+    for platform in ("linux-x64", "windows-x64", "macos-arm64"):
+        be.check_bundle(wheels, platform)
+    assert "matplotlib" in be.BINARY_PACKAGES
+
+
 def test_bundled_wheels_are_the_locked_and_installed_versions(tmp_path):
     """The extension bundles requirements.lock's versions: the ones set-up installed and the suite tests."""
     import importlib.metadata
