@@ -45,7 +45,7 @@ def figures():
                      (60 + 3 * 110, 720)),
         "confusion": (plots.confusion(np.array([[12, 3], [1, 14]]), ["walk", "wave"]), (290, 380)),
         "timeline": (plots.timeline({"true action": truth, "recognised action": recognised, "behaviour": behaviours},
-                                    FRAMES, "actions and behaviours", fps=30), (130 + 3 * 34, 720)),
+                                    FRAMES, "actions and behaviours", fps=30), (110 + 3 * 34 + 2 * 20, 720)),
     }
 
 

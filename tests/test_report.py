@@ -59,7 +59,7 @@ def test_full_report_has_every_section_and_valid_pngs(run):
     assert sheet.shape == (24 + 4 * (180 + 4), 96 + 2 * (240 + 4), 3)  # frames 0, 2, 4, 5 × 2 cameras
     assert error.shape == (300, 720, 3) and survival.shape[1] == 720
     assert heat.shape == (90 + 20 * 16, 720, 3)  # a row per joint
-    assert timeline.shape == (130 + 3 * 34, 720, 3)  # truth, recognised, behaviours
+    assert timeline.shape == (110 + 3 * 34 + 2 * 20, 720, 3)  # truth, recognised, behaviours; two legend rows
     assert confusion.shape == (290, 380, 3)
     for camera in ("cam_0", "cam_1"):
         assert cv2.VideoCapture(str(run / "videos" / f"{camera}.mp4")).get(cv2.CAP_PROP_FRAME_COUNT) == 6

@@ -9,8 +9,10 @@ import io
 
 import cv2
 import numpy as np
+from matplotlib import colormaps
 from matplotlib.colors import to_rgb
 from matplotlib.figure import Figure
+from matplotlib.patches import Patch
 
 from ..body.errors import InputError
 
@@ -19,6 +21,7 @@ PNG_METADATA = {"Software": None}
 FONT = cv2.FONT_HERSHEY_SIMPLEX
 BLACK = (0, 0, 0)
 REVIEW_COLOUR = "#d62728"
+LEGEND_COLUMNS = 5
 STYLE = {"font.size": 9, "axes.titlesize": 10, "axes.labelsize": 9, "legend.fontsize": 8,
          "xtick.labelsize": 8, "ytick.labelsize": 8}
 
@@ -136,20 +139,20 @@ def confusion(matrix, names, unit="frames", size=None):
 
 
 def label_colours(labels):
-    """A distinct RGB colour (0–1) per label, in sorted order (tab10, then tab20's light shades)."""
-    from matplotlib import colormaps
-
+    """A distinct RGB colour (0–1) per label, in the given order (tab10, then tab20's light shades)."""
     palette = list(colormaps["tab10"].colors) + list(colormaps["tab20"].colors[1::2])
-    return {label: to_rgb(palette[k % len(palette)]) for k, label in enumerate(sorted(labels))}
+    return {label: to_rgb(palette[k % len(palette)]) for k, label in enumerate(labels)}
 
 
 def timeline(strips, frames, title, fps=None, width=720, strip_height=34):
     """Interval strips over frames: ``strips`` maps a row name to intervals (top to bottom); each
     interval's opacity is its confidence, a legend gives the labels."""
     names = list(strips)
-    labels = sorted({iv.label for intervals in strips.values() for iv in intervals})
+    labels = list(dict.fromkeys(label for intervals in strips.values()  # rows' labels together (actions, behaviours)
+                                for label in sorted({iv.label for iv in intervals})))
     colours = label_colours(labels)
-    figure, axes = _figure(width, 130 + strip_height * len(names) + 14 * (len(labels) // 6))
+    legend_rows = -(-(len(labels) + 2) // LEGEND_COLUMNS)
+    figure, axes = _figure(width, 110 + strip_height * len(names) + 20 * legend_rows)
     ax = axes[0, 0]
     for row, name in enumerate(names):
         for iv in strips[name]:
@@ -161,12 +164,10 @@ def timeline(strips, frames, title, fps=None, width=720, strip_height=34):
     ax.set(title=title, xlabel="frame")
     ax.grid(axis="x", alpha=0.3)
     _seconds_axis(ax, fps)
-    from matplotlib.patches import Patch
-
     handles = [Patch(color=colours[label], label=label) for label in labels]
     handles += [Patch(color="0.3", alpha=alpha, label=f"confidence {value}") for value, alpha in
                 (("0.2", 0.4), ("1.0", 1.0))]
-    figure.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 6), frameon=False)
+    figure.legend(handles=handles, loc="outside lower center", ncols=LEGEND_COLUMNS, frameon=False)
     return _png(figure)
 
 
