@@ -13,6 +13,7 @@ from matplotlib import colormaps
 from matplotlib.colors import to_rgb
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
+from matplotlib.ticker import MaxNLocator
 
 from ..body.errors import InputError
 
@@ -134,7 +135,7 @@ def confusion(matrix, names, unit="frames", size=None):
     for (i, j), value in np.ndenumerate(matrix):
         ax.text(j, i, str(value), ha="center", va="center", color="white" if value > high / 2 else "black")
     ax.set(title="confusion matrix", xlabel="predicted action", ylabel="true action")
-    figure.colorbar(image, ax=ax, label=unit, shrink=0.8)
+    figure.colorbar(image, ax=ax, label=unit, shrink=0.8, ticks=MaxNLocator(integer=True))
     return _png(figure)
 
 
