@@ -11,7 +11,7 @@ import numpy as np
 from bpy_extras import anim_utils
 from scipy.spatial.transform import Rotation
 
-from ..body.errors import InputError
+from ..body.errors import InputError, Stopped
 from ..segmentation.motion import BodyMotion
 from ..segmentation.pipeline import segment_motion
 from . import armature, timeline
@@ -93,6 +93,43 @@ def show_behaviours(scene, obj, intervals, frame_start=1, action=None):
     return {"markers": markers, "nla_strips": strips, "colour_strips": colours}
 
 
+class SegmentJob:
+    """Segmentation of an armature's motion split where Blender allows: :meth:`__init__` reads the
+    motion (main thread: ``source``, the motion baked on ``obj`` from frame 1, or else the action read
+    back as poses), :meth:`run` clusters it (any thread; no bpy; ``None`` once ``should_stop()`` is
+    True, checked between the HDP runs), :meth:`finish` puts the behaviours on the timeline (main
+    thread).  A stopped run leaves the scene as it was."""
+
+    def __init__(self, obj, metric=None, settings=None, scene=None, frame_range=None, source=None):
+        self.obj, self.metric, self.settings = obj, metric, settings
+        self.scene = scene or bpy.context.scene
+        self.action = obj.animation_data.action if obj.animation_data else None
+        self.first = 1
+        if source is None:
+            source, self.first = action_body_motion(obj, self.scene.render.fps / self.scene.render.fps_base,
+                                                    self.action, frame_range)
+        self.source = source
+
+    def run(self, progress=None, should_stop=None):
+        """``(per_frame_labels, intervals, segmentation)``, or ``None`` when stopped; ``progress(fraction,
+        message)`` between the stages."""
+        report = progress or (lambda fraction, message: None)
+        report(0.3, "clustering")
+        try:
+            return segment_motion(self.source, metric=self.metric, settings=self.settings, source_name=self.obj.name,
+                                  should_stop=should_stop)
+        except Stopped:
+            return None
+
+    def finish(self, segmented):
+        """Show the behaviours (markers, NLA track, colour strips; undone if that fails); returns ``segmented``."""
+        from .commands import rollback
+
+        with rollback():
+            show_behaviours(self.scene, self.obj, segmented[1], frame_start=self.first, action=self.action)
+        return segmented
+
+
 def segment_armature(obj, metric=None, settings=None, scene=None, frame_range=None, progress=None, source=None):
     """Segment a motion into behaviours and put them on the armature's timeline.
 
@@ -102,16 +139,11 @@ def segment_armature(obj, metric=None, settings=None, scene=None, frame_range=No
     features come from :func:`segment_motion`'s one feature path.  Returns ``(per_frame_labels,
     intervals, segmentation)``; ``progress(fraction, message)`` is called between the stages.
     """
-    scene = scene or bpy.context.scene
     report = progress or (lambda fraction, message: None)
     report(0.0, "reading the action")
-    action = obj.animation_data.action if obj.animation_data else None
-    first = 1
-    if source is None:
-        source, first = action_body_motion(obj, scene.render.fps / scene.render.fps_base, action, frame_range)
-    report(0.3, "clustering")
-    labels, intervals, result = segment_motion(source, metric=metric, settings=settings, source_name=obj.name)
-    report(0.9, f"{result.n_behaviours} behaviours: writing markers and strips")
-    show_behaviours(scene, obj, intervals, frame_start=first, action=action)
+    job = SegmentJob(obj, metric, settings, scene, frame_range, source)
+    segmented = job.run(progress=report)
+    report(0.9, f"{segmented[2].n_behaviours} behaviours: writing markers and strips")
+    job.finish(segmented)
     report(1.0, "done")
-    return labels, intervals, result
+    return segmented

@@ -9,7 +9,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from ..body.errors import InputError
+from ..body.errors import InputError, Stopped
 from ..body.intervals import intervals_from_labels
 from ..body.model_io import load_model, save_model
 from .features import FEATURE_FPS, check_not_constant
@@ -178,11 +178,12 @@ class Segmentation:
     runs: list
 
 
-def segment_features(features, metric=None, settings=None):
+def segment_features(features, metric=None, settings=None, should_stop=None):
     """Behaviours (per feature row) of a T×D feature sequence; ``metric`` None means Euclidean.
 
     Each (γ, α0) pair of ``settings.concentrations`` is sampled with every seed; the run with
-    the best log-likelihood per word over all of them gives the labels.
+    the best log-likelihood per word over all of them gives the labels.  ``should_stop()`` True
+    before a pair raises :class:`~addon.body.errors.Stopped`.
     """
     settings = settings or SegmentationSettings()
     x = np.asarray(features, dtype=float)
@@ -200,6 +201,8 @@ def segment_features(features, metric=None, settings=None):
     words = quantise(x, fit_primitives(x, min(settings.n_primitives, len(np.unique(x, axis=0)))))
     runs = []
     for gamma, alpha in settings.concentrations:
+        if should_stop is not None and should_stop():
+            raise Stopped("segmentation")
         result = hdp_behaviours(words, settings.window, settings.overlap, gamma, alpha, settings.eta,
                                 settings.seeds, settings.iterations,
                                 int(round(settings.min_behaviour_s * settings.feature_fps)))
@@ -210,8 +213,10 @@ def segment_features(features, metric=None, settings=None):
                         [{k: v for k, v in r.items() if k != "labels"} for r in runs])
 
 
-def segment_motion(source, metric=None, settings=None, label_prefix="B", source_name=None, **source_options):
-    """Behaviours of any motion source (see :func:`motion_features`) as per-source-frame labels and intervals.
+def segment_motion(source, metric=None, settings=None, label_prefix="B", source_name=None, should_stop=None,
+                   **source_options):
+    """Behaviours of any motion source (see :func:`motion_features`) as per-source-frame labels and intervals
+    (``should_stop``: see :func:`segment_features`).
 
     The features come from the one feature path; a ``metric`` learned in another space is refused.
     Returns ``(per_frame_labels, intervals, segmentation)``.
@@ -227,7 +232,7 @@ def segment_motion(source, metric=None, settings=None, label_prefix="B", source_
                          f"({motion.frame_count / motion.fps:.2f} s), shorter than one HDP window of "
                          f"{settings.window} frames at {settings.feature_fps:g} Hz ({window_s:.2f} s, "
                          f"{int(np.ceil(window_s * motion.fps))} frames of the motion)", source=name, where="window")
-    result = segment_features(motion.features, metric, settings)
+    result = segment_features(motion.features, metric, settings, should_stop)
     per_frame = motion.to_source_frames(result.labels)
     names = [f"{label_prefix}{i + 1}" for i in range(result.n_behaviours)]
     return per_frame, intervals_from_labels(per_frame, names=names), result
