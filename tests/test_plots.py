@@ -10,7 +10,7 @@ from addon.body.intervals import Interval
 from addon.body.procedural import walk
 from addon.body.skeleton import default_skeleton
 from addon.reports import overlays, plots
-from addon.tracking.likelihood import CapsuleRenderer
+from addon.tracking.render import CapsuleRenderer
 
 FRAMES = 30
 SKELETON = default_skeleton()
