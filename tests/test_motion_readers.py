@@ -359,6 +359,6 @@ def test_asf_bad_input(tmp_path):
     no_length = write(tmp_path, "nolength.asf", asf.replace("    length 4\n", ""))
     assert_input_error(lambda: read_asf(no_length), no_length, 36, "no length")
     bad_direction = write(tmp_path, "direction.asf", asf.replace("direction 0 1 0", "direction 0 one 0"))
-    assert_input_error(lambda: read_asf(bad_direction), bad_direction, 19, "not numeric")
+    assert_input_error(lambda: read_asf(bad_direction), bad_direction, 19, "not a number")
     unterminated = write(tmp_path, "unterminated.asf", asf.replace("    dof rz\n  end\n", "    dof rz\n"))
     assert_input_error(lambda: read_asf(unterminated), unterminated, 36, "no 'end'")

@@ -9,8 +9,8 @@ import json
 
 import numpy as np
 
-from .errors import InputError
-from .fileio import atomic_path
+from .errors import InputError, quote
+from .fileio import atomic_path, load_npz
 
 FORMAT = "articula-model"
 VERSION = 1
@@ -31,21 +31,27 @@ def save_model(path, kind, settings, arrays):
 
 def load_model(path, kind):
     """Read a model of ``kind``: returns ``(settings, arrays)``; errors name the file and field."""
+    arrays = load_npz(path)
+    if "__header__" not in arrays:
+        raise InputError("not an Articula model (no header)", source=path)
     try:
-        with np.load(path, allow_pickle=False) as data:
-            if "__header__" not in data:
-                raise InputError("not an Articula model (no header)", source=path)
-            header = json.loads(str(data["__header__"]))
-            arrays = {k: data[k] for k in data.files if k != "__header__"}
-    except FileNotFoundError:
-        raise InputError("file not found", source=path) from None
-    except (OSError, ValueError) as error:
-        raise InputError(f"cannot read the model ({error})", source=path) from None
+        header = json.loads(str(arrays.pop("__header__")))
+    except (ValueError, RecursionError):
+        raise InputError("the model header is not valid JSON", source=path, where="__header__") from None
+    if not isinstance(header, dict):
+        raise InputError("the model header is not a JSON object", source=path, where="__header__")
     if header.get("format") != FORMAT:
         raise InputError("not an Articula model", source=path, where="format")
-    if header.get("version", 0) > VERSION:
-        raise InputError(f"model format version {header['version']} is newer than this Articula "
-                         f"({VERSION})", source=path, where="version")
+    version = header.get("version", 0)
+    if not isinstance(version, int):
+        raise InputError(f"version must be a whole number, not {quote(version)}", source=path, where="version")
+    if version > VERSION:
+        raise InputError(f"model format version {version} is newer than this Articula ({VERSION})",
+                         source=path, where="version")
     if header.get("kind") != kind:
-        raise InputError(f"the file holds a {header.get('kind')!r} model, not {kind!r}", source=path, where="kind")
-    return header.get("settings", {}), arrays
+        raise InputError(f"the file holds a {quote(header.get('kind'))} model, not {kind!r}", source=path,
+                         where="kind")
+    settings = header.get("settings", {})
+    if not isinstance(settings, dict):
+        raise InputError("settings must be a JSON object", source=path, where="settings")
+    return settings, arrays

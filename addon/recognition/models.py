@@ -9,7 +9,7 @@ SVM store their training similarities or histograms and refit the SVM on loading
 scikit-learn's public API.
 """
 
-from ..body.errors import InputError
+from ..body.errors import InputError, quote
 from ..body.model_io import load_model, save_model
 from .methods import estimator_class
 
@@ -32,9 +32,10 @@ def load_recogniser(path):
     settings, arrays = load_model(path, KIND)
     cls = estimator_class(settings.get("classifier"))
     if cls is None:
-        raise InputError(f"unknown classifier {settings.get('classifier')!r}", source=path, where="classifier")
+        raise InputError(f"unknown classifier {quote(settings.get('classifier'))}", source=path, where="classifier")
     try:
         classifier = cls.from_state(settings, arrays)
-    except (KeyError, TypeError, ValueError) as error:
-        raise InputError(f"the recogniser file is incomplete or damaged ({error})", source=path) from None
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as error:
+        raise InputError(f"the recogniser file is incomplete or damaged ({type(error).__name__}: "
+                         f"{quote(error, 60)})", source=path) from None
     return classifier, settings.get("features", {})

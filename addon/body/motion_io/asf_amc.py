@@ -11,18 +11,21 @@ metres = value / 0.45 × 0.0254).  Translation and length dofs on bones other th
 root are read and ignored.
 """
 
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, InputWarning, frame_list, quote, reading, safe_number
 from .source import METRES_PER_UNIT, Y_UP_TO_Z_UP, SourceMotion, fixed_axes_euler, forward_fill, read_lines, world_axes
 
 _AXES = {"x": 0, "y": 1, "z": 2}
 _ROTATION_DOFS = {"rx": 0, "ry": 1, "rz": 2}
 _TRANSLATION_DOFS = {"tx": 0, "ty": 1, "tz": 2}
 _BONE_DOFS = {"rx", "ry", "rz", "tx", "ty", "tz", "l"}
+MAX_FRAME_GAP = 10000
+"""The most frame numbers an AMC may skip at once (the skipped frames hold the one before)."""
 
 
 @dataclass
@@ -50,7 +53,11 @@ def read_asf(path, units="inch"):
     path = Path(path)
     if units not in METRES_PER_UNIT:
         raise InputError(f"units must be one of {sorted(METRES_PER_UNIT)}, not {units!r}", source=path, where="units")
-    lines = [_strip_comment(line) for line in read_lines(path)]
+    with reading(path):
+        return _read_asf(path, [_strip_comment(line) for line in read_lines(path)], units)
+
+
+def _read_asf(path, lines, units):
     sections = _split_sections(lines, path)
     for required in ("root", "bonedata", "hierarchy"):
         if required not in sections:
@@ -97,13 +104,18 @@ def read_asf(path, units="inch"):
 def read_amc(path, skeleton, fps=120.0):
     """Read an AMC motion on ``skeleton`` (from :func:`read_asf`) into a :class:`SourceMotion`.
 
-    Missing frame numbers and bones missing from a frame hold the previous frame's values.
+    Missing frame numbers, bones missing from a frame and NaN/infinite values hold the previous
+    frame's values, with an :class:`~addon.body.errors.InputWarning` giving the count and the frames.
     ``:DEGREES``/``:RADIANS`` in the header override the ASF's angle unit.
     """
     path = Path(path)
-    if fps <= 0:
+    if not 0 < fps < float("inf"):
         raise InputError(f"fps must be positive, not {fps}", source=path, where="fps")
-    lines = read_lines(path)
+    with reading(path):
+        return _read_amc(path, read_lines(path), skeleton, fps)
+
+
+def _read_amc(path, lines, skeleton, fps):
     columns, column = {}, 0
     for name, dofs in zip(skeleton.bone_names, skeleton.dofs):
         columns[name.lower()] = (column, len(dofs))
@@ -135,7 +147,7 @@ def _split_sections(lines, path):
             if len(words) > 1:
                 sections[current].append((number, words[1:]))
         elif current is None:
-            raise InputError(f"text before the first :section: {line.strip()!r}", source=path, where=number)
+            raise InputError(f"text before the first :section: {quote(line.strip())}", source=path, where=number)
         else:
             sections[current].append((number, words))
     return sections
@@ -144,10 +156,7 @@ def _split_sections(lines, path):
 def _numbers(words, count, path, number, what):
     if len(words) < count:
         raise InputError(f"{what} needs {count} numbers, found {len(words)}", source=path, where=number)
-    try:
-        return [float(word) for word in words[:count]]
-    except ValueError:
-        raise InputError(f"{what} is not numeric: {' '.join(words[:count])!r}", source=path, where=number) from None
+    return [safe_number(word, path, number, what) for word in words[:count]]
 
 
 def _axis_frame(words, path, number, angle_scale):
@@ -155,7 +164,8 @@ def _axis_frame(words, path, number, angle_scale):
     angles = _numbers(words, 3, path, number, "axis")
     order = words[3].lower() if len(words) > 3 else "xyz"
     if sorted(order) != ["x", "y", "z"]:
-        raise InputError(f"axis order must be a permutation of XYZ, not {words[3]!r}", source=path, where=number)
+        raise InputError(f"axis order must be a permutation of XYZ, not {quote(words[3])}", source=path,
+                         where=number)
     return fixed_axes_euler([_AXES[a] for a in order], np.array(angles) * angle_scale)
 
 
@@ -167,7 +177,7 @@ def _read_root(entries, path, angle_scale):
     order = [word.lower() for word in order]
     unknown = [dof for dof in order if dof not in _ROTATION_DOFS and dof not in _TRANSLATION_DOFS]
     if unknown:
-        raise InputError(f"unknown root channel {unknown[0]!r}", source=path, where=number)
+        raise InputError(f"unknown root channel {quote(unknown[0])}", source=path, where=number)
     orientation_order = fields.get("axis", (number, ["XYZ"]))[1][:1] or ["XYZ"]
     number, angles = fields.get("orientation", (number, ["0", "0", "0"]))
     axis_frame = _axis_frame(angles[:3] + orientation_order, path, number, angle_scale)
@@ -185,7 +195,7 @@ def _read_bones(entries, path, angle_scale):
                 raise InputError("'begin' inside a bone (missing 'end')", source=path, where=number)
             bone, begin_line = {}, number
         elif bone is None:
-            raise InputError(f"{words[0]!r} outside a begin/end bone block", source=path, where=number)
+            raise InputError(f"{quote(words[0])} outside a begin/end bone block", source=path, where=number)
         elif key == "end":
             bones.append(_finish_bone(bone, path, begin_line))
             bone = None
@@ -195,13 +205,15 @@ def _read_bones(entries, path, angle_scale):
             bone["direction"] = np.array(_numbers(words[1:], 3, path, number, "direction"))
         elif key == "length":
             bone["length"] = _numbers(words[1:], 1, path, number, "length")[0]
+            if bone["length"] < 0:
+                raise InputError(f"length must not be negative, not {bone['length']:g}", source=path, where=number)
         elif key == "axis":
             bone["axis_frame"] = _axis_frame(words[1:], path, number, angle_scale)
         elif key == "dof":
             dofs = [word.lower() for word in words[1:]]
             unknown = [dof for dof in dofs if dof not in _BONE_DOFS]
             if unknown:
-                raise InputError(f"unknown dof {unknown[0]!r}", source=path, where=number)
+                raise InputError(f"unknown dof {quote(unknown[0])}", source=path, where=number)
             bone["dofs"] = dofs
     if bone is not None:
         raise InputError("the last bone has no 'end'", source=path, where=begin_line)
@@ -214,7 +226,7 @@ def _finish_bone(bone, path, begin_line):
             raise InputError(f"bone has no {required}", source=path, where=begin_line)
     norm = np.linalg.norm(bone["direction"])
     if norm == 0:
-        raise InputError(f"bone {bone['name']!r} has a zero direction", source=path, where=begin_line)
+        raise InputError(f"bone {quote(bone['name'])} has a zero direction", source=path, where=begin_line)
     bone["direction"] = bone["direction"] / norm
     bone.setdefault("axis_frame", np.eye(3))
     bone.setdefault("dofs", [])
@@ -233,16 +245,16 @@ def _read_hierarchy(entries, names, path):
             continue
         for word in words:
             if word.lower() not in lookup:
-                raise InputError(f"unknown bone {word!r} in the hierarchy", source=path, where=number)
+                raise InputError(f"unknown bone {quote(word)} in the hierarchy", source=path, where=number)
         parent = lookup[words[0].lower()]
         for word in words[1:]:
             child = lookup[word.lower()]
             if child == 0 or parents[child] is not None:
-                raise InputError(f"bone {word!r} is given a second parent", source=path, where=number)
+                raise InputError(f"bone {quote(word)} is given a second parent", source=path, where=number)
             parents[child] = parent
     orphans = [names[b] for b, parent in enumerate(parents) if parent is None]
     if orphans:
-        raise InputError(f"bone {orphans[0]!r} is not in the hierarchy", source=path, where=entries[-1][0] if entries else None)
+        raise InputError(f"bone {quote(orphans[0])} is not in the hierarchy", source=path, where=entries[-1][0] if entries else None)
     return parents
 
 
@@ -261,8 +273,9 @@ def _topological_order(parents):
 
 
 def _read_amc_values(lines, columns, width, path, degrees):
-    """(T, width) dof values, forward-filled, and whether the angles are degrees."""
+    """(T, width) dof values, forward-filled (with a warning), and whether the angles are degrees."""
     rows, starts, counts, numbers, tokens = [], [], [], [], []
+    last_line = max((n for n, line in enumerate(lines, 1) if line.split("#", 1)[0].strip()), default=0)
     first_frame, row = None, -1
     for number, line in enumerate(lines, 1):
         words = line.split("#", 1)[0].split()
@@ -276,21 +289,26 @@ def _read_amc_values(lines, columns, width, path, degrees):
             elif keyword == ":radians":
                 degrees = False
             continue
-        if len(words) == 1 and head.isdigit():
-            frame = int(head)
+        if len(words) == 1 and head.isascii() and head.isdigit():
+            frame = int(head[:30])
             if first_frame is None:
                 first_frame = frame
             if frame - first_frame <= row:
                 raise InputError(f"frame {frame} does not follow frame {first_frame + row}", source=path, where=number)
+            if frame - first_frame - row > MAX_FRAME_GAP:
+                raise InputError(f"frame {quote(head)} skips more than {MAX_FRAME_GAP} frames", source=path,
+                                 where=number)
             row = frame - first_frame
             continue
         if first_frame is None:
-            raise InputError(f"values before the first frame number: {line.strip()!r}", source=path, where=number)
+            raise InputError(f"values before the first frame number: {quote(line.strip())}", source=path,
+                             where=number)
         entry = columns.get(head.lower())
         if entry is None:
-            raise InputError(f"unknown bone {head!r} (not in the skeleton)", source=path, where=number)
+            raise InputError(f"unknown bone {quote(head)} (not in the skeleton)", source=path, where=number)
         if len(words) - 1 != entry[1]:
-            raise InputError(f"bone {head!r} has {len(words) - 1} values, its dofs need {entry[1]}",
+            cut = "the file ends inside the last frame: " if number == last_line else ""
+            raise InputError(f"{cut}bone {quote(head)} has {len(words) - 1} values, its dofs need {entry[1]}",
                              source=path, where=number)
         rows.append(row)
         starts.append(entry[0])
@@ -308,8 +326,20 @@ def _read_amc_values(lines, columns, width, path, degrees):
     first_value = np.cumsum(counts) - counts
     value_columns = np.repeat(np.array(starts, dtype=int), counts) + np.arange(len(flat)) - first_value[line_of_value]
     values = np.full((row + 1, width), np.nan)
+    given = np.zeros((row + 1, width), dtype=bool)
+    given[np.array(rows, dtype=int)[line_of_value], value_columns] = True
     values[np.array(rows, dtype=int)[line_of_value], value_columns] = flat
-    return forward_fill(values), degrees
+    _warn_filled(path, ~given, "missing (frames or bones not in the file)", first_frame)
+    _warn_filled(path, given & ~np.isfinite(values), "NaN or infinite", first_frame)
+    return forward_fill(np.where(np.isfinite(values), values, np.nan)), degrees
+
+
+def _warn_filled(path, mask, what, first_frame):
+    """Warn, with the count and the frame numbers, about the values ``mask`` marks for filling."""
+    if mask.any():
+        frames = np.flatnonzero(mask.any(axis=1)) + first_frame
+        warnings.warn(f"{path}: {int(mask.sum())} values {what} in frames {frame_list(frames)}; held from the "
+                      "frame before", InputWarning, stacklevel=4)
 
 
 def _raise_first_non_numeric(lines, numbers, path):
@@ -318,7 +348,7 @@ def _raise_first_non_numeric(lines, numbers, path):
             try:
                 float(word)
             except ValueError:
-                raise InputError(f"value is not a number: {word!r}", source=path, where=number) from None
+                raise InputError(f"value is not a number: {quote(word)}", source=path, where=number) from None
     raise InputError("a value is not a number", source=path)
 
 

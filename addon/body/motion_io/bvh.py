@@ -1,8 +1,11 @@
 """BVH (Biovision hierarchy) reader and writer.
 
-Tolerates CRLF, tabs, blank lines, braces on the name line, unknown channels (read and
-skipped), position channels on any joint (they replace that joint's offset for the
-frame, as Blender's importer does) and any rotation order (intrinsic, listed order).
+Tolerates CRLF, tabs, blank lines, braces on the name line, position channels on any joint
+(they replace that joint's offset for the frame, as Blender's importer does) and any rotation
+order (intrinsic, listed order).  With a warning (:class:`~addon.body.errors.InputWarning`):
+unknown channels (read and skipped), a repeated joint name (the second gets ``.001``) and
+NaN/infinite frame values (held from the frame before).  Counts must be whole numbers,
+offsets and the frame time finite; joints nest at most :data:`MAX_DEPTH` deep.
 """
 
 import re
@@ -11,12 +14,17 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
-from .source import METRES_PER_UNIT, Y_UP_TO_Z_UP, SourceMotion, intrinsic_euler, read_lines, world_axes
+from ..errors import InputError, InputWarning, frame_list, quote, reading, safe_number, whole_number
+from .source import (METRES_PER_UNIT, Y_UP_TO_Z_UP, SourceMotion, forward_fill, intrinsic_euler, read_lines,
+                     world_axes)
 
 _TOKEN = re.compile(r"[{}]|[^\s{}]+")
 _ROTATIONS = {"xrotation": 0, "yrotation": 1, "zrotation": 2}
 _POSITIONS = {"xposition": 0, "yposition": 1, "zposition": 2}
+MAX_DEPTH = 200
+"""How deep JOINTs may nest (a human skeleton needs about 10)."""
+_MAX_CHANNELS = 64
+_MIN_FRAME_TIME = 1e-6
 
 
 def read_bvh(path, units="auto", angles="deg", up_axis="y"):
@@ -31,7 +39,11 @@ def read_bvh(path, units="auto", angles="deg", up_axis="y"):
         raise InputError(f"up axis must be 'y' or 'z', not {up_axis!r}", source=path, where="up_axis")
     if angles not in ("deg", "rad"):
         raise InputError(f"angles must be 'deg' or 'rad', not {angles!r}", source=path, where="angles")
-    lines = read_lines(path)
+    with reading(path):
+        return _read_bvh(path, read_lines(path), units, angles, up_axis)
+
+
+def _read_bvh(path, lines, units, angles, up_axis):
     motion_index = next((i for i, line in enumerate(lines) if line.strip().lower() == "motion"), len(lines) - 1)
     tokens = [(token, number) for number, line in enumerate(lines[:motion_index + 1], 1)
               for token in _TOKEN.findall(line)]
@@ -40,8 +52,6 @@ def read_bvh(path, units="auto", angles="deg", up_axis="y"):
     frame_count, frame_time, data_start = _read_motion_header(lines, reader.motion_line, path)
     channel_count = sum(len(joint["channels"]) for joint in joints)
     values = _read_frames(lines, data_start, frame_count, channel_count, path)
-    if frame_time <= 0:
-        raise InputError(f"frame time must be positive, not {frame_time}", source=path, where="Frame Time")
 
     offsets = np.array([joint["offset"] for joint in joints])
     parents = np.array([joint["parent"] for joint in joints], dtype=int)
@@ -113,10 +123,11 @@ class _HierarchyReader:
     def read(self):
         self._expect("hierarchy")
         self._expect("root")
-        self._joint(parent=-1)
+        self._joint(parent=-1, depth=0)
         token, line = self._next("MOTION")
         if token.lower() != "motion":
-            raise InputError(f"expected MOTION after the hierarchy, found {token!r}", source=self.path, where=line)
+            raise InputError(f"expected MOTION after the hierarchy, found {quote(token)}", source=self.path,
+                             where=line)
         self.motion_line = line
         return self.joints
 
@@ -130,57 +141,63 @@ class _HierarchyReader:
     def _expect(self, keyword):
         token, line = self._next(keyword.upper())
         if token.lower() != keyword:
-            raise InputError(f"expected {keyword.upper()}, found {token!r}", source=self.path, where=line)
+            raise InputError(f"expected {keyword.upper()}, found {quote(token)}", source=self.path, where=line)
         return line
 
     def _number(self, what):
         token, line = self._next(what)
-        try:
-            return float(token)
-        except ValueError:
-            raise InputError(f"{what} is not a number: {token!r}", source=self.path, where=line) from None
+        return safe_number(token, self.path, line, what)
 
     def _offset(self):
         self._expect("offset")
         return [self._number("offset value") for _ in range(3)]
 
-    def _joint(self, parent):
-        name, _ = self._next("a joint name")
+    def _joint(self, parent, depth):
+        name, line = self._next("a joint name")
+        if depth > MAX_DEPTH:
+            raise InputError(f"joints nest more than {MAX_DEPTH} deep", source=self.path, where=line)
         self._expect("{")
         index = len(self.joints)
-        joint = {"name": self._unique(name), "parent": parent, "offset": self._offset(), "channels": []}
+        joint = {"name": self._unique(name, line), "parent": parent, "offset": self._offset(), "channels": []}
         self.joints.append(joint)
-        line = self._expect("channels")
-        count = self._number("channel count")
-        if count != int(count) or count < 0:
-            raise InputError(f"channel count must be a whole number, not {count}", source=self.path, where=line)
-        joint["channels"] = [self._next("a channel name")[0].lower() for _ in range(int(count))]
+        self._expect("channels")
+        token, line = self._next("channel count")
+        count = whole_number(token, self.path, line, "channel count", _MAX_CHANNELS)
+        joint["channels"] = [self._next("a channel name")[0].lower() for _ in range(count)]
+        unknown = [channel for channel in joint["channels"] if channel not in _ROTATIONS and channel not in _POSITIONS]
+        if unknown:
+            warnings.warn(f"{self.path}, line {line}: unknown channel {quote(unknown[0])} of joint "
+                          f"{quote(name)} read and ignored", InputWarning, stacklevel=2)
         while True:
             token, line = self._next("}")
             keyword = token.lower()
             if keyword == "}":
                 return
             if keyword == "joint":
-                self._joint(parent=index)
+                self._joint(parent=index, depth=depth + 1)
             elif keyword == "end":
                 self._end_site(index)
             else:
-                raise InputError(f"expected JOINT, End Site or }}, found {token!r}", source=self.path, where=line)
+                raise InputError(f"expected JOINT, End Site or }}, found {quote(token)}", source=self.path,
+                                 where=line)
 
     def _end_site(self, parent):
         self._expect("site")
         token, line = self._next("{")
         if token != "{":  # an optional name after End Site
             self._expect("{")
-        self.joints.append({"name": self._unique(self.joints[parent]["name"] + "_end"), "parent": parent,
-                            "offset": self._offset(), "channels": []})
+        self.joints.append({"name": self._unique(self.joints[parent]["name"] + "_end", line, warn=False),
+                            "parent": parent, "offset": self._offset(), "channels": []})
         self._expect("}")
 
-    def _unique(self, name):
+    def _unique(self, name, line, warn=True):
         taken = {joint["name"] for joint in self.joints}
         candidate, suffix = name, 1
         while candidate in taken:
             candidate, suffix = f"{name}.{suffix:03d}", suffix + 1
+        if warn and candidate != name:
+            warnings.warn(f"{self.path}, line {line}: joint name {quote(name)} repeated; read as "
+                          f"{quote(candidate)}", InputWarning, stacklevel=3)
         return candidate
 
 
@@ -196,14 +213,17 @@ def _read_motion_header(lines, motion_line, path):
         key, _, value = line.partition(":")
         key = " ".join(key.lower().split())
         if key not in ("frames", "frame time"):
-            raise InputError(f"expected 'Frames:' and 'Frame Time:', found {line!r}", source=path, where=index)
-        try:
-            fields[key] = float(value)
-        except ValueError:
-            raise InputError(f"{key} is not a number: {value.strip()!r}", source=path, where=index) from None
+            raise InputError(f"expected 'Frames:' and 'Frame Time:', found {quote(line)}", source=path, where=index)
+        if key == "frames":
+            fields[key] = whole_number(value.strip(), path, index, "Frames")
+        else:
+            fields[key] = safe_number(value.strip(), path, index, "Frame Time")
+            if fields[key] < _MIN_FRAME_TIME:
+                raise InputError(f"Frame Time must be at least {_MIN_FRAME_TIME:g} s, not {quote(value.strip())}",
+                                 source=path, where=index)
     if len(fields) < 2:
         raise InputError("file ends before 'Frames:' and 'Frame Time:'", source=path, where=len(lines))
-    return int(fields["frames"]), fields["frame time"], index
+    return fields["frames"], fields["frame time"], index
 
 
 def _read_frames(lines, start, frame_count, channel_count, path):
@@ -222,15 +242,23 @@ def _read_frames(lines, start, frame_count, channel_count, path):
         raise InputError(f"file ends after {len(rows)} of the {frame_count} frames it declares",
                          source=path, where=len(lines))
     try:
-        return np.array(rows, dtype=float).reshape(len(rows), channel_count)
+        values = np.array(rows, dtype=float).reshape(len(rows), channel_count)
     except ValueError:
         for number, row in zip(numbers, rows):
             for value in row:
                 try:
                     float(value)
                 except ValueError:
-                    raise InputError(f"frame value is not a number: {value!r}", source=path, where=number) from None
+                    raise InputError(f"frame value is not a number: {quote(value)}", source=path,
+                                     where=number) from None
         raise
+    bad = ~np.isfinite(values)
+    if bad.any():
+        frames = np.flatnonzero(bad.any(axis=1))
+        warnings.warn(f"{path}: {int(bad.sum())} NaN or infinite values in frames {frame_list(frames)} "
+                      f"(line {numbers[frames[0]]}); held from the frame before", InputWarning, stacklevel=3)
+        values = forward_fill(np.where(bad, np.nan, values))
+    return values
 
 
 _EULER = "ZXY"  # channel order of every joint, intrinsic (BVH convention)
