@@ -34,7 +34,7 @@ from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 
-from addon.body.errors import InputError
+from addon.body.errors import InputError, quote
 from addon.body.fileio import write_text_atomic
 
 LEVEL_KEYS = {"command", "inputs", "args", "blend", "timeout"}
@@ -104,7 +104,13 @@ def load_batch(path, command_parsers):
     except FileNotFoundError:
         raise InputError("batch file not found", source=path) from None
     except tomllib.TOMLDecodeError as error:
-        raise InputError(f"not valid TOML: {error}", source=path) from None
+        raise InputError(f"not valid TOML: {quote(error, 80)}", source=path) from None
+    except RecursionError:
+        raise InputError("not valid TOML: nested too deeply", source=path) from None
+    except UnicodeDecodeError as error:
+        raise InputError(f"not UTF-8 text (byte {error.start})", source=path) from None
+    except OSError as error:
+        raise InputError(f"cannot read the batch file ({error.strerror})", source=path) from None
     _check_keys(document, {"defaults", "sessions"}, path, "top level")
     defaults = _table(document.get("defaults", {}), path, "defaults")
     _check_level(defaults, LEVEL_KEYS, path, "defaults")

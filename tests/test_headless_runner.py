@@ -168,7 +168,7 @@ def test_import_motion_bakes_the_bvh(tmp_path, runner):
     (["import-motion", "missing/walk.bvh", "--out", "x.blend"], "missing/walk.bvh: file not found"),
     (["import-motion", "walk.amc", "--out", "x.blend"], "an .amc motion needs --asf"),
     (["import-motion", FIXTURES / "motion" / "chain.bvh", "--out", "x.blend"],
-     "chain.bvh, joint names: no source joint matches body-model joint(s) neck"),
+     "chain.bvh, joint names: the file was read, but its skeleton is not a human one"),
     (["cameras", "missing/rig.yml", "--out", "x.blend"], "missing/rig.yml: file not found"),
     (["cameras", FIXTURES / "calibration" / "rig.yml", "--export", "x.toml"], "--export needs --export-format"),
 ])

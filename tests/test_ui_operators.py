@@ -258,7 +258,7 @@ def test_amc_without_a_skeleton_is_refused(scene, tmp_path):
 
 @pytest.mark.parametrize("name, text, needle", [
     ("broken.bvh", "HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0\n", "broken.bvh"),
-    ("chain.bvh", None, "no source joint matches"),  # a valid BVH that is not a body
+    ("chain.bvh", None, "its skeleton is not a human one"),  # a valid BVH that is not a body
     ("motion.fbx", "", "unknown motion file type"),
 ])
 def test_bad_motion_file_is_cancelled_and_adds_nothing(scene, tmp_path, name, text, needle):

@@ -38,7 +38,12 @@ camera, translations in metres); every writer takes one.  Formats and their unit
     world -> camera) and ``t`` (3x1); centimetres.  ``type``, ``panel`` and ``node`` are written
     (``hd``, 0, the camera's index) and ignored on reading.
 
-``units`` (a key of :data:`UNITS`) overrides the translation unit of any format.
+``units`` (a key of :data:`UNITS`) overrides the translation unit of any format.  Without it, a
+rig whose cameras stand implausibly far apart or close together for the format's unit
+(:data:`PLAUSIBLE_SPREAD`) is refused with a hint to pass the unit (``--units mm``).
+
+Every failure to read a file, whatever the format, is an :class:`InputError` naming the file and
+the field or line; nesting, decoding and numbers are checked before use.
 
 Each format registers once, at the end of its section, as a :class:`CalibrationFormat` in
 :data:`FORMATS`: reader, writer, detection, UI label, file name and unit.  Reading, writing,
@@ -59,13 +64,16 @@ import numpy as np
 import tomli_w
 
 from .cameras import Camera, CameraRig
-from .errors import InputError
+from .errors import InputError, quote, reading
 from .fileio import atomic_path, write_text_atomic
 
 UNITS = {"m": ("Metres", 1.0), "cm": ("Centimetres", 1e-2), "mm": ("Millimetres", 1e-3)}  # (label, metres per unit)
 _QUALISYS_SUBPIXELS = 64.0
 _OPENCV_FROM_QUALISYS_AXES = np.diag([1.0, -1.0, -1.0])
 _EASYMOCAP_FILES = ("intri.yml", "extri.yml")
+PLAUSIBLE_SPREAD = (0.05, 200.0)
+"""Metres the farthest two cameras of a rig (or a camera and the origin) may lie apart."""
+_FILESTORAGE_HEADERS = ("%yaml", "<?xml", "<opencv_storage", "{")
 
 
 # ---------------------------------------------------------------- the registry
@@ -119,7 +127,7 @@ def _numbers(value, field):
     try:
         return np.array(value, dtype=float)
     except (TypeError, ValueError):
-        raise InputError(f"expected numbers, got {value!r}", where=field) from None
+        raise InputError(f"expected numbers, got {quote(value)}", where=field) from None
 
 
 def _size(value):
@@ -207,15 +215,19 @@ def _rig(cameras, source):
 # ---------------------------------------------------------------- OpenCV YAML / JSON
 
 
-def _from_node(node):
+def _from_node(node, path):
     """Plain Python (dicts, lists, numbers, strings, arrays) of a cv2.FileNode."""
     if node.isMap():
         keys = node.keys()
         if {"rows", "cols", "data"} <= set(keys):
-            return node.mat()
-        return {key: _from_node(node.getNode(key)) for key in keys}
+            try:
+                return node.mat()
+            except cv2.error:
+                raise InputError("a matrix's data does not match its rows and cols", source=path,
+                                 where=node.name() or "matrix") from None
+        return {key: _from_node(node.getNode(key), path) for key in keys}
     if node.isSeq():
-        return [_from_node(node.at(index)) for index in range(node.size())]
+        return [_from_node(node.at(index), path) for index in range(node.size())]
     if node.isString():
         return node.string()
     if node.isInt():
@@ -226,34 +238,54 @@ def _from_node(node):
 
 
 def _read_filestorage(path):
+    with open(path, "rb") as fh:
+        head = fh.read(64).decode("utf-8", errors="replace").lstrip("\ufeff \t\r\n").lower()
+    if not head.startswith(_FILESTORAGE_HEADERS):
+        raise InputError("not an OpenCV FileStorage file (expected a '%YAML:1.0' or '<?xml' header)"
+                         if head else "empty file", source=path, where=1)
     try:
         storage = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except cv2.error as error:
-        raise InputError(f"not a readable OpenCV FileStorage file ({error.err})", source=path) from None
+    except (cv2.error, SystemError) as error:
+        reason = getattr(error, "err", None) or "a syntax error"
+        raise InputError(f"not a readable OpenCV FileStorage file ({quote(reason, 60)})", source=path) from None
     try:
         if not storage.isOpened():
             raise InputError("not a readable OpenCV FileStorage file", source=path)
-        return _from_node(storage.root())
+        return _from_node(storage.root(), path)
     finally:
         storage.release()
 
 
-def _json_matrices(value):
+def _json_matrices(value, path, where="top level"):
     """FileStorage-style JSON matrices ({rows, cols, data}) as arrays, recursively."""
     if isinstance(value, dict):
         if {"rows", "cols", "data"} <= set(value):
-            return np.reshape(np.array(value["data"], dtype=float), (int(value["rows"]), int(value["cols"])))
-        return {key: _json_matrices(item) for key, item in value.items()}
+            rows, cols = value["rows"], value["cols"]
+            data = _numbers(value["data"], where).ravel() if isinstance(value["data"], list) else None
+            if not (isinstance(rows, int) and isinstance(cols, int) and data is not None and data.size == rows * cols):
+                raise InputError("a matrix's data does not match its rows and cols", source=path, where=where)
+            return data.reshape(rows, cols)
+        return {key: _json_matrices(item, path, key) for key, item in value.items()}
     if isinstance(value, list):
-        return [_json_matrices(item) for item in value]
+        return [_json_matrices(item, path, f"{where}[{index}]") for index, item in enumerate(value)]
     return value
 
 
 def _read_json(path):
     try:
-        return _json_matrices(json.loads(Path(path).read_text(encoding="utf-8")))
+        text = Path(path).read_text(encoding="utf-8")
+    except UnicodeDecodeError as error:
+        raise InputError(f"not UTF-8 text (byte {error.start})", source=path) from None
+    try:
+        data = json.loads(text)
     except json.JSONDecodeError as error:
         raise InputError(f"invalid JSON: {error.msg}", source=path, where=error.lineno) from None
+    except RecursionError:
+        raise InputError("invalid JSON: nested too deeply", source=path) from None
+    try:
+        return _json_matrices(data, path)
+    except InputError as error:
+        raise InputError(error.problem, source=path, where=error.where) from None
 
 
 def _opencv_camera(entry, source, section, scale, pose_optional):
@@ -333,14 +365,18 @@ _TOML_FIELDS = {"width": "size", "height": "size", "K": "matrix", "dist": "disto
 def _read_toml_tables(path):
     try:
         data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except UnicodeDecodeError as error:
+        raise InputError(f"not UTF-8 text (byte {error.start})", source=path) from None
+    except RecursionError:
+        raise InputError("invalid TOML: nested too deeply", source=path) from None
     except tomllib.TOMLDecodeError as error:
-        raise InputError(f"invalid TOML: {error}", source=path) from None
+        raise InputError(f"invalid TOML: {quote(error, 80)}", source=path) from None
     tables = {key: value for key, value in data.items() if key != "metadata"}
     if not tables:
         raise InputError("no camera tables", source=path)
     for key, value in tables.items():
         if not isinstance(value, dict):
-            raise InputError("expected a table of camera fields", source=path, where=key)
+            raise InputError("expected a table of camera fields", source=path, where=quote(key))
     return tables
 
 
@@ -493,7 +529,7 @@ def _attributes(element, names, source, where):
         try:
             values.append(float(text))
         except ValueError:
-            raise InputError(f"expected a number, got {text!r}", source=source, where=f"{where}.{name}") from None
+            raise InputError(f"expected a number, got {quote(text)}", source=source, where=f"{where}.{name}") from None
     return values
 
 
@@ -509,14 +545,16 @@ def _read_qualisys(path, scale):
     try:
         root = ElementTree.parse(path).getroot()
     except ElementTree.ParseError as error:
-        raise InputError(f"invalid XML: {error}", source=path, where=error.position[0]) from None
+        raise InputError(f"invalid XML: {quote(error, 60)}", source=path, where=error.position[0]) from None
+    except LookupError as error:
+        raise InputError(f"invalid XML: unknown encoding ({quote(error, 40)})", source=path, where=1) from None
     calibration = root if root.tag == "calibration" else root.find(".//calibration")
     elements = [] if calibration is None else calibration.findall("cameras/camera")
     if not elements:
         raise InputError("no <calibration><cameras><camera> elements", source=path, where="cameras")
     cameras = []
     for index, element in enumerate(elements):
-        name = element.get("serial") or f"camera_{index}"
+        name = (element.get("serial") or f"camera_{index}")[:64]
         fov = _child(element, ("fov_video", "fov_marker"), path, name)
         left, top, right, bottom = _attributes(fov, ("left", "top", "right", "bottom"), path, f"{name}.{fov.tag}")
         intrinsic = _child(element, ("intrinsic",), path, name)
@@ -618,9 +656,10 @@ def detect_format(path):
     for calibration_format in FORMATS.values():
         if calibration_format.sniff is not None:
             try:
-                if calibration_format.sniff(path):
-                    return calibration_format.name
-            except (InputError, OSError):
+                with reading(path, cv2.error):
+                    if calibration_format.sniff(path):
+                        return calibration_format.name
+            except InputError:
                 continue
     for calibration_format in FORMATS.values():
         if calibration_format.sniff is None and _named(path, *calibration_format.patterns):
@@ -642,7 +681,27 @@ def read_calibration(path, format=None, units=None):
     if not path.exists():
         raise InputError("file not found", source=path)
     calibration_format = _format(format or detect_format(path), path)
-    return calibration_format.read(path, _scale(calibration_format, units, path))
+    with reading(path, cv2.error):
+        rig = calibration_format.read(path, _scale(calibration_format, units, path))
+    if units is None:
+        _check_spread(rig, calibration_format, path)
+    return rig
+
+
+def _check_spread(rig, calibration_format, path):
+    """Refuse a rig whose size is implausible in the format's unit (e.g. millimetres read as metres)."""
+    centres = np.array([camera.center for camera in rig])
+    points = np.vstack([centres, np.zeros(3)])
+    spread = float(np.max(np.linalg.norm(points[:, None] - points[None], axis=-1)))
+    low, high = PLAUSIBLE_SPREAD
+    if spread > high or (len(rig) > 1 and 0 < spread < low):
+        metres_per_unit = UNITS[calibration_format.units][1]
+        fits = [unit for unit, (_, scale) in UNITS.items()
+                if low <= spread * scale / metres_per_unit <= high and unit != calibration_format.units]
+        hint = f"pass --units {fits[0]}" if fits else "check the translations"
+        raise InputError(f"cameras {spread:.3g} m apart read as {UNITS[calibration_format.units][0].lower()}: "
+                         f"implausible; {hint} (or --units {calibration_format.units} to keep them)",
+                         source=path, where="units")
 
 
 def write_calibration(path, rig, format, units=None):

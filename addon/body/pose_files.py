@@ -9,20 +9,26 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, reading
+from .fileio import load_npz
 
 
 def read_pose_file(path, frame=0):
     """Pose ``frame`` (D,) of a ``.npy``/``.json`` pose vector or array, or of an ``.npz`` with ``poses``."""
     path = Path(path)
-    try:
-        if path.suffix == ".json":
-            poses = np.array(json.loads(path.read_text()), dtype=float)
-        else:
-            poses = np.load(path)["poses"] if path.suffix == ".npz" else np.load(path)
-    except (OSError, ValueError, KeyError) as exc:
-        raise InputError(f"cannot read a pose vector or 'poses' array: {exc}", source=path) from None
-    poses = np.atleast_2d(poses)
+    if path.suffix == ".npz":
+        arrays = load_npz(path)
+        if "poses" not in arrays:
+            raise InputError("no 'poses' array", source=path, where="poses")
+        poses = arrays["poses"]
+    else:
+        with reading(path):
+            poses = np.array(json.loads(path.read_text(encoding="utf-8")), dtype=float) if path.suffix == ".json" \
+                else np.load(path, allow_pickle=False)
+    with reading(path):
+        poses = np.atleast_2d(np.asarray(poses, dtype=float))
+    if poses.ndim != 2 or not np.all(np.isfinite(poses)):
+        raise InputError("expected a finite pose vector or a 2-D array of poses", source=path, where="poses")
     if not 0 <= frame < len(poses):
         raise InputError(f"frame {frame} outside its {len(poses)} poses", source=path)
     return poses[frame]

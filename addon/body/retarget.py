@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, quote
 from .skeleton import AXES, rotation_vector_to_matrix
 
 # body-model joint -> (candidates for the joint's position, candidates for the segment's rotation);
@@ -133,9 +133,12 @@ def match_joints(skeleton, motion):
             drive_found = next((by_name[c] for c in (drive_candidates or []) if c in by_name), found)
             drive[j] = drive_found
     if missing:
+        names = ", ".join(quote(name, 16) for name in motion.joint_names[:12])
+        more = f" … ({len(motion.joint_names)} in all)" if len(motion.joint_names) > 12 else ""
         raise InputError(
-            f"no source joint matches body-model joint(s) {', '.join(missing)}; the file's joints are "
-            f"{', '.join(motion.joint_names)}", source=motion.source, where="joint names")
+            f"the file was read, but its skeleton is not a human one this body model maps onto: no joint matches "
+            f"{', '.join(missing[:6])}{' …' if len(missing) > 6 else ''}; its joints are {names}{more}",
+            source=motion.source, where="joint names")
     return position, drive
 
 

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..body.errors import InputError
+from ..body.errors import InputError, quote, reading
+from ..body.fileio import load_npz
 from ..body.intervals import Interval, labels_from_intervals
 from .datasets import cut_segments
 from .features import FeatureSpec, pose_features
@@ -33,24 +34,9 @@ def motion_features(path, skeleton_path=None, spec=FeatureSpec(), fps=None):
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".npz":
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                contents = {k: data[k] for k in data.files}
-        except (OSError, ValueError) as error:
-            raise InputError(f"cannot read the archive ({error})", source=path) from None
-        rate = float(contents.get("fps", fps or 30.0))
-        if "features" in contents:
-            values = np.asarray(contents["features"], dtype=float)
-            if values.ndim != 2:
-                raise InputError(f"'features' must be T×Ξ (got shape {values.shape})", source=path, where="features")
-            names = [str(n) for n in contents["names"]] if "names" in contents else \
-                [f"feature {i}" for i in range(values.shape[1])]
-            return values, names, [1] * values.shape[1], rate
-        if "poses" in contents:
-            skeleton = default_skeleton()
-            lengths = contents.get("bone_lengths")
-            return (*poses_features(contents["poses"], skeleton, spec, lengths), rate)
-        raise InputError("the archive holds neither 'poses' nor 'features'", source=path)
+        contents = load_npz(path)
+        with reading(path):
+            return _archive_features(contents, path, spec, fps)
     if suffix in (".bvh", ".amc"):
         from ..body.motion_io import read_motion
         from ..body.retarget import retarget
@@ -61,22 +47,50 @@ def motion_features(path, skeleton_path=None, spec=FeatureSpec(), fps=None):
     raise InputError(f"unknown motion type {path.suffix!r} (expected .npz, .bvh or .amc)", source=path)
 
 
+def _archive_features(contents, path, spec, fps):
+    from ..body.skeleton import default_skeleton
+
+    rate = float(contents.get("fps", fps or 30.0))
+    if not 0 < rate < 1e6:
+        raise InputError(f"fps must be positive and finite, not {rate:g}", source=path, where="fps")
+    if "features" in contents:
+        values = np.asarray(contents["features"], dtype=float)
+        if values.ndim != 2:
+            raise InputError(f"'features' must be T×Ξ (got shape {values.shape})", source=path, where="features")
+        if not np.all(np.isfinite(values)):
+            raise InputError("contains NaN or infinite values", source=path, where="features")
+        names = [str(n) for n in contents["names"]] if "names" in contents else \
+            [f"feature {i}" for i in range(values.shape[1])]
+        if len(names) != values.shape[1]:
+            raise InputError(f"{len(names)} names for {values.shape[1]} features", source=path, where="names")
+        return values, names, [1] * values.shape[1], rate
+    if "poses" in contents:
+        skeleton = default_skeleton()
+        poses = np.asarray(contents["poses"], dtype=float)
+        if not np.all(np.isfinite(poses)):
+            raise InputError("contains NaN or infinite values", source=path, where="poses")
+        lengths = contents.get("bone_lengths")
+        return (*poses_features(poses, skeleton, spec, lengths), rate)
+    raise InputError("the archive holds neither 'poses' nor 'features'", source=path)
+
+
 def read_frame_labels(path, n_frames):
     """Per-frame label strings ('' = unlabelled) from a JSON interval list, a synthetic take's
     ``ground_truth.json`` (its ``segments``) or a per-frame text file."""
     path = Path(path)
-    try:
+    with reading(path):
         text = path.read_text(encoding="utf-8")
-    except OSError as error:
-        raise InputError(f"cannot read the labels ({error.strerror})", source=path) from None
     if path.suffix.lower() == ".json":
         try:
             items = json.loads(text)
             if isinstance(items, dict) and "segments" in items:
                 items = items["segments"]
             intervals = [Interval(str(d["label"]), int(d["start"]), int(d["end"])) for d in items]
-        except (ValueError, KeyError, TypeError) as error:
-            raise InputError(f"expected a list of {{label, start, end}} objects ({error})", source=path) from None
+        except RecursionError:
+            raise InputError("invalid JSON: nested too deeply", source=path) from None
+        except (ValueError, KeyError, TypeError, OverflowError) as error:
+            raise InputError(f"expected a list of {{label, start, end}} objects ({quote(error, 60)})",
+                             source=path) from None
         codes, names = labels_from_intervals(intervals, n_frames)
         return np.array([names[c] if c >= 0 else "" for c in codes])
     tokens = text.split()

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..body.errors import InputError
+from ..body.errors import InputError, reading
 from ..body.motion_io import read_asf_amc
 from ..body.retarget import retarget
 from ..body.skeleton import default_skeleton
@@ -38,12 +38,12 @@ class LabelledMotion:
 
 def read_label_file(path, frame_count, label_fps, fps):
     """Per-frame labels (frame_count,) from a whitespace-separated label file at ``label_fps``."""
+    with reading(path):
+        text = Path(path).read_text(encoding="utf-8")
     try:
-        values = np.array(Path(path).read_text().split(), dtype=int)
-    except ValueError:
+        values = np.array(text.split(), dtype=int)
+    except (ValueError, OverflowError):
         raise InputError("labels must be whitespace-separated integers", source=path) from None
-    except OSError as error:
-        raise InputError(f"cannot read the labels ({error.strerror})", source=path) from None
     block = fps / label_fps
     index = np.floor(np.arange(frame_count) / block).astype(int)
     if len(values) == 0 or index[-1] >= len(values) + 1:
