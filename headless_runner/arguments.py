@@ -1,13 +1,34 @@
-"""Options shared by the commands that track a take (``track``, ``track-depth``) and those that read motions."""
+"""Options shared by the commands: output paths, the take options of ``track``/``track-depth``, motions.
+
+An option whose ``type`` is :class:`OutputFile` or :class:`OutputFolder` is checked before its
+command starts (:func:`check_outputs`), so an unwritable output stops the run at once.
+"""
 
 from pathlib import Path
+
+
+class OutputFile(type(Path())):
+    """A file a command writes (a ``Path``): it must be absent or a regular file in a writable folder."""
+
+
+class OutputFolder(type(Path())):
+    """A folder a command writes into (a ``Path``): it must be a folder, or creatable, and writable."""
+
+
+def check_outputs(args):
+    """Refuse, with an InputError naming the path, any output of the parsed ``args`` that cannot be written."""
+    from addon.body.fileio import check_output_path
+
+    for value in vars(args).values():
+        if isinstance(value, (OutputFile, OutputFolder)):
+            check_output_path(value, folder=isinstance(value, OutputFolder))
 
 
 def add_take_arguments(parser, synth_command, cameras="any supported format", first_pose="first pose",
                        out="output folder (a checkpoint there is resumed)"):
     """The output folder, the take (a ``synth_command`` folder or a calibration), the first pose file,
     the frames to track, the seed and the .blend switch."""
-    parser.add_argument("--out", type=Path, required=True, help=out)
+    parser.add_argument("--out", type=OutputFolder, required=True, help=out)
     parser.add_argument("--synth", type=Path, help=f"a folder written by the {synth_command} command")
     parser.add_argument("--calibration", type=Path, help=f"calibration file ({cameras})")
     parser.add_argument("--init-pose", type=Path,

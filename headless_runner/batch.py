@@ -185,7 +185,7 @@ def _path_options(sub_parser):
     """Which options (and ``None`` for the positionals) of a command take paths."""
     options = {}
     for action in sub_parser._actions:
-        is_path = action.type is Path
+        is_path = isinstance(action.type, type) and issubclass(action.type, Path)
         if action.option_strings:
             options.update({option: is_path for option in action.option_strings})
         elif is_path:

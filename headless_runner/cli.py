@@ -5,9 +5,12 @@ adding a command never touches this file.
 """
 
 import argparse
+import errno
 import sys
 
 PROG = "articula"
+WRITE_ERRORS = {errno.ENOSPC, errno.EROFS, errno.EACCES, errno.EPERM, errno.EDQUOT, errno.EFBIG}
+"""OSErrors that mean an output cannot be written: exit 2 with one line, like bad input."""
 
 
 def _parser():
@@ -21,15 +24,24 @@ def _parser():
 
 
 def main(argv=None):
-    """Run one command; returns the exit status (0 ok, 2 bad input)."""
+    """Run one command; returns the exit status (0 ok, 2 bad input or an output that cannot be written)."""
     parser = _parser()
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     from addon.body.errors import InputError
 
+    from .arguments import check_outputs
+
     try:
+        check_outputs(args)
         return args.handler(args, getattr(args, "command_parser", parser))
     except InputError as error:
         print(f"{PROG} {args.command}: error: {error}", file=sys.stderr)
+        return 2
+    except OSError as error:
+        if error.errno not in WRITE_ERRORS:
+            raise
+        print(f"{PROG} {args.command}: error: {error.filename or 'output'}: cannot write: {error.strerror}",
+              file=sys.stderr)
         return 2
 
 

@@ -120,7 +120,7 @@ def test_bad_input_fails_early_or_warns(tmp_path, renderer, motion):
 
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
-    with pytest.raises(InputError, match="cannot write the output folder"):
+    with pytest.raises(InputError, match="is not a folder"):
         run(blocker / "out", Untouchable(), motion)
     poses, labels = motion
     wild = poses.copy()

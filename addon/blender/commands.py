@@ -6,6 +6,7 @@ opened, reset and saved here (:func:`open_blend`, :func:`reset_scene`, :func:`sa
 armatures found (:func:`find_armature`), and a failed action undone (:class:`rollback`).
 """
 
+import shutil
 from pathlib import Path
 
 import bpy
@@ -133,7 +134,12 @@ def save_blend(path):
     path = Path(path).resolve()
     with atomic_path(path) as tmp:
         tmp.unlink()  # an existing target would make Blender keep a .blend1 backup of it
-        bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, compress=False)
+        try:
+            bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, compress=False)
+        except RuntimeError:  # Blender says only "No such file or directory", whatever the cause
+            raise InputError(f"Blender could not write the file (disk full or folder unwritable? "
+                             f"{shutil.disk_usage(path.parent).free >> 20} MiB free)", source=path,
+                             where="output") from None
         if not tmp.exists() or tmp.stat().st_size == 0:
             raise InputError("Blender did not write the file", source=path)
     return path

@@ -8,7 +8,9 @@ Archives are read by :func:`load_npz`, which checks every array's declared size 
 
 import contextlib
 import errno
+import functools
 import os
+import shutil
 import stat
 import tempfile
 import zipfile
@@ -79,6 +81,38 @@ def new_folders(path):
             with contextlib.suppress(OSError):
                 folder.rmdir()  # only when empty
         raise
+
+
+@contextlib.contextmanager
+def undone_on_failure(folder):
+    """Yield the output ``folder`` (created when missing); on an exception, what appeared in it meanwhile
+    is removed, and the folder itself when it was made here: a failed run leaves nothing behind."""
+    folder = Path(check_output_path(folder, folder=True))
+    before = set(os.listdir(folder)) if folder.is_dir() else set()
+    try:
+        with new_folders(folder):
+            yield folder
+    except BaseException:
+        for name in set(os.listdir(folder)) - before if folder.is_dir() else ():
+            entry = folder / name
+            if entry.is_dir() and not entry.is_symlink():
+                shutil.rmtree(entry, ignore_errors=True)
+            else:
+                with contextlib.suppress(OSError):
+                    entry.unlink()
+        with contextlib.suppress(OSError):
+            if not before:
+                folder.rmdir()
+        raise
+
+
+def leaves_nothing_on_failure(writer):
+    """Decorate a ``writer(out_dir, ...)`` so that a failure removes what it wrote (:func:`undone_on_failure`)."""
+    @functools.wraps(writer)
+    def wrapper(out_dir, *args, **kwargs):
+        with undone_on_failure(out_dir):
+            return writer(out_dir, *args, **kwargs)
+    return wrapper
 
 
 @contextlib.contextmanager

@@ -45,7 +45,7 @@ import numpy as np
 from ..body.calibration_io import FORMATS, write_calibration
 from ..body.cameras import Camera, CameraRig
 from ..body.errors import InputError
-from ..body.fileio import atomic_path, write_text_atomic
+from ..body.fileio import atomic_path, leaves_nothing_on_failure, write_text_atomic
 from ..body.intervals import intervals_from_labels, intervals_to_dicts
 from ..body.skeleton import rotation_vector_to_matrix
 from .render import posed_vertices
@@ -262,6 +262,7 @@ def _render_chunk(start, poses, lengths, skeleton, mesh, rig, renderer, noise, n
         job.result()  # re-raise any write error here
 
 
+@leaves_nothing_on_failure
 def synthesise(out_dir, poses, skeleton, mesh, rig, renderer, *, labels=None, bone_lengths=None, fps=30.0,
                noise=None, seed=0, calibration_format="opencv-yaml", progress=None):
     """Render and write a synthetic multi-view sequence (layout and schema in the module docstring).
@@ -507,6 +508,7 @@ def _millimetres(depth):
     return np.where(np.isfinite(depth), np.clip(np.round(depth * 1000.0), 1, 65535), 0).astype(np.uint16)
 
 
+@leaves_nothing_on_failure
 def synthesise_depth(out_dir, poses, skeleton, mesh, camera, renderer, *, labels=None, bone_lengths=None, fps=30.0,
                      noise=None, room=True, wall_y=1.5, seed=0, progress=None):
     """Render and write a depth-only sequence seen by one range sensor (layout above this function).

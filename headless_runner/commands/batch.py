@@ -6,6 +6,8 @@ import shlex
 import time
 from pathlib import Path
 
+from headless_runner.arguments import OutputFile, OutputFolder
+
 
 def register(subparsers):
     """Add the ``batch`` command; it can run any command registered beside it."""
@@ -20,9 +22,9 @@ def register(subparsers):
                      help="local worker processes, or dask.distributed (default: local; dask with --scheduler)")
     sub.add_argument("--scheduler", metavar="ADDRESS",
                      help="a running dask scheduler, e.g. tcp://host:8786 (default: a new LocalCluster)")
-    sub.add_argument("--summary", type=Path, metavar="JSON",
+    sub.add_argument("--summary", type=OutputFile, metavar="JSON",
                      help="the JSON summary to write (default: FILE_summary.json beside the batch file)")
-    sub.add_argument("--logs", type=Path, metavar="DIR",
+    sub.add_argument("--logs", type=OutputFolder, metavar="DIR",
                      help="write each take's command line, stdout and stderr to DIR/SESSION__TAKE.log")
     sub.add_argument("--dry-run", action="store_true", help="print each take's command line, run nothing")
     sub.add_argument("--flamenco-job", type=Path, metavar="JOB.json",

@@ -2,6 +2,7 @@
 
 from pathlib import Path
 
+from headless_runner.arguments import OutputFile
 from headless_runner.cli import progress
 
 
@@ -13,8 +14,8 @@ def register(subparsers):
                       help="calibration file to import (omit to use the cameras of the open .blend)")
     cams.add_argument("--format", choices=FORMATS, help="format of the input (default: detected)")
     cams.add_argument("--units", choices=UNITS, help="translation unit of the input file")
-    cams.add_argument("--out", type=Path, help="the .blend to write with the cameras")
-    cams.add_argument("--export", type=Path, help="write the cameras to this calibration file")
+    cams.add_argument("--out", type=OutputFile, help="the .blend to write with the cameras")
+    cams.add_argument("--export", type=OutputFile, help="write the cameras to this calibration file")
     cams.add_argument("--export-format", choices=FORMATS, help="format of --export")
     cams.add_argument("--export-units", choices=UNITS, help="translation unit of --export")
     cams.set_defaults(handler=run, command_parser=cams)

@@ -2,6 +2,7 @@
 
 from pathlib import Path
 
+from headless_runner.arguments import OutputFolder
 from headless_runner.cli import progress
 
 
@@ -11,7 +12,7 @@ def register(subparsers):
     demo = subparsers.add_parser("demo", help="the whole pipeline on the embedded default body: synthesise a "
                                               "multi-action take, track it, recognise actions, segment behaviours; "
                                               "an annotated .blend and an HTML report")
-    demo.add_argument("--out", type=Path, default=Path("demo_out"), help="output folder (default: demo_out)")
+    demo.add_argument("--out", type=OutputFolder, default=Path("demo_out"), help="output folder (default: demo_out)")
     demo.add_argument("--frames", type=int, default=150, help="frames of the synthetic take (default: 150, at least 60)")
     demo.add_argument("--cameras", type=int, default=4, help="cameras in the ring (default: 4)")
     demo.add_argument("--width", type=int, default=640, help="camera image width (default: 640)")

@@ -2,7 +2,7 @@
 
 from pathlib import Path
 
-from headless_runner.arguments import asf_of
+from headless_runner.arguments import OutputFile, asf_of
 from headless_runner.cli import progress
 
 
@@ -13,8 +13,8 @@ def register(subparsers):
     motion.add_argument("--units", help="length unit of the file: m, cm, mm, inch (BVH default: detected)")
     motion.add_argument("--fps", type=float, help="frame rate of an AMC file (default 120)")
     motion.add_argument("--no-mesh", action="store_true", help="armature only, no default body mesh")
-    motion.add_argument("--out", type=Path, required=True, help="the .blend to write")
-    motion.add_argument("--poses", type=Path, help="also write pose vectors and joint positions (.npz)")
+    motion.add_argument("--out", type=OutputFile, required=True, help="the .blend to write")
+    motion.add_argument("--poses", type=OutputFile, help="also write pose vectors and joint positions (.npz)")
     motion.set_defaults(handler=run, command_parser=motion)
 
 

@@ -10,6 +10,8 @@ import json
 import time
 from pathlib import Path
 
+from headless_runner.arguments import OutputFile
+
 
 def register(subparsers):
     from addon.recognition.features import KINDS
@@ -34,7 +36,7 @@ def register(subparsers):
     train.add_argument("--words", type=int, default=16, help="BoDV words per variable")
     train.add_argument("--delta", type=int, default=10, help="trajectory-matching look-ahead δ")
     train.add_argument("--seed", type=int, default=0)
-    train.add_argument("--out", type=Path, required=True, help="the model file to write (.npz)")
+    train.add_argument("--out", type=OutputFile, required=True, help="the model file to write (.npz)")
     train.set_defaults(handler=_train, command_parser=train)
 
     rec = subparsers.add_parser("recognize", help="label an unsegmented motion with a trained recogniser")
@@ -43,9 +45,9 @@ def register(subparsers):
     rec.add_argument("--asf", type=Path, help="the ASF skeleton of an .amc motion")
     rec.add_argument("--fps", type=float, help="frame rate of an .amc motion (default 120)")
     rec.add_argument("--min-seconds", type=float, default=0.5, help="shortest interval kept (default 0.5 s)")
-    rec.add_argument("--out", type=Path, required=True, help="intervals as JSON")
-    rec.add_argument("--frames", type=Path, help="also write per-frame class probabilities (.csv)")
-    rec.add_argument("--blend", type=Path, help="also write a .blend: armature + markers + NLA strips (bpy)")
+    rec.add_argument("--out", type=OutputFile, required=True, help="intervals as JSON")
+    rec.add_argument("--frames", type=OutputFile, help="also write per-frame class probabilities (.csv)")
+    rec.add_argument("--blend", type=OutputFile, help="also write a .blend: armature + markers + NLA strips (bpy)")
     rec.set_defaults(handler=_recognize, command_parser=rec)
 
 

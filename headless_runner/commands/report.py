@@ -3,6 +3,7 @@ segmentation outputs."""
 
 from pathlib import Path
 
+from headless_runner.arguments import OutputFile
 from headless_runner.cli import progress
 
 
@@ -12,7 +13,7 @@ def register(subparsers):
         description="Sections appear for the inputs given: --track (tracking error with --truth, per-joint "
                     "uncertainty, survival rates, flagged frames), --recognition/--evaluation (interval timeline, "
                     "confusion matrix), --segmentation (behaviour timeline); --truth adds the ground truth.")
-    parser.add_argument("--out", type=Path, required=True, help="the HTML file to write")
+    parser.add_argument("--out", type=OutputFile, required=True, help="the HTML file to write")
     parser.add_argument("--track", type=Path, help="a folder written by track --out")
     parser.add_argument("--truth", type=Path, help="the synth folder of the take: joint errors, true action labels")
     parser.add_argument("--recognition", type=Path, help="intervals JSON written by recognize --out")

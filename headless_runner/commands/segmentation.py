@@ -7,7 +7,7 @@ import json
 import time
 from pathlib import Path
 
-from headless_runner.arguments import asf_of
+from headless_runner.arguments import OutputFile, asf_of
 from headless_runner.cli import progress
 
 
@@ -22,9 +22,9 @@ def register(subparsers):
     seg.add_argument("--primitives", type=int, default=21, help="Ward primitives K (default 21)")
     seg.add_argument("--window", type=int, default=15, help="HDP window in 30-Hz frames (default 15)")
     seg.add_argument("--seeds", type=int, default=3, help="HDP seeds per concentration pair (default 3)")
-    seg.add_argument("--out", type=Path, help="the .blend to write")
-    seg.add_argument("--csv", type=Path, help="write the behaviour intervals as CSV")
-    seg.add_argument("--json", type=Path, help="write intervals, per-frame labels and settings as JSON")
+    seg.add_argument("--out", type=OutputFile, help="the .blend to write")
+    seg.add_argument("--csv", type=OutputFile, help="write the behaviour intervals as CSV")
+    seg.add_argument("--json", type=OutputFile, help="write intervals, per-frame labels and settings as JSON")
     seg.set_defaults(handler=_segment, command_parser=seg)
 
     learn = subparsers.add_parser("learn-segmentation-metric",
@@ -38,7 +38,7 @@ def register(subparsers):
     learn.add_argument("--align", action="store_true", help="DTW temporal-alignment constraints")
     learn.add_argument("--triplets", type=int, default=3000, help="random triplets (default 3000)")
     learn.add_argument("--seed", type=int, default=0)
-    learn.add_argument("--out", type=Path, required=True, help="the metric file (.npz) to write")
+    learn.add_argument("--out", type=OutputFile, required=True, help="the metric file (.npz) to write")
     learn.set_defaults(handler=_learn, command_parser=learn)
 
 

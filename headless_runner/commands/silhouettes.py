@@ -10,6 +10,7 @@ foreground ratio per frame, flags).
 
 from pathlib import Path
 
+from headless_runner.arguments import OutputFolder
 from headless_runner.cli import progress
 
 
@@ -25,7 +26,7 @@ def register(subparsers):
                     "the plate). Frame sizes are checked against the calibration first; see --size-policy.")
     parser.add_argument("--calibration", type=Path, required=True, help="calibration file (any supported format)")
     parser.add_argument("--footage", type=Path, required=True, help="folder with one video or image folder per camera")
-    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--out", type=OutputFolder, required=True, help="output folder")
     parser.add_argument("--backgrounds", type=Path, help="folder of background plates <camera>.png (default: estimated)")
     parser.add_argument("--subtraction", choices=METHODS, default="gaussian",
                         help="running Gaussian average with shadow suppression (default), or OpenCV's MOG2/KNN")

@@ -4,7 +4,7 @@ import time
 import warnings
 from pathlib import Path
 
-from headless_runner.arguments import asf_of
+from headless_runner.arguments import OutputFile, OutputFolder, asf_of
 from headless_runner.cli import progress
 
 
@@ -17,7 +17,7 @@ def register(subparsers):
         description="Render a procedural action sequence (or a BVH/AMC motion) of the body through a camera "
                     "ring (or a calibration file) and write per-camera silhouette, depth, RGB and composite "
                     "PNGs, the calibration and the ground truth (layout: addon/tracking/synth.py).")
-    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--out", type=OutputFolder, required=True, help="output folder")
     parser.add_argument("--actions", default="walk:60,wave:45,jump:45,punch:45,sit:60",
                         help=f"comma-separated ACTION:FRAMES of {', '.join(ACTIONS)} (default: %(default)s)")
     parser.add_argument("--motion", type=Path, help="a .bvh or .amc motion instead of --actions")
@@ -47,7 +47,7 @@ def register(subparsers):
     parser.add_argument("--jitter-metres", type=float, default=0.0, help="calibration translation error σ (m)")
     parser.add_argument("--drop-frames", type=float, default=0.0, help="probability that a camera frame is dropped")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--blend", type=Path, help="also write a .blend: armature with the motion, cameras, footage")
+    parser.add_argument("--blend", type=OutputFile, help="also write a .blend: armature with the motion, cameras, footage")
     parser.set_defaults(handler=run, command_parser=parser)
 
 

@@ -4,7 +4,7 @@ import os
 import time
 from pathlib import Path
 
-from headless_runner.arguments import add_take_arguments, asf_of
+from headless_runner.arguments import OutputFile, add_take_arguments, asf_of
 from headless_runner.cli import progress
 
 
@@ -62,7 +62,7 @@ def register(subparsers):
         description="Learn skin and non-skin RGB histograms from synthetic takes (their composite footage, labelled "
                     "by the flat skin colour of the rgb renders) and/or frames you marked: --images DIR with a mask "
                     "of the same name in --masks DIR (255 = skin, 0 = not skin, other values unlabelled).")
-    skin.add_argument("--out", type=Path, required=True, help="model file to write (.npz)")
+    skin.add_argument("--out", type=OutputFile, required=True, help="model file to write (.npz)")
     skin.add_argument("--synth", type=Path, action="append", default=[], help="a synth folder (repeatable)")
     skin.add_argument("--images", type=Path, help="folder of marked frames")
     skin.add_argument("--masks", type=Path, help="folder of their masks")

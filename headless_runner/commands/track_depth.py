@@ -14,7 +14,7 @@ import time
 import warnings
 from pathlib import Path
 
-from headless_runner.arguments import add_take_arguments
+from headless_runner.arguments import OutputFolder, add_take_arguments
 from headless_runner.cli import progress
 
 
@@ -49,7 +49,7 @@ def register(subparsers):
         description="Render procedural actions through one depth camera in front of the subject (a room behind "
                     "it) and write depth/NNNNNN.png (16-bit mm), mask/, background_depth.png, calibration.yml "
                     "and the ground truth (layout: addon/tracking/synth.py).")
-    synth.add_argument("--out", type=Path, required=True, help="output folder")
+    synth.add_argument("--out", type=OutputFolder, required=True, help="output folder")
     synth.add_argument("--actions", default=",".join(f"{a}:{n}" for a, n in UPPER_BODY_SEGMENTS),
                        help=f"comma-separated ACTION:FRAMES of {', '.join([*ACTIONS, *UPPER_BODY_ACTIONS])} "
                             "(default: %(default)s)")
