@@ -696,9 +696,10 @@ def _check_spread(rig, calibration_format, path):
     low, high = PLAUSIBLE_SPREAD
     if spread > high or (len(rig) > 1 and 0 < spread < low):
         metres_per_unit = UNITS[calibration_format.units][1]
-        fits = [unit for unit, (_, scale) in UNITS.items()
-                if low <= spread * scale / metres_per_unit <= high and unit != calibration_format.units]
-        hint = f"pass --units {fits[0]}" if fits else "check the translations"
+        typical = np.sqrt(low * high)
+        fits = sorted((abs(np.log(spread * scale / metres_per_unit / typical)), unit) for unit, (_, scale) in UNITS.items()
+                      if low <= spread * scale / metres_per_unit <= high and unit != calibration_format.units)
+        hint = f"pass --units {fits[0][1]}" if fits else "check the translations"
         raise InputError(f"cameras {spread:.3g} m apart read as {UNITS[calibration_format.units][0].lower()}: "
                          f"implausible; {hint} (or --units {calibration_format.units} to keep them)",
                          source=path, where="units")

@@ -48,8 +48,12 @@ def check_output_path(path, folder=False):
     ancestor = _existing_ancestor(path if folder else path.parent)
     if not ancestor.is_dir():
         raise InputError(f"{ancestor} is not a folder", source=path, where="output")
-    if not os.access(ancestor, os.W_OK | os.X_OK):
-        raise InputError(f"cannot write in {ancestor} (read-only or no permission)", source=path, where="output")
+    try:
+        with tempfile.TemporaryFile(dir=ancestor):  # proof, where permission bits say nothing (root, /sys)
+            pass
+    except OSError as error:
+        raise InputError(f"cannot write in {ancestor} ({error.strerror or 'read-only'})", source=path,
+                         where="output") from None
     return path
 
 

@@ -118,6 +118,8 @@ class _HierarchyReader:
         self.path = path
         self.line_count = line_count
         self.joints = []
+        self.names = set()
+        self.renamed = False
         self.motion_line = None
 
     def read(self):
@@ -191,13 +193,14 @@ class _HierarchyReader:
         self._expect("}")
 
     def _unique(self, name, line, warn=True):
-        taken = {joint["name"] for joint in self.joints}
         candidate, suffix = name, 1
-        while candidate in taken:
+        while candidate in self.names:
             candidate, suffix = f"{name}.{suffix:03d}", suffix + 1
-        if warn and candidate != name:
+        if warn and candidate != name and not self.renamed:
             warnings.warn(f"{self.path}, line {line}: joint name {quote(name)} repeated; read as "
-                          f"{quote(candidate)}", InputWarning, stacklevel=3)
+                          f"{quote(candidate)} (and any later repeats alike)", InputWarning, stacklevel=3)
+        self.renamed |= candidate != name and warn
+        self.names.add(candidate)
         return candidate
 
 
