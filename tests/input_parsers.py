@@ -107,3 +107,44 @@ SEEDS = {
     "batch": (_batch, FIXTURES / "bad" / "seeds" / "batch.toml", "seed.toml"),
     "labels": (_labels, FIXTURES / "bad" / "seeds" / "labels.json", "seed.json"),
 }
+
+
+INSERTIONS = (b"nan", b"inf", b"-inf", b"1e999", b"-1", b"99999999999999999999", b"0", b"[" * 3000, b"{" * 3000,
+              b"\x00", b"\xff\xfe", b"\r\n", b"    ", b"JOINT j { OFFSET 0 0 0 CHANNELS 0 " * 300)
+
+
+def mutate(data, edits):
+    """``data`` after ``edits``: ``(kind, position, value)`` with kind 0 a byte flip, 1 a truncation, 2 an
+    insertion of ``INSERTIONS[value]`` and 3 a deletion of ``value`` bytes; positions wrap to the data."""
+    data = bytearray(data)
+    for kind, position, value in edits:
+        at = position % (len(data) + 1)
+        if kind == 0 and data:
+            data[at % len(data)] ^= 1 << (value % 8)
+        elif kind == 1:
+            del data[at:]
+        elif kind == 2:
+            data[at:at] = INSERTIONS[value % len(INSERTIONS)]
+        else:
+            del data[at:at + value % 64]
+    return bytes(data)
+
+
+def read_mutation(parser, data, folder):
+    """Run ``parser`` on ``data`` written in ``folder``; returns the exception if it is not an InputError."""
+    import warnings
+
+    from addon.body.errors import InputError
+
+    read, _, name = SEEDS[parser]
+    path = folder / name
+    path.write_bytes(data)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            read(path)
+    except InputError:
+        return None
+    except Exception as error:  # the fuzz finding itself
+        return error
+    return None

@@ -220,11 +220,14 @@ def _from_node(node, path):
     if node.isMap():
         keys = node.keys()
         if {"rows", "cols", "data"} <= set(keys):
+            rows, cols, data = (node.getNode(key) for key in ("rows", "cols", "data"))
+            if not (rows.isInt() and cols.isInt() and data.isSeq() and rows.real() * cols.real() == data.size()):
+                raise InputError("a matrix's data does not match its rows and cols", source=path,
+                                 where=node.name() or "matrix")  # checked before cv2 allocates rows × cols
             try:
                 return node.mat()
             except cv2.error:
-                raise InputError("a matrix's data does not match its rows and cols", source=path,
-                                 where=node.name() or "matrix") from None
+                raise InputError("not a readable matrix", source=path, where=node.name() or "matrix") from None
         return {key: _from_node(node.getNode(key), path) for key in keys}
     if node.isSeq():
         return [_from_node(node.at(index), path) for index in range(node.size())]

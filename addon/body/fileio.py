@@ -14,6 +14,7 @@ import shutil
 import stat
 import tempfile
 import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -193,5 +194,6 @@ def load_npz(path, max_bytes=MAX_ARCHIVE_BYTES):
         raise InputError("file not found", source=path) from None
     except InputError:
         raise
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zipfile.LargeZipFile, NotImplementedError) as error:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zipfile.LargeZipFile, NotImplementedError,
+            zlib.error) as error:
         raise InputError(f"not a readable .npz archive ({type(error).__name__})", source=path) from None
