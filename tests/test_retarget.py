@@ -164,8 +164,8 @@ def test_unmatched_joints_name_the_joints_and_file():
         retarget(read_bvh(FIXTURES / "chain.bvh"), SKELETON)
     message = str(error.value)
     assert "chain.bvh" in message
-    assert "body-model joint(s) neck, head_top, lshoulder" in message
-    assert "Hips, Spine, Arm" in message
+    assert "no joint matches neck, head_top, lshoulder" in message
+    assert "'Hips', 'Spine', 'Arm'" in message
 
 
 def test_wrong_unit_is_reported(tmp_path):

@@ -13,6 +13,7 @@ import os
 import shutil
 import stat
 import tempfile
+import tokenize
 import zipfile
 import zlib
 from pathlib import Path
@@ -195,5 +196,5 @@ def load_npz(path, max_bytes=MAX_ARCHIVE_BYTES):
     except InputError:
         raise
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, zipfile.LargeZipFile, NotImplementedError,
-            zlib.error) as error:
+            zlib.error, SyntaxError, tokenize.TokenError, TypeError, KeyError) as error:
         raise InputError(f"not a readable .npz archive ({type(error).__name__})", source=path) from None
