@@ -70,7 +70,7 @@ def fuzz(parser, seconds, hang, memory, rng, folder):
             hogs += 1
             print(f"  peak memory {peak_mib():.0f} MiB: {save(parser, data)}")
             memory = peak_mib()
-    return tried, failed, hangs, hogs
+    return tried, failed, hangs, hogs, memory
 
 
 def main():
@@ -84,10 +84,10 @@ def main():
     args = parser.parse_args()
     signal.signal(signal.SIGALRM, _alarm)
     rng = random.Random(args.seed)
-    total_failed = 0
+    total_failed, memory = 0, args.memory  # the peak is the process's: each rise is blamed once
     for name in args.parsers or SEEDS:
         with tempfile.TemporaryDirectory() as folder:
-            tried, failed, hangs, hogs = fuzz(name, args.minutes * 60, args.hang, args.memory, rng, Path(folder))
+            tried, failed, hangs, hogs, memory = fuzz(name, args.minutes * 60, args.hang, memory, rng, Path(folder))
         total_failed += failed + hangs + hogs
         print(f"{name}: {tried} inputs, {failed} non-InputError exceptions, {hangs} hangs, {hogs} over "
               f"{args.memory:g} MiB", flush=True)
