@@ -7,7 +7,7 @@ import json
 import time
 from pathlib import Path
 
-from headless_runner.arguments import asf_of
+from headless_runner.arguments import OutputFile, asf_of
 from headless_runner.cli import progress
 
 
@@ -24,9 +24,9 @@ def register(subparsers):
     seg.add_argument("--seeds", type=int, default=3, help="HDP seeds per concentration pair (default 3)")
     seg.add_argument("--seed", type=int, default=0, help="the first HDP seed: seeds --seed … --seed + --seeds − 1 "
                                                          "(default 0)")
-    seg.add_argument("--out", type=Path, help="the .blend to write")
-    seg.add_argument("--csv", type=Path, help="write the behaviour intervals as CSV")
-    seg.add_argument("--json", type=Path, help="write intervals, per-frame labels and settings as JSON")
+    seg.add_argument("--out", type=OutputFile, help="the .blend to write")
+    seg.add_argument("--csv", type=OutputFile, help="write the behaviour intervals as CSV")
+    seg.add_argument("--json", type=OutputFile, help="write intervals, per-frame labels and settings as JSON")
     seg.set_defaults(handler=_segment, command_parser=seg)
 
     learn = subparsers.add_parser("learn-segmentation-metric",
@@ -40,7 +40,7 @@ def register(subparsers):
     learn.add_argument("--align", action="store_true", help="DTW temporal-alignment constraints")
     learn.add_argument("--triplets", type=int, default=3000, help="random triplets (default 3000)")
     learn.add_argument("--seed", type=int, default=0)
-    learn.add_argument("--out", type=Path, required=True, help="the metric file (.npz) to write")
+    learn.add_argument("--out", type=OutputFile, required=True, help="the metric file (.npz) to write")
     learn.set_defaults(handler=_learn, command_parser=learn)
 
 
