@@ -5,7 +5,9 @@ scene) and hands it to :meth:`JobOperator.start`.  The job's ``run(progress, sho
 the long pure work (no bpy) and returns ``None`` when stopped; :meth:`JobOperator.done` is then
 called in the main thread with the result to write it on the scene.  A stopped job writes
 nothing, so the scene stays as it was.  In background mode (no event loop) the same job runs
-synchronously in ``execute``.
+synchronously in ``execute``.  Track, Recognise and Segment all run this way; an operator whose
+job reports progress or stops differently overrides :meth:`~JobOperator.progress_fraction`,
+:meth:`~JobOperator.stopped_message` and :meth:`~JobOperator.finish_job`.
 """
 
 import threading
@@ -34,11 +36,24 @@ class JobOperator:
         wm.modal_handler_add(self)
         return {"RUNNING_MODAL"}
 
+    def progress_fraction(self, fraction, *_):
+        """The share done (0–1) from the job's progress call (default: its first argument)."""
+        return fraction
+
+    def stopped_message(self, result):
+        """The warning for a stopped run, or None when ``result`` is a finished one."""
+        return f"stopped {self.job_name}; the scene is unchanged" if result is None else None
+
+    def finish_job(self, context, result):
+        """Write a finished ``result`` on the scene (main thread); returns what :meth:`done` gets."""
+        return self._job.finish(result)
+
     def _work(self):
         state = self._state
         try:
-            state["result"] = self._job.run(progress=lambda fraction, *_: state.update(fraction=fraction),
-                                            should_stop=lambda: state["stop"])
+            state["result"] = self._job.run(
+                progress=lambda *args: state.update(fraction=self.progress_fraction(*args)),
+                should_stop=lambda: state["stop"])
         except InputError as error:
             state["error"] = error
 
@@ -60,11 +75,12 @@ class JobOperator:
         if state["error"] is not None:
             self.report({"ERROR"}, str(state["error"]))
             return {"CANCELLED"}
-        if state["result"] is None:
-            self.report({"WARNING"}, f"stopped {self.job_name}; the scene is unchanged")
+        stopped = self.stopped_message(state["result"])
+        if stopped is not None:
+            self.report({"WARNING"}, stopped)
             return {"CANCELLED"}
         try:
-            return self.done(context, self._job.finish(state["result"]))
+            return self.done(context, self.finish_job(context, state["result"]))
         except (InputError, OSError) as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}

@@ -1,8 +1,8 @@
 """Track sub-panel: markerless tracking of the scene's cameras onto the active armature (thesis §3.4–3.7).
 
-The operator builds a :class:`addon.blender.tracking.TrackJob` (inputs gathered from the scene),
-runs its pure filter in a worker thread (no bpy there), shows the frames done on the window
-manager's progress indicator and stops on Esc.  A stopped run leaves the scene as it was — the
+The operator builds a :class:`addon.blender.tracking.TrackJob` (inputs gathered from the scene) and
+runs it as every long operator does (:mod:`addon.ui.jobs`): the pure filter in a worker thread
+(no bpy there), the share of frames done on the window manager's progress indicator, Esc stops.  A stopped run leaves the scene as it was — the
 checkpoint in the output folder keeps the frames done, and running again resumes — while a
 complete run is baked on the armature with the per-joint spread as keyframed heat-scale bone
 colours, and the side files are written to the output folder.  In background mode (no event
@@ -17,7 +17,6 @@ Below the button: the uncertainty display (a toggle and the mm range of the heat
 scene) and the frames flagged for review on the active armature, each a button that jumps there.
 """
 
-import threading
 from functools import cache
 from pathlib import Path
 
@@ -45,6 +44,7 @@ from ..body.errors import InputError
 from ..tracking.presets import preset, preset_names
 from ..tracking.review import REASONS
 from ..tracking.skin_colour import train_skin_model
+from .jobs import JobOperator
 from .panels import SidebarSubPanel
 
 REASON_ICONS = {"unobserved": "HIDE_ON", "bimodal": "MOD_MIRROR", "low_survival": "ERROR"}
@@ -109,12 +109,13 @@ def scene_skin_model(scene):
     return settings.skin_model if settings is not None else ""
 
 
-class ARTICULA_OT_track(bpy.types.Operator):
+class ARTICULA_OT_track(JobOperator, bpy.types.Operator):
     """Track the subject seen by the scene's cameras onto the active armature (its pose is the first frame's); \
 Esc stops and leaves the scene as it was (running again resumes from the checkpoint)"""
 
     bl_idname = "articula.track"
     bl_label = "Track"
+    job_name = "tracking"
     bl_options = {"REGISTER", "UNDO"}
 
     silhouettes: StringProperty(name="Silhouettes", subtype="DIR_PATH",
@@ -169,53 +170,22 @@ Esc stops and leaves the scene as it was (running again resumes from the checkpo
         except (InputError, OSError) as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
-        self._state = {"done": 0, "result": None, "error": None, "stop": False}
-        if bpy.app.background:  # no event loop: the same job, synchronously
-            self._work()
-            return self._finish(context)
-        self._thread = threading.Thread(target=self._work, daemon=True)
-        self._thread.start()
-        wm = context.window_manager
-        wm.progress_begin(0, self._job.frames)
-        self._timer = wm.event_timer_add(0.5, window=context.window)
-        wm.modal_handler_add(self)
-        return {"RUNNING_MODAL"}
+        return self.start(context, self._job)
 
-    def _work(self):
-        state = self._state
-        try:
-            state["result"] = self._job.run(progress=lambda done, total, result: state.update(done=done),
-                                            should_stop=lambda: state["stop"])
-        except InputError as error:
-            state["error"] = error
+    def progress_fraction(self, done, total, result):
+        return done / max(total, 1)
 
-    def modal(self, context, event):
-        if event.type == "ESC":
-            self._state["stop"] = True
-        if event.type != "TIMER":
-            return {"RUNNING_MODAL"}
-        context.window_manager.progress_update(self._state["done"])
-        if self._thread.is_alive():
-            return {"RUNNING_MODAL"}
-        wm = context.window_manager
-        wm.event_timer_remove(self._timer)
-        wm.progress_end()
-        return self._finish(context)
+    def stopped_message(self, result):
+        if result.complete:
+            return None
+        return (f"stopped after {result.frames}/{self._job.frames} frames; the scene is unchanged, run Track "
+                f"again to resume from {self._job.out_dir}")
 
-    def _finish(self, context):
-        if self._state["error"] is not None:
-            self.report({"ERROR"}, str(self._state["error"]))
-            return {"CANCELLED"}
-        result = self._state["result"]
-        if not result.complete:
-            self.report({"WARNING"}, f"stopped after {result.frames}/{self._job.frames} frames; the scene is "
-                                     f"unchanged, run Track again to resume from {self._job.out_dir}")
-            return {"CANCELLED"}
-        try:
-            self._job.finish(result, uncertainty_range(context.scene))
-        except (InputError, OSError) as error:
-            self.report({"ERROR"}, str(error))
-            return {"CANCELLED"}
+    def finish_job(self, context, result):
+        self._job.finish(result, uncertainty_range(context.scene))
+        return result
+
+    def done(self, context, result):
         flagged = len(review_list(self._job.armature))
         self.report({"INFO"}, f"tracked {result.frames} frames, {result.seconds.mean():.1f} s/frame; "
                               f"{flagged} frames flagged for review")
