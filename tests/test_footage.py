@@ -210,7 +210,8 @@ def test_track_from_footage_checks_first_and_scales_masks_with_the_cameras(tmp_p
         shutil.copytree(take / name / "composite", footage / name)
         shutil.copy(take / name / "background.png", plates / f"{name}.png")
     truth = silhouette_views(take, rig)
-    masks, seen = footage_views(footage, rig, plates, count=8, width=80)
+    masks, seen, flags = footage_views(footage, rig, plates, count=8, width=80)
+    assert flags == {}
     assert masks.shape == (8, 2, 60, 80) and [(c.width, c.height) for c in seen] == [(80, 60)] * 2
     small = np.stack([[cv2.resize(truth[t, c].astype(np.uint8), (80, 60)) > 0 for c in range(2)] for t in range(8)])
     assert np.mean([iou(masks[t, c], small[t, c]) for t in range(8) for c in range(2)]) > 0.8
@@ -267,7 +268,7 @@ def test_cameras_of_different_sizes_share_one_canvas_through_to_the_likelihood(t
     write_folder(tmp_path / "footage" / "cam_0", frames)
     write_folder(tmp_path / "footage" / "cam_1", [f[:, 4:-4] for f in frames])
     rig = default_ring(2, width=W, height_px=H)
-    masks, seen = footage_views(tmp_path / "footage", rig, size_policy="crop")
+    masks, seen, _ = footage_views(tmp_path / "footage", rig, size_policy="crop")
     assert masks.shape == (T, 2, H, W) and [c.width for c in seen] == [W, W - 8]
     assert not masks[:, 1, :, W - 8:].any()
     assert iou(masks[12, 1, :, :W - 8], scene(12)[2][:, 4:-4]) > 0.85
@@ -275,3 +276,14 @@ def test_cameras_of_different_sizes_share_one_canvas_through_to_the_likelihood(t
     likelihood = SilhouetteLikelihood(masks[0], skeleton, skeleton.default_lengths, CapsuleRenderer(skeleton, seen),
                                       seen)
     assert np.isfinite(likelihood.cost(skeleton.rest_pose()[None])).all()
+
+
+def test_a_view_without_foreground_is_flagged_and_left_out(tmp_path):
+    from addon.tracking.observations import footage_views
+
+    write_folder(tmp_path / "footage" / "cam_0", [scene(t)[1] for t in range(T)])
+    write_folder(tmp_path / "footage" / "cam_1", [scene(t, subject=False)[1] for t in range(T)])  # nobody there
+    rig = default_ring(2, width=W, height_px=H)
+    masks, _, flags = footage_views(tmp_path / "footage", rig)
+    assert set(flags) == {"cam_1"} and "no foreground" in flags["cam_1"]
+    assert not masks[:, 1].any() and masks[:, 0].any()

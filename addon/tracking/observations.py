@@ -251,10 +251,12 @@ def footage_views(root, rig, backgrounds=None, method="gaussian", count=None, si
     (:func:`addon.tracking.footage.open_footage`: sizes with ``size_policy``, rates, counts; the
     first ``count`` frames), the rig scaled to ``width``, and every frame resized to its camera
     before subtraction. Plates: ``<backgrounds>/<camera>.png``, else a ``background.png`` in a
-    camera's image folder, else estimated from the footage (temporal median). Returns
-    ``(silhouettes, rig)``.
+    camera's image folder, else estimated from the footage (temporal median). A view with no
+    foreground, or mostly foreground, in most frames (:func:`~addon.tracking.footage.unusable_views`)
+    is emptied — the likelihood leaves empty views out — rather than tracked as it is. Returns
+    ``(silhouettes, rig, {camera: why it was left out})``.
     """
-    from .footage import footage_silhouettes, open_footage, read_plates
+    from .footage import footage_silhouettes, open_footage, read_plates, unusable_views
 
     footage, seen, count = open_footage(root, rig, 0, count, size_policy, width)
     if backgrounds:
@@ -262,9 +264,13 @@ def footage_views(root, rig, backgrounds=None, method="gaussian", count=None, si
     else:
         plates = {name: cv2.cvtColor(cv2.imread(str(f.path / "background.png")), cv2.COLOR_BGR2RGB)
                   for name, f in footage.items() if f.files and (f.path / "background.png").is_file()}
-    silhouettes = footage_silhouettes(footage, seen, plates, method, 0, count, progress=progress,
-                                      should_stop=should_stop)[0]
-    return silhouettes, seen
+    silhouettes, ratios, _ = footage_silhouettes(footage, seen, plates, method, 0, count, progress=progress,
+                                                 should_stop=should_stop)
+    flags = unusable_views(ratios, seen.names)
+    for c, name in enumerate(seen.names):
+        if name in flags:
+            silhouettes[:, c] = False
+    return silhouettes, seen, flags
 
 
 def attached_footage_views(footage, rig):

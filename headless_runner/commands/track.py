@@ -225,11 +225,12 @@ def run(args, parser):
     if args.footage:  # checked against the calibration, then decoded frame by frame: only --frames of them
         if not args.calibration and scene is None:
             parser.error("--footage needs --calibration (or a .blend with the cameras)")
-        silhouettes, rig = footage_views(args.footage, read_rig(args.calibration) if args.calibration
-                                         else rig_from_blender(scene), args.backgrounds, args.subtraction,
-                                         args.frames, args.size_policy, args.width,
-                                         progress=lambda camera, done, total: progress(
-                                             f"{camera}: background subtraction {done}/{total} frames"))
+        silhouettes, rig, flags = footage_views(
+            args.footage, read_rig(args.calibration) if args.calibration else rig_from_blender(scene),
+            args.backgrounds, args.subtraction, args.frames, args.size_policy, args.width,
+            progress=lambda camera, done, total: progress(f"{camera}: background subtraction {done}/{total} frames"))
+        for camera, why in flags.items():
+            progress(f"{camera} left out of tracking: {why} (see its silhouettes: the silhouettes command)")
     else:
         if args.synth or args.calibration:
             rig = read_rig(args.calibration, args.synth, args.width)
