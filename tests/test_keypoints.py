@@ -140,3 +140,35 @@ def test_mediapipe_finds_no_one_in_an_empty_image():
 
     pixels, confidences = MediaPipeKeypoints([[np.full((240, 320, 3), 128, np.uint8)]])[0]
     assert pixels.shape == (1, len(JOINTS), 2) and not confidences.any()
+
+
+def test_the_keypoint_detector_without_mediapipe_names_the_install_line(monkeypatch, tmp_path):
+    import sys
+
+    from addon.tracking.presets import preset
+    from addon.tracking.run import part_detector
+
+    for module in ("mediapipe", "mediapipe.python", "mediapipe.python.solutions", "mediapipe.python.solutions.pose"):
+        monkeypatch.setitem(sys.modules, module, None)  # as if the extra were not installed
+    with pytest.raises(InputError, match=r'articula\[keypoints\]'):
+        part_detector(preset("DD-HPF", SKELETON), _rig(), None, tmp_path, kind="keypoints")
+    with pytest.raises(InputError, match="unknown part detector"):
+        part_detector(preset("DD-HPF", SKELETON), _rig(), None, tmp_path, kind="sonar")
+
+
+def test_the_keypoint_detector_reads_the_rigs_footage(tmp_path):
+    pytest.importorskip("mediapipe")
+    import cv2
+
+    from addon.tracking.presets import preset
+    from addon.tracking.run import part_detector
+
+    rig = _rig()
+    for camera in rig:
+        (tmp_path / camera.name).mkdir()
+        for t in range(2):
+            black = np.zeros((camera.height, camera.width, 3), np.uint8)
+            cv2.imwrite(str(tmp_path / camera.name / f"{t:04d}.png"), black)
+    detector = part_detector(preset("DD-HPF", SKELETON), rig, None, tmp_path, frames=2, kind="keypoints")
+    found = detector.detect(1, None, None, SKELETON, None)
+    assert len(found.candidates) == 0 and found.rejected["too few agreeing views"] == 5

@@ -150,13 +150,13 @@ def joints_from_landmarks(landmarks, width, height):
     return pixels, np.clip(confidences, 0.0, 1.0)
 
 
-def _mediapipe_pose():
+def _pose_class():
+    """MediaPipe's Pose solution, or an InputError naming the install line."""
     try:
         from mediapipe.python.solutions.pose import Pose
     except ImportError as error:
-        raise InputError(f"the keypoint detector needs MediaPipe: {INSTALL}", source="keypoints",
-                         where=str(error)) from None
-    return Pose(static_image_mode=True, model_complexity=1)  # the only landmark model inside the wheel
+        raise InputError(f"the keypoint detector needs MediaPipe ({error}): {INSTALL}", source="keypoints") from None
+    return Pose
 
 
 class MediaPipeKeypoints:
@@ -165,14 +165,14 @@ class MediaPipeKeypoints:
     where no person is found has confidence 0."""
 
     def __init__(self, images):
-        self.images, self._pose = images, None
+        self.images, self._pose_type, self._pose = images, _pose_class(), None
 
     def __len__(self):
         return len(self.images)
 
     def __getitem__(self, t):
         if self._pose is None:
-            self._pose = _mediapipe_pose()
+            self._pose = self._pose_type(static_image_mode=True, model_complexity=1)  # the model inside the wheel
         pixels, confidences = [], []
         for image in self.images[t]:
             image = np.ascontiguousarray(image, dtype=np.uint8)
@@ -220,3 +220,16 @@ class KeypointPartDetector:
         found = np.isfinite(points[index]).all(axis=1)
         rejected = {"too few agreeing views": int(np.sum(~found)), "limbs with left/right swapped": len(swaps)}
         return Detections(points[index][found], inliers[:, index][:, found].sum(axis=0), rejected)
+
+
+def keypoint_part_detector(rig, footage=None, sources=None):
+    """MediaPipe keypoints of the rig's RGB footage as the detector of the detector-driven presets:
+    ``sources`` (one folder, video or image list per camera) or, from a ``footage`` folder, per camera
+    ``<footage>/<camera>`` or a video ``<footage>/<camera>.*``."""
+    from .detection import FootageFrames
+    from .observations import camera_footage
+
+    _pose_class()
+    if sources is None:
+        sources = [camera_footage(footage, name) for name in rig.names]
+    return KeypointPartDetector(rig, MediaPipeKeypoints(FootageFrames(sources, rig)))

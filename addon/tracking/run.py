@@ -20,6 +20,7 @@ import numpy as np
 from ..body.errors import InputError
 
 RENDERERS = ("capsule", "fast")
+DETECTORS = ("skin", "keypoints")  # part detectors of the detector-driven presets
 
 
 @dataclass(frozen=True)
@@ -128,19 +129,26 @@ def filter_config(skeleton, preset_name="HPF+LocalOpt", evaluations=None, mirror
     return preset(preset_name, skeleton, evaluations or EVALUATIONS, mirror_share)
 
 
-def part_detector(config, rig, skin_model, footage=None, sources=None, frames=None, name="the preset"):
-    """The multi-view skin detector of a detector-driven ``config`` (``None`` for the others): the skin
-    colour model ``skin_model`` (.npz path or model) on the RGB ``footage`` folder (one folder or video
-    per camera) or the per-camera ``sources``; ``frames``: the silhouette frames it must cover."""
+def part_detector(config, rig, skin_model, footage=None, sources=None, frames=None, name="the preset", kind="skin"):
+    """The multi-view part detector of a detector-driven ``config`` (``None`` for the others) on the RGB
+    ``footage`` folder (one folder or video per camera) or the per-camera ``sources``: ``kind`` "skin",
+    the skin colour model ``skin_model`` (.npz path or model), or "keypoints", MediaPipe Pose
+    (:mod:`addon.tracking.keypoints`, the optional extra); ``frames``: the silhouette frames it must cover."""
     from .detection import skin_part_detector
+    from .keypoints import keypoint_part_detector
 
     if not config.detector_driven:
         return None
-    if skin_model is None:
+    if kind not in DETECTORS:
+        raise InputError(f"unknown part detector {kind!r}; known: {', '.join(DETECTORS)}", source="track")
+    if kind == "skin" and skin_model is None:
         raise InputError(f"{name} is detector-driven and needs a skin colour model (.npz)", source="track")
     if footage is None and sources is None:
         raise InputError(f"{name} is detector-driven and needs RGB footage", source="track")
-    detector = skin_part_detector(rig, skin_model, footage, sources)
+    if kind == "keypoints":
+        detector = keypoint_part_detector(rig, footage, sources)
+    else:
+        detector = skin_part_detector(rig, skin_model, footage, sources)
     if frames is not None and len(detector.images) < frames:
         raise InputError(f"{len(detector.images)} RGB frames for {frames} silhouette frames",
                          source=footage or "the cameras' footage")

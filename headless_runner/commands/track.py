@@ -36,6 +36,7 @@ def register(subparsers):
     from addon.tracking.footage import SIZE_POLICIES
     from addon.tracking.observations import METHODS
     from addon.tracking.presets import preset_names
+    from addon.tracking.run import DETECTORS
 
     parser = subparsers.add_parser(
         "track", help="track the body in calibrated multi-view silhouettes or footage (layered particle filters)",
@@ -84,6 +85,10 @@ def register(subparsers):
     parser.add_argument("--checkpoint-every", type=int, default=10, help="frames between checkpoints (default 10)")
     parser.add_argument("--rgb", type=Path, help="RGB footage for the part detector of the DD-HPF presets: one folder "
                                                  "or video per camera (default: --footage, or the synth composites)")
+    parser.add_argument("--detector", choices=DETECTORS, default="skin",
+                        help="part detector of the DD-HPF presets: skin colour (--skin-model) or MediaPipe Pose "
+                             "keypoints, triangulated over the views (needs pip install \"articula[keypoints]\"; "
+                             "default %(default)s)")
     parser.add_argument("--skin-model", type=Path, help="skin colour model of the part detector (train-skin output)")
     parser.add_argument("--skin-train", type=Path,
                         help="train the skin colour model on this synth folder (saved as skin_colour.npz in --out)")
@@ -117,14 +122,16 @@ def train_skin(args, parser):
 
 
 def _detector(args, rig, config, frames):
-    """The multi-view skin detector of the detector-driven presets (None for the others)."""
+    """The multi-view part detector of the detector-driven presets (None for the others)."""
     if not config.detector_driven:
         return None
     from addon.body.errors import InputError
     from addon.tracking.run import part_detector
     from addon.tracking.skin_colour import train_from_synth
 
-    if args.skin_model:
+    if args.detector == "keypoints":
+        model = None
+    elif args.skin_model:
         model = args.skin_model
     elif args.skin_train:
         model = train_from_synth(args.skin_train)
@@ -134,10 +141,10 @@ def _detector(args, rig, config, frames):
                          source="track")
     footage = args.rgb or args.footage
     if footage:
-        return part_detector(config, rig, model, footage, frames=frames)
+        return part_detector(config, rig, model, footage, frames=frames, kind=args.detector)
     if args.synth:
         return part_detector(config, rig, model, sources=[args.synth / name / "composite" for name in rig.names],
-                             frames=frames)
+                             frames=frames, kind=args.detector)
     raise InputError("the detector-driven presets need RGB footage: --rgb, --footage or --synth", source="track")
 
 
