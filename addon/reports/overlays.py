@@ -65,7 +65,8 @@ def track_overlay(track, rig, skeleton, truth_joints=None):
     frames = len(track["spread_mm"])
     flagged = {}
     for reason, found in review_frames(track["observed"][:frames], track["mirrored_mass"][:frames],
-                                       track["survival"][:frames]).items():
+                                       track["survival"][:frames],
+                                       *(track[k][:frames] if k in track else None for k in ("lost", "recovered"))).items():
         for frame in found:
             flagged.setdefault(frame, []).append(reason)
     errors = None

@@ -68,7 +68,7 @@ def standing_poses(skeleton, bone_lengths, centre, floor, headings=HEADINGS):
 
 
 def estimate_first_pose(silhouettes, rig, skeleton, renderer, config, near=None, refine_passes=5, keep=3, seed=0,
-                        voxel=0.03, estimate_lengths=False):
+                        voxel=0.03, estimate_lengths=False, bone_lengths=None, floor=None):
     """A :class:`FirstPose` from one frame's silhouettes (C×H×W) seen through ``rig``.
 
     ``renderer`` draws model silhouettes (the tracker's); ``config`` is the filter configuration
@@ -76,19 +76,22 @@ def estimate_first_pose(silhouettes, rig, skeleton, renderer, config, near=None,
     ``refine_passes`` times per kept hypothesis (``estimate_lengths``: the lengths refined too,
     from the height-scaled default — off by default: on a walk take it moved the legs 10–30 cm
     off); ``near``: (x, y) of the person to
-    track (default: the largest). Raises :class:`InputError` when no person is found.
+    track (default: the largest); ``bone_lengths``: keep these (a re-initialisation when lost,
+    :mod:`addon.tracking.recovery`) instead of the default body scaled to the hull's height.
+    Raises :class:`InputError` when no person is found.
     """
     from .track import track
 
     hull, found = people_hull(silhouettes, rig, voxel)
     k = choose_component(hull, near=near, candidates=found)
     person = hull.component(k)
-    floor = floor_height(hull, k)
+    floor = floor_height(hull, k) if floor is None else float(floor)
     height = float(person[:, 2].max() - floor)
     if not 0.9 < height < 2.4:
         raise InputError(f"the tracked component is {height:.2f} m tall: not a standing person (check the "
                          "silhouettes' contact sheet, the calibration's units and its floor)", source="first pose")
-    lengths = skeleton.default_lengths * height / standing_height(skeleton, skeleton.default_lengths)
+    lengths = (skeleton.default_lengths * height / standing_height(skeleton, skeleton.default_lengths)
+               if bone_lengths is None else np.asarray(bone_lengths, dtype=float))
     own = keep_component(silhouettes, rig, hull, k)
     likelihood = SilhouetteLikelihood(own, skeleton, lengths, renderer, rig)
     centre = person[:, :2].mean(axis=0)

@@ -106,6 +106,12 @@ def _kept(points, silhouettes, rig, tolerance, min_views):
     return (seen >= min_views) & (inside >= 2) & (inside >= seen - tolerance)
 
 
+def inside_hull(points, silhouettes, rig, tolerance=1):
+    """Whether each point (N×3) lies in the visual hull of one frame's views: at least two cameras
+    have foreground there and at most ``tolerance`` of the cameras that see it have none."""
+    return _kept(np.asarray(points, dtype=float).reshape(-1, 3), silhouettes, rig, tolerance, 2)
+
+
 def _components(points, origin, voxel):
     """26-connected components of the voxels at ``points``, relabelled largest first."""
     if not len(points):

@@ -5,7 +5,9 @@ the posterior keeps a left/right-swapped mode (:attr:`TrackResult.bimodal`), or 
 survival rate (eq. 3.10) fell below :data:`LOW_SURVIVAL` — few particles carried the weight.
 The survival-adapted presets anneal every layer to a survival target of 0.3 or 0.5 (§3.4.3),
 so there the last flag fires only where no annealing exponent reached the target; with SIR or a
-fixed schedule it marks the frames the filter nearly collapsed on.
+fixed schedule it marks the frames the filter nearly collapsed on. With recovery
+(:mod:`addon.tracking.recovery`) the frames judged lost and those re-initialised from the visual
+hull are flagged too.
 """
 
 import numpy as np
@@ -15,21 +17,25 @@ from .track import BIMODAL_MASS
 LOW_SURVIVAL = 0.1
 REASONS = {"unobserved": "no foreground in any view",
            "bimodal": "left/right ambiguity",
-           "low_survival": f"survival rate below {LOW_SURVIVAL:g}"}
+           "low_survival": f"survival rate below {LOW_SURVIVAL:g}",
+           "lost": "track lost (cost jump, model outside the visual hull or survival collapse)",
+           "recovered": "re-initialised from the visual hull"}
 
 # heat scale stops: (position 0–1, RGB): blue (certain) → cyan → green → yellow → red (uncertain)
 HEAT_STOPS = ((0.0, (0.10, 0.25, 1.00)), (0.25, (0.00, 0.80, 1.00)), (0.5, (0.15, 0.90, 0.20)),
               (0.75, (1.00, 0.85, 0.00)), (1.0, (1.00, 0.10, 0.05)))
 
 
-def review_frames(observed, mirrored_mass, survival):
+def review_frames(observed, mirrored_mass, survival, lost=None, recovered=None):
     """0-based frame indices per reason of :data:`REASONS` for the frames done (arrays of length T;
-    ``survival`` T×L)."""
+    ``survival`` T×L; ``lost``, ``recovered``: a run's recovery records, None without recovery)."""
     observed = np.asarray(observed, dtype=bool)
     survival = np.asarray(survival, dtype=float).reshape(len(observed), -1)
     return {"unobserved": np.flatnonzero(~observed).tolist(),
             "bimodal": np.flatnonzero(np.asarray(mirrored_mass) >= BIMODAL_MASS).tolist(),
-            "low_survival": np.flatnonzero(observed & (survival.min(axis=1, initial=1.0) < LOW_SURVIVAL)).tolist()}
+            "low_survival": np.flatnonzero(observed & (survival.min(axis=1, initial=1.0) < LOW_SURVIVAL)).tolist(),
+            "lost": [] if lost is None else np.flatnonzero(lost).tolist(),
+            "recovered": [] if recovered is None else np.flatnonzero(recovered).tolist()}
 
 
 def heat_colours(spread_mm, low_mm, high_mm):

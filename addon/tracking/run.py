@@ -43,7 +43,7 @@ class Body:
 
 @dataclass
 class RunSettings:
-    """The filter and how to run it: seed, first-frame length estimation, checkpoint folder."""
+    """The filter and how to run it: seed, first-frame length estimation, checkpoint folder, floor, recovery."""
 
     config: Any
     seed: int = 0
@@ -51,6 +51,7 @@ class RunSettings:
     out_dir: Path | None = None
     checkpoint_every: int = 10
     floor: float | None = 0.0  # the world's z = 0 (calibrations put the floor there); None: no floor
+    recovery: Any = None  # an addon.tracking.recovery.Recovery: re-initialise from the visual hull when lost
 
 
 @dataclass
@@ -86,7 +87,7 @@ class TrackingRun:
                      settings.config, bone_lengths=self.body.bone_lengths, seed=settings.seed,
                      estimate_lengths=settings.estimate_lengths, checkpoint=self.checkpoint,
                      checkpoint_every=settings.checkpoint_every, progress=progress, should_stop=should_stop,
-                     detector=self.detector,
+                     detector=self.detector, recovery=settings.recovery,
                      likelihood_options=None if settings.floor is None else {"floor": settings.floor})
 
     def close(self):

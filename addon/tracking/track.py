@@ -29,6 +29,7 @@ from .filter import FilterConfig, Layer, LayeredParticleFilter
 from .likelihood import SilhouetteLikelihood
 
 DETECTION_FIELDS = ("candidates", "ik_share", "ik_survival", "notes")
+RECOVERY_FIELDS = ("cost", "lost", "recovered")
 SWAP_CHAINS = ((("lelbow", "lwrist"), ("relbow", "rwrist")), (("lknee", "lankle"), ("rknee", "rankle")))
 BIMODAL_MASS = 0.2
 MAX_CANDIDATES = 8
@@ -51,7 +52,10 @@ class TrackResult:
     observations, and the posterior weight on swapped left/right limbs (``mirrored_mass``, T);
     ``frames`` were done of ``len(poses)`` (``complete`` False after a stop).  Detector-driven
     runs add ``candidates`` (T×8×3, m, NaN-padded), ``ik_share`` and ``ik_survival`` (T×L, NaN
-    for layers without IK particles) and ``notes`` (T strings: fallbacks and rejected detections)."""
+    for layers without IK particles) and ``notes`` (T strings: fallbacks and rejected detections).
+    Runs with recovery (:mod:`addon.tracking.recovery`) add the estimate's ``cost`` (T, NaN when
+    unobserved), ``lost`` (T, bit mask of the reasons it was judged lost; 0: not) and
+    ``recovered`` (T bool: re-initialised from the visual hull)."""
 
     poses: np.ndarray
     joint_positions: np.ndarray
@@ -68,6 +72,9 @@ class TrackResult:
     ik_share: np.ndarray | None = None
     ik_survival: np.ndarray | None = None
     notes: list | None = None
+    cost: np.ndarray | None = None
+    lost: np.ndarray | None = None
+    recovered: np.ndarray | None = None
 
     @classmethod
     def allocate(cls, T, skeleton, layers, bone_lengths, observed=True):
@@ -106,7 +113,8 @@ class TrackResult:
                                               "evaluations", "seconds", "observed", "mirrored_mass",
                                               "bone_lengths")} | {
             "frames": np.array(self.frames)} | {k: np.asarray(getattr(self, k), dtype=str if k == "notes" else float)
-                                                for k in DETECTION_FIELDS if getattr(self, k) is not None}
+                                                for k in DETECTION_FIELDS if getattr(self, k) is not None} | {
+            k: getattr(self, k) for k in RECOVERY_FIELDS if getattr(self, k) is not None}
 
 
 def validate_initial_pose(skeleton, pose, source="initial pose"):
@@ -192,11 +200,13 @@ def estimate_bone_lengths(skeleton, pose, likelihood, rng, particles=300, layers
     return target.lengths(estimate)[0]
 
 
-def _fingerprint(config, seed, initial_pose, n_frames, bone_lengths, detector=None, options=None):
+def _fingerprint(config, seed, initial_pose, n_frames, bone_lengths, detector=None, options=None, recovery=None):
     text = repr((config, seed, np.asarray(initial_pose).round(9).tolist(), n_frames,
                  None if bone_lengths is None else np.asarray(bone_lengths).round(9).tolist()))
     if options:  # likelihood options (the floor …): another objective is another run
         text += repr(sorted(options.items()))
+    if recovery is not None:
+        text += repr(recovery)
     if config.detector_driven:
         text += repr((config.detection_signature(), getattr(detector, "settings", type(detector).__name__)))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
@@ -204,7 +214,7 @@ def _fingerprint(config, seed, initial_pose, n_frames, bone_lengths, detector=No
 
 def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengths=None, seed=0,
           estimate_lengths=False, checkpoint=None, checkpoint_every=10, progress=None, should_stop=None,
-          likelihood_options=None, detector=None, images=None, gates=None):
+          likelihood_options=None, detector=None, images=None, gates=None, recovery=None):
     """Track a sequence of multi-view silhouettes (T×C×H×W, or any indexable of C×H×W frames).
 
     ``renderer(poses, bone_lengths, boxes)`` draws model silhouettes; ``config`` is a
@@ -220,6 +230,9 @@ def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengt
     :class:`addon.tracking.skin_colour.SkinColourModel`) as ``detector``, fused over the views by
     :class:`addon.tracking.detection.MultiViewPartDetector`.  ``gates`` overrides the assignment
     gates Υ per effector (metres).
+
+    ``recovery`` (a :class:`addon.tracking.recovery.Recovery`; None: off) judges every frame lost or
+    not from its costs and re-initialises the frame after a lost one from the visual hull.
     """
     T = len(silhouettes)
     if T == 0:
@@ -239,7 +252,8 @@ def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengt
     engine = LayeredParticleFilter(config, skeleton.lower, skeleton.upper, skeleton.mirror_permutation,
                                    skeleton.mirror_sign)
     L = len(config.layers)
-    fingerprint = _fingerprint(config, seed, initial_pose, T, None if estimate_lengths else lengths, detector, options)
+    fingerprint = _fingerprint(config, seed, initial_pose, T, None if estimate_lengths else lengths, detector, options,
+                               recovery)
     resumed = _load_checkpoint(checkpoint, fingerprint) if checkpoint else None
     if resumed is not None:
         result, particles = resumed
@@ -252,9 +266,11 @@ def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengt
             result.candidates = np.full((T, MAX_CANDIDATES, 3), np.nan)
             result.ik_share, result.ik_survival = np.full((T, L), np.nan), np.full((T, L), np.nan)
             result.notes = [""] * T
+        if recovery is not None:
+            result.cost, result.lost, result.recovered = np.full(T, np.nan), np.zeros(T, dtype=int), np.zeros(T, bool)
         particles = engine.initial_set(initial_pose, np.random.default_rng([seed, 0, 0]), spread=0.5)
     frames = SilhouetteFrames(silhouettes, skeleton, renderer, rig, options, config, result, initial_pose, detector,
-                              gates, progress)
+                              gates, progress, None if recovery is None else Recoverer(recovery, engine, seed))
 
     def save(t, particles, stopped):
         if stopped or (t + 1) % checkpoint_every == 0 or t + 1 == T:
@@ -313,14 +329,16 @@ def run_sequence(engine, model, result, skeleton, particles, seed, should_stop=N
 class SilhouetteFrames:
     """The multi-view silhouette mode as a :class:`FrameModel`: each frame's
     :class:`~addon.tracking.likelihood.SilhouetteLikelihood` and, for a detector-driven ``config``
-    with a ``detector``, its assigned detections (:class:`addon.tracking.detection.DetectionGuidance`)."""
+    with a ``detector``, its assigned detections (:class:`addon.tracking.detection.DetectionGuidance`);
+    with a :class:`Recoverer`, recovery when lost."""
 
     def __init__(self, silhouettes, skeleton, renderer, rig, options, config, result, initial_pose, detector=None,
-                 gates=None, progress=None):
+                 gates=None, progress=None, recoverer=None):
         self.silhouettes, self.skeleton, self.renderer, self.rig, self.options = (silhouettes, skeleton, renderer, rig,
                                                                                   options)
         self.config, self.result, self.initial_pose = config, result, initial_pose
-        self.detector, self.gates, self.progress = detector, gates, progress
+        self.detector, self.gates, self.progress, self.recoverer = detector, gates, progress, recoverer
+        self.likelihood = None
 
     def frame(self, t, rng, particles):
         lengths = self.result.bone_lengths
@@ -330,15 +348,54 @@ class SilhouetteFrames:
         if self.detector is not None and self.config.detector_driven and likelihood.available:
             guidance = _frame_guidance(self.detector, t, likelihood.silhouettes, self.result, self.initial_pose,
                                        self.skeleton, lengths, self.gates)
+        if self.recoverer is not None and likelihood.available:
+            particles = self.recoverer.restart(t, rng, particles, likelihood, self.result, self.renderer)
+        self.likelihood = likelihood
         return likelihood, guidance, particles
 
     def update(self, t, particles, estimate, diagnostics, guidance):
         if self.result.notes is not None:
             _record_detection(self.result, t, guidance, diagnostics)
+        if self.recoverer is not None:
+            self.recoverer.judge(t, estimate, diagnostics, self.likelihood, self.result)
 
     def done(self, t, particles):
         if self.progress is not None:
             self.progress(t + 1, len(self.result.poses), self.result)
+
+
+class Recoverer:
+    """Recovery when lost in the silhouette mode (:mod:`addon.tracking.recovery`): judges each
+    filtered frame into the result's ``cost``/``lost`` records and restarts the particle set of the
+    frame after a lost one from the visual hull (``recovered``)."""
+
+    def __init__(self, recovery, engine, seed):
+        self.recovery, self.engine, self.seed = recovery, engine, seed
+
+    def restart(self, t, rng, particles, likelihood, result, renderer):
+        """The particle set to filter frame t from: re-initialised around the hull's pose when due."""
+        from .recovery import due, reinitialise
+
+        if not due(self.recovery, t, result.lost, result.recovered):
+            return particles
+        pose = reinitialise(self.recovery, likelihood.silhouettes, likelihood.rig, likelihood.skeleton, renderer,
+                            result.bone_lengths, result.joint_positions[t - 1, 0, :2], self.seed, likelihood.floor)
+        if pose is None:
+            return particles
+        result.recovered[t] = True
+        return self.engine.initial_set(pose, rng, spread=0.5)
+
+    def judge(self, t, estimate, diagnostics, likelihood, result):
+        """Frame t's estimate cost and why it is lost (a bit mask, 0: not lost); unobserved: neither."""
+        from .recovery import lost_reasons, outside_share, reason_mask
+
+        if not diagnostics.observed:
+            return
+        result.cost[t] = float(likelihood.cost(estimate[None])[0])
+        joints = likelihood.joint_positions(estimate[None])[0]
+        reasons = lost_reasons(self.recovery, t, result.cost, result.lost, result.recovered,
+                               outside_share(joints, likelihood.silhouettes, likelihood.rig), diagnostics.survival)
+        result.lost[t] = reason_mask(reasons)
 
 
 def _frame_guidance(detector, t, silhouettes, result, initial_pose, skeleton, lengths, gates):
@@ -397,7 +454,7 @@ def _load_checkpoint(path, fingerprint):
                              "delete it or choose another path", source=path)
         fields = {k: data[k] for k in ("poses", "joint_positions", "spread_mm", "survival", "betas", "evaluations",
                                        "seconds", "observed", "mirrored_mass", "bone_lengths")}
-        fields |= {k: data[k] for k in DETECTION_FIELDS if k in data}
+        fields |= {k: data[k] for k in DETECTION_FIELDS + RECOVERY_FIELDS if k in data}
         if "notes" in fields:
             fields["notes"] = [str(note) for note in fields["notes"]]
         result = TrackResult(**fields, frames=int(data["frames"]))
@@ -417,7 +474,20 @@ def summary(result, skeleton):
         "mean_spread_mm": dict(zip(skeleton.joint_names, result.spread_mm[done].mean(axis=0).round(1).tolist())),
         "seconds_per_frame": float(result.seconds[done].mean()),
         "evaluations_per_frame": float(result.evaluations[done].mean()),
-    } | ({"detection": detection_summary(result)} if result.notes is not None else {})))
+    } | ({"detection": detection_summary(result)} if result.notes is not None else {})
+      | ({"recovery": recovery_summary(result)} if result.lost is not None else {})))
+
+
+def recovery_summary(result):
+    """Runs with recovery: the frames judged lost (and how often each reason fired), the frames
+    re-initialised from the visual hull."""
+    from .recovery import REASONS, mask_reasons
+
+    lost = result.lost[:result.frames]
+    flagged = np.flatnonzero(lost)
+    return {"lost_frames": flagged.tolist(),
+            "lost_reasons": {r: sum(r in mask_reasons(m) for m in lost[flagged]) for r in REASONS},
+            "recovered_frames": np.flatnonzero(result.recovered[:result.frames]).tolist()}
 
 
 def detection_summary(result):

@@ -47,7 +47,8 @@ from ..tracking.skin_colour import train_skin_model
 from .jobs import JobOperator
 from .panels import SidebarSubPanel
 
-REASON_ICONS = {"unobserved": "HIDE_ON", "bimodal": "MOD_MIRROR", "low_survival": "ERROR"}
+REASON_ICONS = {"unobserved": "HIDE_ON", "bimodal": "MOD_MIRROR", "low_survival": "ERROR", "lost": "CANCEL",
+                "recovered": "FILE_REFRESH"}
 MAX_LISTED = 40
 
 

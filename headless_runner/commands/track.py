@@ -80,6 +80,12 @@ def register(subparsers):
                              "%(default)s here)")
     parser.add_argument("--mirror-share", type=float, default=0.0,
                         help="share of particles with swapped left/right limbs (hierarchical presets; default 0)")
+    parser.add_argument("--no-recovery", action="store_true",
+                        help="do not re-initialise a lost track (on by default with 3 or more cameras): a frame "
+                             "whose estimate costs over 1.5 × the median of the last 10, has over 40 %% of its joints "
+                             "outside the visual hull or a layer's survival below 0.02 is lost, and the next frame "
+                             "restarts from the hull as the automatic first pose; flagged for review, listed in "
+                             "summary.json")
     parser.add_argument("--estimate-lengths", action="store_true", help="estimate bone lengths on the first frame")
     parser.add_argument("--checkpoint-every", type=int, default=10, help="frames between checkpoints (default 10)")
     parser.add_argument("--rgb", type=Path, help="RGB footage for the part detector of the DD-HPF presets: one folder "
@@ -213,6 +219,7 @@ def run(args, parser):
     from addon.blender.tracking import save_track_blend
     from addon.body.skeleton import default_skeleton
     from addon.tracking.observations import footage_views
+    from addon.tracking.recovery import Recovery, mask_reasons
     from addon.tracking.run import RunSettings, build_run, filter_config, read_rig, scaled_rig
     from addon.tracking.synth import read_ground_truth
     from addon.tracking.track import write_outputs
@@ -247,7 +254,8 @@ def run(args, parser):
     args.out.mkdir(parents=True, exist_ok=True)
     detector = _detector(args, rig, config, len(silhouettes))
     settings = RunSettings(config, seed=args.seed, estimate_lengths=args.estimate_lengths, out_dir=args.out,
-                           checkpoint_every=args.checkpoint_every, floor=args.floor)
+                           checkpoint_every=args.checkpoint_every, floor=args.floor,
+                           recovery=None if args.no_recovery or len(rig) < 3 else Recovery())
     tracking = build_run(rig, silhouettes, skeleton, pose, settings, bone_lengths=lengths,
                          renderer=_renderer(args.renderer), workers=args.workers, detector=detector)
 
@@ -260,6 +268,10 @@ def run(args, parser):
             line += f", error {error:.0f} mm"
         if not result.observed[t]:
             line += " (no foreground: prediction kept)"
+        if result.lost is not None and result.recovered[t]:
+            line += " (re-initialised from the visual hull)"
+        if result.lost is not None and result.lost[t]:
+            line += f" (lost: {', '.join(mask_reasons(result.lost[t]))})"
         if result.bimodal[t]:
             line += f" (bimodal: {result.mirrored_mass[t]:.0%} of the weight on swapped limbs)"
         if result.notes is not None:

@@ -1,0 +1,113 @@
+"""Recovery when lost: tell a lost track from its costs and re-initialise it from the visual hull.
+
+A layered filter follows the posterior only near the previous estimate (§3.4.2); once the
+particles have left the body — a limb missing from the silhouettes for a while, a fast motion —
+the annealed layers cannot pull them back. A frame is judged *lost* (:func:`lost_reasons`) when
+
+* the cost of its estimate (eq. 3.27) rises well above its recent level: more than
+  :attr:`Recovery.cost_ratio` times the median of the last :attr:`Recovery.window` frames that
+  were not lost (a frame just re-initialised counts, so a lasting change of level is accepted);
+* the model leaves the visual hull: more than :attr:`Recovery.hull_share` of its joints lie
+  outside the hull of the frame's views (:func:`addon.tracking.hull.inside_hull`);
+* survival collapses: a layer's survival rate (eq. 3.10) falls below :attr:`Recovery.survival`.
+
+The frame after a lost one is re-initialised as the automatic first pose does
+(:func:`addon.tracking.first_pose.estimate_first_pose`: hull, standing hypotheses, filter
+refinement), keeping the current bone lengths, at most once every :attr:`Recovery.cooldown`
+frames. Everything is read from the result's per-frame records, so a resumed run decides as an
+uninterrupted one; a run that is never lost is filtered exactly as without recovery.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..body.errors import InputError
+from .hull import inside_hull
+
+REASONS = ("cost", "hull", "survival")
+
+
+@dataclass(frozen=True)
+class Recovery:
+    """When a track counts as lost, and how it is re-initialised (module docstring).
+
+    ``evaluations``, ``refine_passes`` and ``keep`` size the re-initialisation's HPF refinement
+    (as the command's first pose: 2500 evaluations, 5 passes, the 3 best headings)."""
+
+    cost_ratio: float = 1.5
+    window: int = 10
+    min_history: int = 3
+    hull_share: float = 0.4
+    survival: float = 0.02
+    cooldown: int = 3
+    evaluations: int = 2500
+    refine_passes: int = 5
+    keep: int = 3
+
+    def __post_init__(self):
+        if not (self.cost_ratio > 1 and 0 < self.hull_share <= 1 and 0 <= self.survival < 1
+                and self.window >= self.min_history >= 1 and self.cooldown >= 1 and self.evaluations > 0
+                and self.refine_passes >= 1 and self.keep >= 1):
+            raise InputError("cost_ratio > 1, 0 < hull_share ≤ 1, 0 ≤ survival < 1, window ≥ min_history ≥ 1, "
+                             "cooldown, evaluations, refine_passes and keep ≥ 1 expected", source="recovery")
+
+
+def recent_level(costs, lost, recovered, t, window):
+    """The median estimate cost of the last ``window`` frames before ``t`` that were not lost or were
+    re-initialised, and how many there were (NaN costs — unobserved frames — left out)."""
+    usable = np.flatnonzero(((np.asarray(lost[:t]) == 0) | recovered[:t]) & np.isfinite(costs[:t]))[-window:]
+    return (float(np.median(costs[usable])) if len(usable) else np.nan), len(usable)
+
+
+def lost_reasons(recovery, t, costs, lost, recovered, outside_share, survival):
+    """Why frame ``t`` is lost (a subset of :data:`REASONS`; empty: not lost), from the result's
+    records: estimate costs, lost (reason bit masks) and recovered flags (T,), the share of the estimate's joints
+    outside the hull and the frame's survival rates per layer."""
+    reasons = []
+    level, history = recent_level(costs, lost, recovered, t, recovery.window)
+    if history >= recovery.min_history and costs[t] > recovery.cost_ratio * level:
+        reasons.append("cost")
+    if outside_share > recovery.hull_share:
+        reasons.append("hull")
+    if np.min(survival) < recovery.survival:
+        reasons.append("survival")
+    return reasons
+
+
+def reason_mask(reasons):
+    """The reasons as a bit mask (bit k: :data:`REASONS`[k]); 0: not lost."""
+    return sum(1 << REASONS.index(reason) for reason in reasons)
+
+
+def mask_reasons(mask):
+    """The reasons of a bit mask of :func:`reason_mask`."""
+    return [reason for k, reason in enumerate(REASONS) if int(mask) >> k & 1]
+
+
+def outside_share(joints, silhouettes, rig):
+    """The share of joints (J×3) outside the visual hull of one frame's views (one view may miss)."""
+    return float(np.mean(~inside_hull(joints, silhouettes, rig)))
+
+
+def due(recovery, t, lost, recovered):
+    """Whether frame ``t`` is re-initialised: the frame before was lost and none of the last
+    ``cooldown`` frames was re-initialised."""
+    return t > 0 and lost[t - 1] != 0 and not recovered[max(0, t - recovery.cooldown):t].any()
+
+
+def reinitialise(recovery, silhouettes, rig, skeleton, renderer, bone_lengths, near, seed, floor=None):
+    """A pose (D,) for one frame's views (C×H×W) found as the automatic first pose, at ``bone_lengths``,
+    for the person nearest ``near`` (x, y), over ``floor`` (the run's; None: the hull's); None when
+    the hull holds no standing person."""
+    from .first_pose import estimate_first_pose
+    from .presets import preset
+
+    try:
+        found = estimate_first_pose(silhouettes, rig, skeleton, renderer,
+                                    preset("HPF", skeleton, evaluations=recovery.evaluations), near=near,
+                                    refine_passes=recovery.refine_passes, keep=recovery.keep, seed=seed,
+                                    bone_lengths=bone_lengths, floor=floor)
+    except InputError:
+        return None
+    return found.pose

@@ -1,0 +1,118 @@
+"""Recovery when lost (addon/tracking/recovery.py): the judgement from the costs, resume and
+no-change when never lost, and a synthetic take with one leg cut out of every view for 10 frames."""
+
+import numpy as np
+import pytest
+
+from addon.body.calibration_io import read_calibration
+from addon.body.cameras import default_ring
+from addon.body.errors import InputError
+from addon.body.procedural import walk
+from addon.body.skeleton import default_skeleton
+from addon.tracking.observations import silhouette_views
+from addon.tracking.presets import preset
+from addon.tracking.recovery import Recovery, due, lost_reasons, mask_reasons, reason_mask
+from addon.tracking.render import DEFAULT_CAPSULES, CapsuleRenderer
+from addon.tracking.review import review_frames
+from addon.tracking.synth import read_ground_truth
+from addon.tracking.track import summary, track
+from headless_runner.cli import main
+
+SKELETON = default_skeleton()
+LEG = ("lhip", "lknee", "lankle", "ltoe")
+LOSS = range(10, 20)
+
+
+def test_a_cost_jump_over_the_recent_level_is_lost_and_a_reinitialised_frame_sets_the_level():
+    recovery = Recovery()
+    costs = np.array([1.0, 1.1, 0.9, 1.0, 1.7, 1.4, np.nan, 1.2])
+    lost, recovered = np.zeros(8, dtype=int), np.zeros(8, dtype=bool)
+    assert lost_reasons(recovery, 4, costs, lost, recovered, 0.1, [0.3]) == ["cost"]  # 1.7 > 1.5 × median 1.0
+    assert lost_reasons(recovery, 2, costs, lost, recovered, 0.1, [0.3]) == []  # too little history
+    assert lost_reasons(recovery, 5, costs, lost, recovered, 0.5, [0.01]) == ["hull", "survival"]
+    lost[4] = reason_mask(["cost"])
+    assert mask_reasons(lost[4]) == ["cost"] and mask_reasons(reason_mask(["hull", "survival"])) == ["hull", "survival"]
+    assert due(recovery, 5, lost, recovered) and not due(recovery, 4, lost, recovered)
+    recovered[3] = True
+    assert not due(recovery, 5, lost, recovered)  # once every 3 frames at most
+    costs[5], lost[5], recovered[5] = 3.0, 1, True  # re-initialised, still dear: the new level counts
+    assert lost_reasons(Recovery(window=2, min_history=2), 7, costs, lost, recovered, 0.0, [0.3]) == []
+
+
+def test_lost_and_recovered_frames_are_flagged_for_review():
+    flags = review_frames(np.ones(4, bool), np.zeros(4), np.full((4, 2), 0.3), np.array([0, 3, 1, 0]),
+                          np.array([False, False, True, False]))
+    assert flags["lost"] == [1, 2] and flags["recovered"] == [2]
+    assert review_frames(np.ones(2, bool), np.zeros(2), np.full((2, 1), 0.3))["lost"] == []
+
+
+@pytest.mark.parametrize("bad", [{"cost_ratio": 1.0}, {"hull_share": 0.0}, {"window": 2, "min_history": 3},
+                                 {"cooldown": 0}, {"survival": 1.0}])
+def test_bad_recovery_settings_are_input_errors(bad):
+    with pytest.raises(InputError):
+        Recovery(**bad)
+
+
+def test_recovery_never_lost_changes_nothing_and_resumes_bit_identical(tmp_path):
+    rig = default_ring(4, width=160, height_px=120)
+    truth = walk(SKELETON, frames=6, fps=30)
+    renderer = CapsuleRenderer(SKELETON, rig)
+    silhouettes = renderer(truth, SKELETON.default_lengths)
+    config = preset("HPF", SKELETON, evaluations=300)
+    plain = track(silhouettes, SKELETON, rig, renderer, truth[0], config, seed=2)
+    watched = track(silhouettes, SKELETON, rig, renderer, truth[0], config, seed=2, recovery=Recovery())
+    assert not watched.lost.any() and not watched.recovered.any() and np.isfinite(watched.cost).all()
+    np.testing.assert_array_equal(watched.poses, plain.poses)
+    assert summary(watched, SKELETON)["recovery"] == {"lost_frames": [], "recovered_frames": [],
+                                                       "lost_reasons": {"cost": 0, "hull": 0, "survival": 0}}
+    checkpoint = tmp_path / "checkpoint.npz"
+    stopped = track(silhouettes, SKELETON, rig, renderer, truth[0], config, seed=2, recovery=Recovery(),
+                    checkpoint=checkpoint, should_stop=lambda: True)
+    assert stopped.frames == 1
+    resumed = track(silhouettes, SKELETON, rig, renderer, truth[0], config, seed=2, recovery=Recovery(),
+                    checkpoint=checkpoint)
+    for name in ("poses", "cost", "lost", "recovered"):
+        np.testing.assert_array_equal(getattr(resumed, name), getattr(watched, name))
+
+
+@pytest.fixture(scope="module")
+def take(tmp_path_factory):
+    """A 30-frame walk, 4 cameras at 320×240, and the same views with the left leg cut out (the
+    pixels its capsules, 1.6 × as thick, cover at the true pose) in frames 10–19."""
+    folder = tmp_path_factory.mktemp("recovery") / "take"
+    assert main(["synth", "--out", str(folder), "--actions", "walk:30", "--cameras", "4", "--width", "320",
+                 "--height", "240", "--seed", "3"]) == 0
+    rig = read_calibration(next(folder.glob("calibration.*")))
+    truth = read_ground_truth(folder)
+    views = np.array(silhouette_views(folder, rig))
+    eraser = CapsuleRenderer(SKELETON, rig, tuple((a, b, 1.6 * r) for a, b, r in DEFAULT_CAPSULES
+                                                  if a in LEG and b in LEG))
+    cut = views.copy()
+    cut[list(LOSS)] &= ~eraser.draw_joints(truth.joint_positions[list(LOSS)])
+    return rig, truth, views, cut
+
+
+def _track(take, views, recovery):
+    rig, truth = take[:2]
+    result = track(views, SKELETON, rig, CapsuleRenderer(SKELETON, rig), truth.poses[0],
+                   preset("HPF", SKELETON, evaluations=1000), bone_lengths=truth.bone_lengths, seed=1,
+                   likelihood_options={"floor": 0.0}, recovery=recovery)
+    return result, 1000 * np.linalg.norm(result.joint_positions - truth.joint_positions, axis=-1).mean(axis=1)
+
+
+@pytest.mark.slow
+def test_a_track_lost_to_a_missing_leg_comes_back_from_the_hull(take):
+    result, error = _track(take, take[3], Recovery())
+    flags = review_frames(result.observed, result.mirrored_mass, result.survival, result.lost, result.recovered)
+    assert set(LOSS) <= set(flags["lost"]) and flags["recovered"]
+    assert max(flags["lost"]) < 25 and max(flags["recovered"]) < 25
+    # measured: 35–58 mm from frame 23 on (the clean take's track: 42–81 mm)
+    assert error[25:].mean() < 80.0, error.round()
+
+
+@pytest.mark.slow
+def test_without_a_loss_no_recovery_fires(take):
+    watched, _ = _track(take, take[2], Recovery())
+    plain, _ = _track(take, take[2], None)
+    assert not watched.lost.any() and not watched.recovered.any()
+    np.testing.assert_array_equal(watched.poses, plain.poses)
