@@ -1,0 +1,75 @@
+"""Recovery when lost (addon/tracking/recovery.py) on synthetic walks (4 cameras): one limb cut out of
+every view for 10 frames (the pixels its capsules, 1.6 × as thick, cover at the true pose), tracked
+with and without recovery (HPF, the floor at z = 0, the true first pose and lengths) — MPJPE (mm)
+before, during and after the loss, frames after the loss until the error stays under the clean
+run's worst, the frames judged lost and re-initialised; the clean take too.
+
+Run: .venv/bin/python benchmarks/bench_recovery.py [--limb lleg] [--seeds 3 4] [--evaluations 1000]
+"""
+
+import argparse
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from addon.body.calibration_io import read_calibration
+from addon.body.skeleton import default_skeleton
+from addon.tracking.observations import silhouette_views
+from addon.tracking.presets import preset
+from addon.tracking.recovery import Recovery
+from addon.tracking.render import DEFAULT_CAPSULES, CapsuleRenderer
+from addon.tracking.synth import read_ground_truth
+from addon.tracking.track import track
+from headless_runner.cli import main as runner
+
+LIMBS = {"lleg": ("lhip", "lknee", "lankle", "ltoe"), "rarm": ("rshoulder", "relbow", "rwrist", "rhand")}
+START, LENGTH, FRAMES = 10, 10, 30
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--limb", choices=LIMBS, default="lleg")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[3])
+    parser.add_argument("--evaluations", type=int, default=1000)
+    args = parser.parse_args()
+    skeleton = default_skeleton()
+    loss = np.arange(START, START + LENGTH)
+    for seed in args.seeds:
+        with tempfile.TemporaryDirectory() as tmp:
+            folder = Path(tmp) / "take"
+            runner(["synth", "--out", str(folder), "--actions", f"walk:{FRAMES}", "--cameras", "4", "--width", "320",
+                    "--height", "240", "--seed", str(seed)])
+            rig = read_calibration(next(folder.glob("calibration.*")))
+            truth = read_ground_truth(folder)
+            views = np.array(silhouette_views(folder, rig))
+        limb = LIMBS[args.limb]
+        eraser = CapsuleRenderer(skeleton, rig, tuple((a, b, 1.6 * r) for a, b, r in DEFAULT_CAPSULES
+                                                      if a in limb and b in limb))
+        cut = views.copy()
+        cut[loss] &= ~eraser.draw_joints(truth.joint_positions[loss])
+        config = preset("HPF", skeleton, evaluations=args.evaluations)
+        clean_worst = None
+        for take, silhouettes in (("clean", views), (f"{args.limb} cut", cut)):
+            for recovery in (None, Recovery()):
+                result = track(silhouettes, skeleton, rig, CapsuleRenderer(skeleton, rig), truth.poses[0], config,
+                               bone_lengths=truth.bone_lengths, seed=1, likelihood_options={"floor": 0.0},
+                               recovery=recovery)
+                error = 1000 * np.linalg.norm(result.joint_positions - truth.joint_positions, axis=-1).mean(axis=1)
+                if clean_worst is None:
+                    clean_worst = float(error.max())
+                after = error[loss[-1] + 1:]
+                above = np.flatnonzero(after > clean_worst)
+                back = above[-1] + 1 if len(above) else 0  # len(after): never
+                line = (f"seed {seed} {take:>9} recovery {'on ' if recovery else 'off'}: MPJPE before "
+                        f"{error[:START].mean():5.0f}, during {error[loss].mean():5.0f}, after {after.mean():5.0f} "
+                        f"(last 5: {error[-5:].mean():4.0f}) mm; under {clean_worst:.0f} mm from "
+                        f"{back if back < len(after) else 'never'} frames after the loss on")
+                if recovery:
+                    line += (f"; lost {np.flatnonzero(result.lost).tolist()}, re-initialised "
+                             f"{np.flatnonzero(result.recovered).tolist()}")
+                print(line, flush=True)
+
+
+if __name__ == "__main__":
+    main()
