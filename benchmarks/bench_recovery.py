@@ -1,8 +1,8 @@
 """Recovery when lost (addon/tracking/recovery.py) on synthetic walks (4 cameras): one limb cut out of
 every view for 10 frames (the pixels its capsules, 1.6 × as thick, cover at the true pose), tracked
 with and without recovery (HPF, the floor at z = 0, the true first pose and lengths) — MPJPE (mm)
-before, during and after the loss, frames after the loss until the error stays under the clean
-run's worst, the frames judged lost and re-initialised; the clean take too.
+before, during and after the loss, frames after the loss until the error is under the clean
+run's mean over the same frames, the frames judged lost and re-initialised; the clean take too.
 
 Run: .venv/bin/python benchmarks/bench_recovery.py [--limb lleg] [--seeds 3 4] [--evaluations 1000]
 """
@@ -49,26 +49,25 @@ def main():
         cut = views.copy()
         cut[loss] &= ~eraser.draw_joints(truth.joint_positions[loss])
         config = preset("HPF", skeleton, evaluations=args.evaluations)
-        clean_worst = None
+        clean_after = None
         for take, silhouettes in (("clean", views), (f"{args.limb} cut", cut)):
             for recovery in (None, Recovery()):
                 result = track(silhouettes, skeleton, rig, CapsuleRenderer(skeleton, rig), truth.poses[0], config,
                                bone_lengths=truth.bone_lengths, seed=1, likelihood_options={"floor": 0.0},
                                recovery=recovery)
                 error = 1000 * np.linalg.norm(result.joint_positions - truth.joint_positions, axis=-1).mean(axis=1)
-                if clean_worst is None:
-                    clean_worst = float(error.max())
                 after = error[loss[-1] + 1:]
-                above = np.flatnonzero(after > clean_worst)
-                back = above[-1] + 1 if len(above) else 0  # len(after): never
+                if clean_after is None:
+                    clean_after = float(after.mean())
+                back = np.flatnonzero(after <= clean_after)
                 line = (f"seed {seed} {take:>9} recovery {'on ' if recovery else 'off'}: MPJPE before "
                         f"{error[:START].mean():5.0f}, during {error[loss].mean():5.0f}, after {after.mean():5.0f} "
-                        f"(last 5: {error[-5:].mean():4.0f}) mm; under {clean_worst:.0f} mm from "
-                        f"{back if back < len(after) else 'never'} frames after the loss on")
+                        f"(last 5: {error[-5:].mean():4.0f}) mm; under {clean_after:.0f} mm "
+                        f"{back[0] if len(back) else 'never'} frames after the loss")
                 if recovery:
-                    line += (f"; lost {np.flatnonzero(result.lost).tolist()}, re-initialised "
-                             f"{np.flatnonzero(result.recovered).tolist()}")
-                print(line, flush=True)
+                    line += (f"; lost {np.flatnonzero(result.lost).tolist()}, re-initialisation tried "
+                             f"{np.flatnonzero(result.attempted).tolist()}, kept {np.flatnonzero(result.recovered).tolist()}")
+                print(line + "\n  per frame: " + " ".join(f"{e:.0f}" for e in error), flush=True)
 
 
 if __name__ == "__main__":

@@ -11,7 +11,7 @@ from addon.body.procedural import walk
 from addon.body.skeleton import default_skeleton
 from addon.tracking.observations import silhouette_views
 from addon.tracking.presets import preset
-from addon.tracking.recovery import Recovery, due, lost_reasons, mask_reasons, reason_mask
+from addon.tracking.recovery import Recovery, accepted, due, lost_reasons, mask_reasons, reason_mask
 from addon.tracking.render import DEFAULT_CAPSULES, CapsuleRenderer
 from addon.tracking.review import review_frames
 from addon.tracking.synth import read_ground_truth
@@ -23,20 +23,28 @@ LEG = ("lhip", "lknee", "lankle", "ltoe")
 LOSS = range(10, 20)
 
 
-def test_a_cost_jump_over_the_recent_level_is_lost_and_a_reinitialised_frame_sets_the_level():
+def test_a_cost_jump_over_the_recent_level_is_lost_and_a_tried_frame_sets_the_level():
     recovery = Recovery()
     costs = np.array([1.0, 1.1, 0.9, 1.0, 1.7, 1.4, np.nan, 1.2])
-    lost, recovered = np.zeros(8, dtype=int), np.zeros(8, dtype=bool)
-    assert lost_reasons(recovery, 4, costs, lost, recovered, 0.1, [0.3]) == ["cost"]  # 1.7 > 1.5 × median 1.0
-    assert lost_reasons(recovery, 2, costs, lost, recovered, 0.1, [0.3]) == []  # too little history
-    assert lost_reasons(recovery, 5, costs, lost, recovered, 0.5, [0.01]) == ["hull", "survival"]
+    lost, attempted = np.zeros(8, dtype=int), np.zeros(8, dtype=bool)
+    assert lost_reasons(recovery, 4, costs, lost, attempted, 0.1, [0.3]) == ["cost"]  # 1.7 > 1.5 × median 1.0
+    assert lost_reasons(recovery, 2, costs, lost, attempted, 0.1, [0.3]) == []  # too little history
+    assert lost_reasons(recovery, 5, costs, lost, attempted, 0.5, [0.01]) == ["hull", "survival"]
     lost[4] = reason_mask(["cost"])
     assert mask_reasons(lost[4]) == ["cost"] and mask_reasons(reason_mask(["hull", "survival"])) == ["hull", "survival"]
-    assert due(recovery, 5, lost, recovered) and not due(recovery, 4, lost, recovered)
-    recovered[3] = True
-    assert not due(recovery, 5, lost, recovered)  # once every 3 frames at most
-    costs[5], lost[5], recovered[5] = 3.0, 1, True  # re-initialised, still dear: the new level counts
-    assert lost_reasons(Recovery(window=2, min_history=2), 7, costs, lost, recovered, 0.0, [0.3]) == []
+    recovered = np.zeros(8, dtype=bool)
+    assert due(recovery, 5, lost, attempted, recovered) and not due(recovery, 4, lost, attempted, recovered)
+    assert due(recovery, 6, lost, attempted, recovered)  # the loss has just ended, nothing kept
+    assert accepted(recovery, 1.4, 2.0, costs, lost, attempted, 5)
+    assert not accepted(recovery, 1.6, 2.0, costs, lost, attempted, 5)  # over 1.5 × the level
+    assert not accepted(recovery, 1.4, 1.3, costs, lost, attempted, 5)  # the track does better
+    assert accepted(recovery, 9.0, 10.0, costs, lost, attempted, 0)  # no level yet
+    recovered[5] = True
+    assert not due(recovery, 6, lost, attempted, recovered)
+    attempted[3] = True
+    assert not due(recovery, 5, lost, attempted, recovered)  # once every 3 frames at most
+    costs[5], lost[5], attempted[5] = 3.0, 1, True  # tried, still dear: the new level counts
+    assert lost_reasons(Recovery(window=2, min_history=2), 7, costs, lost, attempted, 0.0, [0.3]) == []
 
 
 def test_lost_and_recovered_frames_are_flagged_for_review():
@@ -61,9 +69,9 @@ def test_recovery_never_lost_changes_nothing_and_resumes_bit_identical(tmp_path)
     config = preset("HPF", SKELETON, evaluations=300)
     plain = track(silhouettes, SKELETON, rig, renderer, truth[0], config, seed=2)
     watched = track(silhouettes, SKELETON, rig, renderer, truth[0], config, seed=2, recovery=Recovery())
-    assert not watched.lost.any() and not watched.recovered.any() and np.isfinite(watched.cost).all()
+    assert not watched.lost.any() and not watched.attempted.any() and np.isfinite(watched.cost).all()
     np.testing.assert_array_equal(watched.poses, plain.poses)
-    assert summary(watched, SKELETON)["recovery"] == {"lost_frames": [], "recovered_frames": [],
+    assert summary(watched, SKELETON)["recovery"] == {"lost_frames": [], "attempted_frames": [], "recovered_frames": [],
                                                        "lost_reasons": {"cost": 0, "hull": 0, "survival": 0}}
     checkpoint = tmp_path / "checkpoint.npz"
     stopped = track(silhouettes, SKELETON, rig, renderer, truth[0], config, seed=2, recovery=Recovery(),
@@ -71,7 +79,7 @@ def test_recovery_never_lost_changes_nothing_and_resumes_bit_identical(tmp_path)
     assert stopped.frames == 1
     resumed = track(silhouettes, SKELETON, rig, renderer, truth[0], config, seed=2, recovery=Recovery(),
                     checkpoint=checkpoint)
-    for name in ("poses", "cost", "lost", "recovered"):
+    for name in ("poses", "cost", "lost", "attempted", "recovered"):
         np.testing.assert_array_equal(getattr(resumed, name), getattr(watched, name))
 
 
@@ -114,5 +122,5 @@ def test_a_track_lost_to_a_missing_leg_comes_back_from_the_hull(take):
 def test_without_a_loss_no_recovery_fires(take):
     watched, _ = _track(take, take[2], Recovery())
     plain, _ = _track(take, take[2], None)
-    assert not watched.lost.any() and not watched.recovered.any()
+    assert not watched.lost.any() and not watched.attempted.any()
     np.testing.assert_array_equal(watched.poses, plain.poses)

@@ -103,6 +103,8 @@ def test_headless_track_on_a_synth_folder(tmp_path, capsys):
     assert "frame 3/3" in log and "mean joint error" in log
     summary = json.loads((out / "summary.json").read_text())
     assert summary["frames"] == 3 and summary["complete"]
+    assert set(summary["recovery"]) == {"lost_frames", "lost_reasons", "attempted_frames",
+                                          "recovered_frames"}  # on with ≥ 3 cameras
     assert (out / "track.blend").exists() and (out / "spread.csv").exists()
     # the checkpoint resumes: a second run tracks nothing new and gives the same joints
     before = (out / "joints.csv").read_text()
@@ -115,8 +117,9 @@ def test_headless_track_on_a_synth_folder(tmp_path, capsys):
     info = json.loads((synth / "ground_truth.json").read_text())
     plain = ["track", "--calibration", str(synth / info["calibration"]["file"]), "--silhouettes", str(synth),
              "--init-pose", str(synth / "ground_truth.npz"), "--out", str(tmp_path / "t3"), "--evaluations", "100",
-             "--preset", "HPF", "--no-blend"]
+             "--preset", "HPF", "--no-blend", "--no-recovery"]
     assert main(plain) == 0
+    assert "recovery" not in json.loads((tmp_path / "t3" / "summary.json").read_text())
     (synth / "cam_7").mkdir()
     assert main(plain) == 2
     assert "paths for cameras without calibration: cam_7" in capsys.readouterr().err

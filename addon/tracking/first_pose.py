@@ -77,8 +77,9 @@ def estimate_first_pose(silhouettes, rig, skeleton, renderer, config, near=None,
     from the height-scaled default — off by default: on a walk take it moved the legs 10–30 cm
     off); ``near``: (x, y) of the person to
     track (default: the largest); ``bone_lengths``: keep these (a re-initialisation when lost,
-    :mod:`addon.tracking.recovery`) instead of the default body scaled to the hull's height.
-    Raises :class:`InputError` when no person is found.
+    :mod:`addon.tracking.recovery`) instead of the default body scaled to the hull's height;
+    ``floor``: its height when known (default: under the chosen component — wrong when the
+    silhouettes cut the person in two). Raises :class:`InputError` when no person is found.
     """
     from .track import track
 

@@ -6,7 +6,8 @@ the annealed layers cannot pull them back. A frame is judged *lost* (:func:`lost
 
 * the cost of its estimate (eq. 3.27) rises well above its recent level: more than
   :attr:`Recovery.cost_ratio` times the median of the last :attr:`Recovery.window` frames that
-  were not lost (a frame just re-initialised counts, so a lasting change of level is accepted);
+  were not lost (a frame where a re-initialisation was tried counts, so a lasting change of level
+  is accepted);
 * the model leaves the visual hull: more than :attr:`Recovery.hull_share` of its joints lie
   outside the hull of the frame's views (:func:`addon.tracking.hull.inside_hull`);
 * survival collapses: a layer's survival rate (eq. 3.10) falls below :attr:`Recovery.survival`.
@@ -14,7 +15,10 @@ the annealed layers cannot pull them back. A frame is judged *lost* (:func:`lost
 The frame after a lost one is re-initialised as the automatic first pose does
 (:func:`addon.tracking.first_pose.estimate_first_pose`: hull, standing hypotheses, filter
 refinement), keeping the current bone lengths, at most once every :attr:`Recovery.cooldown`
-frames. Everything is read from the result's per-frame records, so a resumed run decides as an
+frames, and once more when a loss ends with none kept (:func:`due`). The new pose is kept only
+where it costs less than the last estimate and brings the cost back under the lost threshold
+(:func:`accepted`): where it does not, the views themselves are likely at fault (a limb missing
+from the silhouettes) and the track goes on as it was. Everything is read from the result's per-frame records, so a resumed run decides as an
 uninterrupted one; a run that is never lost is filtered exactly as without recovery.
 """
 
@@ -53,19 +57,19 @@ class Recovery:
                              "cooldown, evaluations, refine_passes and keep ≥ 1 expected", source="recovery")
 
 
-def recent_level(costs, lost, recovered, t, window):
-    """The median estimate cost of the last ``window`` frames before ``t`` that were not lost or were
-    re-initialised, and how many there were (NaN costs — unobserved frames — left out)."""
-    usable = np.flatnonzero(((np.asarray(lost[:t]) == 0) | recovered[:t]) & np.isfinite(costs[:t]))[-window:]
+def recent_level(costs, lost, attempted, t, window):
+    """The median estimate cost of the last ``window`` frames before ``t`` that were not lost or where a
+    re-initialisation was tried, and how many there were (NaN costs — unobserved frames — left out)."""
+    usable = np.flatnonzero(((np.asarray(lost[:t]) == 0) | attempted[:t]) & np.isfinite(costs[:t]))[-window:]
     return (float(np.median(costs[usable])) if len(usable) else np.nan), len(usable)
 
 
-def lost_reasons(recovery, t, costs, lost, recovered, outside_share, survival):
+def lost_reasons(recovery, t, costs, lost, attempted, outside_share, survival):
     """Why frame ``t`` is lost (a subset of :data:`REASONS`; empty: not lost), from the result's
-    records: estimate costs, lost (reason bit masks) and recovered flags (T,), the share of the estimate's joints
+    records: estimate costs, lost (reason bit masks) and re-initialisation tried (T,), the share of the estimate's joints
     outside the hull and the frame's survival rates per layer."""
     reasons = []
-    level, history = recent_level(costs, lost, recovered, t, recovery.window)
+    level, history = recent_level(costs, lost, attempted, t, recovery.window)
     if history >= recovery.min_history and costs[t] > recovery.cost_ratio * level:
         reasons.append("cost")
     if outside_share > recovery.hull_share:
@@ -90,10 +94,26 @@ def outside_share(joints, silhouettes, rig):
     return float(np.mean(~inside_hull(joints, silhouettes, rig)))
 
 
-def due(recovery, t, lost, recovered):
-    """Whether frame ``t`` is re-initialised: the frame before was lost and none of the last
-    ``cooldown`` frames was re-initialised."""
-    return t > 0 and lost[t - 1] != 0 and not recovered[max(0, t - recovery.cooldown):t].any()
+def due(recovery, t, lost, attempted, recovered):
+    """Whether a re-initialisation is tried at frame ``t``: the frame before was lost and none was
+    tried in the last ``cooldown`` frames, or a loss has just ended with none kept (the views are
+    whole again; the filter may still hold a wrong pose)."""
+    if t == 0:
+        return False
+    if lost[t - 1] != 0:
+        return not attempted[max(0, t - recovery.cooldown):t].any()
+    if t == 1 or lost[t - 2] == 0:
+        return False
+    kept = np.flatnonzero(lost[:t - 1] == 0)
+    return not recovered[kept[-1] + 1 if len(kept) else 0:t].any()
+
+
+def accepted(recovery, cost, current, costs, lost, attempted, t):
+    """Whether a re-initialised pose of frame ``t`` costing ``cost`` is kept: below the cost of the
+    ``current`` estimate (the last one, on this frame) and under :attr:`Recovery.cost_ratio` times
+    the recent level (any level while there is none yet)."""
+    level, _ = recent_level(costs, lost, attempted, t, recovery.window)
+    return cost < current and not cost > recovery.cost_ratio * level
 
 
 def reinitialise(recovery, silhouettes, rig, skeleton, renderer, bone_lengths, near, seed, floor=None):

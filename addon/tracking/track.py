@@ -29,7 +29,7 @@ from .filter import FilterConfig, Layer, LayeredParticleFilter
 from .likelihood import SilhouetteLikelihood
 
 DETECTION_FIELDS = ("candidates", "ik_share", "ik_survival", "notes")
-RECOVERY_FIELDS = ("cost", "lost", "recovered")
+RECOVERY_FIELDS = ("cost", "lost", "attempted", "recovered")
 SWAP_CHAINS = ((("lelbow", "lwrist"), ("relbow", "rwrist")), (("lknee", "lankle"), ("rknee", "rankle")))
 BIMODAL_MASS = 0.2
 MAX_CANDIDATES = 8
@@ -54,8 +54,8 @@ class TrackResult:
     runs add ``candidates`` (T×8×3, m, NaN-padded), ``ik_share`` and ``ik_survival`` (T×L, NaN
     for layers without IK particles) and ``notes`` (T strings: fallbacks and rejected detections).
     Runs with recovery (:mod:`addon.tracking.recovery`) add the estimate's ``cost`` (T, NaN when
-    unobserved), ``lost`` (T, bit mask of the reasons it was judged lost; 0: not) and
-    ``recovered`` (T bool: re-initialised from the visual hull)."""
+    unobserved), ``lost`` (T, bit mask of the reasons it was judged lost; 0: not), ``attempted``
+    (T bool: a re-initialisation from the visual hull was tried) and ``recovered`` (T bool: kept)."""
 
     poses: np.ndarray
     joint_positions: np.ndarray
@@ -74,6 +74,7 @@ class TrackResult:
     notes: list | None = None
     cost: np.ndarray | None = None
     lost: np.ndarray | None = None
+    attempted: np.ndarray | None = None
     recovered: np.ndarray | None = None
 
     @classmethod
@@ -267,7 +268,8 @@ def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengt
             result.ik_share, result.ik_survival = np.full((T, L), np.nan), np.full((T, L), np.nan)
             result.notes = [""] * T
         if recovery is not None:
-            result.cost, result.lost, result.recovered = np.full(T, np.nan), np.zeros(T, dtype=int), np.zeros(T, bool)
+            result.cost, result.lost = np.full(T, np.nan), np.zeros(T, dtype=int)
+            result.attempted, result.recovered = np.zeros(T, bool), np.zeros(T, bool)
         particles = engine.initial_set(initial_pose, np.random.default_rng([seed, 0, 0]), spread=0.5)
     frames = SilhouetteFrames(silhouettes, skeleton, renderer, rig, options, config, result, initial_pose, detector,
                               gates, progress, None if recovery is None else Recoverer(recovery, engine, seed))
@@ -367,20 +369,25 @@ class SilhouetteFrames:
 class Recoverer:
     """Recovery when lost in the silhouette mode (:mod:`addon.tracking.recovery`): judges each
     filtered frame into the result's ``cost``/``lost`` records and restarts the particle set of the
-    frame after a lost one from the visual hull (``recovered``)."""
+    frame after a lost one from the visual hull (``attempted``; ``recovered`` where kept)."""
 
     def __init__(self, recovery, engine, seed):
         self.recovery, self.engine, self.seed = recovery, engine, seed
 
     def restart(self, t, rng, particles, likelihood, result, renderer):
-        """The particle set to filter frame t from: re-initialised around the hull's pose when due."""
-        from .recovery import due, reinitialise
+        """The particle set to filter frame t from: re-initialised around the hull's pose when due and
+        accepted (:func:`addon.tracking.recovery.accepted`)."""
+        from .recovery import accepted, due, reinitialise
 
-        if not due(self.recovery, t, result.lost, result.recovered):
+        if not due(self.recovery, t, result.lost, result.attempted, result.recovered):
             return particles
+        result.attempted[t] = True
         pose = reinitialise(self.recovery, likelihood.silhouettes, likelihood.rig, likelihood.skeleton, renderer,
                             result.bone_lengths, result.joint_positions[t - 1, 0, :2], self.seed, likelihood.floor)
         if pose is None:
+            return particles
+        cost, current = likelihood.cost(np.stack([pose, result.poses[t - 1]]))
+        if not accepted(self.recovery, cost, current, result.cost, result.lost, result.attempted, t):
             return particles
         result.recovered[t] = True
         return self.engine.initial_set(pose, rng, spread=0.5)
@@ -393,7 +400,7 @@ class Recoverer:
             return
         result.cost[t] = float(likelihood.cost(estimate[None])[0])
         joints = likelihood.joint_positions(estimate[None])[0]
-        reasons = lost_reasons(self.recovery, t, result.cost, result.lost, result.recovered,
+        reasons = lost_reasons(self.recovery, t, result.cost, result.lost, result.attempted,
                                outside_share(joints, likelihood.silhouettes, likelihood.rig), diagnostics.survival)
         result.lost[t] = reason_mask(reasons)
 
@@ -479,14 +486,15 @@ def summary(result, skeleton):
 
 
 def recovery_summary(result):
-    """Runs with recovery: the frames judged lost (and how often each reason fired), the frames
-    re-initialised from the visual hull."""
+    """Runs with recovery: the frames judged lost (and how often each reason fired), the frames where a
+    re-initialisation from the visual hull was tried and where it was kept."""
     from .recovery import REASONS, mask_reasons
 
     lost = result.lost[:result.frames]
     flagged = np.flatnonzero(lost)
     return {"lost_frames": flagged.tolist(),
             "lost_reasons": {r: sum(r in mask_reasons(m) for m in lost[flagged]) for r in REASONS},
+            "attempted_frames": np.flatnonzero(result.attempted[:result.frames]).tolist(),
             "recovered_frames": np.flatnonzero(result.recovered[:result.frames]).tolist()}
 
 

@@ -268,8 +268,9 @@ def run(args, parser):
             line += f", error {error:.0f} mm"
         if not result.observed[t]:
             line += " (no foreground: prediction kept)"
-        if result.lost is not None and result.recovered[t]:
-            line += " (re-initialised from the visual hull)"
+        if result.lost is not None and result.attempted[t]:
+            line += " (re-initialised from the visual hull)" if result.recovered[t] else \
+                " (the visual hull's pose did no better: track kept)"
         if result.lost is not None and result.lost[t]:
             line += f" (lost: {', '.join(mask_reasons(result.lost[t]))})"
         if result.bimodal[t]:
