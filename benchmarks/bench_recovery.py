@@ -1,10 +1,10 @@
 """Recovery when lost (addon/tracking/recovery.py) on synthetic walks (4 cameras): one limb cut out of
 every view for 10 frames (the pixels its capsules, 1.6 × as thick, cover at the true pose), tracked
-with and without recovery (HPF, the floor at z = 0, the true first pose and lengths) — MPJPE (mm)
+with and without recovery (HPF, the floor at z = 0 unless --no-floor, the true first pose and lengths) — MPJPE (mm)
 before, during and after the loss, frames after the loss until the error is under the clean
 run's mean over the same frames, the frames judged lost and re-initialised; the clean take too.
 
-Run: .venv/bin/python benchmarks/bench_recovery.py [--limb lleg] [--seeds 3 4] [--evaluations 1000]
+Run: .venv/bin/python benchmarks/bench_recovery.py [--limb lleg] [--seeds 3 4] [--evaluations 1000] [--no-floor]
 """
 
 import argparse
@@ -32,6 +32,7 @@ def main():
     parser.add_argument("--limb", choices=LIMBS, default="lleg")
     parser.add_argument("--seeds", type=int, nargs="+", default=[3])
     parser.add_argument("--evaluations", type=int, default=1000)
+    parser.add_argument("--no-floor", action="store_true", help="no floor term in the likelihood (track --floor none)")
     args = parser.parse_args()
     skeleton = default_skeleton()
     loss = np.arange(START, START + LENGTH)
@@ -53,7 +54,7 @@ def main():
         for take, silhouettes in (("clean", views), (f"{args.limb} cut", cut)):
             for recovery in (None, Recovery()):
                 result = track(silhouettes, skeleton, rig, CapsuleRenderer(skeleton, rig), truth.poses[0], config,
-                               bone_lengths=truth.bone_lengths, seed=1, likelihood_options={"floor": 0.0},
+                               bone_lengths=truth.bone_lengths, seed=1, likelihood_options=None if args.no_floor else {"floor": 0.0},
                                recovery=recovery)
                 error = 1000 * np.linalg.norm(result.joint_positions - truth.joint_positions, axis=-1).mean(axis=1)
                 after = error[loss[-1] + 1:]

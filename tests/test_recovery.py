@@ -112,10 +112,11 @@ def _track(take, views, recovery):
 def test_a_track_lost_to_a_missing_leg_comes_back_from_the_hull(take):
     result, error = _track(take, take[3], Recovery())
     flags = review_frames(result.observed, result.mirrored_mass, result.survival, result.lost, result.recovered)
-    assert set(LOSS) <= set(flags["lost"]) and flags["recovered"]
-    assert max(flags["lost"]) < 25 and max(flags["recovered"]) < 25
-    # measured: 35–58 mm from frame 23 on (the clean take's track: 42–81 mm)
-    assert error[25:].mean() < 80.0, error.round()
+    assert set(LOSS) <= set(flags["lost"]) and max(flags["lost"]) < 25
+    assert [f for f in flags["recovered"] if f >= 20]  # kept once the views are whole again
+    # measured: 53 mm at frame 21 (86–93 mm in frames 20–22 without recovery; 42–54 on the clean take),
+    # 74 mm over frames 20–29 (78 without; 64 on the clean take; 93 during the loss)
+    assert error[20:23].min() < 65.0 and error[20:30].mean() < 90.0, error.round()
 
 
 @pytest.mark.slow

@@ -27,6 +27,7 @@ from .hull import choose_component, floor_height, keep_component, people_hull
 from .likelihood import SilhouetteLikelihood
 
 HEADINGS = np.deg2rad(np.arange(0, 360, 30))
+MAX_TURN = np.deg2rad(75)
 
 
 @dataclass
@@ -67,8 +68,15 @@ def standing_poses(skeleton, bone_lengths, centre, floor, headings=HEADINGS):
     return skeleton.clip_to_limits(np.array(poses))
 
 
+def _hip_lines(skeleton, poses, bone_lengths):
+    """Unit left-to-right hip directions over the floor (N×2) of poses (N×D): the facing, turned 90°."""
+    joints = skeleton.joint_positions(poses, bone_lengths)
+    line = joints[:, skeleton.joint_index["rhip"], :2] - joints[:, skeleton.joint_index["lhip"], :2]
+    return line / np.maximum(np.linalg.norm(line, axis=1, keepdims=True), 1e-9)
+
+
 def estimate_first_pose(silhouettes, rig, skeleton, renderer, config, near=None, refine_passes=5, keep=3, seed=0,
-                        voxel=0.03, estimate_lengths=False, bone_lengths=None, floor=None):
+                        voxel=0.03, estimate_lengths=False, bone_lengths=None, floor=None, facing=None):
     """A :class:`FirstPose` from one frame's silhouettes (C×H×W) seen through ``rig``.
 
     ``renderer`` draws model silhouettes (the tracker's); ``config`` is the filter configuration
@@ -79,7 +87,9 @@ def estimate_first_pose(silhouettes, rig, skeleton, renderer, config, near=None,
     track (default: the largest); ``bone_lengths``: keep these (a re-initialisation when lost,
     :mod:`addon.tracking.recovery`) instead of the default body scaled to the hull's height;
     ``floor``: its height when known (default: under the chosen component — wrong when the
-    silhouettes cut the person in two). Raises :class:`InputError` when no person is found.
+    silhouettes cut the person in two); ``facing``: a pose (D,) whose facing to keep to — only the
+    hypotheses turned less than :data:`MAX_TURN` from it (a re-initialisation: silhouettes leave front
+    and back ambiguous, and a body does not turn round while lost for a few frames). Raises :class:`InputError` when no person is found.
     """
     from .track import track
 
@@ -97,8 +107,12 @@ def estimate_first_pose(silhouettes, rig, skeleton, renderer, config, near=None,
     likelihood = SilhouetteLikelihood(own, skeleton, lengths, renderer, rig)
     centre = person[:, :2].mean(axis=0)
     hypotheses = standing_poses(skeleton, lengths, centre, floor)
-    costs = likelihood.cost(hypotheses)
     headings = np.tile(HEADINGS, len(hypotheses) // len(HEADINGS))
+    if facing is not None:
+        hips = _hip_lines(skeleton, np.vstack([np.asarray(facing, dtype=float)[None], hypotheses]), lengths)
+        near_facing = hips[1:] @ hips[0] > np.cos(MAX_TURN)
+        hypotheses, headings = hypotheses[near_facing], headings[near_facing]
+    costs = likelihood.cost(hypotheses)
     chosen, used = [], set()
     for index in np.argsort(costs):  # the best few of different headings
         if headings[index] not in used:

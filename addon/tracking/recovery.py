@@ -14,7 +14,7 @@ the annealed layers cannot pull them back. A frame is judged *lost* (:func:`lost
 
 The frame after a lost one is re-initialised as the automatic first pose does
 (:func:`addon.tracking.first_pose.estimate_first_pose`: hull, standing hypotheses, filter
-refinement), keeping the current bone lengths, at most once every :attr:`Recovery.cooldown`
+refinement), keeping the current bone lengths and the facing before the loss, at most once every :attr:`Recovery.cooldown`
 frames, and once more when a loss ends with none kept (:func:`due`). The new pose is kept only
 where it costs less than the last estimate and brings the cost back under the lost threshold
 (:func:`accepted`): where it does not, the views themselves are likely at fault (a limb missing
@@ -116,10 +116,11 @@ def accepted(recovery, cost, current, costs, lost, attempted, t):
     return cost < current and not cost > recovery.cost_ratio * level
 
 
-def reinitialise(recovery, silhouettes, rig, skeleton, renderer, bone_lengths, near, seed, floor=None):
+def reinitialise(recovery, silhouettes, rig, skeleton, renderer, bone_lengths, near, facing, seed, floor=None):
     """A pose (D,) for one frame's views (C×H×W) found as the automatic first pose, at ``bone_lengths``,
-    for the person nearest ``near`` (x, y), over ``floor`` (the run's; None: the hull's); None when
-    the hull holds no standing person."""
+    for the person nearest ``near`` (x, y), facing about as the pose ``facing`` (the last estimate
+    before the loss), over ``floor`` (the run's; None: the hull's); None when the hull holds no
+    standing person."""
     from .first_pose import estimate_first_pose
     from .presets import preset
 
@@ -127,7 +128,7 @@ def reinitialise(recovery, silhouettes, rig, skeleton, renderer, bone_lengths, n
         found = estimate_first_pose(silhouettes, rig, skeleton, renderer,
                                     preset("HPF", skeleton, evaluations=recovery.evaluations), near=near,
                                     refine_passes=recovery.refine_passes, keep=recovery.keep, seed=seed,
-                                    bone_lengths=bone_lengths, floor=floor)
+                                    bone_lengths=bone_lengths, floor=floor, facing=facing)
     except InputError:
         return None
     return found.pose

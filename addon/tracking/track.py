@@ -382,8 +382,10 @@ class Recoverer:
         if not due(self.recovery, t, result.lost, result.attempted, result.recovered):
             return particles
         result.attempted[t] = True
+        before = np.flatnonzero(result.lost[:t] == 0)
         pose = reinitialise(self.recovery, likelihood.silhouettes, likelihood.rig, likelihood.skeleton, renderer,
-                            result.bone_lengths, result.joint_positions[t - 1, 0, :2], self.seed, likelihood.floor)
+                            result.bone_lengths, result.joint_positions[t - 1, 0, :2],
+                            result.poses[before[-1] if len(before) else t - 1], self.seed, likelihood.floor)
         if pose is None:
             return particles
         cost, current = likelihood.cost(np.stack([pose, result.poses[t - 1]]))
