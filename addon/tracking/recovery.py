@@ -66,8 +66,8 @@ def recent_level(costs, lost, attempted, t, window):
 
 def lost_reasons(recovery, t, costs, lost, attempted, outside_share, survival):
     """Why frame ``t`` is lost (a subset of :data:`REASONS`; empty: not lost), from the result's
-    records: estimate costs, lost (reason bit masks) and re-initialisation tried (T,), the share of the estimate's joints
-    outside the hull and the frame's survival rates per layer."""
+    records: estimate costs, lost (reason bit masks) and re-initialisation tried (T,), the share of
+    the estimate's joints outside the hull and the frame's survival rates per layer."""
     reasons = []
     level, history = recent_level(costs, lost, attempted, t, recovery.window)
     if history >= recovery.min_history and costs[t] > recovery.cost_ratio * level:
