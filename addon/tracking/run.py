@@ -51,7 +51,7 @@ class RunSettings:
     estimate_lengths: bool = False
     out_dir: Path | None = None
     checkpoint_every: int = 10
-    floor: float | None = None  # a floor height (m) joints must stay above (the likelihood's floor term); None: none
+    floor: float | None = 0.0  # the world's z = 0 (calibrations put the floor there); None: no floor term
     recovery: Any = None  # an addon.tracking.recovery.Recovery: re-initialise from the visual hull when lost
 
 

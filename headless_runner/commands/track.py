@@ -62,9 +62,9 @@ def register(subparsers):
     parser.add_argument("--armature", help="armature object of the .blend: its pose is the first pose, "
                                            "its proportions the body model, and the track is baked on it")
     parser.add_argument("--init-motion", type=Path, help="first pose from a frame of a .bvh/.amc motion")
-    parser.add_argument("--floor", type=_floor_height, default=None, metavar="Z|none",
-                        help="penalise joints below this floor height (m; 0 is the calibration's world floor); "
-                             "default none: on the demo take it raised the mean error from 124 to 137 mm")
+    parser.add_argument("--floor", type=_floor_height, default=0.0, metavar="Z|none",
+                        help="penalise joints below this floor height (m; default 0: the calibration's world "
+                             "floor); none: no floor term")
     parser.add_argument("--person", type=_floor_point, metavar="X,Y",
                         help="without a first pose: track the person nearest this floor point (metres; default: "
                              "the largest in the visual hull of frame 0)")
