@@ -93,7 +93,7 @@ def demo(tmp_path_factory, runner):
 
 @pytest.mark.slow
 def test_demo_runs_the_whole_pipeline_into_an_annotated_blend_and_a_report(demo):
-    from addon.tracking.review import heat_colours
+    from addon.tracking.review import REASONS, heat_colours
     from addon.tracking.synth import read_ground_truth
 
     out, done = demo
@@ -143,7 +143,7 @@ def test_demo_runs_the_whole_pipeline_into_an_annotated_blend_and_a_report(demo)
     assert blend["palettes"] == ["CUSTOM"]
     wrist = truth.joint_names.index("lwrist")  # the forearm bone shows its tail joint's spread at frame 5
     np.testing.assert_allclose(blend["colour"], heat_colours(spread[4, wrist], 10.0, 100.0), atol=1.5 / 255)
-    assert set(blend["review"]) == {f"articula_track_{r}_frames" for r in ("unobserved", "bimodal", "low_survival")}
+    assert set(blend["review"]) == {f"articula_track_{r}_frames" for r in REASONS}
 
 
 @pytest.mark.slow
