@@ -101,8 +101,8 @@ def estimate_first_pose(silhouettes, rig, skeleton, renderer, config, near=None,
     if not 0.9 < height < 2.4:
         raise InputError(f"the tracked component is {height:.2f} m tall: not a standing person (check the "
                          "silhouettes' contact sheet, the calibration's units and its floor)", source="first pose")
-    lengths = (skeleton.default_lengths * height / standing_height(skeleton, skeleton.default_lengths)
-               if bone_lengths is None else np.asarray(bone_lengths, dtype=float))
+    scale = height / standing_height(skeleton, skeleton.default_lengths)
+    lengths = skeleton.default_lengths * scale if bone_lengths is None else np.asarray(bone_lengths, dtype=float)
     own = keep_component(silhouettes, rig, hull, k)
     likelihood = SilhouetteLikelihood(own, skeleton, lengths, renderer, rig)
     centre = person[:, :2].mean(axis=0)
@@ -131,7 +131,7 @@ def estimate_first_pose(silhouettes, rig, skeleton, renderer, config, near=None,
     summary = {
         "method": "visual hull, standing hypotheses scored by the likelihood, layered-filter refinement",
         "people_found": len(found), "component": int(k), "centre_m": [float(v) for v in centre],
-        "floor_m": floor, "height_m": height, "length_scale": height / standing_height(skeleton, skeleton.default_lengths),
+        "floor_m": floor, "height_m": height, "length_scale": scale,
         "heading_deg": float(np.rad2deg(headings[index])), "hypotheses": int(len(hypotheses)),
         "hypothesis_cost": float(costs[index]), "cost": cost,
         "refined": [{"heading_deg": float(np.rad2deg(headings[i])), "cost": c} for c, _, i, _ in refined],

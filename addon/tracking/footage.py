@@ -18,9 +18,9 @@ import numpy as np
 
 from ..body.cameras import Camera, CameraRig
 from ..body.errors import InputError
+from .observations import IMAGE_SUFFIXES, clean, stack_views, subtractor
 
 VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".m4v", ".webm", ".mpg", ".mpeg", ".wmv")
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
 PLATE_NAMES = ("background", "plate")  # image stems that are plates, never frames
 SIZE_POLICIES = ("stop", "scale", "crop")
 
@@ -71,7 +71,7 @@ class Footage:
         stop = self.frame_count if count is None else min(self.frame_count, start + count * step)
         if self.files:
             for index in range(start, stop, step):
-                yield cv2.cvtColor(_read_image(self.files[index]), cv2.COLOR_BGR2RGB)
+                yield read_rgb(self.files[index])
             return
         capture = cv2.VideoCapture(str(self.path))
         try:
@@ -221,8 +221,6 @@ def footage_silhouettes(footage, rig, plates=None, method="gaussian", start=0, c
     every few frames; ``should_stop()`` returning true stops with :class:`InterruptedError`.
     Returns ``(silhouettes, foreground ratios T×C, plates used)``.
     """
-    from .observations import clean, subtractor
-
     plates = dict(plates or {})
     views = []
     for camera in rig:
@@ -242,8 +240,6 @@ def footage_silhouettes(footage, rig, plates=None, method="gaussian", start=0, c
             if progress is not None and (index + 1 == total or (index + 1) % 25 == 0):
                 progress(camera.name, index + 1, total)
         views.append(np.stack(masks))
-    from .observations import stack_views
-
     silhouettes = stack_views(views, rig.names)
     ratios = np.stack([v.reshape(len(v), -1).mean(axis=1) for v in views], axis=1)
     return silhouettes, ratios, plates
@@ -272,6 +268,11 @@ def unusable_views(ratios, names, low=0.0005, high=0.6):
     return flags
 
 
+def read_rgb(path):
+    """An image file as H×W×3 RGB; an unreadable one raises :class:`InputError` naming it."""
+    return cv2.cvtColor(_read_image(path), cv2.COLOR_BGR2RGB)
+
+
 def read_plates(folder, names):
     """``{camera: RGB plate}`` from ``folder/<camera>.png`` (or .jpg); every camera needs one."""
     folder = Path(folder)
@@ -282,7 +283,7 @@ def read_plates(folder, names):
         if path is None:
             raise InputError(f"no background plate for camera {name} ({name}.png); leave out --backgrounds to "
                              "estimate plates from the footage", source=folder)
-        plates[name] = cv2.cvtColor(_read_image(path), cv2.COLOR_BGR2RGB)
+        plates[name] = read_rgb(path)
     return plates
 
 
@@ -292,11 +293,11 @@ def open_footage(folder, rig, start=0, count=None, size_policy="stop", width=Non
     The returned rig is seen through the footage (size policy applied) and scaled to ``width``
     when given: silhouettes, cameras and renders then share one size per camera.
     """
+    from .run import scaled_rig
+
     footage = {name: Footage.open(path) for name, path in match_footage(folder, rig.names).items()}
     seen, count = check_footage(footage, rig, start, count, size_policy)
-    if width is not None:
-        seen = CameraRig([c.scaled(width, max(1, round(c.height * width / c.width))) for c in seen])
-    return footage, seen, count
+    return footage, scaled_rig(seen, width), count
 
 
 def prepare_silhouettes(rig, folder, out, backgrounds=None, method="gaussian", width=None, start=0, count=None,

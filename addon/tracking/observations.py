@@ -256,13 +256,13 @@ def footage_views(root, rig, backgrounds=None, method="gaussian", count=None, si
     is emptied — the likelihood leaves empty views out — rather than tracked as it is. Returns
     ``(silhouettes, rig, {camera: why it was left out})``.
     """
-    from .footage import footage_silhouettes, open_footage, read_plates, unusable_views
+    from .footage import footage_silhouettes, open_footage, read_plates, read_rgb, unusable_views
 
     footage, seen, count = open_footage(root, rig, 0, count, size_policy, width)
     if backgrounds:
         plates = read_plates(backgrounds, rig.names)
     else:
-        plates = {name: cv2.cvtColor(cv2.imread(str(f.path / "background.png")), cv2.COLOR_BGR2RGB)
+        plates = {name: read_rgb(f.path / "background.png")
                   for name, f in footage.items() if f.files and (f.path / "background.png").is_file()}
     silhouettes, ratios, _ = footage_silhouettes(footage, seen, plates, method, 0, count, progress=progress,
                                                  should_stop=should_stop)
