@@ -32,13 +32,8 @@ def _existing_ancestor(folder):
     return folder
 
 
-def check_output_path(path, folder=False):
-    """Refuse, before any work, an output ``path`` that cannot be written.
-
-    Its folder (or, with ``folder``, the path itself) must exist and be writable or be creatable in a
-    writable folder; a file target must be absent or a regular file, never a directory, device or
-    fifo.  Raises :class:`InputError` naming the path.
-    """
+def _check_target(path, folder=False):
+    """``path`` if it is absent or of the kind asked for (a folder, or a regular file); else InputError."""
     path = Path(path)
     if path.exists() or path.is_symlink():
         mode = os.stat(path).st_mode if path.exists() else 0
@@ -47,6 +42,17 @@ def check_output_path(path, folder=False):
         if not folder and not stat.S_ISREG(mode):
             raise InputError("exists and is not a regular file (a folder, device or fifo)", source=path,
                              where="output")
+    return path
+
+
+def check_output_path(path, folder=False):
+    """Refuse, before any work, an output ``path`` that cannot be written.
+
+    Its folder (or, with ``folder``, the path itself) must exist and be writable or be creatable in a
+    writable folder; a file target must be absent or a regular file, never a directory, device or
+    fifo.  Raises :class:`InputError` naming the path.
+    """
+    path = _check_target(path, folder)
     ancestor = _existing_ancestor(path if folder else path.parent)
     if not ancestor.is_dir():
         raise InputError(f"{ancestor} is not a folder", source=path, where="output")
@@ -95,21 +101,18 @@ def undone_on_failure(folder):
     is removed, and the folder itself when it was made here: a failed run leaves nothing behind."""
     folder = Path(check_output_path(folder, folder=True))
     before = set(os.listdir(folder)) if folder.is_dir() else set()
-    try:
-        with new_folders(folder):
+    with new_folders(folder):  # outermost: the folders it made go once they are empty again
+        try:
             yield folder
-    except BaseException:
-        for name in set(os.listdir(folder)) - before if folder.is_dir() else ():
-            entry = folder / name
-            if entry.is_dir() and not entry.is_symlink():
-                shutil.rmtree(entry, ignore_errors=True)
-            else:
-                with contextlib.suppress(OSError):
-                    entry.unlink()
-        with contextlib.suppress(OSError):
-            if not before:
-                folder.rmdir()
-        raise
+        except BaseException:
+            for name in set(os.listdir(folder)) - before:
+                entry = folder / name
+                if entry.is_dir() and not entry.is_symlink():
+                    shutil.rmtree(entry, ignore_errors=True)
+                else:
+                    with contextlib.suppress(OSError):
+                        entry.unlink()
+            raise
 
 
 def leaves_nothing_on_failure(writer):
@@ -129,8 +132,7 @@ def atomic_path(path):
     untouched; an OSError (ENOSPC, EROFS, EACCES…) becomes an InputError naming ``path``.  A target
     that is not a regular file (a device, fifo or folder) is never replaced.
     """
-    path = Path(path)
-    check_output_path(path)
+    path = _check_target(path)  # no write probe: mkstemp proves the folder writable, its OSError is named below
     tmp = None
     try:
         with new_folders(path.parent):
@@ -142,7 +144,7 @@ def atomic_path(path):
             os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; outputs get the usual permissions
             try:
                 yield tmp
-                check_output_path(path)  # it may have become a device or folder meanwhile
+                _check_target(path)  # it may have become a device or folder meanwhile
                 os.replace(tmp, path)
             finally:
                 if tmp.exists():

@@ -89,12 +89,11 @@ def run(args, parser):
     from addon.body.calibration_io import read_calibration
     from addon.body.cameras import default_ring
     from addon.body.skinning import BodyMesh
-    from addon.tracking.synth import Noise, check_writable, synthesise
+    from addon.tracking.synth import Noise, synthesise
 
     start = time.perf_counter()
     if args.cameras < 1 or args.width < 1 or args.height < 1 or args.workers < 0:
         parser.error("--cameras, --width and --height must be at least 1, --workers at least 0")
-    check_writable(args.out)
     noise = Noise(erode=args.erode, dilate=args.dilate, blobs=args.blobs, blob_radius=args.blob_radius,
                   missing_limbs=args.missing_limbs, jitter_degrees=args.jitter_degrees,
                   jitter_metres=args.jitter_metres, drop_frames=args.drop_frames)

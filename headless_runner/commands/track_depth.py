@@ -199,7 +199,6 @@ def run_synth(args, parser):
     from addon.tracking.render import FastRenderer
     from addon.tracking.synth import (
         DepthNoise,
-        check_writable,
         synthesise_depth,
         upper_body_camera,
         upper_body_take,
@@ -208,7 +207,6 @@ def run_synth(args, parser):
     start = time.perf_counter()
     if args.width < 16 or args.height < 16 or args.distance <= 0:
         parser.error("--width and --height must be at least 16, --distance positive")
-    check_writable(args.out)
     noise = DepthNoise(sigma_mm=args.sigma_mm, dropout=args.dropout, edge_dropout=args.edge_dropout,
                        holes=args.holes, empty_frames=args.empty_frames)
     skeleton = default_skeleton()
