@@ -47,7 +47,7 @@ class TrackOverlay:
     def joint_pixels(self, frames):
         """Projected joints (F×C×J×2, pixels) of the given frames."""
         joints = self.skeleton.joint_positions(self.poses[frames], self.bone_lengths)
-        return np.stack([camera.project(joints) for camera in self.rig], axis=1)
+        return np.moveaxis(self.rig.project(joints), 0, 1)
 
     def caption(self, frame, with_frame=True):
         """The frame's label: its number and the mean joint error where ground truth exists."""

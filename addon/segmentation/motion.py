@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..body.errors import InputError
+from ..body.fileio import load_npz
 from ..body.motion_io import read_motion
 from ..body.retarget import RetargetedMotion, retarget
 from ..body.skeleton import default_skeleton
@@ -107,14 +108,12 @@ def read_body_motion(path, skeleton_path=None, fps=None):
         moved = retarget(read_motion(path, skeleton_path=skeleton_path), default_skeleton())
         return body_motion_of(moved, path.stem)
     skeleton = default_skeleton()
+    data = load_npz(path)  # sizes checked, never unpickled; a missing or broken file is a named InputError
     try:
-        with np.load(path, allow_pickle=False) as data:
-            poses, lengths = data["poses"], data["bone_lengths"]
-            names = [str(n) for n in data["joint_names"]] if "joint_names" in data else skeleton.joint_names
-            frames = int(data["frames"]) if "frames" in data else len(poses)
-    except FileNotFoundError:
-        raise InputError("file not found", source=path) from None
-    except (OSError, ValueError, KeyError) as error:
+        poses, lengths = data["poses"], data["bone_lengths"]
+        names = [str(n) for n in data["joint_names"]] if "joint_names" in data else skeleton.joint_names
+        frames = int(data["frames"]) if "frames" in data else len(poses)
+    except (ValueError, KeyError) as error:
         raise InputError(f"not a track.npz with poses and bone_lengths ({error})", source=path) from None
     if list(names) != list(skeleton.joint_names):
         raise InputError("the track is not on the default body model (its joint names differ)", source=path)
@@ -152,13 +151,18 @@ def motion_features(source, space=None, skeleton_path=None, fps=None, joint_name
         source = body_motion_of(source)
     if isinstance(source, BodyMotion):
         name, model, source_fps, count = source.name, BODY_MODEL, source.fps, len(source.poses)
-        points, names = source.joint_positions, source.skeleton.joint_names
+        names = source.skeleton.joint_names
     else:
         if joint_names is None or fps is None:
             raise InputError("a joint-position array needs its joint_names and fps", source="features")
         name, model, source_fps, points, names = "", ARRAY_MODEL, float(fps), np.asarray(source), joint_names
         count = len(points)
-    if kind == "pose":
+    if kind == "pose" and model == BODY_MODEL:  # forward kinematics on the feature frames only
+        frames = resample_indices(count, source_fps, target_fps)
+        points = source.skeleton.joint_positions(source.poses[frames], source.bone_lengths)
+        x, _ = pose_features(points, names, target_fps, target_fps, mirror=mirror)
+        joints = FEATURE_JOINTS
+    elif kind == "pose":
         x, frames = pose_features(points, names, source_fps, target_fps, mirror=mirror)
         joints = FEATURE_JOINTS
     elif model == ARRAY_MODEL:

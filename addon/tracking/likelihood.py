@@ -88,7 +88,42 @@ class Region:
     boxes: np.ndarray
 
 
-class SilhouetteLikelihood:
+class _BoxedLikelihood:
+    """What the silhouette and depth likelihoods share: costs at the model's lengths, the annealed
+    weights (eq. 3.16), the layer boxes ψ_v (eq. 3.33) and the views with evidence inside a box.
+    A subclass sets ``skeleton``, ``bone_lengths``, ``rig``, ``scale``, ``region_margin``, ``views``
+    (the views with evidence) and ``full`` (every view's whole image), and defines ``cost_at_lengths``."""
+
+    def cost(self, poses, region=None):
+        """Cost (P,) of P poses inside the region's boxes (None: the whole images)."""
+        return self.cost_at_lengths(poses, self.bone_lengths, region)
+
+    def log_weights(self, costs, beta=1.0):
+        """Log of the annealed likelihood ``p(z|x)^β = exp(−β·λ·C)`` (eq. 3.16)."""
+        return -beta * self.scale * np.asarray(costs)
+
+    def region(self, joints, mean_pose, descendants=True):
+        """Boxes ψ_v around the projected 3D box of ``joints`` at the mean pose (eq. 3.33).
+
+        The 3D box encloses the joints of the layer and (with ``descendants``) everything below
+        them (``None``: the whole body), grown by ``region_margin`` plus 0.3 × the part's longest
+        bone (its anthropometric size).  The whole-body box gives the full-image cost up to a
+        constant (the data outside it), so every layer renders and compares only inside a box.
+        """
+        return Region(layer_boxes(self.skeleton, self.bone_lengths, self.rig, joints, mean_pose, self.region_margin,
+                                  descendants))
+
+    def joint_positions(self, poses):
+        """Joint positions (P×J×3) at the model's bone lengths."""
+        return self.skeleton.joint_positions(poses, self.bone_lengths)
+
+    def _views_in(self, region):
+        """The views with evidence whose box in ``region`` is not empty."""
+        boxes = region.boxes
+        return [v for v in self.views if boxes[v, 2] > boxes[v, 0] and boxes[v, 3] > boxes[v, 1]]
+
+
+class SilhouetteLikelihood(_BoxedLikelihood):
     """The cost of pose particles against one frame's silhouettes (eq. 3.27, 3.29, 3.33).
 
     ``C(x) = Σ_v ψ_vᵀ|Z_v − X_v| / ψ_vᵀZ_v + κ·ζ(x)`` over the views with foreground; views
@@ -123,18 +158,15 @@ class SilhouetteLikelihood:
         self.available = len(self.views) > 0
         self.full = Region(np.array([[0, 0, c.width, c.height] for c in rig]))
 
-    def cost(self, poses, region=None):
-        """Cost of P poses (P,): normalised XOR inside the boxes plus the collision penalty."""
-        return self.cost_at_lengths(poses, self.bone_lengths, region)
-
     def cost_at_lengths(self, poses, bone_lengths, region=None):
-        """:meth:`cost` with other bone lengths (J or P×J; the anthropometric estimation)."""
+        """Cost (P,): normalised XOR inside the boxes plus the collision (and floor) penalty, at other
+        bone lengths (J or P×J; the anthropometric estimation)."""
         poses = np.atleast_2d(poses)
         region = region or self.full
         lengths = np.asarray(bone_lengths, dtype=float)
         kinematics = self.skeleton.forward_kinematics(poses, lengths)  # once: the renderer and ζ share it
         joints = kinematics.joint_positions
-        views = [v for v in self.views if region.boxes[v, 2] > region.boxes[v, 0] and region.boxes[v, 3] > region.boxes[v, 1]]
+        views = self._views_in(region)
         crops = [self.silhouettes[v, y0:y1, x0:x1] for v, (x0, y0, x1, y1) in enumerate(region.boxes)]
         normalisers = np.array([max(int(crop.sum()), int(0.01 * crop.size), 1) for crop in crops], dtype=float)
         boxes = region.boxes.copy()
@@ -148,27 +180,8 @@ class SilhouetteLikelihood:
             cost = cost + self.floor_weight * np.clip(self.floor - joints[..., 2], 0.0, None).sum(axis=-1)
         return cost
 
-    def log_weights(self, costs, beta=1.0):
-        """Log of the annealed likelihood ``p(z|x)^β = exp(−β·λ·C)`` (eq. 3.16)."""
-        return -beta * self.scale * np.asarray(costs)
 
-    def region(self, joints, mean_pose, descendants=True):
-        """Boxes ψ_v around the projected 3D box of ``joints`` at the mean pose (eq. 3.33).
-
-        The 3D box encloses the joints of the layer and (with ``descendants``) everything below
-        them (``None``: the whole body), grown by ``region_margin`` plus 0.3 × the part's longest
-        bone (its anthropometric size).  The whole-body box gives the full-image cost up to a
-        constant (the silhouette outside it), so every layer renders and compares only inside a box.
-        """
-        return Region(layer_boxes(self.skeleton, self.bone_lengths, self.rig, joints, mean_pose, self.region_margin,
-                                  descendants))
-
-    def joint_positions(self, poses):
-        """Joint positions (P×J×3) at the model's bone lengths."""
-        return self.skeleton.joint_positions(poses, self.bone_lengths)
-
-
-class DepthLikelihood:
+class DepthLikelihood(_BoxedLikelihood):
     """The truncated depth SSD of pose particles against one frame (eq. 3.28, 3.33; module docstring).
 
     A :class:`Likelihood`; ``available`` is False when no view has ``min_foreground``
@@ -207,16 +220,12 @@ class DepthLikelihood:
         self.available = len(self.views) > 0
         self.full = Region(np.array([[0, 0, c.width, c.height] for c in rig]))
 
-    def cost(self, poses, region=None):
-        """Cost (P,) of P poses inside the region's boxes."""
-        return self.cost_at_lengths(poses, self.bone_lengths, region)
-
     def cost_at_lengths(self, poses, bone_lengths, region=None):
-        """:meth:`cost` with other bone lengths (J or P×J)."""
+        """Cost (P,) of P poses inside the region's boxes, at other bone lengths (J or P×J)."""
         poses = np.atleast_2d(poses)
         region = region or self.full
         lengths = np.asarray(bone_lengths, dtype=float)
-        views = [v for v in self.views if region.boxes[v, 2] > region.boxes[v, 0] and region.boxes[v, 3] > region.boxes[v, 1]]
+        views = self._views_in(region)
         if views:
             rendered, joints = self.renderer.depth_and_joints(poses, lengths, boxes=region.boxes)
         else:
@@ -235,19 +244,6 @@ class DepthLikelihood:
             residual = np.minimum(np.abs(model - target), np.float32(self.truncation))
             total = total + (residual * residual).reshape(len(poses), -1) @ valid / (tau2 * normaliser)
         return total
-
-    def log_weights(self, costs, beta=1.0):
-        """Log of the annealed likelihood ``exp(−β·λ·C)`` (eq. 3.16)."""
-        return -beta * self.scale * np.asarray(costs)
-
-    def region(self, joints, mean_pose, descendants=True):
-        """Boxes ψ_v of a layer's joints (None: the whole body) at the mean pose (:func:`layer_boxes`)."""
-        return Region(layer_boxes(self.skeleton, self.bone_lengths, self.rig, joints, mean_pose,
-                                  self.region_margin, descendants))
-
-    def joint_positions(self, poses):
-        """Joint positions (P×J×3) at the model's bone lengths."""
-        return self.skeleton.joint_positions(poses, self.bone_lengths)
 
 
 def layer_boxes(skeleton, bone_lengths, rig, joints, mean_pose, margin, descendants=True):

@@ -11,6 +11,7 @@ job reports progress or stops differently overrides :meth:`~JobOperator.progress
 """
 
 import threading
+import traceback
 
 import bpy
 
@@ -54,7 +55,10 @@ class JobOperator:
             state["result"] = self._job.run(
                 progress=lambda *args: state.update(fraction=self.progress_fraction(*args)),
                 should_stop=lambda: state["stop"])
-        except InputError as error:
+        except (InputError, OSError) as error:
+            state["error"] = error
+        except Exception as error:  # a bug: reported as an error, never as a stop; the traceback to the console
+            traceback.print_exc()
             state["error"] = error
 
     def modal(self, context, event):
