@@ -53,6 +53,7 @@ so a new format is one more section here.
 
 import fnmatch
 import json
+import re
 import tomllib
 import xml.etree.ElementTree as ElementTree
 from collections.abc import Callable
@@ -74,6 +75,8 @@ _EASYMOCAP_FILES = ("intri.yml", "extri.yml")
 PLAUSIBLE_SPREAD = (0.05, 200.0)
 """Metres the farthest two cameras of a rig (or a camera and the origin) may lie apart."""
 _FILESTORAGE_HEADERS = ("%yaml", "<?xml", "<opencv_storage", "{")
+_INTEGER_TOKEN = re.compile(r'"[^"\n]*"|(?<![\w.+-])[-+]?\d{10,}(?![\w.])')
+_FILESTORAGE_INT_MAX = 2**31 - 1
 
 
 # ---------------------------------------------------------------- the registry
@@ -240,12 +243,25 @@ def _from_node(node, path):
     return None
 
 
+def _check_filestorage_integers(path):
+    """Refuse an integer beyond 32 bits: OpenCV's FileStorage keeps it as a corrupt node whose reading
+    allocates without bound (found by scripts/fuzz.py: a 24-digit image_height took 12 GiB)."""
+    text = Path(path).read_bytes().decode("utf-8", errors="replace")
+    for match in _INTEGER_TOKEN.finditer(text):
+        token = match.group()
+        if not token.startswith('"') and abs(int(token)) > _FILESTORAGE_INT_MAX:
+            raise InputError(f"integer {quote(token, 16)} is beyond the 32-bit range OpenCV reads (write it as a "
+                             "real number, e.g. with a decimal point)", source=path,
+                             where=text.count("\n", 0, match.start()) + 1)
+
+
 def _read_filestorage(path):
     with open(path, "rb") as fh:
         head = fh.read(64).decode("utf-8", errors="replace").lstrip("\ufeff \t\r\n").lower()
     if not head.startswith(_FILESTORAGE_HEADERS):
         raise InputError("not an OpenCV FileStorage file (expected a '%YAML:1.0' or '<?xml' header)"
                          if head else "empty file", source=path, where=1)
+    _check_filestorage_integers(path)
     try:
         storage = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
     except (cv2.error, SystemError) as error:
