@@ -1,0 +1,206 @@
+"""Bake body-model motion onto an armature the user already has (its own bones, rest and rolls).
+
+The rig's rest is read into a :class:`~addon.body.rig_retarget.TargetRig`, its bones matched to a
+map (:func:`addon.body.bone_maps.match_bone_map`; a user map from a file, the armature's
+``articula_bone_map`` custom property or the text block ``Articula Bone Map`` laid over it), the
+motion retargeted in numpy, and the keys written in bulk (one new action, channelbag F-curves,
+``keyframe_points.add`` + ``foreach_set``), each bone in its own rotation mode.  Keyed bones whose
+constraints would override the keys (Rigify's deform bones copy its controls) have those
+constraints muted.  Everything that can fail runs before the scene is touched; a failure while
+writing restores the previous action, rotation modes and constraints and removes what was added.
+"""
+
+import bpy
+import numpy as np
+from bpy_extras import anim_utils
+from mathutils import Matrix
+from scipy.spatial.transform import Rotation
+
+from ..body.bone_maps import match_bone_map, parse_user_map
+from ..body.errors import InputError
+from ..body.rig_retarget import RetargetSettings, TargetRig, retarget_to_rig
+from .commands import rollback
+
+MAP_PROP = "articula_bone_map"
+MAP_TEXT = "Articula Bone Map"
+
+
+def target_rig(obj):
+    """The armature object's rest as a :class:`TargetRig` (armature space; up is world +Z)."""
+    if obj is None or obj.type != "ARMATURE":
+        raise InputError("expected an armature object", source=getattr(obj, "name", obj))
+    bones = obj.data.bones
+    if not len(bones):
+        raise InputError("the armature has no bones", source=obj.name)
+    names = [b.name for b in bones]
+    index = {n: i for i, n in enumerate(names)}
+    parents = [index[b.parent.name] if b.parent else -1 for b in bones]
+    rest = np.array([np.array(b.matrix_local) for b in bones])
+    tails = np.array([np.array(b.tail_local) for b in bones])
+    up = np.array(obj.matrix_world.to_3x3().inverted_safe()) @ np.array([0.0, 0.0, 1.0])
+    return TargetRig(names, parents, rest, tails, [b.use_connect for b in bones], up)
+
+
+def scene_user_map(obj):
+    """The user map saved with the scene: the armature's custom property, else the text block."""
+    if MAP_PROP in obj:
+        return str(obj[MAP_PROP]), f"{obj.name}[{MAP_PROP!r}]"
+    text = bpy.data.texts.get(MAP_TEXT)
+    if text is not None:
+        return text.as_string(), f"text block {MAP_TEXT!r}"
+    return None, None
+
+
+def bone_map_of(obj, map_path=None):
+    """The armature's bone map: built-in match, with a user map (``map_path``, else the scene's) over it."""
+    names = [b.name for b in obj.data.bones]
+    if map_path:
+        from pathlib import Path
+
+        from ..body.errors import reading
+        with reading(map_path):
+            text, source = Path(map_path).read_text(encoding="utf-8"), str(map_path)
+    else:
+        text, source = scene_user_map(obj)
+    user = parse_user_map(text, names, source=source) if text is not None else None
+    return match_bone_map(names, user, source=obj.name)
+
+
+def save_bone_map(obj, bone_map):
+    """Write ``bone_map`` into the text block the user edits (and the bake then reads)."""
+    text = bpy.data.texts.get(MAP_TEXT) or bpy.data.texts.new(MAP_TEXT)
+    text.from_string(bone_map.to_json())
+    return text
+
+
+def _rotation_channels(mode, R):
+    """(property, values T×k) of rotations R (T×3×3) in a pose bone's rotation mode."""
+    rotation = Rotation.from_matrix(R)
+    if mode in ("QUATERNION", "AXIS_ANGLE"):
+        q = rotation.as_quat()[:, [3, 0, 1, 2]]
+        flips = np.cumsum(np.sum(q[1:] * q[:-1], axis=-1) < 0) % 2  # keep quaternions continuous
+        q[1:] *= np.where(flips[:, None] == 1, -1.0, 1.0)
+        return "rotation_quaternion", q
+    return "rotation_euler", np.unwrap(rotation.as_euler(mode.lower()), axis=0)
+
+
+class _restore_on_failure:
+    """Undo what a bake changed on the armature (action, slot, rotation modes, constraint mutes)."""
+
+    def __init__(self, obj, bones):
+        self.obj = obj
+        data = obj.animation_data
+        self.action = data.action if data else None
+        self.slot = data.action_slot if data else None
+        self.modes = {b: obj.pose.bones[b].rotation_mode for b in bones}
+        self.mutes = {(b, c.name): c.mute for b in bones for c in obj.pose.bones[b].constraints}
+        self.rollback = rollback()
+
+    def __enter__(self):
+        self.rollback.__enter__()
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is not None:
+            bones = self.obj.pose.bones
+            for b, mode in self.modes.items():
+                bones[b].rotation_mode = mode
+            for (b, c), mute in self.mutes.items():
+                bones[b].constraints[c].mute = mute
+            if self.obj.animation_data is not None:
+                self.obj.animation_data.action = self.action
+                if self.action is not None and self.slot is not None:
+                    self.obj.animation_data.action_slot = self.slot
+        return self.rollback.__exit__(exc_type, exc, tb)
+
+
+def bake_motion(obj, skeleton, bone_lengths, poses, fps, bone_map=None, settings=None, frame_start=1,
+                action_name=None):
+    """Retarget body-model poses (T×D) onto the armature ``obj`` and key them on a new action.
+
+    Returns ``(action, rig_motion, bone_map, muted)``: ``muted`` names the constraints switched
+    off so the keys drive the bones.
+    """
+    rig = target_rig(obj)
+    bone_map = bone_map or bone_map_of(obj)
+    motion = retarget_to_rig(skeleton, bone_lengths, poses, fps, rig, bone_map, settings or RetargetSettings())
+    keyed = [int(b) for b in np.flatnonzero(motion.keyed)]
+    names = [rig.names[b] for b in keyed]
+    T = len(poses)
+    frames = frame_start + np.arange(T, dtype=float)
+    linear = bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items["LINEAR"].value
+    muted = []
+    with _restore_on_failure(obj, names):
+        action = bpy.data.actions.new(action_name or f"{obj.name} retarget")
+        if obj.animation_data is None:
+            obj.animation_data_create()
+        obj.animation_data.action = action
+        slot = obj.animation_data.action_slot or action.slots.new(id_type="OBJECT", name=obj.name)
+        obj.animation_data.action_slot = slot
+        channelbag = anim_utils.action_ensure_channelbag_for_slot(action, slot)
+        for b, name in zip(keyed, names):
+            pose_bone = obj.pose.bones[name]
+            if pose_bone.rotation_mode == "AXIS_ANGLE":
+                pose_bone.rotation_mode = "QUATERNION"
+            prop, values = _rotation_channels(pose_bone.rotation_mode, motion.basis[:, b, :3, :3])
+            channels = [(prop, i, values[:, i]) for i in range(values.shape[1])]
+            if motion.moved[b]:
+                channels += [("location", i, motion.basis[:, b, i, 3]) for i in range(3)]
+            for prop, i, column in channels:
+                fcurve = channelbag.fcurves.new(f'pose.bones["{name}"].{prop}', index=i, group_name=name)
+                fcurve.keyframe_points.add(T)
+                fcurve.keyframe_points.foreach_set("co", np.column_stack([frames, column]).ravel())
+                fcurve.keyframe_points.foreach_set("interpolation", np.full(T, linear, dtype=np.int32))
+                fcurve.update()
+            for constraint in pose_bone.constraints:
+                if not constraint.mute:
+                    constraint.mute = True
+                    muted.append(f"{name}: {constraint.name}")
+            pose_bone.matrix_basis = Matrix(motion.basis[0, b].tolist())
+    return action, motion, bone_map, muted
+
+
+def evaluated_heads(obj, scene, bones, frame_start, frames):
+    """Posed heads (T×len(bones)×3, armature space) of bones as Blender evaluates them, frame by frame."""
+    current = scene.frame_current
+    out = np.empty((frames, len(bones), 3))
+    try:
+        for t in range(frames):
+            scene.frame_set(frame_start + t)
+            out[t] = [np.array(obj.pose.bones[b].head) for b in bones]
+    finally:
+        scene.frame_set(current)
+    return out
+
+
+def bake_file(obj, path, map_path=None, skeleton_path=None, fps=None, settings=None, scene=None, frames=None):
+    """Read a motion (``.bvh``, ``.amc`` with its ASF, a ``track.npz``), retarget it onto the body
+    model where it is a capture, and bake it onto ``obj`` (the first ``frames`` frames if given);
+    the scene's frame range and rate follow.  Returns what :func:`bake_motion` returns."""
+    from pathlib import Path
+
+    from ..body.motion_io import find_asf
+    from ..segmentation.motion import read_body_motion
+    from .commands import set_frame_range
+
+    bone_map = bone_map_of(obj, map_path)  # a rig no map fits is refused before the motion is read
+    if skeleton_path is None and Path(path).suffix.lower() == ".amc":
+        skeleton_path = find_asf(path)
+    motion = read_body_motion(path, skeleton_path=skeleton_path, fps=fps)
+    poses = motion.poses[:frames] if frames else motion.poses
+    baked = bake_motion(obj, motion.skeleton, motion.bone_lengths, poses, motion.fps, bone_map, settings,
+                        action_name=f"{Path(path).stem} on {obj.name}")
+    set_frame_range(scene or bpy.context.scene, len(poses), motion.fps)
+    return baked
+
+
+def bake_from_armature(source, obj, scene, bone_map=None, settings=None):
+    """Bake an Articula armature's action (``source``) onto the armature ``obj``, frame for frame."""
+    from .commands import scene_fps
+    from .segmentation import action_body_motion
+
+    if source == obj:
+        raise InputError("the motion's armature and the target are the same object", source=obj.name)
+    motion, first = action_body_motion(source, scene_fps(scene))
+    return bake_motion(obj, motion.skeleton, motion.bone_lengths, motion.poses, motion.fps, bone_map, settings,
+                       frame_start=first, action_name=f"{source.name} on {obj.name}")
