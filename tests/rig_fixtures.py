@@ -73,3 +73,36 @@ def target_rig(bones, up=(0.0, 0.0, 1.0)):
     tails = np.array([b[3] for b in bones])
     connected = [p >= 0 and np.allclose(bones[p][3], b[2]) for b, p in zip(bones, parents)]
     return TargetRig(names, parents, rest, tails, connected, np.asarray(up, float))
+
+
+def proportional_bones(skeleton, bone_lengths=None, arm_down_deg=40.0, seed=1, scale=1.0, heading=0.0,
+                       twist_bones=False, prefix="mixamorig:"):
+    """Mixamo-named bones at the body model's own proportions, in an A-pose, rolled at random, scaled
+    and turned by ``heading`` about +Z; ``twist_bones`` splits the upper arms and thighs in two
+    (``…Arm``/``…ArmTwist``) as a rig with twist bones has them."""
+    rng = np.random.default_rng(seed)
+    rest = skeleton.rest_positions(bone_lengths)
+    P = {n: rest[i].copy() for n, i in skeleton.joint_index.items()}
+    for s, sign in (("l", 1.0), ("r", -1.0)):
+        R = rotation_vector_to_matrix(np.array([0.0, -sign * np.radians(arm_down_deg), 0.0]))
+        for j in ("elbow", "wrist", "hand"):
+            P[s + j] = P[s + "shoulder"] + R @ (P[s + j] - P[s + "shoulder"])
+    spec = [("Hips", None, "pelvis", "spine"), ("Spine", "Hips", "spine", "neck"), ("Neck", "Spine", "neck", "head_top")]
+    for s, S in (("l", "Left"), ("r", "Right")):
+        spec += [(f"{S}Arm", "Spine", s + "shoulder", s + "elbow"), (f"{S}ForeArm", f"{S}Arm", s + "elbow", s + "wrist"),
+                 (f"{S}Hand", f"{S}ForeArm", s + "wrist", s + "hand"), (f"{S}UpLeg", "Hips", s + "hip", s + "knee"),
+                 (f"{S}Leg", f"{S}UpLeg", s + "knee", s + "ankle"), (f"{S}Foot", f"{S}Leg", s + "ankle", s + "toe")]
+    turn = rotation_vector_to_matrix(np.array([0.0, 0.0, heading]))
+    lift = -rest[:, 2].min()
+    bones = []
+    for name, parent, a, b in spec:
+        head, tail = scale * turn @ (P[a] + [0, 0, lift]), scale * turn @ (P[b] + [0, 0, lift])
+        if twist_bones and name.endswith(("Arm", "UpLeg")) and not name.endswith("ForeArm"):
+            middle = (head + tail) / 2
+            bones.append((prefix + name, parent and prefix + parent, head, middle, float(rng.uniform(-np.pi, np.pi))))
+            bones.append((prefix + name + "Twist", prefix + name, middle, tail, float(rng.uniform(-np.pi, np.pi))))
+            continue
+        if parent in ("LeftArm", "RightArm", "LeftUpLeg", "RightUpLeg") and twist_bones:
+            parent = parent + "Twist"
+        bones.append((prefix + name, parent and prefix + parent, head, tail, float(rng.uniform(-np.pi, np.pi))))
+    return bones

@@ -68,7 +68,7 @@ def _expand(templates):
             table[role] = list(chain)
             continue
         for s, S, side in (("l", "L", "left"), ("r", "R", "right")):
-            names = dict(s=s, S=S, side=side, Side=side.capitalize())
+            names = {"s": s, "S": S, "side": side, "Side": side.capitalize()}
             table[s + role] = [t.format(**names) for t in chain]
     return table
 
@@ -154,8 +154,9 @@ def match_bone_map(bone_names, user_map=None, source="armature"):
     best, report = None, []
     for name, template in BUILTIN_MAPS.items():
         chains, missing = _match(template, by_name)
+        own = bool(chains)
         chains.update(user_map)
-        missing = [bone for role, bone in missing if role not in user_map]
+        missing = [bone for role, bone in missing if role not in user_map or not own]
         if missing:
             report.append(f"{name}: no {', '.join(missing[:4])}{' …' if len(missing) > 4 else ''}")
             continue

@@ -143,7 +143,7 @@ def contact_frames(positions, fps, settings, scale=1.0):
     speed = np.linalg.norm(np.gradient(positions, axis=0), axis=-1) * fps / scale
     height = positions[:, 2] / scale
     resting = (speed < settings.contact_speed) & (height < np.percentile(height, 5) + settings.contact_height)
-    shortest = max(1, int(round(settings.contact_seconds * fps)))
+    shortest = max(1, round(settings.contact_seconds * fps))
     out = np.zeros_like(resting)
     for start, stop in _runs(resting):
         if stop - start >= shortest:
@@ -285,7 +285,7 @@ def retarget_to_rig(skeleton, bone_lengths, poses, fps, rig, bone_map, settings=
             goal = joints[:, index[end]]
             if settings.foot_lock and end.endswith("ankle"):
                 contacts[end] = contact_frames(src_joints[:, index[end]], fps, settings)
-                goal = locked_goals(goal, contacts[end], max(1, int(round(settings.ease_seconds * fps))))
+                goal = locked_goals(goal, contacts[end], max(1, round(settings.ease_seconds * fps)))
             k = skeleton.joint_dofs(mid)[0]
             hinge = np.eye(3)[skeleton.dof_axis[k - 6]]
             normal = np.einsum("tij,j->ti", rot[:, index[upper]], turn @ hinge)

@@ -1,0 +1,112 @@
+"""The retarget onto a user's rig, in numpy: rest-pose differences (A- against T-pose, rolls,
+facing, size) drop out, limbs reach the scaled source, feet stay put where the source's rest, and
+twist is spread along twist bones.  Figures are printed (mm in source metres, after scale)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from addon.body.bone_maps import match_bone_map, parse_user_map
+from addon.body import procedural
+from addon.body.rig_retarget import (MEASURED_ROLES, RetargetSettings, contact_speed, joint_error, locked_goals,
+                                     retarget_to_rig, rig_pose_matrices)
+from addon.body.skeleton import default_skeleton
+from rig_fixtures import mixamo_bones, proportional_bones, target_rig
+
+SKELETON = default_skeleton()
+
+
+@pytest.fixture(scope="module")
+def walking():
+    return procedural.walk(SKELETON, frames=90, fps=30.0, rng=np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("heading, scale", [(0.0, 1.0), (np.pi / 2, 1.3), (np.pi, 0.01)])
+def test_rest_pose_rolls_facing_and_size_drop_out(walking, heading, scale):
+    rig = target_rig(proportional_bones(SKELETON, scale=scale, heading=heading))
+    motion = retarget_to_rig(SKELETON, None, walking, 30.0, rig, match_bone_map(rig.names),
+                             RetargetSettings(foot_lock=False))
+    assert motion.scale == pytest.approx(scale)
+    errors = {r: 1000 * e / motion.scale for r, e in joint_error(motion).items()}
+    print(f"A-pose rig at ×{scale}, heading {np.degrees(heading):.0f}°: worst joint {max(errors.values()):.4f} mm")
+    assert max(errors.values()) < 0.1
+    np.testing.assert_allclose(rig_pose_matrices(rig, motion.basis), motion.pose, atol=1e-9 * max(1.0, scale))
+
+
+def test_own_proportions_limbs_reach_and_feet_hold():
+    """A kick: the standing foot rests in the source (it must not slide on the rig), the kicking one
+    moves (it must follow); the procedural walk's feet slide in the source, so none is locked."""
+    kick = procedural.kick(SKELETON, frames=90, fps=30.0, rng=np.random.default_rng(0))
+    rig = target_rig(mixamo_bones())
+    motion = retarget_to_rig(SKELETON, None, kick, 30.0, rig, match_bone_map(rig.names))
+    errors = {r: 1000 * e / motion.scale for r, e in joint_error(motion).items()}
+    print("Mixamo fixture (own proportions), kick, mean mm:", {r: round(e, 1) for r, e in errors.items()})
+    for end in ("lwrist", "rwrist", "lankle", "rankle", "lhip", "rhip"):
+        assert errors[end] < 20.0
+    walked = retarget_to_rig(SKELETON, None, procedural.walk(SKELETON, frames=90, rng=np.random.default_rng(0)), 30.0,
+                             rig, match_bone_map(rig.names))
+    assert not any(c.any() for c in walked.contacts.values())
+    for foot in ("lankle", "rankle"):
+        contacts = motion.contacts[foot]
+        if not contacts.any():
+            continue
+        rig_speed = contact_speed(motion.rig_joints[foot], contacts, 30.0) / motion.scale
+        source_speed = contact_speed(motion.source_joints[foot], contacts, 30.0) / motion.scale
+        print(f"{foot}: {contacts.sum()} contact frames, rig {1000 * rig_speed.mean():.2f} mm/s, "
+              f"source {1000 * source_speed.mean():.1f} mm/s")
+        assert rig_speed.max() < 1e-3
+        assert source_speed.mean() < 0.15
+    assert sum(c.sum() for c in motion.contacts.values()) > 30
+
+
+def test_without_ik_segments_point_where_the_sources_do(walking):
+    rig = target_rig(mixamo_bones())
+    motion = retarget_to_rig(SKELETON, None, walking, 30.0, rig, match_bone_map(rig.names), RetargetSettings(ik=False))
+    fk = SKELETON.joint_positions(walking)
+    index = SKELETON.joint_index
+    for upper, lower in (("lshoulder", "lelbow"), ("rhip", "rknee"), ("lknee", "lankle")):
+        rig_dir = motion.rig_joints[lower] - motion.rig_joints[upper]
+        src_dir = (fk[:, index[lower]] - fk[:, index[upper]]) @ motion.turn.T
+        cos = np.sum(rig_dir * src_dir, axis=-1) / np.linalg.norm(rig_dir, axis=-1) / np.linalg.norm(src_dir, axis=-1)
+        assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 0.01
+
+
+def test_twist_is_spread_along_twist_bones():
+    poses = np.zeros((3, SKELETON.n_dofs))
+    poses[:, SKELETON.dof_index("lshoulder_rx")] = np.radians([0.0, 40.0, 80.0])  # twist of the upper arm
+    rig = target_rig(proportional_bones(SKELETON, twist_bones=True, prefix=""))
+    user = parse_user_map(json.dumps({"lshoulder": ["LeftArm", "LeftArmTwist"], "rshoulder": ["RightArm", "RightArmTwist"],
+                                      "lhip": ["LeftUpLeg", "LeftUpLegTwist"], "rhip": ["RightUpLeg", "RightUpLegTwist"]}),
+                          rig.names)
+    motion = retarget_to_rig(SKELETON, None, poses, 30.0, rig, match_bone_map(rig.names, user),
+                             RetargetSettings(foot_lock=False))
+    first, twist = rig.index["LeftArm"], rig.index["LeftArmTwist"]
+    from scipy.spatial.transform import Rotation
+    world = motion.pose[:, :, :3, :3] @ np.swapaxes(rig.rest[:, :3, :3], -1, -2)  # rotations from rest
+    between = Rotation.from_matrix(np.swapaxes(world[:, first], -1, -2) @ world[:, twist])
+    print("upper-arm twist 0/40/80° → twist bone turns on the first by", np.degrees(between.magnitude()).round(2))
+    np.testing.assert_allclose(np.degrees(between.magnitude()), [0.0, 20.0, 40.0], atol=0.01)
+    axis = rig.heads[twist] - rig.heads[first]
+    np.testing.assert_allclose(np.abs(between.as_rotvec()[1:] @ axis / np.linalg.norm(axis)), np.radians([20, 40]), atol=1e-4)
+    assert max(joint_error(motion).values()) < 1e-4
+
+
+def test_locked_goals_hold_the_contact_and_ease_back():
+    goals = np.zeros((20, 3))
+    goals[:, 0] = np.linspace(0.0, 0.19, 20)
+    contacts = np.zeros(20, dtype=bool)
+    contacts[5:10] = True
+    held = locked_goals(goals, contacts, ease=3)
+    np.testing.assert_allclose(held[5:10], np.tile(goals[5:10].mean(axis=0), (5, 1)))
+    np.testing.assert_allclose(held[:2], goals[:2])
+    np.testing.assert_allclose(held[13:], goals[13:])
+    assert np.all(np.abs(np.diff(held[:, 0])) < 0.03)
+
+
+def test_every_measured_role_is_reported(walking):
+    rig = target_rig(mixamo_bones())
+    motion = retarget_to_rig(SKELETON, None, walking[:5], 30.0, rig, match_bone_map(rig.names))
+    assert set(joint_error(motion)) == set(MEASURED_ROLES)
+    assert motion.keyed.sum() == len(rig.names)
+    assert motion.moved[rig.index["mixamorig:Hips"]] and not motion.moved[rig.index["mixamorig:LeftForeArm"]]
