@@ -6,13 +6,20 @@ import json
 
 import numpy as np
 import pytest
-
-from addon.body.bone_maps import match_bone_map, parse_user_map
-from addon.body import procedural
-from addon.body.rig_retarget import (MEASURED_ROLES, RetargetSettings, contact_speed, joint_error, locked_goals,
-                                     retarget_to_rig, rig_pose_matrices)
-from addon.body.skeleton import default_skeleton
 from rig_fixtures import mixamo_bones, proportional_bones, target_rig
+
+from addon.body import procedural
+from addon.body.bone_maps import match_bone_map, parse_user_map
+from addon.body.rig_retarget import (
+    MEASURED_ROLES,
+    RetargetSettings,
+    contact_speed,
+    joint_error,
+    locked_goals,
+    retarget_to_rig,
+    rig_pose_matrices,
+)
+from addon.body.skeleton import default_skeleton
 
 SKELETON = default_skeleton()
 

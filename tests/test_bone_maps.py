@@ -4,10 +4,15 @@ that no map fits is refused with what was looked for."""
 import json
 
 import pytest
-
-from addon.body.bone_maps import BUILTIN_MAPS, REQUIRED_ROLES, match_bone_map, parse_user_map
-from addon.body.errors import InputError
 from rig_fixtures import mixamo_bones
+
+from addon.body.bone_maps import (
+    BUILTIN_MAPS,
+    REQUIRED_ROLES,
+    match_bone_map,
+    parse_user_map,
+)
+from addon.body.errors import InputError
 
 
 def names_of(map_name, prefix=""):
