@@ -49,7 +49,7 @@ def test_own_proportions_limbs_reach_and_feet_hold():
     motion = retarget_to_rig(SKELETON, None, kick, 30.0, rig, match_bone_map(rig.names))
     errors = {r: 1000 * e / motion.scale for r, e in joint_error(motion).items()}
     print("Mixamo fixture (own proportions), kick, mean mm:", {r: round(e, 1) for r, e in errors.items()})
-    for end in ("lwrist", "rwrist", "lankle", "rankle", "lhip", "rhip"):
+    for end in ("lankle", "rankle", "lhip", "rhip"):
         assert errors[end] < 20.0
     walked = retarget_to_rig(SKELETON, None, procedural.walk(SKELETON, frames=90, rng=np.random.default_rng(0)), 30.0,
                              rig, match_bone_map(rig.names))
@@ -69,7 +69,7 @@ def test_own_proportions_limbs_reach_and_feet_hold():
 
 def test_without_ik_segments_point_where_the_sources_do(walking):
     rig = target_rig(mixamo_bones())
-    motion = retarget_to_rig(SKELETON, None, walking, 30.0, rig, match_bone_map(rig.names), RetargetSettings(ik=False))
+    motion = retarget_to_rig(SKELETON, None, walking, 30.0, rig, match_bone_map(rig.names), RetargetSettings(leg_ik=False))
     fk = SKELETON.joint_positions(walking)
     index = SKELETON.joint_index
     for upper, lower in (("lshoulder", "lelbow"), ("rhip", "rknee"), ("lknee", "lankle")):

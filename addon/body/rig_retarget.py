@@ -12,9 +12,9 @@ armature's rest (bone matrices L_b in armature space) and a :class:`~addon.body.
    source segment's (the minimal one, as the retarget's C_j; a frame from the hip or shoulder line
    for the pelvis and spine), so A- against T-pose and bone rolls drop out: the chain's world
    rotation from rest is W = R_f R_j R_fᵀ · C.
-3. *Limb IK.*  Wrists and ankles go to the scaled source positions by two-bone IK in the plane of
-   the source's hinge (law of cosines); each segment keeps its twist (a minimal swing onto the IK
-   direction).  Where the source's foot rests (slow and low), the ankle's goal is locked to the
+3. *Limb IK.*  Ankles (and wrists, if asked) go to the scaled source positions by two-bone IK in
+   the plane of the source's hinge (law of cosines); each segment keeps its twist (a minimal swing
+   onto the IK direction).  Where the source's foot rests (slow and low), the ankle's goal is locked to the
    contact's mean position and eased back over a tenth of a second.
 4. *Twist.*  A chain of n bones along one limb segment (upper arm and its twist bone) splits its
    rotation relative to the parent into swing·twist about the segment; bone k gets swing·twist^(k/n).
@@ -107,11 +107,14 @@ class RigMotion:
 
 @dataclass
 class RetargetSettings:
-    """``ik``: wrists and ankles on the scaled source positions; ``foot_lock``: ankles held where the
-    source's foot rests (``contact_speed`` m/s, ``contact_height`` m above its lowest, at least
-    ``contact_seconds`` long, eased over ``ease_seconds``); ``twist``: spread along twist bones."""
+    """``leg_ik``: ankles on the scaled source's (two-bone IK), so feet tread where the source's do;
+    ``arm_ik``: wrists too (off by default: an arm longer than the source's would bend to reach);
+    ``foot_lock``: ankles held where the source's foot rests (``contact_speed`` m/s, ``contact_height``
+    m above its lowest, at least ``contact_seconds`` long, eased over ``ease_seconds``); ``twist``:
+    spread along twist bones."""
 
-    ik: bool = True
+    leg_ik: bool = True
+    arm_ik: bool = False
     foot_lock: bool = True
     twist: bool = True
     contact_speed: float = 0.15
@@ -279,24 +282,25 @@ def retarget_to_rig(skeleton, bone_lengths, poses, fps, rig, bone_map, settings=
 
     # 3. limb IK with the foot lock
     contacts = {}
-    if settings.ik:
-        posed = starts(W)
-        for upper, mid, end in LIMBS:
-            goal = joints[:, index[end]]
-            if settings.foot_lock and end.endswith("ankle"):
-                contacts[end] = contact_frames(src_joints[:, index[end]], fps, settings)
-                goal = locked_goals(goal, contacts[end], max(1, round(settings.ease_seconds * fps)))
-            k = skeleton.joint_dofs(mid)[0]
-            hinge = np.eye(3)[skeleton.dof_axis[k - 6]]
-            normal = np.einsum("tij,j->ti", rot[:, index[upper]], turn @ hinge)
-            side = 1.0 if skeleton.upper[k] > -skeleton.lower[k] else -1.0
-            a = np.linalg.norm(chains.start[mid] - chains.start[upper])
-            b = np.linalg.norm(chains.start[end] - chains.start[mid])
-            elbow, reached = _two_bone(posed[upper], goal, a, b, normal, side)
-            for role, direction in ((upper, elbow - posed[upper]), (mid, reached - elbow)):
-                rest = _unit(chains.end[role] - chains.start[role])
-                now = np.einsum("tij,j->ti", W[role], rest)
-                W[role] = _minimal_rotation(now, _unit(direction)) @ W[role]
+    posed = starts(W)
+    for upper, mid, end in LIMBS:
+        if not (settings.leg_ik if end.endswith("ankle") else settings.arm_ik):
+            continue
+        goal = joints[:, index[end]]
+        if settings.foot_lock and end.endswith("ankle"):
+            contacts[end] = contact_frames(src_joints[:, index[end]], fps, settings)
+            goal = locked_goals(goal, contacts[end], max(1, round(settings.ease_seconds * fps)))
+        k = skeleton.joint_dofs(mid)[0]
+        hinge = np.eye(3)[skeleton.dof_axis[k - 6]]
+        normal = np.einsum("tij,j->ti", rot[:, index[upper]], turn @ hinge)
+        side = 1.0 if skeleton.upper[k] > -skeleton.lower[k] else -1.0
+        a = np.linalg.norm(chains.start[mid] - chains.start[upper])
+        b = np.linalg.norm(chains.start[end] - chains.start[mid])
+        elbow, reached = _two_bone(posed[upper], goal, a, b, normal, side)
+        for role, direction in ((upper, elbow - posed[upper]), (mid, reached - elbow)):
+            rest = _unit(chains.end[role] - chains.start[role])
+            now = np.einsum("tij,j->ti", W[role], rest)
+            W[role] = _minimal_rotation(now, _unit(direction)) @ W[role]
     for role in RIGID_ROLES:
         if role in W:
             W[role] = W[PARENT_ROLE[role]]
@@ -375,3 +379,14 @@ def contact_speed(positions, contacts, fps):
     inside = contacts & np.roll(contacts, 1) & np.roll(contacts, -1)
     inside[[0, -1]] = False
     return speed[inside]
+
+
+def proportion_gap(skeleton, bone_lengths, rig, bone_map):
+    """Per measured role, how far (rig units) the rig's joint stays from the scaled source's when the
+    source stands in its rest pose: what the rig's own proportions force on any retarget that only
+    turns bones (a longer thigh cannot put the knee where the source's is)."""
+    standing = skeleton.rest_pose()
+    standing[2] = -skeleton.rest_positions(bone_lengths)[:, 2].min()
+    motion = retarget_to_rig(skeleton, bone_lengths, np.stack([standing] * 3), 30.0, rig, bone_map,
+                             RetargetSettings(foot_lock=False))
+    return joint_error(motion)
