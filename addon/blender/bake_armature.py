@@ -81,7 +81,8 @@ def _rotation_channels(mode, R):
         flips = np.cumsum(np.sum(q[1:] * q[:-1], axis=-1) < 0) % 2  # keep quaternions continuous
         q[1:] *= np.where(flips[:, None] == 1, -1.0, 1.0)
         return "rotation_quaternion", q
-    return "rotation_euler", np.unwrap(rotation.as_euler(mode.lower()), axis=0)
+    angles = rotation.as_euler(mode.lower())  # extrinsic, in the mode's order; Blender keeps them by axis
+    return "rotation_euler", np.unwrap(angles[:, [mode.index(axis) for axis in "XYZ"]], axis=0)
 
 
 class _restore_on_failure:
@@ -173,7 +174,7 @@ def evaluated_heads(obj, scene, bones, frame_start, frames):
     return out
 
 
-def bake_file(obj, path, map_path=None, skeleton_path=None, fps=None, settings=None, scene=None, frames=None):
+def bake_file(obj, path, bone_map=None, skeleton_path=None, fps=None, settings=None, scene=None, frames=None):
     """Read a motion (``.bvh``, ``.amc`` with its ASF, a ``track.npz``), retarget it onto the body
     model where it is a capture, and bake it onto ``obj`` (the first ``frames`` frames if given);
     the scene's frame range and rate follow.  Returns what :func:`bake_motion` returns."""
@@ -183,7 +184,7 @@ def bake_file(obj, path, map_path=None, skeleton_path=None, fps=None, settings=N
     from ..segmentation.motion import read_body_motion
     from .commands import set_frame_range
 
-    bone_map = bone_map_of(obj, map_path)  # a rig no map fits is refused before the motion is read
+    bone_map = bone_map or bone_map_of(obj)  # a rig no map fits is refused before the motion is read
     if skeleton_path is None and Path(path).suffix.lower() == ".amc":
         skeleton_path = find_asf(path)
     motion = read_body_motion(path, skeleton_path=skeleton_path, fps=fps)

@@ -13,7 +13,7 @@ import tomllib
 
 import bpy
 
-from . import operators, panels, preferences, recognition, segmentation, tracking
+from . import operators, panels, preferences, recognition, retarget, segmentation, tracking
 
 _ADDON_DIR = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 _MANIFEST = "blender_manifest.toml"
@@ -55,7 +55,7 @@ class ARTICULA_PT_motion_analysis(bpy.types.Panel):
 def _classes():
     """Preferences, operators, the root panel, then its sub-panels in sidebar order."""
     return (*preferences.classes, *operators.classes, ARTICULA_PT_motion_analysis, *panels.classes,
-            *tracking.classes, *recognition.classes, *segmentation.classes)
+            *tracking.classes, *recognition.classes, *segmentation.classes, *retarget.classes)
 
 
 def register():

@@ -18,6 +18,8 @@ def register(subparsers):
     command.add_argument("--asf", type=Path, help="the ASF skeleton of an .amc motion (default: the one beside it)")
     command.add_argument("--fps", type=float, help="the motion's frame rate where the file does not say it")
     command.add_argument("--frames", type=int, help="bake only the first FRAMES frames")
+    command.add_argument("--arm-ik", action="store_true", help="put the wrists where the scaled source's are "
+                                                               "(default: arms follow the source's directions)")
     command.add_argument("--no-foot-lock", action="store_true", help="do not hold the feet where the source's rest")
     command.set_defaults(handler=run, command_parser=command)
 
@@ -31,9 +33,10 @@ def run(args, parser):
     commands.open_blend(args.blend)
     obj = commands.find_armature(args.armature)
     progress(f"reading {args.motion}")
+    bone_map = bake_armature.bone_map_of(obj, args.map)
     action, motion, bone_map, muted = bake_armature.bake_file(
-        obj, args.motion, map_path=args.map, skeleton_path=args.asf, fps=args.fps, frames=args.frames,
-        settings=RetargetSettings(foot_lock=not args.no_foot_lock))
+        obj, args.motion, bone_map, skeleton_path=args.asf, fps=args.fps, frames=args.frames,
+        settings=RetargetSettings(foot_lock=not args.no_foot_lock, arm_ik=args.arm_ik))
     errors = joint_error(motion)
     progress(f"{len(motion.basis)} frames baked on {obj.name!r} as {action.name!r} through the {bone_map.name} map "
              f"({len(bone_map.bones())} bones, scale {motion.scale:.3f}); joints from the scaled source: "
