@@ -65,7 +65,7 @@ def heads_of(obj, motion, bone_map, scene):
 def test_mixamo_rig_follows_the_source(scene, kick, own_proportions):
     bones = mixamo_bones() if own_proportions else proportional_bones(SKELETON)
     obj = build_armature(bones, unit=0.01)
-    action, motion, bone_map, muted = bake_armature.bake_motion(obj, SKELETON, None, kick, 30.0)
+    _, motion, bone_map, muted = bake_armature.bake_motion(obj, SKELETON, None, kick, 30.0)
     assert bone_map.name == "mixamo" and not muted
     assert motion.scale == pytest.approx(100.0, rel=0.2)  # centimetre bones
     heads = heads_of(obj, motion, bone_map, scene)
@@ -97,7 +97,7 @@ def bpy_channelbag(obj):
 def test_euler_bones_keep_their_mode(scene, kick):
     obj = build_armature(proportional_bones(SKELETON))
     obj.pose.bones["mixamorig:LeftForeArm"].rotation_mode = "YXZ"
-    _, motion, bone_map, _ = bake_armature.bake_motion(obj, SKELETON, None, kick[:20], 30.0)
+    _, motion, _, _ = bake_armature.bake_motion(obj, SKELETON, None, kick[:20], 30.0)
     assert obj.pose.bones["mixamorig:LeftForeArm"].rotation_mode == "YXZ"
     heads = bake_armature.evaluated_heads(obj, scene, ["mixamorig:LeftHand"], 1, 20)
     np.testing.assert_allclose(heads[:, 0], motion.rig_joints["lwrist"], atol=1e-5)
