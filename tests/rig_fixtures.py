@@ -97,6 +97,8 @@ def proportional_bones(skeleton, bone_lengths=None, arm_down_deg=40.0, seed=1, s
     bones = []
     for name, parent, a, b in spec:
         head, tail = scale * turn @ (P[a] + [0, 0, lift]), scale * turn @ (P[b] + [0, 0, lift])
+        if np.linalg.norm(tail - head) < 1e-3 * scale:  # a capture's root may sit on its lower back
+            tail = head + [0.0, 0.0, 0.1 * scale]
         if twist_bones and name.endswith(("Arm", "UpLeg")) and not name.endswith("ForeArm"):
             middle = (head + tail) / 2
             bones.append((prefix + name, parent and prefix + parent, head, middle, float(rng.uniform(-np.pi, np.pi))))
