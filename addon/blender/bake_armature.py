@@ -10,6 +10,8 @@ constraints muted.  Everything that can fail runs before the scene is touched; a
 writing restores the previous action, rotation modes and constraints and removes what was added.
 """
 
+from pathlib import Path
+
 import bpy
 import numpy as np
 from bpy_extras import anim_utils
@@ -17,9 +19,12 @@ from mathutils import Matrix
 from scipy.spatial.transform import Rotation
 
 from ..body.bone_maps import match_bone_map, parse_user_map
-from ..body.errors import InputError
+from ..body.errors import InputError, reading
+from ..body.motion_io import find_asf
 from ..body.rig_retarget import RetargetSettings, TargetRig, retarget_to_rig
-from .commands import rollback
+from ..segmentation.motion import read_body_motion
+from .commands import rollback, scene_fps, set_frame_range
+from .segmentation import action_body_motion
 
 MAP_PROP = "articula_bone_map"
 MAP_TEXT = "Articula Bone Map"
@@ -55,9 +60,6 @@ def bone_map_of(obj, map_path=None):
     """The armature's bone map: built-in match, with a user map (``map_path``, else the scene's) over it."""
     names = [b.name for b in obj.data.bones]
     if map_path:
-        from pathlib import Path
-
-        from ..body.errors import reading
         with reading(map_path):
             text, source = Path(map_path).read_text(encoding="utf-8"), str(map_path)
     else:
@@ -178,12 +180,6 @@ def bake_file(obj, path, bone_map=None, skeleton_path=None, fps=None, settings=N
     """Read a motion (``.bvh``, ``.amc`` with its ASF, a ``track.npz``), retarget it onto the body
     model where it is a capture, and bake it onto ``obj`` (the first ``frames`` frames if given);
     the scene's frame range and rate follow.  Returns what :func:`bake_motion` returns."""
-    from pathlib import Path
-
-    from ..body.motion_io import find_asf
-    from ..segmentation.motion import read_body_motion
-    from .commands import set_frame_range
-
     bone_map = bone_map or bone_map_of(obj)  # a rig no map fits is refused before the motion is read
     if skeleton_path is None and Path(path).suffix.lower() == ".amc":
         skeleton_path = find_asf(path)
@@ -197,9 +193,6 @@ def bake_file(obj, path, bone_map=None, skeleton_path=None, fps=None, settings=N
 
 def bake_from_armature(source, obj, scene, bone_map=None, settings=None):
     """Bake an Articula armature's action (``source``) onto the armature ``obj``, frame for frame."""
-    from .commands import scene_fps
-    from .segmentation import action_body_motion
-
     if source == obj:
         raise InputError("the motion's armature and the target are the same object", source=obj.name)
     motion, first = action_body_motion(source, scene_fps(scene))
