@@ -199,4 +199,9 @@ def test_headless_retarget_command(runner, tmp_path, kick):
     assert out.is_file()
     bad = runner("retarget", track, "--blend", blend, "--armature", "Nobody", "--out", tmp_path / "x.blend", "--fps", "30")
     assert bad.returncode == 2 and "no armature object 'Nobody'" in bad.stderr
+    build_armature([("Bone", None, np.zeros(3), np.array([0, 0, 1.0]), 0.0)], name="Stick")
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    stick = runner("retarget", track, "--blend", blend, "--armature", "Stick", "--out", tmp_path / "x.blend", "--fps", "30")
+    assert stick.returncode == 2 and "Stick, bone names: its bones match no known rig" in stick.stderr
+    assert "rigify: no DEF-spine" in stick.stderr and "mixamo: no Hips" in stick.stderr
     assert not (tmp_path / "x.blend").exists()

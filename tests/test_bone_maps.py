@@ -16,7 +16,7 @@ from addon.body.errors import InputError
 
 
 def names_of(map_name, prefix=""):
-    return [prefix + b for chain in BUILTIN_MAPS[map_name].values() for b in chain]
+    return [prefix + b.split("|")[-1] for chain in BUILTIN_MAPS[map_name].values() for b in chain]
 
 
 @pytest.mark.parametrize("map_name", sorted(BUILTIN_MAPS))
@@ -34,6 +34,13 @@ def test_mixamo_prefix_and_optional_bones():
     assert found.chains["spine"] == ["mixamorig1:Spine", "mixamorig1:Spine1", "mixamorig1:Spine2"]
     assert found.chains["neck"] == ["mixamorig1:Neck", "mixamorig1:Head"]
     assert found.chains["ltoe"] == ["mixamorig1:LeftToeBase"]
+
+
+def test_makehuman_toes_either_name():
+    names = names_of("makehuman")
+    assert match_bone_map(names).chains["ltoe"] == ["toe1-1.L"]
+    renamed = [n.replace("toe1-1", "toes") for n in names]
+    assert match_bone_map(renamed).chains["rtoe"] == ["toes.R"]
 
 
 def test_rigify_twist_chains():

@@ -24,7 +24,7 @@ ROLES = REQUIRED_ROLES + OPTIONAL_ROLES
 TWIST_ROLES = tuple(s + r for s in SIDES for r in ("shoulder", "elbow", "hip", "knee"))
 """Roles along one straight limb segment, whose extra bones are twist bones."""
 
-# role -> chain templates; {S} L/R, {s} l/r, {Side} Left/Right, {side} left/right
+# role -> chain templates; {S} L/R, {s} l/r, {Side} Left/Right, {side} left/right; "a|b": a, else b
 _TEMPLATES = {
     "rigify": {
         "pelvis": ["DEF-spine"], "spine": ["DEF-spine.001", "DEF-spine.002", "DEF-spine.003"],
@@ -46,7 +46,7 @@ _TEMPLATES = {
         "neck": ["neck01", "neck02", "neck03", "head"], "clavicle": ["clavicle.{S}", "shoulder01.{S}"],
         "shoulder": ["upperarm01.{S}", "upperarm02.{S}"], "elbow": ["lowerarm01.{S}", "lowerarm02.{S}"],
         "wrist": ["wrist.{S}"], "hip": ["upperleg01.{S}", "upperleg02.{S}"],
-        "knee": ["lowerleg01.{S}", "lowerleg02.{S}"], "ankle": ["foot.{S}"], "toe": ["toe1-1.{S}"]},
+        "knee": ["lowerleg01.{S}", "lowerleg02.{S}"], "ankle": ["foot.{S}"], "toe": ["toes.{S}|toe1-1.{S}"]},
     "cmu bvh": {
         "pelvis": ["Hips"], "spine": ["LowerBack", "Spine", "Spine1"], "neck": ["Neck", "Neck1", "Head"],
         "clavicle": ["{Side}Shoulder"], "shoulder": ["{Side}Arm"], "elbow": ["{Side}ForeArm"], "wrist": ["{Side}Hand"],
@@ -98,7 +98,8 @@ class BoneMap:
 
 def _chain_in(template_chain, by_name):
     """The template's bones found in the armature (its real names); the first must be there."""
-    found = [by_name.get(normalise_bone_name(b)) for b in template_chain]
+    found = [next((by_name[n] for n in map(normalise_bone_name, b.split("|")) if n in by_name), None)
+             for b in template_chain]
     if found[0] is None:
         return None
     return [b for b in found if b is not None]
@@ -110,7 +111,7 @@ def _match(template, by_name):
         found = _chain_in(chain, by_name)
         if found is None:
             if role in REQUIRED_ROLES:
-                missing.append((role, chain[0]))
+                missing.append((role, chain[0].split("|")[0]))
         else:
             chains[role] = found
     return chains, missing
