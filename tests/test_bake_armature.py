@@ -131,7 +131,7 @@ def test_failure_while_writing_restores_the_armature(scene, kick, monkeypatch):
     with pytest.raises(InputError, match="disk on fire"):
         bake_armature.bake_motion(obj, SKELETON, None, kick, 30.0)
     assert [a.name for a in bpy.data.actions] == ["user's action"]
-    assert obj.animation_data.action == old
+    assert obj.animation_data.action == old and not old.use_fake_user
     assert pose_bone.rotation_mode == "AXIS_ANGLE" and not pose_bone.constraints[0].mute
 
 
@@ -170,6 +170,9 @@ def test_operator_bakes_an_articula_armature_action(scene, kick, registered):
     bpy.context.view_layer.objects.active = target
     assert bpy.ops.articula.bake_to_armature() == {"FINISHED"}
     assert target.animation_data.action.name == "Tracked on Character"
+    first = target.animation_data.action
+    assert bpy.ops.articula.bake_to_armature() == {"FINISHED"}
+    assert first.use_fake_user and target.animation_data.action != first  # the earlier bake is kept
     assert source.animation_data.action.name != target.animation_data.action.name
     stick = build_armature([("Bone", None, np.zeros(3), np.array([0, 0, 1.0]), 0.0)], name="Stick")
     bpy.context.view_layer.objects.active = stick

@@ -6,8 +6,9 @@ map (:func:`addon.body.bone_maps.match_bone_map`; a user map from a file, the ar
 motion retargeted in numpy, and the keys written in bulk (one new action, channelbag F-curves,
 ``keyframe_points.add`` + ``foreach_set``), each bone in its own rotation mode.  Keyed bones whose
 constraints would override the keys (Rigify's deform bones copy its controls) have those
-constraints muted.  Everything that can fail runs before the scene is touched; a failure while
-writing restores the previous action, rotation modes and constraints and removes what was added.
+constraints muted.  The armature's previous action is kept (with a fake user, so a save keeps it).
+Everything that can fail runs before the scene is touched; a failure while writing restores the
+previous action, rotation modes and constraints and removes what was added.
 """
 
 from pathlib import Path
@@ -95,6 +96,7 @@ class _restore_on_failure:
         data = obj.animation_data
         self.action = data.action if data else None
         self.slot = data.action_slot if data else None
+        self.fake_user = self.action.use_fake_user if self.action else None
         self.modes = {b: obj.pose.bones[b].rotation_mode for b in bones}
         self.mutes = {(b, c.name): c.mute for b in bones for c in obj.pose.bones[b].constraints}
         self.rollback = rollback()
@@ -110,6 +112,8 @@ class _restore_on_failure:
                 bones[b].rotation_mode = mode
             for (b, c), mute in self.mutes.items():
                 bones[b].constraints[c].mute = mute
+            if self.action is not None:
+                self.action.use_fake_user = self.fake_user
             if self.obj.animation_data is not None:
                 self.obj.animation_data.action = self.action
                 if self.action is not None and self.slot is not None:
@@ -137,6 +141,8 @@ def bake_motion(obj, skeleton, bone_lengths, poses, fps, bone_map=None, settings
         action = bpy.data.actions.new(action_name or f"{obj.name} retarget")
         if obj.animation_data is None:
             obj.animation_data_create()
+        elif obj.animation_data.action is not None:
+            obj.animation_data.action.use_fake_user = True  # the user's own action outlives a save
         obj.animation_data.action = action
         slot = obj.animation_data.action_slot or action.slots.new(id_type="OBJECT", name=obj.name)
         obj.animation_data.action_slot = slot
