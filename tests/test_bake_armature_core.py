@@ -10,6 +10,7 @@ from rig_fixtures import mixamo_bones, proportional_bones, target_rig
 
 from addon.body import procedural
 from addon.body.bone_maps import match_bone_map, parse_user_map
+from addon.body.errors import InputError
 from addon.body.rig_retarget import (
     MEASURED_ROLES,
     RetargetSettings,
@@ -117,3 +118,13 @@ def test_every_measured_role_is_reported(walking):
     assert set(joint_error(motion)) == set(MEASURED_ROLES)
     assert motion.keyed.sum() == len(rig.names)
     assert motion.moved[rig.index["mixamorig:Hips"]] and not motion.moved[rig.index["mixamorig:LeftForeArm"]]
+
+
+def test_a_chain_without_direction_is_refused(walking):
+    bones = [list(b) for b in mixamo_bones()]
+    feet = {b[0]: b for b in bones}
+    feet["mixamorig:LeftToeBase"][2] = feet["mixamorig:LeftFoot"][2].copy()  # the toe starts at the ankle
+    feet["mixamorig:LeftToeBase"][3] = feet["mixamorig:LeftFoot"][2] + [0, -0.1, 0]
+    rig = target_rig([tuple(b) for b in bones])
+    with pytest.raises(InputError, match="'lankle' chain .*LeftFoot.* start and end coincide"):
+        retarget_to_rig(SKELETON, None, walking[:3], 30.0, rig, match_bone_map(rig.names))

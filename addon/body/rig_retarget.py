@@ -264,7 +264,11 @@ def retarget_to_rig(skeleton, bone_lengths, poses, fps, rig, bone_map, settings=
                                     chains.end["spine"] - chains.start["spine"],
                                     turn @ (src_named["lshoulder"] - src_named["rshoulder"]), rest_dir["spine"])
         else:
-            align = _minimal_rotation(chains.end[role] - chains.start[role], rest_dir[role])
+            with np.errstate(invalid="ignore", divide="ignore"):  # a chain without direction is refused below
+                align = _minimal_rotation(chains.end[role] - chains.start[role], rest_dir[role])
+        if not np.all(np.isfinite(align)):
+            raise InputError(f"the rest pose of the {role!r} chain ({', '.join(bone_map.chains[role])}) has no "
+                             "direction: its start and end coincide", source="armature", where=role)
         W[role] = rot[:, index[role]] @ align
 
     root_bone = chains.bones["pelvis"][0]
