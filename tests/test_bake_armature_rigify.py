@@ -9,15 +9,16 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from addon.blender import armature, bake_armature, mesh  # noqa: E402
-from addon.body.body_mesh import default_body_mesh  # noqa: E402
-from addon.body.motion_io import read_motion  # noqa: E402
-from addon.body.retarget import retarget  # noqa: E402
-from addon.body.rig_retarget import MEASURED_ROLES, contact_speed, proportion_gap  # noqa: E402
-from addon.body.skeleton import default_skeleton  # noqa: E402
-from conftest import SHARED_DATA  # noqa: E402
-from rig_fixtures import mixamo_bones, proportional_bones  # noqa: E402
-from test_bake_armature import build_armature  # noqa: E402
+from conftest import SHARED_DATA
+from rig_fixtures import mixamo_bones, proportional_bones
+from test_bake_armature import build_armature
+
+from addon.blender import armature, bake_armature, mesh
+from addon.body.body_mesh import default_body_mesh
+from addon.body.motion_io import read_motion
+from addon.body.retarget import retarget
+from addon.body.rig_retarget import MEASURED_ROLES, contact_speed, proportion_gap
+from addon.body.skeleton import default_skeleton
 
 AMC = "mocap6/amc/13_29.amc"
 ASF = "cmu_asf/13.asf"
@@ -82,7 +83,7 @@ def test_rigify_follows_the_capture(capture, tmp_path):
     for role in MEASURED_ROLES:
         assert errors[role] < gap[role] + 20.0
     check_feet(feet)
-    paths = render(rig, skeleton, lengths, poses, fps, motion, tmp_path)
+    paths = render(rig, bone_map, skeleton, lengths, poses, tmp_path)
     print("  renders:", *map(str, paths))
     assert all(p.stat().st_size > 5000 for p in paths)
 
@@ -106,14 +107,12 @@ def test_mixamo_follows_the_capture(capture, own_proportions):
     check_feet(feet)
 
 
-def render(rig, skeleton, lengths, poses, fps, motion, folder, frames=(1, 150, 300, 450)):
-    """Front and side Workbench renders: the rig's DEF bones as rods, the source's body beside it."""
+def render(rig, bone_map, skeleton, lengths, poses, folder, frames=(1, 150, 300, 450)):
+    """Front and side Workbench renders: the rig's mapped DEF bones as rods, the source's body beside it."""
     scene = bpy.context.scene
     material = bpy.data.materials.new("rod")
     material.diffuse_color = (0.9, 0.45, 0.1, 1.0)
-    for bone in rig.data.bones:
-        if not bone.name.startswith("DEF-") or bone.length < 0.04 or any(k in bone.name for k in ("pelvis", "breast")):
-            continue
+    for bone in (rig.data.bones[name] for name in bone_map.bones()):
         rod = bpy.data.meshes.new(bone.name)
         r, h = 0.025, bone.length
         angles = np.linspace(0, 2 * np.pi, 9)[:-1]
