@@ -26,6 +26,7 @@ armature's rest (bone matrices L_b in armature space) and a :class:`~addon.body.
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from .bone_maps import TWIST_ROLES
 from .errors import InputError
@@ -133,18 +134,16 @@ def _axis_rotation(axis, angle):
 
 def _twist_angle(R, axis):
     """Twist (…,) of rotations R (…×3×3) about a unit ``axis`` (swing–twist split)."""
-    from scipy.spatial.transform import Rotation
-
     q = Rotation.from_matrix(R.reshape(-1, 3, 3)).as_quat().reshape(R.shape[:-2] + (4,))
     return 2.0 * np.arctan2(q[..., :3] @ axis, q[..., 3])
 
 
-def contact_frames(positions, fps, settings, scale=1.0):
+def contact_frames(positions, fps, settings):
     """Frames (T bool) where a foot joint (T×3, source metres, z up) rests: slower than
     ``contact_speed`` and within ``contact_height`` of its lowest (5th percentile) height, in runs of
     at least ``contact_seconds``."""
-    speed = np.linalg.norm(np.gradient(positions, axis=0), axis=-1) * fps / scale
-    height = positions[:, 2] / scale
+    speed = np.linalg.norm(np.gradient(positions, axis=0), axis=-1) * fps
+    height = positions[:, 2]
     resting = (speed < settings.contact_speed) & (height < np.percentile(height, 5) + settings.contact_height)
     shortest = max(1, round(settings.contact_seconds * fps))
     out = np.zeros_like(resting)
