@@ -214,6 +214,9 @@ def retarget_to_rig(skeleton, bone_lengths, poses, fps, rig, bone_map, settings=
     """A :class:`RigMotion` for body-model poses (T×D) on ``rig`` through ``bone_map``; see the module
     docstring for the steps."""
     settings = settings or RetargetSettings()
+    absent = [r for r in ("pelvis", "spine", "neck", *MEASURED_ROLES) if r not in skeleton.joint_index]
+    if absent:
+        raise InputError(f"the motion is not on the full body model: it has no {', '.join(absent)}", source="motion")
     poses = skeleton.validate_poses(poses, source="motion")
     fk = skeleton.forward_kinematics(poses, bone_lengths)
     index = skeleton.joint_index
