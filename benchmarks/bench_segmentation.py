@@ -52,6 +52,11 @@ CLI_SEED_SETS = 5
 VARIANTS = {"normal": (False, False), "mirror": (True, False), "mirror+align": (True, True)}
 CPD_GRID = tuple(itertools.product((5.0, 10.0, 20.0), (0.1, 0.2, 0.35)))
 SEED_SETS = ((0, 1, 2), (3, 4, 5), (6, 7, 8))
+# settings tried by the cross-validation on the training subject (the defaults first): windows of
+# 0.5–2 s at 30 Hz, 10–21 words, the shortest behaviour 2 or 4 s; fixed before any capture was scored
+CV_GRID = tuple({"window": w, "n_primitives": p, "min_behaviour_s": b}
+                for w in (15, 30, 45, 60) for p in (21, 15, 10) for b in (2.0, 4.0))
+CV_SEED_SETS = 2
 
 
 def tuned_change_points(training):
@@ -107,8 +112,42 @@ def per_frame_baseline(motion, space, params):
                                                         threshold_quantile=params[1]))
 
 
+def cv_settings(train, asf_note, seed_sets=CV_SEED_SETS):
+    """Segmentation settings for the learned metric and for Euclidean, each by leave-one-capture-out
+    cross-validation inside the training subject (mean M3 over folds and seed sets; the first of a tie).
+
+    A fold learns the metric as ``learn-segmentation-metric --mirror --seed k`` does on the other
+    training captures and segments the held-out one as ``segment`` does (the API route, whose labels
+    are the CLI's: tests/test_segmentation_blender.py).  The scored subject is never seen.
+    """
+    folds = [(held, [m for m in train if m is not held]) for held in train]
+    metrics = {(k, held.name): learn_metric([m.features() for m in rest], [m.features(mirror=True) for m in rest],
+                                            random_state=k) for k in range(seed_sets) for held, rest in folds}
+    chosen, lines = {}, []
+    for row in ("learned", "euclidean"):
+        means = []
+        for grid in CV_GRID:
+            scores = [evaluate(segment_motion(held.motion, metrics[k, held.name] if row == "learned" else None,
+                                              SegmentationSettings(seeds=(3 * k, 3 * k + 1, 3 * k + 2), **grid))[0],
+                               held.labels, held.fps) for k in range(seed_sets) for held, _ in folds]
+            means.append(np.mean([s["M3"] for s in scores]))
+            lines.append(f"    {row:9} {grid}: CV M2 {100 * np.nanmean([s['M2'] for s in scores]):.1f}, "
+                         f"M3 {100 * means[-1]:.1f}, Error k {np.mean([s['error_k'] for s in scores]):.2f}")
+        chosen[row] = CV_GRID[int(np.argmax(means))]
+    print(f"  [{asf_note}] settings by leave-one-capture-out CV on the training subject:\n" + "\n".join(lines)
+          + f"\n  chosen: {chosen}", flush=True)
+    return chosen
+
+
+def cli_flags(grid):
+    """``segment`` options for a settings dict of :data:`CV_GRID`."""
+    return ("--window", grid["window"], "--primitives", grid["n_primitives"], "--min-behaviour",
+            grid["min_behaviour_s"])
+
+
 def cross_subject_cli(args):
-    """Learn on one subject, segment the other (13 ↔ 14) through the CLI; 5 seed sets."""
+    """Learn on one subject, segment the other (13 ↔ 14) through the CLI; 5 seed sets; the defaults and
+    settings chosen by cross-validation on the training subject."""
     data = SHARED / "data"
     asf, labels = data / "cmu_asf" / "13.asf", data / "mocap6" / "truelabels"
     amcs = sorted((data / "mocap6" / "amc").glob("*.amc"))
@@ -118,14 +157,15 @@ def cross_subject_cli(args):
     motions = {a.stem: load_labelled_amc(asf, a, labels / f"{a.stem}.txt") for a in amcs}
     seed_sets = range(2 if args.quick else CLI_SEED_SETS)
     runs = {}  # row -> seed set -> [scores per scored capture]
+    defaults = {"window": 15, "n_primitives": 21, "min_behaviour_s": 2.0}
 
     def score(row, k, found, name):
         runs.setdefault(row, {}).setdefault(k, []).append(evaluate(found, motions[name].labels, motions[name].fps))
 
-    def segment(amc, k, metric=None):
-        result = out / f"{amc.stem}_{metric.stem if metric else 'euclidean'}_set{k}.json"
+    def segment(amc, k, grid, tag, metric=None):
+        result = out / f"{amc.stem}_{metric.stem if metric else 'euclidean'}_{tag}_set{k}.json"
         cli("segment", amc, "--asf", asf, *(("--metric", metric) if metric else ()), "--seed", 3 * k,
-            "--seeds", 3, "--json", result)
+            "--seeds", 3, *cli_flags(grid), "--json", result)
         return np.array(json.loads(result.read_text())["frame_labels"])
 
     for train_subject, test_subject in (("13", "14"), ("14", "13")):
@@ -133,22 +173,30 @@ def cross_subject_cli(args):
         cpd = {"pose": tuned_change_points([m.features() for m in train]),
                "angles": tuned_change_points([m.features(ANGLES) for m in train])}
         print(f"  [{train_subject} → {test_subject}] change points tuned on {train_subject}: {cpd}", flush=True)
+        settings = {}
+        if args.cli_settings in ("defaults", "both"):
+            settings["defaults"] = {"learned": defaults, "euclidean": defaults}
+        if args.cli_settings in ("cv", "both"):
+            settings["CV on training subject"] = cv_settings(train, f"{train_subject} → {test_subject}")
         for k in seed_sets:
             metric = out / f"metric_{train_subject}_set{k}.npz"
             cli("learn-segmentation-metric", *by_subject[train_subject], "--asf", asf, "--labels", labels, "--mirror",
                 "--seed", k, "--out", metric)
             for amc in by_subject[test_subject]:
-                score("A mirror (learned, CLI)", k, segment(amc, k, metric), amc.stem)
-                score("I (Euclidean, CLI)", k, segment(amc, k), amc.stem)
+                for tag, chosen in settings.items():
+                    key = tag.split()[0]
+                    score(f"A mirror (learned, CLI), {tag}", k, segment(amc, k, chosen["learned"], key, metric),
+                          amc.stem)
+                    score(f"I (Euclidean, CLI), {tag}", k, segment(amc, k, chosen["euclidean"], key), amc.stem)
                 motion = motions[amc.stem]
                 score("equal chunks (10)", k, equal_chunks(len(motion.labels), 10), amc.stem)
                 score("change points, eq. 5.1 features", k, per_frame_baseline(motion, None, cpd["pose"]), amc.stem)
                 score("change points, joint angles", k, per_frame_baseline(motion, ANGLES, cpd["angles"]), amc.stem)
                 print(f"  [{train_subject} → {test_subject}] set {k} {amc.stem}: M3 " + ", ".join(
-                    f"{row.split(' (')[0].split(',')[0]} {100 * sets[k][-1]['M3']:.0f}" for row, sets in runs.items()
-                    if k in sets), flush=True)
-    lines = [f"cross-subject through the CLI (13 ↔ 14, {len(seed_sets)} seed sets; mean ± sd over seed sets of the "
-             f"mean over the {sum(map(len, by_subject.values()))} scored captures)", "",
+                    f"{row.split(' (')[0]}{'/cv' if 'CV' in row else ''} {100 * sets[k][-1]['M3']:.0f}"
+                    for row, sets in runs.items() if k in sets), flush=True)
+    lines = [(f"cross-subject through the CLI (13 ↔ 14, {len(seed_sets)} seed sets; mean ± sd over seed sets of "
+              f"the mean over the {sum(map(len, by_subject.values()))} scored captures)"), "",
              "| method | M1 % | M2 % | M3 % | Error k |", "|---|---|---|---|---|"]
     for row, sets in runs.items():
         per_set = {key: [np.nanmean([s[key] for s in scores]) for scores in sets.values()]
@@ -159,6 +207,7 @@ def cross_subject_cli(args):
     text = "\n".join(lines)
     (out / "cross_subject_cli.md").write_text(text + "\n")
     print("\n" + text, flush=True)
+
 
 def print_table(title, table):
     print(f"\n{title}\n")
@@ -241,6 +290,8 @@ def main():
     parser.add_argument("--only", choices=("cli", "mocap6", "synthetic", "speed"))
     parser.add_argument("--out", type=Path, default=Path("/tmp/bench20"),
                         help="metrics, segment JSON and the CLI table (default /tmp/bench20)")
+    parser.add_argument("--cli-settings", choices=("defaults", "cv", "both"), default="both",
+                        help="--only cli: the default settings, those chosen by CV on the training subject, or both")
     parser.add_argument("--triplets", type=int, default=3000)
     parser.add_argument("--slacks", type=float, nargs="+", default=(1.0, 10.0, 100.0))
     parser.add_argument("--seed-sets", type=int, default=3, choices=(1, 2, 3),

@@ -24,6 +24,8 @@ def register(subparsers):
     seg.add_argument("--seeds", type=int, default=3, help="HDP seeds per concentration pair (default 3)")
     seg.add_argument("--seed", type=int, default=0, help="the first HDP seed: seeds --seed … --seed + --seeds − 1 "
                                                          "(default 0)")
+    seg.add_argument("--min-behaviour", type=float, default=2.0, metavar="SECONDS",
+                     help="shortest behaviour kept; shorter runs join a neighbour (default 2)")
     seg.add_argument("--out", type=OutputFile, help="the .blend to write")
     seg.add_argument("--csv", type=OutputFile, help="write the behaviour intervals as CSV")
     seg.add_argument("--json", type=OutputFile, help="write intervals, per-frame labels and settings as JSON")
@@ -58,14 +60,11 @@ def _segment(args, parser):
         parser.error("--seeds must be at least 1")
     if args.primitives < 2:
         parser.error(f"--primitives must be at least 2 (got {args.primitives})")
-    if args.window < 2:
-        parser.error(f"--window counts 30-Hz feature frames whatever the motion's frame rate: at least 2 "
-                     f"(0.067 s), got {args.window} ({args.window / 30:.3f} s)")
+    if args.min_behaviour < 0:
+        parser.error(f"--min-behaviour must be at least 0 s (got {args.min_behaviour:g})")
     start = time.perf_counter()
     metric = LearnedMetric.load(args.metric) if args.metric else None
     space = {"features": metric.space.kind, "feature_fps": metric.space.fps} if metric and metric.space else {}
-    settings = SegmentationSettings(n_primitives=args.primitives, window=args.window,
-                                    seeds=tuple(range(args.seed, args.seed + args.seeds)), **space)
     source = None
     if args.motion.suffix.lower() == ".blend":
         scene = commands.open_blend(args.motion)
@@ -74,6 +73,16 @@ def _segment(args, parser):
         scene = commands.reset_scene()
         progress(f"reading {args.motion}")
         obj, _, source = commands.import_motion(args.motion, skeleton_path=asf, with_mesh=False, scene=scene)
+    feature_fps = space.get("feature_fps", SegmentationSettings.feature_fps)
+    if args.window < 2:
+        fps = commands.scene_fps(scene)
+        parser.error(f"--window counts {feature_fps:g}-Hz feature frames whatever the motion's frame rate: "
+                     f"{args.window} is {args.window / feature_fps:.3f} s, "
+                     f"{args.window * fps / feature_fps:g} frames of this {fps:g}-fps motion; give at least 2 "
+                     f"({2 / feature_fps:.3f} s, {2 * fps / feature_fps:g} frames)")
+    settings = SegmentationSettings(n_primitives=args.primitives, window=args.window,
+                                    seeds=tuple(range(args.seed, args.seed + args.seeds)),
+                                    min_behaviour_s=args.min_behaviour, **space)
     labels, intervals, result = segment_armature(
         obj, metric=metric, settings=settings, scene=scene, source=source,
         progress=lambda fraction, message: progress(f"{100 * fraction:3.0f} % {message}"))
