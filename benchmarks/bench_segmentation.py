@@ -5,9 +5,12 @@ Across subjects through the CLI, as users run it (``--only cli``): ``learn-segme
 subject's (13 → 14, 14 → 13); five seed sets, set k = metric ``--seed k`` and HDP ``--seed 3k
 --seeds 3``; mean ± sd over the seed sets of the per-set mean over the scored captures.  Scored
 at the captures' 120 Hz with their per-frame labels.  Nothing is tuned on the scored captures:
-the settings are the defaults (``min_behaviour_s`` = 2 s, fixed, not tuned here), the change-point
-baselines' penalty and threshold are chosen on the training subject's captures.  Baselines get the
-method's features (eq. 5.1 on the body model, the one feature path) and the joint angles.
+two settings rows — the defaults (thesis window and words; ``min_behaviour_s`` = 2 s, fixed), and
+window, words and shortest behaviour chosen from :data:`CV_GRID` by leave-one-capture-out
+cross-validation inside the training subject (:func:`cv_settings`, passed to ``segment`` as
+``--window --primitives --min-behaviour``); the change-point baselines' penalty and threshold are
+chosen on the training subject's captures.  Baselines get the method's features (eq. 5.1 on the
+body model, the one feature path) and the joint angles.
 
 mocap6 (../shared/data/mocap6, the five captures with raw AMC): the ITML metric is learned on
 some captures and the others are clustered — leave one capture out, and across subjects
@@ -19,6 +22,7 @@ other procedural sequences (other subjects' sizes, other orders).  Then seconds 
 input frames.
 
 Run: .venv/bin/python benchmarks/bench_segmentation.py [--quick] [--only cli|mocap6|synthetic|speed] [--out DIR]
+     [--cli-settings defaults|cv|both] [--direction 13-14|14-13|both]
 """
 
 import argparse
@@ -112,7 +116,7 @@ def per_frame_baseline(motion, space, params):
                                                         threshold_quantile=params[1]))
 
 
-def cv_settings(train, asf_note, seed_sets=CV_SEED_SETS):
+def cv_settings(train, name, seed_sets=CV_SEED_SETS):
     """Segmentation settings for the learned metric and for Euclidean, each by leave-one-capture-out
     cross-validation inside the training subject (mean M3 over folds and seed sets; the first of a tie).
 
@@ -134,7 +138,7 @@ def cv_settings(train, asf_note, seed_sets=CV_SEED_SETS):
             lines.append(f"    {row:9} {grid}: CV M2 {100 * np.nanmean([s['M2'] for s in scores]):.1f}, "
                          f"M3 {100 * means[-1]:.1f}, Error k {np.mean([s['error_k'] for s in scores]):.2f}")
         chosen[row] = CV_GRID[int(np.argmax(means))]
-    print(f"  [{asf_note}] settings by leave-one-capture-out CV on the training subject:\n" + "\n".join(lines)
+    print(f"  [{name}] settings by leave-one-capture-out CV on the training subject:\n" + "\n".join(lines)
           + f"\n  chosen: {chosen}", flush=True)
     return chosen
 
@@ -168,7 +172,8 @@ def cross_subject_cli(args):
             "--seeds", 3, *cli_flags(grid), "--json", result)
         return np.array(json.loads(result.read_text())["frame_labels"])
 
-    for train_subject, test_subject in (("13", "14"), ("14", "13")):
+    directions = (("13", "14"), ("14", "13")) if args.direction == "both" else (tuple(args.direction.split("-")),)
+    for train_subject, test_subject in directions:
         train = [motions[a.stem] for a in by_subject[train_subject]]
         cpd = {"pose": tuned_change_points([m.features() for m in train]),
                "angles": tuned_change_points([m.features(ANGLES) for m in train])}
@@ -196,7 +201,7 @@ def cross_subject_cli(args):
                     f"{row.split(' (')[0]}{'/cv' if 'CV' in row else ''} {100 * sets[k][-1]['M3']:.0f}"
                     for row, sets in runs.items() if k in sets), flush=True)
     lines = [(f"cross-subject through the CLI (13 ↔ 14, {len(seed_sets)} seed sets; mean ± sd over seed sets of "
-              f"the mean over the {sum(map(len, by_subject.values()))} scored captures)"), "",
+              f"the mean over the {sum(len(by_subject[test]) for _, test in directions)} scored captures)"), "",
              "| method | M1 % | M2 % | M3 % | Error k |", "|---|---|---|---|---|"]
     for row, sets in runs.items():
         per_set = {key: [np.nanmean([s[key] for s in scores]) for scores in sets.values()]
@@ -292,6 +297,8 @@ def main():
                         help="metrics, segment JSON and the CLI table (default /tmp/bench20)")
     parser.add_argument("--cli-settings", choices=("defaults", "cv", "both"), default="both",
                         help="--only cli: the default settings, those chosen by CV on the training subject, or both")
+    parser.add_argument("--direction", choices=("13-14", "14-13", "both"), default="both",
+                        help="--only cli: learn on the first subject, segment the second (default both ways)")
     parser.add_argument("--triplets", type=int, default=3000)
     parser.add_argument("--slacks", type=float, nargs="+", default=(1.0, 10.0, 100.0))
     parser.add_argument("--seed-sets", type=int, default=3, choices=(1, 2, 3),

@@ -119,7 +119,8 @@ def test_headless_segment_writes_blend_csv_json(tmp_path, capsys):
     status, _, err = runner(capsys, "segment", short, "--json", tmp_path / "s.json")
     assert status == 2 and "8 frames at 30 fps" in err and "shorter than one HDP window" in err
     for option, value, message in (("--primitives", 1, "--primitives must be at least 2"),
-                                   ("--window", 1, "--window counts 30-Hz feature frames")):
+                                   ("--window", 1, "1 is 0.033 s, 1 frame of this 30-fps motion; give at least 2 (0.067 s, 2 frames)"),
+                                   ("--min-behaviour", -1, "--min-behaviour must be at least 0 s")):
         with pytest.raises(SystemExit):
             runner(capsys, "segment", bvh, option, value, "--json", tmp_path / "s.json")
         assert message in capsys.readouterr().err
@@ -139,11 +140,12 @@ def test_cli_and_api_give_identical_labels_and_refuse_a_foreign_metric(tmp_path,
     metric_path = learn_metric([train.features()], slacks=(10.0,), n_triplets=300, sweeps=5).save(
         tmp_path / "metric.npz")
     status, _, err = runner(capsys, "segment", bvh, "--metric", metric_path, "--seed", 5, "--seeds", 2,
-                            "--json", tmp_path / "cli.json")
+                            "--window", 20, "--min-behaviour", 1.5, "--json", tmp_path / "cli.json")
     assert status == 0, err
     document = json.loads((tmp_path / "cli.json").read_text())
-    assert document["settings"]["seeds"] == [5, 6]
-    labels, _, _ = segment_motion(bvh, LearnedMetric.load(metric_path), SegmentationSettings(seeds=(5, 6)))
+    assert document["settings"]["seeds"] == [5, 6] and document["settings"]["min_behaviour_s"] == 1.5
+    labels, _, _ = segment_motion(bvh, LearnedMetric.load(metric_path),
+                                  SegmentationSettings(seeds=(5, 6), window=20, min_behaviour_s=1.5))
     np.testing.assert_array_equal(document["frame_labels"], labels)
 
     foreign = LearnedMetric.load(metric_path)

@@ -46,6 +46,16 @@ def register(subparsers):
     learn.set_defaults(handler=_learn, command_parser=learn)
 
 
+def _window_message(window, fps, feature_fps):
+    """Why ``--window`` is too short, in seconds and in the frames of the user's motion."""
+    def frames(count):
+        count = count * fps / feature_fps
+        return f"{count:g} frame{'' if count == 1 else 's'}"
+    return (f"--window counts {feature_fps:g}-Hz feature frames whatever the motion's frame rate: {window} is "
+            f"{window / feature_fps:.3f} s, {frames(window)} of this {fps:g}-fps motion; give at least 2 "
+            f"({2 / feature_fps:.3f} s, {frames(2)})")
+
+
 def _segment(args, parser):
     from addon.blender import commands
     from addon.blender.segmentation import segment_armature
@@ -75,11 +85,7 @@ def _segment(args, parser):
         obj, _, source = commands.import_motion(args.motion, skeleton_path=asf, with_mesh=False, scene=scene)
     feature_fps = space.get("feature_fps", SegmentationSettings.feature_fps)
     if args.window < 2:
-        fps = commands.scene_fps(scene)
-        parser.error(f"--window counts {feature_fps:g}-Hz feature frames whatever the motion's frame rate: "
-                     f"{args.window} is {args.window / feature_fps:.3f} s, "
-                     f"{args.window * fps / feature_fps:g} frames of this {fps:g}-fps motion; give at least 2 "
-                     f"({2 / feature_fps:.3f} s, {2 * fps / feature_fps:g} frames)")
+        parser.error(_window_message(args.window, commands.scene_fps(scene), feature_fps))
     settings = SegmentationSettings(n_primitives=args.primitives, window=args.window,
                                     seeds=tuple(range(args.seed, args.seed + args.seeds)),
                                     min_behaviour_s=args.min_behaviour, **space)
