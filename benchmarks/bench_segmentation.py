@@ -161,7 +161,7 @@ def cross_subject_cli(args):
     motions = {a.stem: load_labelled_amc(asf, a, labels / f"{a.stem}.txt") for a in amcs}
     seed_sets = range(2 if args.quick else CLI_SEED_SETS)
     runs = {}  # row -> seed set -> [scores per scored capture]
-    defaults = {"window": 15, "n_primitives": 21, "min_behaviour_s": 2.0}
+    defaults = CV_GRID[0]  # the thesis window and words, the fixed 2 s
 
     def score(row, k, found, name):
         runs.setdefault(row, {}).setdefault(k, []).append(evaluate(found, motions[name].labels, motions[name].fps))
