@@ -37,12 +37,18 @@ def read_pose_file(path, frame=0):
 def motion_pose(path, skeleton, frame=0, skeleton_path=None):
     """Pose ``frame`` (D,) of a ``.bvh``/``.amc`` motion retargeted onto ``skeleton``; an AMC's ASF is
     ``skeleton_path`` or the one beside it (:func:`addon.body.motion_io.find_asf`)."""
+    return motion_body(path, skeleton, frame, skeleton_path)[0]
+
+
+def motion_body(path, skeleton, frame=0, skeleton_path=None):
+    """``(pose (D,), subject skeleton, bone lengths (J,))`` of frame ``frame`` of a motion retargeted onto
+    ``skeleton``: the pose with the source's anthropometry (:func:`addon.body.retarget.retarget`)."""
     from .motion_io import find_asf, read_motion
     from .retarget import retarget
 
     if skeleton_path is None and Path(path).suffix.lower() == ".amc":
         skeleton_path = find_asf(path)
-    poses = retarget(read_motion(path, skeleton_path=skeleton_path), skeleton).poses
-    if not 0 <= frame < len(poses):
-        raise InputError(f"frame {frame} outside the motion's {len(poses)} frames", source=path)
-    return poses[frame]
+    motion = retarget(read_motion(path, skeleton_path=skeleton_path), skeleton)
+    if not 0 <= frame < len(motion.poses):
+        raise InputError(f"frame {frame} outside the motion's {len(motion.poses)} frames", source=path)
+    return motion.poses[frame], motion.skeleton, motion.bone_lengths

@@ -151,11 +151,11 @@ def posterior_joint_statistics(skeleton, particles, bone_lengths):
 
 
 class _LengthLikelihood:
-    """The silhouette cost as a function of anthropometric scale factors (G,) at a fixed pose (a
-    :class:`addon.tracking.likelihood.Likelihood` over the factors)."""
+    """The silhouette cost as a function of anthropometric scale factors (G,) of the ``start``
+    lengths at a fixed pose (a :class:`addon.tracking.likelihood.Likelihood` over the factors)."""
 
-    def __init__(self, likelihood, pose, skeleton):
-        self.likelihood, self.pose, self.default, self.skeleton = likelihood, pose, skeleton.default_lengths, skeleton
+    def __init__(self, likelihood, pose, skeleton, start):
+        self.likelihood, self.pose, self.default, self.skeleton = likelihood, pose, np.asarray(start, float), skeleton
         self.available = likelihood.available
         self.members = np.zeros((len(LENGTH_GROUPS), skeleton.n_joints))
         for g, (_, joints) in enumerate(LENGTH_GROUPS):
@@ -165,7 +165,7 @@ class _LengthLikelihood:
         self.untouched = 1.0 - self.members.sum(axis=0)
 
     def lengths(self, factors):
-        """Bone lengths (P×J) for factors (P×G): each group's joints scaled, the rest at default."""
+        """Bone lengths (P×J) for factors (P×G): each group's joints scaled, the rest at the start lengths."""
         return self.default * (np.atleast_2d(factors) @ self.members + self.untouched)
 
     def cost(self, factors, region=None):
@@ -188,15 +188,17 @@ class _LengthLikelihood:
         return np.broadcast_to(self.pose, (len(factors), len(self.pose)))
 
 
-def estimate_bone_lengths(skeleton, pose, likelihood, rng, particles=300, layers=10, bounds=(0.8, 1.25)):
+def estimate_bone_lengths(skeleton, pose, likelihood, rng, particles=300, layers=10, bounds=(0.8, 1.25), start=None):
     """Bone lengths (J,) by an annealed layered filter on the scale factors of
-    :data:`LENGTH_GROUPS` at a known pose (§3.7); other joints keep their default length."""
+    :data:`LENGTH_GROUPS` of the ``start`` lengths (default: the skeleton's) at a known pose (§3.7);
+    other joints keep their start length.  Lengths given with the first pose (a retargeted motion,
+    an armature) are the start, so the estimate refines them instead of the default body."""
     G = len(LENGTH_GROUPS)
     config = FilterConfig((Layer("lengths", tuple(range(G)), particles),)
                           + tuple(Layer(f"annealing {l}", (), particles) for l in range(1, layers)),
                           np.full(G, 0.06), decay=0.7, annealing="survival", survival_target=0.5)
     engine = LayeredParticleFilter(config, np.full(G, bounds[0]), np.full(G, bounds[1]))
-    target = _LengthLikelihood(likelihood, pose, skeleton)
+    target = _LengthLikelihood(likelihood, pose, skeleton, skeleton.default_lengths if start is None else start)
     _, estimate, _ = engine.step(engine.initial_set(np.ones(G), rng), target, rng)
     return target.lengths(estimate)[0]
 
@@ -261,7 +263,8 @@ def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengt
     else:
         if estimate_lengths:
             likelihood = _frame_likelihood(silhouettes, 0, skeleton, lengths, renderer, rig, options)
-            lengths = estimate_bone_lengths(skeleton, initial_pose, likelihood, np.random.default_rng([seed, T]))
+            lengths = estimate_bone_lengths(skeleton, initial_pose, likelihood, np.random.default_rng([seed, T]),
+                                            start=lengths)
         result = TrackResult.allocate(T, skeleton, L, lengths)
         if config.detector_driven:
             result.candidates = np.full((T, MAX_CANDIDATES, 3), np.nan)

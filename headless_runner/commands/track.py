@@ -87,7 +87,9 @@ def register(subparsers):
                              "outside the visual hull or a layer's survival below 0.02 is lost, and the next frame "
                              "restarts from the hull as the automatic first pose; flagged for review, listed in "
                              "summary.json")
-    parser.add_argument("--estimate-lengths", action="store_true", help="estimate bone lengths on the first frame")
+    parser.add_argument("--estimate-lengths", action="store_true",
+                        help="estimate bone lengths on the first frame, starting from the given ones "
+                             "(--init-motion's retargeted lengths, the --armature's) or the default body's")
     parser.add_argument("--checkpoint-every", type=int, default=10, help="frames between checkpoints (default 10)")
     parser.add_argument("--rgb", type=Path, help="RGB footage for the part detector of the DD-HPF presets: one folder "
                                                  "or video per camera (default: --footage, or the synth composites)")
@@ -167,20 +169,22 @@ def _views(args, parser, scene, rig):
     return scene_views(scene, rig)
 
 
-def _initial_pose(args, parser, skeleton, armature, truth):
-    from addon.body.pose_files import motion_pose, read_pose_file
+def _initial_pose(args, parser, skeleton, lengths, armature, truth):
+    """``(pose or None, skeleton, bone lengths or None)``: a retargeted ``--init-motion`` brings the
+    source's proportions (its subject skeleton and bone lengths), kept for tracking."""
+    from addon.body.pose_files import motion_body, read_pose_file
 
     if args.init_pose:
-        return read_pose_file(args.init_pose, args.init_frame)
+        return read_pose_file(args.init_pose, args.init_frame), skeleton, lengths
     if args.init_motion:
-        return motion_pose(args.init_motion, skeleton, args.init_frame, asf_of(args.init_motion, args.asf, parser))
+        return motion_body(args.init_motion, skeleton, args.init_frame, asf_of(args.init_motion, args.asf, parser))
     if armature is not None:
         from addon.blender.armature import read_pose
 
-        return read_pose(armature)
+        return read_pose(armature), skeleton, lengths
     if truth is not None:
-        return truth.poses[0]
-    return None  # estimated from the silhouettes
+        return truth.poses[0], skeleton, lengths
+    return None, skeleton, lengths  # estimated from the silhouettes
 
 
 def _first_pose_from_silhouettes(args, skeleton, rig, silhouettes, lengths):
@@ -254,7 +258,7 @@ def run(args, parser):
         if args.frames:
             silhouettes = silhouettes[:args.frames]
     progress(f"{len(silhouettes)} frames × {len(rig)} cameras ({rig[0].width}×{rig[0].height})")
-    pose = _initial_pose(args, parser, skeleton, armature, truth)
+    pose, skeleton, lengths = _initial_pose(args, parser, skeleton, lengths, armature, truth)
     config = filter_config(skeleton, args.preset, args.evaluations, args.mirror_share, args.config)
     if pose is None:
         pose, lengths, silhouettes = _first_pose_from_silhouettes(args, skeleton, rig, silhouettes, lengths)
