@@ -419,8 +419,9 @@ class Skeleton:
         centres = joint_positions[..., start, :] * (1 - frac) + joint_positions[..., end, :] * frac
         radii = np.array([s.radius for s in self.spheres])
         if bone_lengths is not None:
-            scale = self._lengths(bone_lengths)[..., end] / self.default_lengths[end]
-            radii = radii * scale
+            default = self.default_lengths[end]  # a collapsed segment (a CMU spine at the pelvis) keeps its radius
+            scale = self._lengths(bone_lengths)[..., end] / np.where(default > 0, default, 1.0)
+            radii = radii * np.where(default > 0, scale, 1.0)
         return centres, radii
 
     def collision_depth(self, joint_positions, bone_lengths=None):

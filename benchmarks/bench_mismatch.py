@@ -1,0 +1,305 @@
+"""Model-mismatch benchmark (issue 18, item 5): a subject that is not the tracker's body.
+
+The subject: CMU subject 13's captures (``../shared/data/mocap6/amc/13_29.amc`` with
+``cmu_asf/13.asf``) retargeted onto the body model, played by a body of other proportions and
+limb widths than the tracker's — two subjects (:data:`SUBJECTS`), built by :func:`subject_body`,
+the hook where a rigged character (the MakeHuman mesh of ``../shared/data/meshes``, once the
+project rigs it) plugs in: any function returning a :class:`SubjectBody`.  The clips
+(:data:`CLIPS`, 30 fps from the 120 fps capture): jumping jacks (a jump with fast arms), arm
+circles (fast arms) and a torso twist (the front/back ambiguity).  Punches are not in the shared
+captures (the *Box* action is in 14_06, which is not there).
+
+Four cameras at 640×480 render clean and noisy silhouettes (eroded, blobs, a limb cut out now
+and then; IoU to clean printed), tracked at ``--width``.  The tracker gets frame 0 only: the pose,
+written as a BVH and read back through ``track --init-motion``'s path
+(:func:`addon.body.pose_files.motion_body`: the retargeted pose and bone lengths).
+
+Printed per preset and condition: MPJPE-12 (shoulders, elbows, wrists, hips, knees, ankles;
+mm) mean ± std / median, the worst frame, the left/right swap rate, the first-frame error, the
+Pearson correlation of the per-frame spread (the 12 joints' mean) with the error, the share of
+frames over 100 mm that are flagged for review (:func:`addon.tracking.review.review_frames`),
+CPU s/frame (this process and its children).
+
+Run: .venv/bin/python benchmarks/bench_mismatch.py --quick            (development: 1 clip, 12 frames, 160 px)
+     .venv/bin/python benchmarks/bench_mismatch.py --out bench_mismatch_out   (the full figures)
+"""
+
+import argparse
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from addon.body.body_mesh import default_body_mesh  # noqa: E402
+from addon.body.cameras import CameraRig, default_ring  # noqa: E402
+from addon.body.motion_io import read_motion  # noqa: E402
+from addon.body.motion_io.bvh import write_bvh  # noqa: E402
+from addon.body.pose_files import motion_body  # noqa: E402
+from addon.body.retarget import retarget  # noqa: E402
+from addon.body.skeleton import default_skeleton  # noqa: E402
+from addon.body.skinning import BodyMesh  # noqa: E402
+from addon.tracking.observations import load_views  # noqa: E402
+from addon.tracking.presets import preset  # noqa: E402
+from addon.tracking.render import CapsuleRenderer  # noqa: E402
+from addon.tracking.review import review_frames  # noqa: E402
+from addon.tracking.synth import Noise, synthesise  # noqa: E402
+from addon.tracking.track import LENGTH_GROUPS, track  # noqa: E402
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+CAPTURE, ASF = SHARED / "mocap6" / "amc" / "13_29.amc", SHARED / "cmu_asf" / "13.asf"
+MPJPE_JOINTS = ("lshoulder", "rshoulder", "lelbow", "relbow", "lwrist", "rwrist",
+                "lhip", "rhip", "lknee", "rknee", "lankle", "rankle")
+LIMB_PAIRS = ((("lelbow", "lwrist"), ("relbow", "rwrist")), (("lknee", "lankle"), ("rknee", "rankle")))
+# clip name → (start, end) seconds of 13_29 (the mocap6 labels at 10 fps: JumpJack 0–3.9 s, Twist
+# 3.9–10.1 s, ArmCircle 10.1–16.5 s)
+CLIPS = {"jumping jacks": (0.5, 3.5), "arm circles": (10.5, 13.5), "twist": (5.0, 8.0)}
+NOISE = Noise(erode=1, blobs=1.5, blob_radius=10.0, missing_limbs=0.1)
+BAD_MM = 100.0
+
+
+@dataclass(frozen=True)
+class Subject:
+    """A body other than the tracker's: overall size, per-group length factors (of
+    :data:`addon.tracking.track.LENGTH_GROUPS`) and limb / torso width factors."""
+
+    size: float
+    proportions: dict
+    limb_width: float
+    torso_width: float
+
+
+SUBJECTS = {"small-slender": Subject(0.92, {"thighs": 1.05, "shins": 1.04, "upper arms": 0.95}, 0.8, 0.9),
+            "tall-broad": Subject(1.08, {"torso": 1.05, "thighs": 0.95, "forearms": 1.06}, 1.25, 1.15)}
+
+
+@dataclass
+class SubjectBody:
+    """What the benchmark renders: a skeleton with its bone lengths (J,) and a skinned mesh."""
+
+    skeleton: object
+    bone_lengths: np.ndarray
+    mesh: BodyMesh
+
+
+def _widened(mesh, skeleton, lengths, factors):
+    """The mesh with every vertex moved away from its main bone's axis by that bone's width factor."""
+    rest = skeleton.rest_positions(lengths)
+    bone = np.argmax(mesh.weights, axis=1)
+    joints = [skeleton.joint_index[b] for b in mesh.bone_names]
+    heads = rest[joints][bone]
+    tails = rest[[skeleton.children[j][0] for j in joints]][bone]
+    axis = tails - heads
+    t = np.clip(np.einsum("ij,ij->i", mesh.rest_vertices - heads, axis) / np.maximum((axis ** 2).sum(1), 1e-12), 0, 1)
+    foot = heads + t[:, None] * axis
+    scale = np.array([factors(name) for name in mesh.bone_names])[bone]
+    return replace(mesh, rest_vertices=foot + (mesh.rest_vertices - foot) * scale[:, None])
+
+
+def subject_body(subject, skeleton):
+    """The generated body of ``subject`` on ``skeleton`` (the retargeted capture's): the hook for
+    another character — return a :class:`SubjectBody` with its own skinned mesh instead."""
+    lengths = skeleton.default_lengths * subject.size
+    for group, joints in LENGTH_GROUPS:
+        for joint in joints:
+            lengths[skeleton.joint_index[joint]] *= subject.proportions.get(group, 1.0)
+    torso = {"pelvis", "spine", "neck"}
+    mesh = _widened(default_body_mesh(skeleton, lengths), skeleton, lengths,
+                    lambda bone: subject.torso_width if bone in torso else subject.limb_width)
+    return SubjectBody(skeleton, lengths, mesh)
+
+
+def clip_poses(clip, frames):
+    """The retargeted capture's poses of a clip at 30 fps (``frames`` of them) and its skeleton."""
+    motion = retarget(read_motion(CAPTURE, skeleton_path=ASF), default_skeleton())
+    start = int(CLIPS[clip][0] * motion.fps)
+    step = int(round(motion.fps / 30.0))
+    end = min(int(CLIPS[clip][1] * motion.fps), start + step * frames)
+    return motion.poses[start:end:step], motion.skeleton, motion.bone_lengths
+
+
+def on_the_floor(skeleton, poses, source_lengths, lengths):
+    """The poses with the root lowered or raised so the subject's feet are as high as the source's."""
+    feet = [skeleton.joint_index[j] for j in ("lankle", "rankle", "ltoe", "rtoe")]
+    source = skeleton.joint_positions(poses, source_lengths)[:, feet, 2].min(axis=1)
+    own = skeleton.joint_positions(poses, lengths)[:, feet, 2].min(axis=1)
+    poses = poses.copy()
+    poses[:, 2] += source - own
+    return poses
+
+
+def make_take(folder, clip, subject_name, frames, seed):
+    """Render the clip's clean and noisy takes (once; reused when present): ``(truth joints T×J×3, body)``."""
+    poses, skeleton, source_lengths = clip_poses(clip, frames)
+    body = subject_body(SUBJECTS[subject_name], skeleton)
+    poses = skeleton.clip_to_limits(on_the_floor(skeleton, poses, source_lengths, body.bone_lengths))
+    if not (folder / "noisy" / "ground_truth.npz").exists():
+        from addon.tracking.render import FastRenderer
+
+        rig = default_ring(4, radius=3.5, height=1.4, target=(0, 0, 0.9), width=640, height_px=480)
+        renderer = FastRenderer()
+        try:
+            for kind, noise in (("clean", None), ("noisy", NOISE)):
+                synthesise(folder / kind, poses, skeleton, body.mesh, rig, renderer, bone_lengths=body.bone_lengths,
+                           noise=noise, seed=seed)
+        finally:
+            renderer.release()
+    return skeleton.joint_positions(poses, body.bone_lengths), body, poses
+
+
+def first_frame_motion(folder, body, pose):
+    """Frame 0 as a BVH, read back as ``track --init-motion`` reads it: ``(pose, skeleton, lengths)``."""
+    path = folder / "frame0.bvh"
+    write_bvh(path, body.skeleton, pose[None], bone_lengths=body.bone_lengths)
+    return motion_body(path, default_skeleton())
+
+
+def swapped_frames(skeleton, estimate, truth):
+    """Frames where some arm or leg is closer to the ground truth of the opposite limb."""
+    swapped = np.zeros(len(estimate), dtype=bool)
+    for left, right in LIMB_PAIRS:
+        li = [skeleton.joint_index[j] for j in left]
+        ri = [skeleton.joint_index[j] for j in right]
+        straight = np.linalg.norm(estimate[:, li] - truth[:, li], axis=-1).sum(1) + \
+            np.linalg.norm(estimate[:, ri] - truth[:, ri], axis=-1).sum(1)
+        crossed = np.linalg.norm(estimate[:, li] - truth[:, ri], axis=-1).sum(1) + \
+            np.linalg.norm(estimate[:, ri] - truth[:, li], axis=-1).sum(1)
+        swapped |= crossed < straight
+    return swapped
+
+
+def silhouette_iou(folder, rig):
+    """Mean IoU of the noisy silhouettes to the clean ones."""
+    clean = load_views({n: folder / "clean" / n / "silhouette" for n in rig.names}, rig)
+    noisy = load_views({n: folder / "noisy" / n / "silhouette" for n in rig.names}, rig)
+    inter = np.logical_and(clean, noisy).sum(axis=(2, 3))
+    union = np.logical_or(clean, noisy).sum(axis=(2, 3))
+    return float(np.mean(inter / np.maximum(union, 1)))
+
+
+def cpu_seconds():
+    """CPU seconds of this process and its finished children."""
+    times = os.times()
+    return time.process_time() + times.children_user + times.children_system
+
+
+def make_renderer(kind, skeleton, rig, lengths):
+    """(likelihood renderer, release): limb capsules or the tracking body mesh through the fast backend."""
+    if kind == "capsule":
+        return CapsuleRenderer(skeleton, rig), lambda: None
+    from addon.body.body_mesh import tracking_body_mesh
+    from addon.tracking.render import FastRenderer, mesh_renderer
+
+    backend = FastRenderer()
+    return mesh_renderer(tracking_body_mesh(skeleton, lengths), skeleton, rig, backend), backend.release
+
+
+def run_case(folder, kind, truth, init, preset_name, width, evaluations, renderer, seed, mirror_share):
+    """Track one take from its frame-0 pose; the figures of one row."""
+    pose, skeleton, lengths = init
+    rig = default_ring(4, radius=3.5, height=1.4, target=(0, 0, 0.9), width=640, height_px=480)
+    rig = CameraRig([c.scaled(width, width * 3 // 4) for c in rig])
+    silhouettes = load_views({n: folder / kind / n / "silhouette" for n in rig.names}, rig)
+    config = preset(preset_name, skeleton, evaluations, mirror_share)
+    draw, release = make_renderer(renderer, skeleton, rig, lengths)
+    cpu = cpu_seconds()
+    try:
+        result = track(silhouettes, skeleton, rig, draw, pose, config, bone_lengths=lengths, seed=seed,
+                       likelihood_options={"floor": 0.0})
+    finally:
+        release()
+    cpu = (cpu_seconds() - cpu) / len(silhouettes)
+    joints = [skeleton.joint_index[j] for j in MPJPE_JOINTS]
+    error = 1000 * np.linalg.norm(result.joint_positions[:, joints] - truth[:, joints], axis=-1).mean(axis=1)
+    spread = result.spread_mm[:, joints].mean(axis=1)
+    flags = review_frames(result.observed, result.mirrored_mass, result.survival)
+    flagged = np.zeros(len(error), bool)
+    for frames in flags.values():
+        flagged[frames] = True
+    bad = error > BAD_MM
+    return {"take": kind, "preset": preset_name, "error_mm": error.round(1).tolist(),
+            "spread_mm": spread.round(1).tolist(), "mean": float(error.mean()), "std": float(error.std()),
+            "median": float(np.median(error)), "worst": float(error.max()), "worst_frame": int(error.argmax()),
+            "first": float(error[0]), "swap_rate": float(swapped_frames(skeleton, result.joint_positions, truth).mean()),
+            "correlation": float(np.corrcoef(spread, error)[0, 1]) if error.std() > 0 and spread.std() > 0 else 0.0,
+            "bad_frames": int(bad.sum()), "bad_flagged": int((bad & flagged).sum()), "flagged": int(flagged.sum()),
+            "cpu_s_per_frame": cpu}
+
+
+def row(clip, subject, r):
+    flagged = f"{r['bad_flagged']}/{r['bad_frames']}" if r["bad_frames"] else "–"
+    return (f"{clip:14s} {subject:15s} {r['take']:6s} {r['preset']:13s} {r['mean']:6.1f} ± {r['std']:5.1f} / "
+            f"{r['median']:5.1f}  {r['worst']:6.1f}@{r['worst_frame']:<3d} {100 * r['swap_rate']:5.1f} % "
+            f"{r['first']:6.1f} {r['correlation']:6.2f} {flagged:>7s} {r['cpu_s_per_frame']:6.2f}")
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path("bench_mismatch_out"))
+    parser.add_argument("--quick", action="store_true",
+                        help="development run: jumping jacks, the small subject, 12 frames, 160×120, noisy only")
+    parser.add_argument("--frames", type=int, default=45)
+    parser.add_argument("--width", type=int, default=320, help="tracking width (4:3; the takes are 640×480)")
+    parser.add_argument("--evaluations", type=int, help="per frame (default: the preset's)")
+    parser.add_argument("--presets", default="HPF+LocalOpt")
+    parser.add_argument("--clips", default="jumping jacks,arm circles,twist")
+    parser.add_argument("--subjects", default=",".join(SUBJECTS))
+    parser.add_argument("--takes", default="clean,noisy")
+    parser.add_argument("--renderer", choices=("capsule", "fast"), default="capsule")
+    parser.add_argument("--mirror-share", type=float, default=0.0)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    if not (CAPTURE.exists() and ASF.exists()):
+        print(f"skipped: the CMU capture {CAPTURE} or its skeleton {ASF} is absent")
+        return 0
+    if args.quick:
+        args.frames, args.width, args.clips, args.takes = 12, 160, "jumping jacks", "noisy"
+        args.subjects = next(iter(SUBJECTS))
+        args.out = args.out.with_name(args.out.name + "_quick")
+    presets = [p.strip() for p in args.presets.split(",") if p.strip()]
+    results, start = [], time.perf_counter()
+    print(f"{args.frames} frames at 30 fps, 4 cameras rendered at 640×480, tracked at {args.width}×"
+          f"{args.width * 3 // 4}, {args.renderer} model, seed {args.seed}; MPJPE-12 in mm")
+    print(f"{'clip':14s} {'subject':15s} {'take':6s} {'preset':13s} {'mean ± std / median':>22s}  {'worst@frame':>10s} "
+          f"{'swaps':>7s} {'first':>6s} {'r(spr)':>6s} {'>100 fl':>7s} {'cpu s':>6s}")
+    for clip in [c.strip() for c in args.clips.split(",")]:
+        for subject in [s.strip() for s in args.subjects.split(",")]:
+            folder = args.out / f"{clip}-{subject}-{args.frames}".replace(" ", "_").replace(",", "")
+            truth, body, poses = make_take(folder, clip, subject, args.frames, args.seed)
+            init = first_frame_motion(folder, body, poses[0])
+            for kind in [k.strip() for k in args.takes.split(",")]:
+                for name in presets:
+                    r = run_case(folder, kind, truth, init, name, args.width, args.evaluations, args.renderer,
+                                 args.seed, args.mirror_share)
+                    r |= {"clip": clip, "subject": subject}
+                    results.append(r)
+                    print(row(clip, subject, r), flush=True)
+            if "noisy" in args.takes:
+                rig = CameraRig([c.scaled(args.width, args.width * 3 // 4) for c in default_ring(
+                    4, radius=3.5, height=1.4, target=(0, 0, 0.9), width=640, height_px=480)])
+                if "clean" in args.takes:
+                    print(f"{'':14s} noisy silhouettes: IoU {silhouette_iou(folder, rig):.3f} to clean")
+    for name in presets:
+        noisy = [r for r in results if r["preset"] == name and r["take"] == "noisy"]
+        if noisy:
+            error = np.concatenate([r["error_mm"] for r in noisy])
+            bad = sum(r["bad_frames"] for r in noisy)
+            print(f"{name} over every noisy take: {error.mean():.1f} ± {error.std():.1f} / {np.median(error):.1f} mm, "
+                  f"worst {error.max():.0f}, swaps {100 * np.mean([r['swap_rate'] for r in noisy]):.1f} %, first "
+                  f"{np.mean([r['first'] for r in noisy]):.1f}, r {np.mean([r['correlation'] for r in noisy]):.2f}, "
+                  f">100 mm flagged {sum(r['bad_flagged'] for r in noisy)}/{bad}, "
+                  f"{np.mean([r['cpu_s_per_frame'] for r in noisy]):.2f} CPU s/frame")
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "results.json").write_text(json.dumps(results, indent=1))
+    print(f"wrote {args.out / 'results.json'} in {time.perf_counter() - start:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
