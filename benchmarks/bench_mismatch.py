@@ -16,11 +16,12 @@ written as a BVH and read back through ``track --init-motion``'s path
 
 Printed per preset and condition: MPJPE-12 (shoulders, elbows, wrists, hips, knees, ankles;
 mm) mean ± std / median, the worst frame, the left/right swap rate, the first-frame error, the
-Pearson correlation of the per-frame spread (the 12 joints' mean) with the error, the share of
-frames over 100 mm that are flagged for review (:func:`addon.tracking.review.review_frames`),
-CPU s/frame (this process and its children).
+Pearson correlation of the per-frame spread (the 12 joints' mean) with the error, r(spr), and of
+the fit ratio (:func:`addon.tracking.review.fit_ratio`) with it, r(fit), the share of frames over
+100 mm that are flagged for review (:func:`addon.tracking.review.review_frames`), the frames
+flagged (fl), those whose widened search was kept (wid), CPU s/frame (this process and its children).
 
-Run: .venv/bin/python benchmarks/bench_mismatch.py --quick            (development: 1 clip, 12 frames, 160 px)
+Run: .venv/bin/python benchmarks/bench_mismatch.py --quick            (development: 1 clip, 10 frames, 320 px)
      .venv/bin/python benchmarks/bench_mismatch.py --out bench_mismatch_out   (the full figures)
 """
 
@@ -46,9 +47,9 @@ from addon.body.retarget import retarget  # noqa: E402
 from addon.body.skeleton import default_skeleton  # noqa: E402
 from addon.body.skinning import BodyMesh  # noqa: E402
 from addon.tracking.observations import load_views  # noqa: E402
-from addon.tracking.presets import preset  # noqa: E402
+from addon.tracking.presets import preset, with_motion  # noqa: E402
 from addon.tracking.render import CapsuleRenderer  # noqa: E402
-from addon.tracking.review import review_frames  # noqa: E402
+from addon.tracking.review import fit_ratio, review_frames  # noqa: E402
 from addon.tracking.synth import Noise, synthesise  # noqa: E402
 from addon.tracking.track import LENGTH_GROUPS, track  # noqa: E402
 
@@ -200,13 +201,15 @@ def make_renderer(kind, skeleton, rig, lengths):
     return mesh_renderer(tracking_body_mesh(skeleton, lengths), skeleton, rig, backend), backend.release
 
 
-def run_case(folder, kind, truth, init, preset_name, width, evaluations, renderer, seed, mirror_share):
+def run_case(folder, kind, truth, init, preset_name, width, evaluations, renderer, seed, options):
     """Track one take from its frame-0 pose; the figures of one row."""
     pose, skeleton, lengths = init
     rig = default_ring(4, radius=3.5, height=1.4, target=(0, 0, 0.9), width=640, height_px=480)
     rig = CameraRig([c.scaled(width, width * 3 // 4) for c in rig])
     silhouettes = load_views({n: folder / kind / n / "silhouette" for n in rig.names}, rig)
-    config = preset(preset_name, skeleton, evaluations, mirror_share)
+    config = with_motion(preset(preset_name, skeleton, evaluations, options["mirror_share"]),
+                         options["velocity_share"], options["widen_ratio"], options["turn_share"],
+                         options["velocity_damping"])
     draw, release = make_renderer(renderer, skeleton, rig, lengths)
     cpu = cpu_seconds()
     try:
@@ -218,32 +221,46 @@ def run_case(folder, kind, truth, init, preset_name, width, evaluations, rendere
     joints = [skeleton.joint_index[j] for j in MPJPE_JOINTS]
     error = 1000 * np.linalg.norm(result.joint_positions[:, joints] - truth[:, joints], axis=-1).mean(axis=1)
     spread = result.spread_mm[:, joints].mean(axis=1)
-    flags = review_frames(result.observed, result.mirrored_mass, result.survival)
+    flags = review_frames(result.observed, result.mirrored_mass, result.survival, fit=result.fit,
+                          joints=result.joint_positions)
     flagged = np.zeros(len(error), bool)
     for frames in flags.values():
         flagged[frames] = True
     bad = error > BAD_MM
+    ratio = fit_ratio(result.fit, result.observed)
     return {"take": kind, "preset": preset_name, "error_mm": error.round(1).tolist(),
             "spread_mm": spread.round(1).tolist(), "mean": float(error.mean()), "std": float(error.std()),
             "median": float(np.median(error)), "worst": float(error.max()), "worst_frame": int(error.argmax()),
             "first": float(error[0]), "swap_rate": float(swapped_frames(skeleton, result.joint_positions, truth).mean()),
-            "correlation": float(np.corrcoef(spread, error)[0, 1]) if error.std() > 0 and spread.std() > 0 else 0.0,
+            "correlation": correlation(spread, error), "fit_correlation": correlation(ratio, error),
+            "fit_ratio": ratio.round(3).tolist(), "widened": int(result.widened.sum()),
+            "flags": {reason: frames for reason, frames in flags.items() if frames},
             "bad_frames": int(bad.sum()), "bad_flagged": int((bad & flagged).sum()), "flagged": int(flagged.sum()),
             "cpu_s_per_frame": cpu}
+
+
+def correlation(a, b):
+    """Pearson's r of two per-frame series (0 where either is constant)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    ok = np.isfinite(a) & np.isfinite(b)
+    if ok.sum() < 3 or a[ok].std() == 0 or b[ok].std() == 0:
+        return 0.0
+    return float(np.corrcoef(a[ok], b[ok])[0, 1])
 
 
 def row(clip, subject, r):
     flagged = f"{r['bad_flagged']}/{r['bad_frames']}" if r["bad_frames"] else "–"
     return (f"{clip:14s} {subject:15s} {r['take']:6s} {r['preset']:13s} {r['mean']:6.1f} ± {r['std']:5.1f} / "
             f"{r['median']:5.1f}  {r['worst']:6.1f}@{r['worst_frame']:<3d} {100 * r['swap_rate']:5.1f} % "
-            f"{r['first']:6.1f} {r['correlation']:6.2f} {flagged:>7s} {r['cpu_s_per_frame']:6.2f}")
+            f"{r['first']:6.1f} {r['correlation']:6.2f} {r['fit_correlation']:6.2f} {flagged:>7s} "
+            f"{r['flagged']:3d} {r['widened']:3d} {r['cpu_s_per_frame']:6.2f}")
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("bench_mismatch_out"))
     parser.add_argument("--quick", action="store_true",
-                        help="development run: jumping jacks, the small subject, 12 frames, 160×120, noisy only")
+                        help="development run: jumping jacks, the small subject, 10 frames, 320×240, noisy only")
     parser.add_argument("--frames", type=int, default=45)
     parser.add_argument("--width", type=int, default=320, help="tracking width (4:3; the takes are 640×480)")
     parser.add_argument("--evaluations", type=int, help="per frame (default: the preset's)")
@@ -252,23 +269,30 @@ def main():
     parser.add_argument("--subjects", default=",".join(SUBJECTS))
     parser.add_argument("--takes", default="clean,noisy")
     parser.add_argument("--renderer", choices=("capsule", "fast"), default="capsule")
-    parser.add_argument("--mirror-share", type=float, default=0.0)
+    parser.add_argument("--mirror-share", type=float, default=0.0, help="swapped-limb hypotheses (share)")
+    parser.add_argument("--velocity-share", type=float, default=0.0, help="constant-velocity particles (share)")
+    parser.add_argument("--velocity-damping", type=float, default=0.8, help="of the last displacement")
+    parser.add_argument("--widen-ratio", type=float, default=0.0, help="widened search above this fit ratio")
+    parser.add_argument("--turn-share", type=float, default=0.0, help="front/back facing hypotheses (share)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     if not (CAPTURE.exists() and ASF.exists()):
         print(f"skipped: the CMU capture {CAPTURE} or its skeleton {ASF} is absent")
         return 0
     if args.quick:
-        args.frames, args.width, args.clips, args.takes = 12, 160, "jumping jacks", "noisy"
+        args.frames, args.width, args.clips, args.takes = 10, 320, "jumping jacks", "noisy"
         args.subjects = next(iter(SUBJECTS))
         args.out = args.out.with_name(args.out.name + "_quick")
     presets = [p.strip() for p in args.presets.split(",") if p.strip()]
+    options = {k: getattr(args, k) for k in ("mirror_share", "velocity_share", "velocity_damping", "widen_ratio",
+                                             "turn_share")}
     results, start = [], time.perf_counter()
     print(f"{args.frames} frames at 30 fps, 4 cameras rendered at 640×480, tracked at {args.width}×"
-          f"{args.width * 3 // 4}, {args.renderer} model, seed {args.seed}; MPJPE-12 in mm")
+          f"{args.width * 3 // 4}, {args.renderer} model, seed {args.seed}, {options}; MPJPE-12 in mm")
     print(f"{'clip':14s} {'subject':15s} {'take':6s} {'preset':13s} {'mean ± std / median':>22s}  {'worst@frame':>10s} "
-          f"{'swaps':>7s} {'first':>6s} {'r(spr)':>6s} {'>100 fl':>7s} {'cpu s':>6s}")
-    for clip in [c.strip() for c in args.clips.split(",")]:
+          f"{'swaps':>7s} {'first':>6s} {'r(spr)':>6s} {'r(fit)':>6s} {'>100 fl':>7s} {'fl':>3s} {'wid':>3s} "
+          f"{'cpu s':>6s}")
+    for clip in [c.strip().replace("_", " ") for c in args.clips.split(",")]:
         for subject in [s.strip() for s in args.subjects.split(",")]:
             folder = args.out / f"{clip}-{subject}-{args.frames}".replace(" ", "_").replace(",", "")
             truth, body, poses = make_take(folder, clip, subject, args.frames, args.seed)
@@ -276,7 +300,7 @@ def main():
             for kind in [k.strip() for k in args.takes.split(",")]:
                 for name in presets:
                     r = run_case(folder, kind, truth, init, name, args.width, args.evaluations, args.renderer,
-                                 args.seed, args.mirror_share)
+                                 args.seed, options)
                     r |= {"clip": clip, "subject": subject}
                     results.append(r)
                     print(row(clip, subject, r), flush=True)
@@ -292,7 +316,8 @@ def main():
             bad = sum(r["bad_frames"] for r in noisy)
             print(f"{name} over every noisy take: {error.mean():.1f} ± {error.std():.1f} / {np.median(error):.1f} mm, "
                   f"worst {error.max():.0f}, swaps {100 * np.mean([r['swap_rate'] for r in noisy]):.1f} %, first "
-                  f"{np.mean([r['first'] for r in noisy]):.1f}, r {np.mean([r['correlation'] for r in noisy]):.2f}, "
+                  f"{np.mean([r['first'] for r in noisy]):.1f}, r(spread) {np.mean([r['correlation'] for r in noisy]):.2f}, "
+                  f"r(fit) {np.mean([r['fit_correlation'] for r in noisy]):.2f}, "
                   f">100 mm flagged {sum(r['bad_flagged'] for r in noisy)}/{bad}, "
                   f"{np.mean([r['cpu_s_per_frame'] for r in noisy]):.2f} CPU s/frame")
     args.out.mkdir(parents=True, exist_ok=True)

@@ -49,7 +49,7 @@ def load_track(folder):
         with np.load(folder / "track.npz", allow_pickle=False) as data:
             arrays = {name: data[name] for name in ("poses", "joint_positions", "bone_lengths", "survival", "observed",
                                                     "mirrored_mass", "joint_names", "dof_names")}
-            arrays |= {name: data[name] for name in ("lost", "recovered") if name in data}  # runs with recovery
+            arrays |= {name: data[name] for name in ("lost", "recovered", "fit") if name in data}  # recovery, fit
     except FileNotFoundError:
         raise InputError("file not found", source=folder / "track.npz") from None
     except (OSError, ValueError, KeyError) as exc:
@@ -118,7 +118,8 @@ def _frames_list(frames):
 def _flagged(track):
     frames = len(track["spread_mm"])
     return review_frames(track["observed"][:frames], track["mirrored_mass"][:frames], track["survival"][:frames],
-                         *(track[k][:frames] if k in track else None for k in ("lost", "recovered")))
+                         *(track[k][:frames] if k in track else None for k in ("lost", "recovered", "fit",
+                                                                             "joint_positions")))
 
 
 def _overview_section(sheet):

@@ -66,7 +66,8 @@ def track_overlay(track, rig, skeleton, truth_joints=None):
     flagged = {}
     for reason, found in review_frames(track["observed"][:frames], track["mirrored_mass"][:frames],
                                        track["survival"][:frames],
-                                       *(track[k][:frames] if k in track else None for k in ("lost", "recovered"))).items():
+                                       *(track[k][:frames] if k in track else None for k in ("lost", "recovered", "fit",
+                                                                             "joint_positions"))).items():
         for frame in found:
             flagged.setdefault(frame, []).append(reason)
     errors = None

@@ -19,6 +19,17 @@ e.g. the other arm of the upper-body mode), evaluate only its own joints' box
 :attr:`FilterConfig.layer_estimates`, give the estimate of its own DOFs (eq. 3.11 over that
 layer's posterior, restricted around the heaviest particle's ``mode_joints``).
 
+Beyond the thesis (issue 18): a *motion model* mixing constant velocity into the zero-velocity
+diffusion — a share :attr:`FilterConfig.velocity_share` of the particles is moved by the damped
+last displacement of the estimate before Alg. 4's diffusion (the rest keep x_t = x_{t−1} + N(0, Σ_l));
+a *widened search* — when the estimate's cost (its fit) exceeds :attr:`FilterConfig.widen_ratio`
+× the recent fit, the frame is filtered again from the same particles with Σ_l ×
+:attr:`FilterConfig.widen_factor` (an annealing restart) and the better fit is kept; and *facing
+hypotheses* — a share :attr:`Layer.turn_share` of a layer's particles takes the front/back
+reflection of its pose (the reflection through the body's coronal plane: the left/right mirror,
+then a turn about the vertical through the pelvis), the one ambiguity a silhouette seen along
+the facing axis cannot resolve.
+
 Detector-driven layers (DD-HPF, §3.5.2): a layer naming ``effectors`` mixes IK particles into its
 propagation when the frame's *guidance* (a :class:`Guidance`: multi-view part detections,
 :class:`addon.tracking.detection.DetectionGuidance`, or one depth image's geodesic extrema,
@@ -36,6 +47,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from ..body.errors import InputError
+from ..body.skeleton import matrix_to_rotation_vector, rotation_vector_to_matrix
 
 ANNEALING = ("fixed", "geometric", "logarithmic", "survival")
 DIFFUSION = ("gaussian", "adaptive")
@@ -71,6 +83,7 @@ class Layer:
     frozen: tuple = field(default=(), repr=False)
     region_descendants: bool = field(default=True, repr=False)
     mode_joints: tuple = field(default=(), repr=False)
+    turn_share: float = field(default=0.0, repr=False)
 
 
 @dataclass(frozen=True)
@@ -100,6 +113,10 @@ class FilterConfig:
     kappa: float = field(default=2.0, repr=False)
     layer_estimates: bool = field(default=False, repr=False)
     mode_radius: float = field(default=0.1, repr=False)
+    velocity_share: float = field(default=0.0, repr=False)
+    velocity_damping: float = field(default=0.8, repr=False)
+    widen_ratio: float = field(default=0.0, repr=False)
+    widen_factor: float = field(default=2.0, repr=False)
 
     def __post_init__(self):
         sigma = np.asarray(self.sigma, dtype=float)
@@ -120,6 +137,12 @@ class FilterConfig:
         if not 0 <= self.ik_min_share <= 0.5 or not self.ik_min_share <= self.ik_share <= 1 - self.ik_min_share:
             raise InputError(f"IK shares need 0 ≤ ik_min_share ≤ ik_share ≤ 1 − ik_min_share, got "
                              f"{self.ik_min_share} and {self.ik_share}", source="filter config", where="ik_share")
+        if not 0 <= self.velocity_share <= 1 or not 0 <= self.velocity_damping <= 1:
+            raise InputError(f"velocity share and damping must be in [0, 1], got {self.velocity_share} and "
+                             f"{self.velocity_damping}", source="filter config", where="velocity_share")
+        if self.widen_ratio < 0 or self.widen_factor < 1:
+            raise InputError(f"widen_ratio must be ≥ 0 and widen_factor ≥ 1, got {self.widen_ratio} and "
+                             f"{self.widen_factor}", source="filter config", where="widen_ratio")
         if self.kappa < 0 or self.ik_share_step < 0:
             raise InputError("kappa and ik_share_step must be ≥ 0", source="filter config", where="kappa")
         covered = set()
@@ -131,6 +154,9 @@ class FilterConfig:
             if bad:
                 raise InputError(f"layer {layer.name!r}: DOF indices {bad} outside the {len(sigma)}-D state",
                                  source="filter config", where="dofs")
+            if not 0 <= layer.mirror_share <= 1 or not 0 <= layer.turn_share <= 1:
+                raise InputError(f"layer {layer.name!r}: mirror and turn shares must be in [0, 1]",
+                                 source="filter config", where="turn_share")
             covered.update(layer.dofs)
         missing = sorted(set(range(len(sigma))) - covered)
         if missing:
@@ -146,6 +172,14 @@ class FilterConfig:
         """The detection settings left out of the repr (for checkpoint fingerprints)."""
         return ([(layer.effectors, layer.refine) for layer in self.layers],
                 (self.ik_share, self.ik_share_step, self.ik_min_share, self.kappa))
+
+    def motion_signature(self):
+        """The motion-model, widening and facing settings left out of the repr ('' at their defaults:
+        checkpoints of runs without them keep their fingerprint)."""
+        values = (self.velocity_share, self.velocity_damping, self.widen_ratio, self.widen_factor,
+                  tuple(layer.turn_share for layer in self.layers))
+        defaults = (0.0, 0.8, 0.0, 2.0, (0.0,) * len(self.layers))
+        return "" if values == defaults else repr(values)
 
     @property
     def evaluations(self):
@@ -187,6 +221,8 @@ class FrameDiagnostics:
     ik_survival: dict = field(default_factory=dict)
     ik_share: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
+    fit: float = float("nan")
+    widened: bool = False
 
 
 def survival_rate(weights):
@@ -277,8 +313,9 @@ class LayeredParticleFilter:
         self.sigmas = layer_sigmas(config)
         self.mirror_permutation = mirror_permutation
         self.mirror_sign = mirror_sign
-        if any(layer.mirror_share > 0 for layer in config.layers) and mirror_permutation is None:
-            raise InputError("mirror_share needs the skeleton's mirror map", source="filter config",
+        if any(layer.mirror_share > 0 or layer.turn_share > 0 for layer in config.layers) \
+                and mirror_permutation is None:
+            raise InputError("mirror and turn shares need the skeleton's mirror map", source="filter config",
                              where="mirror_share")
 
     def initial_set(self, state, rng, spread=1.0):
@@ -288,12 +325,39 @@ class LayeredParticleFilter:
         states[0] = state
         return ParticleSet(np.clip(states, self.lower, self.upper), np.full(n, 1.0 / n))
 
-    def step(self, particles, likelihood, rng, guidance=None):
+    def step(self, particles, likelihood, rng, guidance=None, velocity=None, reference_fit=None):
         """Filter one frame: returns the new particle set, the estimate and diagnostics.
 
         ``guidance`` (the frame's detections, a :class:`Guidance`; see the module docstring)
         drives the layers with effectors and the refinement layers; None runs them as plain layers.
+        ``velocity`` (D,: the last displacement of the estimate) feeds the constant-velocity share;
+        ``reference_fit`` (the recent fit) triggers the widened search.  The diagnostics carry the
+        estimate's cost (``fit``, whole body; its one evaluation is outside ``evaluations``, the
+        filter's budget) and whether the widened pass was kept.
         """
+        result, estimate, diagnostics = self._filter(particles, likelihood, rng, guidance, velocity, 1.0)
+        if not likelihood.available:
+            return result, estimate, diagnostics
+        diagnostics.fit = self.fit(estimate, likelihood)  # one evaluation outside the filter's budget
+        ratio = self.config.widen_ratio
+        if ratio > 0 and reference_fit is not None and np.isfinite(reference_fit) and \
+                diagnostics.fit > ratio * reference_fit:
+            wide = self._filter(particles, likelihood, rng, guidance, velocity, self.config.widen_factor)
+            wide[2].fit = self.fit(wide[1], likelihood)
+            wide[2].evaluations += diagnostics.evaluations
+            if wide[2].fit < diagnostics.fit:
+                wide[2].widened = True
+                return wide
+            diagnostics.evaluations = wide[2].evaluations
+        return result, estimate, diagnostics
+
+    @staticmethod
+    def fit(pose, likelihood):
+        """The whole-body cost of one pose (the fit the widened search and the review flags watch)."""
+        return float(likelihood.cost(pose[None], likelihood.region(None, pose, True))[0])
+
+    def _filter(self, particles, likelihood, rng, guidance, velocity, widen):
+        """One pass of the layers over a frame (Alg. 3 and 5), with the diffusion Σ_l × ``widen``."""
         config = self.config
         diagnostics = FrameDiagnostics(observed=bool(likelihood.available))
         filtered = np.ones(len(config.sigma), dtype=bool)  # at l = 0 the previous frame filtered all
@@ -305,10 +369,14 @@ class LayeredParticleFilter:
             resampled = states.copy() if len(states) == layer.particles else states[index]
             resampled[:, filtered] = states[index][:, filtered]
             states = resampled
+            if l == 0 and velocity is not None and config.velocity_share > 0:
+                states = self._constant_velocity(states, velocity, rng)
             if layer.mirror_share > 0:
                 states = self._mirror_hypotheses(states, layer, rng)
+            if layer.turn_share > 0:
+                states = self._facing_hypotheses(states, layer, rng)
             if layer.propagate:
-                states = self._propagate(states, l, rng)
+                states = self._propagate(states, l, rng, widen)
             filtered = self.sigmas[l] > 0
             if not likelihood.available:
                 weights = np.full(len(states), 1.0 / len(states))
@@ -408,14 +476,22 @@ class LayeredParticleFilter:
                  options={"maxfev": self.config.local_opt_evaluations, "xtol": 1e-2, "ftol": 1e-4})
         return best["pose"], best["count"]
 
-    def _propagate(self, states, l, rng):
-        """Gaussian diffusion with Σ_l of Alg. 4, or the adaptive covariance of eq. 3.20.
+    def _constant_velocity(self, states, velocity, rng):
+        """Move a ``velocity_share`` of the particles by the damped last displacement (constant velocity)."""
+        chosen = rng.random(len(states)) < self.config.velocity_share
+        states = states.copy()
+        states[chosen] += self.config.velocity_damping * np.asarray(velocity, dtype=float)
+        return np.clip(states, self.lower, self.upper)
+
+    def _propagate(self, states, l, rng, widen=1.0):
+        """Gaussian diffusion with Σ_l of Alg. 4 (× ``widen`` in a widened pass), or the adaptive
+        covariance of eq. 3.20.
 
         Adaptive diffusion refines within a frame (layers l ≥ 1); the first layer keeps the
         Gaussian prediction Σ_0, or a particle set concentrated by the previous frame could not
         follow the motion (the sample covariance shrinks by α every layer).
         """
-        sigma = self.sigmas[l]
+        sigma = self.sigmas[l] * widen
         active = np.flatnonzero(sigma > 0)
         if self.config.diffusion == "adaptive" and l > 0 and len(states) > 1:
             x = states[:, active]
@@ -436,4 +512,22 @@ class LayeredParticleFilter:
         states = states.copy()
         source = self.mirror_permutation[dofs]
         states[np.ix_(chosen, dofs)] = states[np.ix_(chosen, source)] * self.mirror_sign[dofs]
+        return np.clip(states, self.lower, self.upper)
+
+    def _facing_hypotheses(self, states, layer, rng):
+        """Give a ``turn_share`` of particles the front/back reflection of their pose: the left/right
+        mirror (x → −x), then the turn about the vertical through the pelvis that makes it the
+        reflection through the body's coronal plane (Rz(2θ) ∘ mirror, θ the facing direction's angle)."""
+        chosen = np.flatnonzero(rng.random(len(states)) < layer.turn_share)
+        if not len(chosen):
+            return states
+        states = states.copy()
+        pose = states[chosen]
+        mirrored = pose[:, self.mirror_permutation] * self.mirror_sign
+        forward = rotation_vector_to_matrix(pose[:, 3:6]) @ np.array([0.0, -1.0, 0.0])
+        theta = np.arctan2(forward[:, 1], forward[:, 0])
+        turn = rotation_vector_to_matrix(np.outer(2 * theta, [0.0, 0.0, 1.0]))
+        mirrored[:, 3:6] = matrix_to_rotation_vector(turn @ rotation_vector_to_matrix(mirrored[:, 3:6]))
+        mirrored[:, :3] = pose[:, :3]
+        states[chosen] = mirrored
         return np.clip(states, self.lower, self.upper)

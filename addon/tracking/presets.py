@@ -270,6 +270,16 @@ def preset(name, skeleton, evaluations=None, mirror_share=MIRROR_SHARE):
     return config if evaluations in (None, entry.evaluations) else config.with_budget(evaluations)
 
 
+def with_motion(config, velocity_share=0.0, widen_ratio=0.0, turn_share=0.0, velocity_damping=0.8):
+    """``config`` with the motion model, the widened search and the facing hypotheses of
+    :mod:`addon.tracking.filter` (not in the thesis): ``velocity_share`` of the particles predicted
+    with constant velocity (``velocity_damping`` × the last displacement), a second pass at twice Σ when the fit exceeds ``widen_ratio`` × the recent
+    fit (0: off), and ``turn_share`` of the first layer's particles given the front/back reflection."""
+    layers = (replace(config.layers[0], turn_share=turn_share),) + tuple(config.layers[1:])
+    return replace(config, layers=layers, velocity_share=velocity_share, widen_ratio=widen_ratio,
+                   velocity_damping=velocity_damping)
+
+
 def load_config(path, skeleton):
     """A :class:`FilterConfig` from a TOML file: a ``preset`` to start from, then overrides.
 

@@ -120,14 +120,17 @@ def scaled_rig(rig, width=None):
     return type(rig)([c.scaled(width, round(c.height * width / c.width)) for c in rig])
 
 
-def filter_config(skeleton, preset_name="HPF+LocalOpt", evaluations=None, mirror_share=0.0, config_file=None):
+def filter_config(skeleton, preset_name="HPF+LocalOpt", evaluations=None, mirror_share=0.0, config_file=None,
+                  velocity_share=0.0, widen_ratio=0.0, turn_share=0.0):
     """The :class:`~addon.tracking.filter.FilterConfig` of a TOML ``config_file``, else of a preset
-    (``evaluations`` per frame, default the preset's)."""
-    from .presets import EVALUATIONS, load_config, preset
+    (``evaluations`` per frame, default the preset's) with the motion model, the widened search and
+    the facing hypotheses of :func:`addon.tracking.presets.with_motion`."""
+    from .presets import EVALUATIONS, load_config, preset, with_motion
 
     if config_file:
         return load_config(config_file, skeleton)
-    return preset(preset_name, skeleton, evaluations or EVALUATIONS, mirror_share)
+    return with_motion(preset(preset_name, skeleton, evaluations or EVALUATIONS, mirror_share), velocity_share,
+                       widen_ratio, turn_share)
 
 
 def part_detector(config, rig, skin_model, footage=None, sources=None, frames=None, name="the preset", kind="skin"):

@@ -55,7 +55,9 @@ class TrackResult:
     for layers without IK particles) and ``notes`` (T strings: fallbacks and rejected detections).
     Runs with recovery (:mod:`addon.tracking.recovery`) add the estimate's ``cost`` (T, NaN when
     unobserved), ``lost`` (T, bit mask of the reasons it was judged lost; 0: not), ``attempted``
-    (T bool: a re-initialisation from the visual hull was tried) and ``recovered`` (T bool: kept)."""
+    (T bool: a re-initialisation from the visual hull was tried) and ``recovered`` (T bool: kept).
+    ``fit`` (T) is the estimate's whole-body cost (NaN unobserved), ``widened`` (T bool) marks the
+    frames whose widened search was kept (:class:`addon.tracking.filter.FilterConfig`)."""
 
     poses: np.ndarray
     joint_positions: np.ndarray
@@ -76,6 +78,13 @@ class TrackResult:
     lost: np.ndarray | None = None
     attempted: np.ndarray | None = None
     recovered: np.ndarray | None = None
+    fit: np.ndarray | None = None
+    widened: np.ndarray | None = None
+
+    def __post_init__(self):
+        T = len(self.poses)
+        self.fit = np.full(T, np.nan) if self.fit is None else np.asarray(self.fit, dtype=float)
+        self.widened = np.zeros(T, bool) if self.widened is None else np.asarray(self.widened, dtype=bool)
 
     @classmethod
     def allocate(cls, T, skeleton, layers, bone_lengths, observed=True):
@@ -97,6 +106,7 @@ class TrackResult:
         self.evaluations[t] = diagnostics.evaluations
         self.observed[t] = diagnostics.observed
         self.seconds[t] = seconds
+        self.fit[t], self.widened[t] = diagnostics.fit, diagnostics.widened
         self.frames = t + 1
 
     @property
@@ -112,7 +122,7 @@ class TrackResult:
         """The result as a dict of arrays (for ``np.savez``)."""
         return {k: getattr(self, k) for k in ("poses", "joint_positions", "spread_mm", "survival", "betas",
                                               "evaluations", "seconds", "observed", "mirrored_mass",
-                                              "bone_lengths")} | {
+                                              "bone_lengths", "fit", "widened")} | {
             "frames": np.array(self.frames)} | {k: np.asarray(getattr(self, k), dtype=str if k == "notes" else float)
                                                 for k in DETECTION_FIELDS if getattr(self, k) is not None} | {
             k: getattr(self, k) for k in RECOVERY_FIELDS if getattr(self, k) is not None}
@@ -154,8 +164,9 @@ class _LengthLikelihood:
     """The silhouette cost as a function of anthropometric scale factors (G,) of the ``start``
     lengths at a fixed pose (a :class:`addon.tracking.likelihood.Likelihood` over the factors)."""
 
-    def __init__(self, likelihood, pose, skeleton, start):
-        self.likelihood, self.pose, self.default, self.skeleton = likelihood, pose, np.asarray(start, float), skeleton
+    def __init__(self, likelihood, pose, skeleton, start=None):
+        self.likelihood, self.pose, self.skeleton = likelihood, pose, skeleton
+        self.default = skeleton.default_lengths if start is None else np.asarray(start, dtype=float)
         self.available = likelihood.available
         self.members = np.zeros((len(LENGTH_GROUPS), skeleton.n_joints))
         for g, (_, joints) in enumerate(LENGTH_GROUPS):
@@ -198,7 +209,7 @@ def estimate_bone_lengths(skeleton, pose, likelihood, rng, particles=300, layers
                           + tuple(Layer(f"annealing {l}", (), particles) for l in range(1, layers)),
                           np.full(G, 0.06), decay=0.7, annealing="survival", survival_target=0.5)
     engine = LayeredParticleFilter(config, np.full(G, bounds[0]), np.full(G, bounds[1]))
-    target = _LengthLikelihood(likelihood, pose, skeleton, skeleton.default_lengths if start is None else start)
+    target = _LengthLikelihood(likelihood, pose, skeleton, start)
     _, estimate, _ = engine.step(engine.initial_set(np.ones(G), rng), target, rng)
     return target.lengths(estimate)[0]
 
@@ -210,6 +221,7 @@ def _fingerprint(config, seed, initial_pose, n_frames, bone_lengths, detector=No
         text += repr(sorted(options.items()))
     if recovery is not None:
         text += repr(recovery)
+    text += config.motion_signature()
     if config.detector_driven:
         text += repr((config.detection_signature(), getattr(detector, "settings", type(detector).__name__)))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
@@ -308,8 +320,8 @@ def run_sequence(engine, model, result, skeleton, particles, seed, should_stop=N
     Frame t draws every random number from its own generator seeded by ``(seed, t)``, so a run
     resumed from a checkpoint gives exactly the result of an uninterrupted run.  The
     :class:`FrameModel` gives the frame's likelihood and guidance, the engine
-    (:class:`addon.tracking.filter.LayeredParticleFilter`) filters it, the result records it
-    (:meth:`TrackResult.record`).  ``should_stop()`` True stops after the current frame;
+    (:class:`addon.tracking.filter.LayeredParticleFilter`) filters it with the result's motion cues
+    (:func:`motion_cues`), the result records it (:meth:`TrackResult.record`).  ``should_stop()`` True stops after the current frame;
     ``save(t, particles, stopped)`` checkpoints.  Returns the last particle set (None: never started).
     """
     for t in range(result.frames, len(result.poses)):
@@ -319,7 +331,7 @@ def run_sequence(engine, model, result, skeleton, particles, seed, should_stop=N
         if particles is None:
             result.frames = t + 1
         else:
-            particles, estimate, diagnostics = engine.step(particles, likelihood, rng, guidance)
+            particles, estimate, diagnostics = engine.step(particles, likelihood, rng, guidance, *motion_cues(result, t))
             model.update(t, particles, estimate, diagnostics, guidance)
             result.record(t, skeleton, particles, estimate, diagnostics, time.perf_counter() - start)
         model.done(t, particles)
@@ -329,6 +341,19 @@ def run_sequence(engine, model, result, skeleton, particles, seed, should_stop=N
         if stopped:
             break
     return particles
+
+
+def motion_cues(result, t, window=10):
+    """``(velocity, reference fit)`` for frame t from the frames recorded before it: the last
+    displacement of the estimate (None unless frames t − 2 and t − 1 were both observed) and the
+    median fit of the last ``window`` observed frames (None before the first); both come from the
+    result, so a resumed run sees exactly what an uninterrupted one saw."""
+    velocity = None
+    if t >= 2 and result.observed[t - 2] and result.observed[t - 1]:
+        velocity = result.poses[t - 1] - result.poses[t - 2]
+    recent = result.fit[max(0, t - window):t]
+    recent = recent[np.isfinite(recent)]
+    return velocity, float(np.median(recent)) if len(recent) else None
 
 
 class SilhouetteFrames:
@@ -466,7 +491,7 @@ def _load_checkpoint(path, fingerprint):
                              "delete it or choose another path", source=path)
         fields = {k: data[k] for k in ("poses", "joint_positions", "spread_mm", "survival", "betas", "evaluations",
                                        "seconds", "observed", "mirrored_mass", "bone_lengths")}
-        fields |= {k: data[k] for k in DETECTION_FIELDS + RECOVERY_FIELDS if k in data}
+        fields |= {k: data[k] for k in DETECTION_FIELDS + RECOVERY_FIELDS + ("fit", "widened") if k in data}
         if "notes" in fields:
             fields["notes"] = [str(note) for note in fields["notes"]]
         result = TrackResult(**fields, frames=int(data["frames"]))

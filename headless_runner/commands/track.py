@@ -72,7 +72,9 @@ def register(subparsers):
     parser.add_argument("--width", type=int, help="track at this image width (cameras and silhouettes scaled)")
     parser.add_argument("--preset", choices=preset_names(), default="HPF+LocalOpt", help="filter (default %(default)s)")
     parser.add_argument("--config", type=Path, help="TOML filter configuration (overrides --preset)")
-    parser.add_argument("--evaluations", type=int, help="likelihood evaluations per frame (default: the preset's 3500)")
+    parser.add_argument("--evaluations", type=int,
+                        help="likelihood evaluations per frame of the particle layers (default: the preset's 3500; "
+                             "the +LocalOpt presets add 300 for the local optimisation, 3800 in all)")
     parser.add_argument("--renderer", choices=("capsule", "fast", "blender"), default="capsule",
                         help="model renderer: limb capsules (quickest), the body mesh through the fast OpenGL "
                              "backend, or Blender Workbench (default %(default)s)")
@@ -81,6 +83,15 @@ def register(subparsers):
                              "%(default)s here)")
     parser.add_argument("--mirror-share", type=float, default=0.0,
                         help="share of particles with swapped left/right limbs (hierarchical presets; default 0)")
+    parser.add_argument("--velocity-share", type=float, default=0.0,
+                        help="share of particles predicted with constant velocity (0.8 × the last displacement) "
+                             "beside the zero-velocity diffusion (default 0)")
+    parser.add_argument("--widen-ratio", type=float, default=0.0,
+                        help="filter a frame again with twice the diffusion when its fit is over this × the recent "
+                             "fit, keeping the better (e.g. 1.1; default 0: off)")
+    parser.add_argument("--turn-share", type=float, default=0.0,
+                        help="share of the global layer's particles given the front/back reflection of their pose "
+                             "(a 180° turn with the limbs swapped; default 0)")
     parser.add_argument("--no-recovery", action="store_true",
                         help="do not re-initialise a lost track (on by default with 3 or more cameras): a frame "
                              "whose estimate costs over 1.5 × the median of the last 10, has over 40 %% of its joints "
@@ -259,7 +270,8 @@ def run(args, parser):
             silhouettes = silhouettes[:args.frames]
     progress(f"{len(silhouettes)} frames × {len(rig)} cameras ({rig[0].width}×{rig[0].height})")
     pose, skeleton, lengths = _initial_pose(args, parser, skeleton, lengths, armature, truth)
-    config = filter_config(skeleton, args.preset, args.evaluations, args.mirror_share, args.config)
+    config = filter_config(skeleton, args.preset, args.evaluations, args.mirror_share, args.config,
+                           args.velocity_share, args.widen_ratio, args.turn_share)
     if pose is None:
         pose, lengths, silhouettes = _first_pose_from_silhouettes(args, skeleton, rig, silhouettes, lengths)
     args.out.mkdir(parents=True, exist_ok=True)
