@@ -321,8 +321,10 @@ def main():
                   f">100 mm flagged {sum(r['bad_flagged'] for r in noisy)}/{bad}, "
                   f"{np.mean([r['cpu_s_per_frame'] for r in noisy]):.2f} CPU s/frame")
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "results.json").write_text(json.dumps(results, indent=1))
-    print(f"wrote {args.out / 'results.json'} in {time.perf_counter() - start:.0f} s")
+    name = "results-" + "-".join(f"{v:g}" for v in options.values()) + f"-{args.takes}-{args.clips}-{args.subjects}"
+    path = args.out / (name.replace(" ", "_").replace(",", "_") + ".json")  # one file per set of runs
+    path.write_text(json.dumps(results, indent=1))
+    print(f"wrote {path} in {time.perf_counter() - start:.0f} s")
     return 0
 
 
