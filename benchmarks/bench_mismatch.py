@@ -120,7 +120,7 @@ def clip_poses(clip, frames):
     """The retargeted capture's poses of a clip at 30 fps (``frames`` of them) and its skeleton."""
     motion = retarget(read_motion(CAPTURE, skeleton_path=ASF), default_skeleton())
     start = int(CLIPS[clip][0] * motion.fps)
-    step = int(round(motion.fps / 30.0))
+    step = round(motion.fps / 30.0)
     end = min(int(CLIPS[clip][1] * motion.fps), start + step * frames)
     return motion.poses[start:end:step], motion.skeleton, motion.bone_lengths
 
