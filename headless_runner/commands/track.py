@@ -72,7 +72,9 @@ def register(subparsers):
     parser.add_argument("--width", type=int, help="track at this image width (cameras and silhouettes scaled)")
     parser.add_argument("--preset", choices=preset_names(), default="HPF+LocalOpt", help="filter (default %(default)s)")
     parser.add_argument("--config", type=Path, help="TOML filter configuration (overrides --preset)")
-    parser.add_argument("--evaluations", type=int, help="likelihood evaluations per frame (default: the preset's 3500)")
+    parser.add_argument("--evaluations", type=int,
+                        help="likelihood evaluations per frame of the particle layers (default: the preset's 3500; "
+                             "the +LocalOpt presets add 300 for the local optimisation, 3800 in all)")
     parser.add_argument("--renderer", choices=("capsule", "fast", "blender"), default="capsule",
                         help="model renderer: limb capsules (quickest), the body mesh through the fast OpenGL "
                              "backend, or Blender Workbench (default %(default)s)")
@@ -81,13 +83,24 @@ def register(subparsers):
                              "%(default)s here)")
     parser.add_argument("--mirror-share", type=float, default=0.0,
                         help="share of particles with swapped left/right limbs (hierarchical presets; default 0)")
+    parser.add_argument("--velocity-share", type=float, default=0.0,
+                        help="share of particles predicted with constant velocity (0.8 × the last displacement) "
+                             "beside the zero-velocity diffusion (default 0)")
+    parser.add_argument("--widen-ratio", type=float, default=0.0,
+                        help="filter a frame again with twice the diffusion when its fit is over this × the recent "
+                             "fit, keeping the better (e.g. 1.1; default 0: off)")
+    parser.add_argument("--turn-share", type=float, default=0.0,
+                        help="share of the global layer's particles given the front/back reflection of their pose "
+                             "(a 180° turn with the limbs swapped; default 0)")
     parser.add_argument("--no-recovery", action="store_true",
                         help="do not re-initialise a lost track (on by default with 3 or more cameras): a frame "
                              "whose estimate costs over 1.5 × the median of the last 10, has over 40 %% of its joints "
                              "outside the visual hull or a layer's survival below 0.02 is lost, and the next frame "
                              "restarts from the hull as the automatic first pose; flagged for review, listed in "
                              "summary.json")
-    parser.add_argument("--estimate-lengths", action="store_true", help="estimate bone lengths on the first frame")
+    parser.add_argument("--estimate-lengths", action="store_true",
+                        help="estimate bone lengths on the first frame, starting from the given ones "
+                             "(--init-motion's retargeted lengths, the --armature's) or the default body's")
     parser.add_argument("--checkpoint-every", type=int, default=10, help="frames between checkpoints (default 10)")
     parser.add_argument("--rgb", type=Path, help="RGB footage for the part detector of the DD-HPF presets: one folder "
                                                  "or video per camera (default: --footage, or the synth composites)")
@@ -167,20 +180,22 @@ def _views(args, parser, scene, rig):
     return scene_views(scene, rig)
 
 
-def _initial_pose(args, parser, skeleton, armature, truth):
-    from addon.body.pose_files import motion_pose, read_pose_file
+def _initial_pose(args, parser, skeleton, lengths, armature, truth):
+    """``(pose or None, skeleton, bone lengths or None)``: a retargeted ``--init-motion`` brings the
+    source's proportions (its subject skeleton and bone lengths), kept for tracking."""
+    from addon.body.pose_files import motion_body, read_pose_file
 
     if args.init_pose:
-        return read_pose_file(args.init_pose, args.init_frame)
+        return read_pose_file(args.init_pose, args.init_frame), skeleton, lengths
     if args.init_motion:
-        return motion_pose(args.init_motion, skeleton, args.init_frame, asf_of(args.init_motion, args.asf, parser))
+        return motion_body(args.init_motion, skeleton, args.init_frame, asf_of(args.init_motion, args.asf, parser))
     if armature is not None:
         from addon.blender.armature import read_pose
 
-        return read_pose(armature)
+        return read_pose(armature), skeleton, lengths
     if truth is not None:
-        return truth.poses[0]
-    return None  # estimated from the silhouettes
+        return truth.poses[0], skeleton, lengths
+    return None, skeleton, lengths  # estimated from the silhouettes
 
 
 def _first_pose_from_silhouettes(args, skeleton, rig, silhouettes, lengths):
@@ -254,8 +269,9 @@ def run(args, parser):
         if args.frames:
             silhouettes = silhouettes[:args.frames]
     progress(f"{len(silhouettes)} frames × {len(rig)} cameras ({rig[0].width}×{rig[0].height})")
-    pose = _initial_pose(args, parser, skeleton, armature, truth)
-    config = filter_config(skeleton, args.preset, args.evaluations, args.mirror_share, args.config)
+    pose, skeleton, lengths = _initial_pose(args, parser, skeleton, lengths, armature, truth)
+    config = filter_config(skeleton, args.preset, args.evaluations, args.mirror_share, args.config,
+                           args.velocity_share, args.widen_ratio, args.turn_share)
     if pose is None:
         pose, lengths, silhouettes = _first_pose_from_silhouettes(args, skeleton, rig, silhouettes, lengths)
     args.out.mkdir(parents=True, exist_ok=True)
