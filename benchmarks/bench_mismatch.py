@@ -221,7 +221,7 @@ def run_case(folder, kind, truth, init, preset_name, width, evaluations, rendere
     joints = [skeleton.joint_index[j] for j in MPJPE_JOINTS]
     error = 1000 * np.linalg.norm(result.joint_positions[:, joints] - truth[:, joints], axis=-1).mean(axis=1)
     spread = result.spread_mm[:, joints].mean(axis=1)
-    flags = review_frames(result.observed, result.mirrored_mass, result.survival, fit=result.fit,
+    flags = review_frames(result.observed, result.mirrored_mass, result.survival,
                           joints=result.joint_positions)
     flagged = np.zeros(len(error), bool)
     for frames in flags.values():

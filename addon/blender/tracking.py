@@ -76,7 +76,7 @@ def bake_track(obj, result, frame_start=1, action_name=None, uncertainty_range=D
     flags = review_frames(result.observed[:done], result.mirrored_mass[:done], result.survival[:done],
                           None if result.lost is None else result.lost[:done],
                           None if result.recovered is None else result.recovered[:done],
-                          fit=result.fit[:done], joints=result.joint_positions[:done])
+                          joints=result.joint_positions[:done])
     for reason, indices in flags.items():
         obj[REVIEW_PROP.format(reason)] = [int(frame_start + t) for t in indices]
     if uncertainty_range is not None:

@@ -118,7 +118,7 @@ def _frames_list(frames):
 def _flagged(track):
     frames = len(track["spread_mm"])
     return review_frames(track["observed"][:frames], track["mirrored_mass"][:frames], track["survival"][:frames],
-                         *(track[k][:frames] if k in track else None for k in ("lost", "recovered", "fit",
+                         *(track[k][:frames] if k in track else None for k in ("lost", "recovered",
                                                                              "joint_positions")))
 
 

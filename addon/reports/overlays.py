@@ -66,7 +66,7 @@ def track_overlay(track, rig, skeleton, truth_joints=None):
     flagged = {}
     for reason, found in review_frames(track["observed"][:frames], track["mirrored_mass"][:frames],
                                        track["survival"][:frames],
-                                       *(track[k][:frames] if k in track else None for k in ("lost", "recovered", "fit",
+                                       *(track[k][:frames] if k in track else None for k in ("lost", "recovered",
                                                                              "joint_positions"))).items():
         for frame in found:
             flagged.setdefault(frame, []).append(reason)

@@ -9,12 +9,12 @@ fixed schedule it marks the frames the filter nearly collapsed on. With recovery
 (:mod:`addon.tracking.recovery`) the frames judged lost and those re-initialised from the visual
 hull are flagged too.
 
-Two flags watch the track itself, for the confident wrong track that the posterior's own spread
-does not show (issue 18: the spread stayed at 26–68 mm while the error was 250–330 mm): *poor
-fit* — the estimate's whole-body cost (:attr:`TrackResult.fit`) above :data:`POOR_FIT` × its
-median over the first :data:`REFERENCE_FRAMES` observed frames, where the track starts from the
-given pose — and *jump* — a joint that moved more than :data:`JUMP_M` since the previous frame
-(9 m/s at 30 fps: a limb that changed sides or a break, not a motion).
+The *jump* flag watches the track itself, for the confident wrong track that the posterior's own
+spread does not show: a joint that moved more than :data:`JUMP_M` since the previous frame (9 m/s
+at 30 fps: a limb that changed sides or a break, not a motion).  The fit ratio
+(:func:`fit_ratio`, the estimate's cost over its first frames') is reported by
+benchmarks/bench_mismatch.py but raises no flag: at 1.2× it fired on 7 of 20 frames of a track
+whose worst frame was 49 mm off, and caught none of the frames over 100 mm.
 """
 
 import numpy as np
@@ -22,13 +22,11 @@ import numpy as np
 from .track import BIMODAL_MASS
 
 LOW_SURVIVAL = 0.1
-POOR_FIT = 1.2
 REFERENCE_FRAMES = 5
 JUMP_M = 0.3
 REASONS = {"unobserved": "no foreground in any view",
            "bimodal": "left/right ambiguity",
            "low_survival": f"survival rate below {LOW_SURVIVAL:g}",
-           "poor_fit": f"the model fits over {POOR_FIT:g} × worse than on the first frames",
            "jump": f"a joint jumped over {100 * JUMP_M:g} cm in one frame",
            "lost": "track lost (cost jump, model outside the visual hull or survival collapse)",
            "recovered": "re-initialised from the visual hull"}
@@ -38,17 +36,15 @@ HEAT_STOPS = ((0.0, (0.10, 0.25, 1.00)), (0.25, (0.00, 0.80, 1.00)), (0.5, (0.15
               (0.75, (1.00, 0.85, 0.00)), (1.0, (1.00, 0.10, 0.05)))
 
 
-def review_frames(observed, mirrored_mass, survival, lost=None, recovered=None, fit=None, joints=None):
+def review_frames(observed, mirrored_mass, survival, lost=None, recovered=None, joints=None):
     """0-based frame indices per reason of :data:`REASONS` for the frames done (arrays of length T;
     ``survival`` T×L; ``lost``, ``recovered``: a run's recovery records, None without recovery;
-    ``fit`` (T) the estimates' costs and ``joints`` (T×J×3, m) their joint positions, None for a
-    track saved without them)."""
+    ``joints`` (T×J×3, m) the estimates' joint positions, None for a track saved without them)."""
     observed = np.asarray(observed, dtype=bool)
     survival = np.asarray(survival, dtype=float).reshape(len(observed), -1)
     return {"unobserved": np.flatnonzero(~observed).tolist(),
             "bimodal": np.flatnonzero(np.asarray(mirrored_mass) >= BIMODAL_MASS).tolist(),
             "low_survival": np.flatnonzero(observed & (survival.min(axis=1, initial=1.0) < LOW_SURVIVAL)).tolist(),
-            "poor_fit": [] if fit is None else poor_fit_frames(fit, observed).tolist(),
             "jump": [] if joints is None else jump_frames(joints, observed).tolist(),
             "lost": [] if lost is None else np.flatnonzero(lost).tolist(),
             "recovered": [] if recovered is None else np.flatnonzero(recovered).tolist()}
@@ -63,11 +59,6 @@ def fit_ratio(fit, observed):
     if not len(first):
         return np.full(len(fit), np.nan)
     return np.where(usable, fit / max(float(np.median(fit[first])), 1e-12), np.nan)
-
-
-def poor_fit_frames(fit, observed):
-    """Frames whose fit is over :data:`POOR_FIT` × the first frames' (:func:`fit_ratio`)."""
-    return np.flatnonzero(np.nan_to_num(fit_ratio(fit, observed), nan=0.0) > POOR_FIT)
 
 
 def jump_frames(joints, observed):

@@ -48,7 +48,7 @@ from .jobs import JobOperator
 from .panels import SidebarSubPanel
 
 REASON_ICONS = {"unobserved": "HIDE_ON", "bimodal": "MOD_MIRROR", "low_survival": "ERROR", "lost": "CANCEL",
-                "recovered": "FILE_REFRESH", "poor_fit": "MOD_SHRINKWRAP", "jump": "FORCE_FORCE"}
+                "recovered": "FILE_REFRESH", "jump": "FORCE_FORCE"}
 MAX_LISTED = 40
 
 
