@@ -24,13 +24,23 @@ def check_outputs(args):
             check_output_path(value, folder=isinstance(value, OutputFolder))
 
 
+def add_calibration_arguments(parser, help, required=False):
+    """``--calibration FILE`` and ``--calibration-units`` (the file's translation unit where its format's
+    default is wrong: a rig read in the wrong unit is refused with this hint)."""
+    from addon.body.calibration_io import UNITS
+
+    parser.add_argument("--calibration", type=Path, required=required, help=help)
+    parser.add_argument("--calibration-units", choices=UNITS,
+                        help="translation unit of --calibration (default: the format's, checked for plausibility)")
+
+
 def add_take_arguments(parser, synth_command, cameras="any supported format", first_pose="first pose",
                        out="output folder (a checkpoint there is resumed)"):
     """The output folder, the take (a ``synth_command`` folder or a calibration), the first pose file,
     the frames to track, the seed and the .blend switch."""
     parser.add_argument("--out", type=OutputFolder, required=True, help=out)
     parser.add_argument("--synth", type=Path, help=f"a folder written by the {synth_command} command")
-    parser.add_argument("--calibration", type=Path, help=f"calibration file ({cameras})")
+    add_calibration_arguments(parser, f"calibration file ({cameras})")
     parser.add_argument("--init-pose", type=Path,
                         help=f"{first_pose}: .npy/.json pose vector or .npz with 'poses'")
     parser.add_argument("--init-frame", type=int, default=0, help="frame of the first pose file (default 0)")

@@ -247,3 +247,20 @@ def test_missing_file_and_unknown_units(tmp_path):
     notes.write_text("cam 1: 1920x1080\n")
     with pytest.raises(InputError, match="cannot tell the calibration format"):
         read_calibration(notes)
+
+
+def test_every_command_that_reads_a_calibration_takes_its_unit(tmp_path):
+    """The hint of an implausible rig (``--calibration-units``) works on every command that reads one."""
+    from addon.tracking.run import read_rig
+
+    mm_file = FIXTURES.parent / "bad" / "calibration" / "mm_as_metres.yml"
+    with pytest.raises(InputError, match="pass --calibration-units mm"):
+        read_rig(mm_file)
+    rig = read_rig(mm_file, units="mm")
+    assert 0.05 < max(np.linalg.norm(a.center - b.center) for a in rig for b in rig) < 200
+    for command in (["track", "--out", str(tmp_path)], ["track-depth", "--out", str(tmp_path)],
+                    ["silhouettes", "--footage", "F", "--out", str(tmp_path)], ["synth", "--out", str(tmp_path)],
+                    ["report", "--out", str(tmp_path / "r.html")]):
+        args = _parser().parse_args([*command, "--calibration", str(mm_file), "--calibration-units", "mm"])
+        assert args.calibration_units == "mm", command
+    assert _parser().parse_args(["cameras", str(mm_file), "--calibration-units", "mm"]).units == "mm"

@@ -40,7 +40,7 @@ camera, translations in metres); every writer takes one.  Formats and their unit
 
 ``units`` (a key of :data:`UNITS`) overrides the translation unit of any format.  Without it, a
 rig whose cameras stand implausibly far apart or close together for the format's unit
-(:data:`PLAUSIBLE_SPREAD`) is refused with a hint to pass the unit (``--units mm``).
+(:data:`PLAUSIBLE_SPREAD`) is refused with a hint to pass the unit (``--calibration-units mm``).
 
 Every failure to read a file, whatever the format, is an :class:`InputError` naming the file and
 the field or line; nesting, decoding and numbers are checked before use.
@@ -718,9 +718,9 @@ def _check_spread(rig, calibration_format, path):
         typical = np.sqrt(low * high)
         fits = sorted((abs(np.log(spread * scale / metres_per_unit / typical)), unit) for unit, (_, scale) in UNITS.items()
                       if low <= spread * scale / metres_per_unit <= high and unit != calibration_format.units)
-        hint = f"pass --units {fits[0][1]}" if fits else "check the translations"
+        hint = f"pass --calibration-units {fits[0][1]}" if fits else "check the translations"
         raise InputError(f"cameras {spread:.3g} m apart read as {UNITS[calibration_format.units][0].lower()}: "
-                         f"implausible; {hint} (or --units {calibration_format.units} to keep them)",
+                         f"implausible; {hint} (or --calibration-units {calibration_format.units} to keep them)",
                          source=path, where="units")
 
 

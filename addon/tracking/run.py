@@ -104,12 +104,13 @@ class TrackingRun:
         return False
 
 
-def read_rig(calibration=None, synth=None, width=None):
-    """The cameras of a calibration file or of a synthetic take folder, scaled to image ``width``."""
+def read_rig(calibration=None, synth=None, width=None, units=None):
+    """The cameras of a calibration file (its translations in ``units``, None: the format's) or of a
+    synthetic take folder, scaled to image ``width``."""
     from ..body.calibration_io import read_calibration
     from .synth import read_take_rig
 
-    rig = read_take_rig(synth) if synth else read_calibration(calibration)
+    rig = read_take_rig(synth) if synth else read_calibration(calibration, units=units)
     return scaled_rig(rig, width)
 
 

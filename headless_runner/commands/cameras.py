@@ -13,7 +13,7 @@ def register(subparsers):
     cams.add_argument("calibration", type=Path, nargs="?",
                       help="calibration file to import (omit to use the cameras of the open .blend)")
     cams.add_argument("--format", choices=FORMATS, help="format of the input (default: detected)")
-    cams.add_argument("--units", choices=UNITS, help="translation unit of the input file")
+    cams.add_argument("--calibration-units", "--units", dest="units", choices=UNITS, help="translation unit of the input file")
     cams.add_argument("--out", type=OutputFile, help="the .blend to write with the cameras")
     cams.add_argument("--export", type=OutputFile, help="write the cameras to this calibration file")
     cams.add_argument("--export-format", choices=FORMATS, help="format of --export")

@@ -3,7 +3,7 @@ segmentation outputs."""
 
 from pathlib import Path
 
-from headless_runner.arguments import OutputFile
+from headless_runner.arguments import OutputFile, add_calibration_arguments
 from headless_runner.cli import progress
 
 
@@ -24,7 +24,7 @@ def register(subparsers):
     parser.add_argument("--footage", type=Path,
                         help="pictures to draw the track over: a synth or silhouettes folder, or one video or image "
                              "folder per camera")
-    parser.add_argument("--calibration", type=Path, help="the cameras of --footage (default: the synth --truth's)")
+    add_calibration_arguments(parser, "the cameras of --footage (default: the synth --truth's)")
     parser.add_argument("--every", type=int, default=10, help="contact sheet: every N-th frame (default %(default)s)")
     parser.add_argument("--renderer", choices=("capsule", "fast"), default="capsule",
                         help="the tracked body's silhouette: limb capsules or the body mesh (default %(default)s)")
@@ -45,7 +45,7 @@ def run(args, parser):
         from addon.tracking.run import read_rig
 
         overlay = {"footage_dir": args.footage, "rig": read_rig(args.calibration, None if args.calibration
-                                                                 else args.truth),
+                                                                 else args.truth, units=args.calibration_units),
                    "renderer": args.renderer, "every": args.every, "videos_dir": args.videos}
     write_report(args.out, args.title, track=args.track, truth=args.truth, recognition=args.recognition,
                  evaluation=args.evaluation, segmentation=args.segmentation, overlay=overlay)

@@ -10,7 +10,7 @@ foreground ratio per frame, flags).
 
 from pathlib import Path
 
-from headless_runner.arguments import OutputFolder
+from headless_runner.arguments import OutputFolder, add_calibration_arguments
 from headless_runner.cli import progress
 
 
@@ -24,7 +24,7 @@ def register(subparsers):
                     "per calibrated camera in --footage. Without --backgrounds, each camera's plate is the temporal "
                     "median of frames spread over the clip (someone standing still for over half of it stays in "
                     "the plate). Frame sizes are checked against the calibration first; see --size-policy.")
-    parser.add_argument("--calibration", type=Path, required=True, help="calibration file (any supported format)")
+    add_calibration_arguments(parser, "calibration file (any supported format)", required=True)
     parser.add_argument("--footage", type=Path, required=True, help="folder with one video or image folder per camera")
     parser.add_argument("--out", type=OutputFolder, required=True, help="output folder")
     parser.add_argument("--backgrounds", type=Path, help="folder of background plates <camera>.png (default: estimated)")
@@ -48,7 +48,7 @@ def run(args, parser):
         parser.error("--start must be ≥ 0, --frames and --sheet-every ≥ 1")
     if args.width is not None and args.width < 16:
         parser.error("--width must be at least 16 pixels")
-    rig = read_calibration(args.calibration)
+    rig = read_calibration(args.calibration, units=args.calibration_units)
     summary = prepare_silhouettes(rig, args.footage, args.out, backgrounds=args.backgrounds, method=args.subtraction,
                                   width=args.width, start=args.start, count=args.frames,
                                   size_policy=args.size_policy, sheet_every=args.sheet_every,

@@ -4,7 +4,12 @@ import time
 import warnings
 from pathlib import Path
 
-from headless_runner.arguments import OutputFile, OutputFolder, asf_of
+from headless_runner.arguments import (
+    OutputFile,
+    OutputFolder,
+    add_calibration_arguments,
+    asf_of,
+)
 from headless_runner.cli import progress
 
 
@@ -27,7 +32,7 @@ def register(subparsers):
     parser.add_argument("--amplitude", type=float, default=1.0, help="joint excursion multiplier (default 1)")
     parser.add_argument("--scale", type=float, default=1.0, help="subject size relative to 1.75 m (default 1)")
     parser.add_argument("--mesh", type=Path, help="a BodyMesh .npz (default: the generated body)")
-    parser.add_argument("--calibration", type=Path, help="camera rig file (default: a ring, see --cameras)")
+    add_calibration_arguments(parser, "camera rig file (default: a ring, see --cameras)")
     parser.add_argument("--cameras", type=int, default=4, help="cameras in the default ring (default 4)")
     parser.add_argument("--radius", type=float, default=3.5, help="ring radius in metres (default 3.5)")
     parser.add_argument("--camera-height", type=float, default=1.4, help="ring height in metres (default 1.4)")
@@ -99,7 +104,7 @@ def run(args, parser):
                   jitter_metres=args.jitter_metres, drop_frames=args.drop_frames)
     skeleton, poses, labels, lengths, fps = _motion(args, parser)
     body_mesh = BodyMesh.load(args.mesh) if args.mesh else default_body_mesh(skeleton, lengths)
-    rig = read_calibration(args.calibration) if args.calibration else default_ring(
+    rig = read_calibration(args.calibration, units=args.calibration_units) if args.calibration else default_ring(
         n=args.cameras, radius=args.radius, height=args.camera_height, target=(0, 0, 0.9), width=args.width,
         height_px=args.height)
     if args.backend == "blender":

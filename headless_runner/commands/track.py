@@ -255,14 +255,15 @@ def run(args, parser):
         if not args.calibration and scene is None:
             parser.error("--footage needs --calibration (or a .blend with the cameras)")
         silhouettes, rig, flags = footage_views(
-            args.footage, read_rig(args.calibration) if args.calibration else rig_from_blender(scene),
+            args.footage, read_rig(args.calibration, units=args.calibration_units) if args.calibration
+            else rig_from_blender(scene),
             args.backgrounds, args.subtraction, args.frames, args.size_policy, args.width,
             progress=lambda camera, done, total: progress(f"{camera}: background subtraction {done}/{total} frames"))
         for camera, why in flags.items():
             progress(f"{camera} left out of tracking: {why} (see its silhouettes: the silhouettes command)")
     else:
         if args.synth or args.calibration:
-            rig = read_rig(args.calibration, args.synth, args.width)
+            rig = read_rig(args.calibration, args.synth, args.width, args.calibration_units)
         else:
             rig = scaled_rig(rig_from_blender(scene), args.width)
         silhouettes = _views(args, parser, scene, rig)

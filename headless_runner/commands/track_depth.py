@@ -108,7 +108,7 @@ def run_track(args, parser):
         calibration, folder = args.calibration, args.depth
     else:
         parser.error("give --synth, or --calibration and --depth")
-    rig = read_calibration(calibration)
+    rig = read_calibration(calibration, units=None if args.synth else args.calibration_units)
     if len(rig) != 1:
         raise InputError(f"the upper-body depth mode takes one depth camera; the calibration has {len(rig)} "
                          f"({', '.join(rig.names)})", source=calibration)
