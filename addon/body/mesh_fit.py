@@ -441,21 +441,40 @@ def subject_skeleton(joints):
 
 def fit_bind_pose(skeleton, joints):
     """The pose θ_bind whose FK joints (eq. A.5) best match the measured joints (least squares;
-    the root turns only about Z; the limits are not applied, the mesh's own shape may pass them)."""
+    end sites are left out; the root turns only about Z; the limits are not applied, the mesh's own shape may pass them)."""
     D = skeleton.n_dofs
     free = np.r_[0, 1, 2, 5, 6:D]
     x0 = np.zeros(D)
     x0[:3] = joints[0]
 
-    def residual(x):
-        pose = x0.copy()
-        pose[free] = x
-        return (skeleton.joint_positions(pose)[0] - joints).ravel()
+    leaf = np.array([0.0 if not c else 1.0 for c in skeleton.children])[:, None]  # end sites: see fit_rig
 
-    sol = least_squares(residual, x0[free], max_nfev=400)
+    def batch(x):
+        poses = np.tile(x0, (len(x), 1))
+        poses[:, free] = x
+        return (leaf * (skeleton.joint_positions(poses) - joints)).reshape(len(x), -1)
+
+    def jacobian(x, h=1e-6):  # forward differences, every column in one vectorised FK call
+        return ((batch(x + h * np.eye(len(x))) - batch(x[None])) / h).T
+
+    sol = least_squares(lambda x: batch(x[None])[0], x0[free], jac=jacobian, max_nfev=2000)
     pose = x0.copy()
     pose[free] = sol.x
     return pose
+
+
+def _end_sites_on(skeleton, bind, measured):
+    """End sites (hand, toe, head top) have no DOF: give their T-pose offsets the direction that
+    puts them on the measured joints at the bind pose, o = R_parentᵀ (p_leaf − p_parent)."""
+    fk = skeleton.forward_kinematics(bind)
+    offsets = np.array([s.offset for s in skeleton.specs])
+    for j, children in enumerate(skeleton.children):
+        if not children:
+            p = skeleton.parents[j]
+            R = fk.bone_transforms[0, skeleton.bone_of_joint[p], :3, :3]
+            offsets[j] = R.T @ (measured[j] - fk.joint_positions[0, p])
+    subject = skeleton.with_offsets(offsets)
+    return subject, subject.default_lengths.copy()
 
 
 def _bone_segments(skeleton, joints):
@@ -538,6 +557,7 @@ def fit_rig(u, weights=None, source="mesh"):
     measured = fit_joints(u, source)
     skeleton, lengths = subject_skeleton(measured)
     bind = fit_bind_pose(skeleton, measured)
+    skeleton, lengths = _end_sites_on(skeleton, bind, measured)
     fk = skeleton.forward_kinematics(bind, lengths)
     joints = fk.joint_positions[0]
     W = fallback_weights(u, skeleton, joints) if weights is None else np.asarray(weights, float)
@@ -562,9 +582,8 @@ def rig_mesh_data(vertices, triangles, face_groups=None, vertex_groups=None, up_
 def cross_section_offsets(fit, joints=("lelbow", "relbow", "lwrist", "rwrist", "lknee", "rknee",
                                          "lankle", "rankle")):
     """Distance (m) from each named fitted joint to the centre of its limb's cross-section: the
-    body vertices in a slab 1 % of the stature thick across the limb axis at the joint, on the
-    limb segment ending there (its weight > 0.25, so a foot or hand below does not count),
-    centre = their mean, offset measured across the axis.  Shoulders and hips sit where the limb
+    body vertices in a slab 1 % of the stature thick across the limb (the segment ending there) at the joint, on the
+    two bones meeting there (their weights > 0.5) within 6 % of the stature, centre = their mean, offset measured across the axis.  Shoulders and hips sit where the limb
     meets the trunk, where no cross-section belongs to the limb alone."""
     sk, J, P, W = fit.skeleton, fit.joints, fit.understanding.vertices, fit.weights
     H = float(np.ptp(P[fit.understanding.body, 2]))
@@ -574,16 +593,15 @@ def cross_section_offsets(fit, joints=("lelbow", "relbow", "lwrist", "rwrist", "
     for name in joints:
         j = sk.joint_index[name]
         parent, child = sk.parents[j], sk.children[j][0]
-        axis = J[child] - J[parent]
+        axis = J[j] - J[parent]
         axis /= np.linalg.norm(axis)
-        on = fit.understanding.surface & (W[:, sk.bone_of_joint[parent]] > 0.25)
+        on = fit.understanding.surface & (W[:, [sk.bone_of_joint[parent], sk.bone_of_joint[j]]].sum(1) > 0.5)
         along = (P - J[j]) @ axis
         half = max(0.005 * H, 0.6 * edge)
-        ring = on & (np.abs(along) < half) & (np.linalg.norm(P - J[j], axis=1) < 0.12 * H)
+        ring = on & (np.abs(along) < half) & (np.linalg.norm(P - J[j], axis=1) < 0.06 * H)
         if ring.sum() < 3:  # the limb's end is buried in the next part: every vertex of the slab nearby
             ring = fit.understanding.body & (np.abs(along) < half) & (np.linalg.norm(P - J[j], axis=1) < 0.05 * H)
-        c = P[ring].mean(0)
-        off = c - J[j]
+        off = P[ring].mean(0) - J[j]
         out[name] = float(np.linalg.norm(off - axis * (off @ axis)))
     return out
 

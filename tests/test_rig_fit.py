@@ -1,0 +1,140 @@
+"""Rig Selected Mesh, the pure core (addon/body/mesh_fit.py): understanding a humanoid mesh,
+fitting the skeleton to it, weights, the skinning check and bad input."""
+
+import numpy as np
+import pytest
+
+from addon.body import mesh_fit as mf
+from addon.body import procedural
+from addon.body.body_mesh import capsule, default_body_mesh
+from addon.body.errors import InputError
+from addon.body.skeleton import default_skeleton
+from addon.body.skinning import skin
+from tests.conftest import SHARED_DATA
+
+LIMB_JOINTS = ("lelbow", "relbow", "lwrist", "rwrist", "lknee", "rknee", "lankle", "rankle")
+
+
+def _generated(scale=1.0, a_pose=False):
+    """The generated default body at a size, optionally posed into an A-pose (arms 45° down)."""
+    sk = default_skeleton()
+    lengths = sk.default_lengths * scale
+    mesh = default_body_mesh(sk, lengths)
+    pose = np.zeros(sk.n_dofs)
+    if a_pose:
+        pose[sk.joint_dofs("lshoulder")[1]] = np.radians(45)
+        pose[sk.joint_dofs("rshoulder")[1]] = np.radians(-45)
+    fk = sk.forward_kinematics(pose, lengths)
+    return skin(mesh, sk, fk.bone_transforms)[0], mesh.triangles, fk.joint_positions[0]
+
+
+def _test_poses():
+    sk = default_skeleton()
+    rng = np.random.default_rng(0)
+    poses = [fn(sk, rng=rng)[k] for fn, k in ((procedural.walk, 10), (procedural.wave, 20), (procedural.punch, 30),
+                                              (procedural.crouch, 45), (procedural.kick, 40),
+                                              (procedural.arm_circles, 30), (procedural.jump, 30),
+                                              (procedural.clap, 40), (procedural.sit, 60), (procedural.run, 20))]
+    poses = np.array(poses)
+    poses[:, :3] = 0.0
+    return poses
+
+
+@pytest.fixture(scope="module")
+def makehuman():
+    v, f, groups = mf.read_obj(SHARED_DATA / "meshes" / "makehuman_base.obj")
+    return mf.rig_mesh_data(v, f, face_groups=groups, up_hint="y", source="makehuman_base.obj")
+
+
+@pytest.mark.slow
+@pytest.mark.shared_data("meshes/makehuman_base.obj")
+def test_makehuman_is_understood(makehuman):
+    u = makehuman.understanding
+    assert (u.frame.unit, u.frame.up_axis, u.frame.front_axis) == ("dm", "y", "z")
+    assert 1.6 < np.ptp(u.vertices[u.body, 2]) < 1.75  # 16.66 dm
+    left = {item["what"] for item in u.left_out}
+    assert {"group helper-tights", "group helper-l-eye", "group joint-pelvis"} <= left
+    assert all(makehuman.rest_pose[f"{s}arm"]["pose"] == "A" for s in "lr")
+
+
+@pytest.mark.slow
+@pytest.mark.shared_data("meshes/makehuman_base.obj")
+def test_makehuman_joints_inside_and_rest_pose_reproduced(makehuman, tmp_path):
+    u = makehuman.understanding
+    tris = u.triangles[u.body[u.triangles].all(axis=1)]
+    assert np.all(mf.inside_mesh(makehuman.joints, u.vertices, tris) > 0.5)
+    offsets = mf.cross_section_offsets(makehuman)
+    # elbows and knees sit within 2 cm of their cross-section's centre (measured 6.7 / 2.6 mm);
+    # wrists and ankles do not yet (43.6 / 20.6 mm: the hand and foot pull the slab's centre)
+    assert max(offsets[j] for j in ("lelbow", "relbow", "lknee", "rknee")) < 0.02
+    sk, lengths = makehuman.skeleton, makehuman.bone_lengths
+    again = skin(makehuman.body_mesh, sk, sk.forward_kinematics(makehuman.bind_pose, lengths).bone_transforms)[0]
+    assert np.abs(again - u.vertices[u.body]).max() < 1e-4  # 0.1 mm
+    picture = mf.fit_picture(makehuman, tmp_path / "fit.png")
+    assert picture.stat().st_size > 1000
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scale,a_pose", [(0.9, False), (1.1, False), (1.0, True)])
+def test_generated_body_fit(scale, a_pose):
+    vertices, triangles, truth = _generated(scale, a_pose)
+    fit = mf.rig_mesh_data(vertices, triangles, up_hint="z", unit_hint="m")
+    u = fit.understanding
+    assert u.frame.unit == "m" and u.frame.up_axis == "z" and u.frame.front_axis == "-y"
+    assert fit.rest_pose["larm"]["pose"] == ("A" if a_pose else "T")
+    assert np.all(mf.inside_mesh(fit.joints, u.vertices, u.triangles) > 0.5)
+    offsets = mf.cross_section_offsets(fit)
+    assert max(offsets[j] for j in LIMB_JOINTS) < 0.02
+    # against the generated body's own joints (both frames feet-down and centred the same way)
+    world_truth = u.frame.to_world(truth)
+    for name in ("lelbow", "rknee", "lshoulder"):
+        j = fit.skeleton.joint_index[name]
+        assert np.linalg.norm(fit.joints[j] - world_truth[j]) < 0.05
+    sk, lengths = fit.skeleton, fit.bone_lengths
+    again = skin(fit.body_mesh, sk, sk.forward_kinematics(fit.bind_pose, lengths).bone_transforms)[0]
+    assert np.abs(again - u.vertices[u.body]).max() < 1e-4
+
+
+@pytest.mark.slow
+def test_generated_body_holds_under_test_poses():
+    vertices, triangles, _ = _generated(1.0, True)
+    fit = mf.rig_mesh_data(vertices, triangles)
+    result = mf.check_rig(fit.body_mesh, fit.skeleton, fit.bone_lengths, _test_poses())
+    assert result["unweighted"] == 0
+    assert sum(result["loose_parts"]) == 0
+    assert len(result["worst_vertices"]) == 10
+
+
+def test_check_finds_a_torn_vertex():
+    """One vertex put on a far bone moves many edge lengths away from its neighbours."""
+    sk = default_skeleton()
+    mesh = default_body_mesh(sk)
+    pose = np.zeros(sk.n_dofs)
+    pose[sk.joint_dofs("lelbow")[0]] = np.radians(-90)
+    clean = mf.check_rig(mesh, sk, sk.default_lengths, pose[None])
+    near_elbow = np.argmin(np.linalg.norm(mesh.rest_vertices - sk.rest_positions()[sk.joint_index["lwrist"]], axis=1))
+    mesh.weights[near_elbow] = 0.0
+    mesh.weights[near_elbow, sk.bone_names.index("rknee")] = 1.0
+    torn = mf.check_rig(mesh, sk, sk.default_lengths, pose[None])
+    assert clean["tear_ratio"][0] < mf.TEAR_RATIO < torn["tear_ratio"][0]
+    assert torn["worst_vertices"][0][0] == near_elbow and not torn["ok"]
+
+
+def test_no_faces_is_refused():
+    with pytest.raises(InputError, match="no faces"):
+        mf.understand_mesh(np.random.default_rng(0).normal(size=(10, 3)), np.zeros((0, 3), int))
+
+
+def test_a_non_humanoid_is_refused():
+    v, f = capsule([0, 0, 0], [0, 0, 1.7], (0.3, 0.3), (0.3, 0.3))
+    with pytest.raises(InputError, match="humanoid"):
+        mf.rig_mesh_data(v, f)
+
+
+def test_read_obj_names_the_bad_line(tmp_path):
+    path = tmp_path / "bad.obj"
+    path.write_text("v 0 0 0\nv 1 0 x\n")
+    with pytest.raises(InputError, match="line 2"):
+        mf.read_obj(path)
+    with pytest.raises(InputError, match="not found"):
+        mf.read_obj(tmp_path / "missing.obj")
