@@ -8,6 +8,8 @@ from addon.body import mesh_fit as mf
 from addon.body import procedural
 from addon.body.body_mesh import capsule, default_body_mesh
 from addon.body.errors import InputError
+from addon.body.motion_io import read_motion
+from addon.body.retarget import retarget
 from addon.body.skeleton import default_skeleton
 from addon.body.skinning import skin
 from tests.conftest import SHARED_DATA
@@ -28,13 +30,20 @@ def _generated(scale=1.0, a_pose=False):
     return skin(mesh, sk, fk.bone_transforms)[0], mesh.triangles, fk.joint_positions[0]
 
 
-def _test_poses():
+def _test_poses(cmu=False):
+    """Ten test poses: procedural frames (walk, wave, punch, crouch, kick, arm circles, and, without
+    CMU, jump, clap, sit, run), or the last four from the CMU capture 13_29 of ../shared/data/mocap6."""
     sk = default_skeleton()
     rng = np.random.default_rng(0)
-    poses = [fn(sk, rng=rng)[k] for fn, k in ((procedural.walk, 10), (procedural.wave, 20), (procedural.punch, 30),
-                                              (procedural.crouch, 45), (procedural.kick, 40),
-                                              (procedural.arm_circles, 30), (procedural.jump, 30),
-                                              (procedural.clap, 40), (procedural.sit, 60), (procedural.run, 20))]
+    moves = [(procedural.walk, 10), (procedural.wave, 20), (procedural.punch, 30), (procedural.crouch, 45),
+             (procedural.kick, 40), (procedural.arm_circles, 30)]
+    if not cmu:
+        moves += [(procedural.jump, 30), (procedural.clap, 40), (procedural.sit, 60), (procedural.run, 20)]
+    poses = [fn(sk, rng=rng)[k] for fn, k in moves]
+    if cmu:
+        motion = read_motion(SHARED_DATA / "mocap6" / "amc" / "13_29.amc", SHARED_DATA / "cmu_asf" / "13.asf")
+        captured = retarget(motion, sk).poses
+        poses += [captured[min(k, len(captured) - 1)] for k in (100, 400, 800, 1200)]
     poses = np.array(poses)
     poses[:, :3] = 0.0
     return poses
@@ -75,6 +84,20 @@ def test_makehuman_joints_inside_and_rest_pose_reproduced(makehuman, tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.shared_data("meshes/makehuman_base.obj", "mocap6/amc/13_29.amc", "cmu_asf/13.asf")
+def test_makehuman_holds_under_procedural_and_cmu_poses(makehuman, tmp_path):
+    """No tearing (the worst vertex moves 1.3 edge lengths from its neighbours' mean; a rigid
+    motion allows 2) and no part coming loose; the contact sheet is written for a look."""
+    poses = _test_poses(cmu=True)
+    result = mf.check_rig(makehuman.body_mesh, makehuman.skeleton, makehuman.bone_lengths, poses)
+    assert result["ok"], result
+    assert max(result["tear_ratio"]) < mf.TEAR_RATIO
+    sheet = mf.pose_sheet(makehuman.body_mesh, makehuman.skeleton, makehuman.bone_lengths, poses,
+                          tmp_path / "makehuman_poses.png")
+    assert sheet.stat().st_size > 10000
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("scale,a_pose", [(0.9, False), (1.1, False), (1.0, True)])
 def test_generated_body_fit(scale, a_pose):
     vertices, triangles, truth = _generated(scale, a_pose)
@@ -100,8 +123,7 @@ def test_generated_body_holds_under_test_poses():
     vertices, triangles, _ = _generated(1.0, True)
     fit = mf.rig_mesh_data(vertices, triangles)
     result = mf.check_rig(fit.body_mesh, fit.skeleton, fit.bone_lengths, _test_poses())
-    assert result["unweighted"] == 0
-    assert sum(result["loose_parts"]) == 0
+    assert result["ok"], result
     assert len(result["worst_vertices"]) == 10
 
 

@@ -40,6 +40,7 @@ HEIGHT_RANGE = (0.9, 2.6)  # metres: what a standing human measures
 ARM_RATIOS = np.array([0.186, 0.146, 0.108])
 ARMPIT_SPREAD = 2.0  # a ring this much wider than the arm's has reached the torso
 SHOULDER_HALF_WIDTH = 0.1  # the shoulder joints' distance from the midline / stature (biacromial 0.26)
+BIND_RIDGE = 0.005  # metres of joint error worth one radian of bind-pose rotation
 TEAR_RATIO = 3.0  # a rigid motion moves a vertex at most 2 edge lengths relative to its neighbours
 
 
@@ -190,7 +191,7 @@ def understand_mesh(vertices, triangles, face_groups=None, vertex_groups=None, u
         for g, idx in vertex_groups.items():
             if g.startswith(HELPER_PREFIXES) and len(idx):
                 helper_v[np.asarray(idx, int)] = True
-                left_out.append({"what": f"vertex group {g}", "vertices": int(len(idx)), "why": "helper geometry"})
+                left_out.append({"what": f"vertex group {g}", "vertices": len(idx), "why": "helper geometry"})
         helper_face |= helper_v[triangles].all(axis=1)
     kept = triangles[~helper_face]
     used = np.zeros(V, bool)
@@ -441,18 +442,19 @@ def subject_skeleton(joints):
 
 def fit_bind_pose(skeleton, joints):
     """The pose θ_bind whose FK joints (eq. A.5) best match the measured joints (least squares;
-    end sites are left out; the root turns only about Z; the limits are not applied, the mesh's own shape may pass them)."""
+    end sites weigh 0.3, a small ridge keeps DOFs that barely move a joint near zero; the root turns only about Z; the limits are not applied, the mesh's own shape may pass them)."""
     D = skeleton.n_dofs
     free = np.r_[0, 1, 2, 5, 6:D]
     x0 = np.zeros(D)
     x0[:3] = joints[0]
 
-    leaf = np.array([0.0 if not c else 1.0 for c in skeleton.children])[:, None]  # end sites: see fit_rig
+    leaf = np.array([0.3 if not c else 1.0 for c in skeleton.children])[:, None]  # end sites: see fit_rig
 
     def batch(x):
         poses = np.tile(x0, (len(x), 1))
         poses[:, free] = x
-        return (leaf * (skeleton.joint_positions(poses) - joints)).reshape(len(x), -1)
+        fit = (leaf * (skeleton.joint_positions(poses) - joints)).reshape(len(x), -1)
+        return np.c_[fit, BIND_RIDGE * (x - x0[free])]  # the smallest rotations that fit
 
     def jacobian(x, h=1e-6):  # forward differences, every column in one vectorised FK call
         return ((batch(x + h * np.eye(len(x))) - batch(x[None])) / h).T
@@ -636,7 +638,7 @@ def check_rig(mesh, skeleton, bone_lengths, poses, edges=None, components=None, 
     deg = np.maximum(np.asarray(A.sum(axis=1)).ravel(), 1)
     rest = skin(mesh, skeleton, skeleton.forward_kinematics(np.zeros(skeleton.n_dofs), bone_lengths).bone_transforms)[0]
     el = np.linalg.norm(rest[edges[:, 0]] - rest[edges[:, 1]], axis=1)
-    mean_len = np.maximum(np.bincount(edges.ravel(), np.r_[el, el], minlength=V) / deg, 1e-9)
+    mean_len = np.maximum(np.bincount(edges.T.ravel(), np.r_[el, el], minlength=V) / deg, 1e-9)
     labels = np.unique(components)
     gap0 = _part_gaps(rest, components, labels)
     posed = skin(mesh, skeleton, skeleton.forward_kinematics(poses, bone_lengths).bone_transforms)
@@ -667,39 +669,64 @@ def _part_gaps(X, components, labels):
     return out
 
 
-# ---------------------------------------------------------------------------------- picture
-def fit_picture(fit, path, size=500):
-    """Front and side views (joints and bones over the mesh's vertices) written as a PNG."""
+# ---------------------------------------------------------------------------------- pictures
+def _draw_views(img, origin, cell, points, weak, joints, parents, label):
+    """Front (x) and side (−y, facing right) views of points, with a skeleton, into ``img``."""
+    import cv2
+
+    x0, y0 = origin
+    low, high = points[:, 2].min(), points[:, 2].max()
+    scale = 0.85 * cell / max(high - low, 1e-9)
+    for view, (a, sign) in enumerate(((0, 1.0), (1, -1.0))):
+        cx = x0 + view * cell + cell // 2
+        centre = np.median(points[:, a])
+
+        def px(q, cx=cx, a=a, sign=sign, centre=centre):
+            return np.c_[cx + sign * (q[:, a] - centre) * scale, y0 + 0.93 * cell - (q[:, 2] - low) * scale].astype(int)
+
+        for colour, m in (((205, 205, 205), weak), ((140, 140, 140), ~weak)):
+            pts = px(points[m])
+            ok = (pts[:, 0] >= 0) & (pts[:, 0] < img.shape[1]) & (pts[:, 1] >= 0) & (pts[:, 1] < img.shape[0])
+            img[pts[ok, 1], pts[ok, 0]] = colour
+        if joints is not None:
+            q = px(joints)
+            for j in range(1, len(parents)):
+                cv2.line(img, tuple(map(int, q[parents[j]])), tuple(map(int, q[j])), (40, 120, 40), 2, cv2.LINE_AA)
+            for j in range(len(parents)):
+                cv2.circle(img, tuple(map(int, q[j])), 4, (30, 30, 220), -1, cv2.LINE_AA)
+    cv2.putText(img, label, (x0 + 8, y0 + 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
+
+
+def _write_png(img, path):
     import cv2
 
     from .fileio import atomic_path
 
-    P = fit.understanding.vertices
-    body = fit.understanding.body
-    J, sk = fit.joints, fit.skeleton
-    H = float(P[body, 2].max())
-    img = np.full((size, 2 * size, 3), 255, np.uint8)
-    scale = 0.9 * size / H
-    for view, (a, sign) in enumerate(((0, 1.0), (1, -1.0))):  # front: x; side: −y (facing right)
-        ox = view * size + size // 2
-
-        def px(q):
-            return np.c_[ox + sign * q[:, a] * scale, size - 0.05 * size - q[:, 2] * scale].astype(int)
-
-        for colour, m in (((200, 200, 200), ~body), ((150, 150, 150), body)):
-            pts = px(P[m])
-            ok = (pts[:, 0] >= 0) & (pts[:, 0] < 2 * size) & (pts[:, 1] >= 0) & (pts[:, 1] < size)
-            img[pts[ok, 1], pts[ok, 0]] = colour
-        q = px(J)
-        for j in range(1, sk.n_joints):
-            cv2.line(img, tuple(map(int, q[sk.parents[j]])), tuple(map(int, q[j])), (40, 120, 40), 2, cv2.LINE_AA)
-        for j in range(sk.n_joints):
-            cv2.circle(img, tuple(map(int, q[j])), 4, (30, 30, 220), -1, cv2.LINE_AA)
-        cv2.putText(img, ("front", "side")[view], (view * size + 10, 25), cv2.FONT_HERSHEY_SIMPLEX, 0.7,
-                    (0, 0, 0), 1, cv2.LINE_AA)
-    with atomic_path(path) as tmp:
-        if not cv2.imwrite(str(tmp) + ".png", img):
-            raise InputError("could not write the picture", source=str(path))
-        import os
-        os.replace(str(tmp) + ".png", tmp)
+    ok, data = cv2.imencode(".png", img)
+    if not ok:
+        raise InputError("could not encode the picture", source=str(path))
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        fh.write(data.tobytes())
     return path
+
+
+def fit_picture(fit, path, size=500):
+    """Front and side views of the fit (joints and bones over the mesh's vertices) as a PNG."""
+    u = fit.understanding
+    img = np.full((size, 2 * size, 3), 255, np.uint8)
+    _draw_views(img, (0, 0), size, u.vertices, ~u.body, fit.joints, fit.skeleton.parents, "front | side")
+    return _write_png(img, path)
+
+
+def pose_sheet(mesh, skeleton, bone_lengths, poses, path, cell=240, columns=4):
+    """A contact sheet: each test pose skinned, front and side, with its skeleton, as a PNG."""
+    fk = skeleton.forward_kinematics(poses, bone_lengths)
+    posed = skin(mesh, skeleton, fk.bone_transforms)
+    rows = -(-len(posed) // columns)
+    img = np.full((rows * cell, columns * 2 * cell, 3), 255, np.uint8)
+    weak = np.zeros(mesh.n_vertices, bool)
+    for p, X in enumerate(posed):
+        r, c = divmod(p, columns)
+        _draw_views(img, (c * 2 * cell, r * cell), cell, X, weak, fk.joint_positions[p], skeleton.parents,
+                    f"pose {p}")
+    return _write_png(img, path)
