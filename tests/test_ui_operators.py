@@ -148,27 +148,39 @@ def assert_rigged(obj, arm):
     assert all(any(g.weight > 0 for g in v.groups) for v in obj.data.vertices)
 
 
-def test_rig_selected_mesh_creates_a_default_armature(scene):
-    obj = user_mesh(scene)
-    assert bpy.ops.articula.rig_selected_mesh() == {"FINISHED"}
+def test_rig_selected_mesh_fits_a_new_armature(scene):
+    """The operator fits the armature to the mesh (1.1× the default body, lifted off the origin):
+    the rig's bones sit on the mesh's joints, not the default body's."""
+    skeleton = default_skeleton()
+    obj = user_mesh(scene, lengths=skeleton.default_lengths * 1.1)
+    obj.location = (0.5, 0.3, 0.0)
+    assert bpy.ops.articula.rig_selected_mesh(weights="FALLBACK") == {"FINISHED"}
     armatures = [o for o in scene.objects if o.type == "ARMATURE"]
     assert len(armatures) == 1 and len(armatures[0].data.bones) == 15
     assert_rigged(obj, armatures[0])
+    M = np.array(armatures[0].matrix_world)
+    elbow = M[:3, :3] @ np.array(armatures[0].data.bones["lelbow"].head_local) + M[:3, 3]
+    truth = skeleton.rest_positions(skeleton.default_lengths * 1.1)[skeleton.joint_index["lelbow"]] \
+        + blender_armature.standing_offset(skeleton, skeleton.default_lengths * 1.1) + (0.5, 0.3, 0.0)
+    assert np.linalg.norm(elbow - truth) < 0.03
 
 
-def test_rig_selected_mesh_uses_the_selected_armature(scene):
+def test_rig_selected_mesh_replaces_an_old_rig(scene):
     bpy.ops.articula.add_default_body(with_mesh=False)
-    bpy.ops.articula.add_default_body(height_scale=0.9, with_mesh=False)
-    first, second = sorted((o for o in scene.objects if o.type == "ARMATURE"), key=lambda o: o.name)
+    old = bpy.context.active_object
     obj = user_mesh(scene)
-    with pytest.raises(RuntimeError, match="several Articula armatures"):
-        bpy.ops.articula.rig_selected_mesh()
-    assert obj.parent is None and not obj.vertex_groups and len(scene.objects) == 3
-    second.select_set(True)
+    old.select_set(True)
+    bpy.context.view_layer.objects.active = old
+    bpy.ops.object.parent_set(type="ARMATURE_NAME")  # parent, modifier and groups of the old armature
+    assert obj.vertex_groups and any(m.type == "ARMATURE" for m in obj.modifiers)
+    for other in scene.objects:
+        other.select_set(False)
+    obj.select_set(True)
     bpy.context.view_layer.objects.active = obj
-    assert bpy.ops.articula.rig_selected_mesh() == {"FINISHED"}
-    assert_rigged(obj, second)
-    assert len(scene.objects) == 3
+    assert bpy.ops.articula.rig_selected_mesh(weights="FALLBACK") == {"FINISHED"}
+    new = bpy.context.active_object
+    assert new is not old and obj.parent == new
+    assert [m.object for m in obj.modifiers if m.type == "ARMATURE"] == [new]  # never deforms twice
 
 
 def test_rig_selected_mesh_needs_an_active_mesh(scene):
@@ -177,27 +189,37 @@ def test_rig_selected_mesh_needs_an_active_mesh(scene):
         bpy.ops.articula.rig_selected_mesh()
 
 
-def test_failed_rigging_leaves_the_scene_as_it_was(scene, monkeypatch):
-    """Moved off the bones, the body mesh defeats Blender's heat weights: rig_mesh raises after
-    Blender parented and weighted the mesh; the new armature goes and the mesh is restored."""
+@pytest.mark.parametrize("case,message", [("two meshes", "2 meshes are selected"), ("no faces", "no faces"),
+                                          ("subsurf", "change the topology"), ("a box", "humanoid")])
+def test_rig_selected_mesh_refuses_bad_input_and_leaves_the_scene(scene, case, message):
     obj = user_mesh(scene)
-    obj.location = (0.25, 0.0, 0.0)
-    before_matrix = np.array(obj.matrix_basis)
+    if case == "two meshes":
+        other = user_mesh(scene)
+        obj.select_set(True)
+        other.select_set(True)
+    elif case == "no faces":
+        data = bpy.data.meshes.new("points")
+        data.from_pydata([(0, 0, 0), (1, 0, 0), (0, 1, 2)], [(0, 1), (1, 2)], [])
+        points = bpy.data.objects.new("points", data)
+        scene.collection.objects.link(points)
+        obj.select_set(False)
+        points.select_set(True)
+        bpy.context.view_layer.objects.active = points
+    elif case == "subsurf":
+        obj.modifiers.new("Subdivision", "SUBSURF")
+    else:
+        bpy.ops.mesh.primitive_cube_add(size=1.7)
+    before = (object_names(), data_counts(), [len(o.modifiers) for o in scene.objects])
+    with pytest.raises(RuntimeError, match=message):
+        bpy.ops.articula.rig_selected_mesh(weights="FALLBACK")
+    assert (object_names(), data_counts(), [len(o.modifiers) for o in scene.objects]) == before
+
+
+def test_keeping_the_users_armature_is_the_bake_features_job(scene):
+    obj = user_mesh(scene)
     before = (object_names(), data_counts())
-    real, seen = blender_mesh.rig_mesh, {}
-
-    def spy(mesh_obj, armature_obj):
-        try:
-            return real(mesh_obj, armature_obj)
-        finally:
-            seen["parented"] = mesh_obj.parent == armature_obj and len(mesh_obj.vertex_groups) > 0
-
-    monkeypatch.setattr(blender_mesh, "rig_mesh", spy)
-    with pytest.raises(RuntimeError, match="unweighted"):
-        bpy.ops.articula.rig_selected_mesh()
-    assert seen["parented"]  # the failure came mid-way
-    assert (object_names(), data_counts()) == before
-    assert obj.parent is None and not obj.vertex_groups and not obj.modifiers
+    assert bpy.ops.articula.rig_selected_mesh(existing="KEEP") == {"CANCELLED"}
+    assert (object_names(), data_counts()) == before and obj.parent is None
     np.testing.assert_allclose(np.array(obj.matrix_basis), before_matrix, atol=1e-9)
     assert tuple(obj.location) == (0.25, 0.0, 0.0)
     assert bpy.context.view_layer.objects.active == obj

@@ -1,9 +1,12 @@
 """Body meshes in Blender: the generated default body, a user's mesh rigged with automatic
 weights, and both exported back to the one numpy :class:`BodyMesh` the pure side skins."""
 
+import json
+
 import bpy
 import numpy as np
 
+from ..body import mesh_fit
 from ..body.errors import InputError
 from ..body.skinning import BodyMesh
 from .armature import body_model_from_armature, standing_offset
@@ -120,3 +123,226 @@ def evaluated_vertices(mesh_obj):
         evaluated.to_mesh_clear()
     M = np.array(mesh_obj.matrix_world)
     return coords.reshape(-1, 3) @ M[:3, :3].T + M[:3, 3]
+
+
+# ---------------------------------------------------------------------------------- Rig Selected Mesh
+TOPOLOGY_MODIFIERS = {"SUBSURF", "MULTIRES", "DECIMATE", "REMESH", "BOOLEAN", "MIRROR", "ARRAY", "SOLIDIFY",
+                      "BEVEL", "SCREW", "SKIN", "TRIANGULATE", "WELD", "EDGE_SPLIT", "WIREFRAME", "BUILD",
+                      "MASK", "NODES", "EXPLODE", "OCEAN", "PARTICLE_INSTANCE", "FLUID", "CLOTH"}
+BIND_POSE_PROP = "articula_bind_pose"
+HEAT_TIMEOUT_VERTICES = 60000  # above this, heat weights take minutes: straight to the fallback
+
+
+def survey(mesh_obj):
+    """What a mesh already carries: parent armature, Armature and topology-changing modifiers,
+    vertex groups, shape keys (plain data for the report and the checks)."""
+    parent = mesh_obj.parent
+    keys = mesh_obj.data.shape_keys
+    return {"object": mesh_obj.name,
+            "parent_armature": parent.name if parent is not None and parent.type == "ARMATURE" else None,
+            "armature_modifiers": [m.name for m in mesh_obj.modifiers if m.type == "ARMATURE"],
+            "topology_modifiers": [f"{m.name} ({m.type})" for m in mesh_obj.modifiers if m.type in TOPOLOGY_MODIFIERS],
+            "vertex_groups": len(mesh_obj.vertex_groups),
+            "shape_keys": [k.name for k in keys.key_blocks] if keys else []}
+
+
+def mesh_arrays(mesh_obj):
+    """World-space vertices (V×3), triangles (F×3) and vertex groups {name: indices} of a mesh object."""
+    data = mesh_obj.data
+    coords = np.empty(len(data.vertices) * 3)
+    data.vertices.foreach_get("co", coords)
+    M = np.array(mesh_obj.matrix_world)
+    coords = coords.reshape(-1, 3) @ M[:3, :3].T + M[:3, 3]
+    data.calc_loop_triangles()
+    tris = np.empty(len(data.loop_triangles) * 3, dtype=np.int64)
+    data.loop_triangles.foreach_get("vertices", tris)
+    groups = {g.name: [] for g in mesh_obj.vertex_groups}
+    names = {g.index: g.name for g in mesh_obj.vertex_groups}
+    for v in data.vertices:
+        for g in v.groups:
+            if g.weight > 0 and g.group in names:
+                groups[names[g.group]].append(v.index)
+    return coords, tris.reshape(-1, 3), groups
+
+
+def check_rig_target(selected, active):
+    """The one mesh to rig, or an InputError naming what is wrong (scene untouched)."""
+    meshes = [obj for obj in selected if obj.type == "MESH"]
+    if active is not None and active.type == "MESH" and active not in meshes:
+        meshes.append(active)
+    if not meshes:
+        raise InputError("select a mesh object to rig", source="selection")
+    if len(meshes) > 1:
+        raise InputError(f"{len(meshes)} meshes are selected; select the one body mesh to rig",
+                         source=", ".join(sorted(m.name for m in meshes)))
+    obj = meshes[0]
+    info = survey(obj)
+    if info["topology_modifiers"]:
+        raise InputError("modifiers that change the topology come before any armature: apply or remove "
+                         + ", ".join(info["topology_modifiers"]), source=obj.name)
+    if len(obj.data.polygons) == 0:
+        raise InputError("the mesh has no faces: a body needs a surface to rig", source=obj.name)
+    return obj
+
+
+def _file_frame_matrix(frame):
+    """4×4 map from the model's world frame (metres, Z up) to the mesh's world coordinates."""
+    A = np.eye(4)
+    A[:3, :3] = frame.rotation.T / frame.scale
+    A[:3, 3] = frame.centre - frame.rotation.T @ frame.shift / frame.scale
+    return A
+
+
+def create_bind_armature(fit, name="Articula Rig", collection=None):
+    """An armature whose rest pose is the mesh's own (bones at the fitted joints at θ_bind),
+    placed over the mesh through the frame's map; the skeleton and θ_bind travel with it."""
+    from mathutils import Matrix
+
+    from .armature import SKELETON_PROP, _edit_mode
+
+    skeleton, joints = fit.skeleton, fit.joints
+    data = bpy.data.armatures.new(name)
+    obj = bpy.data.objects.new(name, data)
+    (collection or bpy.context.scene.collection).objects.link(obj)
+    obj.matrix_world = Matrix(_file_frame_matrix(fit.understanding.frame).tolist())
+    obj[SKELETON_PROP] = json.dumps(skeleton.to_dict())
+    obj[BIND_POSE_PROP] = json.dumps([float(x) for x in fit.bind_pose])
+    with _edit_mode(obj):
+        edit = {}
+        for j in skeleton.bone_joints:
+            bone = data.edit_bones.new(skeleton.joint_names[j])
+            bone.head = joints[j]
+            bone.tail = joints[skeleton.children[j][0]]
+            edit[j] = bone
+        for j, bone in edit.items():
+            parent = skeleton.parents[j]
+            if parent >= 0:
+                bone.parent = edit[parent]
+                bone.use_connect = bool(np.allclose(joints[j], joints[skeleton.children[parent][0]]))
+    for pose_bone in obj.pose.bones:
+        pose_bone.rotation_mode = "QUATERNION"
+    return obj
+
+
+def _clear_old_rig(mesh_obj):
+    """Drop the old parent (keeping the world transform), Armature modifiers and weight groups
+    (MakeHuman's helper-*/joint-* groups stay: they are data, not weights)."""
+    world = mesh_obj.matrix_world.copy()
+    mesh_obj.parent = None
+    mesh_obj.matrix_world = world
+    for modifier in [m for m in mesh_obj.modifiers if m.type == "ARMATURE"]:
+        mesh_obj.modifiers.remove(modifier)
+    for group in [g for g in mesh_obj.vertex_groups if not g.name.startswith(mesh_fit.HELPER_PREFIXES)]:
+        mesh_obj.vertex_groups.remove(group)
+
+
+def _write_weights(mesh_obj, skeleton, weights):
+    for b, bone in enumerate(skeleton.bone_names):
+        group = mesh_obj.vertex_groups.get(bone) or mesh_obj.vertex_groups.new(name=bone)
+        column = weights[:, b]
+        for w in np.unique(np.round(column[column > 0], 4)):
+            group.add(np.flatnonzero(np.round(column, 4) == w).tolist(), float(w), "REPLACE")
+
+
+def _read_weights(mesh_obj, skeleton):
+    W = np.zeros((len(mesh_obj.data.vertices), len(skeleton.bone_names)))
+    index = {g.index: skeleton.bone_names.index(g.name) for g in mesh_obj.vertex_groups
+             if g.name in skeleton.bone_names}
+    for v in mesh_obj.data.vertices:
+        for g in v.groups:
+            if g.group in index:
+                W[v.index, index[g.group]] += g.weight
+    return W
+
+
+def rig_selected(mesh_obj, method="heat", test_poses=None, name="Articula Rig"):
+    """Rig a mesh from scratch: understand it, fit the skeleton (pure side), replace any old rig,
+    bind it to a new armature at its own pose with heat weights or, when those leave vertices
+    unweighted or fail the check, the fallback weights.  Returns (armature, fit, report)."""
+    vertices, triangles, groups = mesh_arrays(mesh_obj)
+    u = mesh_fit.understand_mesh(vertices, triangles, vertex_groups=groups, up_hint="z", source=mesh_obj.name)
+    fit = mesh_fit.fit_rig(u, source=mesh_obj.name)
+    before = survey(mesh_obj)
+    armature_obj = create_bind_armature(fit, name=name, collection=mesh_obj.users_collection[0])
+    _clear_old_rig(mesh_obj)
+    weights_used, heat_problem = "fallback", None
+    if method == "heat" and len(vertices) <= HEAT_TIMEOUT_VERTICES:
+        view_layer = bpy.context.view_layer
+        for obj in view_layer.objects:
+            obj.select_set(False)
+        mesh_obj.select_set(True)
+        armature_obj.select_set(True)
+        view_layer.objects.active = armature_obj
+        bpy.ops.object.parent_set(type="ARMATURE_AUTO")
+        W = _read_weights(mesh_obj, fit.skeleton)
+        unweighted = int(np.sum(W.sum(1) <= 0))
+        if unweighted:
+            heat_problem = f"heat weights left {unweighted} vertices unweighted"
+        else:
+            heat = mesh_fit.fit_rig(u, weights=W, source=mesh_obj.name)
+            result = mesh_fit.check_rig(heat.body_mesh, heat.skeleton, heat.bone_lengths, test_poses) \
+                if test_poses is not None else {"ok": True}
+            if result["ok"]:
+                fit, weights_used = heat, "heat"
+            else:
+                heat_problem = f"heat weights tear under the test poses (worst {max(result['tear_ratio']):.1f})"
+        if weights_used != "heat":
+            _clear_old_rig(mesh_obj)
+    if weights_used == "fallback":
+        _write_weights(mesh_obj, fit.skeleton, fit.weights)
+        world = mesh_obj.matrix_world.copy()
+        mesh_obj.parent = armature_obj
+        mesh_obj.matrix_world = world
+        modifier = mesh_obj.modifiers.new("Armature", "ARMATURE")
+        modifier.object = armature_obj
+    report = {"before": before, "weights": weights_used, "heat_problem": heat_problem, **fit.report()}
+    return armature_obj, fit, report
+
+
+def load_mesh_file(path, object_name=None):
+    """Bring a character into the open scene: an OBJ (read by the pure reader, kept whole, its
+    helper groups as vertex groups), a glTF/GLB (Blender's importer) or a .blend (opened).
+    Returns the body mesh object (``object_name``, or the mesh with most vertices) and the
+    other meshes' names, which are left out."""
+    from pathlib import Path
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("file not found", source=path)
+    suffix = path.suffix.lower()
+    if suffix == ".obj":
+        vertices, triangles, groups = mesh_fit.read_obj(path)
+        data = bpy.data.meshes.new(path.stem)
+        data.from_pydata(vertices.tolist(), [], triangles.tolist())
+        data.update()
+        obj = bpy.data.objects.new(path.stem, data)
+        bpy.context.scene.collection.objects.link(obj)
+        obj.rotation_euler = (np.pi / 2, 0.0, 0.0)  # OBJ is Y up, as Blender's own importer turns it
+        bpy.context.view_layer.update()
+        names = np.asarray(groups, dtype=object)
+        for g in sorted({str(x) for x in names if str(x).startswith(mesh_fit.HELPER_PREFIXES)}):
+            obj.vertex_groups.new(name=g).add(np.unique(triangles[names == g]).tolist(), 1.0, "REPLACE")
+        candidates = [obj]
+    elif suffix in (".gltf", ".glb"):
+        before = set(bpy.data.objects)
+        try:
+            bpy.ops.import_scene.gltf(filepath=str(path))
+        except RuntimeError as exc:
+            raise InputError(f"Blender could not import it: {exc}", source=path) from None
+        candidates = [o for o in bpy.data.objects if o not in before and o.type == "MESH"]
+    elif suffix == ".blend":
+        bpy.ops.wm.open_mainfile(filepath=str(path))
+        candidates = [o for o in bpy.context.scene.objects if o.type == "MESH"]
+    else:
+        raise InputError(f"unknown mesh format {suffix!r}: use .obj, .gltf, .glb or .blend", source=path)
+    if object_name:
+        chosen = [o for o in candidates if o.name == object_name]
+        if not chosen:
+            raise InputError(f"no mesh named {object_name!r}; meshes: "
+                             + ", ".join(sorted(o.name for o in candidates)), source=path)
+        body = chosen[0]
+    elif not candidates:
+        raise InputError("the file holds no mesh", source=path)
+    else:
+        body = max(candidates, key=lambda o: len(o.data.vertices))
+    return body, sorted(o.name for o in candidates if o is not body)

@@ -312,9 +312,9 @@ def fit_joints(u, source="mesh"):
     if not mid.any():
         raise InputError("the mesh does not look like a humanoid: no crotch between the legs", source=source)
     zc = float(P[mid, 2].min())
-    # legs: the parts below the crotch that reach the floor, one each side
+    # legs: the parts below the crotch that reach the floor, one each side of the mid-sagittal plane
     below = body & (P[:, 2] < zc - 0.01 * H)
-    keep = below[u.edges].all(axis=1)
+    keep = below[u.edges].all(axis=1) & (np.sign(P[u.edges[:, 0], 0]) == np.sign(P[u.edges[:, 1], 0]))
     labels = _components(len(P), u.edges[keep])
     legs = {}
     for lab in np.unique(labels[below]):

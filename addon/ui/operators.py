@@ -20,12 +20,13 @@ from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from ..blender import commands, footage
 from ..blender import mesh as blender_mesh
-from ..blender.armature import SKELETON_PROP, create_armature
+from ..blender.armature import create_armature
 from ..body.body_mesh import default_body_mesh
 from ..body.calibration_io import FORMATS, UNITS
 from ..body.errors import InputError
 from ..body.motion_io import find_asf
 from ..body.skeleton import default_skeleton
+from ..body.tracker_body import check_poses
 
 MOTION_UNITS = (
     ("AUTO", "Auto", "BVH: guessed from the skeleton's size; AMC: inches (CMU)"),
@@ -55,10 +56,6 @@ def _make_active(context, obj):
             other.select_set(False)
     obj.select_set(True)
     view_layer.objects.active = obj
-
-
-def _articula_armatures(objects):
-    return [obj for obj in objects if obj.type == "ARMATURE" and SKELETON_PROP in obj]
 
 
 def add_body(context, height_scale=1.0, with_mesh=True):
@@ -129,12 +126,19 @@ class _restore_rig_target:  # noqa: N801 - used like a function
 
 
 class ARTICULA_OT_rig_selected_mesh(bpy.types.Operator):
-    """Rig the active mesh to the selected Articula armature (the scene's only one, or a new default one) \
-with automatic weights"""
+    """Fit an Articula armature to the selected humanoid mesh (its unit, up axis, facing and rest pose \
+found from the geometry) and bind the mesh at its own pose, replacing any old rig"""
 
     bl_idname = "articula.rig_selected_mesh"
     bl_label = "Rig Selected Mesh"
     bl_options = {"REGISTER", "UNDO"}
+
+    weights: EnumProperty(name="Weights", default="HEAT", items=(
+        ("HEAT", "Heat", "Blender's automatic weights, checked; the fallback where they fail"),
+        ("FALLBACK", "Nearest Bone", "Geodesic nearest-bone weights smoothed over the mesh")))
+    existing: EnumProperty(name="Existing Rig", default="REPLACE", items=(
+        ("REPLACE", "Replace", "Remove the old parent armature, Armature modifiers and weight groups"),
+        ("KEEP", "Keep and Drive", "Keep the character's own armature: bake motion onto it instead")))
 
     @classmethod
     def poll(cls, context):
@@ -148,36 +152,29 @@ with automatic weights"""
         return True
 
     def execute(self, context):
-        mesh_obj = context.active_object
+        if self.existing == "KEEP":
+            self.report({"WARNING"}, "Keeping the character's armature: drive it with the bake (retarget) "
+                                     "feature; nothing was changed")
+            return {"CANCELLED"}
+        active = context.active_object
         try:
-            with commands.rollback():
-                armature_obj = self._armature(context)
-                with _restore_rig_target(mesh_obj):
-                    blender_mesh.rig_mesh(mesh_obj, armature_obj)
+            mesh_obj = blender_mesh.check_rig_target(context.selected_objects, active)
+            with commands.rollback(), _restore_rig_target(mesh_obj):
+                armature_obj, _, report = blender_mesh.rig_selected(
+                    mesh_obj, method=self.weights.lower(), test_poses=check_poses())
         except InputError as error:
             self.report({"ERROR"}, str(error))
-            _make_active(context, mesh_obj)
+            _make_active(context, active)
             return {"CANCELLED"}
         _make_active(context, armature_obj)
-        self.report({"INFO"}, f"Rigged {mesh_obj.name} to {armature_obj.name}")
+        before = report["before"]
+        replaced = [f"parent {before['parent_armature']}"] if before["parent_armature"] else []
+        replaced += [f"{len(before['armature_modifiers'])} Armature modifiers"] if before["armature_modifiers"] else []
+        left = ", ".join(item["what"] for item in report["left_out"][:4])
+        self.report({"INFO"}, f"Rigged {mesh_obj.name} ({report['unit']}, arms {report['rest_pose']['larm']['pose']}, "
+                              f"{report['weights']} weights" + (f"; replaced {', '.join(replaced)}" if replaced else "")
+                    + (f"; left out {left}" if left else "") + ")")
         return {"FINISHED"}
-
-    @staticmethod
-    def _armature(context):
-        selected = _articula_armatures(context.selected_objects)
-        if len(selected) == 1:
-            return selected[0]
-        if len(selected) > 1:
-            raise InputError("select only one Articula armature to rig to",
-                             source=", ".join(sorted(obj.name for obj in selected)))
-        in_scene = _articula_armatures(context.scene.objects)
-        if len(in_scene) == 1:
-            return in_scene[0]
-        if len(in_scene) > 1:
-            raise InputError("the scene has several Articula armatures; select the one to rig to",
-                             source=context.scene.name)
-        armature_obj, _ = add_body(context, with_mesh=False)
-        return armature_obj
 
 
 class ARTICULA_OT_import_motion(bpy.types.Operator, ImportHelper):
