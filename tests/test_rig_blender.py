@@ -1,0 +1,91 @@
+"""Rig Selected Mesh in Blender and the ``rig`` command: an OBJ in (Y up, with a detached extra
+object), a rigged .blend, the fit picture and the report out; the rest pose reproduces the input;
+the tracker's body file."""
+
+import json
+
+import numpy as np
+import pytest
+
+from addon.body import mesh_fit
+from addon.body.body_mesh import capsule, default_body_mesh
+from addon.body.errors import InputError
+from addon.body.skeleton import default_skeleton
+from addon.body.skinning import skin
+from addon.body.tracker_body import decimate, load_tracker_body, save_tracker_body
+
+bpy = pytest.importorskip("bpy")
+
+
+def _write_obj(path, vertices, triangles, extra=True):
+    """The generated body (×1.1, A-pose) as an OBJ in Y-up metres, plus an icosphere-like ball
+    1 m to its side as a second object."""
+    lines = ["o body"] + [f"v {x:.6f} {z:.6f} {-y:.6f}" for x, y, z in vertices]
+    faces = [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in triangles]
+    n = len(vertices)
+    lines += faces
+    if extra:
+        ball, ball_tris = capsule([1.0, 0.0, 1.0], [1.0, 0.0, 1.01], (0.1, 0.1), (0.1, 0.1))
+        lines += ["o Icosphere"] + [f"v {x:.6f} {z:.6f} {-y:.6f}" for x, y, z in ball]
+        lines += [f"f {a + 1 + n} {b + 1 + n} {c + 1 + n}" for a, b, c in ball_tris]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def _a_pose_body(scale=1.1):
+    sk = default_skeleton()
+    lengths = sk.default_lengths * scale
+    mesh = default_body_mesh(sk, lengths)
+    pose = np.zeros(sk.n_dofs)
+    pose[sk.joint_dofs("lshoulder")[1]] = np.radians(45)
+    pose[sk.joint_dofs("rshoulder")[1]] = np.radians(-45)
+    return skin(mesh, sk, sk.forward_kinematics(pose, lengths).bone_transforms)[0], mesh.triangles
+
+
+@pytest.mark.bpy
+@pytest.mark.slow
+def test_rig_command_on_an_obj(runner, tmp_path):
+    vertices, triangles = _a_pose_body()
+    obj = _write_obj(tmp_path / "character.obj", vertices, triangles)
+    done = runner("rig", obj, "--body", "--out", tmp_path / "out", timeout=600)
+    assert done.returncode == 0, done.stdout + done.stderr
+    report = json.loads((tmp_path / "out" / "rig.json").read_text())
+    assert (report["unit"], report["up_axis"], report["front_axis"]) == ("m", "z", "-y")
+    assert report["rest_pose"]["larm"]["pose"] == "A" and report["check"]["ok"]
+    assert any(item["why"] == "not touching the body" for item in report["left_out"])  # the ball
+    assert max(report["cross_section_offset_mm"].values()) < 20
+    for name in ("fit.png", "poses.png", "rigged.blend", "body.npz"):
+        assert (tmp_path / "out" / name).stat().st_size > 1000
+    # in Blender: one Armature modifier, every vertex weighted, the rest pose is the input
+    from addon.blender import commands
+    from addon.blender.mesh import evaluated_vertices
+
+    commands.open_blend(tmp_path / "out" / "rigged.blend")
+    mesh_obj = bpy.data.objects["character"]
+    armatures = [m.object for m in mesh_obj.modifiers if m.type == "ARMATURE"]
+    assert len(armatures) == 1 and mesh_obj.parent == armatures[0]
+    assert all(any(g.weight > 0 for g in v.groups) for v in mesh_obj.data.vertices)
+    coords = np.empty(len(mesh_obj.data.vertices) * 3)
+    mesh_obj.data.vertices.foreach_get("co", coords)
+    M = np.array(mesh_obj.matrix_world)
+    original = coords.reshape(-1, 3) @ M[:3, :3].T + M[:3, 3]
+    assert np.abs(evaluated_vertices(mesh_obj) - original).max() < 1e-4  # 0.1 mm
+    skeleton, lengths, body = load_tracker_body(tmp_path / "out" / "body.npz")
+    assert len(body.triangles) <= 2000
+    np.testing.assert_allclose(lengths, [report["bone_lengths_m"][n] for n in skeleton.joint_names], atol=1e-4)
+
+
+def test_tracker_body_round_trip_and_decimation(tmp_path):
+    vertices, triangles = _a_pose_body(1.0)
+    fit = mesh_fit.rig_mesh_data(vertices, triangles)
+    small = decimate(fit.body_mesh, 800)
+    assert 0 < len(small.triangles) <= 800
+    # the decimated body keeps the silhouette's extent within a few centimetres
+    assert np.abs(np.ptp(small.rest_vertices, axis=0) - np.ptp(fit.body_mesh.rest_vertices, axis=0)).max() < 0.06
+    path = save_tracker_body(fit, tmp_path / "body.npz")
+    skeleton, lengths, body = load_tracker_body(path)
+    np.testing.assert_allclose(lengths, fit.bone_lengths)
+    assert skeleton.dof_names == fit.skeleton.dof_names and set(body.part_names) >= {"head", "lhand"}
+    (tmp_path / "bad.npz").write_bytes(b"not a zip")
+    with pytest.raises(InputError, match="not a tracker body"):
+        load_tracker_body(tmp_path / "bad.npz")
