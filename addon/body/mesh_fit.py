@@ -240,7 +240,7 @@ def _mesh_frame(points, up_hint, unit_hint, source):
         return np.abs(h1 - h1[::-1]).sum() / len(c)
 
     up_axis = max(candidates, key=asymmetry)
-    side_axis = [a for a in candidates if a != up_axis][0]
+    side_axis = next(a for a in candidates if a != up_axis)
     # which way is up: the feet are the lowest 5 %, two separate blobs far apart in side_axis
     u = (points[:, up_axis] - centre[up_axis]) / ext[up_axis]
     spread = {s: np.std(points[s * u > 0.42, side_axis]) for s in (1, -1)}
@@ -594,7 +594,7 @@ def cross_section_offsets(fit, joints=("lelbow", "relbow", "lwrist", "rwrist", "
     out = {}
     for name in joints:
         j = sk.joint_index[name]
-        parent, child = sk.parents[j], sk.children[j][0]
+        parent = sk.parents[j]
         axis = J[j] - J[parent]
         axis /= np.linalg.norm(axis)
         on = fit.understanding.surface & (W[:, [sk.bone_of_joint[parent], sk.bone_of_joint[j]]].sum(1) > 0.5)

@@ -156,10 +156,10 @@ def part_detector(config, rig, skin_model, footage=None, sources=None, frames=No
     return detector
 
 
-def open_renderer(renderer, skeleton, rig, bone_lengths, workers=0):
+def open_renderer(renderer, skeleton, rig, bone_lengths, workers=0, body_mesh=None):
     """``(renderer, mesh, release)``: limb capsules (``"capsule"``), the tracking body mesh at
-    ``bone_lengths`` through the fast OpenGL backend (``"fast"``, ``workers`` extra processes), or
-    through an adapter's :class:`MeshBackend`."""
+    ``bone_lengths`` (or ``body_mesh``, a rigged character's) through the fast OpenGL backend
+    (``"fast"``, ``workers`` extra processes), or through an adapter's :class:`MeshBackend`."""
     from ..body.body_mesh import tracking_body_mesh
     from .render import CapsuleRenderer, mesh_renderer
 
@@ -172,12 +172,12 @@ def open_renderer(renderer, skeleton, rig, bone_lengths, workers=0):
         renderer = MeshBackend(backend, backend.release)
     if not isinstance(renderer, MeshBackend):
         raise InputError(f"unknown renderer {renderer!r} (one of: {', '.join(RENDERERS)})", source="track")
-    mesh = tracking_body_mesh(skeleton, bone_lengths)
+    mesh = tracking_body_mesh(skeleton, bone_lengths) if body_mesh is None else body_mesh
     return mesh_renderer(mesh, skeleton, rig, renderer.backend, crop_here=renderer.crop_here), mesh, renderer.release
 
 
 def build_run(rig, silhouettes, skeleton, initial_pose, settings, bone_lengths=None, renderer="capsule", workers=0,
-              detector=None):
+              detector=None, body_mesh=None):
     """A :class:`TrackingRun` from plain inputs: the rig and its silhouettes, the skeleton at
     ``bone_lengths`` (default: its own), the first pose, the :class:`RunSettings`, a renderer
     (:func:`open_renderer`) and an optional part detector (:func:`part_detector`)."""
@@ -187,6 +187,6 @@ def build_run(rig, silhouettes, skeleton, initial_pose, settings, bone_lengths=N
     initial_pose = validate_initial_pose(skeleton, initial_pose)
     if settings.out_dir is not None:
         Path(settings.out_dir).mkdir(parents=True, exist_ok=True)
-    draw, mesh, release = open_renderer(renderer, skeleton, rig, lengths, workers)
+    draw, mesh, release = open_renderer(renderer, skeleton, rig, lengths, workers, body_mesh)
     return TrackingRun(rig, silhouettes, draw, detector, Body(skeleton, lengths, mesh), initial_pose, settings,
                        release)

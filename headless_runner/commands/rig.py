@@ -33,6 +33,7 @@ def run(args, parser):
     with commands.rollback():
         armature_obj, fit, report = mesh.rig_selected(body_obj, method=args.weights, test_poses=check_poses())
     report["other_objects_left_out"] = others
+    report["armature"] = armature_obj.name
     check = mesh_fit.check_rig(fit.body_mesh, fit.skeleton, fit.bone_lengths, check_poses())
     report["check"] = check
     report["cross_section_offset_mm"] = {k: round(1000 * v, 1) for k, v in mesh_fit.cross_section_offsets(fit).items()}

@@ -88,6 +88,8 @@ def register(subparsers):
                              "restarts from the hull as the automatic first pose; flagged for review, listed in "
                              "summary.json")
     parser.add_argument("--estimate-lengths", action="store_true", help="estimate bone lengths on the first frame")
+    parser.add_argument("--body", type=Path, help="the tracker's body: a rigged character (rig --body output); "
+                                                  "needs a mesh renderer")
     parser.add_argument("--checkpoint-every", type=int, default=10, help="frames between checkpoints (default 10)")
     parser.add_argument("--rgb", type=Path, help="RGB footage for the part detector of the DD-HPF presets: one folder "
                                                  "or video per camera (default: --footage, or the synth composites)")
@@ -235,6 +237,13 @@ def run(args, parser):
     scene = commands.open_blend(args.blend) if args.blend else commands.current_scene(fresh_unless_open=True)
     armature = commands.find_armature(args.armature, scene) if args.armature else None
     skeleton, lengths = body_model_from_armature(armature) if armature else (default_skeleton(), None)
+    body_mesh = None
+    if args.body:
+        if args.renderer == "capsule":
+            parser.error("--body needs a mesh renderer: --renderer fast or blender")
+        from addon.body.tracker_body import load_tracker_body
+
+        skeleton, lengths, body_mesh = load_tracker_body(args.body)
     truth = read_ground_truth(args.synth) if args.synth else None
     if args.footage:  # checked against the calibration, then decoded frame by frame: only --frames of them
         if not args.calibration and scene is None:
@@ -264,7 +273,8 @@ def run(args, parser):
                            checkpoint_every=args.checkpoint_every, floor=args.floor,
                            recovery=None if args.no_recovery or len(rig) < 3 else Recovery())
     tracking = build_run(rig, silhouettes, skeleton, pose, settings, bone_lengths=lengths,
-                         renderer=_renderer(args.renderer), workers=args.workers, detector=detector)
+                         renderer=_renderer(args.renderer), workers=args.workers, detector=detector,
+                         body_mesh=body_mesh)
 
     def report(done, total, result):
         t = done - 1
