@@ -89,3 +89,30 @@ def test_tracker_body_round_trip_and_decimation(tmp_path):
     (tmp_path / "bad.npz").write_bytes(b"not a zip")
     with pytest.raises(InputError, match="not a tracker body"):
         load_tracker_body(tmp_path / "bad.npz")
+
+
+@pytest.mark.bpy
+@pytest.mark.slow
+def test_rig_command_on_a_glb_with_an_extra_object(runner, tmp_path):
+    """A GLB (vertices split at every hard edge by the exporter, welded again for the fit) with an
+    extra icosphere: the sphere is left out, the check passes, one Armature modifier deforms the
+    mesh.  (Replacing an old parent armature is covered by test_ui_operators.py.)"""
+    from addon.blender import commands
+
+    commands.reset_scene()
+    vertices, triangles = _a_pose_body(0.95)
+    data = bpy.data.meshes.new("character")
+    data.from_pydata(vertices.tolist(), [], triangles.tolist())
+    bpy.context.scene.collection.objects.link(bpy.data.objects.new("character", data))
+    bpy.ops.mesh.primitive_ico_sphere_add(radius=0.1, location=(1.0, 0.0, 1.0))
+    glb = tmp_path / "character.glb"
+    bpy.ops.export_scene.gltf(filepath=str(glb), export_format="GLB")
+    done = runner("rig", glb, "--weights", "fallback", "--out", tmp_path / "out", timeout=1200)
+    assert done.returncode == 0, done.stdout + done.stderr
+    report = json.loads((tmp_path / "out" / "rig.json").read_text())
+    assert any(name.startswith("Icosphere") for name in report["other_objects_left_out"])
+    assert report["unit"] == "m" and report["rest_pose"]["larm"]["pose"] == "A" and report["check"]["ok"]
+    commands.open_blend(tmp_path / "out" / "rigged.blend")
+    rigged = bpy.data.objects["character"]
+    modifiers = [m.object for m in rigged.modifiers if m.type == "ARMATURE"]
+    assert modifiers == [rigged.parent] and modifiers[0].name == report["armature"]

@@ -144,6 +144,22 @@ def _mesh_edges(triangles):
     return np.unique(e, axis=0)
 
 
+def _welded_edges(vertices, triangles, split=False):
+    """Mesh edges over vertices welded by position (glTF and OBJ exports split vertices at seams
+    and hard edges), on each weld's first vertex, plus an edge from every duplicate to it
+    (``split``: the two lists apart)."""
+    span = max(float(np.ptp(vertices, axis=0).max()), 1e-12)
+    key = np.round((vertices - vertices.min(axis=0)) / (1e-6 * span)).astype(np.int64)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    inverse = inverse.ravel()
+    edges = first[_mesh_edges(inverse[triangles])] if len(triangles) else np.zeros((0, 2), np.int64)
+    edges = edges[edges[:, 0] != edges[:, 1]]
+    dup = np.flatnonzero(first[inverse] != np.arange(len(vertices)))
+    if split:
+        return edges.astype(np.int64), np.c_[dup, first[inverse[dup]]].astype(np.int64)
+    return np.concatenate([edges, np.c_[dup, first[inverse[dup]]]]).astype(np.int64)
+
+
 def _adjacency(n, edges, lengths=None):
     w = np.ones(len(edges)) if lengths is None else np.maximum(lengths, 1e-9)
     A = coo_matrix((np.concatenate([w, w]), (np.concatenate([edges[:, 0], edges[:, 1]]),
@@ -198,10 +214,10 @@ def understand_mesh(vertices, triangles, face_groups=None, vertex_groups=None, u
     used[kept.ravel()] = True
     if not used.any():
         raise InputError("every face belongs to helper geometry; no body left to rig", source=source)
-    edges = _mesh_edges(kept)
+    edges = _welded_edges(vertices, kept)
     components = _components(V, edges)
     lengths = np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1)
-    link_radius = 1.5 * float(np.median(lengths))
+    link_radius = 1.5 * float(np.median(lengths[lengths > 0]))
     links = _touching_links(vertices[used], components[used], link_radius)
     links = np.flatnonzero(used)[links]
     joined = _components(V, np.concatenate([edges, links]))
@@ -516,7 +532,7 @@ def fallback_weights(u, skeleton, joints, smooth=0.025):
     W = np.zeros((len(P), B))
     W[np.arange(len(P)), label] = 1.0
     H = float(np.ptp(P[u.body, 2]))
-    steps = int(np.clip((smooth * H / np.median(lengths)) ** 2, 1, 400))
+    steps = int(np.clip((smooth * H / np.median(lengths[lengths > 0])) ** 2, 1, 400))
     A = _adjacency(len(P), u.edges)
     deg = np.asarray(A.sum(axis=1)).ravel()
     has = deg > 0
@@ -529,6 +545,8 @@ def fallback_weights(u, skeleton, joints, smooth=0.025):
             W[m] = 0.0
             W[m, np.argmin(_segment_distance(P[m].mean(0)[None], heads, tails)[0][0])] = 1.0
     W[W < 1e-3] = 0.0
+    _, seams = _welded_edges(P, u.triangles, split=True)
+    W[seams[:, 0]] = W[seams[:, 1]]  # split vertices move as one
     return W / W.sum(axis=1, keepdims=True)
 
 
@@ -623,22 +641,25 @@ def inside_mesh(points, vertices, triangles, chunk=64):
     return np.arctan2(det, den).sum(axis=1) / (2 * np.pi)
 
 
-def check_rig(mesh, skeleton, bone_lengths, poses, edges=None, components=None, worst=10):
+def check_rig(mesh, skeleton, bone_lengths, poses, worst=10):
     """Every vertex weighted; under each test pose no attached part coming loose and no vertex
-    moving more than TEAR_RATIO mean edge lengths relative to its neighbours' mean displacement.
+    moving more than TEAR_RATIO mean edge lengths relative to its neighbours' mean displacement,
+    and no seam (vertices split at one position) opening by as much.
 
     Returns a dict: ``unweighted``, per-pose ``tear_ratio`` (the worst vertex) and ``loose_parts``,
     ``worst_vertices`` [(vertex, pose, ratio)], and ``ok``.
     """
     V = mesh.n_vertices
-    edges = _mesh_edges(mesh.triangles) if edges is None else edges
-    components = _components(V, edges) if components is None else components
+    edges, seams = _welded_edges(mesh.rest_vertices, mesh.triangles, split=True)
+    components = _components(V, np.concatenate([edges, seams]))
     unweighted = int(np.sum(mesh.weights.sum(1) <= 0))
     A = _adjacency(V, edges)
     deg = np.maximum(np.asarray(A.sum(axis=1)).ravel(), 1)
     rest = skin(mesh, skeleton, skeleton.forward_kinematics(np.zeros(skeleton.n_dofs), bone_lengths).bone_transforms)[0]
     el = np.linalg.norm(rest[edges[:, 0]] - rest[edges[:, 1]], axis=1)
-    mean_len = np.maximum(np.bincount(edges.T.ravel(), np.r_[el, el], minlength=V) / deg, 1e-9)
+    mean_len = np.bincount(edges.T.ravel(), np.r_[el, el], minlength=V) / deg
+    mean_len[seams[:, 0]] = mean_len[seams[:, 1]]  # a split vertex: its weld's edges
+    mean_len = np.maximum(mean_len, 1e-9)
     labels = np.unique(components)
     gap0 = _part_gaps(rest, components, labels)
     posed = skin(mesh, skeleton, skeleton.forward_kinematics(poses, bone_lengths).bone_transforms)
@@ -646,6 +667,7 @@ def check_rig(mesh, skeleton, bone_lengths, poses, edges=None, components=None, 
     for p, X in enumerate(posed):
         disp = X - rest
         rel = np.linalg.norm(disp - (A @ disp) / deg[:, None], axis=1) / mean_len
+        rel[seams[:, 0]] = np.linalg.norm(X[seams[:, 0]] - X[seams[:, 1]], axis=1) / mean_len[seams[:, 0]]  # opens?
         ratios.append(float(rel.max()))
         for v in np.argsort(rel)[-worst:]:
             worst_list.append((int(v), p, float(rel[v])))
