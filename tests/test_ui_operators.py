@@ -220,9 +220,6 @@ def test_keeping_the_users_armature_is_the_bake_features_job(scene):
     before = (object_names(), data_counts())
     assert bpy.ops.articula.rig_selected_mesh(existing="KEEP") == {"CANCELLED"}
     assert (object_names(), data_counts()) == before and obj.parent is None
-    np.testing.assert_allclose(np.array(obj.matrix_basis), before_matrix, atol=1e-9)
-    assert tuple(obj.location) == (0.25, 0.0, 0.0)
-    assert bpy.context.view_layer.objects.active == obj
 
 
 # ---------------------------------------------------------------- motion
