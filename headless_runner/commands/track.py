@@ -100,7 +100,10 @@ def register(subparsers):
                              "summary.json")
     parser.add_argument("--estimate-lengths", action="store_true",
                         help="estimate bone lengths on the first frame, starting from the given ones "
-                             "(--init-motion's retargeted lengths, the --armature's) or the default body's")
+                             "(--init-motion's retargeted lengths, the --armature's, the --body's) or the default "
+                             "body's")
+    parser.add_argument("--body", type=Path, help="the tracker's body: a rigged character (rig --body output); "
+                                                  "needs a mesh renderer")
     parser.add_argument("--checkpoint-every", type=int, default=10, help="frames between checkpoints (default 10)")
     parser.add_argument("--rgb", type=Path, help="RGB footage for the part detector of the DD-HPF presets: one folder "
                                                  "or video per camera (default: --footage, or the synth composites)")
@@ -250,6 +253,13 @@ def run(args, parser):
     scene = commands.open_blend(args.blend) if args.blend else commands.current_scene(fresh_unless_open=True)
     armature = commands.find_armature(args.armature, scene) if args.armature else None
     skeleton, lengths = body_model_from_armature(armature) if armature else (default_skeleton(), None)
+    body_mesh = None
+    if args.body:
+        if args.renderer == "capsule":
+            parser.error("--body needs a mesh renderer: --renderer fast or blender")
+        from addon.body.tracker_body import load_tracker_body
+
+        skeleton, lengths, body_mesh = load_tracker_body(args.body)
     truth = read_ground_truth(args.synth) if args.synth else None
     if args.footage:  # checked against the calibration, then decoded frame by frame: only --frames of them
         if not args.calibration and scene is None:
@@ -270,7 +280,10 @@ def run(args, parser):
         if args.frames:
             silhouettes = silhouettes[:args.frames]
     progress(f"{len(silhouettes)} frames × {len(rig)} cameras ({rig[0].width}×{rig[0].height})")
-    pose, skeleton, lengths = _initial_pose(args, parser, skeleton, lengths, armature, truth)
+    if body_mesh is None:
+        pose, skeleton, lengths = _initial_pose(args, parser, skeleton, lengths, armature, truth)
+    else:  # the character's fitted proportions stay: its mesh is bound at them
+        pose = _initial_pose(args, parser, skeleton, lengths, armature, truth)[0]
     config = filter_config(skeleton, args.preset, args.evaluations, args.mirror_share, args.config,
                            args.velocity_share, args.widen_ratio, args.turn_share)
     if pose is None:
@@ -281,7 +294,8 @@ def run(args, parser):
                            checkpoint_every=args.checkpoint_every, floor=args.floor,
                            recovery=None if args.no_recovery or len(rig) < 3 else Recovery())
     tracking = build_run(rig, silhouettes, skeleton, pose, settings, bone_lengths=lengths,
-                         renderer=_renderer(args.renderer), workers=args.workers, detector=detector)
+                         renderer=_renderer(args.renderer), workers=args.workers, detector=detector,
+                         body_mesh=body_mesh)
 
     def report(done, total, result):
         t = done - 1
