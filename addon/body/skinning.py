@@ -128,21 +128,24 @@ def rest_fit(mesh, skeleton, bone_lengths=None):
 def skin(mesh, skeleton, bone_transforms, chunk=256, dtype=float):
     """Linear-blend skinning of the mesh for P poses: (P×B×4×4) transforms → (P×V×3) vertices.
 
-    Each vertex moves by the weighted sum of its bones' transforms, v' = Σ_b w_vb T_b v; the
-    per-vertex blend is one matrix product (V×B)·(B×12P), done in chunks of particles.
-    ``dtype=np.float32`` (what a renderer takes) is a third quicker.
+    Each vertex moves by the weighted sum of its bones' transforms, v' = Σ_b w_vb T_b v
+    = Σ_{b,j} (w_vb v_j) T_b[:, j] with v homogeneous: one matrix product (V×4B)·(4B×3P), done
+    in chunks of particles.  ``dtype=np.float32`` (what a renderer takes) is quicker.
     """
     weights = mesh.bind_to(skeleton).astype(dtype)
     T = np.asarray(bone_transforms, dtype=dtype)
     if T.ndim == 3:
         T = T[None]
-    if T.shape[1:] != (weights.shape[1], 4, 4):
-        raise InputError(f"bone transforms must be P×{weights.shape[1]}×4×4, got {T.shape}", source="skinning")
-    v = mesh.rest_vertices.astype(dtype)
-    out = np.empty((T.shape[0], mesh.n_vertices, 3), dtype=dtype)
+    B = weights.shape[1]
+    if T.shape[1:] != (B, 4, 4):
+        raise InputError(f"bone transforms must be P×{B}×4×4, got {T.shape}", source="skinning")
+    V = mesh.n_vertices
+    homogeneous = np.concatenate([mesh.rest_vertices, np.ones((V, 1))], axis=1).astype(dtype)
+    blend = (weights[:, :, None] * homogeneous[:, None, :]).reshape(V, 4 * B)  # (w_vb v_j) over (b, j)
+    out = np.empty((T.shape[0], V, 3), dtype=dtype)
     for start in range(0, T.shape[0], chunk):
         part = T[start:start + chunk, :, :3, :]  # p×B×3×4
         p = part.shape[0]
-        blended = (weights @ part.transpose(1, 0, 2, 3).reshape(weights.shape[1], -1)).reshape(-1, p, 3, 4)
-        out[start:start + p] = (np.einsum("vpij,vj->pvi", blended[..., :3], v) + blended[..., 3].transpose(1, 0, 2))
+        columns = part.transpose(1, 3, 0, 2).reshape(4 * B, 3 * p)  # (b, j) × (pose, coordinate)
+        out[start:start + p] = (blend @ columns).reshape(V, p, 3).transpose(1, 0, 2)
     return out

@@ -33,7 +33,6 @@ from dataclasses import dataclass, field, replace
 from typing import Protocol, runtime_checkable
 
 import numpy as np
-from scipy.optimize import minimize
 
 from ..body.errors import InputError
 
@@ -387,26 +386,50 @@ class LayeredParticleFilter:
         diagnostics.ik_share[l] = float(np.clip(share, config.ik_min_share, 1 - config.ik_min_share))
 
     def local_optimisation(self, start, likelihood):
-        """Powell's conjugate directions from the posterior mean, in σ-scaled coordinates (§3.4.5).
+        """Local optimisation from the posterior mean (§3.4.5), in σ-scaled coordinates: a compass
+        search whose coordinate steps are evaluated together, as one population per round, instead
+        of Powell's serial line searches (the renderer draws a batch for little more than one pose).
 
-        Returns the best pose evaluated (never worse than the start) and the evaluations used.
+        Each round tries ±s along every diffused DOF from the current point, then the move that
+        takes every improving step at once and half of it; the best pose of the round becomes the
+        current point, and s halves after a round without improvement (s starts at 0.5 σ).
+        Rounds run while ``local_opt_evaluations`` allows a whole one.  Returns the best pose
+        evaluated (never worse than the start) and the evaluations used.
         """
-        scale = np.where(self.config.sigma > 0, self.config.sigma, 1.0)
+        sigma = self.config.sigma
+        active = np.flatnonzero(sigma > 0)
         region = likelihood.region(None, start, True)
-        best = {"cost": np.inf, "pose": start, "count": 0}
 
-        def objective(z):
-            pose = np.clip(start + z * scale, self.lower, self.upper)
-            cost = float(likelihood.cost(pose[None], region)[0])
-            best["count"] += 1
-            if cost < best["cost"]:
-                best.update(cost=cost, pose=pose)
-            return cost
+        def evaluate(offsets):
+            poses = start + offsets
+            poses = np.clip(poses, self.lower, self.upper)
+            return poses, likelihood.cost(poses, region)
 
-        bounds = list(zip((self.lower - start) / scale, (self.upper - start) / scale))
-        minimize(objective, np.zeros_like(start), method="Powell", bounds=bounds,
-                 options={"maxfev": self.config.local_opt_evaluations, "xtol": 1e-2, "ftol": 1e-4})
-        return best["pose"], best["count"]
+        poses, costs = evaluate(np.zeros((1, len(start))))
+        pose, cost, used = poses[0], float(costs[0]), 1
+        per_round = 2 * len(active) + 2
+        step = 0.5
+        steps = np.zeros((2 * len(active), len(start)))
+        steps[np.arange(len(active)), active] = sigma[active]
+        steps[len(active) + np.arange(len(active)), active] = -sigma[active]
+        while used + per_round <= self.config.local_opt_evaluations:
+            offset = pose - start
+            trials, trial_costs = evaluate(offset + step * steps)
+            better = trial_costs < cost
+            move = (better[:len(active), None] * steps[:len(active)] + better[len(active):, None] * steps[len(active):])
+            both = better[:len(active)] & better[len(active):]  # both directions improve: the better one
+            move[both] = np.where((trial_costs[:len(active)] <= trial_costs[len(active):])[both, None],
+                                  steps[:len(active)][both], steps[len(active):][both])
+            combined, combined_costs = evaluate(offset + step * np.stack([move.sum(axis=0), 0.5 * move.sum(axis=0)]))
+            used += per_round
+            candidates = np.concatenate([trials, combined])
+            candidate_costs = np.concatenate([trial_costs, combined_costs])
+            best = int(np.argmin(candidate_costs))
+            if candidate_costs[best] < cost:
+                pose, cost = candidates[best], float(candidate_costs[best])
+            else:
+                step *= 0.5
+        return pose, used
 
     def _propagate(self, states, l, rng):
         """Gaussian diffusion with Σ_l of Alg. 4, or the adaptive covariance of eq. 3.20.
