@@ -1,0 +1,113 @@
+"""The faster likelihood path (issue 18 item 6) against its references: skinning as one matrix
+product, the batched local optimisation, and the silhouette cost through the fast backend."""
+
+import numpy as np
+import pytest
+
+from addon.body.body_mesh import tracking_body_mesh
+from addon.body.cameras import default_ring
+from addon.body.errors import InputError
+from addon.body.skeleton import default_skeleton
+from addon.body.skinning import rest_fit, skin
+from addon.tracking.filter import LayeredParticleFilter
+from addon.tracking.likelihood import SilhouetteLikelihood
+from addon.tracking.presets import preset
+from addon.tracking.render import CapsuleRenderer, silhouette_xor_counts
+
+SKELETON = default_skeleton()
+MESH = tracking_body_mesh(SKELETON)
+RIG = default_ring(4, radius=3.5, height=1.4, target=(0, 0, 0.9), width=160, height_px=120)
+
+
+def poses(n, seed):
+    states = SKELETON.sample_poses(n, np.random.default_rng(seed))
+    states[:, 2] = 0.95
+    return states
+
+
+def per_bone_blend(lengths, states):
+    """The reference LBS, v' = Σ_b w_vb T_b v, one bone at a time in float64."""
+    transforms = SKELETON.forward_kinematics(states, lengths).bone_transforms @ rest_fit(MESH, SKELETON, lengths)
+    weights = MESH.bind_to(SKELETON)
+    homogeneous = np.concatenate([MESH.rest_vertices, np.ones((MESH.n_vertices, 1))], axis=1)
+    out = np.zeros((len(states), MESH.n_vertices, 3))
+    for b in range(weights.shape[1]):
+        out += weights[None, :, b, None] * np.einsum("pij,vj->pvi", transforms[:, b, :3, :], homogeneous)
+    return out, transforms
+
+
+def test_skinning_as_one_product_equals_the_per_bone_blend():
+    lengths = SKELETON.default_lengths * 1.07
+    expected, transforms = per_bone_blend(lengths, poses(300, seed=1))  # more than one chunk of 256
+    assert np.abs(skin(MESH, SKELETON, transforms) - expected).max() < 1e-9
+    assert np.abs(skin(MESH, SKELETON, transforms, dtype=np.float32) - expected).max() < 1e-5  # metres
+    with pytest.raises(InputError, match="bone transforms"):
+        skin(MESH, SKELETON, transforms[:, :-1])
+
+
+class CountingLikelihood:
+    """A likelihood that counts its cost calls and the poses they carry."""
+
+    def __init__(self, likelihood):
+        self.likelihood, self.calls, self.poses = likelihood, 0, 0
+
+    def cost(self, states, region=None):
+        self.calls += 1
+        self.poses += len(states)
+        return self.likelihood.cost(states, region)
+
+    def region(self, joints, mean, descendants=True):
+        return self.likelihood.region(joints, mean, descendants)
+
+
+def test_batched_local_optimisation_lowers_the_cost_in_a_few_batches():
+    truth = poses(1, seed=2)[0]
+    renderer = CapsuleRenderer(SKELETON, RIG)
+    likelihood = SilhouetteLikelihood(renderer(truth[None], SKELETON.default_lengths)[0], SKELETON,
+                                      SKELETON.default_lengths, renderer, RIG)
+    config = preset("HPF+LocalOpt", SKELETON)
+    engine = LayeredParticleFilter(config, SKELETON.lower, SKELETON.upper)
+    start = np.clip(truth + np.random.default_rng(3).normal(0.0, 0.5, truth.shape) * config.sigma,
+                    SKELETON.lower, SKELETON.upper)
+    counting = CountingLikelihood(likelihood)
+    pose, used = engine.local_optimisation(start, counting)
+    assert used == counting.poses <= config.local_opt_evaluations
+    assert counting.calls <= 1 + 2 * used // (2 * SKELETON.n_dofs)  # two batches a round, not one pose a call
+    before, after = likelihood.cost(np.stack([start, pose]))
+    assert after < 0.7 * before
+    joints = SKELETON.joint_positions(np.stack([truth, start, pose]), SKELETON.default_lengths)
+    error = np.linalg.norm(joints[1:] - joints[0], axis=-1).mean(axis=1)
+    assert error[1] < error[0]
+
+
+def test_silhouette_cost_through_the_fast_backend_equals_the_reference_render():
+    """The likelihood's counts (skinned as one product, counted against the crops as the mosaics are
+    read) equal the XOR of whole rendered silhouettes of the per-bone-blend vertices: exactly, but
+    for pixels whose centre lies within float32 rounding of an edge (at most 2 per view here)."""
+    pytest.importorskip("moderngl")
+    from addon.tracking.render import FastRenderer, mesh_renderer
+
+    try:
+        backend = FastRenderer()
+    except InputError as exc:
+        pytest.skip(str(exc))
+    try:
+        states = poses(40, seed=4)
+        lengths = SKELETON.default_lengths * 0.95
+        renderer = mesh_renderer(MESH, SKELETON, RIG, backend)
+        observed = renderer(states[:1] + 0.05, lengths)[0]
+        likelihood = SilhouetteLikelihood(observed, SKELETON, lengths, renderer, RIG, collision_weight=0.0)
+        region = likelihood.region(None, states[0])
+        crops = [np.ascontiguousarray(observed[v, y0:y1, x0:x1], np.uint8)
+                 for v, (x0, y0, x1, y1) in enumerate(region.boxes)]
+        counts = renderer.xor_counts(states, lengths, region.boxes, crops)
+        vertices, _ = per_bone_blend(lengths, states)
+        drawn = backend.render_vertices(vertices, MESH.triangles, RIG, boxes=region.boxes).silhouettes
+        expected = silhouette_xor_counts(drawn, crops)
+        assert np.abs(counts - expected).max() <= 2 and np.mean(counts == expected) >= 0.9
+        normalisers = [max(int(c.sum()), int(0.01 * c.size), 1) for c in crops]
+        cost = likelihood.cost(states, region)
+        assert np.allclose(cost, (counts / normalisers).sum(axis=1))  # eq. 3.27 of these counts
+        assert np.abs(cost - (expected / normalisers).sum(axis=1)).max() <= 2 * len(crops) / min(normalisers)
+    finally:
+        backend.release()
