@@ -5,8 +5,9 @@ Per frame and layer l (Alg. 3 and 5): resample the variables filtered so far (sy
 Alg. 2), propagate with Gaussian diffusion (covariances of Alg. 4 with decay ν, or adaptive
 diffusion eq. 3.20), evaluate the annealed likelihood ``p(z|x)^β_l`` (β fixed, geometric or
 logarithmic schedules, or adapted to a target survival rate, eq. 3.17), normalise.  The estimate
-is the posterior mean (eq. 3.11), optionally refined by Powell's method: layered optimisation
-(§3.4.5).  Layers are DOF subsets χ_l whose union is the state (eq. 3.13); overlap is allowed.
+is the posterior mean (eq. 3.11), optionally refined by a local optimisation (a batched compass
+search instead of the thesis' Powell): layered optimisation (§3.4.5).  Layers are DOF subsets χ_l
+whose union is the state (eq. 3.13); overlap is allowed.
 
 The likelihood is any :class:`addon.tracking.likelihood.Likelihood` (the multi-view silhouettes,
 the depth of one range sensor, the detection-refined cost, the bone-length cost); the guidance any

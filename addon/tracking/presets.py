@@ -2,7 +2,8 @@
 
 All variants spend 3500 likelihood evaluations per frame (Table 3.1): SIR 1×3500, APF and
 APF-AD 14×250, HPF 7×500, APO-HPF 8×437 (the 7 hierarchical layers plus the full-body
-re-weighting layer); ``+LocalOpt`` adds Powell's method from the posterior mean (§3.4.5).
+re-weighting layer); ``+LocalOpt`` adds a local optimisation from the posterior mean (§3.4.5; a
+batched compass search in place of the thesis' Powell).
 Annealing: APF/APF-AD adapt β_l to a survival rate of 0.5 (Deutscher's α_target = 0.5, decay
 ν = 0.8 over 14 layers; APF-AD α = 0.2 as in §3.7.1); the hierarchical variants adapt β_l to 0.3
 instead of Alg. 5's β = 1, since our cost → weight scale λ is arbitrary; SIR uses β = 1.
