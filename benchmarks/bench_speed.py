@@ -246,6 +246,18 @@ def main():
     done = {(r["label"], r["width"], r["seed"]) for r in results}
     kept = [r for r in kept if (r["label"], r["width"], r["seed"]) not in done and r["frames"] == args.frames]
     results = sorted(kept + results, key=lambda r: (r["width"], r["seed"], r["label"] != "before"))
+    print("\nbefore/after (mean over the seeds run)")
+    import numpy as np
+
+    for width in sorted({r["width"] for r in results}):
+        for label in ("before", "after"):
+            runs = [r for r in results if r["width"] == width and r["label"] == label]
+            if runs:
+                errors = np.concatenate([r["error_mm"] for r in runs])
+                print(f"{label:7s} {width:4d}  CPU {np.mean([r['cpu_s_per_frame'] for r in runs]):5.2f} s/frame, wall "
+                      f"{np.mean([r['wall_s_per_frame'] for r in runs]):5.2f} s/frame, MPJPE-12 {errors.mean():5.1f} ± "
+                      f"{errors.std():5.1f} / {np.median(errors):5.1f} mm over seeds "
+                      f"{', '.join(str(r['seed']) for r in runs)}")
     print("\nCPU s/frame by stage (exclusive; main process unless named)")
     columns = [f"{r['label']} {r['width']} s{r['seed']}" for r in results]
     names = sorted({n for r in results for n in r["stages"]}, key=lambda n: -max(r["stages"].get(n, 0) for r in results))
