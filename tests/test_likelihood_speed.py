@@ -12,7 +12,12 @@ from addon.body.skinning import rest_fit, skin
 from addon.tracking.filter import LayeredParticleFilter
 from addon.tracking.likelihood import SilhouetteLikelihood
 from addon.tracking.presets import preset
-from addon.tracking.render import CapsuleRenderer, silhouette_xor_counts
+from addon.tracking.render import (
+    COVERED,
+    CapsuleRenderer,
+    silhouette_xor_counts,
+    tile_mismatches,
+)
 
 SKELETON = default_skeleton()
 MESH = tracking_body_mesh(SKELETON)
@@ -43,6 +48,19 @@ def test_skinning_as_one_product_equals_the_per_bone_blend():
     assert np.abs(skin(MESH, SKELETON, transforms, dtype=np.float32) - expected).max() < 1e-5  # metres
     with pytest.raises(InputError, match="bone transforms"):
         skin(MESH, SKELETON, transforms[:, :-1])
+
+
+def test_tile_mismatches_count_exactly_in_bytes_over_tall_tiles():
+    """Byte sums of 255 rows at a time (255 ≡ −1 mod 256): exact for tiles taller than 255 rows,
+    whole columns of mismatches included."""
+    rng = np.random.default_rng(5)
+    rows, h, columns, w = 3, 600, 4, 7
+    mosaic = np.where(rng.random((rows, h, columns, w)) < 0.5, COVERED, 0).astype(np.uint8)
+    crop = np.where(rng.random((h, w)) < 0.3, COVERED, 0).astype(np.uint8)
+    mosaic[1, :, 2] = COVERED - crop  # every pixel of one tile mismatches
+    expected = (mosaic != crop[None, :, None, :]).sum(axis=(1, 3)).reshape(-1)
+    counts = tile_mismatches(mosaic, crop)
+    assert np.array_equal(counts, expected) and counts[1 * columns + 2] == h * w
 
 
 class CountingLikelihood:

@@ -268,7 +268,7 @@ class FastRenderer:
             return result
         with self._ctx:  # current on this thread, whatever other GL context (Blender's) was
             for c, start, count, mosaic in self._mosaics(vertices, triangles, rig, boxes, depth):
-                rows, h, cols, w = mosaic.shape
+                _, h, _, w = mosaic.shape
                 tiles = mosaic.transpose(0, 2, 1, 3).reshape(-1, h, w)[:count]
                 covered = tiles > 0
                 result.silhouettes[start:start + count, c, :h, :w] = covered
@@ -321,8 +321,7 @@ class FastRenderer:
             return counts + np.array([np.count_nonzero(crop) if d else 0 for crop, d in zip(crops, drawn)])
         with self._ctx:
             for c, start, count, mosaic in self._mosaics(vertices, triangles, rig, boxes, depth=False):
-                mismatch = np.bitwise_xor(mosaic, crops[c][None, :, None, :]).sum(axis=(1, 3), dtype=np.uint32)
-                counts[start:start + count, c] = mismatch.reshape(-1)[:count] // COVERED
+                counts[start:start + count, c] = tile_mismatches(mosaic, crops[c])[:count]
         return counts
 
     def _closed_outward(self, vertices, triangles):
@@ -398,6 +397,24 @@ class FastRenderer:
             vao.release()
             ibo.release()
             vbo.release()
+
+
+def tile_mismatches(mosaic, crop):
+    """Mismatching pixels per tile (row order) of a silhouette mosaic (rows × h × columns × w bytes,
+    ``COVERED`` where covered) against an observed crop (h × w, ``COVERED`` where foreground).
+
+    The XOR of two such bytes is 0 or 255 ≡ −1 (mod 256), so the byte sum of at most 255 rows of
+    a column, negated, is its exact count: byte arithmetic throughout, half the time of summing
+    into wider integers.
+    """
+    rows, h, columns, w = mosaic.shape
+    mismatch = np.bitwise_xor(mosaic, crop[None, :, None, :])
+    counts = np.zeros((rows, columns, w), dtype=np.int64)
+    for y in range(0, h, 255):
+        column_sums = mismatch[:, y:y + 255].sum(axis=1, dtype=np.uint8)
+        np.negative(column_sums, out=column_sums)
+        counts += column_sums
+    return counts.sum(axis=-1).reshape(-1)
 
 
 def view_shares(boxes, n):
