@@ -13,7 +13,14 @@ CPU is one stage).  MPJPE-12 (shoulders to ankles, mm) mean ± std / median agai
 truth.  ``--before REF`` runs the same protocol on the code of a git revision (``git archive``
 into a temporary folder) for the before/after table.
 
-Run: nice .venv/bin/python benchmarks/bench_speed.py --frames 10 --widths 320,640 --before main
+Run: nice .venv/bin/python benchmarks/bench_speed.py --frames 15 --take-frames 18 --seeds 0,1 --before 10a443c
+
+Measured here (2 shared cores, load average 7–28, so CPU figures carry ±15 %; 15 frames, seed 0):
+320×240 4.87 → 4.16 CPU-s/frame, MPJPE-12 40.5 → 37.3 mm; 640×480 10.0 → 7.9 CPU-s/frame, 39.2 →
+35.6 mm (seed 1 at 320 with the local optimisation alone: 4.91 → 3.92, 41.5 → 40.2 mm).  What is
+left is llvmpipe's: per pose and view at 320 about 95 µs of triangle set-up (960 triangles), 80 µs
+of fragments and 1.4 ns per box pixel for clearing, reading back and counting — 0.85 ms a pose
+for 4 views, so 3749 evaluations cost ≈ 3.2 CPU-s before any numpy work.
 """
 
 import argparse
