@@ -98,7 +98,7 @@ def test_hierarchical_layers_and_local_optimisation():
     rng = np.random.default_rng(3)
     particles = engine.initial_set(np.zeros(3), rng)
     particles, estimate, diag = engine.step(particles, Quadratic(target), rng)
-    assert np.linalg.norm(estimate - target) < 0.01  # Powell polishes the posterior mean
+    assert np.linalg.norm(estimate - target) < 0.01  # the local search polishes the posterior mean
     assert 300 < diag.evaluations <= 500
 
 
@@ -135,7 +135,7 @@ def test_presets_spend_the_thesis_budget():
         base = sum(layer.particles for layer in config.layers)
         assert abs(base - 3500) <= 4, name
     assert [len(preset(n, skeleton).layers) for n in ("SIR", "APF", "HPF", "APO-HPF")] == [1, 14, 7, 8]
-    assert preset("HPF+LocalOpt", skeleton).evaluations == 3500 + 300  # Powell's budget on top
+    assert preset("HPF+LocalOpt", skeleton).evaluations == 3500 + 300  # the local search's budget on top
     apo = preset("APO-HPF", skeleton)
     assert apo.layers[0].region_joints is None and apo.layers[3].region_joints == (skeleton.joint_index["rshoulder"],)
     assert not apo.layers[-1].propagate

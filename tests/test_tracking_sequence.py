@@ -116,7 +116,7 @@ def test_bad_input(scene):
 @pytest.mark.slow
 def test_local_optimisation_refines_the_hierarchical_estimate(scene):
     skeleton, rig, renderer, silhouettes, truth, subject = scene
-    # Powell's result follows the BLAS kernel of the machine (one seed: 29–41 mm on three kernels), and
+    # a local search's result follows the BLAS kernel of the machine (one seed: 29–41 mm on three kernels), and
     # over seeds 0–9 the gain was 2–45 mm: so the claim is over seeds, never worse and better on average
     errors = {name: [] for name in ("HPF", "HPF+LocalOpt")}
     for seed in (0, 1, 2):
