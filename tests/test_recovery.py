@@ -11,7 +11,7 @@ from addon.body.procedural import walk
 from addon.body.skeleton import default_skeleton
 from addon.tracking.observations import silhouette_views
 from addon.tracking.presets import preset
-from addon.tracking.recovery import Recovery, accepted, due, lost_reasons, mask_reasons, reason_mask
+from addon.tracking.recovery import Recovery, accepted, due, hull_test_on, lost_reasons, mask_reasons, reason_mask
 from addon.tracking.render import DEFAULT_CAPSULES, CapsuleRenderer
 from addon.tracking.review import review_frames
 from addon.tracking.synth import read_ground_truth
@@ -27,9 +27,10 @@ def test_a_cost_jump_over_the_recent_level_is_lost_and_a_tried_frame_sets_the_le
     recovery = Recovery()
     costs = np.array([1.0, 1.1, 0.9, 1.0, 1.7, 1.4, np.nan, 1.2])
     lost, attempted = np.zeros(8, dtype=int), np.zeros(8, dtype=bool)
-    assert lost_reasons(recovery, 4, costs, lost, attempted, 0.1, [0.3]) == ["cost"]  # 1.7 > 1.5 × median 1.0
-    assert lost_reasons(recovery, 2, costs, lost, attempted, 0.1, [0.3]) == []  # too little history
-    assert lost_reasons(recovery, 5, costs, lost, attempted, 0.5, [0.01]) == ["hull", "survival"]
+    outside = np.array([0.1, 0.0, 0.1, 0.05, 0.1, 0.6, np.nan, 0.0])
+    assert lost_reasons(recovery, 4, costs, lost, attempted, outside, [0.3]) == ["cost"]  # 1.7 > 1.5 × median 1.0
+    assert lost_reasons(recovery, 2, costs, lost, attempted, outside, [0.3]) == []  # too little history
+    assert lost_reasons(recovery, 5, costs, lost, attempted, outside, [0.01]) == ["hull", "survival"]
     lost[4] = reason_mask(["cost"])
     assert mask_reasons(lost[4]) == ["cost"] and mask_reasons(reason_mask(["hull", "survival"])) == ["hull", "survival"]
     recovered = np.zeros(8, dtype=bool)
@@ -44,7 +45,23 @@ def test_a_cost_jump_over_the_recent_level_is_lost_and_a_tried_frame_sets_the_le
     attempted[3] = True
     assert not due(recovery, 5, lost, attempted, recovered)  # once every 3 frames at most
     costs[5], lost[5], attempted[5] = 3.0, 1, True  # tried, still dear: the new level counts
-    assert lost_reasons(Recovery(window=2, min_history=2), 7, costs, lost, attempted, 0.0, [0.3]) == []
+    assert lost_reasons(Recovery(window=2, min_history=2), 7, costs, lost, attempted, outside, [0.3]) == []
+
+
+def test_the_hull_test_is_relative_to_the_start_and_off_when_the_silhouettes_are_poor():
+    recovery = Recovery()
+    costs, lost, attempted = np.ones(12), np.zeros(12, dtype=int), np.zeros(12, dtype=bool)
+    # a start with 15 % of the joints outside the hull: 50 % is not lost, 60 % is (15 % + 40 %)
+    start = np.array([0.15, 0.1, 0.2, 0.15, 0.15, 0.1, 0.2, 0.15, 0.15, 0.15, 0.5, 0.6])
+    assert hull_test_on(recovery, start, lost, 10)
+    assert lost_reasons(recovery, 10, costs, lost, attempted, start, [0.3]) == []
+    assert lost_reasons(recovery, 11, costs, lost, attempted, start, [0.3]) == ["hull"]
+    # a start where even the first pose leaves a quarter of its joints outside: the test is off
+    poor = np.r_[np.full(10, 0.25), 0.9, 1.0]
+    assert not hull_test_on(recovery, poor, lost, 11)
+    assert lost_reasons(recovery, 11, costs, lost, attempted, poor, [0.3]) == []
+    # before min_history frames of the start are known, the test waits
+    assert not hull_test_on(recovery, start, lost, 2) and hull_test_on(recovery, start, lost, 3)
 
 
 def test_lost_and_recovered_frames_are_flagged_for_review():
@@ -55,7 +72,8 @@ def test_lost_and_recovered_frames_are_flagged_for_review():
 
 
 @pytest.mark.parametrize("bad", [{"cost_ratio": 1.0}, {"hull_share": 0.0}, {"window": 2, "min_history": 3},
-                                 {"cooldown": 0}, {"survival": 1.0}])
+                                 {"cooldown": 0}, {"survival": 1.0},
+                                 {"hull_poor": 1.0}])
 def test_bad_recovery_settings_are_input_errors(bad):
     with pytest.raises(InputError):
         Recovery(**bad)
@@ -79,7 +97,7 @@ def test_recovery_never_lost_changes_nothing_and_resumes_bit_identical(tmp_path)
     assert stopped.frames == 1
     resumed = track(silhouettes, SKELETON, rig, renderer, truth[0], config, seed=2, recovery=Recovery(),
                     checkpoint=checkpoint)
-    for name in ("poses", "cost", "lost", "attempted", "recovered"):
+    for name in ("poses", "cost", "lost", "attempted", "recovered", "outside"):
         np.testing.assert_array_equal(getattr(resumed, name), getattr(watched, name))
 
 

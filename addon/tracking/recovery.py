@@ -8,8 +8,13 @@ the annealed layers cannot pull them back. A frame is judged *lost* (:func:`lost
   :attr:`Recovery.cost_ratio` times the median of the last :attr:`Recovery.window` frames that
   were not lost (a frame where a re-initialisation was tried counts, so a lasting change of level
   is accepted);
-* the model leaves the visual hull: more than :attr:`Recovery.hull_share` of its joints lie
-  outside the hull of the frame's views (:func:`addon.tracking.hull.inside_hull`);
+* the model leaves the visual hull: the share of its joints outside the hull of the frame's views
+  (:func:`addon.tracking.hull.inside_hull`) exceeds the share at the start by more than
+  :attr:`Recovery.hull_share` (:func:`hull_level`: the median over the first :attr:`Recovery.window`
+  frames not lost — the model's own agreement with the hull while it is known to be on the body).
+  Real silhouettes with holes (a median plate's ghosts, a limb the colour of the wall) leave joints
+  of a right pose outside the hull; where the start's share exceeds :attr:`Recovery.hull_poor` the
+  silhouettes are too poor for the test, and it is off for the run;
 * survival collapses: a layer's survival rate (eq. 3.10) falls below :attr:`Recovery.survival`.
 
 The frame after a lost one is re-initialised as the automatic first pose does
@@ -43,6 +48,7 @@ class Recovery:
     window: int = 10
     min_history: int = 3
     hull_share: float = 0.4
+    hull_poor: float = 0.2
     survival: float = 0.02
     cooldown: int = 3
     evaluations: int = 2500
@@ -50,10 +56,10 @@ class Recovery:
     keep: int = 3
 
     def __post_init__(self):
-        if not (self.cost_ratio > 1 and 0 < self.hull_share <= 1 and 0 <= self.survival < 1
+        if not (self.cost_ratio > 1 and 0 < self.hull_share <= 1 and 0 <= self.hull_poor < 1 and 0 <= self.survival < 1
                 and self.window >= self.min_history >= 1 and self.cooldown >= 1 and self.evaluations > 0
                 and self.refine_passes >= 1 and self.keep >= 1):
-            raise InputError("cost_ratio > 1, 0 < hull_share ≤ 1, 0 ≤ survival < 1, window ≥ min_history ≥ 1, "
+            raise InputError("cost_ratio > 1, 0 < hull_share ≤ 1, 0 ≤ hull_poor < 1, 0 ≤ survival < 1, window ≥ min_history ≥ 1, "
                              "cooldown, evaluations, refine_passes and keep ≥ 1 expected", source="recovery")
 
 
@@ -64,15 +70,30 @@ def recent_level(costs, lost, attempted, t, window):
     return (float(np.median(costs[usable])) if len(usable) else np.nan), len(usable)
 
 
-def lost_reasons(recovery, t, costs, lost, attempted, outside_share, survival):
+def hull_level(outside, lost, t, window):
+    """The median share of joints outside the hull over the first ``window`` frames before ``t`` that
+    were not lost (NaN — unobserved — left out), and how many there were: the start's agreement."""
+    usable = np.flatnonzero((np.asarray(lost[:min(t, window)]) == 0) & np.isfinite(outside[:min(t, window)]))
+    return (float(np.median(outside[usable])) if len(usable) else np.nan), len(usable)
+
+
+def hull_test_on(recovery, outside, lost, t):
+    """Whether the hull test judges frame ``t``: the start's level is known (``min_history`` frames)
+    and no worse than :attr:`Recovery.hull_poor` (else the silhouettes are too poor for it)."""
+    level, history = hull_level(outside, lost, t, recovery.window)
+    return history >= recovery.min_history and level <= recovery.hull_poor
+
+
+def lost_reasons(recovery, t, costs, lost, attempted, outside, survival):
     """Why frame ``t`` is lost (a subset of :data:`REASONS`; empty: not lost), from the result's
-    records: estimate costs, lost (reason bit masks) and re-initialisation tried (T,), the share of
-    the estimate's joints outside the hull and the frame's survival rates per layer."""
+    records: estimate costs, lost (reason bit masks), re-initialisation tried and the share of the
+    estimate's joints outside the hull (T,), and the frame's survival rates per layer."""
     reasons = []
     level, history = recent_level(costs, lost, attempted, t, recovery.window)
     if history >= recovery.min_history and costs[t] > recovery.cost_ratio * level:
         reasons.append("cost")
-    if outside_share > recovery.hull_share:
+    if hull_test_on(recovery, outside, lost, t) and \
+            outside[t] > hull_level(outside, lost, t, recovery.window)[0] + recovery.hull_share:
         reasons.append("hull")
     if np.min(survival) < recovery.survival:
         reasons.append("survival")

@@ -29,7 +29,7 @@ from .filter import FilterConfig, Layer, LayeredParticleFilter
 from .likelihood import SilhouetteLikelihood
 
 DETECTION_FIELDS = ("candidates", "ik_share", "ik_survival", "notes")
-RECOVERY_FIELDS = ("cost", "lost", "attempted", "recovered")
+RECOVERY_FIELDS = ("cost", "lost", "attempted", "recovered", "outside")
 SWAP_CHAINS = ((("lelbow", "lwrist"), ("relbow", "rwrist")), (("lknee", "lankle"), ("rknee", "rankle")))
 BIMODAL_MASS = 0.2
 MAX_CANDIDATES = 8
@@ -55,7 +55,8 @@ class TrackResult:
     for layers without IK particles) and ``notes`` (T strings: fallbacks and rejected detections).
     Runs with recovery (:mod:`addon.tracking.recovery`) add the estimate's ``cost`` (T, NaN when
     unobserved), ``lost`` (T, bit mask of the reasons it was judged lost; 0: not), ``attempted``
-    (T bool: a re-initialisation from the visual hull was tried) and ``recovered`` (T bool: kept)."""
+    (T bool: a re-initialisation from the visual hull was tried), ``recovered`` (T bool: kept) and
+    ``outside`` (T: the share of the estimate's joints outside the visual hull, NaN when unobserved)."""
 
     poses: np.ndarray
     joint_positions: np.ndarray
@@ -76,6 +77,7 @@ class TrackResult:
     lost: np.ndarray | None = None
     attempted: np.ndarray | None = None
     recovered: np.ndarray | None = None
+    outside: np.ndarray | None = None
 
     @classmethod
     def allocate(cls, T, skeleton, layers, bone_lengths, observed=True):
@@ -268,7 +270,7 @@ def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengt
             result.ik_share, result.ik_survival = np.full((T, L), np.nan), np.full((T, L), np.nan)
             result.notes = [""] * T
         if recovery is not None:
-            result.cost, result.lost = np.full(T, np.nan), np.zeros(T, dtype=int)
+            result.cost, result.lost, result.outside = np.full(T, np.nan), np.zeros(T, dtype=int), np.full(T, np.nan)
             result.attempted, result.recovered = np.zeros(T, bool), np.zeros(T, bool)
         particles = engine.initial_set(initial_pose, np.random.default_rng([seed, 0, 0]), spread=0.5)
     frames = SilhouetteFrames(silhouettes, skeleton, renderer, rig, options, config, result, initial_pose, detector,
@@ -402,8 +404,9 @@ class Recoverer:
             return
         result.cost[t] = float(likelihood.cost(estimate[None])[0])
         joints = likelihood.joint_positions(estimate[None])[0]
-        reasons = lost_reasons(self.recovery, t, result.cost, result.lost, result.attempted,
-                               outside_share(joints, likelihood.silhouettes, likelihood.rig), diagnostics.survival)
+        result.outside[t] = outside_share(joints, likelihood.silhouettes, likelihood.rig)
+        reasons = lost_reasons(self.recovery, t, result.cost, result.lost, result.attempted, result.outside,
+                               diagnostics.survival)
         result.lost[t] = reason_mask(reasons)
 
 
