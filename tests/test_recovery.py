@@ -11,7 +11,15 @@ from addon.body.procedural import walk
 from addon.body.skeleton import default_skeleton
 from addon.tracking.observations import silhouette_views
 from addon.tracking.presets import preset
-from addon.tracking.recovery import Recovery, accepted, due, hull_test_on, lost_reasons, mask_reasons, reason_mask
+from addon.tracking.recovery import (
+    Recovery,
+    accepted,
+    due,
+    hull_test_on,
+    lost_reasons,
+    mask_reasons,
+    reason_mask,
+)
 from addon.tracking.render import DEFAULT_CAPSULES, CapsuleRenderer
 from addon.tracking.review import review_frames
 from addon.tracking.synth import read_ground_truth

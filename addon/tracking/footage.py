@@ -187,25 +187,48 @@ def _fit_camera(camera, footage, policy):
                   camera.t.copy())
 
 
-def estimate_plate(footage, start=0, count=None, samples=31):
-    """A background plate (H×W×3 uint8): the per-pixel temporal median of ``samples`` frames spread
-    evenly over the clip.
+def estimate_plate(footage, start=0, count=None, samples=31, size=None, gap=10, still=12.0, tolerance=10.0,
+                   work_width=544):
+    """A background plate (H×W×3 uint8, at ``size`` (width, height) or the footage's) from the footage itself.
 
-    Limits: a pixel is right where the background shows in more than half of the sampled frames;
-    someone who stands still for over half the clip stays in the plate (a ghost: his silhouette
-    is missing there), and lighting that drifts is averaged. A plate shot without the subject is
-    always better (``--backgrounds``).
+    ``samples`` frames spread evenly over the clip, each paired with the frame ``gap`` later: a
+    pixel is *still* in a sample when nothing within a few pixels of it changes by more than
+    ``still`` levels over the gap. Per pixel, the plate is the mean of the largest cluster of still
+    samples that agree within ``tolerance`` levels (a tolerance mode); where fewer than three are
+    still, the temporal median of all samples. The background is still and keeps its colour, while
+    a moving person is rarely still and changes colour as limbs pass: where he stands over a pixel
+    for more than half the clip but moves there, the median keeps him (a *ghost*: his silhouette
+    goes missing there) and the mode does not. Limits: someone who stands truly still stays in the
+    plate either way, and lighting that drifts is averaged. A plate shot without the subject is
+    always better (``--backgrounds``). Worked at ``work_width`` at most, then resized.
     """
     stop = footage.frame_count if count is None else min(footage.frame_count, start + count)
-    indices = np.unique(np.linspace(start, stop - 1, min(samples, stop - start)).round().astype(int))
+    gap = max(1, min(gap, stop - start - 1)) if stop - start > 1 else 0
+    indices = np.unique(np.linspace(start, stop - 1 - gap, min(samples, stop - start - gap)).round().astype(int))
+    wanted = set(indices.tolist()) | set((indices + gap).tolist())
+    size = footage.size if size is None else tuple(size)
+    work = size if size[0] <= work_width else (work_width, max(1, round(size[1] * work_width / size[0])))
     if footage.files:
-        stack = [next(footage.frames(i, 1)) for i in indices]
+        frames = {i: _resized(next(footage.frames(i, 1)), work) for i in sorted(wanted)}
     else:
-        wanted, stack = set(indices.tolist()), []
-        for offset, frame in enumerate(footage.frames(indices[0], indices[-1] - indices[0] + 1)):
+        frames = {}
+        for offset, frame in enumerate(footage.frames(indices[0], indices[-1] + gap - indices[0] + 1)):
             if indices[0] + offset in wanted:
-                stack.append(frame)
-    return np.median(np.stack(stack), axis=0).astype(np.uint8)
+                frames[indices[0] + offset] = _resized(frame, work)
+    stack = np.stack([frames[i] for i in indices]).astype(np.int16)
+    median = np.median(stack, axis=0)
+    if gap:
+        disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * max(1, round(work[0] / 60)) + 1,) * 2)
+        motion = [np.abs(stack[n] - frames[i + gap]).max(axis=2).clip(0, 255).astype(np.uint8)
+                  for n, i in enumerate(indices)]
+        calm = np.stack([cv2.dilate(m, disc) for m in motion]) < still
+        support = np.stack([np.where(calm[n], ((np.abs(stack - stack[n]).max(axis=3) <= tolerance) & calm).sum(0), 0)
+                            for n in range(len(stack))])
+        best = np.take_along_axis(stack, support.argmax(axis=0)[None, ..., None], axis=0)[0]
+        members = ((np.abs(stack - best).max(axis=3) <= tolerance) & calm)[..., None]
+        mode = (stack * members).sum(axis=0) / np.maximum(members.sum(axis=0), 1)
+        median = np.where((support.max(axis=0) >= 3)[..., None], mode, median)
+    return _resized(np.clip(np.rint(median), 0, 255).astype(np.uint8), size, cv2.INTER_LINEAR)
 
 
 def footage_silhouettes(footage, rig, plates=None, method="gaussian", start=0, count=None, cleanup=True,
@@ -228,7 +251,7 @@ def footage_silhouettes(footage, rig, plates=None, method="gaussian", start=0, c
         total = count if count is not None else source.frame_count - start
         size = (camera.width, camera.height)
         if camera.name not in plates and method == "gaussian":  # over the whole clip: the more motion, the better
-            plates[camera.name] = estimate_plate(source)
+            plates[camera.name] = estimate_plate(source, size=size)
         plate = plates.get(camera.name)
         model = subtractor(method, None if plate is None else _resized(plate, size))
         masks = []
@@ -245,10 +268,10 @@ def footage_silhouettes(footage, rig, plates=None, method="gaussian", start=0, c
     return silhouettes, ratios, plates
 
 
-def _resized(image, size):
+def _resized(image, size, interpolation=cv2.INTER_AREA):
     if (image.shape[1], image.shape[0]) == tuple(size):
         return image
-    return cv2.resize(image, tuple(size), interpolation=cv2.INTER_AREA)
+    return cv2.resize(image, tuple(size), interpolation=interpolation)
 
 
 def unusable_views(ratios, names, low=0.0005, high=0.6):
@@ -342,7 +365,7 @@ def prepare_silhouettes(rig, folder, out, backgrounds=None, method="gaussian", w
     write_png(out / "contact_sheet.png", sheet)
     flags = unusable_views(ratios, seen.names)
     summary = {
-        "footage": str(folder), "start": start, "frames": int(len(silhouettes)), "method": method,
+        "footage": str(folder), "start": start, "frames": len(silhouettes), "method": method,
         "contact_sheet": str(out / "contact_sheet.png"), "calibration": str(out / "calibration.toml"),
         "cameras": {name: {
             "footage": str(footage[name].path), "footage_size": list(footage[name].size),

@@ -576,3 +576,60 @@ def synthesise_depth(out_dir, poses, skeleton, mesh, camera, renderer, *, labels
                           "background": "background_depth.png", "arrays": "ground_truth.npz"}}
     write_text_atomic(out_dir / "ground_truth.json", json.dumps(summary, indent=2))
     return summary
+
+
+@dataclass(frozen=True)
+class RealLike:
+    """What makes a take like real footage (:func:`real_like_take`): ``distortion`` (k1 k2 p1 p2 k3
+    of every camera, rendered and calibrated), ``drift`` (the lighting gain moves by ± this over the
+    take, a slow sine), ``sensor_noise`` (σ of per-pixel noise, 8-bit levels, with the body's
+    ``shading``), ``off_camera``/``off_px`` (that camera's frames lose ``off_px`` columns, centred:
+    a few pixels off the calibrated size, read with ``--size-policy crop``)."""
+
+    distortion: tuple = (-0.12, 0.03, 0.0, 0.0, 0.0)
+    drift: float = 0.12
+    sensor_noise: float = 4.0
+    shading: float = 0.4
+    off_camera: int = 1
+    off_px: int = 8
+
+
+def real_like_take(out_dir, poses, second_poses, skeleton, mesh, rig, renderer, *, bone_lengths=None,
+                   second_lengths=None, fps=30.0, seed=0, options=RealLike()):
+    """A synthetic take like real footage: :func:`synthesise` of ``poses`` (the ground truth, its
+    silhouettes the true ones) through ``rig`` with lens distortion, and beside it ``footage/<camera>/``
+    — RGB frames with no plate, a second, independently moving body (``second_poses``, occluding by
+    depth), the lighting drifting, sensor noise, and one camera's frames cropped off its size.
+    Returns the ground truth summary, with the options under ``real_like``."""
+    out_dir = Path(out_dir)
+    T = len(poses)
+    if len(second_poses) != T:
+        raise InputError(f"{len(second_poses)} poses of the second body for {T} frames", source="synth")
+    if not 0 <= options.off_camera < len(rig) or options.off_px % 2 or options.off_px >= rig[options.off_camera].width:
+        raise InputError("off_camera must be a camera of the rig and off_px an even number of columns under its width",
+                         source="synth", where="real_like")
+    distorted = CameraRig([Camera(c.name, c.width, c.height, c.K.copy(), np.asarray(options.distortion, float),
+                                  c.R.copy(), c.t.copy()) for c in rig])
+    noise = Noise(shading=options.shading, colour=options.sensor_noise)
+    summary = synthesise(out_dir, poses, skeleton, mesh, distorted, renderer, bone_lengths=bone_lengths, fps=fps,
+                         noise=noise, seed=seed)
+    gain = 1.0 + options.drift * np.sin(np.linspace(0.0, np.pi, T) + 0.3)
+    with tempfile.TemporaryDirectory() as tmp:
+        second = Path(tmp) / "second"
+        synthesise(second, second_poses, skeleton, mesh, distorted, renderer, bone_lengths=second_lengths, fps=fps,
+                   noise=noise, seed=seed)  # the same seed: the same plates
+        for c, camera in enumerate(distorted):
+            crop = options.off_px // 2 if c == options.off_camera else 0
+            (out_dir / "footage" / camera.name).mkdir(parents=True, exist_ok=True)
+            for t in range(T):
+                name = f"{t + 1:06d}.png"
+                images = [cv2.imread(str(take / camera.name / kind / name), cv2.IMREAD_UNCHANGED)
+                          for take in (out_dir, second) for kind in ("composite", "depth")]
+                (first, first_depth), (other, other_depth) = images[:2], images[2:]
+                front = (other_depth > 0) & ((first_depth == 0) | (other_depth < first_depth))
+                frame = np.where(front[..., None], other, first).astype(np.float32) * gain[t]
+                frame = np.clip(np.rint(frame), 0, 255).astype(np.uint8)[:, crop:camera.width - crop]
+                _write_png(out_dir / "footage" / camera.name / name, frame)
+    summary["real_like"] = asdict(options) | {"footage": "footage/{camera}/{frame:06d}.png"}
+    write_text_atomic(out_dir / "ground_truth.json", json.dumps(summary, indent=2))
+    return summary
