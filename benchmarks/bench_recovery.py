@@ -1,10 +1,13 @@
-"""Recovery when lost (addon/tracking/recovery.py) on synthetic walks (4 cameras): one limb cut out of
+"""Recovery when lost (addon/tracking/recovery.py) on synthetic walks (4 cameras; by default real-like
+takes, as bench_first_pose.py makes them: lens distortion, a second body walking past, silhouettes
+subtracted against an estimated plate, lighting drift, sensor noise, one camera off its size, the
+tracked person followed and the other masked out; ``--clean``: the plain synth take): one limb cut out of
 every view for 10 frames (the pixels its capsules, 1.6 × as thick, cover at the true pose), tracked
 with and without recovery (HPF, the floor at z = 0 unless --no-floor, the true first pose and lengths) — MPJPE (mm)
 before, during and after the loss, frames after the loss until the error is under the clean
 run's mean over the same frames, the frames judged lost and re-initialised; the clean take too.
 
-Run: .venv/bin/python benchmarks/bench_recovery.py [--limb lleg] [--seeds 3 4] [--evaluations 1000] [--no-floor]
+Run: .venv/bin/python benchmarks/bench_recovery.py [--limb lleg] [--seeds 3 4] [--evaluations 1000] [--no-floor] [--clean]
 """
 
 import argparse
@@ -12,16 +15,14 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from bench_first_pose import make_take
 
-from addon.body.calibration_io import read_calibration
 from addon.body.skeleton import default_skeleton
-from addon.tracking.observations import silhouette_views
+from addon.tracking.hull import follow_person
 from addon.tracking.presets import preset
 from addon.tracking.recovery import Recovery
 from addon.tracking.render import DEFAULT_CAPSULES, CapsuleRenderer
-from addon.tracking.synth import read_ground_truth
 from addon.tracking.track import track
-from headless_runner.cli import main as runner
 
 LIMBS = {"lleg": ("lhip", "lknee", "lankle", "ltoe"), "rarm": ("rshoulder", "relbow", "rwrist", "rhand")}
 START, LENGTH, FRAMES = 10, 10, 30
@@ -33,30 +34,29 @@ def main():
     parser.add_argument("--seeds", type=int, nargs="+", default=[3])
     parser.add_argument("--evaluations", type=int, default=1000)
     parser.add_argument("--no-floor", action="store_true", help="no floor term in the likelihood (track --floor none)")
+    parser.add_argument("--clean", action="store_true", help="the plain synth take instead of a real-like one")
     args = parser.parse_args()
     skeleton = default_skeleton()
     loss = np.arange(START, START + LENGTH)
     for seed in args.seeds:
         with tempfile.TemporaryDirectory() as tmp:
-            folder = Path(tmp) / "take"
-            runner(["synth", "--out", str(folder), "--actions", f"walk:{FRAMES}", "--cameras", "4", "--width", "320",
-                    "--height", "240", "--seed", str(seed)])
-            rig = read_calibration(next(folder.glob("calibration.*")))
-            truth = read_ground_truth(folder)
-            views = np.array(silhouette_views(folder, rig))
+            rig, truth, views = make_take(Path(tmp) / "take", "walk", FRAMES, 320, seed - 5, args.clean)
+        views, joints = np.array(views[:FRAMES]), truth.joint_positions[:FRAMES]
+        if not args.clean:
+            views, _ = follow_person(views, rig, joints[0, 0, :2])
         limb = LIMBS[args.limb]
         eraser = CapsuleRenderer(skeleton, rig, tuple((a, b, 1.6 * r) for a, b, r in DEFAULT_CAPSULES
                                                       if a in limb and b in limb))
         cut = views.copy()
-        cut[loss] &= ~eraser.draw_joints(truth.joint_positions[loss])
+        cut[loss] &= ~eraser.draw_joints(joints[loss])
         config = preset("HPF", skeleton, evaluations=args.evaluations)
         clean_after = None
         for take, silhouettes in (("clean", views), (f"{args.limb} cut", cut)):
             for recovery in (None, Recovery()):
                 result = track(silhouettes, skeleton, rig, CapsuleRenderer(skeleton, rig), truth.poses[0], config,
-                               bone_lengths=truth.bone_lengths, seed=1, likelihood_options=None if args.no_floor else {"floor": 0.0},
-                               recovery=recovery)
-                error = 1000 * np.linalg.norm(result.joint_positions - truth.joint_positions, axis=-1).mean(axis=1)
+                               bone_lengths=truth.bone_lengths, seed=1, recovery=recovery,
+                               likelihood_options=None if args.no_floor else {"floor": 0.0})
+                error = 1000 * np.linalg.norm(result.joint_positions - joints, axis=-1).mean(axis=1)
                 after = error[loss[-1] + 1:]
                 if clean_after is None:
                     clean_after = float(after.mean())
