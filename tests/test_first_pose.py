@@ -63,6 +63,8 @@ def test_track_without_a_first_pose_estimates_it_and_says_how(take, tmp_path, ca
     assert "no first pose given: estimating it from the visual hull" in capsys.readouterr().out
     summary = json.loads((out / "first_pose.json").read_text())
     assert summary["people_found"] == 1 and len(summary["pose"]) == SKELETON.n_dofs
+    stated = json.loads((out / "summary.json").read_text())["first_pose"]  # the run's summary says how too
+    assert stated["people_found"] == 1 and stated["heading_deg"] == summary["heading_deg"] and "pose" not in stated
     with np.load(out / "track.npz") as result:
         np.testing.assert_allclose(result["bone_lengths"], summary["bone_lengths"])
         assert np.linalg.norm(result["joint_positions"] - truth.joint_positions[:3], axis=-1).mean() < 0.12

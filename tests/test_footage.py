@@ -287,3 +287,63 @@ def test_a_view_without_foreground_is_flagged_and_left_out(tmp_path):
     masks, _, flags = footage_views(tmp_path / "footage", rig)
     assert set(flags) == {"cam_1"} and "no foreground" in flags["cam_1"]
     assert not masks[:, 1].any() and masks[:, 0].any()
+
+
+def test_the_estimated_plate_drops_a_ghost_that_moves_where_the_median_keeps_it(tmp_path):
+    """A striped block over one place in 60 % of the frames, its stripes sliding (a person standing
+    there but moving): the median keeps it, the mode over still samples gives the wall."""
+    rng = np.random.default_rng(3)
+    wall = cv2.GaussianBlur(rng.uniform(0, 255, (60, 80, 3)).astype(np.float32), (0, 0), 3).astype(np.uint8)
+    folder = tmp_path / "cam"
+    folder.mkdir()
+    for t in range(40):
+        frame = wall.copy()
+        if t < 24:
+            stripes = ((np.arange(30)[None, :] + 3 * t) // 4 % 2 * 40 + 200).astype(np.uint8)
+            frame[15:45, 25:55] = np.repeat(stripes, 30, axis=0)[..., None]
+        cv2.imwrite(str(folder / f"{t:04d}.png"), frame[..., ::-1])
+    footage = Footage.open(folder)
+    plate = estimate_plate(footage, samples=40).astype(int)
+    ghost = np.abs(plate - wall.astype(int))[15:45, 25:55].mean()
+    median = np.median(np.stack([f for f in footage.frames()]), axis=0).astype(int)
+    assert np.abs(median - wall.astype(int))[15:45, 25:55].mean() > 40  # the median keeps the block
+    assert ghost < 4, ghost
+    assert np.abs(plate - wall.astype(int)).mean() < 2
+    assert estimate_plate(footage, size=(40, 30)).shape == (30, 40, 3)
+
+
+def test_a_real_like_take_has_distortion_a_second_body_no_plate_drift_and_a_camera_off_its_size(tmp_path):
+    from addon.body.body_mesh import default_body_mesh
+    from addon.body.procedural import walk
+    from addon.body.skeleton import default_skeleton
+    from addon.tracking.render import FastRenderer
+    from addon.tracking.synth import RealLike, read_ground_truth, real_like_take
+
+    skeleton = default_skeleton()
+    poses, other = walk(skeleton, 6), walk(skeleton, 6)
+    other[:, 0] += 1.0
+    rig = default_ring(2, width=96, height_px=72)
+    renderer = FastRenderer()
+    try:
+        summary = real_like_take(tmp_path / "take", poses, other, skeleton, default_body_mesh(skeleton), rig, renderer,
+                                 seed=2, options=RealLike(off_px=8))
+        with pytest.raises(InputError, match="off_px"):
+            real_like_take(tmp_path / "bad", poses, other, skeleton, default_body_mesh(skeleton), rig, renderer,
+                           options=RealLike(off_px=7))
+    finally:
+        renderer.release()
+    take = tmp_path / "take"
+    calibrated = read_calibration(next(take.glob("calibration.*")))
+    assert all(np.allclose(camera.dist, RealLike().distortion) for camera in calibrated)
+    assert summary["real_like"]["off_px"] == 8 and len(read_ground_truth(take).poses) == 6
+    footage = {name: Footage.open(take / "footage" / name) for name in rig.names}
+    assert not list((take / "footage").rglob("background.png"))  # no plate beside the footage
+    assert footage[rig.names[0]].size == (96, 72) and footage[rig.names[1]].size == (88, 72)
+    with pytest.raises(InputError, match="frames are 88×72, the calibration says 96×72"):
+        check_footage(footage, calibrated)
+    seen, _ = check_footage(footage, calibrated, size_policy="crop")
+    assert seen[rig.names[1]].width == 88
+    frame = next(footage[rig.names[0]].frames(2, 1)).astype(int)
+    first = cv2.imread(str(take / rig.names[0] / "composite" / "000003.png"))[..., ::-1].astype(int)
+    body = cv2.imread(str(take / rig.names[0] / "silhouette" / "000003.png"), cv2.IMREAD_GRAYSCALE) > 0
+    assert (np.abs(frame - first).max(axis=2)[~body] > 40).mean() > 0.005  # the second body, over the wall

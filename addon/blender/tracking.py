@@ -228,6 +228,7 @@ def scene_run(scene, armature, out_dir, silhouettes_dir=None, renderer="capsule"
     cameras' footage; the body model and first pose of ``armature``; for a detector-driven preset the
     skin colour model ``skin_model`` on the RGB footage ``rgb_dir``/<camera> or the cameras' own."""
     from ..tracking.observations import attached_rgb_footage, silhouette_views
+    from ..tracking.recovery import Recovery
     from ..tracking.run import RunSettings, build_run, filter_config, part_detector
     from .armature import read_pose
     from .cameras import rig_from_blender
@@ -245,7 +246,8 @@ def scene_run(scene, armature, out_dir, silhouettes_dir=None, renderer="capsule"
         if not rgb_dir:
             sources = attached_rgb_footage(attached_footage(scene, rig, preset_name, "RGB footage"), rig, preset_name)
         detector = part_detector(config, rig, skin_model, rgb_dir, sources, len(silhouettes), preset_name)
-    settings = RunSettings(config, seed=seed, estimate_lengths=estimate_lengths, out_dir=out_dir)
+    settings = RunSettings(config, seed=seed, estimate_lengths=estimate_lengths, out_dir=out_dir,
+                           recovery=Recovery() if len(rig) >= 3 else None)  # as the runner's track
     return build_run(rig, silhouettes, skeleton, read_pose(armature), settings, bone_lengths=lengths,
                      renderer=renderer, detector=detector)
 

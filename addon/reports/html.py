@@ -64,7 +64,9 @@ def load_track(folder):
         raise InputError("file not found", source=spread_path) from None
     except (OSError, IndexError, ValueError) as exc:
         raise InputError(f"malformed spread table ({exc})", source=spread_path) from None
-    return {"summary": summary, "spread_mm": spread, "joints": joints, **arrays}
+    first = folder / "first_pose.json"  # a first pose estimated from the silhouettes (track without one)
+    return {"summary": summary, "spread_mm": spread, "joints": joints, **arrays,
+            **({"first_pose": _read_json(first)} if first.is_file() else {})}
 
 
 def load_truth(folder):
@@ -130,6 +132,16 @@ def _overview_section(sheet):
         _image(plots.encode_png(sheet), "the tracked body over the footage")])
 
 
+def _first_pose(track):
+    """How the first pose was found: estimated from the visual hull (where, how tall, facing), or given."""
+    first = track.get("first_pose")
+    if first is None:
+        return "given"
+    return (f"estimated from the visual hull of frame 0: person {first['component']} of {first['people_found']} at "
+            f"({first['centre_m'][0]:.2f}, {first['centre_m'][1]:.2f}) m, {first['height_m']:.2f} m tall, facing "
+            f"{first['heading_deg']:.0f}°")
+
+
 def _tracking_section(track, truth, fps):
     summary, frames = track["summary"], len(track["spread_mm"])
     flagged = _flagged(track)
@@ -137,7 +149,7 @@ def _tracking_section(track, truth, fps):
         ("frames", frames), ("complete", summary.get("complete")),
         ("seconds per frame", f"{summary.get('seconds_per_frame', float('nan')):.3f}"),
         ("evaluations per frame", summary.get("evaluations_per_frame")),
-        ("mean spread (mm)", f"{track['spread_mm'].mean():.1f}")]
+        ("mean spread (mm)", f"{track['spread_mm'].mean():.1f}"), ("first pose", _first_pose(track))]
         + [(f"frames flagged: {text}", _frames_list(flagged[reason])) for reason, text in REASONS.items()])]
     if truth is not None:
         if truth.joint_positions[:frames].shape != track["joint_positions"].shape:

@@ -185,7 +185,7 @@ def _initial_pose(args, parser, skeleton, armature, truth):
 
 def _first_pose_from_silhouettes(args, skeleton, rig, silhouettes, lengths):
     """The automatic first pose (addon.tracking.first_pose) and, with several people in the capture
-    area, every frame's silhouettes reduced to the chosen one; its summary in OUT/first_pose.json."""
+    area, every frame's silhouettes reduced to the chosen one; its summary (returned too) in OUT/first_pose.json."""
     import json
 
     from addon.body.fileio import write_text_atomic
@@ -205,7 +205,7 @@ def _first_pose_from_silhouettes(args, skeleton, rig, silhouettes, lengths):
             f"other people masked out: {done}/{total} frames"))
     write_text_atomic(args.out / "first_pose.json", json.dumps({**s, "pose": found.pose.tolist(),
                                                                  "bone_lengths": found.bone_lengths.tolist()}, indent=1))
-    return found.pose, lengths if lengths is not None else found.bone_lengths, silhouettes
+    return found.pose, lengths if lengths is not None else found.bone_lengths, silhouettes, s
 
 
 def _renderer(kind):
@@ -218,12 +218,15 @@ def _renderer(kind):
 
 
 def run(args, parser):
+    import json
+
     import numpy as np
 
     from addon.blender import commands
     from addon.blender.armature import body_model_from_armature
     from addon.blender.cameras import rig_from_blender
     from addon.blender.tracking import save_track_blend
+    from addon.body.fileio import write_text_atomic
     from addon.body.skeleton import default_skeleton
     from addon.tracking.observations import footage_views
     from addon.tracking.recovery import Recovery, mask_reasons
@@ -256,8 +259,9 @@ def run(args, parser):
     progress(f"{len(silhouettes)} frames × {len(rig)} cameras ({rig[0].width}×{rig[0].height})")
     pose = _initial_pose(args, parser, skeleton, armature, truth)
     config = filter_config(skeleton, args.preset, args.evaluations, args.mirror_share, args.config)
+    first = None
     if pose is None:
-        pose, lengths, silhouettes = _first_pose_from_silhouettes(args, skeleton, rig, silhouettes, lengths)
+        pose, lengths, silhouettes, first = _first_pose_from_silhouettes(args, skeleton, rig, silhouettes, lengths)
     args.out.mkdir(parents=True, exist_ok=True)
     detector = _detector(args, rig, config, len(silhouettes))
     settings = RunSettings(config, seed=args.seed, estimate_lengths=args.estimate_lengths, out_dir=args.out,
@@ -292,6 +296,9 @@ def run(args, parser):
         result = tracking.track(progress=report)
     fps = float(truth.fps) if truth is not None else commands.scene_fps(scene)
     paths = write_outputs(result, skeleton, args.out, fps=fps)
+    if first is not None:  # the summary says how the first pose was found
+        written = json.loads(paths["summary"].read_text())
+        write_text_atomic(paths["summary"], json.dumps(written | {"first_pose": first}, indent=2))
     for path in paths.values():
         progress(f"wrote {path}")
     if truth is not None:
