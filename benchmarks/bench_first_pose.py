@@ -2,7 +2,7 @@
 :func:`addon.tracking.synth.real_like_take`: lens distortion, a second body walking past the
 tracked one, no plate — the silhouettes are subtracted from the footage against a plate estimated
 over the whole clip, in which the tracked body does its action for ``--frames`` frames, then walks
-away for three times as long (a body that never leaves its place stays in any estimated plate) —,
+straight away for three times as long (a body that never leaves its place stays in any estimated plate) —,
 lighting drift, sensor noise, one camera 8 px narrower than calibrated; ``--clean``: the plain
 synth take's silhouettes). The first ``--frames`` frames are tracked. Each take is tracked twice — from the first pose estimated from the
 silhouettes (addon/tracking/first_pose.py, at its bone lengths) and from the true first pose at the
@@ -67,8 +67,11 @@ def make_take(folder, name, frames, width, seed, clean):
     skeleton = default_skeleton()
     lengths = skeleton.default_lengths * 1.05
     rng = np.random.default_rng(seed + 5)
-    poses, _ = sequence(skeleton, [(name, frames), ("walk", 3 * frames)], rng=rng, bone_lengths=lengths)
-    other = walk(skeleton, len(poses), heading=np.pi, rng=rng)  # across the ring, beside the first body
+    action, _ = sequence(skeleton, [(name, frames)], rng=rng, bone_lengths=lengths)
+    away = walk(skeleton, 3 * frames, heading=-np.pi / 2, bone_lengths=lengths, rng=rng)  # straight along −x
+    away[:, :2] += action[-1, :2] - away[0, :2]
+    poses = np.vstack([action, away])
+    other = walk(skeleton, len(poses), heading=np.pi, rng=rng)  # along +y, beside the first body
     other[:, :2] += np.asarray(SECOND_START) - other[0, :2]
     rig = default_ring(n=4, radius=3.5, height=1.4, target=(0, 0, 0.9), width=width, height_px=width * 3 // 4)
     renderer = FastRenderer()
