@@ -1,8 +1,10 @@
 """Real footage end to end (../shared/data/real_multiperson: 4 portrait videos, Qualisys calibration, two
 people): ``track --footage`` with no first pose, then the figures of issue 16's acceptance that can be
 computed without ground truth — the model's silhouette IoU per view against the subtracted
-silhouettes, the share of frames at IoU ≥ 0.6, the share of the model's pixels on foreground, the
-lowest joint — and the report with the model-over-footage contact sheet to look at.
+silhouettes and against the man's alone (his hull component followed from the first pose, the
+other foreground masked out), the share of frames at IoU ≥ 0.6, the share of the model's pixels on
+foreground, the lowest joint, the frames judged lost and re-initialised — and the report with the
+model-over-footage contact sheet to look at.
 
 Run: .venv/bin/python benchmarks/bench_real_footage.py --out /tmp/bench_real [--frames 100] [--width 272]
 """
@@ -17,6 +19,7 @@ import numpy as np
 
 from addon.body.calibration_io import read_calibration
 from addon.body.skeleton import default_skeleton
+from addon.tracking.hull import follow_person
 from addon.tracking.observations import footage_views
 from addon.tracking.render import CapsuleRenderer
 
@@ -47,16 +50,25 @@ def main():
         poses, lengths, joints = result["poses"], result["bone_lengths"], result["joint_positions"]
     model = np.asarray(CapsuleRenderer(skeleton, rig)(poses, lengths[-1] if lengths.ndim > 1 else lengths),
                        dtype=bool)[:, :, :silhouettes.shape[2], :silhouettes.shape[3]]
-    flat = (len(poses), len(rig), -1)
-    inter = (model & silhouettes).reshape(flat).sum(-1)
-    iou = inter / np.maximum((model | silhouettes).reshape(flat).sum(-1), 1)
-    on_foreground = inter / np.maximum(model.reshape(flat).sum(-1), 1)
     first = json.loads((track / "first_pose.json").read_text())
+    man, _ = follow_person(silhouettes[:len(poses)], rig, first["centre_m"])
+    flat = (len(poses), len(rig), -1)
+
+    def iou(views):
+        return (model & views).reshape(flat).sum(-1) / np.maximum((model | views).reshape(flat).sum(-1), 1)
+
+    everything, his = iou(silhouettes[:len(poses)]), iou(man)
+    on_foreground = (model & silhouettes[:len(poses)]).reshape(flat).sum(-1) / np.maximum(model.reshape(flat).sum(-1), 1)
     print(f"first pose: person {first['component']} of {first['people_found']} at "
           f"({first['centre_m'][0]:.2f}, {first['centre_m'][1]:.2f}) m, {first['height_m']:.2f} m tall")
     for c, camera in enumerate(rig):
-        print(f"{camera.name}: IoU {iou[:, c].mean():.2f} (frames ≥ 0.6: {np.mean(iou[:, c] >= 0.6):.0%}), "
-              f"model pixels on foreground {on_foreground[:, c].mean():.0%}")
+        print(f"{camera.name}: IoU {everything[:, c].mean():.2f} against all foreground, {his[:, c].mean():.2f} "
+              f"against the man's (frames ≥ 0.6: {np.mean(his[:, c] >= 0.6):.0%}), model pixels on foreground "
+              f"{on_foreground[:, c].mean():.0%}")
+    recovery = json.loads((track / "summary.json").read_text()).get("recovery")
+    if recovery:
+        print(f"lost frames {recovery['lost_frames']} ({recovery['lost_reasons']}), re-initialised "
+              f"{recovery['recovered_frames']} of those tried {recovery['attempted_frames']}")
     print(f"lowest joint {joints[..., 2].min() * 100:.1f} cm; frames with a joint below z = 0: "
           f"{int((joints[..., 2].min(-1) < 0).sum())}; report: {args.out / 'report.html'}")
 
