@@ -37,7 +37,7 @@ from addon.tracking.track import track
 from headless_runner.cli import main as runner
 
 TAKES = ("walk", "punch", "wave")
-SECOND_START = (1.3, -1.2)  # where the second body starts walking along +y (m), beside the first
+SECOND_START = (1.2, 1.2)  # where the second body starts walking diagonally away (m), off the cameras' lines through the first
 
 
 def mpjpe(joints, truth):
@@ -68,10 +68,10 @@ def make_take(folder, name, frames, width, seed, clean):
     lengths = skeleton.default_lengths * 1.05
     rng = np.random.default_rng(seed + 5)
     action, _ = sequence(skeleton, [(name, frames)], rng=rng, bone_lengths=lengths)
-    away = walk(skeleton, 3 * frames, heading=-np.pi / 2, bone_lengths=lengths, rng=rng)  # straight along −x
+    away = walk(skeleton, 3 * frames, heading=-np.pi / 4, bone_lengths=lengths, rng=rng)  # along −x −y: across every view
     away[:, :2] += action[-1, :2] - away[0, :2]
     poses = np.vstack([action, away])
-    other = walk(skeleton, len(poses), heading=np.pi, rng=rng)  # along +y, beside the first body
+    other = walk(skeleton, len(poses), heading=np.pi / 4, rng=rng)  # towards +x −y, away from the first body
     other[:, :2] += np.asarray(SECOND_START) - other[0, :2]
     rig = default_ring(n=4, radius=3.5, height=1.4, target=(0, 0, 0.9), width=width, height_px=width * 3 // 4)
     renderer = FastRenderer()
