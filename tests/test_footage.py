@@ -172,7 +172,7 @@ def test_silhouettes_command_writes_what_track_reads(take, tmp_path, capsys):
     assert iou(masks[5], cv2.resize(truth[5].astype(np.uint8), (W // 2, H // 2)) > 0) > 0.85
     sheet = cv2.imread(str(out / "contact_sheet.png"))
     assert sheet is not None and sheet.shape[0] > 3 * (H // 2)  # frames 0, 8, 16 × two cameras
-    assert cv2.imread(str(out / "cam_0" / "background.png")).shape == (H, W, 3)
+    assert cv2.imread(str(out / "cam_0" / "background.png")).shape == (H // 2, W // 2, 3)  # as subtracted
 
 
 def test_silhouettes_command_stops_at_once_on_a_size_mismatch(take, tmp_path, capsys):

@@ -356,7 +356,8 @@ def prepare_silhouettes(rig, folder, out, backgrounds=None, method="gaussian", w
             write_png(out / camera.name / "silhouette" / f"{start + t:06d}.png",
                       silhouettes[t, c].astype(np.uint8) * 255)
         if camera.name in plates:
-            write_png(out / camera.name / "background.png", cv2.cvtColor(plates[camera.name], cv2.COLOR_RGB2BGR))
+            write_png(out / camera.name / "background.png",  # as subtracted: at the silhouettes' size
+                      cv2.cvtColor(_resized(plates[camera.name], (camera.width, camera.height)), cv2.COLOR_RGB2BGR))
     write_calibration(out / "calibration.toml", seen, "pose2sim")
     rows = list(range(0, len(silhouettes), sheet_every))
     images = {name: [next(footage[name].frames(start + t, 1)) for t in rows] for name in seen.names}

@@ -21,9 +21,9 @@ def register(subparsers):
     parser = subparsers.add_parser(
         "silhouettes", help="footage (videos or image folders per camera) → silhouette folders and a contact sheet",
         description="Background subtraction of calibrated footage: one video (cam01.mp4) or image folder (cam01/) "
-                    "per calibrated camera in --footage. Without --backgrounds, each camera's plate is the temporal "
-                    "median of frames spread over the clip (someone standing still for over half of it stays in "
-                    "the plate). Frame sizes are checked against the calibration first; see --size-policy.")
+                    "per calibrated camera in --footage. Without --backgrounds, each camera's plate is estimated from "
+                    "the clip: per pixel the mode of the frames where nothing moves there (someone standing truly "
+                    "still stays in the plate). Frame sizes are checked against the calibration first; see --size-policy.")
     parser.add_argument("--calibration", type=Path, required=True, help="calibration file (any supported format)")
     parser.add_argument("--footage", type=Path, required=True, help="folder with one video or image folder per camera")
     parser.add_argument("--out", type=OutputFolder, required=True, help="output folder")
