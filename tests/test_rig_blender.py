@@ -17,13 +17,18 @@ from addon.body.tracker_body import decimate, load_tracker_body, save_tracker_bo
 bpy = pytest.importorskip("bpy")
 
 
-def _write_obj(path, vertices, triangles, extra=True):
+def _write_obj(path, vertices, triangles, extra=True, helper=False):
     """The generated body (×1.1, A-pose) as an OBJ in Y-up metres, plus an icosphere-like ball
-    1 m to its side as a second object."""
+    1 m to its side as a second object; ``helper``: a helper-tights group inside the body object."""
     lines = ["o body"] + [f"v {x:.6f} {z:.6f} {-y:.6f}" for x, y, z in vertices]
     faces = [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in triangles]
     n = len(vertices)
     lines += faces
+    if helper:  # a MakeHuman-style proxy in the body object: a ring of "tights" round the thighs
+        ring, ring_tris = capsule([0.0, 0.0, 0.7], [0.0, 0.0, 0.8], (0.2, 0.2), (0.2, 0.2))
+        lines += ["g helper-tights"] + [f"v {x:.6f} {z:.6f} {-y:.6f}" for x, y, z in ring]
+        lines += [f"f {a + 1 + n} {b + 1 + n} {c + 1 + n}" for a, b, c in ring_tris]
+        n += len(ring)
     if extra:
         ball, ball_tris = capsule([1.0, 0.0, 1.0], [1.0, 0.0, 1.01], (0.1, 0.1), (0.1, 0.1))
         lines += ["o Icosphere"] + [f"v {x:.6f} {z:.6f} {-y:.6f}" for x, y, z in ball]
@@ -46,7 +51,7 @@ def _a_pose_body(scale=1.1):
 @pytest.mark.slow
 def test_rig_command_on_an_obj(runner, tmp_path):
     vertices, triangles = _a_pose_body()
-    obj = _write_obj(tmp_path / "character.obj", vertices, triangles)
+    obj = _write_obj(tmp_path / "character.obj", vertices, triangles, helper=True)
     done = runner("rig", obj, "--body", "--out", tmp_path / "out", timeout=600)
     assert done.returncode == 0, done.stdout + done.stderr
     report = json.loads((tmp_path / "out" / "rig.json").read_text())
@@ -62,6 +67,12 @@ def test_rig_command_on_an_obj(runner, tmp_path):
 
     commands.open_blend(tmp_path / "out" / "rigged.blend")
     mesh_obj = bpy.data.objects["character"]
+    helpers = bpy.data.objects[report["helpers_object"]]  # the proxy: its own hidden object, on the rig
+    assert helpers.hide_render and len(helpers.data.vertices) == len(capsule([0, 0, 0], [0, 0, 1], (1, 1), (1, 1))[0])
+    assert [m.object for m in helpers.modifiers if m.type == "ARMATURE"] == [m.object for m in mesh_obj.modifiers
+                                                                                if m.type == "ARMATURE"]
+    tights = mesh_obj.vertex_groups.get("helper-tights")
+    assert tights is None or not any(g.group == tights.index for v in mesh_obj.data.vertices for g in v.groups)
     armatures = [m.object for m in mesh_obj.modifiers if m.type == "ARMATURE"]
     assert len(armatures) == 1 and mesh_obj.parent == armatures[0]
     assert all(any(g.weight > 0 for g in v.groups) for v in mesh_obj.data.vertices)

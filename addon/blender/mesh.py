@@ -296,7 +296,49 @@ def rig_selected(mesh_obj, method="heat", test_poses=None, name="Articula Rig"):
         modifier = mesh_obj.modifiers.new("Armature", "ARMATURE")
         modifier.object = armature_obj
     report = {"before": before, "weights": weights_used, "heat_problem": heat_problem, **fit.report()}
+    helpers = _separate_helpers(mesh_obj, groups, u.body)
+    if helpers is not None:
+        report["helpers_object"] = helpers.name
     return armature_obj, fit, report
+
+
+def _separate_helpers(mesh_obj, groups, body):
+    """Move helper geometry (MakeHuman's helper-* proxies: tights, skirt, hair…, not on the body) into
+    its own hidden object that keeps its weights and modifier, so it follows the rig but is not
+    drawn over the body; None when there is none."""
+    helper = np.zeros(len(mesh_obj.data.vertices), bool)
+    for name, indices in groups.items():
+        if name.startswith(mesh_fit.HELPER_PREFIXES) and indices:
+            helper[np.asarray(indices, int)] = True
+    helper &= ~body
+    if not helper.any() or helper.all():
+        return None
+    helpers = mesh_obj.copy()
+    helpers.data = mesh_obj.data.copy()
+    helpers.name = helpers.data.name = f"{mesh_obj.name} helpers"
+    for collection in mesh_obj.users_collection:
+        collection.objects.link(helpers)
+    _delete_vertices(helpers.data, ~helper)
+    _delete_vertices(mesh_obj.data, helper)
+    helpers.hide_render = True
+    helpers.hide_set(True)
+    return helpers
+
+
+def _delete_vertices(data, doomed):
+    """Remove the vertices flagged in ``doomed`` (and their faces) from a mesh datablock; the
+    others keep their order, weights and attributes."""
+    import bmesh
+
+    bm = bmesh.new()
+    try:
+        bm.from_mesh(data)
+        bm.verts.ensure_lookup_table()
+        bmesh.ops.delete(bm, geom=[bm.verts[i] for i in np.flatnonzero(doomed)], context="VERTS")
+        bm.to_mesh(data)
+    finally:
+        bm.free()
+    data.update()
 
 
 def load_mesh_file(path, object_name=None):

@@ -29,7 +29,8 @@ def run(args, parser):
     commands.current_scene(fresh_unless_open=True)
     progress(f"reading {args.mesh}")
     body_obj, others = mesh.load_mesh_file(args.mesh, args.object)
-    progress(f"rigging {body_obj.name!r} ({len(body_obj.data.vertices)} vertices; left out: {others or 'nothing'})")
+    progress(f"rigging {body_obj.name!r} ({len(body_obj.data.vertices)} vertices"
+             + (f"; other objects left out: {', '.join(others)})" if others else ")"))
     with commands.rollback():
         armature_obj, fit, report = mesh.rig_selected(body_obj, method=args.weights, test_poses=check_poses())
     report["other_objects_left_out"] = others
@@ -50,5 +51,10 @@ def run(args, parser):
              f"{report['rest_pose']['larm']['pose']}/{report['rest_pose']['rarm']['pose']}; "
              f"{report['weights']} weights; check {'passed' if check['ok'] else 'FAILED'} "
              f"(worst tear ratio {max(check['tear_ratio']):.2f})")
+    parts = {}
+    for entry in report.get("left_out", []):
+        parts[entry["why"]] = parts.get(entry["why"], 0) + entry["vertices"]
+    if parts:
+        progress("left out of the body: " + ", ".join(f"{n} vertices of {why}" for why, n in parts.items()))
     progress(f"wrote {blend}, {out / 'fit.png'}, {out / 'poses.png'}, {out / 'rig.json'}")
     return 0 if check["ok"] else 1
