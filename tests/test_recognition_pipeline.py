@@ -6,6 +6,9 @@ import warnings
 
 import numpy as np
 import pytest
+from conftest import FIXTURES as TEST_FIXTURES
+from conftest import SHARED_DATA
+from test_recognition_classifiers import oscillators
 
 from addon.body import procedural
 from addon.body.errors import InputError
@@ -24,10 +27,6 @@ from addon.recognition.models import load_recogniser, save_recogniser
 from addon.recognition.timeline import merge_short_runs, recognise
 from addon.recognition.trajectory import TrajectoryMatchingClassifier
 from headless_runner.cli import main
-
-from conftest import FIXTURES as TEST_FIXTURES
-from conftest import SHARED_DATA
-from test_recognition_classifiers import oscillators
 
 MOCAP6 = SHARED_DATA / "mocap6" / "mocap6.mat"
 FIXTURES = TEST_FIXTURES / "recognition"
@@ -139,12 +138,13 @@ def test_runner_trains_and_recognises_procedural_actions(tmp_path, capsys):
 
 @pytest.mark.bpy
 def test_runner_reports_bad_input(tmp_path, capsys):
-    (tmp_path / "short.json").write_text(json.dumps([{"label": "walk", "start": 0, "end": 5},
-                                                     {"label": "wave", "start": 5, "end": 10}]))
+    (tmp_path / "short.json").write_text(json.dumps([{"label": "walk", "start": 0, "end": 2},
+                                                     {"label": "wave", "start": 2, "end": 10}]))
     np.savez(tmp_path / "short.npz", features=np.random.default_rng(0).random((10, 3)))
     status = main(["train-actions", str(tmp_path / "short.npz"), "--labels", str(tmp_path / "short.json"),
                    "--out", str(tmp_path / "m.npz")])
-    assert status == 2 and "needs at least" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert status == 2 and "short.npz, frames 0–1 (walk): the sequence has 2 frames" in err
     with pytest.raises(SystemExit):
         main(["train-actions", str(tmp_path / "short.npz"), "--out", str(tmp_path / "m.npz")])
 

@@ -63,9 +63,11 @@ def train_from_timeline(scene, obj, model_path, method="forest", spec=FeatureSpe
     labels = np.full(len(values), "", dtype=object)
     for iv in training_intervals(scene, obj, source):
         labels[max(iv.start, 0):min(iv.end, len(values))] = iv.label
-    segments, segment_labels = pipeline.training_segments([(values, labels.astype(str))])
+    segments, segment_labels, sources = pipeline.training_segments([(values, labels.astype(str))],
+                                                                   names=[f"{obj.name} in {scene.name}"])
     fps = scene.render.fps / scene.render.fps_base
-    classifier, settings = pipeline.train(segments, segment_labels, names, groups, method, spec, fps, **options)
+    classifier, settings = pipeline.train(segments, segment_labels, names, groups, method, spec, fps,
+                                          sources=sources, **options)
     save_recogniser(model_path, classifier, settings)
     return classifier, settings
 

@@ -41,10 +41,13 @@ class SequenceClassifier(ClassifierMixin, BaseEstimator):
         self.n_features_in_ = sequences[0].shape[1]
         return sequences, encoded
 
-    def _fit_embedder(self, sequences, names=None):
+    def _fit_embedder(self, sequences, names=None, sources=None):
+        """The common embedding of the training sequences; ``sources`` names each one in messages
+        (its file and frames; default "training sequence i")."""
         self.embedder_ = Embedder(self.m, self.max_delay, self.max_dim, self.adaptive_delays).fit(sequences, names)
-        for i, Z in enumerate(sequences):
-            self._check_length(Z, f"training sequence {i}")
+        sources = training_sources(sources, len(sequences))
+        for Z, source in zip(sequences, sources):
+            self._check_length(Z, source)
         return self.embedder_
 
     @property
@@ -100,6 +103,16 @@ class SequenceClassifier(ClassifierMixin, BaseEstimator):
     def _restore(self, settings, arrays):
         """Set what the subclass learned from :meth:`_fitted_state`'s output."""
         raise NotImplementedError
+
+
+def training_sources(sources, n):
+    """The names of n training sequences in messages: ``sources`` checked, or "training sequence i"."""
+    if sources is None:
+        return [f"training sequence {i}" for i in range(n)]
+    sources = [str(s) for s in sources]
+    if len(sources) != n:
+        raise InputError(f"{len(sources)} source names for {n} sequences", source="training data")
+    return sources
 
 
 def ragged(arrays):

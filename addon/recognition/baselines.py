@@ -10,7 +10,7 @@ import numpy as np
 from dtaidistance import dtw_ndim
 
 from ..body.errors import InputError
-from .base import SequenceClassifier, ragged, softmax, unragged
+from .base import SequenceClassifier, ragged, softmax, training_sources, unragged
 from .features import validate_sequences
 
 
@@ -24,8 +24,9 @@ class DTWNearestNeighbor(SequenceClassifier):
     def min_length(self):
         return 2
 
-    def fit(self, X, y):
+    def fit(self, X, y, sources=None):
         sequences, self.y_ = self._fit_input(X, y)
+        training_sources(sources, len(sequences))  # every template is long enough: only the names are checked
         stacked = np.concatenate(sequences)
         self.low_, span = stacked.min(0), np.ptp(stacked, axis=0)
         self.span_ = np.where(span > 0, span, 1.0)

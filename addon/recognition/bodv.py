@@ -53,14 +53,14 @@ class BagOfDelayVectorsClassifier(SequenceClassifier):
         self.max_delay, self.max_dim, self.adaptive_delays = max_delay, max_dim, adaptive_delays
         self.C, self.max_cluster_points, self.random_state = C, max_cluster_points, random_state
 
-    def fit(self, X, y):
+    def fit(self, X, y, sources=None):
         if self.clustering not in ("kmeans", "ward"):
             raise InputError(f"clustering must be 'kmeans' or 'ward' (got {self.clustering!r})",
                              source="BagOfDelayVectorsClassifier")
         if self.n_words < 2:
             raise InputError("n_words must be ≥ 2", source="BagOfDelayVectorsClassifier")
         sequences, self.y_ = self._fit_input(X, y)
-        self._fit_embedder(sequences)
+        self._fit_embedder(sequences, sources=sources)
         tensors = [self.embedder_.embed(Z) for Z in sequences]
         rng = np.random.default_rng(self.random_state)
         self.codebooks_ = []

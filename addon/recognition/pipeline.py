@@ -1,8 +1,10 @@
 """From files (or Blender) to trained recognisers and back: what the runner and the UI share.
 
 Inputs are motions — ``.bvh``/``.amc`` (retargeted onto the body model), ``.npz`` with ``poses``
-(``import-motion --poses``) or with a generic ``features`` T×Ξ array (any time series, e.g.
-silhouette features) — and per-frame labels (a JSON interval list or a text file with one
+(``import-motion --poses``) or with a generic ``features`` T×Ξ array (any time series; optional
+``names`` (Ξ,) and ``fps``) — or single-view silhouettes: a folder of mask images or a mask video
+(foreground > 127), reduced to the 11 shape features of §4.6.2 (:func:`silhouette_features`) —
+and per-frame labels (a JSON interval list or a text file with one
 label per frame).  Channels constant over the training data are dropped (their MI is
 undefined) and the kept names stored in the model, with the feature settings and the frame
 rate; at recognition time a motion at another rate is resampled to the model's.
@@ -17,8 +19,11 @@ from ..body.errors import InputError, quote, reading
 from ..body.fileio import load_npz
 from ..body.intervals import Interval, labels_from_intervals
 from .datasets import cut_segments
-from .features import FeatureSpec, pose_features
+from .features import FeatureSpec, pose_features, silhouette_features
 from .methods import make_classifier
+
+VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm")
+SILHOUETTE_FPS = 25.0  # silhouette folders have no frame rate of their own (Weizmann's)
 
 
 def poses_features(poses, skeleton, spec, bone_lengths=None):
@@ -33,6 +38,10 @@ def motion_features(path, skeleton_path=None, spec=FeatureSpec(), fps=None):
 
     path = Path(path)
     suffix = path.suffix.lower()
+    if not path.exists():
+        raise InputError("no such file or folder", source=path)
+    if is_silhouette_input(path):
+        return (*silhouette_file_features(path), float(fps or SILHOUETTE_FPS))
     if suffix == ".npz":
         contents = load_npz(path)
         with reading(path):
@@ -44,7 +53,26 @@ def motion_features(path, skeleton_path=None, spec=FeatureSpec(), fps=None):
         options = {"fps": fps} if fps and suffix == ".amc" else {}
         result = retarget(read_motion(path, skeleton_path=skeleton_path, **options), default_skeleton())
         return (*poses_features(result.poses, result.skeleton, spec, result.bone_lengths), float(result.fps))
-    raise InputError(f"unknown motion type {path.suffix!r} (expected .npz, .bvh or .amc)", source=path)
+    raise InputError(f"unknown motion type {path.suffix!r} (expected .npz, .bvh, .amc, a silhouette folder or "
+                     f"a mask video {'/'.join(VIDEO_SUFFIXES)})", source=path)
+
+
+def is_silhouette_input(path):
+    """Whether ``path`` is a silhouette folder or a mask video (by its kind, not its contents)."""
+    path = Path(path)
+    return path.is_dir() or path.suffix.lower() in VIDEO_SUFFIXES
+
+
+def silhouette_file_features(path):
+    """(values T×11, names, groups) of the silhouettes in a mask folder or video (§4.6.2)."""
+    from ..tracking.observations import read_silhouettes
+
+    masks = read_silhouettes(path)
+    try:
+        features = silhouette_features(masks)
+    except InputError as error:
+        raise InputError(error.problem, source=path) from None
+    return features.values, features.names, features.groups
 
 
 def _archive_features(contents, path, spec, fps):
@@ -108,17 +136,24 @@ def resample(values, fps, target_fps):
     return np.column_stack([np.interp(new_t, t, values[:, k]) for k in range(values.shape[1])])
 
 
-def training_segments(takes, min_frames=2):
-    """Cut (values, per-frame labels) takes into labelled segments (unlabelled '' frames skipped)."""
-    segments, labels = [], []
-    for values, frame_labels in takes:
-        seg, lab, _ = cut_segments(values, np.asarray(frame_labels), min_frames)
-        keep = lab != ""
-        segments += [s for s, k in zip(seg, keep) if k]
-        labels += list(lab[keep])
+def training_segments(takes, min_frames=2, names=None):
+    """Cut (values, per-frame labels) takes into labelled segments (unlabelled '' frames skipped).
+
+    Returns ``(segments, labels, sources)``: each segment's source reads "<take name>, frames a–b"
+    (``names``: one per take, e.g. its file; default "take i").
+    """
+    segments, labels, sources = [], [], []
+    for i, (values, frame_labels) in enumerate(takes):
+        seg, lab, starts = cut_segments(values, np.asarray(frame_labels), min_frames)
+        take = names[i] if names is not None else f"take {i}"
+        for s, label, start in zip(seg, lab, starts):
+            if label != "":
+                segments.append(s)
+                labels.append(label)
+                sources.append(f"{take}, frames {start}–{start + len(s) - 1} ({label})")
     if not segments:
         raise InputError("no labelled segments to train on", source="training data")
-    return segments, np.array(labels)
+    return segments, np.array(labels), sources
 
 
 def informative_channels(segments, names):
@@ -130,8 +165,9 @@ def informative_channels(segments, names):
     return keep
 
 
-def train(segments, labels, names, groups, method="forest", spec=None, fps=30.0, **options):
-    """Train a recogniser on labelled segments; returns ``(classifier, feature settings)``."""
+def train(segments, labels, names, groups, method="forest", spec=None, fps=30.0, sources=None, **options):
+    """Train a recogniser on labelled segments (``sources``: their names in messages, see
+    :func:`training_segments`); returns ``(classifier, feature settings)``."""
     keep = informative_channels(segments, names)
     kept_groups, column = [], 0
     for width in groups:
@@ -141,7 +177,7 @@ def train(segments, labels, names, groups, method="forest", spec=None, fps=30.0,
             keep[column:column + width] = False
         column += width
     classifier = make_classifier(method, groups=tuple(kept_groups) if 3 in kept_groups else None, **options)
-    classifier.fit([s[:, keep] for s in segments], labels)
+    classifier.fit([s[:, keep] for s in segments], labels, sources=sources)
     settings = {"spec": None if spec is None else spec.to_dict(), "names": [n for n, k in zip(names, keep) if k],
                 "all_names": list(names), "fps": float(fps), "window": int(np.median([len(s) for s in segments])),
                 "method": method}

@@ -18,11 +18,8 @@ from .forest import PhaseSpaceForest
 def frame_probabilities(classifier, Z, window=None, stride=None):
     """T×C per-frame class probabilities of one sequence (columns in ``classifier.classes_`` order)."""
     Z = validate_sequences([Z], source="timeline")[0]
-    if isinstance(classifier, PhaseSpaceForest):
-        if len(Z) < classifier.min_length:
-            raise InputError(f"the sequence has {len(Z)} frames; the forest needs at least {classifier.min_length}",
-                             source="timeline")
-        return classifier.frame_proba(Z)
+    if isinstance(classifier, PhaseSpaceForest):  # pads a sequence shorter than its patch
+        return classifier.frame_proba(Z, "timeline")
     if window is None:
         raise InputError("whole-sequence classifiers need a window length (frames)", source="timeline")
     window = int(max(window, classifier.min_length))

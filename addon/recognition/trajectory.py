@@ -148,14 +148,14 @@ class TrajectoryMatchingClassifier(SequenceClassifier):
             return dtw_distances(tests, self.templates_, self.dtw_window, same)
         return portrait_distances(tests, self.templates_, self.delta, self.periodic, symmetric_same=same)
 
-    def fit(self, X, y):
+    def fit(self, X, y, sources=None):
         if self.approach not in ("svm", "weighted"):
             raise InputError(f"approach must be 'svm' or 'weighted' (got {self.approach!r})",
                              source="TrajectoryMatchingClassifier")
         if self.delta < 1:
             raise InputError("delta must be ≥ 1", source="TrajectoryMatchingClassifier")
         sequences, self.y_ = self._fit_input(X, y)
-        self._fit_embedder(sequences)
+        self._fit_embedder(sequences, sources=sources)
         self.templates_ = self._templates(sequences)
         E = self._distances(self.templates_, same=True)
         Q = len(sequences)

@@ -1,30 +1,57 @@
 """Runner commands ``train-actions`` and ``recognize`` (thesis ch. 4 action recognition).
 
-``train-actions`` reads labelled motions (motion files with label files, or the mocap6 MAT
-file), cuts the labelled segments and trains one recogniser into a safe model file;
+``train-actions`` reads labelled motions (motion files, silhouette folders or mask videos, or
+generic feature archives, each with a label file; or the mocap6 MAT file), cuts the labelled
+segments and trains one recogniser into a safe model file;
 ``recognize`` labels an unsegmented motion with intervals (JSON), and — with ``--blend`` —
 imports it on an armature with the intervals as timeline markers and NLA strips.
 """
 
+import argparse
 import json
 import time
 from pathlib import Path
 
 from headless_runner.arguments import OutputFile
 
+INPUTS = """inputs:
+  .bvh, .amc (with --asf)   motion capture, retargeted onto the body model; features from --features
+  .npz with 'poses'         an Articula pose archive (import-motion --poses, track's track.npz)
+  .npz with 'features'      any T×Ξ time series: 'features' (T×Ξ floats), optional 'names' (Ξ strings)
+                            and 'fps' (default 30)
+  a folder of mask images   single-view silhouettes (foreground > 127, name order = frame order), or a
+  or a mask video           mask video (.mp4/.avi/.mov/.mkv/.webm): the 11 shape features of thesis
+                            §4.6.2 (quadrant widths and heights around the centroid, width, height,
+                            medial height); --fps gives their frame rate (default 25)
+"""
+TRAIN_HELP = INPUTS + """
+label files (--labels, one per input, frames counted from 0 at the input's own rate):
+  .json   [{"label": "walk", "start": 0, "end": 40}, ...]   end exclusive; frames outside every
+          interval are unlabelled; a synth take's ground_truth.json (its "segments") also works
+  other   plain text, one label per frame, whitespace-separated (as many as the input has frames)
+Every run of one label is one training example; unlabelled frames are skipped.
+"""
+RECOGNIZE_HELP = INPUTS + """
+The input must give the model's channels (a silhouette model needs silhouettes, a pose model poses).
+"""
+
 
 def register(subparsers):
     from addon.recognition.features import KINDS
     from addon.recognition.methods import METHODS
 
-    train = subparsers.add_parser("train-actions", help="labelled motions → an action recogniser model (.npz)")
+    train = subparsers.add_parser(
+        "train-actions", help="labelled motions → an action recogniser model (.npz)", description=TRAIN_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     train.add_argument("motions", type=Path, nargs="+",
-                       help=".bvh/.amc/.npz motions (each with a --labels file), or one mocap6-style .mat")
+                       help="inputs, each with a --labels file: .bvh/.amc/.npz motions, silhouette folders (mask "
+                            "images) or mask videos, feature .npz archives; or one mocap6-style .mat")
     train.add_argument("--labels", type=Path, nargs="*", default=[],
-                       help="per motion: a JSON interval list [{label,start,end}], a synth ground_truth.json, "
-                            "or a text file of frame labels")
+                       help="per input, in order: a JSON interval list [{label,start,end}], a synth "
+                            "ground_truth.json, or a text file of frame labels (see below)")
     train.add_argument("--asf", type=Path, help="the ASF skeleton of .amc motions")
-    train.add_argument("--fps", type=float, help="frame rate of .amc motions (default 120)")
+    train.add_argument("--fps", type=float, help="frame rate of .amc motions (default 120) and of silhouette "
+                                                 "folders and videos (default 25)")
     train.add_argument("--method", choices=METHODS, default="forest")
     train.add_argument("--features", default="angles,tilt,height", help=f"comma list of {', '.join(KINDS)}")
     train.add_argument("--joints", help="comma list of joints (default: all)")
@@ -39,11 +66,14 @@ def register(subparsers):
     train.add_argument("--out", type=OutputFile, required=True, help="the model file to write (.npz)")
     train.set_defaults(handler=_train, command_parser=train)
 
-    rec = subparsers.add_parser("recognize", help="label an unsegmented motion with a trained recogniser")
+    rec = subparsers.add_parser("recognize", help="label an unsegmented motion with a trained recogniser",
+                                description=RECOGNIZE_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
     rec.add_argument("model", type=Path)
-    rec.add_argument("motion", type=Path, help=".bvh/.amc/.npz motion")
+    rec.add_argument("motion", type=Path, help=".bvh/.amc/.npz motion, silhouette folder or mask video, or "
+                                               "feature .npz (the kind the model was trained on)")
     rec.add_argument("--asf", type=Path, help="the ASF skeleton of an .amc motion")
-    rec.add_argument("--fps", type=float, help="frame rate of an .amc motion (default 120)")
+    rec.add_argument("--fps", type=float, help="frame rate of an .amc motion (default 120) or of a silhouette "
+                                               "folder or video (default 25)")
     rec.add_argument("--min-seconds", type=float, default=0.5, help="shortest interval kept (default 0.5 s)")
     rec.add_argument("--out", type=OutputFile, required=True, help="intervals as JSON")
     rec.add_argument("--frames", type=OutputFile, help="also write per-frame class probabilities (.csv)")
@@ -74,12 +104,17 @@ def _train(args, parser):
     if len(args.motions) == 1 and args.motions[0].suffix.lower() == ".mat":
         segments, labels, _ = mocap6_segments(args.motions[0])
         names = load_mocap6(args.motions[0])["channels"]
-        groups, fps, spec = [1] * len(names), 10.0, None
+        groups, fps, spec, sources = [1] * len(names), 10.0, None, None
         progress(f"read {len(segments)} labelled segments of {len(set(labels))} actions from {args.motions[0]}")
     else:
         if len(args.labels) != len(args.motions):
             parser.error(f"give one --labels file per motion ({len(args.motions)} motions, {len(args.labels)} labels)")
         takes, names, groups, fps = [], None, None, None
+        silhouettes = [pipeline.is_silhouette_input(motion) for motion in args.motions]
+        if any(silhouettes) and not all(silhouettes):
+            parser.error("give either silhouette folders/videos or motions, not both")
+        if all(silhouettes):
+            spec = None
         for motion, label_path in zip(args.motions, args.labels):
             progress(f"reading {motion}")
             values, take_names, take_groups, take_fps = pipeline.motion_features(motion, args.asf, spec, args.fps)
@@ -90,14 +125,14 @@ def _train(args, parser):
             else:
                 values = pipeline.resample(values, take_fps, fps)
             takes.append((values, pipeline.read_frame_labels(label_path, len(values))))
-        segments, labels = pipeline.training_segments(takes)
+        segments, labels, sources = pipeline.training_segments(takes, names=[str(m) for m in args.motions])
         progress(f"{len(segments)} labelled segments of {len(set(labels))} actions, {len(names)} channels at {fps:g} fps")
     start = time.perf_counter()
     progress(f"training {args.method}")
     classifier, settings = pipeline.train(segments, labels, names, groups, args.method, spec, fps, m=args.m,
                                           max_delay=args.max_delay, trees=args.trees, depth=args.depth,
                                           patch_length=args.patch, words=args.words, delta=args.delta,
-                                          seed=args.seed)
+                                          seed=args.seed, sources=sources)
     seconds = time.perf_counter() - start
     dropped = sorted(set(names) - set(settings["names"]))
     if dropped:
@@ -121,6 +156,8 @@ def _recognize(args, parser):
     from addon.recognition.timeline import recognise
     from headless_runner.cli import progress
 
+    if args.blend and pipeline.is_silhouette_input(args.motion):
+        parser.error("--blend shows a motion on an armature; silhouettes have none")
     classifier, settings = load_recogniser(args.model)
     spec = FeatureSpec.from_dict(settings["spec"]) if settings.get("spec") else FeatureSpec()
     progress(f"reading {args.motion}")

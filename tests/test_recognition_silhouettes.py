@@ -1,0 +1,149 @@
+"""Short sequences, orientation-aware tests, silhouette input from the CLI, the rendered silhouette set."""
+
+import json
+import warnings
+
+import cv2
+import numpy as np
+import pytest
+from test_recognition_classifiers import oscillators
+
+from addon.body.errors import InputError
+from addon.recognition.forest import ORIENTED, PhaseSpaceForest, swept_areas
+from addon.recognition.models import load_recogniser, save_recogniser
+from addon.recognition.pipeline import training_segments
+from addon.recognition.timeline import recognise
+from headless_runner.cli import main
+
+
+@pytest.mark.parametrize("frames", [10, 11, 14, 20])
+def test_forest_shrinks_to_the_shortest_sequence_and_records_it(frames, tmp_path):
+    X, y = oscillators(n_per_class=4, seed=3)
+    short = [Z[:frames] for Z in X]
+    forest = PhaseSpaceForest(n_trees=3, patch_length=15, m=4, random_state=0)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        forest.fit(short, y, sources=[f"take.npz, frames 0–{frames - 1}"] * len(short))
+    assert (forest.embedder_.m_ - 1) * int(forest.embedder_.delays_.max()) + forest.patch_length_ <= frames
+    message = " ".join(str(w.message) for w in caught)
+    assert f"take.npz, frames 0–{frames - 1} has {frames} frames" in message and f"L={forest.patch_length_}" in message
+    for length in (3, 10, frames, 60):  # shorter test sequences than the patch are padded, never refused
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            assert forest.frame_proba(X[0][:length]).shape == (length, 4)
+            assert forest.predict([X[0][:length]])[0] in forest.classes_
+    path = save_recogniser(tmp_path / "short.npz", forest)
+    loaded, _ = load_recogniser(path)
+    assert loaded.patch_length_ == forest.patch_length_ and loaded.embedder_.m_ == forest.embedder_.m_
+    np.testing.assert_allclose(loaded.frame_proba(X[1]), forest.frame_proba(X[1]))
+
+
+def test_too_short_training_segments_are_named_by_file_and_frames():
+    values = np.random.default_rng(0).random((12, 3))
+    labels = np.array(["walk"] * 2 + ["wave"] * 10)
+    segments, seg_labels, sources = training_segments([(values, labels)], names=["take.npz"])
+    assert sources == ["take.npz, frames 0–1 (walk)", "take.npz, frames 2–11 (wave)"]
+    with pytest.raises(InputError, match=r"take.npz, frames 0–1 \(walk\): the sequence has 2 frames"):
+        PhaseSpaceForest(n_trees=2).fit(segments, seg_labels, sources=sources)
+
+
+def test_swept_area_is_the_signed_loop_area():
+    t = np.linspace(0, 2 * np.pi, 65)
+    x, y = np.cos(t), np.sin(t)  # counter-clockwise unit circle
+    loop = np.stack([x, y], -1)[None]  # 1×L×2
+    area = swept_areas(loop[:, :, :1], loop[:, :, 1:], np.array([0]), np.array([64]))
+    assert area[0, 0] == pytest.approx(np.pi, rel=0.01)
+    reverse = swept_areas(loop[:, ::-1, :1], loop[:, ::-1, 1:], np.array([0]), np.array([64]))
+    assert reverse[0, 0] == pytest.approx(-np.pi, rel=0.01)
+    half = swept_areas(loop[:, :, :1], loop[:, :, 1:], np.array([0]), np.array([32]))  # half disc
+    assert half[0, 0] == pytest.approx(np.pi / 2, rel=0.01)
+
+
+def _loops(n, seed, clockwise):
+    """Noisy two-channel loops of any phase and tempo, drawn one way round, with three distractors."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        T = int(rng.integers(40, 70))
+        phase = 2 * np.pi * 0.05 * rng.uniform(0.8, 1.2) * np.arange(T) + rng.uniform(0, 2 * np.pi)
+        sign = -1.0 if clockwise else 1.0
+        Z = np.column_stack([np.cos(phase), sign * np.sin(phase), rng.standard_normal((T, 3))])
+        out.append(Z + 0.1 * rng.standard_normal(Z.shape))
+    return out
+
+
+def test_area_tests_tell_a_loop_from_its_reverse():
+    X = _loops(12, 0, False) + _loops(12, 1, True)
+    y = np.array(["ccw"] * 12 + ["cw"] * 12)
+    tests = _loops(10, 2, False) + _loops(10, 3, True)
+    truth = np.array(["ccw"] * 10 + ["cw"] * 10)
+    forest = PhaseSpaceForest(n_trees=10, patch_length=9, m=2, modes=ORIENTED, random_state=0).fit(X, y)
+    assert np.mean(forest.predict(tests) == truth) >= 0.9
+    assert forest.selection_counts()["modes"]["area"] > 0
+
+
+def _mask_folder(folder, kind, frames, rng):
+    """A stick figure in 48×40 PNG masks: ``raise`` lifts and lowers an arm, ``squat`` bends down."""
+    folder.mkdir(parents=True)
+    phase = 2 * np.pi * np.arange(frames) / rng.uniform(14, 20) + rng.uniform(0, 2 * np.pi)
+    for t in range(frames):
+        image = np.zeros((48, 40), np.uint8)
+        top = 6 + (round(6 * (1 + np.sin(phase[t]))) if kind == "squat" else 0)
+        cv2.rectangle(image, (17, top), (23, 44), 255, -1)
+        if kind == "raise":
+            angle = 0.9 * np.sin(phase[t])
+            cv2.line(image, (20, 16), (int(20 + 14 * np.cos(angle)), int(16 - 14 * np.sin(angle))), 255, 3)
+        cv2.imwrite(str(folder / f"{t:04d}.png"), image)
+
+
+def test_runner_trains_and_recognises_silhouette_folders(tmp_path, capsys):
+    rng = np.random.default_rng(0)
+    inputs, labels = [], []
+    for i, kind in enumerate(["raise", "squat"] * 3):
+        _mask_folder(tmp_path / f"take{i}", kind, 40, rng)
+        (tmp_path / f"take{i}.json").write_text(json.dumps([{"label": kind, "start": 0, "end": 40}]))
+        inputs.append(str(tmp_path / f"take{i}"))
+        labels.append(str(tmp_path / f"take{i}.json"))
+    model = tmp_path / "silhouettes.npz"
+    assert main(["train-actions", *inputs, "--labels", *labels, "--trees", "5", "--patch", "9",
+                 "--out", str(model)]) == 0
+    assert "6 labelled segments of 2 actions, 11 channels at 25 fps" in capsys.readouterr().out
+    for kind in ("raise", "squat"):
+        _mask_folder(tmp_path / f"test_{kind}", kind, 50, rng)
+        result = tmp_path / f"{kind}.json"
+        assert main(["recognize", str(model), str(tmp_path / f"test_{kind}"), "--out", str(result)]) == 0
+        intervals = json.loads(result.read_text())["intervals"]
+        covered = sum(iv["end"] - iv["start"] for iv in intervals if iv["label"] == kind)
+        assert covered >= 0.8 * 50
+    _, _ = load_recogniser(model)
+    assert main(["recognize", str(model), str(tmp_path / "absent"), "--out", str(tmp_path / "x.json")]) == 2
+    assert "absent: no such file or folder" in capsys.readouterr().err
+
+
+def test_runner_help_documents_inputs_and_label_files(capsys):
+    with pytest.raises(SystemExit):
+        main(["train-actions", "--help"])
+    text = capsys.readouterr().out
+    assert "a folder of mask images" in text and "'features'" in text and '"label": "walk"' in text
+
+
+def test_forest_timeline_on_a_short_take():
+    X, y = oscillators(n_per_class=4, seed=5)
+    forest = PhaseSpaceForest(n_trees=3, patch_length=15, random_state=0).fit(X, y)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        intervals, proba = recognise(forest, X[0][:10])
+    assert proba.shape == (10, 4) and sum(iv.end - iv.start for iv in intervals) == 10
+
+
+@pytest.mark.slow
+def test_rendered_silhouette_set_has_its_classes_and_subjects():
+    from addon.recognition.silhouette_set import silhouette_action_set
+
+    try:
+        features, labels, groups = silhouette_action_set(subjects=2, takes=1, classes=("wave1", "circle_cw"))
+    except InputError as error:  # no headless OpenGL here
+        pytest.skip(str(error))
+    assert [f.shape[1] for f in features] == [11] * 4 and min(len(f) for f in features) >= 28
+    assert labels.tolist() == ["wave1", "circle_cw"] * 2 and groups.tolist() == [0, 0, 1, 1]
+    assert not np.allclose(features[0][:28], features[2][:28])  # two subjects, two manners
