@@ -141,6 +141,7 @@ from addon.recognition.datasets import (
     mocap6_segments,
     procedural_action_set,
 )
+from addon.recognition.base import ragged, unragged
 from addon.recognition.embedding import Embedder
 from addon.recognition.evaluation import (
     accuracy_vs_dimension,
@@ -151,7 +152,7 @@ from addon.recognition.evaluation import (
     plot_curve,
 )
 from addon.recognition.features import FeatureSpec, pose_features
-from addon.recognition.forest import PhaseSpaceForest
+from addon.recognition.forest import ORIENTED, PhaseSpaceForest
 from addon.recognition.pipeline import informative_channels
 from addon.recognition.trajectory import TrajectoryMatchingClassifier
 
@@ -172,21 +173,68 @@ def synthetic_set(subjects=5):
     return [v[:, keep] for v in values], labels, groups, [n for n, k in zip(features[0].names, keep) if k]
 
 
-SETS = {"mocap6": mocap6_set, "synthetic": synthetic_set}
+CACHE = Path(__file__).resolve().parents[1] / "bench_out" / "cache"
+
+
+def rendered_silhouettes(seed):
+    """:func:`addon.recognition.silhouette_set.silhouette_action_set` (9 subjects × 12 classes × 2
+    takes), rendered once per seed and cached in ``bench_out/cache``."""
+    from addon.recognition.silhouette_set import silhouette_action_set
+
+    path = CACHE / f"silhouettes_seed{seed}.npz"
+    if not path.exists():
+        features, labels, groups = silhouette_action_set(seed=seed)
+        flat, lengths = ragged(features)
+        CACHE.mkdir(parents=True, exist_ok=True)
+        np.savez(path, flat=flat, lengths=lengths, labels=labels, groups=groups)
+    with np.load(path) as data:
+        return unragged(data["flat"], data["lengths"]), data["labels"], data["groups"]
+
+
+def silhouettes_set():
+    sequences, labels, groups = rendered_silhouettes(seed=0)
+    from addon.recognition.features import SILHOUETTE_NAMES
+
+    return sequences, labels, groups, list(SILHOUETTE_NAMES)
+
+
+SETS = {"mocap6": mocap6_set, "synthetic": synthetic_set, "silhouettes": silhouettes_set}
+# The thesis' Weizmann forest (§4.6.2): 10 trees of depth 8, 5-frame patches, m = 4, scalar and embedded tests.
+THESIS_WEIZMANN = {"n_trees": 10, "max_depth": 8, "patch_length": 5, "m": 4, "modes": ("scalar", "embedded")}
+_T = THESIS_WEIZMANN
+# chosen on the development subjects (ABLATION): L = 15, the area tests and the mean vote
+SILHOUETTE_FOREST = {**_T, "patch_length": 15, "modes": ORIENTED, "vote": "mean"}
+ABLATION = {
+    "thesis §4.6.2 (10 trees, D = 8, L = 5, m = 4)": _T,
+    "L = 15": {**_T, "patch_length": 15},
+    "L = 25": {**_T, "patch_length": 25},
+    "L = 15, per-sequence scaling": {**_T, "patch_length": 15, "sequence_scaling": True},
+    "L = 15, mean vote": {**_T, "patch_length": 15, "vote": "mean"},
+    "L = 15, origin tests": {**_T, "patch_length": 15, "origin": True},
+    "L = 15, area tests": {**_T, "patch_length": 15, "modes": ORIENTED},
+    "L = 15, area tests, mean vote": {**_T, "patch_length": 15, "modes": ORIENTED, "vote": "mean"},
+}
 # Forest settings per set (the module docstring says how each was chosen).
-FOREST = {"mocap6": {"patch_length": 9, "max_delay": 2}, "synthetic": {"patch_length": 15, "m": 3, "n_tests": 500}}
+FOREST = {"mocap6": {"patch_length": 9, "max_delay": 2}, "synthetic": {"patch_length": 15, "m": 3, "n_tests": 500},
+          "silhouettes": SILHOUETTE_FOREST}
 
 
 def methods(set_name):
-    """Per-set settings: mocap6 at 10 fps has segments of 17 frames, hence L = 9, τ ≤ 2 and δ = 5.
+    """Per-set settings: mocap6 at 10 fps has segments of 17 frames, hence L = 9, τ ≤ 2 and δ = 5;
+    the silhouettes take the thesis' δ = 5 (§4.6.2).
 
     The m = 1 variant of the forest is the same forest with the input space only.
     """
     forest = FOREST[set_name]
-    delta = 5 if set_name == "mocap6" else 10
-    return {
+    delta = 10 if set_name == "synthetic" else 5
+    chosen = {
         "forest": PhaseSpaceForest(random_state=0, **forest),
         "forest m=1": PhaseSpaceForest(random_state=0, **{**forest, "m": 1}),
+    }
+    if set_name == "silhouettes":
+        chosen["forest thesis §4.6.2"] = PhaseSpaceForest(random_state=0, **THESIS_WEIZMANN)
+    return {
+        **chosen,
         "trajectory svm": TrajectoryMatchingClassifier("svm", delta=delta),
         "trajectory weighted": TrajectoryMatchingClassifier("weighted", delta=delta),
         "trajectory m=1 (DTW)": TrajectoryMatchingClassifier("svm", m=1),
@@ -194,6 +242,35 @@ def methods(set_name):
         "bodv ward": BagOfDelayVectorsClassifier(clustering="ward", random_state=0),
         "dtw-1nn": DTWNearestNeighbor(),
     }
+
+
+def reversed_pair_accuracy(result):
+    """Share of each reversed pair's takes given their own class (chance 0.5 between the two)."""
+    from addon.recognition.silhouette_set import REVERSED_PAIRS
+
+    classes, confusion = list(result["classes"]), result["confusion"]
+    out = {}
+    for a, b in REVERSED_PAIRS:
+        i, j = classes.index(a), classes.index(b)
+        out[f"{a}/{b}"] = float((confusion[i, i] + confusion[j, j]) / (confusion[i].sum() + confusion[j].sum()))
+    return out
+
+
+def ablation(out):
+    """The forest's settings on the development set (seed 1: nine other subjects, three folds of
+    three subjects), each row one change from the thesis' settings or from the row it names."""
+    sequences, labels, groups = rendered_silhouettes(seed=1)
+    folds = groups % 3
+    rows = {}
+    print(f"== ablation on the development silhouettes: {len(sequences)} sequences, 3 subject folds", flush=True)
+    for name, settings in ABLATION.items():
+        r = evaluate(PhaseSpaceForest(random_state=0, **settings), sequences, labels, leave_one_group_out(folds))
+        rows[name] = {"class_average": r["class_average"], "reversed": reversed_pair_accuracy(r),
+                      "cpu_ms_per_frame": r["cpu_ms_per_frame"]}
+        pairs = "  ".join(f"{v:.2f}" for v in rows[name]["reversed"].values())
+        print(f"{name:44s} class-avg {r['class_average']:.3f}  reversed pairs {pairs}  "
+              f"test {r['cpu_ms_per_frame']:.3f} cpu ms/frame", flush=True)
+    return rows
 
 
 def run(set_name, chosen, out, curves, seeds=1):
@@ -207,18 +284,25 @@ def run(set_name, chosen, out, curves, seeds=1):
         r = evaluate(model, sequences, labels, leave_one_group_out(groups))
         results[name] = {k: r[k] for k in ("overall", "class_average", "train_seconds", "train_cpu_seconds",
                                            "ms_per_frame", "cpu_ms_per_frame")}
-        print(f"{name:22s} overall {r['overall']:.3f}  class-avg {r['class_average']:.3f}  "
+        pairs = ""
+        if set_name == "silhouettes":
+            results[name]["reversed"] = reversed_pair_accuracy(r)
+            pairs = "  reversed " + " ".join(f"{v:.2f}" for v in results[name]["reversed"].values())
+        print(f"{name:22s} overall {r['overall']:.3f}  class-avg {r['class_average']:.3f}{pairs}  "
               f"train {r['train_seconds']:6.2f} s (cpu {r['train_cpu_seconds']:6.2f})  "
               f"test {r['ms_per_frame']:.3f} ms/frame (cpu {r['cpu_ms_per_frame']:.3f})", flush=True)
         if name == "forest":
             plot_confusion(out / f"{set_name}_forest_confusion.png", r["confusion"], r["classes"])
         if name.startswith("forest") and seeds > 1:
             reseeded = (PhaseSpaceForest(**{**model.get_params(), "random_state": seed}) for seed in range(1, seeds))
-            overall = [r["overall"]] + [evaluate(forest, sequences, labels, leave_one_group_out(groups))["overall"]
-                                        for forest in reseeded]
-            results[name]["overall_per_seed"] = overall
-            print(f"{name:22s} overall over random_state 0–{seeds - 1}: {np.mean(overall):.3f} ± "
-                  f"{np.std(overall, ddof=1):.3f}  {[round(a, 3) for a in overall]}", flush=True)
+            runs = [r] + [evaluate(forest, sequences, labels, leave_one_group_out(groups)) for forest in reseeded]
+            for key in ("overall", "class_average"):
+                values = [run_[key] for run_ in runs]
+                results[name][f"{key}_per_seed"] = values
+                print(f"{name:22s} {key} over random_state 0–{seeds - 1}: {np.mean(values):.3f} ± "
+                      f"{np.std(values, ddof=1):.3f}  {[round(a, 3) for a in values]}", flush=True)
+            if set_name == "silhouettes":
+                results[name]["reversed_per_seed"] = [reversed_pair_accuracy(run_) for run_ in runs]
     forest = methods(set_name)["forest"].fit(sequences, labels)
     cao = Embedder(max_delay=forest.max_delay, max_dim=forest.max_dim).fit(sequences)  # E1 also where m is fixed
     e1 = cao.e1_
@@ -248,12 +332,16 @@ def main():
     parser.add_argument("--methods", nargs="*", help="subset: forest, trajectory, bodv, dtw-1nn, or full names")
     parser.add_argument("--curves", action="store_true", help="also forest accuracy vs m = 1 … 5 (slow)")
     parser.add_argument("--seeds", type=int, default=1,
-                        help="also the forests' overall accuracy over random_state 0 … N − 1 (mean ± sd)")
+                        help="also the forests' accuracies over random_state 0 … N − 1 (mean ± sd)")
+    parser.add_argument("--ablation", action="store_true",
+                        help="also the forest's ablation table on the development silhouettes (seed 1)")
     parser.add_argument("--out", type=Path, default=Path("bench_out/recognition"))
     args = parser.parse_args()
     warnings.filterwarnings("ignore", message="classes with a single training example")
     args.out.mkdir(parents=True, exist_ok=True)
     report = {}
+    if args.ablation:
+        report["ablation"] = ablation(args.out)
     for set_name in args.sets:
         if set_name == "mocap6" and not MOCAP6.exists():
             print(f"skipping mocap6: {MOCAP6} is absent")

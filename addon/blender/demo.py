@@ -41,7 +41,8 @@ DEMO_PRESET, DEMO_EVALUATIONS = "HPF", 600
 # twists silhouettes barely constrain (forest, 150-frame demo take: ≈0.5 of the frames right vs ≈0.3).
 RECOGNITION_FEATURES = FeatureSpec(("positions",), ("head_top", "lelbow", "relbow", "lwrist", "rwrist", "lknee",
                                                     "rknee", "lankle", "rankle"))
-RECOGNISER = {"method": "forest", "trees": 10, "patch_length": 9}
+# trained on the clean take and 4 copies with tracker-like noise (pipeline.tracker_like_copies)
+RECOGNISER = {"method": "forest", "trees": 10, "patch_length": 9, "augment": 4}
 # the demo's actions last about a second: behaviours down to half a second (the default keeps 2 s)
 SEGMENTATION = SegmentationSettings(min_behaviour_s=0.5)
 MIN_FRAMES = 60
@@ -135,7 +136,8 @@ def run_demo(out, frames=150, n_cameras=4, width=640, height=480, seed=0, previe
     with _window_scene(training):  # frame changes animate the window's scene only
         classifier, _ = recognition.train_from_timeline(training, trainee, model, RECOGNISER["method"],
                                                         RECOGNITION_FEATURES, trees=RECOGNISER["trees"],
-                                                        patch_length=RECOGNISER["patch_length"])
+                                                        patch_length=RECOGNISER["patch_length"],
+                                                        augment=RECOGNISER["augment"])
     stage("training", began)
     report(f"recognising {', '.join(map(str, classifier.classes_))} on the tracked motion")
     began = time.perf_counter()

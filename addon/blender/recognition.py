@@ -57,17 +57,27 @@ def training_intervals(scene, obj, source="markers", prefix=MARKER_PREFIX, track
 
 
 def train_from_timeline(scene, obj, model_path, method="forest", spec=FeatureSpec(), source="markers",
-                        progress=None, **options):
-    """Train a recogniser from the armature's motion and its labelled intervals; writes ``model_path``."""
-    values, names, groups = armature_features(obj, scene, spec, progress=progress)
-    labels = np.full(len(values), "", dtype=object)
+                        progress=None, augment=0, seed=0, **options):
+    """Train a recogniser from the armature's motion and its labelled intervals; writes ``model_path``.
+
+    ``augment``: also train on that many copies of the motion with tracker-like noise
+    (:func:`~addon.recognition.pipeline.tracker_like_copies`), so that the model labels tracked motion.
+    """
+    skeleton, lengths = body_model_from_armature(obj)
+    poses = armature_poses(obj, scene, progress=progress)
+    labels = np.full(len(poses), "", dtype=object)
     for iv in training_intervals(scene, obj, source):
-        labels[max(iv.start, 0):min(iv.end, len(values))] = iv.label
-    segments, segment_labels, sources = pipeline.training_segments([(values, labels.astype(str))],
-                                                                   names=[f"{obj.name} in {scene.name}"])
+        labels[max(iv.start, 0):min(iv.end, len(poses))] = iv.label
     fps = scene.render.fps / scene.render.fps_base
+    takes, names, groups = [], None, None
+    for take, take_labels in pipeline.tracker_like_copies(poses, labels.astype(str), fps, augment, seed):
+        values, names, groups = pipeline.poses_features(take, skeleton, spec, lengths)
+        takes.append((values, take_labels))
+    take_names = [f"{obj.name} in {scene.name}"] + [f"{obj.name} in {scene.name}, noisy copy {c}"
+                                                     for c in range(1, len(takes))]
+    segments, segment_labels, sources = pipeline.training_segments(takes, names=take_names)
     classifier, settings = pipeline.train(segments, segment_labels, names, groups, method, spec, fps,
-                                          sources=sources, **options)
+                                          sources=sources, seed=seed, **options)
     save_recogniser(model_path, classifier, settings)
     return classifier, settings
 

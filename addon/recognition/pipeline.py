@@ -156,6 +156,17 @@ def training_segments(takes, min_frames=2, names=None):
     return segments, np.array(labels), sources
 
 
+def tracker_like_copies(poses, labels, fps, copies, seed=0, noise=None):
+    """The labelled take ``(poses, labels)`` and ``copies`` versions of it as a markerless tracker
+    would report them (:class:`~addon.recognition.datasets.TrackerNoise`: white and drifting
+    angle errors, slips, pelvis and tilt noise), for training a recogniser that labels tracked motion."""
+    from .datasets import TrackerNoise
+
+    noise = noise or TrackerNoise()
+    rng = np.random.default_rng(seed)
+    return [(poses, labels)] + [(noise.apply(poses, fps, rng), labels) for _ in range(int(copies))]
+
+
 def informative_channels(segments, names):
     """Mask of the channels that vary over the training segments."""
     stacked = np.concatenate(segments)

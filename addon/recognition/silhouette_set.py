@@ -30,7 +30,7 @@ from .features import silhouette_features
 
 FPS = 25.0
 WIDTH, HEIGHT = 180, 144
-VIEW_AZIMUTH = np.radians(45.0)  # the camera's direction from the subject, off the subject's front
+VIEW_AZIMUTH = np.radians(-45.0)  # the camera: 45° off the front, on the right-hand side
 HEADING_JITTER = np.radians(15.0)
 EDGE_NOISE = 1 / 3  # share of frames eroded, and of frames dilated, by one pixel
 
