@@ -149,7 +149,9 @@ def test_forest_sequence_label_majority_with_probability_tie_break():
 def test_bad_input_gives_messages(data):
     (X, y), _ = data
     forest = PhaseSpaceForest(n_trees=2, patches_per_class=50, m=3, random_state=0).fit(X, y)
-    with pytest.raises(InputError, match=f"needs at least {forest.min_length}"):
+    with pytest.raises(InputError, match="sequence 0: the sequence has 2 frames; the forest needs at least 3"):
+        forest.predict([X[0][:2]])
+    with pytest.warns(UserWarning, match=f"fewer than the forest's {forest.min_length}; its end frames are held"):
         forest.predict([X[0][:forest.min_length - 1]])
     with pytest.raises(InputError, match="NaN"):
         forest.predict([np.where(np.arange(60)[:, None] == 5, np.nan, X[0][:60])])

@@ -10,6 +10,7 @@ undefined) and the kept names stored in the model, with the feature settings and
 rate; at recognition time a motion at another rate is resampled to the model's.
 """
 
+import inspect
 import json
 from pathlib import Path
 
@@ -188,7 +189,8 @@ def train(segments, labels, names, groups, method="forest", spec=None, fps=30.0,
             keep[column:column + width] = False
         column += width
     classifier = make_classifier(method, groups=tuple(kept_groups) if 3 in kept_groups else None, **options)
-    classifier.fit([s[:, keep] for s in segments], labels, sources=sources)
+    named = {"sources": sources} if "sources" in inspect.signature(classifier.fit).parameters else {}
+    classifier.fit([s[:, keep] for s in segments], labels, **named)  # a registered fit(X, y) may not name them
     settings = {"spec": None if spec is None else spec.to_dict(), "names": [n for n, k in zip(names, keep) if k],
                 "all_names": list(names), "fps": float(fps), "window": int(np.median([len(s) for s in segments])),
                 "method": method}
