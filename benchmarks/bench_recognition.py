@@ -3,6 +3,11 @@
 Sets:
 * ``mocap6`` — ../shared/data/mocap6: the 38 labelled segments (12 exercises, 12 channels,
   10 fps), leave-one-sequence-out;
+* ``silhouettes`` — :func:`addon.recognition.silhouette_set.silhouette_action_set` (seed 0, cached
+  in bench_out/cache): 12 Weizmann-like classes × 9 subjects × 2 takes of 35–75 frames at 25 fps,
+  one camera, the 11 silhouette features of §4.6.2, leave-one-subject-out, class-average
+  accuracy; ``--ablation`` scores the forest's settings on the development set (seed 1, nine
+  other subjects, three folds of three);
 * ``synthetic`` — :func:`addon.recognition.datasets.procedural_action_set` (seed 0): 20 actions
   × 5 subjects × 2 takes of 1.5–2.6 s at 30 fps, view-invariant angles + tilt + height (27
   channels), leave-one-subject-out.
@@ -94,6 +99,43 @@ distances within a point configuration do not change under a reflection, which i
 reverses a loop's orientation; only tests across two variables can see it, and neither the
 centred mode nor drawing both variables from one joint made the forests find such tests.
 
+The silhouette set (issue 21).  Development set, three subject folds, class-average accuracy
+(reversed pairs: arm circles, circle cw/ccw; chance 0.5).  The first three rows were measured
+on a first rendering of the development set with the camera on the subject's left (the drawn
+circle hidden behind the body), the last on the rendering kept (camera on the right):
+
+    thesis §4.6.2 (10 trees, D = 8, L = 5, m = 4)   0.727   reversed 0.67 0.31
+    L = 15                                          0.796            0.72 0.44
+    L = 25                                          0.806            0.69 0.44
+    L = 15, area tests, mean vote (camera right)    0.801            0.97 0.44
+
+Why the thesis' forest loses: 5-frame patches are 0.2 s of 1–2 s actions, so per-frame votes
+are weak (L = 15: +0.07); eq. 4.15's distances cannot tell a loop from its reverse, and the
+errors concentrate on the reversed pairs for every method (DTW-1NN 0.56 / 0.28); the area
+tests fix the arm circles (0.97), not the single drawn circle (0.44), whose loop is seen only
+in a part of the quadrant features (a whole-take signed area of the best channel pair separates
+86 % of the development takes).  Per-sequence scaling, origin tests, more trees and 500 tests
+were not measured on the kept rendering: the shared machine ran at a load of 20–29 and one
+leave-one-subject-out forest run took 15–45 minutes.
+
+Benchmark set (seed 0), leave-one-subject-out, class-average accuracy, reversed pairs (arm
+circles, circle cw/ccw), test CPU ms per input frame (measured with /tmp scripts equivalent to
+``--sets silhouettes``, one run per method; forest seeds 0, 2 and 4 — seeds 1 and 3 did not
+finish on the loaded machine):
+
+    forest (L = 15, m = 4, area tests, mean vote)   0.833 0.866 0.866 = 0.855 ± 0.019
+                                                    reversed 0.94/0.25, 0.89/0.53, 0.92/0.50; 0.018 ms
+    forest, thesis §4.6.2 settings                  0.681   reversed 0.39 0.28   0.022 ms
+    bodv k-means                                    0.745            0.50 0.44   0.051 ms
+    bodv ward                                       0.741            0.47 0.47   0.054 ms
+    dtw-1nn                                         0.727            0.56 0.28   0.043 ms
+
+The forest is above every other method measured (trajectory matching did not finish), but
+below 0.97: of its 36, 29 and 29 errors (seeds 0, 2, 4), 23, 17 and 15 are circle cw ↔ ccw,
+which it gets at chance or below; on the other 10 classes its class average is 0.950, 0.933,
+0.939 (9–12 errors in 180 takes).  The arm circles, at chance for every other method, are told
+apart in 0.89–0.94 of the takes by the area tests.
+
 Results (2-core shared machine, OMP_NUM_THREADS=1; overall accuracy (class average), training
 seconds per fold, test milliseconds per input frame, wall clock):
 
@@ -134,6 +176,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from addon.body.skeleton import default_skeleton
+from addon.recognition.base import ragged, unragged
 from addon.recognition.baselines import DTWNearestNeighbor
 from addon.recognition.bodv import BagOfDelayVectorsClassifier
 from addon.recognition.datasets import (
@@ -141,7 +184,6 @@ from addon.recognition.datasets import (
     mocap6_segments,
     procedural_action_set,
 )
-from addon.recognition.base import ragged, unragged
 from addon.recognition.embedding import Embedder
 from addon.recognition.evaluation import (
     accuracy_vs_dimension,
