@@ -47,7 +47,8 @@ def test_train_from_markers_and_recognise_into_markers_and_strips(scene_with_mot
     scene, obj, labels = scene_with_motion
     write_markers(scene, intervals_from_labels(labels), frame_start=1, prefix="action:")
     model = tmp_path / "actions.npz"
-    classifier, settings = blender_recognition.train_from_timeline(scene, obj, model, trees=4, patch_length=9)
+    classifier, settings = blender_recognition.train_from_timeline(scene, obj, model, trees=4, patch_length=9,
+                                                                   augment=2)  # and two tracker-like copies
     assert sorted(classifier.classes_) == ["clap", "jump", "wave"] and settings["fps"] == 30
     for marker in list(scene.timeline_markers):
         scene.timeline_markers.remove(marker)

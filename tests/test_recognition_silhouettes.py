@@ -38,6 +38,21 @@ def test_forest_shrinks_to_the_shortest_sequence_and_records_it(frames, tmp_path
     np.testing.assert_allclose(loaded.frame_proba(X[1]), forest.frame_proba(X[1]))
 
 
+def test_tracker_like_copies_keep_the_labels_and_add_noise():
+    from addon.body import procedural
+    from addon.body.skeleton import default_skeleton
+    from addon.recognition.pipeline import tracker_like_copies
+
+    poses = procedural.walk(default_skeleton(), frames=60)
+    labels = np.array(["walk"] * 60)
+    takes = tracker_like_copies(poses, labels, 30.0, 3, seed=1)
+    assert len(takes) == 4 and takes[0][0] is poses and all((lab == labels).all() for _, lab in takes)
+    errors = [np.degrees(np.sqrt(np.mean((take[:, 6:] - poses[:, 6:]) ** 2))) for take, _ in takes[1:]]
+    assert all(4.0 < e < 30.0 for e in errors) and len({round(e, 6) for e in errors}) == 3  # degrees RMS
+    again = tracker_like_copies(poses, labels, 30.0, 3, seed=1)
+    assert all(np.array_equal(a[0], b[0]) for a, b in zip(takes, again))
+
+
 def test_too_short_training_segments_are_named_by_file_and_frames():
     values = np.random.default_rng(0).random((12, 3))
     labels = np.array(["walk"] * 2 + ["wave"] * 10)
