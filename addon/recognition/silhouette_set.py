@@ -13,12 +13,15 @@ Twelve classes seen by one fixed camera, each sequence reduced to the 11 silhoue
 Every subject (:class:`~addon.recognition.datasets.SubjectStyle`) has its own size and
 proportions, tempo, amplitude and, per action, posture offsets and joint gains; every take its
 own tempo drift, start phase, length and a heading ±15° about the camera's oblique view (45°
-off the front, so the frontal and the sagittal motions both show).  Masks are rendered at
+off the front on the subject's right, so the frontal and the sagittal motions both show and the
+right hand's gestures are not hidden behind the body).  Masks are rendered at
 180×144 (Weizmann's size; the subject about 85 pixels tall) and their boundary is eroded or
 dilated by a pixel in a third of the frames each (a background subtractor's ragged edge).
 
-Nothing is tuned to a method: the classes and ingredients were fixed before any accuracy was
-measured.  :func:`silhouette_action_set` renders a set; the benchmark caches it.
+Nothing is tuned to a method: the classes and ingredients were fixed before any method was
+compared, except the camera's side, moved from the subject's left (where the drawn circle is
+hidden behind the body) to the right after a first look at the development set
+(docs/recognition.md).  :func:`silhouette_action_set` renders a set; the benchmark caches it.
 """
 
 import numpy as np
