@@ -119,22 +119,22 @@ were not measured on the kept rendering: the shared machine ran at a load of 20�
 leave-one-subject-out forest run took 15–45 minutes.
 
 Benchmark set (seed 0), leave-one-subject-out, class-average accuracy, reversed pairs (arm
-circles, circle cw/ccw), test CPU ms per input frame (measured with /tmp scripts equivalent to
-``--sets silhouettes``, one run per method; forest seeds 0, 2 and 4 — seeds 1 and 3 did not
-finish on the loaded machine):
+circles, circle cw/ccw; chance 0.5), test CPU ms per input frame (measured with the same
+protocol as ``--sets silhouettes``, one process per run; forest seeds 0–4):
 
-    forest (L = 15, m = 4, area tests, mean vote)   0.833 0.866 0.866 = 0.855 ± 0.019
-                                                    reversed 0.94/0.25, 0.89/0.53, 0.92/0.50; 0.018 ms
+    forest (L = 15, m = 4, area tests, mean vote)   0.833 0.870 0.866 0.852 0.866 = 0.857 ± 0.015
+                                                    reversed 0.86–0.94 / 0.25–0.53   0.018 ms
     forest, thesis §4.6.2 settings                  0.681   reversed 0.39 0.28   0.022 ms
     bodv k-means                                    0.745            0.50 0.44   0.051 ms
     bodv ward                                       0.741            0.47 0.47   0.054 ms
     dtw-1nn                                         0.727            0.56 0.28   0.043 ms
+    trajectory svm (δ = 5)                          0.653            0.47 0.36   1.6 ms
 
-The forest is above every other method measured (trajectory matching did not finish), but
-below 0.97: of its 36, 29 and 29 errors (seeds 0, 2, 4), 23, 17 and 15 are circle cw ↔ ccw,
-which it gets at chance or below; on the other 10 classes its class average is 0.950, 0.933,
-0.939 (9–12 errors in 180 takes).  The arm circles, at chance for every other method, are told
-apart in 0.89–0.94 of the takes by the area tests.
+The forest is above every other method measured (trajectory weighted and the forest's m = 1
+variant did not finish on the loaded machine), but below 0.97: of its 28–36 errors per seed,
+15–23 are circle cw ↔ ccw, which it gets at chance or below; on the other 10 classes its class
+average is 0.933–0.967.  The arm circles, at chance for every other method, are told apart in
+0.86–0.94 of the takes by the area tests.
 
 Results (2-core shared machine, OMP_NUM_THREADS=1; overall accuracy (class average), training
 seconds per fold, test milliseconds per input frame, wall clock):
