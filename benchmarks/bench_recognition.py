@@ -124,14 +124,17 @@ protocol as ``--sets silhouettes``, one process per run; forest seeds 0–4):
 
     forest (L = 15, m = 4, area tests, mean vote)   0.833 0.870 0.866 0.852 0.866 = 0.857 ± 0.015
                                                     reversed 0.86–0.94 / 0.25–0.53   0.018 ms
+    the same forest without area tests (seed 0)     0.806   reversed 0.69 0.36
+    the same forest with m = 1 (seed 0)             0.806   reversed 0.89 0.36
     forest, thesis §4.6.2 settings                  0.681   reversed 0.39 0.28   0.022 ms
     bodv k-means                                    0.745            0.50 0.44   0.051 ms
     bodv ward                                       0.741            0.47 0.47   0.054 ms
     dtw-1nn                                         0.727            0.56 0.28   0.043 ms
     trajectory svm (δ = 5)                          0.653            0.47 0.36   1.6 ms
+    trajectory weighted (δ = 5)                     0.556            0.53 0.67   1.3 ms
 
-The forest is above every other method measured (trajectory weighted and the forest's m = 1
-variant did not finish on the loaded machine), but below 0.97: of its 28–36 errors per seed,
+The forest is above every other method (and its m = 1 variant, 0.806 vs 0.833 at seed 0), but
+below 0.97: of its 28–36 errors per seed,
 15–23 are circle cw ↔ ccw, which it gets at chance or below; on the other 10 classes its class
 average is 0.933–0.967.  The arm circles, at chance for every other method, are told apart in
 0.86–0.94 of the takes by the area tests.
