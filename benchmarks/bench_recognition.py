@@ -3,6 +3,11 @@
 Sets:
 * ``mocap6`` — ../shared/data/mocap6: the 38 labelled segments (12 exercises, 12 channels,
   10 fps), leave-one-sequence-out;
+* ``silhouettes`` — :func:`addon.recognition.silhouette_set.silhouette_action_set` (seed 0, cached
+  in bench_out/cache): 12 Weizmann-like classes × 9 subjects × 2 takes of 35–75 frames at 25 fps,
+  one camera, the 11 silhouette features of §4.6.2, leave-one-subject-out, class-average
+  accuracy; ``--ablation`` scores the forest's settings on the development set (seed 1, nine
+  other subjects, three folds of three);
 * ``synthetic`` — :func:`addon.recognition.datasets.procedural_action_set` (seed 0): 20 actions
   × 5 subjects × 2 takes of 1.5–2.6 s at 30 fps, view-invariant angles + tilt + height (27
   channels), leave-one-subject-out.
@@ -94,6 +99,46 @@ distances within a point configuration do not change under a reflection, which i
 reverses a loop's orientation; only tests across two variables can see it, and neither the
 centred mode nor drawing both variables from one joint made the forests find such tests.
 
+The silhouette set (issue 21).  Development set, three subject folds, class-average accuracy
+(reversed pairs: arm circles, circle cw/ccw; chance 0.5).  The first three rows were measured
+on a first rendering of the development set with the camera on the subject's left (the drawn
+circle hidden behind the body), the last on the rendering kept (camera on the right):
+
+    thesis §4.6.2 (10 trees, D = 8, L = 5, m = 4)   0.727   reversed 0.67 0.31
+    L = 15                                          0.796            0.72 0.44
+    L = 25                                          0.806            0.69 0.44
+    L = 15, area tests, mean vote (camera right)    0.801            0.97 0.44
+
+Why the thesis' forest loses: 5-frame patches are 0.2 s of 1–2 s actions, so per-frame votes
+are weak (L = 15: +0.07); eq. 4.15's distances cannot tell a loop from its reverse, and the
+errors concentrate on the reversed pairs for every method (DTW-1NN 0.56 / 0.28); the area
+tests fix the arm circles (0.97), not the single drawn circle (0.44), whose loop is seen only
+in a part of the quadrant features (a whole-take signed area of the best channel pair separates
+86 % of the development takes).  Per-sequence scaling, origin tests, more trees and 500 tests
+were not measured on the kept rendering: the shared machine ran at a load of 20–29 and one
+leave-one-subject-out forest run took 15–45 minutes.
+
+Benchmark set (seed 0), leave-one-subject-out, class-average accuracy, reversed pairs (arm
+circles, circle cw/ccw; chance 0.5), test CPU ms per input frame (measured with the same
+protocol as ``--sets silhouettes``, one process per run; forest seeds 0–4):
+
+    forest (L = 15, m = 4, area tests, mean vote)   0.833 0.870 0.866 0.852 0.866 = 0.857 ± 0.015
+                                                    reversed 0.86–0.94 / 0.25–0.53   0.018 ms
+    the same forest without area tests (seed 0)     0.806   reversed 0.69 0.36
+    the same forest with m = 1 (seed 0)             0.806   reversed 0.89 0.36
+    forest, thesis §4.6.2 settings                  0.681   reversed 0.39 0.28   0.022 ms
+    bodv k-means                                    0.745            0.50 0.44   0.051 ms
+    bodv ward                                       0.741            0.47 0.47   0.054 ms
+    dtw-1nn                                         0.727            0.56 0.28   0.043 ms
+    trajectory svm (δ = 5)                          0.653            0.47 0.36   1.6 ms
+    trajectory weighted (δ = 5)                     0.556            0.53 0.67   1.3 ms
+
+The forest is above every other method (and its m = 1 variant, 0.806 vs 0.833 at seed 0), but
+below 0.97: of its 28–36 errors per seed,
+15–23 are circle cw ↔ ccw, which it gets at chance or below; on the other 10 classes its class
+average is 0.933–0.967.  The arm circles, at chance for every other method, are told apart in
+0.86–0.94 of the takes by the area tests.
+
 Results (2-core shared machine, OMP_NUM_THREADS=1; overall accuracy (class average), training
 seconds per fold, test milliseconds per input frame, wall clock):
 
@@ -134,6 +179,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from addon.body.skeleton import default_skeleton
+from addon.recognition.base import ragged, unragged
 from addon.recognition.baselines import DTWNearestNeighbor
 from addon.recognition.bodv import BagOfDelayVectorsClassifier
 from addon.recognition.datasets import (
@@ -151,7 +197,7 @@ from addon.recognition.evaluation import (
     plot_curve,
 )
 from addon.recognition.features import FeatureSpec, pose_features
-from addon.recognition.forest import PhaseSpaceForest
+from addon.recognition.forest import ORIENTED, PhaseSpaceForest
 from addon.recognition.pipeline import informative_channels
 from addon.recognition.trajectory import TrajectoryMatchingClassifier
 
@@ -172,21 +218,68 @@ def synthetic_set(subjects=5):
     return [v[:, keep] for v in values], labels, groups, [n for n, k in zip(features[0].names, keep) if k]
 
 
-SETS = {"mocap6": mocap6_set, "synthetic": synthetic_set}
+CACHE = Path(__file__).resolve().parents[1] / "bench_out" / "cache"
+
+
+def rendered_silhouettes(seed):
+    """:func:`addon.recognition.silhouette_set.silhouette_action_set` (9 subjects × 12 classes × 2
+    takes), rendered once per seed and cached in ``bench_out/cache``."""
+    from addon.recognition.silhouette_set import silhouette_action_set
+
+    path = CACHE / f"silhouettes_seed{seed}.npz"
+    if not path.exists():
+        features, labels, groups = silhouette_action_set(seed=seed)
+        flat, lengths = ragged(features)
+        CACHE.mkdir(parents=True, exist_ok=True)
+        np.savez(path, flat=flat, lengths=lengths, labels=labels, groups=groups)
+    with np.load(path) as data:
+        return unragged(data["flat"], data["lengths"]), data["labels"], data["groups"]
+
+
+def silhouettes_set():
+    sequences, labels, groups = rendered_silhouettes(seed=0)
+    from addon.recognition.features import SILHOUETTE_NAMES
+
+    return sequences, labels, groups, list(SILHOUETTE_NAMES)
+
+
+SETS = {"mocap6": mocap6_set, "synthetic": synthetic_set, "silhouettes": silhouettes_set}
+# The thesis' Weizmann forest (§4.6.2): 10 trees of depth 8, 5-frame patches, m = 4, scalar and embedded tests.
+THESIS_WEIZMANN = {"n_trees": 10, "max_depth": 8, "patch_length": 5, "m": 4, "modes": ("scalar", "embedded")}
+_T = THESIS_WEIZMANN
+# chosen on the development subjects (ABLATION): L = 15, the area tests and the mean vote
+SILHOUETTE_FOREST = {**_T, "patch_length": 15, "modes": ORIENTED, "vote": "mean"}
+ABLATION = {
+    "thesis §4.6.2 (10 trees, D = 8, L = 5, m = 4)": _T,
+    "L = 15": {**_T, "patch_length": 15},
+    "L = 25": {**_T, "patch_length": 25},
+    "L = 15, per-sequence scaling": {**_T, "patch_length": 15, "sequence_scaling": True},
+    "L = 15, mean vote": {**_T, "patch_length": 15, "vote": "mean"},
+    "L = 15, origin tests": {**_T, "patch_length": 15, "origin": True},
+    "L = 15, area tests": {**_T, "patch_length": 15, "modes": ORIENTED},
+    "L = 15, area tests, mean vote": {**_T, "patch_length": 15, "modes": ORIENTED, "vote": "mean"},
+}
 # Forest settings per set (the module docstring says how each was chosen).
-FOREST = {"mocap6": {"patch_length": 9, "max_delay": 2}, "synthetic": {"patch_length": 15, "m": 3, "n_tests": 500}}
+FOREST = {"mocap6": {"patch_length": 9, "max_delay": 2}, "synthetic": {"patch_length": 15, "m": 3, "n_tests": 500},
+          "silhouettes": SILHOUETTE_FOREST}
 
 
 def methods(set_name):
-    """Per-set settings: mocap6 at 10 fps has segments of 17 frames, hence L = 9, τ ≤ 2 and δ = 5.
+    """Per-set settings: mocap6 at 10 fps has segments of 17 frames, hence L = 9, τ ≤ 2 and δ = 5;
+    the silhouettes take the thesis' δ = 5 (§4.6.2).
 
     The m = 1 variant of the forest is the same forest with the input space only.
     """
     forest = FOREST[set_name]
-    delta = 5 if set_name == "mocap6" else 10
-    return {
+    delta = 10 if set_name == "synthetic" else 5
+    chosen = {
         "forest": PhaseSpaceForest(random_state=0, **forest),
         "forest m=1": PhaseSpaceForest(random_state=0, **{**forest, "m": 1}),
+    }
+    if set_name == "silhouettes":
+        chosen["forest thesis §4.6.2"] = PhaseSpaceForest(random_state=0, **THESIS_WEIZMANN)
+    return {
+        **chosen,
         "trajectory svm": TrajectoryMatchingClassifier("svm", delta=delta),
         "trajectory weighted": TrajectoryMatchingClassifier("weighted", delta=delta),
         "trajectory m=1 (DTW)": TrajectoryMatchingClassifier("svm", m=1),
@@ -194,6 +287,35 @@ def methods(set_name):
         "bodv ward": BagOfDelayVectorsClassifier(clustering="ward", random_state=0),
         "dtw-1nn": DTWNearestNeighbor(),
     }
+
+
+def reversed_pair_accuracy(result):
+    """Share of each reversed pair's takes given their own class (chance 0.5 between the two)."""
+    from addon.recognition.silhouette_set import REVERSED_PAIRS
+
+    classes, confusion = list(result["classes"]), result["confusion"]
+    out = {}
+    for a, b in REVERSED_PAIRS:
+        i, j = classes.index(a), classes.index(b)
+        out[f"{a}/{b}"] = float((confusion[i, i] + confusion[j, j]) / (confusion[i].sum() + confusion[j].sum()))
+    return out
+
+
+def ablation(out):
+    """The forest's settings on the development set (seed 1: nine other subjects, three folds of
+    three subjects), each row one change from the thesis' settings or from the row it names."""
+    sequences, labels, groups = rendered_silhouettes(seed=1)
+    folds = groups % 3
+    rows = {}
+    print(f"== ablation on the development silhouettes: {len(sequences)} sequences, 3 subject folds", flush=True)
+    for name, settings in ABLATION.items():
+        r = evaluate(PhaseSpaceForest(random_state=0, **settings), sequences, labels, leave_one_group_out(folds))
+        rows[name] = {"class_average": r["class_average"], "reversed": reversed_pair_accuracy(r),
+                      "cpu_ms_per_frame": r["cpu_ms_per_frame"]}
+        pairs = "  ".join(f"{v:.2f}" for v in rows[name]["reversed"].values())
+        print(f"{name:44s} class-avg {r['class_average']:.3f}  reversed pairs {pairs}  "
+              f"test {r['cpu_ms_per_frame']:.3f} cpu ms/frame", flush=True)
+    return rows
 
 
 def run(set_name, chosen, out, curves, seeds=1):
@@ -207,18 +329,25 @@ def run(set_name, chosen, out, curves, seeds=1):
         r = evaluate(model, sequences, labels, leave_one_group_out(groups))
         results[name] = {k: r[k] for k in ("overall", "class_average", "train_seconds", "train_cpu_seconds",
                                            "ms_per_frame", "cpu_ms_per_frame")}
-        print(f"{name:22s} overall {r['overall']:.3f}  class-avg {r['class_average']:.3f}  "
+        pairs = ""
+        if set_name == "silhouettes":
+            results[name]["reversed"] = reversed_pair_accuracy(r)
+            pairs = "  reversed " + " ".join(f"{v:.2f}" for v in results[name]["reversed"].values())
+        print(f"{name:22s} overall {r['overall']:.3f}  class-avg {r['class_average']:.3f}{pairs}  "
               f"train {r['train_seconds']:6.2f} s (cpu {r['train_cpu_seconds']:6.2f})  "
               f"test {r['ms_per_frame']:.3f} ms/frame (cpu {r['cpu_ms_per_frame']:.3f})", flush=True)
         if name == "forest":
             plot_confusion(out / f"{set_name}_forest_confusion.png", r["confusion"], r["classes"])
         if name.startswith("forest") and seeds > 1:
             reseeded = (PhaseSpaceForest(**{**model.get_params(), "random_state": seed}) for seed in range(1, seeds))
-            overall = [r["overall"]] + [evaluate(forest, sequences, labels, leave_one_group_out(groups))["overall"]
-                                        for forest in reseeded]
-            results[name]["overall_per_seed"] = overall
-            print(f"{name:22s} overall over random_state 0–{seeds - 1}: {np.mean(overall):.3f} ± "
-                  f"{np.std(overall, ddof=1):.3f}  {[round(a, 3) for a in overall]}", flush=True)
+            runs = [r] + [evaluate(forest, sequences, labels, leave_one_group_out(groups)) for forest in reseeded]
+            for key in ("overall", "class_average"):
+                values = [run_[key] for run_ in runs]
+                results[name][f"{key}_per_seed"] = values
+                print(f"{name:22s} {key} over random_state 0–{seeds - 1}: {np.mean(values):.3f} ± "
+                      f"{np.std(values, ddof=1):.3f}  {[round(a, 3) for a in values]}", flush=True)
+            if set_name == "silhouettes":
+                results[name]["reversed_per_seed"] = [reversed_pair_accuracy(run_) for run_ in runs]
     forest = methods(set_name)["forest"].fit(sequences, labels)
     cao = Embedder(max_delay=forest.max_delay, max_dim=forest.max_dim).fit(sequences)  # E1 also where m is fixed
     e1 = cao.e1_
@@ -248,12 +377,16 @@ def main():
     parser.add_argument("--methods", nargs="*", help="subset: forest, trajectory, bodv, dtw-1nn, or full names")
     parser.add_argument("--curves", action="store_true", help="also forest accuracy vs m = 1 … 5 (slow)")
     parser.add_argument("--seeds", type=int, default=1,
-                        help="also the forests' overall accuracy over random_state 0 … N − 1 (mean ± sd)")
+                        help="also the forests' accuracies over random_state 0 … N − 1 (mean ± sd)")
+    parser.add_argument("--ablation", action="store_true",
+                        help="also the forest's ablation table on the development silhouettes (seed 1)")
     parser.add_argument("--out", type=Path, default=Path("bench_out/recognition"))
     args = parser.parse_args()
     warnings.filterwarnings("ignore", message="classes with a single training example")
     args.out.mkdir(parents=True, exist_ok=True)
     report = {}
+    if args.ablation:
+        report["ablation"] = ablation(args.out)
     for set_name in args.sets:
         if set_name == "mocap6" and not MOCAP6.exists():
             print(f"skipping mocap6: {MOCAP6} is absent")
