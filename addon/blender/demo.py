@@ -36,7 +36,9 @@ from .tracking import REVIEW_PROP, TrackJob
 TRAINING_SEGMENTS = (("wave", 50), ("crouch", 55), ("walk", 60), ("punch", 45), ("jump", 50),
                      ("walk", 50), ("jump", 45), ("crouch", 50), ("wave", 45), ("punch", 50))
 TRAINING_SCENE = "Training take"
-DEMO_PRESET, DEMO_EVALUATIONS = "HPF", 600
+# HPF+LocalOpt at 900: on the demo's take (seed 0, 2-core VM) 84.9 mm in 2 min 33 s for the whole demo,
+# against 124 mm for HPF at 600 (2 min 25 s for HPF+LocalOpt at 600: 97.2 mm; at 1500: 65.2 mm, 4 min)
+DEMO_PRESET, DEMO_EVALUATIONS = "HPF+LocalOpt", 900
 # Joint positions of the limb ends, elbows and knees: on tracked motion they beat the joint angles, whose
 # twists silhouettes barely constrain (forest, 150-frame demo take: ≈0.5 of the frames right vs ≈0.3).
 RECOGNITION_FEATURES = FeatureSpec(("positions",), ("head_top", "lelbow", "relbow", "lwrist", "rwrist", "lknee",

@@ -17,9 +17,10 @@ def register(subparsers):
     demo.add_argument("--cameras", type=int, default=4, help="cameras in the ring (default: 4)")
     demo.add_argument("--width", type=int, default=640, help="camera image width (default: 640)")
     demo.add_argument("--height", type=int, default=480, help="camera image height (default: 480)")
-    demo.add_argument("--preset", choices=preset_names(), help="tracking filter (default: the quick HPF)")
+    demo.add_argument("--preset", choices=preset_names(), help="tracking filter (default: HPF+LocalOpt)")
     demo.add_argument("--evaluations", type=int,
-                      help="likelihood evaluations per tracked frame (default: 600, small to keep the demo short)")
+                      help="likelihood evaluations per tracked frame (default: 900, under the thesis' 3500 "
+                           "to keep the demo under 3 minutes)")
     demo.add_argument("--no-previews", action="store_true", help="skip the Workbench preview renders")
     demo.add_argument("--seed", type=int, default=0)
     demo.set_defaults(handler=run, command_parser=demo)
