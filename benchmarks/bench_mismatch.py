@@ -37,6 +37,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
+from bench_tracking import swapped_frames  # noqa: E402
 
 from addon.body.body_mesh import default_body_mesh  # noqa: E402
 from addon.body.cameras import CameraRig, default_ring  # noqa: E402
@@ -57,7 +58,6 @@ SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 CAPTURE, ASF = SHARED / "mocap6" / "amc" / "13_29.amc", SHARED / "cmu_asf" / "13.asf"
 MPJPE_JOINTS = ("lshoulder", "rshoulder", "lelbow", "relbow", "lwrist", "rwrist",
                 "lhip", "rhip", "lknee", "rknee", "lankle", "rankle")
-LIMB_PAIRS = ((("lelbow", "lwrist"), ("relbow", "rwrist")), (("lknee", "lankle"), ("rknee", "rankle")))
 # clip name → (start, end) seconds of 13_29 (the mocap6 labels at 10 fps: JumpJack 0–3.9 s, Twist
 # 3.9–10.1 s, ArmCircle 10.1–16.5 s)
 CLIPS = {"jumping jacks": (0.5, 3.5), "arm circles": (10.5, 13.5), "twist": (5.0, 8.0)}
@@ -159,20 +159,6 @@ def first_frame_motion(folder, body, pose):
     path = folder / "frame0.bvh"
     write_bvh(path, body.skeleton, pose[None], bone_lengths=body.bone_lengths)
     return motion_body(path, default_skeleton())
-
-
-def swapped_frames(skeleton, estimate, truth):
-    """Frames where some arm or leg is closer to the ground truth of the opposite limb."""
-    swapped = np.zeros(len(estimate), dtype=bool)
-    for left, right in LIMB_PAIRS:
-        li = [skeleton.joint_index[j] for j in left]
-        ri = [skeleton.joint_index[j] for j in right]
-        straight = np.linalg.norm(estimate[:, li] - truth[:, li], axis=-1).sum(1) + \
-            np.linalg.norm(estimate[:, ri] - truth[:, ri], axis=-1).sum(1)
-        crossed = np.linalg.norm(estimate[:, li] - truth[:, ri], axis=-1).sum(1) + \
-            np.linalg.norm(estimate[:, ri] - truth[:, li], axis=-1).sum(1)
-        swapped |= crossed < straight
-    return swapped
 
 
 def silhouette_iou(folder, rig):

@@ -2,33 +2,18 @@
 
 import numpy as np
 import pytest
+from test_tracking_engine import Quadratic
 
 from addon.body.errors import InputError
 from addon.body.skeleton import default_skeleton, rotation_vector_to_matrix
-from addon.tracking.filter import FilterConfig, Layer, LayeredParticleFilter, ParticleSet
+from addon.tracking.filter import (
+    FilterConfig,
+    Layer,
+    LayeredParticleFilter,
+    ParticleSet,
+)
 from addon.tracking.presets import preset, with_motion
 from addon.tracking.track import TrackResult, motion_cues
-
-
-class Quadratic:
-    """Cost ||x − target||² / s² (the same test likelihood as tests/test_tracking_engine.py)."""
-
-    available = True
-
-    def __init__(self, target, scale=0.1):
-        self.target, self.scale = np.asarray(target, float), scale
-
-    def cost(self, states, region=None):
-        return np.sum((np.atleast_2d(states) - self.target) ** 2, axis=1) / self.scale ** 2
-
-    def log_weights(self, costs, beta=1.0):
-        return -beta * np.asarray(costs)
-
-    def region(self, joints, mean, descendants=True):
-        return None
-
-    def joint_positions(self, states):
-        return np.atleast_2d(states)[:, None, :]
 
 
 def one_dof(**options):

@@ -45,6 +45,18 @@ def create_body_object(body_mesh, armature_obj, name="Articula Body Mesh", colle
     return obj
 
 
+def parent_with_heat_weights(mesh_obj, armature_obj):
+    """Parent the mesh to the armature with Blender's automatic (heat) weights; the operator reports
+    FINISHED even where it left vertices unweighted, so callers check the weights."""
+    view_layer = bpy.context.view_layer
+    for obj in view_layer.objects:
+        obj.select_set(False)
+    mesh_obj.select_set(True)
+    armature_obj.select_set(True)
+    view_layer.objects.active = armature_obj
+    bpy.ops.object.parent_set(type="ARMATURE_AUTO")
+
+
 def rig_mesh(mesh_obj, armature_obj):
     """Rig a user's mesh to the armature with Blender's automatic (heat) weights.
 
@@ -54,13 +66,7 @@ def rig_mesh(mesh_obj, armature_obj):
     """
     if mesh_obj is None or mesh_obj.type != "MESH":
         raise InputError("select a mesh object to rig", source=getattr(mesh_obj, "name", mesh_obj))
-    view_layer = bpy.context.view_layer
-    for obj in view_layer.objects:
-        obj.select_set(False)
-    mesh_obj.select_set(True)
-    armature_obj.select_set(True)
-    view_layer.objects.active = armature_obj
-    bpy.ops.object.parent_set(type="ARMATURE_AUTO")
+    parent_with_heat_weights(mesh_obj, armature_obj)
     unweighted = sum(1 for v in mesh_obj.data.vertices if not any(g.weight > 0 for g in v.groups))
     if unweighted:
         raise InputError(f"automatic weights left {unweighted} of {len(mesh_obj.data.vertices)} vertices "
@@ -267,13 +273,7 @@ def rig_selected(mesh_obj, method="heat", test_poses=None, name="Articula Rig"):
     _clear_old_rig(mesh_obj)
     weights_used, heat_problem = "fallback", None
     if method == "heat" and len(vertices) <= HEAT_TIMEOUT_VERTICES:
-        view_layer = bpy.context.view_layer
-        for obj in view_layer.objects:
-            obj.select_set(False)
-        mesh_obj.select_set(True)
-        armature_obj.select_set(True)
-        view_layer.objects.active = armature_obj
-        bpy.ops.object.parent_set(type="ARMATURE_AUTO")
+        parent_with_heat_weights(mesh_obj, armature_obj)
         W = _read_weights(mesh_obj, fit.skeleton)
         unweighted = int(np.sum(W.sum(1) <= 0))
         if unweighted:
