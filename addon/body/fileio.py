@@ -184,6 +184,9 @@ def load_npz(path, max_bytes=MAX_ARCHIVE_BYTES):
             for info in archive.infolist():
                 if not info.filename.endswith(".npy"):
                     raise InputError(f"unexpected member {info.filename[:40]!r}", source=path)
+                if info.flag_bits & 0x1:  # zipfile would ask for a password
+                    raise InputError("encrypted member: not an archive numpy wrote", source=path,
+                                     where=info.filename[:-4])
                 declared = _declared_bytes(archive, info, path)
                 if declared > info.file_size:
                     raise InputError(f"array declares {declared} bytes but holds {info.file_size}", source=path,
