@@ -40,22 +40,28 @@ def create_armature(skeleton=None, bone_lengths=None, name="Articula Body", coll
     obj = bpy.data.objects.new(name, data)
     (collection or bpy.context.scene.collection).objects.link(obj)
     obj[SKELETON_PROP] = json.dumps(skeleton.to_dict())
+    build_bones(obj, skeleton, rest)
+    return obj
+
+
+def build_bones(obj, skeleton, joints):
+    """The skeleton's bones in armature ``obj``, from joint ``j`` to its first child at ``joints``
+    (J×3, armature space), parented and connected as the tree says; quaternion rotation mode."""
     with _edit_mode(obj):
         edit = {}
         for j in skeleton.bone_joints:
-            bone = data.edit_bones.new(skeleton.joint_names[j])
-            bone.head = rest[j]
-            bone.tail = rest[skeleton.children[j][0]]
+            bone = obj.data.edit_bones.new(skeleton.joint_names[j])
+            bone.head = joints[j]
+            bone.tail = joints[skeleton.children[j][0]]
             bone.roll = 0.0
             edit[j] = bone
         for j, bone in edit.items():
             parent = skeleton.parents[j]
             if parent >= 0:
                 bone.parent = edit[parent]
-                bone.use_connect = bool(np.allclose(rest[j], rest[skeleton.children[parent][0]]))
+                bone.use_connect = bool(np.allclose(joints[j], joints[skeleton.children[parent][0]]))
     for pose_bone in obj.pose.bones:
         pose_bone.rotation_mode = "QUATERNION"
-    return obj
 
 
 class _edit_mode:
@@ -186,23 +192,33 @@ def bake_poses(obj, poses, frame_start=1, action_name=None, bone_lengths=None):
     locations = basis[..., :3, 3]
     frames = frame_start + np.arange(T, dtype=float)
 
-    action = bpy.data.actions.new(action_name or f"{obj.name} motion")
-    if obj.animation_data is None:
-        obj.animation_data_create()
-    obj.animation_data.action = action
-    slot = obj.animation_data.action_slot or action.slots.new(id_type="OBJECT", name=obj.name)
-    obj.animation_data.action_slot = slot
-    channelbag = anim_utils.action_ensure_channelbag_for_slot(action, slot)
-    linear = bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items["LINEAR"].value
+    action, channelbag = new_action(obj, action_name or f"{obj.name} motion")
     for b, name in enumerate(skeleton.bone_names):
         obj.pose.bones[name].rotation_mode = "QUATERNION"
         channels = [("rotation_quaternion", i, quats[:, b, i]) for i in range(4)]
         if b == 0 or np.abs(locations[:, b]).max() > 1e-9:
             channels += [("location", i, locations[:, b, i]) for i in range(3)]
         for prop, index, values in channels:
-            fcurve = channelbag.fcurves.new(f'pose.bones["{name}"].{prop}', index=index, group_name=name)
-            fcurve.keyframe_points.add(T)
-            fcurve.keyframe_points.foreach_set("co", np.column_stack([frames, values]).ravel())
-            fcurve.keyframe_points.foreach_set("interpolation", np.full(T, linear, dtype=np.int32))
-            fcurve.update()
+            key_linear(channelbag, name, prop, index, frames, values)
     return action
+
+
+def new_action(obj, name):
+    """A new action assigned to ``obj`` (its slot made if needed) and its channelbag, for bulk keys."""
+    action = bpy.data.actions.new(name)
+    if obj.animation_data is None:
+        obj.animation_data_create()
+    obj.animation_data.action = action
+    slot = obj.animation_data.action_slot or action.slots.new(id_type="OBJECT", name=obj.name)
+    obj.animation_data.action_slot = slot
+    return action, anim_utils.action_ensure_channelbag_for_slot(action, slot)
+
+
+def key_linear(channelbag, bone, prop, index, frames, values):
+    """One F-curve of pose bone ``bone`` keyed in bulk at ``frames`` with ``values``, linear between keys."""
+    linear = bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items["LINEAR"].value
+    fcurve = channelbag.fcurves.new(f'pose.bones["{bone}"].{prop}', index=index, group_name=bone)
+    fcurve.keyframe_points.add(len(frames))
+    fcurve.keyframe_points.foreach_set("co", np.column_stack([frames, values]).ravel())
+    fcurve.keyframe_points.foreach_set("interpolation", np.full(len(frames), linear, dtype=np.int32))
+    fcurve.update()

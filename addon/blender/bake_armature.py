@@ -15,7 +15,6 @@ from pathlib import Path
 
 import bpy
 import numpy as np
-from bpy_extras import anim_utils
 from mathutils import Matrix
 from scipy.spatial.transform import Rotation
 
@@ -24,6 +23,7 @@ from ..body.errors import InputError, reading
 from ..body.motion_io import find_asf
 from ..body.rig_retarget import RetargetSettings, TargetRig, retarget_to_rig
 from ..segmentation.motion import read_body_motion
+from .armature import key_linear, new_action
 from .commands import rollback, scene_fps, set_frame_range
 from .segmentation import action_body_motion
 
@@ -133,20 +133,12 @@ def bake_motion(obj, skeleton, bone_lengths, poses, fps, bone_map=None, settings
     motion = retarget_to_rig(skeleton, bone_lengths, poses, fps, rig, bone_map, settings or RetargetSettings())
     keyed = [int(b) for b in np.flatnonzero(motion.keyed)]
     names = [rig.names[b] for b in keyed]
-    T = len(poses)
-    frames = frame_start + np.arange(T, dtype=float)
-    linear = bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items["LINEAR"].value
+    frames = frame_start + np.arange(len(poses), dtype=float)
     muted = []
     with _restore_on_failure(obj, names):
-        action = bpy.data.actions.new(action_name or f"{obj.name} retarget")
-        if obj.animation_data is None:
-            obj.animation_data_create()
-        elif obj.animation_data.action is not None:
+        if obj.animation_data is not None and obj.animation_data.action is not None:
             obj.animation_data.action.use_fake_user = True  # the user's own action outlives a save
-        obj.animation_data.action = action
-        slot = obj.animation_data.action_slot or action.slots.new(id_type="OBJECT", name=obj.name)
-        obj.animation_data.action_slot = slot
-        channelbag = anim_utils.action_ensure_channelbag_for_slot(action, slot)
+        action, channelbag = new_action(obj, action_name or f"{obj.name} retarget")
         for b, name in zip(keyed, names):
             pose_bone = obj.pose.bones[name]
             if pose_bone.rotation_mode == "AXIS_ANGLE":
@@ -156,11 +148,7 @@ def bake_motion(obj, skeleton, bone_lengths, poses, fps, bone_map=None, settings
             if motion.moved[b]:
                 channels += [("location", i, motion.basis[:, b, i, 3]) for i in range(3)]
             for prop, i, column in channels:
-                fcurve = channelbag.fcurves.new(f'pose.bones["{name}"].{prop}', index=i, group_name=name)
-                fcurve.keyframe_points.add(T)
-                fcurve.keyframe_points.foreach_set("co", np.column_stack([frames, column]).ravel())
-                fcurve.keyframe_points.foreach_set("interpolation", np.full(T, linear, dtype=np.int32))
-                fcurve.update()
+                key_linear(channelbag, name, prop, i, frames, column)
             for constraint in pose_bone.constraints:
                 if not constraint.mute:
                     constraint.mute = True

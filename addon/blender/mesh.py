@@ -204,7 +204,7 @@ def create_bind_armature(fit, name="Articula Rig", collection=None):
     placed over the mesh through the frame's map; the skeleton and θ_bind travel with it."""
     from mathutils import Matrix
 
-    from .armature import SKELETON_PROP, _edit_mode
+    from .armature import SKELETON_PROP, build_bones
 
     skeleton, joints = fit.skeleton, fit.joints
     data = bpy.data.armatures.new(name)
@@ -213,20 +213,7 @@ def create_bind_armature(fit, name="Articula Rig", collection=None):
     obj.matrix_world = Matrix(_file_frame_matrix(fit.understanding.frame).tolist())
     obj[SKELETON_PROP] = json.dumps(skeleton.to_dict())
     obj[BIND_POSE_PROP] = json.dumps([float(x) for x in fit.bind_pose])
-    with _edit_mode(obj):
-        edit = {}
-        for j in skeleton.bone_joints:
-            bone = data.edit_bones.new(skeleton.joint_names[j])
-            bone.head = joints[j]
-            bone.tail = joints[skeleton.children[j][0]]
-            edit[j] = bone
-        for j, bone in edit.items():
-            parent = skeleton.parents[j]
-            if parent >= 0:
-                bone.parent = edit[parent]
-                bone.use_connect = bool(np.allclose(joints[j], joints[skeleton.children[parent][0]]))
-    for pose_bone in obj.pose.bones:
-        pose_bone.rotation_mode = "QUATERNION"
+    build_bones(obj, skeleton, joints)
     return obj
 
 
