@@ -16,7 +16,7 @@ import numpy as np
 from ..body.errors import InputError
 from ..body.fileio import write_text_atomic
 from ..body.intervals import Interval, intervals_from_labels
-from ..tracking.review import LOW_SURVIVAL, REASONS, review_frames
+from ..tracking.review import LOW_SURVIVAL, REASONS, saved_track_flags
 from . import plots
 
 STYLE = ("body{font-family:sans-serif;max-width:800px;margin:2em auto;color:#222}"
@@ -117,13 +117,6 @@ def _frames_list(frames):
     return ", ".join(map(str, frames)) if frames else "none"
 
 
-def _flagged(track):
-    frames = len(track["spread_mm"])
-    return review_frames(track["observed"][:frames], track["mirrored_mass"][:frames], track["survival"][:frames],
-                         *(track[k][:frames] if k in track else None for k in ("lost", "recovered",
-                                                                             "joint_positions")))
-
-
 def _overview_section(sheet):
     return "\n".join([
         "<h2>Overview</h2>",
@@ -145,7 +138,7 @@ def _first_pose(track):
 
 def _tracking_section(track, truth, fps):
     summary, frames = track["summary"], len(track["spread_mm"])
-    flagged = _flagged(track)
+    flagged = saved_track_flags(track)
     parts = ["<h2>Tracking</h2>", _table([
         ("frames", frames), ("complete", summary.get("complete")),
         ("seconds per frame", f"{summary.get('seconds_per_frame', float('nan')):.3f}"),

@@ -18,7 +18,7 @@ import numpy as np
 from ..body.cameras import CameraRig
 from ..body.errors import InputError
 from ..body.fileio import atomic_path
-from ..tracking.review import REASONS, review_frames
+from ..tracking.review import REASONS, saved_track_flags
 from .plots import FONT, sheet
 
 OUTLINE = (0, 215, 255)  # BGR: gold
@@ -62,12 +62,8 @@ class TrackOverlay:
 
 def track_overlay(track, rig, skeleton, truth_joints=None):
     """A :class:`TrackOverlay` of a loaded track (:func:`addon.reports.html.load_track`) seen through ``rig``."""
-    frames = len(track["spread_mm"])
-    flagged = {}
-    for reason, found in review_frames(track["observed"][:frames], track["mirrored_mass"][:frames],
-                                       track["survival"][:frames],
-                                       *(track[k][:frames] if k in track else None for k in ("lost", "recovered",
-                                                                             "joint_positions"))).items():
+    frames, flagged = len(track["spread_mm"]), {}
+    for reason, found in saved_track_flags(track).items():
         for frame in found:
             flagged.setdefault(frame, []).append(reason)
     errors = None

@@ -50,6 +50,14 @@ def review_frames(observed, mirrored_mass, survival, lost=None, recovered=None, 
             "recovered": [] if recovered is None else np.flatnonzero(recovered).tolist()}
 
 
+def saved_track_flags(track):
+    """:func:`review_frames` of a saved track (``track.npz`` arrays as a dict; older tracks lack the
+    recovery records and joints)."""
+    frames = len(track["spread_mm"])
+    return review_frames(track["observed"][:frames], track["mirrored_mass"][:frames], track["survival"][:frames],
+                         *(track[k][:frames] if k in track else None for k in ("lost", "recovered", "joint_positions")))
+
+
 def fit_ratio(fit, observed):
     """Each frame's fit over the median fit of the first :data:`REFERENCE_FRAMES` observed frames (T; NaN
     where unobserved or before any reference)."""

@@ -547,9 +547,10 @@ def detection_summary(result):
             "notes": dict(sorted(reasons.items(), key=lambda kv: -kv[1]))}
 
 
-def write_outputs(result, skeleton, out_dir, fps=30.0):
+def write_outputs(result, skeleton, out_dir, fps=30.0, summary_extra=None):
     """Write ``track.npz`` (all arrays), ``joints.csv`` / ``joints.json`` (positions, mm), the
-    per-joint spread side file ``spread.csv`` (mm) and ``summary.json``; returns their paths."""
+    per-joint spread side file ``spread.csv`` (mm) and ``summary.json`` (with ``summary_extra``'s
+    entries); returns their paths."""
     from pathlib import Path
 
     from ..body.fileio import write_text_atomic
@@ -572,7 +573,7 @@ def write_outputs(result, skeleton, out_dir, fps=30.0):
     spread = [",".join(["frame", "observed"] + skeleton.joint_names)] + [
         ",".join([str(t), str(int(result.observed[t]))] + [f"{v:.2f}" for v in result.spread_mm[t]]) for t in range(done)]
     write_text_atomic(paths["spread_csv"], "\n".join(spread) + "\n")
-    write_text_atomic(paths["summary"], json.dumps(summary(result, skeleton), indent=2))
+    write_text_atomic(paths["summary"], json.dumps(summary(result, skeleton) | (summary_extra or {}), indent=2))
     with atomic_path(paths["arrays"]) as tmp:
         with open(tmp, "wb") as fh:
             np.savez_compressed(fh, **result.arrays(), dof_names=np.array(skeleton.dof_names),

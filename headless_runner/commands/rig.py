@@ -23,7 +23,7 @@ def run(args, parser):
 
     from addon.blender import commands, mesh
     from addon.body import mesh_fit
-    from addon.body.fileio import atomic_path
+    from addon.body.fileio import write_text_atomic
     from addon.body.tracker_body import check_poses, save_tracker_body
 
     commands.current_scene(fresh_unless_open=True)
@@ -31,22 +31,22 @@ def run(args, parser):
     body_obj, others = mesh.load_mesh_file(args.mesh, args.object)
     progress(f"rigging {body_obj.name!r} ({len(body_obj.data.vertices)} vertices"
              + (f"; other objects left out: {', '.join(others)})" if others else ")"))
+    poses = check_poses()
     with commands.rollback():
-        armature_obj, fit, report = mesh.rig_selected(body_obj, method=args.weights, test_poses=check_poses())
+        armature_obj, fit, report = mesh.rig_selected(body_obj, method=args.weights, test_poses=poses)
     report["other_objects_left_out"] = others
     report["armature"] = armature_obj.name
-    check = mesh_fit.check_rig(fit.body_mesh, fit.skeleton, fit.bone_lengths, check_poses())
+    check = mesh_fit.check_rig(fit.body_mesh, fit.skeleton, fit.bone_lengths, poses)
     report["check"] = check
     report["cross_section_offset_mm"] = {k: round(1000 * v, 1) for k, v in mesh_fit.cross_section_offsets(fit).items()}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     blend = commands.save_blend(out / "rigged.blend")
     mesh_fit.fit_picture(fit, out / "fit.png")
-    mesh_fit.pose_sheet(fit.body_mesh, fit.skeleton, fit.bone_lengths, check_poses(), out / "poses.png")
+    mesh_fit.pose_sheet(fit.body_mesh, fit.skeleton, fit.bone_lengths, poses, out / "poses.png")
     if args.body:
         save_tracker_body(fit, out / "body.npz")
-    with atomic_path(out / "rig.json") as tmp:
-        tmp.write_text(json.dumps(report, indent=1))
+    write_text_atomic(out / "rig.json", json.dumps(report, indent=1))
     progress(f"{report['unit']}, {report['up_axis']} up, facing {report['front_axis']}; arms "
              f"{report['rest_pose']['larm']['pose']}/{report['rest_pose']['rarm']['pose']}; "
              f"{report['weights']} weights; check {'passed' if check['ok'] else 'FAILED'} "

@@ -236,15 +236,12 @@ def _renderer(kind):
 
 
 def run(args, parser):
-    import json
-
     import numpy as np
 
     from addon.blender import commands
     from addon.blender.armature import body_model_from_armature
     from addon.blender.cameras import rig_from_blender
     from addon.blender.tracking import save_track_blend
-    from addon.body.fileio import write_text_atomic
     from addon.body.skeleton import default_skeleton
     from addon.tracking.observations import footage_views
     from addon.tracking.recovery import Recovery, mask_reasons
@@ -328,10 +325,8 @@ def run(args, parser):
     with tracking:
         result = tracking.track(progress=report)
     fps = float(truth.fps) if truth is not None else commands.scene_fps(scene)
-    paths = write_outputs(result, skeleton, args.out, fps=fps)
-    if first is not None:  # the summary says how the first pose was found
-        written = json.loads(paths["summary"].read_text())
-        write_text_atomic(paths["summary"], json.dumps(written | {"first_pose": first}, indent=2))
+    paths = write_outputs(result, skeleton, args.out, fps=fps,  # the summary says how the first pose was found
+                          summary_extra=None if first is None else {"first_pose": first})
     for path in paths.values():
         progress(f"wrote {path}")
     if truth is not None:
