@@ -49,7 +49,7 @@ from addon.body.skeleton import default_skeleton  # noqa: E402
 from addon.body.skinning import BodyMesh  # noqa: E402
 from addon.tracking.observations import load_views  # noqa: E402
 from addon.tracking.presets import preset, with_motion  # noqa: E402
-from addon.tracking.render import CapsuleRenderer  # noqa: E402
+from addon.tracking.run import open_renderer  # noqa: E402
 from addon.tracking.review import fit_ratio, review_frames  # noqa: E402
 from addon.tracking.synth import Noise, synthesise  # noqa: E402
 from addon.tracking.track import LENGTH_GROUPS, track  # noqa: E402
@@ -176,17 +176,6 @@ def cpu_seconds():
     return time.process_time() + times.children_user + times.children_system
 
 
-def make_renderer(kind, skeleton, rig, lengths):
-    """(likelihood renderer, release): limb capsules or the tracking body mesh through the fast backend."""
-    if kind == "capsule":
-        return CapsuleRenderer(skeleton, rig), lambda: None
-    from addon.body.body_mesh import tracking_body_mesh
-    from addon.tracking.render import FastRenderer, mesh_renderer
-
-    backend = FastRenderer()
-    return mesh_renderer(tracking_body_mesh(skeleton, lengths), skeleton, rig, backend), backend.release
-
-
 def run_case(folder, kind, truth, init, preset_name, width, evaluations, renderer, seed, options):
     """Track one take from its frame-0 pose; the figures of one row."""
     pose, skeleton, lengths = init
@@ -196,7 +185,7 @@ def run_case(folder, kind, truth, init, preset_name, width, evaluations, rendere
     config = with_motion(preset(preset_name, skeleton, evaluations, options["mirror_share"]),
                          options["velocity_share"], options["widen_ratio"], options["turn_share"],
                          options["velocity_damping"])
-    draw, release = make_renderer(renderer, skeleton, rig, lengths)
+    draw, _, release = open_renderer(renderer, skeleton, rig, lengths)
     cpu = cpu_seconds()
     try:
         result = track(silhouettes, skeleton, rig, draw, pose, config, bone_lengths=lengths, seed=seed,

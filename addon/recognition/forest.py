@@ -150,9 +150,7 @@ class PhaseSpaceForest(SequenceClassifier):
         sources = training_sources(sources, len(sequences))
         sequences = [self._scaled(Z) for Z in sequences]
         shortest = int(np.argmin([len(Z) for Z in sequences]))
-        if len(sequences[shortest]) < 3:
-            raise InputError(f"the sequence has {len(sequences[shortest])} frames; the forest needs at least 3",
-                             source=sources[shortest])
+        self._check_length(sequences[shortest], sources[shortest])
         self.patch_length_ = int(self.patch_length)
         self.embedder_ = self._embedder().fit(sequences)
         self._fit_to_length(len(sequences[shortest]), sources[shortest])
