@@ -13,6 +13,7 @@ from ..recognition.features import FeatureSpec
 from ..recognition.models import load_recogniser, save_recogniser
 from ..recognition.timeline import recognise
 from .armature import body_model_from_armature, read_pose
+from .commands import scene_fps
 from .timeline import read_markers, read_nla_strips, write_markers, write_nla_strips
 
 MARKER_PREFIX = "action:"
@@ -68,7 +69,7 @@ def train_from_timeline(scene, obj, model_path, method="forest", spec=FeatureSpe
     labels = np.full(len(poses), "", dtype=object)
     for iv in training_intervals(scene, obj, source):
         labels[max(iv.start, 0):min(iv.end, len(poses))] = iv.label
-    fps = scene.render.fps / scene.render.fps_base
+    fps = scene_fps(scene)
     takes, names, groups = [], None, None
     for take, take_labels in pipeline.tracker_like_copies(poses, labels.astype(str), fps, augment, seed):
         values, names, groups = pipeline.poses_features(take, skeleton, spec, lengths)
@@ -103,7 +104,7 @@ class RecogniseJob:
         settings = self.settings
         spec = FeatureSpec.from_dict(settings["spec"]) if settings.get("spec") else FeatureSpec()
         values, names, _ = armature_features(obj, scene, spec, progress=progress)
-        self.fps = scene.render.fps / scene.render.fps_base
+        self.fps = scene_fps(scene)
         self.values = pipeline.resample(pipeline.select(values, names, settings, obj.name), self.fps, settings["fps"])
         self.min_frames = min_seconds * settings["fps"]
 

@@ -15,6 +15,7 @@ from ..body.errors import InputError, Stopped
 from ..segmentation.motion import BodyMotion
 from ..segmentation.pipeline import segment_motion
 from . import armature, timeline
+from .commands import scene_fps
 
 MARKER_PREFIX = "Behaviour "
 NLA_TRACK = "Articula behaviours"
@@ -106,7 +107,7 @@ class SegmentJob:
         self.action = obj.animation_data.action if obj.animation_data else None
         self.first = 1
         if source is None:
-            source, self.first = action_body_motion(obj, self.scene.render.fps / self.scene.render.fps_base,
+            source, self.first = action_body_motion(obj, scene_fps(self.scene),
                                                     self.action, frame_range)
         self.source = source
 
