@@ -125,7 +125,9 @@ def cv_settings(train, name, seed_sets=CV_SEED_SETS):
     are the CLI's: tests/test_segmentation_blender.py).  The scored subject is never seen.
     """
     folds = [(held, [m for m in train if m is not held]) for held in train]
-    metrics = {(k, held.name): learn_metric([m.features() for m in rest], [m.features(mirror=True) for m in rest],
+    plain = {m.name: m.features() for m in train}
+    mirrored = {m.name: m.features(mirror=True) for m in train}
+    metrics = {(k, held.name): learn_metric([plain[m.name] for m in rest], [mirrored[m.name] for m in rest],
                                             random_state=k) for k in range(seed_sets) for held, rest in folds}
     chosen, lines = {}, []
     for row in ("learned", "euclidean"):
