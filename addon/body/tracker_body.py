@@ -13,7 +13,7 @@ import numpy as np
 from . import procedural
 from .body_mesh import PART_NAMES
 from .errors import InputError
-from .fileio import atomic_path
+from .fileio import atomic_path, load_npz
 from .skeleton import Skeleton, default_skeleton
 from .skinning import BodyMesh
 
@@ -94,14 +94,15 @@ def save_tracker_body(fit, path, max_triangles=TRACKER_TRIANGLES):
 def load_tracker_body(path):
     """``(skeleton, bone_lengths, mesh)`` from :func:`save_tracker_body`'s file; errors name the file."""
     try:
-        with np.load(path, allow_pickle=False) as data:
-            skeleton = Skeleton.from_dict(json.loads(str(data["skeleton"])), source=str(path))
-            mesh = BodyMesh(data["rest_vertices"], data["triangles"], data["weights"],
-                            [str(b) for b in data["bone_names"]], data["rest_bone_heads"], data["rest_bone_tails"],
-                            data["vertex_parts"], [str(p) for p in data["part_names"]])
-            lengths = np.asarray(data["bone_lengths"], float)
-    except FileNotFoundError:
-        raise InputError("file not found", source=str(path)) from None
+        data = load_npz(path)  # sizes checked before allocation, never unpickled
+    except InputError as error:
+        raise InputError(f"not a tracker body file ({error.problem})", source=str(path)) from None
+    try:
+        skeleton = Skeleton.from_dict(json.loads(str(data["skeleton"])), source=str(path))
+        mesh = BodyMesh(data["rest_vertices"], data["triangles"], data["weights"],
+                        [str(b) for b in data["bone_names"]], data["rest_bone_heads"], data["rest_bone_tails"],
+                        data["vertex_parts"], [str(p) for p in data["part_names"]])
+        lengths = np.asarray(data["bone_lengths"], float)
     except KeyError as exc:
         raise InputError(f"not a tracker body file: missing array {exc.args[0]!r} (write it with rig --body)",
                          source=str(path)) from None
