@@ -73,9 +73,10 @@ def test_makehuman_joints_inside_and_rest_pose_reproduced(makehuman, tmp_path):
     tris = u.triangles[u.body[u.triangles].all(axis=1)]
     assert np.all(mf.inside_mesh(makehuman.joints, u.vertices, tris) > 0.5)
     offsets = mf.cross_section_offsets(makehuman)
-    # elbows and knees sit within 2 cm of their cross-section's centre (measured 6.7 / 2.6 mm);
-    # wrists and ankles do not yet (43.6 / 20.6 mm: the hand and foot pull the slab's centre)
-    assert max(offsets[j] for j in ("lelbow", "relbow", "lknee", "rknee")) < 0.02
+    # elbows, wrists, knees and ankles within 2 cm of their cross-section's centre (measured 6.2,
+    # 4.7, 7.1, 19.5 mm); the wrist sits on the forearm's own axis, where the hand begins to widen
+    assert max(offsets[j] for j in LIMB_JOINTS) < 0.02
+    assert max(offsets["lwrist"], offsets["rwrist"]) < 0.01
     sk, lengths = makehuman.skeleton, makehuman.bone_lengths
     again = skin(makehuman.body_mesh, sk, sk.forward_kinematics(makehuman.bind_pose, lengths).bone_transforms)[0]
     assert np.abs(again - u.vertices[u.body]).max() < 1e-4  # 0.1 mm

@@ -57,6 +57,39 @@ def parent_with_heat_weights(mesh_obj, armature_obj):
     bpy.ops.object.parent_set(type="ARMATURE_AUTO")
 
 
+def heat_weights(fit):
+    """Blender's heat weights for a fitted rig, solved on a temporary copy of the body alone
+    (welded, in the model's frame: metres; :func:`mesh_fit.heat_input`) against a temporary
+    armature at the fitted joints, then put on every vertex (the fallback's weights off the body).
+    Returns (weights V×B, problem): the problem names what failed, with the weights ``None``."""
+    from .armature import build_bones
+
+    points, triangles, members = mesh_fit.heat_input(fit.understanding)
+    data = bpy.data.meshes.new("Articula heat copy")
+    data.from_pydata(points.tolist(), [], triangles.tolist())
+    data.update()
+    collection = bpy.context.scene.collection
+    mesh_obj = bpy.data.objects.new(data.name, data)
+    armature_obj = bpy.data.objects.new("Articula heat armature", bpy.data.armatures.new("Articula heat armature"))
+    collection.objects.link(mesh_obj)
+    collection.objects.link(armature_obj)
+    try:
+        build_bones(armature_obj, fit.skeleton, fit.joints)
+        parent_with_heat_weights(mesh_obj, armature_obj)
+        body = _read_weights(mesh_obj, fit.skeleton)
+    finally:
+        armature_data = armature_obj.data
+        bpy.data.objects.remove(mesh_obj)
+        bpy.data.objects.remove(armature_obj)
+        bpy.data.meshes.remove(data)
+        bpy.data.armatures.remove(armature_data)
+    W = mesh_fit.with_body_weights(fit.understanding, fit.weights, body, members)
+    unweighted = int(np.sum(W[members >= 0].sum(axis=1) <= 0))
+    if unweighted:
+        return None, f"heat weights left {unweighted} of {int((members >= 0).sum())} body vertices unweighted"
+    return W, None
+
+
 def rig_mesh(mesh_obj, armature_obj):
     """Rig a user's mesh to the armature with Blender's automatic (heat) weights.
 
@@ -259,13 +292,11 @@ def rig_selected(mesh_obj, method="heat", test_poses=None, name="Articula Rig"):
     armature_obj = create_bind_armature(fit, name=name, collection=mesh_obj.users_collection[0])
     _clear_old_rig(mesh_obj)
     weights_used, heat_problem = "fallback", None
-    if method == "heat" and len(vertices) <= HEAT_TIMEOUT_VERTICES:
-        parent_with_heat_weights(mesh_obj, armature_obj)
-        W = _read_weights(mesh_obj, fit.skeleton)
-        unweighted = int(np.sum(W.sum(1) <= 0))
-        if unweighted:
-            heat_problem = f"heat weights left {unweighted} vertices unweighted"
-        else:
+    if method == "heat" and int(u.body.sum()) > HEAT_TIMEOUT_VERTICES:
+        heat_problem = f"heat weights not tried: over {HEAT_TIMEOUT_VERTICES} body vertices take minutes"
+    elif method == "heat":
+        W, heat_problem = heat_weights(fit)
+        if W is not None:
             heat = mesh_fit.fit_rig(u, weights=W, source=mesh_obj.name)
             result = mesh_fit.check_rig(heat.body_mesh, heat.skeleton, heat.bone_lengths, test_poses) \
                 if test_poses is not None else {"ok": True}
@@ -273,15 +304,12 @@ def rig_selected(mesh_obj, method="heat", test_poses=None, name="Articula Rig"):
                 fit, weights_used = heat, "heat"
             else:
                 heat_problem = f"heat weights tear under the test poses (worst {max(result['tear_ratio']):.1f})"
-        if weights_used != "heat":
-            _clear_old_rig(mesh_obj)
-    if weights_used == "fallback":
-        _write_weights(mesh_obj, fit.skeleton, fit.weights)
-        world = mesh_obj.matrix_world.copy()
-        mesh_obj.parent = armature_obj
-        mesh_obj.matrix_world = world
-        modifier = mesh_obj.modifiers.new("Armature", "ARMATURE")
-        modifier.object = armature_obj
+    _write_weights(mesh_obj, fit.skeleton, fit.weights)
+    world = mesh_obj.matrix_world.copy()
+    mesh_obj.parent = armature_obj
+    mesh_obj.matrix_world = world
+    modifier = mesh_obj.modifiers.new("Armature", "ARMATURE")
+    modifier.object = armature_obj
     report = {"before": before, "weights": weights_used, "heat_problem": heat_problem, **fit.report()}
     helpers = _separate_helpers(mesh_obj, groups, u.body)
     if helpers is not None:

@@ -430,9 +430,52 @@ def _fit_arm(P, body, graph, tip, H, source):
     seg = np.linalg.norm(np.diff(polyline, axis=0), axis=1)
     s = np.concatenate([[0.0], np.cumsum(seg)])
     fr = np.cumsum(ARM_RATIOS) / ARM_RATIOS.sum()
-    at = [np.array([np.interp(f * s[-1], s, polyline[:, i]) for i in range(3)]) for f in
-          (fr[0], fr[1], fr[1] + 0.6 * (1 - fr[1]))]
-    return np.array([shoulder, *at])
+    elbow, wrist, hand = [np.array([np.interp(f * s[-1], s, polyline[:, i]) for i in range(3)]) for f in
+                          (fr[0], fr[1], fr[1] + 0.6 * (1 - fr[1]))]
+    arm = body & (dist < levels[armpit])
+    return np.array([shoulder, elbow, _wrist_on_forearm(P[arm], elbow, wrist, H, edge), hand])
+
+
+def _section(points, centre, axis, half, reach):
+    """The points in the slab ``half`` thick either side of ``centre`` across ``axis``, within ``reach``."""
+    return points[(np.abs((points - centre) @ axis) < half) & (np.linalg.norm(points - centre, axis=1) < reach)]
+
+
+def _rms_radius(section, axis):
+    across = section - section.mean(0)
+    across -= np.outer(across @ axis, axis)
+    return float(np.sqrt((across ** 2).sum(1).mean()))
+
+
+def _wrist_on_forearm(arm, elbow, wrist, H, edge):
+    """The wrist on the forearm's own axis, where the forearm ends and the hand begins to widen.
+
+    The arm ratios put the wrist where the geodesic rings from the finger tip cross the hand, whose
+    centres leave the forearm's line (on the MakeHuman hand by 20° and 3 cm, past the thumb's
+    base).  The axis is fitted to the centres of cross-sections across the middle of the forearm,
+    re-cut across the new axis until it settles; from the ratio's wrist back towards the elbow
+    (at most 30 % of the forearm) the wrist is the first section no wider (RMS radius) than 1.1 ×
+    the forearm's median, on the axis."""
+    length = float(np.linalg.norm(wrist - elbow))
+    axis = (wrist - elbow) / length
+    half, reach = max(0.005 * H, 0.6 * edge), 0.06 * H
+    for _ in range(4):
+        sections = [sec for f in np.linspace(0.3, 0.8, 6)
+                    if len(sec := _section(arm, elbow + f * length * axis, axis, half, reach)) >= 3]
+        if len(sections) < 3:
+            return wrist
+        centres = np.array([sec.mean(0) for sec in sections])
+        centre = centres.mean(0)
+        d = np.linalg.svd(centres - centre)[2][0]
+        axis = d * np.sign(d @ axis)
+    forearm = np.median([_rms_radius(sec, axis) for sec in sections])
+    start = (wrist - centre) @ axis
+    for t in np.arange(0.0, -0.3 * length, -0.5 * half):
+        c = centre + axis * (start + t)
+        sec = _section(arm, c, axis, half, reach)
+        if len(sec) >= 3 and _rms_radius(sec, axis) <= 1.1 * forearm:
+            return c
+    return centre + axis * start
 
 
 # ---------------------------------------------------------------------------------- 3. rig
@@ -548,6 +591,39 @@ def fallback_weights(u, skeleton, joints, smooth=0.025):
     _, seams = _welded_edges(P, u.triangles, split=True)
     W[seams[:, 0]] = W[seams[:, 1]]  # split vertices move as one
     return W / W.sum(axis=1, keepdims=True)
+
+
+def heat_input(u):
+    """The body alone, welded, for Blender's heat weights: points (N×3, world metres), triangles
+    (M×3, degenerate ones dropped) and each vertex's point (V, −1 off the body).
+
+    Heat weights solve one Laplace system over the whole mesh; helper geometry makes it fail
+    (MakeHuman's ``joint-*`` cubes: "failed to find solution", every vertex unweighted) or leaves
+    it unweighted (the ``helper-*`` proxies, a detached part: no bone in sight); split vertices
+    would open seams.  In the model's frame the mesh is in metres whatever the file's unit."""
+    body = np.flatnonzero(u.body)
+    P = u.vertices[body]
+    span = max(float(np.ptp(P, axis=0).max()), 1e-12)
+    key = np.round((P - P.min(axis=0)) / (1e-6 * span)).astype(np.int64)
+    _, first, weld = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    local = -np.ones(len(u.vertices), np.int64)
+    local[body] = weld.ravel()
+    tris = u.triangles[u.body[u.triangles].all(axis=1)]
+    tris = local[tris]
+    tris = tris[(tris[:, 0] != tris[:, 1]) & (tris[:, 1] != tris[:, 2]) & (tris[:, 2] != tris[:, 0])]
+    return P[first], tris, local
+
+
+def with_body_weights(u, fallback, body_weights, members):
+    """Weights (V×B): ``body_weights`` (N×B, on :func:`heat_input`'s points) on the body, the
+    fallback's on what is not body (helpers, detached parts), normalised (a vertex left without
+    weight keeps a zero row, for the caller to count)."""
+    W = np.asarray(fallback, float).copy()
+    on = members >= 0
+    W[on] = np.asarray(body_weights, float)[members[on]]
+    W[W < 1e-3] = 0.0
+    total = W.sum(axis=1, keepdims=True)
+    return W / np.where(total > 0, total, 1.0)
 
 
 def unpose(vertices, weights, bone_transforms):
