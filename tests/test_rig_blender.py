@@ -57,6 +57,8 @@ def test_rig_command_on_an_obj(runner, tmp_path):
     report = json.loads((tmp_path / "out" / "rig.json").read_text())
     assert (report["unit"], report["up_axis"], report["front_axis"]) == ("m", "z", "-y")
     assert report["rest_pose"]["larm"]["pose"] == "A" and report["check"]["ok"]
+    # heat weights succeed: solved on the body alone, the ball and the proxy on the fallback's
+    assert report["weights"] == "heat" and report["heat_problem"] is None, report["weights_why"]
     assert any(item["why"] == "not touching the body" for item in report["left_out"])  # the ball
     assert max(report["cross_section_offset_mm"].values()) < 20
     for name in ("fit.png", "poses.png", "rigged.blend", "body.npz"):
@@ -84,6 +86,57 @@ def test_rig_command_on_an_obj(runner, tmp_path):
     skeleton, lengths, body = load_tracker_body(tmp_path / "out" / "body.npz")
     assert len(body.triangles) <= 2000
     np.testing.assert_allclose(lengths, [report["bone_lengths_m"][n] for n in skeleton.joint_names], atol=1e-4)
+
+
+@pytest.mark.bpy
+@pytest.mark.slow
+@pytest.mark.shared_data("meshes/makehuman_base.obj")
+def test_makehuman_gets_heat_weights(shared_data):
+    """MakeHuman's joint-* cubes made Blender's heat solve fail for every vertex ("failed to find
+    solution") and its helper proxies stay unweighted; solved on the body alone, heat weights
+    succeed and pass the check, and the rest pose is the input."""
+    from addon.blender import commands, mesh
+    from addon.body.tracker_body import check_poses
+
+    commands.reset_scene()
+    mesh_obj, _ = mesh.load_mesh_file(shared_data / "meshes" / "makehuman_base.obj")
+    poses = check_poses()
+    _, fit, report = mesh.rig_selected(mesh_obj, method="heat", test_poses=poses)
+    assert report["weights"] == "heat" and report["heat_problem"] is None, report["weights_why"]
+    fallback = mesh_fit.fit_rig(fit.understanding)
+    body = fit.understanding.body
+    change = np.abs(fit.weights[body] - fallback.weights[body]).sum(axis=1)
+    print(f"\nheat against fallback weights on the body: mean L1 {change.mean():.3f}, "
+          f"{100 * np.mean(change > 0.1):.0f} % of the vertices differ by over 0.1")
+    assert change.max() > 0.1  # the weights are Blender's, not the fallback's
+    check = mesh_fit.check_rig(fit.body_mesh, fit.skeleton, fit.bone_lengths, poses)
+    assert check["ok"] and check["unweighted"] == 0, check
+    offsets = mesh_fit.cross_section_offsets(fit)
+    print("cross-section offsets, mm:", {k: round(1000 * v, 1) for k, v in offsets.items()})
+    assert max(offsets.values()) < 0.02
+    sk = fit.skeleton
+    again = skin(fit.body_mesh, sk, sk.forward_kinematics(fit.bind_pose, fit.bone_lengths).bone_transforms)[0]
+    assert np.abs(again - fit.understanding.vertices[body]).max() < 1e-4
+
+
+def test_heat_input_is_the_body_alone_welded():
+    """The heat copy: body vertices only, split vertices welded (one point each), no degenerate face."""
+    vertices, triangles = _a_pose_body(1.0)
+    ball, ball_tris = capsule([1.0, 0.0, 1.0], [1.0, 0.0, 1.01], (0.1, 0.1), (0.1, 0.1))
+    split = len(vertices) + len(ball) + np.arange(3)  # three vertices of a face split off at one position
+    face = triangles[0]
+    all_vertices = np.concatenate([vertices, ball, vertices[face]])
+    all_tris = np.concatenate([triangles[1:], ball_tris + len(vertices), [face], [split]])
+    u = mesh_fit.understand_mesh(all_vertices, all_tris)
+    points, tris, members = mesh_fit.heat_input(u)
+    assert np.all(members[len(vertices):len(vertices) + len(ball)] == -1)  # the ball is left out
+    assert len(points) == len(np.unique(np.round(vertices, 9), axis=0))
+    np.testing.assert_array_equal(members[split], members[face])
+    assert np.all((tris[:, 0] != tris[:, 1]) & (tris[:, 1] != tris[:, 2]) & (tris[:, 2] != tris[:, 0]))
+    weights = np.eye(3)[np.arange(len(points)) % 3]
+    W = mesh_fit.with_body_weights(u, np.full((len(all_vertices), 3), 1 / 3), weights, members)
+    np.testing.assert_allclose(W[: len(vertices)], weights[members[: len(vertices)]])
+    np.testing.assert_allclose(W[len(vertices):len(vertices) + len(ball)], 1 / 3)
 
 
 def test_tracker_body_round_trip_and_decimation(tmp_path):

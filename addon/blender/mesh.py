@@ -283,8 +283,9 @@ def _read_weights(mesh_obj, skeleton):
 
 def rig_selected(mesh_obj, method="heat", test_poses=None, name="Articula Rig"):
     """Rig a mesh from scratch: understand it, fit the skeleton (pure side), replace any old rig,
-    bind it to a new armature at its own pose with heat weights or, when those leave vertices
-    unweighted or fail the check, the fallback weights.  Returns (armature, fit, report)."""
+    bind it to a new armature at its own pose with heat weights (:func:`heat_weights`) or, when
+    those leave body vertices unweighted or fail the check, the fallback weights.  Returns
+    (armature, fit, report); the report's ``weights`` and ``weights_why`` say which and why."""
     vertices, triangles, groups = mesh_arrays(mesh_obj)
     u = mesh_fit.understand_mesh(vertices, triangles, vertex_groups=groups, up_hint="z", source=mesh_obj.name)
     fit = mesh_fit.fit_rig(u, source=mesh_obj.name)
@@ -310,7 +311,15 @@ def rig_selected(mesh_obj, method="heat", test_poses=None, name="Articula Rig"):
     mesh_obj.matrix_world = world
     modifier = mesh_obj.modifiers.new("Armature", "ARMATURE")
     modifier.object = armature_obj
-    report = {"before": before, "weights": weights_used, "heat_problem": heat_problem, **fit.report()}
+    off_body = int((~u.body).sum())
+    if weights_used == "heat":
+        why = ("Blender's heat weights, solved on the body alone" + (f"; the {off_body} vertices off the body "
+               "(helper geometry, detached parts) take the nearest-bone fallback's" if off_body else "")
+               + "; they passed the check")
+    else:
+        why = "the nearest-bone fallback: " + (heat_problem or "asked for")
+    report = {"before": before, "weights": weights_used, "heat_problem": heat_problem, "weights_why": why,
+              **fit.report()}
     helpers = _separate_helpers(mesh_obj, groups, u.body)
     if helpers is not None:
         report["helpers_object"] = helpers.name
