@@ -68,9 +68,28 @@ def test_own_proportions_limbs_reach_and_feet_hold():
     assert sum(c.sum() for c in motion.contacts.values()) > 30
 
 
+def test_hands_follow_on_a_rig_of_other_proportions():
+    """Arm IK puts the wrists on the scaled source's (Mixamo fixture: a longer torso, shorter forearms
+    than the body model); without it they stay where the rig's arm lengths leave them."""
+    circles = procedural.arm_circles(SKELETON, frames=90, fps=30.0, rng=np.random.default_rng(0))
+    rig = target_rig(mixamo_bones())
+    bone_map = match_bone_map(rig.names)
+    errors = {}
+    for arm_ik in (False, True):
+        motion = retarget_to_rig(SKELETON, None, circles, 30.0, rig, bone_map, RetargetSettings(arm_ik=arm_ik))
+        errors[arm_ik] = {r: 1000 * e / motion.scale for r, e in joint_error(motion).items()}
+        print(f"arm circles on the Mixamo fixture, arm IK {'on' if arm_ik else 'off'}, mean mm:",
+              {r: round(e, 1) for r, e in errors[arm_ik].items()})
+    for wrist in ("lwrist", "rwrist"):
+        assert errors[True][wrist] < 20.0 < errors[False][wrist]
+    for role in ("lhip", "rhip", "lankle", "rankle"):  # the legs do not change
+        assert errors[True][role] == pytest.approx(errors[False][role])
+
+
 def test_without_ik_segments_point_where_the_sources_do(walking):
     rig = target_rig(mixamo_bones())
-    motion = retarget_to_rig(SKELETON, None, walking, 30.0, rig, match_bone_map(rig.names), RetargetSettings(leg_ik=False))
+    motion = retarget_to_rig(SKELETON, None, walking, 30.0, rig, match_bone_map(rig.names),
+                             RetargetSettings(leg_ik=False, arm_ik=False))
     fk = SKELETON.joint_positions(walking)
     index = SKELETON.joint_index
     for upper, lower in (("lshoulder", "lelbow"), ("rhip", "rknee"), ("lknee", "lankle")):

@@ -62,6 +62,21 @@ def measure(obj, motion, bone_map, label):
     return errors, feet
 
 
+def forced(skeleton, lengths, obj, bone_map, scale, whose):
+    """What the rig's proportions force (source at rest, mm): the arms turned only (shoulders,
+    wrists, legs) and, for the elbows, with the hands on the source's wrists, as the bake puts them."""
+    rig = bake_armature.target_rig(obj)
+    turned = proportion_gap(skeleton, lengths, rig, bone_map)
+    reaching = proportion_gap(skeleton, lengths, rig, bone_map, arm_ik=True)
+    for role in ("lelbow", "relbow"):
+        print(f"  {role} forced {1000 * turned[role] / scale:.1f} mm turned only, "
+              f"{1000 * reaching[role] / scale:.1f} mm with the hand on target")
+        turned[role] = reaching[role]
+    gap = {r: 1000 * g / scale for r, g in turned.items()}
+    print(f"  what {whose} proportions force (source at rest), mm:", {r: round(g, 1) for r, g in gap.items()})
+    return gap
+
+
 def check_feet(feet):
     for n, mean, peak, source in feet.values():
         assert n > 60
@@ -75,10 +90,8 @@ def test_rigify_follows_the_capture(capture, tmp_path):
     _, motion, bone_map, muted = bake_armature.bake_motion(rig, skeleton, lengths, poses, fps)
     assert bone_map.name == "rigify" and muted  # the DEF bones' copy-transforms would override the keys
     errors, feet = measure(rig, motion, bone_map, "Rigify (DEF bones)")
-    gap = {r: 1000 * g / motion.scale for r, g in
-           proportion_gap(skeleton, lengths, bake_armature.target_rig(rig), bone_map).items()}
-    print("  what Rigify's proportions force (source at rest), mm:", {r: round(g, 1) for r, g in gap.items()})
-    for role in ("lhip", "rhip", "lankle", "rankle"):
+    gap = forced(skeleton, lengths, rig, bone_map, motion.scale, "Rigify's")
+    for role in ("lhip", "rhip", "lankle", "rankle", "lwrist", "rwrist"):  # feet and hands by IK
         assert errors[role] < 20.0
     for role in MEASURED_ROLES:
         assert errors[role] < gap[role] + 20.0
@@ -98,10 +111,9 @@ def test_mixamo_follows_the_capture(capture, own_proportions):
     label = "Mixamo fixture, " + ("its own proportions" if own_proportions else "the capture's proportions, A-pose")
     errors, feet = measure(obj, motion, bone_map, label)
     if own_proportions:
-        gap = {r: 1000 * g / motion.scale for r, g in
-               proportion_gap(skeleton, lengths, bake_armature.target_rig(obj), bone_map).items()}
-        print("  what its proportions force, mm:", {r: round(g, 1) for r, g in gap.items()})
+        gap = forced(skeleton, lengths, obj, bone_map, motion.scale, "its")
         assert all(errors[r] < gap[r] + 20.0 for r in MEASURED_ROLES)
+        assert max(errors["lwrist"], errors["rwrist"]) < 20.0  # the hands follow
     else:
         assert max(errors.values()) < 20.0
     check_feet(feet)

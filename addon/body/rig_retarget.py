@@ -12,10 +12,11 @@ armature's rest (bone matrices L_b in armature space) and a :class:`~addon.body.
    source segment's (the minimal one, as the retarget's C_j; a frame from the hip or shoulder line
    for the pelvis and spine), so A- against T-pose and bone rolls drop out: the chain's world
    rotation from rest is W = R_f R_j R_fᵀ · C.
-3. *Limb IK.*  Ankles (and wrists, if asked) go to the scaled source positions by two-bone IK in
-   the plane of the source's hinge (law of cosines); each segment keeps its twist (a minimal swing
-   onto the IK direction).  Where the source's foot rests (slow and low), the ankle's goal is locked to the
-   contact's mean position and eased back over a tenth of a second.
+3. *Limb IK.*  Ankles and wrists go to the scaled source positions by two-bone IK in the plane
+   of the source's knee or elbow hinge (law of cosines), so feet tread and hands reach where the
+   source's do on a rig of other proportions; each segment keeps its twist (a minimal swing onto
+   the IK direction).  Where the source's foot rests (slow and low), the ankle's goal is locked to
+   the contact's mean position and eased back over a tenth of a second.
 4. *Twist.*  A chain of n bones along one limb segment (upper arm and its twist bone) splits its
    rotation relative to the parent into swing·twist about the segment; bone k gets swing·twist^(k/n).
 5. *Bases.*  Pose matrices P_b = [W_b·L_b | h_b] give the pose-bone bases
@@ -109,13 +110,14 @@ class RigMotion:
 @dataclass
 class RetargetSettings:
     """``leg_ik``: ankles on the scaled source's (two-bone IK), so feet tread where the source's do;
-    ``arm_ik``: wrists too (off by default: an arm longer than the source's would bend to reach);
+    ``arm_ik``: wrists too, so hands follow (an arm longer than the source's then bends to reach;
+    off, arms follow the source's directions);
     ``foot_lock``: ankles held where the source's foot rests (``contact_speed`` m/s, ``contact_height``
     m above its lowest, at least ``contact_seconds`` long, eased over ``ease_seconds``); ``twist``:
     spread along twist bones."""
 
     leg_ik: bool = True
-    arm_ik: bool = False
+    arm_ik: bool = True
     foot_lock: bool = True
     twist: bool = True
     contact_speed: float = 0.15
@@ -177,15 +179,19 @@ def locked_goals(goals, contacts, ease):
     return out + weight[:, None] * offset
 
 
-def _two_bone(root, goal, a, b, normal, side):
-    """Mid-joint and reached end (T×3) of a two-bone chain from ``root`` towards ``goal``, bending
-    in the plane normal to ``normal`` on the ``side`` (±1) of its hinge (law of cosines)."""
+def _two_bone(root, goal, a, b, normal, side, pole):
+    """Mid-joint and reached end (T×3) of a two-bone chain from ``root`` towards ``goal`` (law of
+    cosines), the mid-joint turned about root→goal as near as it goes to ``pole`` (the source's
+    knee or elbow); where the pole lies on that line (a straight limb) it bends in the plane normal
+    to ``normal`` on the ``side`` (±1) of its hinge, blending smoothly between the two."""
     reach = goal - root
     d = np.linalg.norm(reach, axis=-1)
     w = _unit(reach)
     d = np.clip(d, abs(a - b) + 1e-6, a + b - 1e-9)
     cos = np.clip((a * a + d * d - b * b) / (2 * a * d), -1.0, 1.0)
-    perp = _unit(-side * np.cross(normal, w))
+    towards = pole - root
+    towards -= np.sum(towards * w, axis=-1, keepdims=True) * w
+    perp = _unit(towards + 0.05 * a * _unit(-side * np.cross(normal, w)))
     mid = root + a * (cos[:, None] * w + np.sqrt(1 - cos ** 2)[:, None] * perp)
     return mid, root + d[:, None] * w
 
@@ -302,7 +308,7 @@ def retarget_to_rig(skeleton, bone_lengths, poses, fps, rig, bone_map, settings=
         side = 1.0 if skeleton.upper[k] > -skeleton.lower[k] else -1.0
         a = np.linalg.norm(chains.start[mid] - chains.start[upper])
         b = np.linalg.norm(chains.start[end] - chains.start[mid])
-        elbow, reached = _two_bone(posed[upper], goal, a, b, normal, side)
+        elbow, reached = _two_bone(posed[upper], goal, a, b, normal, side, joints[:, index[mid]])
         for role, direction in ((upper, elbow - posed[upper]), (mid, reached - elbow)):
             rest = _unit(chains.end[role] - chains.start[role])
             now = np.einsum("tij,j->ti", W[role], rest)
@@ -387,12 +393,14 @@ def contact_speed(positions, contacts, fps):
     return speed[inside]
 
 
-def proportion_gap(skeleton, bone_lengths, rig, bone_map):
+def proportion_gap(skeleton, bone_lengths, rig, bone_map, arm_ik=False):
     """Per measured role, how far (rig units) the rig's joint stays from the scaled source's when the
-    source stands in its rest pose: what the rig's own proportions force on any retarget that only
-    turns bones (a longer thigh cannot put the knee where the source's is)."""
+    source stands in its rest pose: what the rig's own proportions force on a retarget that only
+    turns bones (a longer thigh cannot put the knee where the source's is); the arms point where the
+    source's do, or with ``arm_ik`` reach for its wrists (an elbow then goes where the rig's arm
+    lengths put it)."""
     standing = skeleton.rest_pose()
     standing[2] = -skeleton.rest_positions(bone_lengths)[:, 2].min()
     motion = retarget_to_rig(skeleton, bone_lengths, np.stack([standing] * 3), 30.0, rig, bone_map,
-                             RetargetSettings(foot_lock=False))
+                             RetargetSettings(arm_ik=arm_ik, foot_lock=False))
     return joint_error(motion)

@@ -49,8 +49,9 @@ bone names (Rigify, Mixamo, MakeHuman, CMU, or the map saved with the scene)"""
                              description=f"JSON bone map; empty: the text block {bake_armature.MAP_TEXT!r} "
                                          "or the armature's property, if any, over the built-in maps")
     foot_lock: BoolProperty(name="Foot Lock", default=True, description="Hold the feet where the source's rest")
-    arm_ik: BoolProperty(name="Hands on Target", default=False,
-                         description="Put the wrists where the scaled source's are (arms bend to reach)")
+    arm_ik: BoolProperty(name="Hands on Target", default=True,
+                         description="Put the wrists where the scaled source's are (arms bend to reach); "
+                                     "off: the arms point where the source's do")
 
     @classmethod
     def poll(cls, context):

@@ -1,5 +1,6 @@
 """``retarget``: a motion (track.npz, BVH, ASF/AMC) baked onto an armature of a .blend (addon.blender.bake_armature)."""
 
+import argparse
 from pathlib import Path
 
 from headless_runner.arguments import OutputFile
@@ -18,8 +19,9 @@ def register(subparsers):
     command.add_argument("--asf", type=Path, help="the ASF skeleton of an .amc motion (default: the one beside it)")
     command.add_argument("--fps", type=float, help="the motion's frame rate where the file does not say it")
     command.add_argument("--frames", type=int, help="bake only the first FRAMES frames")
-    command.add_argument("--arm-ik", action="store_true", help="put the wrists where the scaled source's are "
-                                                               "(default: arms follow the source's directions)")
+    command.add_argument("--arm-ik", action=argparse.BooleanOptionalAction, default=True,
+                         help="put the wrists where the scaled source's are (--no-arm-ik: the arms point where "
+                              "the source's do)")
     command.add_argument("--no-foot-lock", action="store_true", help="do not hold the feet where the source's rest")
     command.set_defaults(handler=run, command_parser=command)
 
