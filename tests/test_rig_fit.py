@@ -128,6 +128,36 @@ def test_generated_body_holds_under_test_poses():
     assert len(result["worst_vertices"]) == 10
 
 
+def _bent_arm(bend_deg=20.0, n=4000, seed=0):
+    """Points on a forearm (a tube along +x tapering from 35 to 22 mm, elbow at 0, wrist at 0.25 m)
+    and a flat 0.18 × 0.09 × 0.03 m hand with a thumb, bent down at the wrist; and the bend."""
+    rng = np.random.default_rng(seed)
+    x, a = rng.uniform(0, 0.25, n), rng.uniform(0, 2 * np.pi, n)
+    r = 0.035 - 0.013 * x / 0.25
+    forearm = np.c_[x, r * np.cos(a), r * np.sin(a)]
+    k = n // 4
+    faces = np.c_[rng.uniform(0, 0.18, n), rng.uniform(-0.045, 0.045, n), np.where(rng.integers(0, 2, n), 0.015, -0.015)]
+    sides = np.c_[rng.uniform(0, 0.18, k), np.where(rng.integers(0, 2, k), 0.045, -0.045), rng.uniform(-0.015, 0.015, k)]
+    t, b = rng.uniform(0, 0.07, k), rng.uniform(0, 2 * np.pi, k)
+    thumb = np.c_[0.01 + 0.6 * t, -0.045 - 0.8 * t + 0.012 * np.cos(b), 0.012 * np.sin(b)]
+    c, s = np.cos(np.radians(bend_deg)), np.sin(np.radians(bend_deg))
+    bend = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+    hand = np.concatenate([faces, sides, thumb]) @ bend.T + [0.25, 0.0, 0.0]
+    return np.concatenate([forearm, hand]), bend
+
+
+def test_wrist_moves_onto_the_forearm_axis():
+    """A ratio wrist 3 cm into a bent hand and 1 cm aside (as the rings across a hand put it) comes
+    back onto the forearm's axis, where the forearm ends."""
+    points, bend = _bent_arm()
+    ratio_wrist = np.array([0.25, 0.01, 0.0]) + bend @ [0.03, 0.0, 0.0]
+    wrist = mf._wrist_on_forearm(points, np.array([0.0, 0.003, 0.004]), ratio_wrist, 1.7, 0.01)
+    print(f"ratio wrist {1000 * np.hypot(*ratio_wrist[1:]):.1f} mm off the axis; fitted {1000 * np.hypot(*wrist[1:]):.1f} "
+          f"mm off it, {1000 * (wrist[0] - 0.25):+.1f} mm along it from the forearm's end")
+    assert np.hypot(*wrist[1:]) < 0.005
+    assert abs(wrist[0] - 0.25) < 0.015
+
+
 def test_check_finds_a_torn_vertex():
     """One vertex put on a far bone moves many edge lengths away from its neighbours."""
     sk = default_skeleton()
