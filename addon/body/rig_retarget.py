@@ -12,10 +12,11 @@ armature's rest (bone matrices L_b in armature space) and a :class:`~addon.body.
    source segment's (the minimal one, as the retarget's C_j; a frame from the hip or shoulder line
    for the pelvis and spine), so A- against T-pose and bone rolls drop out: the chain's world
    rotation from rest is W = R_f R_j R_fᵀ · C.
-3. *Limb IK.*  Ankles and wrists go to the scaled source positions by two-bone IK in the plane
-   of the source's knee or elbow hinge (law of cosines), so feet tread and hands reach where the
-   source's do on a rig of other proportions; each segment keeps its twist (a minimal swing onto
-   the IK direction).  Where the source's foot rests (slow and low), the ankle's goal is locked to
+3. *Limb IK.*  Ankles and wrists go to the scaled source positions by two-bone IK (law of
+   cosines), so feet tread and hands reach where the source's do on a rig of other proportions;
+   the knee or elbow turns about the root–goal line as near as it goes to the source's (in the
+   plane of the source's hinge where the limb is straight); each segment keeps its twist (a
+   minimal swing onto the IK direction).  Where the source's foot rests (slow and low), the ankle's goal is locked to
    the contact's mean position and eased back over a tenth of a second.
 4. *Twist.*  A chain of n bones along one limb segment (upper arm and its twist bone) splits its
    rotation relative to the parent into swing·twist about the segment; bone k gets swing·twist^(k/n).
