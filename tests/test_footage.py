@@ -133,7 +133,7 @@ def test_silhouettes_without_a_plate_follow_the_subject(take):
     folder, rig, truth = take
     footage = {name: Footage.open(path) for name, path in match_footage(folder, rig.names).items()}
     steps = []
-    silhouettes, ratios, plates = footage_silhouettes(footage, rig, progress=lambda *a: steps.append(a))
+    silhouettes, ratios, plates, _ = footage_silhouettes(footage, rig, progress=lambda *a: steps.append(a))
     assert silhouettes.shape == (T, 2, H, W) and set(plates) == {"cam_0", "cam_1"}
     assert min(iou(silhouettes[t, c], truth[t]) for t in range(T) for c in range(2)) > 0.85
     np.testing.assert_allclose(ratios, np.mean(truth, axis=(1, 2))[:, None].repeat(2, 1), atol=0.02)

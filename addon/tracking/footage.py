@@ -12,6 +12,7 @@ itself (thesis §3.6.1 needs one; a temporal median over frames spread across th
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -231,6 +232,16 @@ def estimate_plate(footage, start=0, count=None, samples=31, size=None, gap=10, 
     return _resized(np.clip(np.rint(median), 0, 255).astype(np.uint8), size, cv2.INTER_LINEAR)
 
 
+class Silhouettes(NamedTuple):
+    """Silhouettes of footage: masks T×C×H×W, foreground ratios T×C, the plates used (camera → RGB)
+    and, for learned person masks, the target's keypoints (see :func:`person_silhouettes`; else None)."""
+
+    masks: np.ndarray
+    ratios: np.ndarray
+    plates: dict
+    keypoints: dict | None
+
+
 def footage_silhouettes(footage, rig, plates=None, method="gaussian", start=0, count=None, cleanup=True,
                         progress=None, should_stop=None):
     """Silhouettes T×C×H×W (bool) of every camera's footage at that camera's size in ``rig``.
@@ -242,8 +253,16 @@ def footage_silhouettes(footage, rig, plates=None, method="gaussian", start=0, c
     cameras without one get :func:`estimate_plate` over the whole clip (people move more over a
     longer span than the frames subtracted). ``progress(camera, done, total)`` is called
     every few frames; ``should_stop()`` returning true stops with :class:`InterruptedError`.
-    Returns ``(silhouettes, foreground ratios T×C, plates used)``.
+    ``method`` ``person`` needs no plate: learned masks of one target person
+    (:func:`addon.tracking.person_views.person_silhouettes`, the optional extra), which also gives
+    the target's 2D joints. Returns :class:`Silhouettes`.
     """
+    if method == "person":
+        from .person_views import person_silhouettes
+
+        silhouettes, ratios, keypoints = person_silhouettes(footage, rig, start, count, cleanup, progress=progress,
+                                                            should_stop=should_stop)
+        return Silhouettes(silhouettes, ratios, {}, keypoints)
     plates = dict(plates or {})
     views = []
     for camera in rig:
@@ -265,7 +284,7 @@ def footage_silhouettes(footage, rig, plates=None, method="gaussian", start=0, c
         views.append(np.stack(masks))
     silhouettes = stack_views(views, rig.names)
     ratios = np.stack([v.reshape(len(v), -1).mean(axis=1) for v in views], axis=1)
-    return silhouettes, ratios, plates
+    return Silhouettes(silhouettes, ratios, plates, None)
 
 
 def _resized(image, size, interpolation=cv2.INTER_AREA):
@@ -342,9 +361,11 @@ def prepare_silhouettes(rig, folder, out, backgrounds=None, method="gaussian", w
             raise InputError(f"the plate of camera {name} is {plate.shape[1]}×{plate.shape[0]}, its footage "
                              f"{footage[name].width}×{footage[name].height}", source=backgrounds)
     given = set(plates)
-    silhouettes, ratios, plates = footage_silhouettes(footage, seen, plates, method, start, count,
-                                                      progress=progress, should_stop=should_stop)
+    silhouettes, ratios, plates, keypoints = footage_silhouettes(footage, seen, plates, method, start, count,
+                                                                 progress=progress, should_stop=should_stop)
     out = Path(out)
+    if keypoints is not None:
+        save_person_keypoints(out / "keypoints.npz", keypoints)
 
     def write_png(path, image):
         with atomic_path(path) as tmp:
@@ -368,10 +389,12 @@ def prepare_silhouettes(rig, folder, out, backgrounds=None, method="gaussian", w
     summary = {
         "footage": str(folder), "start": start, "frames": len(silhouettes), "method": method,
         "contact_sheet": str(out / "contact_sheet.png"), "calibration": str(out / "calibration.toml"),
+        **({"keypoints": str(out / "keypoints.npz")} if keypoints is not None else {}),
         "cameras": {name: {
             "footage": str(footage[name].path), "footage_size": list(footage[name].size),
             "silhouette_size": [seen[name].width, seen[name].height],
             "plate": "given" if name in given else ("estimated (temporal median)" if name in plates else "none"),
+            **({"target_found": float(keypoints["agreed"][:, c].mean())} if keypoints is not None else {}),
             "foreground_mean": float(ratios[:, c].mean()), "foreground_min": float(ratios[:, c].min()),
             "foreground_max": float(ratios[:, c].max()), "foreground_per_frame": ratios[:, c].round(5).tolist(),
             **({"flag": flags[name]} if name in flags else {}),
@@ -379,3 +402,11 @@ def prepare_silhouettes(rig, folder, out, backgrounds=None, method="gaussian", w
     }
     write_text_atomic(out / "silhouettes.json", json.dumps(summary, indent=1))
     return summary
+
+
+def save_person_keypoints(path, keypoints):
+    """Write the target's keypoints of :func:`footage_silhouettes` (method ``person``) as a keypoint file."""
+    from .keypoint_io import save_keypoints
+
+    return save_keypoints(path, keypoints["pixels"], keypoints["confidences"], keypoints["cameras"],
+                          keypoints["image_sizes"], detector=keypoints["detector"])

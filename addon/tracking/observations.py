@@ -15,7 +15,7 @@ import numpy as np
 from ..body.errors import InputError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
-METHODS = ("gaussian", "mog2", "knn")
+METHODS = ("gaussian", "mog2", "knn", "person")  # person: learned masks (the keypoints extra)
 
 
 class RunningGaussianBackground:
@@ -87,6 +87,9 @@ def subtractor(method, background=None, **options):
                 return model.apply(np.asarray(frame, dtype=np.uint8), learningRate=rate) == 255
 
         return _OpenCV()
+    if method == "person":
+        raise InputError("learned person masks need the footage of every camera at once: give it as --footage "
+                         "(track, silhouettes)", source="background")
     raise InputError(f"unknown background method {method!r}; known: {', '.join(METHODS)}", source="background")
 
 
@@ -244,7 +247,7 @@ def silhouette_views(root, rig):
 
 
 def footage_views(root, rig, backgrounds=None, method="gaussian", count=None, size_policy="stop", width=None,
-                  progress=None, should_stop=None):
+                  progress=None, should_stop=None, keypoints_path=None):
     """Silhouettes T×C×H×W of the footage of each camera under ``root`` and the rig they are seen through.
 
     Footage is matched to the cameras and checked against the calibration before any decoding
@@ -253,10 +256,13 @@ def footage_views(root, rig, backgrounds=None, method="gaussian", count=None, si
     before subtraction. Plates: ``<backgrounds>/<camera>.png``, else a ``background.png`` in a
     camera's image folder, else estimated from the footage (temporal median). A view with no
     foreground, or mostly foreground, in most frames (:func:`~addon.tracking.footage.unusable_views`)
-    is emptied — the likelihood leaves empty views out — rather than tracked as it is. Returns
+    is emptied — the likelihood leaves empty views out — rather than tracked as it is. With learned
+    person masks (``method`` ``person``) the target's keypoints are written to ``keypoints_path``
+    when given (a keypoint file, :mod:`addon.tracking.keypoint_io`). Returns
     ``(silhouettes, rig, {camera: why it was left out})``.
     """
-    from .footage import footage_silhouettes, open_footage, read_plates, read_rgb, unusable_views
+    from .footage import (footage_silhouettes, open_footage, read_plates, read_rgb, save_person_keypoints,
+                          unusable_views)
 
     footage, seen, count = open_footage(root, rig, 0, count, size_policy, width)
     if backgrounds:
@@ -264,8 +270,10 @@ def footage_views(root, rig, backgrounds=None, method="gaussian", count=None, si
     else:
         plates = {name: read_rgb(f.path / "background.png")
                   for name, f in footage.items() if f.files and (f.path / "background.png").is_file()}
-    silhouettes, ratios, _ = footage_silhouettes(footage, seen, plates, method, 0, count, progress=progress,
-                                                 should_stop=should_stop)
+    silhouettes, ratios, _, keypoints = footage_silhouettes(footage, seen, plates, method, 0, count,
+                                                            progress=progress, should_stop=should_stop)
+    if keypoints is not None and keypoints_path is not None:
+        save_person_keypoints(keypoints_path, keypoints)
     flags = unusable_views(ratios, seen.names)
     for c, name in enumerate(seen.names):
         if name in flags:

@@ -1,0 +1,287 @@
+"""Learned person masks and keypoints of one target person in every view (issue 16 item 9, issue 23).
+
+Background subtraction needs a plate free of people, which real footage often lacks (people stand
+in every frame; the target dances on one spot). A learned person model needs none: per view and
+frame, MediaPipe Pose (the optional extra ``articula[keypoints]``; the model inside the wheel)
+gives one person's 2D joints and a soft mask of that person.
+
+A pose model gives *one* person per image, and in a crowded view that may be someone else.
+:class:`TargetPerson` keeps every view on the same person through the calibration:
+
+1. the first frame is detected in the whole images; the views whose joints triangulate together
+   (:func:`addon.tracking.keypoints.triangulate`, pairwise consensus) are the target, the largest
+   agreeing group of views wins;
+2. every view that saw someone else is searched again inside the box of the target's triangulated
+   joints projected into it;
+3. later frames search each view only inside the box of the previous frame's joints (with a margin
+   for motion), and a view whose joints do not agree with the others is searched in the whole image
+   and then in the box again.
+
+A view where the target is not found in a frame keeps its last mask (and is counted). The masks,
+resized to each camera's tracking size and cleaned, are the silhouettes; the joints are a
+keypoint file's content (:mod:`addon.tracking.keypoint_io`) at the footage's size.
+"""
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..body.errors import InputError
+from .keypoints import JOINTS, fix_swaps, joints_from_landmarks, triangulate
+from .observations import clean
+
+MASK_THRESHOLD = 0.5  # MediaPipe's segmentation is a probability; above this is the person
+BOX_MARGIN = 0.35  # of the box's larger side, added around the projected joints for the next frame's search
+MIN_BOX = 96  # pixels: the smallest search box side
+AGREEMENT = 0.5  # a view is on the target when this share of its confident joints are triangulation inliers
+MIN_JOINTS = 6  # triangulated joints needed to place the target in the other views
+DETECTOR = "mediapipe-pose 0.10.14 complexity 1 segmentation"
+
+
+def _pose_class():
+    from .keypoints import _pose_class as pose_class
+
+    return pose_class()
+
+
+class MediaPipePerson:
+    """One person's joints (J×2 pixels), confidences (J) and mask (H×W float, or None) in an RGB
+    image, or inside a box ``(x0, y0, x1, y1)`` of it, by MediaPipe Pose with segmentation."""
+
+    def __init__(self):
+        self._pose_type, self._pose = _pose_class(), None
+
+    def __call__(self, image, box=None):
+        if self._pose is None:
+            self._pose = self._pose_type(static_image_mode=True, model_complexity=1, enable_segmentation=True)
+        height, width = image.shape[:2]
+        x0, y0, x1, y1 = (0, 0, width, height) if box is None else box
+        crop = np.ascontiguousarray(image[y0:y1, x0:x1], dtype=np.uint8)
+        found = self._pose.process(crop)
+        if found.pose_landmarks is None:
+            return np.zeros((len(JOINTS), 2)), np.zeros(len(JOINTS)), None
+        landmarks = [(p.x, p.y, p.z, p.visibility) for p in found.pose_landmarks.landmark]
+        pixels, confidences = joints_from_landmarks(landmarks, crop.shape[1], crop.shape[0])
+        pixels = pixels + [x0, y0]
+        mask = None
+        if found.segmentation_mask is not None:
+            mask = np.zeros((height, width), np.float32)
+            mask[y0:y1, x0:x1] = found.segmentation_mask
+        return pixels, confidences, mask
+
+
+@dataclass
+class PersonFrame:
+    """The target in one frame: joints per view (C×J×2, confidences C×J), masks (C×H×W float, None
+    where not found), triangulated joints (J×3), and per view whether it agreed with the others."""
+
+    pixels: np.ndarray
+    confidences: np.ndarray
+    masks: list
+    joints: np.ndarray
+    agreed: np.ndarray
+    searches: int
+
+
+def search_box(points, camera, margin=BOX_MARGIN, min_box=MIN_BOX):
+    """The box (x0, y0, x1, y1) around 3D ``points`` (J×3, NaN ignored) projected into ``camera``,
+    grown by ``margin`` of its larger side and clipped to the image; None when none projects in front."""
+    points = points[np.isfinite(points).all(axis=1)]
+    if not len(points):
+        return None
+    pixels, depth = camera.project_with_depth(points)
+    pixels = pixels[depth > 0]
+    if not len(pixels):
+        return None
+    lo, hi = pixels.min(axis=0), pixels.max(axis=0)
+    side = max(float(np.max(hi - lo)), min_box)
+    grow = margin * side + (side - (hi - lo)) / 2
+    x0, y0 = np.floor(lo - grow).astype(int)
+    x1, y1 = np.ceil(hi + grow).astype(int)
+    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, camera.width), min(y1, camera.height)
+    if x1 - x0 < 16 or y1 - y0 < 16:
+        return None
+    return int(x0), int(y0), int(x1), int(y1)
+
+
+def _blanked(image, mask):
+    """``image`` with the person of ``mask`` painted over (grey, grown by a few pixels), so that
+    the pose model finds the next person."""
+    grown = cv2.dilate((mask > 0.2).astype(np.uint8), np.ones((15, 15), np.uint8)) > 0
+    out = image.copy()
+    out[grown] = 127
+    return out
+
+
+def look_at_point(rig):
+    """The point nearest every camera's optical axis (least squares): where a capture's subject stands."""
+    A, b = np.zeros((3, 3)), np.zeros(3)
+    for camera in rig:
+        centre = -camera.R.T @ camera.t
+        axis = camera.R[2] / np.linalg.norm(camera.R[2])
+        projector = np.eye(3) - np.outer(axis, axis)
+        A += projector
+        b += projector @ centre
+    return np.linalg.lstsq(A, b, rcond=None)[0]
+
+
+class TargetPerson:
+    """Keeps every view of ``rig`` (cameras at the footage's size) on one person (see the module).
+
+    ``near``: a world point (metres) the target stands nearest in the first frame; by default the
+    point the cameras look at (:func:`look_at_point`)."""
+
+    def __init__(self, rig, detector=None, near=None, people=3):
+        self.rig = rig
+        self.detector = MediaPipePerson() if detector is None else detector
+        self.near = look_at_point(rig) if near is None else np.asarray(near, float)
+        self.people = people  # persons searched per view when the target must be found anew
+        self.max_error = 0.015 * float(np.hypot(rig[0].width, rig[0].height))  # pixels, at the footage's size
+        self.previous = None  # the last frame's triangulated joints
+        self.masks = [None] * len(rig)  # each view's last mask of the target
+
+    def _triangulated(self, pixels, confidences):
+        pixels, confidences, _ = fix_swaps(pixels, confidences, self.rig, max_error=self.max_error)
+        points, inliers, _ = triangulate(pixels, confidences, self.rig, max_error=self.max_error)
+        return pixels, confidences, points, inliers
+
+    def _fits(self, candidate, points, camera):
+        """Whether a view's candidate (pixels, confidences, mask) is the person at 3D ``points``."""
+        pixels, confidences, _ = candidate
+        projected = camera.project(np.nan_to_num(points))
+        known = np.isfinite(points).all(axis=1) & (confidences > 0.5)
+        if known.sum() < MIN_JOINTS // 2:
+            return False
+        errors = np.linalg.norm(projected - pixels, axis=1)[known]
+        return float(np.mean(errors <= 2 * self.max_error)) >= AGREEMENT
+
+    def _candidates(self, image, box=None):
+        """Up to ``people`` persons in an image (or box): each found person is painted over before the next search."""
+        found = []
+        for _ in range(self.people):
+            candidate = self.detector(image, box)
+            if candidate[2] is None or not np.any(candidate[1] > 0.5):
+                break
+            found.append(candidate)
+            image = _blanked(image, candidate[2])
+        return found
+
+    def _acquire(self, images):
+        """The target's candidate per view (None where not seen) in a frame without a previous one:
+        every view's persons, grouped across views by triangulation, the group nearest :attr:`near`."""
+        candidates = [self._candidates(image) for image in images]
+        groups = []
+        for a in range(len(self.rig)):
+            for b in range(a + 1, len(self.rig)):
+                for first in candidates[a]:
+                    for second in candidates[b]:
+                        pixels = np.zeros((len(self.rig), len(JOINTS), 2))
+                        confidences = np.zeros((len(self.rig), len(JOINTS)))
+                        pixels[[a, b]] = first[0], second[0]
+                        confidences[[a, b]] = first[1], second[1]
+                        points = triangulate(pixels, confidences, self.rig, max_error=self.max_error)[0]
+                        if np.sum(np.isfinite(points).all(axis=1)) < MIN_JOINTS:
+                            continue
+                        chosen = [next((k for k in view if self._fits(k, points, camera)), None)
+                                  for view, camera in zip(candidates, self.rig)]
+                        seen = sum(k is not None for k in chosen)
+                        centre = np.nanmean(points, axis=0)
+                        groups.append((seen, -float(np.linalg.norm(centre[:2] - self.near[:2])), chosen))
+        if not groups:
+            return [None] * len(self.rig), sum(len(v) for v in candidates)
+        best = max(g[1] for g in groups if g[0] >= max(2, max(g[0] for g in groups) - 1))
+        chosen = next(g[2] for g in groups if g[1] == best)
+        return chosen, sum(len(v) + 1 for v in candidates)
+
+    def _search(self, image, box, points, camera):
+        """The candidate in ``box`` that fits ``points``, painting over the persons that do not."""
+        for _ in range(self.people):
+            candidate = self.detector(image, box)
+            if candidate[2] is None:
+                return None
+            if self._fits(candidate, points, camera):
+                return candidate
+            image = _blanked(image, candidate[2])
+        return None
+
+    def frame(self, images):
+        """The target's :class:`PersonFrame` in this frame's C RGB images (the footage's size)."""
+        if len(images) != len(self.rig):
+            raise InputError(f"{len(images)} images for {len(self.rig)} cameras", source="person masks")
+        if self.previous is None:
+            chosen, searches = self._acquire(images)
+        else:
+            chosen, searches = [], 0
+            for image, camera in zip(images, self.rig):
+                box = search_box(self.previous, camera)
+                chosen.append(None if box is None else self._search(image, box, self.previous, camera))
+                searches += 1
+        empty = (np.zeros((len(JOINTS), 2)), np.zeros(len(JOINTS)), None)
+        chosen = [empty if k is None else k for k in chosen]
+        pixels, confidences, points, inliers = self._triangulated(np.stack([k[0] for k in chosen]),
+                                                                  np.stack([k[1] for k in chosen]))
+        agreed = np.array([k[2] is not None and self._fits(k, points, camera) for k, camera in zip(chosen, self.rig)])
+        if not agreed.all() and np.sum(np.isfinite(points).all(axis=1)) >= MIN_JOINTS:
+            for c in np.flatnonzero(~agreed):  # the views that lost the target: search inside its projected box
+                box = search_box(points, self.rig[c])
+                again = None if box is None else self._search(images[c], box, points, self.rig[c])
+                searches += 1
+                if again is not None:
+                    chosen[c] = again
+            pixels, confidences, points, inliers = self._triangulated(np.stack([k[0] for k in chosen]),
+                                                                      np.stack([k[1] for k in chosen]))
+            agreed = np.array([k[2] is not None and self._fits(k, points, camera)
+                               for k, camera in zip(chosen, self.rig)])
+        if np.sum(np.isfinite(points).all(axis=1)) >= MIN_JOINTS:
+            self.previous = points
+        else:
+            self.previous = None  # lost: the next frame searches the whole images again
+        masks = []
+        for c, k in enumerate(chosen):
+            if agreed[c]:
+                self.masks[c] = k[2]
+            else:
+                confidences[c] = 0.0
+            masks.append(self.masks[c])
+        return PersonFrame(pixels, confidences, masks, points, agreed, searches)
+
+
+def person_silhouettes(footage, rig, start=0, count=None, cleanup=True, detector=None, progress=None,
+                       should_stop=None):
+    """Silhouettes T×C×H×W (bool, at each camera's size in ``rig``) of the target person, from
+    learned masks (:class:`TargetPerson`) of the footage (camera name → :class:`Footage`).
+
+    Returns ``(silhouettes, foreground ratios T×C, keypoints)``; ``keypoints`` holds ``pixels``
+    (T×C×J×2) and ``confidences`` (T×C×J) at the footage's size, ``image_sizes``, ``agreed`` (T×C)
+    and ``held`` (T×C: the view's mask was the last frame's) for a keypoint file and the summary."""
+    full = type(rig)([camera.scaled(*footage[camera.name].size) for camera in rig])
+    target = TargetPerson(full, detector)
+    total = count if count is not None else min(footage[c.name].frame_count for c in rig) - start
+    streams = [footage[camera.name].frames(start, total) for camera in rig]
+    silhouettes, pixels, confidences, agreed, held = [], [], [], [], []
+    for index in range(total):
+        images = [next(stream) for stream in streams]
+        result = target.frame(images)
+        views = []
+        for camera, mask in zip(rig, result.masks):
+            if mask is None:
+                views.append(np.zeros((camera.height, camera.width), bool))
+                continue
+            small = cv2.resize(mask, (camera.width, camera.height), interpolation=cv2.INTER_AREA) > MASK_THRESHOLD
+            views.append(clean(small) if cleanup else small)
+        silhouettes.append(np.stack(views))
+        pixels.append(result.pixels)
+        confidences.append(result.confidences)
+        agreed.append(result.agreed)
+        held.append(~result.agreed)
+        if should_stop is not None and should_stop():
+            raise InterruptedError(f"stopped while finding the person at frame {start + index}")
+        if progress is not None and (index + 1 == total or (index + 1) % 10 == 0):
+            progress("all cameras", index + 1, total)
+    silhouettes = np.stack(silhouettes)
+    ratios = silhouettes.reshape(len(silhouettes), len(rig), -1).mean(axis=2)
+    keypoints = {"pixels": np.stack(pixels), "confidences": np.stack(confidences),
+                 "image_sizes": np.array([footage[c.name].size for c in rig]), "cameras": list(rig.names),
+                 "agreed": np.stack(agreed), "held": np.stack(held), "detector": DETECTOR}
+    return silhouettes, ratios, keypoints

@@ -1,0 +1,125 @@
+"""Learned person masks of one target among several people (issue 16 item 9): the views kept on the
+target through the calibration, with a stand-in for the pose model (MediaPipe is an optional extra)."""
+
+import numpy as np
+import pytest
+
+from addon.body.cameras import CameraRig, default_ring
+from addon.body.errors import InputError
+from addon.tracking.keypoints import JOINTS
+from addon.tracking.person_views import TargetPerson, look_at_point, search_box
+
+# a stick figure's joints (metres from its feet's centre: x right, y forward, z up), JOINTS order
+FIGURE = np.array([(0, 0, 1.65), (0.2, 0, 1.45), (-0.2, 0, 1.45), (0.25, 0, 1.15), (-0.25, 0, 1.15),
+                   (0.28, 0, 0.9), (-0.28, 0, 0.9), (0.29, 0, 0.82), (-0.29, 0, 0.82), (0.1, 0, 0.95),
+                   (-0.1, 0, 0.95), (0.11, 0, 0.5), (-0.11, 0, 0.5), (0.12, 0, 0.08), (-0.12, 0, 0.08)])
+RADIUS = 7  # pixels: each joint is drawn as a disc of this radius
+
+
+class DrawnPeople:
+    """Images of stick people (person k's discs have value 40·(k + 1) in the red channel, the view's
+    index in the green one) and a pose model stand-in that returns the person covering most pixels of
+    its search region, with that person's true joints — as a real model returns the most prominent one."""
+
+    def __init__(self, rig, people):
+        self.rig, self.people = rig, people  # people: K × J × 3 world joints
+        self.calls = 0
+
+    def images(self):
+        out = []
+        for c, camera in enumerate(self.rig):
+            image = np.zeros((camera.height, camera.width, 3), np.uint8)
+            image[..., 1] = c
+            ys, xs = np.mgrid[:camera.height, :camera.width]
+            depths = [camera.project_with_depth(p)[1].mean() for p in self.people]
+            for k in np.argsort(depths)[::-1]:  # far first: the nearer person covers the farther
+                for x, y in camera.project(self.people[k]):
+                    image[(xs - x) ** 2 + (ys - y) ** 2 <= RADIUS ** 2, 0] = 40 * (k + 1)
+            out.append(image)
+        return out
+
+    def __call__(self, image, box=None):
+        self.calls += 1
+        c = int(image[0, 0, 1])
+        camera = self.rig[c]
+        x0, y0, x1, y1 = (0, 0, camera.width, camera.height) if box is None else box
+        region = image[y0:y1, x0:x1, 0]
+        areas = [np.sum(region == 40 * (k + 1)) for k in range(len(self.people))]
+        if max(areas) < 10:
+            return np.zeros((len(JOINTS), 2)), np.zeros(len(JOINTS)), None
+        k = int(np.argmax(areas))
+        mask = np.zeros(image.shape[:2], np.float32)
+        mask[y0:y1, x0:x1] = region == 40 * (k + 1)
+        return camera.project(self.people[k]), np.full(len(JOINTS), 0.9), mask
+
+
+def _rig():
+    return CameraRig(list(default_ring(4, width=320, height_px=240)))
+
+
+def test_the_person_nearest_where_the_cameras_look_is_kept_in_every_view():
+    rig = _rig()
+    assert np.allclose(look_at_point(rig)[:2], 0, atol=1e-6)
+    target, other = FIGURE + (0.1, 0, 0), FIGURE + (1.1, -1.2, 0)  # the other stands nearer cam_0
+    scene = DrawnPeople(rig, np.stack([target, other]))
+    person = TargetPerson(rig, scene)
+    first = person.frame(scene.images())
+    assert first.agreed.all()
+    assert np.nanmax(np.linalg.norm(first.joints - target, axis=1)) < 0.01
+    assert scene.calls > len(rig)  # the first frame searched more than one person per view
+    for step in range(1, 8):  # the other walks across, in front of the target in some views
+        scene.people = np.stack([target + (0.02 * step, 0, 0), other + (-0.3 * step, 0.1 * step, 0)])
+        result = person.frame(scene.images())
+        assert result.agreed.sum() >= 3
+        assert np.nanmax(np.linalg.norm(result.joints - scene.people[0], axis=1)) < 0.01, step
+        for c, mask in enumerate(result.masks):
+            drawn = scene.images()[c][..., 0] == 40
+            if result.agreed[c]:
+                found = mask > 0.5
+                assert np.sum(found & drawn) / np.sum(found | drawn) > 0.95  # the target's mask, not the other's
+
+
+def test_a_user_point_chooses_the_other_person():
+    rig = _rig()
+    target, other = FIGURE + (0.1, 0, 0), FIGURE + (1.1, -1.2, 0)
+    scene = DrawnPeople(rig, np.stack([target, other]))
+    result = TargetPerson(rig, scene, near=(1.1, -1.2, 0)).frame(scene.images())
+    assert np.nanmax(np.linalg.norm(result.joints - other, axis=1)) < 0.01
+
+
+def test_a_view_that_loses_the_target_keeps_its_last_mask_and_is_counted():
+    rig = _rig()
+    scene = DrawnPeople(rig, FIGURE[None] + (0.1, 0, 0))
+    person = TargetPerson(rig, scene)
+    first = person.frame(scene.images())
+    images = scene.images()
+    images[2][..., 0] = 0  # nobody in view 2
+    second = person.frame(images)
+    assert not second.agreed[2] and second.agreed[[0, 1, 3]].all()
+    assert second.masks[2] is first.masks[2] and np.all(second.confidences[2] == 0)
+
+
+def test_search_boxes_hold_the_projected_joints_with_a_margin():
+    camera = _rig()[0]
+    box = search_box(FIGURE, camera)
+    pixels = camera.project(FIGURE)
+    assert box[0] <= pixels[:, 0].min() and box[2] >= pixels[:, 0].max()
+    assert box[1] <= pixels[:, 1].min() and box[3] >= pixels[:, 1].max()
+    assert search_box(np.full((3, 3), np.nan), camera) is None
+
+
+def test_person_masks_without_the_extra_name_the_install_line(tmp_path, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "mediapipe", None)
+    from addon.tracking.person_views import MediaPipePerson
+
+    with pytest.raises(InputError, match="articula\\[keypoints\\]"):
+        MediaPipePerson()
+
+
+def test_the_person_method_on_silhouette_folders_says_it_needs_footage():
+    from addon.tracking.observations import subtractor
+
+    with pytest.raises(InputError, match="--footage"):
+        subtractor("person")
