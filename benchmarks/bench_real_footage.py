@@ -7,6 +7,7 @@ foreground, the lowest joint, the frames judged lost and re-initialised — and 
 model-over-footage contact sheet to look at.
 
 Run: .venv/bin/python benchmarks/bench_real_footage.py --out /tmp/bench_real [--frames 100] [--width 272]
+[--subtraction person]  (learned masks: needs the keypoints extra)
 """
 
 import argparse
@@ -33,6 +34,8 @@ def main():
     parser.add_argument("--width", type=int, default=272)
     parser.add_argument("--preset", default="HPF")
     parser.add_argument("--evaluations", type=int, default=1000)
+    parser.add_argument("--subtraction", default="gaussian",
+                        help="silhouettes: gaussian (estimated plates) or person (learned masks, the keypoints extra)")
     args = parser.parse_args()
     if not DATA.is_dir():
         sys.exit(f"{DATA} is absent")
@@ -41,10 +44,12 @@ def main():
     runner = [sys.executable, "-m", "headless_runner"]
     subprocess.run([*runner, "track", "--calibration", str(calibration), "--footage", str(videos), "--width",
                     str(args.width), "--frames", str(args.frames), "--preset", args.preset, "--evaluations",
-                    str(args.evaluations), "--no-blend", "--out", str(track)], check=True)
+                    str(args.evaluations), "--subtraction", args.subtraction, "--no-blend", "--out", str(track)],
+                   check=True)
     subprocess.run([*runner, "report", "--out", str(args.out / "report.html"), "--track", str(track), "--footage",
                     str(videos), "--calibration", str(calibration), "--every", "10"], check=True)
-    silhouettes, rig, _ = footage_views(videos, read_calibration(calibration), count=args.frames, width=args.width)
+    silhouettes, rig, _ = footage_views(videos, read_calibration(calibration), None,
+                                        args.subtraction, count=args.frames, width=args.width)
     skeleton = default_skeleton()
     with np.load(track / "track.npz") as result:
         poses, lengths, joints = result["poses"], result["bone_lengths"], result["joint_positions"]

@@ -123,3 +123,24 @@ def test_the_person_method_on_silhouette_folders_says_it_needs_footage():
 
     with pytest.raises(InputError, match="--footage"):
         subtractor("person")
+
+
+def test_the_body_band_cuts_off_a_person_beside_the_target():
+    from addon.tracking.person_views import body_band
+
+    rig = _rig()
+    camera = rig[0]
+    target, other = FIGURE + (0.0, 0, 0), FIGURE + (0.9, 0, 0)
+    scene = DrawnPeople(rig, np.stack([target, other]))
+    image = scene.images()[0][..., 0]
+    both = (image > 0).astype(np.float32)  # a pose model's mask that took the neighbour too
+    band = body_band(camera.project(target), np.full(len(JOINTS), 0.9), target, camera)
+    kept = both * band
+    assert np.sum(kept * (image == 40)) == np.sum(image == 40)  # all of the target stays
+    assert np.sum(kept * (image == 80)) < 0.05 * np.sum(image == 80)  # the neighbour, hand to hand 0.3 m away, goes
+    unsure = np.full(len(JOINTS), 0.9)
+    unsure[3] = 0.2  # an unsure elbow is taken from its 3D joint; unknown both ways, the mask stays whole
+    assert np.array_equal(body_band(camera.project(target), unsure, target, camera), band)
+    unknown = target.copy()
+    unknown[3] = np.nan
+    assert body_band(camera.project(target), unsure, unknown, camera) is None

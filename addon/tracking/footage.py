@@ -393,7 +393,8 @@ def prepare_silhouettes(rig, folder, out, backgrounds=None, method="gaussian", w
         "cameras": {name: {
             "footage": str(footage[name].path), "footage_size": list(footage[name].size),
             "silhouette_size": [seen[name].width, seen[name].height],
-            "plate": "given" if name in given else ("estimated (temporal median)" if name in plates else "none"),
+            "plate": "given" if name in given else ("estimated (temporal median)" if name in plates else
+                                                     "none (learned person masks)" if keypoints is not None else "none"),
             **({"target_found": float(keypoints["agreed"][:, c].mean())} if keypoints is not None else {}),
             "foreground_mean": float(ratios[:, c].mean()), "foreground_min": float(ratios[:, c].min()),
             "foreground_max": float(ratios[:, c].max()), "foreground_per_frame": ratios[:, c].round(5).tolist(),

@@ -261,8 +261,14 @@ def footage_views(root, rig, backgrounds=None, method="gaussian", count=None, si
     when given (a keypoint file, :mod:`addon.tracking.keypoint_io`). Returns
     ``(silhouettes, rig, {camera: why it was left out})``.
     """
-    from .footage import (footage_silhouettes, open_footage, read_plates, read_rgb, save_person_keypoints,
-                          unusable_views)
+    from .footage import (
+        footage_silhouettes,
+        open_footage,
+        read_plates,
+        read_rgb,
+        save_person_keypoints,
+        unusable_views,
+    )
 
     footage, seen, count = open_footage(root, rig, 0, count, size_policy, width)
     if backgrounds:

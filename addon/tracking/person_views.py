@@ -28,7 +28,7 @@ import cv2
 import numpy as np
 
 from ..body.errors import InputError
-from .keypoints import JOINTS, fix_swaps, joints_from_landmarks, triangulate
+from .keypoints import JOINT_INDEX, JOINTS, MIRROR, fix_swaps, joints_from_landmarks, triangulate
 from .observations import clean
 
 MASK_THRESHOLD = 0.5  # MediaPipe's segmentation is a probability; above this is the person
@@ -36,6 +36,11 @@ BOX_MARGIN = 0.35  # of the box's larger side, added around the projected joints
 MIN_BOX = 96  # pixels: the smallest search box side
 AGREEMENT = 0.5  # a view is on the target when this share of its confident joints are triangulation inliers
 MIN_JOINTS = 6  # triangulated joints needed to place the target in the other views
+BAND_M = 0.15  # metres: a mask keeps what lies this close to the target's limbs and torso (others cut off)
+HEAD_M = 0.2  # metres: and this close to the head and the feet
+BONES = (("lshoulder", "lelbow"), ("lelbow", "lwrist"), ("lwrist", "lhand"), ("rshoulder", "relbow"),
+         ("relbow", "rwrist"), ("rwrist", "rhand"), ("lhip", "lknee"), ("lknee", "lankle"), ("rhip", "rknee"),
+         ("rknee", "rankle"), ("head", "lshoulder"), ("head", "rshoulder"))
 DETECTOR = "mediapipe-pose 0.10.14 complexity 1 segmentation"
 
 
@@ -105,6 +110,33 @@ def search_box(points, camera, margin=BOX_MARGIN, min_box=MIN_BOX):
     return int(x0), int(y0), int(x1), int(y1)
 
 
+def body_band(pixels, confidences, points, camera):
+    """Where the person of a view's joints (J×2 pixels, confidences J) can be: within :data:`BAND_M`
+    of its bones and torso and :data:`HEAD_M` of its head and feet, at the depth of its 3D joints
+    (J×3) in ``camera``. An unsure joint is taken where its 3D joint projects; None when a joint is
+    known neither way (the mask is then kept whole)."""
+    finite = np.isfinite(points).all(axis=1)
+    sure = confidences > 0.5
+    if not np.all(sure | finite) or not finite.any():
+        return None
+    pixels = np.where(sure[:, None], pixels, camera.project(np.nan_to_num(points)))
+    depth = np.median(camera.project_with_depth(points[finite])[1])
+    if depth <= 0:
+        return None
+    per_metre = float(camera.K[0, 0]) / depth
+    band, head = max(int(round(BAND_M * per_metre)), 1), max(int(round(HEAD_M * per_metre)), 1)
+    out = np.zeros((camera.height, camera.width), np.uint8)
+    at = {name: tuple(int(round(v)) for v in pixels[j]) for name, j in JOINT_INDEX.items()}
+    for a, b in BONES:
+        cv2.line(out, at[a], at[b], 1, 2 * band)
+    torso = np.array([at["lshoulder"], at["rshoulder"], at["rhip"], at["lhip"]], np.int32)
+    cv2.fillPoly(out, [cv2.convexHull(torso)], 1)
+    cv2.polylines(out, [cv2.convexHull(torso)], True, 1, 2 * band)
+    for name in ("head", "lankle", "rankle"):
+        cv2.circle(out, at[name], head, 1, -1)
+    return out > 0
+
+
 def _blanked(image, mask):
     """``image`` with the person of ``mask`` painted over (grey, grown by a few pixels), so that
     the pose model finds the next person."""
@@ -142,19 +174,24 @@ class TargetPerson:
         self.masks = [None] * len(rig)  # each view's last mask of the target
 
     def _triangulated(self, pixels, confidences):
+        """The 3D joints the views' candidates agree on (left/right swaps of single views undone)."""
         pixels, confidences, _ = fix_swaps(pixels, confidences, self.rig, max_error=self.max_error)
-        points, inliers, _ = triangulate(pixels, confidences, self.rig, max_error=self.max_error)
-        return pixels, confidences, points, inliers
+        return triangulate(pixels, confidences, self.rig, max_error=self.max_error)[0]
 
-    def _fits(self, candidate, points, camera):
-        """Whether a view's candidate (pixels, confidences, mask) is the person at 3D ``points``."""
-        pixels, confidences, _ = candidate
+    def _matched(self, candidate, points, camera):
+        """A view's candidate (pixels, confidences, mask) as the person at 3D ``points`` — with its left
+        and right labels exchanged when the pose model swapped them all (people seen from behind) —
+        or None when it is someone else."""
+        pixels, confidences, mask = candidate
         projected = camera.project(np.nan_to_num(points))
         known = np.isfinite(points).all(axis=1) & (confidences > 0.5)
         if known.sum() < MIN_JOINTS // 2:
-            return False
-        errors = np.linalg.norm(projected - pixels, axis=1)[known]
-        return float(np.mean(errors <= 2 * self.max_error)) >= AGREEMENT
+            return None
+        for order in (np.arange(len(JOINTS)), MIRROR):
+            errors = np.linalg.norm(projected - pixels[order], axis=1)[known[order]]
+            if float(np.mean(errors <= 2 * self.max_error)) >= AGREEMENT:
+                return pixels[order], confidences[order], mask
+        return None
 
     def _candidates(self, image, box=None):
         """Up to ``people`` persons in an image (or box): each found person is painted over before the next search."""
@@ -183,8 +220,8 @@ class TargetPerson:
                         points = triangulate(pixels, confidences, self.rig, max_error=self.max_error)[0]
                         if np.sum(np.isfinite(points).all(axis=1)) < MIN_JOINTS:
                             continue
-                        chosen = [next((k for k in view if self._fits(k, points, camera)), None)
-                                  for view, camera in zip(candidates, self.rig)]
+                        chosen = [next((m for m in (self._matched(k, points, camera) for k in view)
+                                        if m is not None), None) for view, camera in zip(candidates, self.rig)]
                         seen = sum(k is not None for k in chosen)
                         centre = np.nanmean(points, axis=0)
                         groups.append((seen, -float(np.linalg.norm(centre[:2] - self.near[:2])), chosen))
@@ -200,10 +237,17 @@ class TargetPerson:
             candidate = self.detector(image, box)
             if candidate[2] is None:
                 return None
-            if self._fits(candidate, points, camera):
-                return candidate
+            matched = self._matched(candidate, points, camera)
+            if matched is not None:
+                return matched
             image = _blanked(image, candidate[2])
         return None
+
+    def _agreeing(self, chosen, points):
+        """The candidates with their labels matched to ``points``, and which views agree."""
+        matched = [None if k[2] is None else self._matched(k, points, camera) for k, camera in zip(chosen, self.rig)]
+        return ([k if m is None else m for k, m in zip(chosen, matched)],
+                np.array([m is not None for m in matched]))
 
     def frame(self, images):
         """The target's :class:`PersonFrame` in this frame's C RGB images (the footage's size)."""
@@ -219,9 +263,8 @@ class TargetPerson:
                 searches += 1
         empty = (np.zeros((len(JOINTS), 2)), np.zeros(len(JOINTS)), None)
         chosen = [empty if k is None else k for k in chosen]
-        pixels, confidences, points, inliers = self._triangulated(np.stack([k[0] for k in chosen]),
-                                                                  np.stack([k[1] for k in chosen]))
-        agreed = np.array([k[2] is not None and self._fits(k, points, camera) for k, camera in zip(chosen, self.rig)])
+        points = self._triangulated(np.stack([k[0] for k in chosen]), np.stack([k[1] for k in chosen]))
+        chosen, agreed = self._agreeing(chosen, points)
         if not agreed.all() and np.sum(np.isfinite(points).all(axis=1)) >= MIN_JOINTS:
             for c in np.flatnonzero(~agreed):  # the views that lost the target: search inside its projected box
                 box = search_box(points, self.rig[c])
@@ -229,20 +272,20 @@ class TargetPerson:
                 searches += 1
                 if again is not None:
                     chosen[c] = again
-            pixels, confidences, points, inliers = self._triangulated(np.stack([k[0] for k in chosen]),
-                                                                      np.stack([k[1] for k in chosen]))
-            agreed = np.array([k[2] is not None and self._fits(k, points, camera)
-                               for k, camera in zip(chosen, self.rig)])
+            points = self._triangulated(np.stack([k[0] for k in chosen]), np.stack([k[1] for k in chosen]))
+            chosen, agreed = self._agreeing(chosen, points)
+        pixels = np.stack([k[0] for k in chosen])
+        confidences = np.where(agreed[:, None], np.stack([k[1] for k in chosen]), 0.0)
+        points = triangulate(pixels, confidences, self.rig, max_error=self.max_error)[0]
         if np.sum(np.isfinite(points).all(axis=1)) >= MIN_JOINTS:
             self.previous = points
         else:
             self.previous = None  # lost: the next frame searches the whole images again
         masks = []
-        for c, k in enumerate(chosen):
+        for c, (k, camera) in enumerate(zip(chosen, self.rig)):
             if agreed[c]:
-                self.masks[c] = k[2]
-            else:
-                confidences[c] = 0.0
+                band = body_band(k[0], k[1], points, camera)
+                self.masks[c] = k[2] if band is None else np.where(band, k[2], 0.0)
             masks.append(self.masks[c])
         return PersonFrame(pixels, confidences, masks, points, agreed, searches)
 

@@ -29,7 +29,10 @@ def register(subparsers):
     parser.add_argument("--out", type=OutputFolder, required=True, help="output folder")
     parser.add_argument("--backgrounds", type=Path, help="folder of background plates <camera>.png (default: estimated)")
     parser.add_argument("--subtraction", choices=METHODS, default="gaussian",
-                        help="running Gaussian average with shadow suppression (default), or OpenCV's MOG2/KNN")
+                        help="running Gaussian average with shadow suppression (default), OpenCV's MOG2/KNN, or "
+                             "person: learned masks of one target person, no plate (MediaPipe Pose, the optional "
+                             "extra articula[keypoints]; the person nearest where the cameras look; also writes "
+                             "the person's 2D joints to keypoints.npz)")
     parser.add_argument("--width", type=int, help="silhouette width (cameras scaled alike; default: the footage's)")
     parser.add_argument("--start", type=int, default=0, help="first frame (default 0)")
     parser.add_argument("--frames", type=int, help="number of frames (default: all)")
@@ -55,6 +58,8 @@ def run(args, parser):
                                   progress=lambda camera, done, total: progress(f"{camera}: {done}/{total} frames"))
     for name, camera in summary["cameras"].items():
         note = f"; FLAGGED: {camera['flag']}" if camera.get("flag") else ""
+        if "target_found" in camera:
+            note += f"; the target person found in {camera['target_found']:.0%} of the frames"
         progress(f"{name}: foreground {camera['foreground_mean']:.1%} of the image on average "
                  f"({camera['foreground_min']:.1%}–{camera['foreground_max']:.1%}), plate {camera['plate']}{note}")
     progress(f"wrote {summary['frames']} frames × {len(summary['cameras'])} cameras to {args.out} "
