@@ -13,6 +13,7 @@ truth's, the error against the left/right-swapped truth, the heading found again
 the bone lengths' mean error — and processor seconds of the estimate.
 
 Run: .venv/bin/python benchmarks/bench_first_pose.py [--frames 20] [--width 320] [--seeds 0 1] [--clean]
+[--subtraction person]
 """
 
 import argparse
@@ -57,7 +58,7 @@ def heading(skeleton, joints):
     return float(np.rad2deg(np.arctan2(line[1], line[0]) + np.pi / 2)) % 360
 
 
-def make_take(folder, name, frames, width, seed, clean):
+def make_take(folder, name, frames, width, seed, clean, subtraction="gaussian"):
     """A take in ``folder``: its rig, ground truth and silhouettes (T×C×H×W)."""
     if clean:
         runner(["synth", "--out", str(folder), "--actions", f"{name}:{frames}", "--cameras", "4", "--width",
@@ -81,7 +82,7 @@ def make_take(folder, name, frames, width, seed, clean):
     finally:
         renderer.release()
     calibrated = read_calibration(next(folder.glob("calibration.*")))
-    views, seen, _ = footage_views(folder / "footage", calibrated, count=frames, size_policy="crop")
+    views, seen, _ = footage_views(folder / "footage", calibrated, method=subtraction, count=frames, size_policy="crop")
     return seen, read_ground_truth(folder), views
 
 
@@ -93,6 +94,8 @@ def main():
     parser.add_argument("--takes", nargs="+", default=list(TAKES), choices=TAKES)
     parser.add_argument("--evaluations", type=int, default=1000, help="of the tracking runs (HPF)")
     parser.add_argument("--clean", action="store_true", help="the plain synth takes instead of real-like ones")
+    parser.add_argument("--subtraction", default="gaussian",
+                        help="real-like takes: gaussian (estimated plate) or person (learned masks, the keypoints extra)")
     args = parser.parse_args()
     skeleton = default_skeleton()
     rows = []
@@ -100,7 +103,7 @@ def main():
         for name in args.takes:
             for seed in args.seeds:
                 rig, truth, views = make_take(Path(tmp) / f"{name}_{seed}", name, args.frames, args.width, seed,
-                                              args.clean)
+                                              args.clean, args.subtraction)
                 start = truth.joint_positions[0, 0, :2]
                 if not args.clean:
                     views, _ = follow_person(views, rig, start)

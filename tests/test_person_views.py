@@ -144,3 +144,36 @@ def test_the_body_band_cuts_off_a_person_beside_the_target():
     unknown = target.copy()
     unknown[3] = np.nan
     assert body_band(camera.project(target), unsure, unknown, camera) is None
+
+
+def test_person_silhouettes_of_footage_with_a_narrower_camera(tmp_path):
+    import cv2
+
+    from addon.body.cameras import Camera
+    from addon.tracking.footage import Footage
+    from addon.tracking.person_views import person_silhouettes
+
+    cameras = list(_rig())
+    c = cameras[1]
+    K = c.K.copy()
+    K[0, 2] -= 4  # the frames are a centred crop, 8 px narrower
+    cameras[1] = Camera(c.name, c.width - 8, c.height, K, c.dist, c.R, c.t)
+    rig = CameraRig(cameras)
+    target, other = FIGURE + (0.1, 0, 0), FIGURE + (1.1, -1.2, 0)
+    scene = DrawnPeople(rig, np.stack([target, other]))
+    footage = {}
+    for t in range(3):
+        scene.people = np.stack([target + (0.03 * t, 0, 0), other])
+        for camera, image in zip(rig, scene.images()):
+            folder = tmp_path / camera.name
+            folder.mkdir(exist_ok=True)
+            cv2.imwrite(str(folder / f"{t:04d}.png"), image[..., ::-1])
+    footage = {camera.name: Footage.open(tmp_path / camera.name) for camera in rig}
+    half = CameraRig([camera.scaled(camera.width // 2, camera.height // 2) for camera in rig])
+    silhouettes, ratios, keypoints = person_silhouettes(footage, half, detector=scene, cleanup=False)
+    assert silhouettes.shape == (3, 4, 120, 160) and not silhouettes[:, 1, :, 156:].any()
+    assert keypoints["agreed"].all() and keypoints["pixels"].shape == (3, 4, len(JOINTS), 2)
+    drawn = cv2.resize((scene.images()[0][..., 0] == 40).astype(np.uint8), (160, 120), interpolation=cv2.INTER_AREA)
+    found = silhouettes[-1, 0]
+    assert np.sum(found & (drawn > 0)) / np.sum(found | (drawn > 0)) > 0.7  # the target's mask at the tracking size
+    assert np.allclose(ratios[:, 1], silhouettes[:, 1, :, :156].reshape(3, -1).mean(axis=1))  # its own size

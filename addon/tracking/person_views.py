@@ -29,7 +29,7 @@ import numpy as np
 
 from ..body.errors import InputError
 from .keypoints import JOINT_INDEX, JOINTS, MIRROR, fix_swaps, joints_from_landmarks, triangulate
-from .observations import clean
+from .observations import clean, stack_views
 
 MASK_THRESHOLD = 0.5  # MediaPipe's segmentation is a probability; above this is the person
 BOX_MARGIN = 0.35  # of the box's larger side, added around the projected joints for the next frame's search
@@ -302,7 +302,7 @@ def person_silhouettes(footage, rig, start=0, count=None, cleanup=True, detector
     target = TargetPerson(full, detector)
     total = count if count is not None else min(footage[c.name].frame_count for c in rig) - start
     streams = [footage[camera.name].frames(start, total) for camera in rig]
-    silhouettes, pixels, confidences, agreed, held = [], [], [], [], []
+    silhouettes, pixels, confidences, agreed, held = [[] for _ in rig], [], [], [], []
     for index in range(total):
         images = [next(stream) for stream in streams]
         result = target.frame(images)
@@ -313,7 +313,8 @@ def person_silhouettes(footage, rig, start=0, count=None, cleanup=True, detector
                 continue
             small = cv2.resize(mask, (camera.width, camera.height), interpolation=cv2.INTER_AREA) > MASK_THRESHOLD
             views.append(clean(small) if cleanup else small)
-        silhouettes.append(np.stack(views))
+        for view, mask in zip(silhouettes, views):
+            view.append(mask)
         pixels.append(result.pixels)
         confidences.append(result.confidences)
         agreed.append(result.agreed)
@@ -322,8 +323,8 @@ def person_silhouettes(footage, rig, start=0, count=None, cleanup=True, detector
             raise InterruptedError(f"stopped while finding the person at frame {start + index}")
         if progress is not None and (index + 1 == total or (index + 1) % 10 == 0):
             progress("all cameras", index + 1, total)
-    silhouettes = np.stack(silhouettes)
-    ratios = silhouettes.reshape(len(silhouettes), len(rig), -1).mean(axis=2)
+    ratios = np.stack([np.stack(view).reshape(total, -1).mean(axis=1) for view in silhouettes], axis=1)
+    silhouettes = stack_views([np.stack(view) for view in silhouettes], rig.names)
     keypoints = {"pixels": np.stack(pixels), "confidences": np.stack(confidences),
                  "image_sizes": np.array([footage[c.name].size for c in rig]), "cameras": list(rig.names),
                  "agreed": np.stack(agreed), "held": np.stack(held), "detector": DETECTOR}
