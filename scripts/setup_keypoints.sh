@@ -31,12 +31,19 @@ for candidate in "${PYTHON:-}" python3.11 python3; do
   fi
 done
 [ -n "$python" ] || { echo "setup_keypoints: Python 3.11 is required (the bpy and mediapipe wheels)" >&2; exit 1; }
+# opencv-contrib-python is the GUI build of cv2: beside scripts/setup.sh's X11/GL libraries it needs GLib
+for lib in libGL.so.1 libgthread-2.0.so.0; do
+  ldconfig -p 2>/dev/null | grep -q "$lib" || {
+    echo "setup_keypoints: $lib is missing (opencv-contrib-python's cv2 loads it). Run, as root:" >&2
+    echo "       apt-get install -y --no-install-recommends libgl1 libglib2.0-0" >&2; exit 1; }
+done
 
 if [ "$relock" = 1 ]; then
   work=$(mktemp -d)
   trap 'rm -rf "$work"' EXIT
   "$python" -m venv "$work/tool"
-  "$work/tool/bin/python" -m pip install --quiet "uv==$UV_VERSION"
+  "$work/tool/bin/python" -m pip install --quiet --disable-pip-version-check "uv==$UV_VERSION" \
+    2> >(grep -v -e "is ignored: it is neither a file nor a directory" >&2)
   grep -oE '^[A-Za-z0-9._-]+==[^ ]+' requirements.lock > "$work/main.txt"
   printf 'setuptools>=77\npip>=25\n' > "$work/build.in"
   echo "setup_keypoints: resolving pyproject.toml [test,keypoints] with requirements.lock's pins as constraints"
@@ -63,16 +70,17 @@ pip_install() {  # quiet, without the notes some machines' pip.conf adds about a
   "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check "$@" \
     2> >(grep -v -e "is ignored: it is neither a file nor a directory" -e "BuildBackendWarning" >&2)
 }
-started=$(date +%s)
 pip_install "$(grep -oE '^pip==[^ ]+' requirements.lock)"
 pip_install --require-hashes --no-deps -r requirements.lock
 before=$(du -sk "$VENV" | cut -f1)
+started=$(date +%s)
 # one pip call for both locks would let pip order the two OpenCV wheels as it likes; installed after
 # requirements.lock, opencv-contrib-python's cv2 (a superset of the headless one, same version)
 # overwrites the headless files, and both distributions stay recorded as installed
 pip_install --require-hashes --no-deps -r requirements-keypoints.lock
-PYTHONWARNINGS=ignore pip_install --no-deps --no-build-isolation -e .
+seconds=$(( $(date +%s) - started ))
 added=$(( $(du -sk "$VENV" | cut -f1) - before ))
+PYTHONWARNINGS=ignore pip_install --no-deps --no-build-isolation -e .
 conflicts=$("$VENV/bin/python" -m pip check --disable-pip-version-check 2>&1 | grep -v -e "is not supported on this platform" \
   -e "is ignored: it is neither" -e "^No broken requirements" || true)
 [ -z "$conflicts" ] || { echo "$conflicts" >&2; echo "setup_keypoints: the installed set is inconsistent (above)" >&2; exit 1; }
@@ -88,4 +96,4 @@ with Pose(static_image_mode=True, model_complexity=1) as pose:  # the landmark m
 print(f"setup_keypoints: mediapipe {mediapipe.__version__}, cv2 {cv2.__version__} "
       f"(contrib modules: {hasattr(cv2, 'xfeatures2d')}), numpy {numpy.__version__}")
 EOF
-echo "setup_keypoints: $VENV ready in $(( $(date +%s) - started )) s; the keypoint lock added $(( added / 1024 )) MiB"
+echo "setup_keypoints: $VENV ready; requirements-keypoints.lock installed in $seconds s and added $(( added / 1024 )) MiB"

@@ -55,7 +55,7 @@ def test_without_mediapipe_the_command_stops_with_the_install_line(tmp_path, cap
     from headless_runner.cli import main
 
     calibration = tmp_path / "calibration.yml"
-    write_calibration(calibration, default_ring(2, width=64, height_px=48))
+    write_calibration(calibration, default_ring(2, width=64, height_px=48), "opencv-yaml")
     (tmp_path / "footage").mkdir()
     status = main(["keypoints", "--calibration", str(calibration), "--footage", str(tmp_path / "footage"),
                    "--out", str(tmp_path / "keypoints.npz")])
@@ -88,8 +88,7 @@ def shaded_take(tmp_path_factory):
 
     folder = tmp_path_factory.mktemp("shaded_take")
     skeleton = default_skeleton()
-    poses = sequence(skeleton, [("walk", 3)])[0] if isinstance(sequence(skeleton, [("walk", 3)]), tuple) \
-        else sequence(skeleton, [("walk", 3)])
+    poses = sequence(skeleton, [("walk", 3)])[0]
     rig = default_ring(4, radius=3.5, height=1.4, target=(0, 0, 0.9), width=640, height_px=480)
     renderer = FastRenderer()
     try:
