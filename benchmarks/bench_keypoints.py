@@ -3,7 +3,8 @@
 The takes are :mod:`bench_mismatch`'s (CMU 13_29 clips retargeted onto the body model, played by
 a subject of other proportions and widths; 4 cameras at 640×480, noisy silhouettes), rendered here
 once more with shaded composites (``--shading``: Lambertian light from the camera; ``--colour``:
-camera noise), the RGB a keypoint model sees. Per take, MediaPipe Pose runs once through the
+camera noise), the RGB a keypoint model sees. Per take, MediaPipe Pose runs once (on the full
+frames, or with ``--crop`` on each view cropped around its noisy silhouette) through the
 ``keypoints`` command in the keypoint environment (``--keypoint-python``, default
 ``.venv-keypoints/bin/python``: scripts/setup_keypoints.sh) and its file is kept in the take's
 folder; everything else runs in this interpreter. Cases:
@@ -82,10 +83,12 @@ def make_take(folder, clip, subject_name, frames, seed, shading, colour):
     return skeleton.joint_positions(poses, body.bone_lengths), body, poses
 
 
-def detect_keypoints(folder, python):
-    """The take's keypoint file, made once by the ``keypoints`` command in ``python``: ``(path, ms per
-    frame of 4 views)``, or ``(None, reason)`` when that environment is missing or the command fails."""
-    path, timing = folder / "keypoints.npz", folder / "keypoints_timing.json"
+def detect_keypoints(folder, python, crop):
+    """The take's keypoint file, made once by the ``keypoints`` command in ``python`` (``crop``: each
+    view cropped around its noisy silhouette, ``--crop-from``): ``(path, ms per frame of 4 views)``,
+    or ``(None, reason)`` when that environment is missing or the command fails."""
+    stem = "keypoints_crop" if crop else "keypoints"
+    path, timing = folder / f"{stem}.npz", folder / f"{stem}_timing.json"
     if path.exists() and timing.exists():
         return path, json.loads(timing.read_text())["ms_per_frame"]
     if not Path(python).exists():
@@ -95,6 +98,7 @@ def detect_keypoints(folder, python):
     started = time.perf_counter()
     command = [str(python), "-m", "headless_runner", "keypoints", "--calibration", str(take / "calibration.yml"),
                "--rgb", *[str(take / n / "composite") for n in names], "--out", str(path)]
+    command += ["--crop-from", str(take)] if crop else []
     done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True)
     if done.returncode != 0:
         return None, f"keypoints failed: {done.stderr.strip().splitlines()[-1:]}"
@@ -222,6 +226,8 @@ def main():
     parser.add_argument("--subjects", default=",".join(mismatch.SUBJECTS))
     parser.add_argument("--shading", type=float, default=0.7, help="composite shading 0..1 (default 0.7)")
     parser.add_argument("--colour", type=float, default=3.0, help="composite camera noise σ, 8-bit (default 3)")
+    parser.add_argument("--crop", action="store_true",
+                        help="MediaPipe on each view cropped around its (noisy) silhouette (keypoints --crop-from)")
     parser.add_argument("--keypoint-python", type=Path, default=ROOT / ".venv-keypoints" / "bin" / "python")
     parser.add_argument("--renderer", choices=("capsule", "fast"), default="capsule")
     parser.add_argument("--seed", type=int, default=0)
@@ -236,6 +242,7 @@ def main():
     available = track_options()
     missing = {"--keypoints", "--keypoint-weight"} - available
     print(f"{args.frames} frames at 30 fps, 4 cameras rendered at 640×480 (composites shaded {args.shading:g}, "
+          f"MediaPipe on {'views cropped to the silhouette' if args.crop else 'full frames'}, "
           f"noise σ {args.colour:g}), tracked at {args.width}×{args.width * 3 // 4}, {args.renderer} model, "
           f"seed {args.seed}; MPJPE-12 in mm")
     if missing and set(cases) & set("cde"):
@@ -247,7 +254,8 @@ def main():
             truth, body, poses = make_take(folder, clip, subject, args.frames, args.seed, args.shading, args.colour)
             init = mismatch.first_frame_motion(folder, body, poses[0])
             skeleton = body.skeleton
-            path, ms = detect_keypoints(folder, args.keypoint_python) if set(cases) - {"a"} else (None, "not needed")
+            path, ms = (detect_keypoints(folder, args.keypoint_python, args.crop) if set(cases) - {"a"}
+                        else (None, "not needed"))
             take = {"clip": clip, "subject": subject, "cases": {}}
             print(f"{clip} / {subject}:")
             if path is not None:
@@ -283,7 +291,7 @@ def main():
                 print(row(label, r), flush=True)
             results.append(take)
     args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / f"results-{args.frames}-{'_'.join(cases)}.json"
+    path = args.out / f"results-{args.frames}-{'_'.join(cases)}{'-crop' if args.crop else ''}.json"
     path.write_text(json.dumps(results, indent=1))
     print(f"wrote {path} in {time.perf_counter() - start:.0f} s")
     return 0

@@ -18,6 +18,7 @@ from headless_runner.cli import progress
 
 SHEET_ROWS = 6  # frames on the contact sheet (spread evenly over the run)
 TILE_HEIGHT = 320  # pixels of each image on the contact sheet
+CROP_MARGIN = 1.3  # --crop-from: the square crop's side over the longer side of the person's mask box
 BONES = (("lshoulder", "rshoulder"), ("lhip", "rhip"), ("lshoulder", "lhip"), ("rshoulder", "rhip"),
          ("lshoulder", "lelbow"), ("lelbow", "lwrist"), ("rshoulder", "relbow"), ("relbow", "rwrist"),
          ("lhip", "lknee"), ("lknee", "lankle"), ("rhip", "rknee"), ("rknee", "rankle"))
@@ -43,6 +44,11 @@ def register(subparsers):
     parser.add_argument("--sheet", type=OutputFile, help="contact sheet PNG (default: <out stem>_sheet.png)")
     parser.add_argument("--start", type=int, default=0, help="first frame (default 0)")
     parser.add_argument("--frames", type=int, help="number of frames (default: all)")
+    parser.add_argument("--crop-from", type=Path, metavar="SILHOUETTES",
+                        help="silhouettes of the same frames (a silhouettes or synth output: <dir>/<camera>/silhouette "
+                             "or <dir>/<camera>): each view is cropped to a square around the largest blob of its "
+                             "mask before MediaPipe, whose person detector often misses a small or untextured body "
+                             "in the full frame (docs/keypoints.md)")
     parser.add_argument("--size-policy", choices=SIZE_POLICIES, default="stop",
                         help="frames of another size than calibrated: stop (default), scale or crop, as track "
                              "--footage (the pixels are stored in the frames' own size either way)")
@@ -79,14 +85,20 @@ def run(args, parser):
     rig, count = check_footage(footage, rig, args.start, args.frames, args.size_policy)
     names = rig.names
     streams = [footage[name].frames(args.start, count) for name in names]
+    masks = _mask_streams(args.crop_from, names, args.start, count) if args.crop_from else None
     sheet_frames = set(np.linspace(0, count - 1, min(SHEET_ROWS, count)).round().astype(int).tolist())
     pixels = np.zeros((count, len(rig), len(JOINTS), 2), np.float32)
     confidences = np.zeros((count, len(rig), len(JOINTS)), np.float32)
     tiles, started = {}, time.perf_counter()
     for t in range(count):
         images = [next(stream) for stream in streams]
-        current[0] = images
+        boxes = [None] * len(images) if masks is None else \
+            [_crop_box(next(stream), image.shape[1], image.shape[0]) for stream, image in zip(masks, images)]
+        current[0] = [image if b is None else image[b[1]:b[3], b[0]:b[2]] for image, b in zip(images, boxes)]
         pixels[t], confidences[t] = detector[0]
+        for c, box in enumerate(boxes):
+            if box is not None and confidences[t, c].max() > 0:
+                pixels[t, c] += np.array(box[:2], np.float32)  # crop pixels → frame pixels
         if t in sheet_frames:
             tiles[t] = [_tile(image, p, c) for image, p, c in zip(images, pixels[t], confidences[t])]
         if t == 0 or (t + 1) % 10 == 0 or t + 1 == count:
@@ -113,6 +125,35 @@ def run(args, parser):
              f"(min {min(triangulated)}); left/right limb swaps undone: {swaps}")
     progress(f"wrote {path} ({count} frames × {len(rig)} cameras) and the contact sheet {sheet}")
     return 0
+
+
+def _mask_streams(root, names, start, count):
+    """Per camera, the masks (H×W bool) of frames ``start`` … of the silhouettes under ``root``."""
+    from addon.tracking.footage import Footage
+    from addon.tracking.observations import camera_silhouettes
+
+    def masks(footage):
+        for frame in footage.frames(start, count):
+            yield frame.max(axis=2) > 127
+
+    return [masks(Footage.open(camera_silhouettes(root, name))) for name in names]
+
+
+def _crop_box(mask, width, height, margin=CROP_MARGIN):
+    """``(x0, y0, x1, y1)``, frame pixels: a square ``margin`` times the longer side of the box of the
+    mask's largest blob, centred on it and clipped to the frame (``width``×``height``); None when the
+    mask is empty."""
+    import cv2
+    import numpy as np
+
+    count, _, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    if count < 2:
+        return None
+    x, y, w, h = stats[1 + np.argmax(stats[1:, cv2.CC_STAT_AREA]), :4]
+    sx, sy = width / mask.shape[1], height / mask.shape[0]
+    cx, cy, half = (x + w / 2) * sx, (y + h / 2) * sy, margin * max(w * sx, h * sy) / 2
+    x0, y0 = max(int(cx - half), 0), max(int(cy - half), 0)
+    return x0, y0, max(min(int(np.ceil(cx + half)), width), x0 + 1), max(min(int(np.ceil(cy + half)), height), y0 + 1)
 
 
 def _tile(image, pixels, confidences):
