@@ -65,6 +65,19 @@ def test_without_mediapipe_the_command_stops_with_the_install_line(tmp_path, cap
     assert not (tmp_path / "keypoints.npz").exists()
 
 
+def test_the_crop_is_a_square_around_the_largest_blob_in_frame_pixels():
+    from headless_runner.commands.keypoints import CROP_MARGIN, _crop_box
+
+    mask = np.zeros((120, 160), bool)  # masks at half the frame size (320×240)
+    mask[5:65, 60:90] = True  # the person: 30×60 mask pixels, 60×120 frame pixels (y 10…130)
+    mask[100:104, 2:6] = True  # a noise blob, left out
+    x0, y0, x1, y1 = _crop_box(mask, 320, 240)
+    side = CROP_MARGIN * 120
+    assert (x1 - x0) == pytest.approx(side, abs=2) and (x0 + x1) / 2 == pytest.approx(150, abs=1)
+    assert y0 == 0 and y1 == pytest.approx(70 + side / 2, abs=2)  # clipped at the top edge
+    assert _crop_box(np.zeros((120, 160), bool), 320, 240) is None
+
+
 @pytest.mark.skipif(not HAS_MEDIAPIPE, reason="needs the keypoint extra (scripts/setup_keypoints.sh)")
 def test_the_keypoint_environment_holds_both_locks_versions():
     for name in ("requirements.lock", "requirements-keypoints.lock"):
@@ -108,7 +121,8 @@ def test_mediapipe_finds_the_rendered_body_near_its_projected_joints(shaded_take
     folder, rig, truth, skeleton = shaded_take
     out = tmp_path / "keypoints.npz"
     done = runner("keypoints", "--calibration", folder / "calibration.yml",
-                  "--rgb", *[folder / name / "composite" for name in rig.names], "--out", out, timeout=300)
+                  "--rgb", *[folder / name / "composite" for name in rig.names], "--crop-from", folder, "--out", out,
+                  timeout=300)
     assert done.returncode == 0, done.stderr
     assert "joints seen by ≥ 2 agreeing views" in done.stdout
     frames = load_keypoints(out, rig)
