@@ -145,8 +145,8 @@ def seen_in_2d(frames, rig, truth, skeleton):
 
 def keypoints_dlt(frames, rig, skeleton, truth):
     """Case b: per frame swaps undone and DLT; returns the skeleton-shaped estimate (T×J×3; the
-    joints keypoints lack are the truth's, so they add no error), the share of held joint-frames
-    and the CPU seconds per frame."""
+    joints keypoints lack are the truth's, so they add no error; NaN before a joint's first
+    triangulation), the share of held joint-frames and the CPU seconds per frame."""
     cpu = mismatch.cpu_seconds()
     names = mismatch.MPJPE_JOINTS
     estimate = truth.copy()
@@ -165,15 +165,22 @@ def keypoints_dlt(frames, rig, skeleton, truth):
 
 
 def figures(skeleton, estimate, truth, cpu):
-    """MPJPE-12 figures of an estimate (frames with a joint never triangulated are left out)."""
+    """MPJPE-12 figures of an estimate: per frame the mean over the joints it has (a joint not yet
+    triangulated once is NaN there; frames with none are left out)."""
     joints = [skeleton.joint_index[j] for j in mismatch.MPJPE_JOINTS]
-    error = 1000 * np.linalg.norm(estimate[:, joints] - truth[:, joints], axis=-1).mean(axis=1)
-    ok = np.isfinite(error)
+    per_joint = 1000 * np.linalg.norm(estimate[:, joints] - truth[:, joints], axis=-1)
+    ok = np.isfinite(per_joint).any(axis=1)
+    if not ok.any():
+        return {"error": "no joint triangulated in any frame"}
+    error = np.full(len(per_joint), np.nan)
+    error[ok] = np.nanmean(per_joint[ok], axis=1)
     e = error[ok]
     return {"error_mm": np.round(error, 1).tolist(), "mean": float(e.mean()), "std": float(e.std()),
             "median": float(np.median(e)), "worst": float(e.max()), "worst_frame": int(np.flatnonzero(ok)[e.argmax()]),
-            "swap_rate": float(swapped_frames(skeleton, np.nan_to_num(estimate[ok]), truth[ok]).mean()),
-            "frames_scored": int(ok.sum()), "cpu_s_per_frame": cpu}
+            "swap_rate": float(swapped_frames(skeleton, np.where(np.isfinite(estimate), estimate, truth)[ok],
+                                              truth[ok]).mean()),
+            "frames_scored": int(ok.sum()),
+            "joints_scored": float(np.isfinite(per_joint).mean()), "cpu_s_per_frame": cpu}
 
 
 def track_options():
@@ -211,7 +218,7 @@ def row(label, r):
         return f"  {label:34s} {r['error']}"
     return (f"  {label:34s} {r['mean']:6.1f} ± {r['std']:5.1f} / {r['median']:5.1f}  "
             f"{r['worst']:6.1f}@{r['worst_frame']:<3d} {100 * r['swap_rate']:5.1f} % {r['cpu_s_per_frame']:7.3f}" +
-            (f"   held {100 * r['held']:.1f} %" if "held" in r else ""))
+            (f"   held {100 * r['held']:.1f} %, scored {100 * r['joints_scored']:.0f} %" if "held" in r else ""))
 
 
 def main():
