@@ -221,6 +221,29 @@ def row(label, r):
             (f"   held {100 * r['held']:.1f} %, scored {100 * r['joints_scored']:.0f} %" if "held" in r else ""))
 
 
+def summary(results, cases):
+    """One line per case over every take (the frames of all takes pooled), and MediaPipe's views."""
+    lines = ["over every take:"]
+    for case in cases:
+        runs = [t["cases"][case] for t in results if "error" not in t["cases"].get(case, {"error": ""})]
+        if not runs:
+            lines.append(f"  {case} {CASES[case]:32s} no take scored")
+            continue
+        error = np.concatenate([r["error_mm"] for r in runs]).astype(float)
+        error = error[np.isfinite(error)]
+        swaps, cpu = np.mean([r["swap_rate"] for r in runs]), np.mean([r["cpu_s_per_frame"] for r in runs])
+        lines.append(f"  {case} {CASES[case]:32s} {error.mean():6.1f} ± {error.std():5.1f} / {np.median(error):5.1f} "
+                     f"mm, worst {error.max():.0f}, swaps {100 * swaps:.1f} %, {cpu:.3f} CPU s/frame, "
+                     f"{len(runs)}/{len(results)} takes")
+    views = [v for t in results for v in t.get("views", {}).values()]
+    if views:
+        ms = np.mean([t["mediapipe_ms_per_frame"] for t in results if "mediapipe_ms_per_frame" in t])
+        lines.append(f"  MediaPipe: a person in {100 * np.mean([v['found'] for v in views]):.0f} % of the view-frames, "
+                     f"2D swaps {100 * np.mean([v['swap_rate'] for v in views]):.1f} % of them, {ms:.0f} ms per frame "
+                     "of 4 views")
+    return lines
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("bench_keypoints_out"))
@@ -297,6 +320,8 @@ def main():
                 take["cases"][case] = r
                 print(row(label, r), flush=True)
             results.append(take)
+    for line in summary(results, cases):
+        print(line)
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / f"results-{args.frames}-{'_'.join(cases)}{'-crop' if args.crop else ''}.json"
     path.write_text(json.dumps(results, indent=1))
