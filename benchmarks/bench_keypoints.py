@@ -15,7 +15,9 @@ folder; everything else runs in this interpreter. Cases:
   triangulated position (the share of such joint-frames is printed as ``held``);
 - ``c``: ``track --preset DD-HPF --detector keypoints --keypoints FILE --keypoint-weight 0``;
 - ``d``: the same with the default ``--keypoint-weight`` (the keypoint term beside the silhouettes);
-- ``e``: ``track --preset HPF+LocalOpt --keypoints FILE``.
+- ``e``: ``track --preset HPF+LocalOpt --keypoints FILE``;
+- ``f``: ``track --preset HPF+LocalOpt`` without keypoints: ``a`` through the same command and
+  defaults as ``c``–``e`` (``a`` uses bench_mismatch's filter options), the baseline of ``e``.
 
 ``c``–``e`` need ``track --keypoints`` / ``--keypoint-weight``; where ``track --help`` lacks them the
 case is reported as not available. Printed per case: MPJPE-12 mean ± std / median (mm), the worst
@@ -54,7 +56,8 @@ from addon.tracking.synth import synthesise  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CASES = {"a": "HPF+LocalOpt, silhouettes", "b": "keypoints + DLT", "c": "DD-HPF, keypoints (weight 0)",
-         "d": "DD-HPF, keypoints + silhouettes", "e": "HPF+LocalOpt + keypoints"}
+         "d": "DD-HPF, keypoints + silhouettes", "e": "HPF+LocalOpt + keypoints",
+         "f": "HPF+LocalOpt via track"}
 LIMBS_2D = ((("lelbow", "lwrist"), ("relbow", "rwrist")), (("lknee", "lankle"), ("rknee", "rankle")))
 OPTIONS = {"mirror_share": 0.0, "velocity_share": 0.0, "velocity_damping": 0.8, "widen_ratio": 0.0, "turn_share": 0.0}
 
@@ -191,12 +194,14 @@ def track_options():
 
 
 def track_case(folder, case, keypoints, frames, width, evaluations, seed, skeleton, truth):
-    """Cases c–e through the ``track`` command on the noisy take from the frame-0 BVH."""
+    """Cases c–f through the ``track`` command on the noisy take from the frame-0 BVH."""
     out = folder / f"track_{case}"
-    preset_name = "HPF+LocalOpt" if case == "e" else "DD-HPF"
+    preset_name = "HPF+LocalOpt" if case in "ef" else "DD-HPF"
     command = [sys.executable, "-m", "headless_runner", "track", "--synth", str(folder / "noisy"), "--out", str(out),
                "--init-motion", str(folder / "frame0.bvh"), "--frames", str(frames), "--width", str(width),
-               "--preset", preset_name, "--keypoints", str(keypoints), "--seed", str(seed), "--no-blend"]
+               "--preset", preset_name, "--seed", str(seed), "--no-blend"]
+    if case != "f":
+        command += ["--keypoints", str(keypoints)]
     if case in "cd":
         command += ["--detector", "keypoints"]
     if case == "c":
@@ -251,7 +256,7 @@ def main():
     parser.add_argument("--frames", type=int, default=45)
     parser.add_argument("--width", type=int, default=320, help="tracking width (4:3; the takes are 640×480)")
     parser.add_argument("--evaluations", type=int, help="per frame (default: the preset's)")
-    parser.add_argument("--cases", default="a,b,c,d,e", help=", ".join(f"{k}: {v}" for k, v in CASES.items()))
+    parser.add_argument("--cases", default="a,b,c,d,e,f", help=", ".join(f"{k}: {v}" for k, v in CASES.items()))
     parser.add_argument("--clips", default="jumping jacks,arm circles,twist")
     parser.add_argument("--subjects", default=",".join(mismatch.SUBJECTS))
     parser.add_argument("--shading", type=float, default=0.7, help="composite shading 0..1 (default 0.7)")
@@ -284,7 +289,7 @@ def main():
             truth, body, poses = make_take(folder, clip, subject, args.frames, args.seed, args.shading, args.colour)
             init = mismatch.first_frame_motion(folder, body, poses[0])
             skeleton = body.skeleton
-            path, ms = (detect_keypoints(folder, args.keypoint_python, args.crop) if set(cases) - {"a"}
+            path, ms = (detect_keypoints(folder, args.keypoint_python, args.crop) if set(cases) - {"a", "f"}
                         else (None, "not needed"))
             take = {"clip": clip, "subject": subject, "cases": {}}
             print(f"{clip} / {subject}:")
@@ -297,7 +302,7 @@ def main():
                 for name, v in take["views"].items():
                     print(f"    {name}: {100 * v['found']:5.1f} % / {v['median_px']:5.1f} ({v['mean_px']:5.1f}) px "
                           f"over {v['joints']} joints / {100 * v['swap_rate']:4.1f} %")
-            elif set(cases) - {"a"}:
+            elif set(cases) - {"a", "f"}:
                 print(f"  keypoints: {ms}")
             print(f"  {'case':34s} {'mean ± std / median':>22s}  {'worst@frame':>10s} {'swaps':>7s} {'cpu s':>7s}")
             for case in cases:
@@ -307,6 +312,9 @@ def main():
                                           args.renderer, args.seed, OPTIONS)
                     r = {k: r[k] for k in ("error_mm", "mean", "std", "median", "worst", "worst_frame", "swap_rate",
                                            "cpu_s_per_frame")}
+                elif case == "f":
+                    r = track_case(folder, case, None, args.frames, args.width, args.evaluations, args.seed, skeleton,
+                                   truth)
                 elif path is None:
                     r = {"error": "no keypoints"}
                 elif case == "b":

@@ -143,3 +143,27 @@ def test_mediapipe_finds_the_rendered_body_near_its_projected_joints(shaded_take
     assert len(errors) >= 12  # at least one view's worth of confident joints over the take
     assert np.median(errors) < 20.0  # px in a 640×480 view: the joints, not somewhere in the image
     assert len(JOINTS) == frames[0][0].shape[1]
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not HAS_MEDIAPIPE, reason="needs the keypoint extra (scripts/setup_keypoints.sh)")
+def test_a_cancelled_run_leaves_no_keypoint_file_and_an_older_one_untouched(shaded_take, tmp_path):
+    import signal
+    import subprocess
+    import sys
+
+    folder, rig, _, _ = shaded_take
+    out = tmp_path / "keypoints.npz"
+    out.write_bytes(b"older")
+    process = subprocess.Popen([sys.executable, "-m", "headless_runner", "keypoints", "--calibration",
+                                str(folder / "calibration.yml"), "--rgb",
+                                *[str(folder / name / "composite") for name in rig.names], "--out", str(out)],
+                               cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        assert "1/3 frames" in process.stdout.readline()  # the first frame is done, the file not yet written
+        process.send_signal(signal.SIGINT)
+        assert process.wait(timeout=120) != 0
+    finally:
+        process.kill()
+    assert out.read_bytes() == b"older"
+    assert [p.name for p in tmp_path.iterdir()] == ["keypoints.npz"]  # no temporary file, no sheet
