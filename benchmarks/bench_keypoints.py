@@ -36,6 +36,7 @@ import argparse
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 import time
@@ -193,13 +194,14 @@ def track_options():
     return {option for option in ("--keypoints", "--keypoint-weight") if option in done.stdout}
 
 
-def track_case(folder, case, keypoints, frames, width, evaluations, seed, skeleton, truth):
+def track_case(folder, case, keypoints, frames, width, evaluations, renderer, seed, skeleton, truth):
     """Cases c–f through the ``track`` command on the noisy take from the frame-0 BVH."""
     out = folder / f"track_{case}"
+    shutil.rmtree(out, ignore_errors=True)  # track resumes a checkpoint it finds there: always track anew
     preset_name = "HPF+LocalOpt" if case in "ef" else "DD-HPF"
     command = [sys.executable, "-m", "headless_runner", "track", "--synth", str(folder / "noisy"), "--out", str(out),
                "--init-motion", str(folder / "frame0.bvh"), "--frames", str(frames), "--width", str(width),
-               "--preset", preset_name, "--seed", str(seed), "--no-blend"]
+               "--preset", preset_name, "--renderer", renderer, "--seed", str(seed), "--no-blend"]
     if case != "f":
         command += ["--keypoints", str(keypoints)]
     if case in "cd":
@@ -313,8 +315,8 @@ def main():
                     r = {k: r[k] for k in ("error_mm", "mean", "std", "median", "worst", "worst_frame", "swap_rate",
                                            "cpu_s_per_frame")}
                 elif case == "f":
-                    r = track_case(folder, case, None, args.frames, args.width, args.evaluations, args.seed, skeleton,
-                                   truth)
+                    r = track_case(folder, case, None, args.frames, args.width, args.evaluations, args.renderer,
+                                   args.seed, skeleton, truth)
                 elif path is None:
                     r = {"error": "no keypoints"}
                 elif case == "b":
@@ -323,8 +325,8 @@ def main():
                 elif missing:
                     r = {"error": f"not available: track lacks {', '.join(sorted(missing))}"}
                 else:
-                    r = track_case(folder, case, path, args.frames, args.width, args.evaluations, args.seed, skeleton,
-                                   truth)
+                    r = track_case(folder, case, path, args.frames, args.width, args.evaluations, args.renderer,
+                                   args.seed, skeleton, truth)
                 take["cases"][case] = r
                 print(row(label, r), flush=True)
             results.append(take)
