@@ -29,7 +29,7 @@ where a confident limb pair is nearer the opposite limb's projection).
 
 Run: .venv/bin/python benchmarks/bench_keypoints.py --quick          (1 take, 10 frames, cases a, b)
      .venv/bin/python benchmarks/bench_keypoints.py --clips "jumping jacks" --subjects small-slender --frames 30
-     .venv/bin/python benchmarks/bench_keypoints.py --out bench_keypoints_out      (every take, 45 frames)
+     .venv/bin/python benchmarks/bench_keypoints.py       (every take, 45 frames, into bench_out/keypoints)
 """
 
 import argparse
@@ -253,7 +253,7 @@ def summary(results, cases):
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=Path("bench_keypoints_out"))
+    parser.add_argument("--out", type=Path, default=Path("bench_out") / "keypoints")
     parser.add_argument("--quick", action="store_true", help="1 take (jumping jacks, small subject), 10 frames, a, b")
     parser.add_argument("--frames", type=int, default=45)
     parser.add_argument("--width", type=int, default=320, help="tracking width (4:3; the takes are 640×480)")
