@@ -49,6 +49,11 @@ def register(subparsers):
                              "or <dir>/<camera>): each view is cropped to a square around the largest blob of its "
                              "mask before MediaPipe, whose person detector often misses a small or untextured body "
                              "in the full frame (docs/keypoints.md)")
+    parser.add_argument("--each-view", action="store_true",
+                        help="detect each view on its own (whoever is most prominent there) instead of keeping every "
+                             "view on one target person through the calibration — the person nearest where the "
+                             "cameras look, followed frame to frame (the default without --crop-from; "
+                             "docs/footage.md §2b)")
     parser.add_argument("--size-policy", choices=SIZE_POLICIES, default="stop",
                         help="frames of another size than calibrated: stop (default), scale or crop, as track "
                              "--footage (the pixels are stored in the frames' own size either way)")
@@ -75,6 +80,7 @@ def run(args, parser):
     from addon.tracking.footage import check_footage
     from addon.tracking.keypoint_io import save_keypoints
     from addon.tracking.keypoints import JOINTS, MediaPipeKeypoints, fix_swaps, triangulate
+    from addon.tracking.person_views import TargetPerson
 
     if args.start < 0 or (args.frames is not None and args.frames < 1):
         parser.error("--start must be ≥ 0 and --frames ≥ 1")
@@ -83,6 +89,7 @@ def run(args, parser):
     detector = MediaPipeKeypoints(current)  # stops here, with the install line, when MediaPipe is absent
     footage = _footage(args, rig)
     rig, count = check_footage(footage, rig, args.start, args.frames, args.size_policy)
+    target = None if args.each_view or args.crop_from else TargetPerson(rig)
     names = rig.names
     streams = [footage[name].frames(args.start, count) for name in names]
     masks = _mask_streams(args.crop_from, names, args.start, count) if args.crop_from else None
@@ -94,8 +101,12 @@ def run(args, parser):
         images = [next(stream) for stream in streams]
         boxes = [None] * len(images) if masks is None else \
             [_crop_box(next(stream), image.shape[1], image.shape[0]) for stream, image in zip(masks, images)]
-        current[0] = [image if b is None else image[b[1]:b[3], b[0]:b[2]] for image, b in zip(images, boxes)]
-        pixels[t], confidences[t] = detector[0]
+        if target is not None:
+            found = target.frame(images)
+            pixels[t], confidences[t] = found.pixels, found.confidences
+        else:
+            current[0] = [image if b is None else image[b[1]:b[3], b[0]:b[2]] for image, b in zip(images, boxes)]
+            pixels[t], confidences[t] = detector[0]
         for c, box in enumerate(boxes):
             if box is not None and confidences[t, c].max() > 0:
                 pixels[t, c] += np.array(box[:2], np.float32)  # crop pixels → frame pixels
@@ -110,7 +121,7 @@ def run(args, parser):
 
     sizes = [(footage[name].width, footage[name].height) for name in names]
     path = save_keypoints(args.out, pixels, confidences, names, sizes, detector=f"mediapipe-pose "
-                          f"{mediapipe.__version__} complexity 1")
+                          f"{mediapipe.__version__} complexity 1" + ("" if target is None else ", one target person"))
     sheet = _write_sheet(args.sheet or args.out.with_name(args.out.stem + "_sheet.png"), tiles, names, args.start)
     found = (confidences.max(axis=2) > 0).mean(axis=0)
     progress("a person found in " + ", ".join(f"{n} {100 * f:.0f} %" for n, f in zip(names, found)) +
