@@ -177,3 +177,16 @@ def test_person_silhouettes_of_footage_with_a_narrower_camera(tmp_path):
     found = silhouettes[-1, 0]
     assert np.sum(found & (drawn > 0)) / np.sum(found | (drawn > 0)) > 0.7  # the target's mask at the tracking size
     assert np.allclose(ratios[:, 1], silhouettes[:, 1, :, :156].reshape(3, -1).mean(axis=1))  # its own size
+
+
+def test_auto_is_person_masks_only_where_the_extra_is_installed(monkeypatch):
+    import importlib.util
+    import sys
+
+    from addon.tracking.observations import resolved_method
+
+    monkeypatch.setitem(sys.modules, "mediapipe", None)
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name: None if name == "mediapipe" else object())
+    assert resolved_method("auto") == "gaussian" and resolved_method("mog2") == "mog2"
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name: object())
+    assert resolved_method("auto") == "person"

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..body.cameras import Camera, CameraRig
 from ..body.errors import InputError
-from .observations import IMAGE_SUFFIXES, clean, stack_views, subtractor
+from .observations import IMAGE_SUFFIXES, clean, resolved_method, stack_views, subtractor
 
 VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".m4v", ".webm", ".mpg", ".mpeg", ".wmv")
 PLATE_NAMES = ("background", "plate")  # image stems that are plates, never frames
@@ -255,8 +255,10 @@ def footage_silhouettes(footage, rig, plates=None, method="gaussian", start=0, c
     every few frames; ``should_stop()`` returning true stops with :class:`InterruptedError`.
     ``method`` ``person`` needs no plate: learned masks of one target person
     (:func:`addon.tracking.person_views.person_silhouettes`, the optional extra), which also gives
-    the target's 2D joints. Returns :class:`Silhouettes`.
+    the target's 2D joints; ``auto`` is ``person`` where that extra is installed, else ``gaussian``.
+    Returns :class:`Silhouettes`.
     """
+    method = resolved_method(method)
     if method == "person":
         from .person_views import person_silhouettes
 
@@ -387,7 +389,7 @@ def prepare_silhouettes(rig, folder, out, backgrounds=None, method="gaussian", w
     write_png(out / "contact_sheet.png", sheet)
     flags = unusable_views(ratios, seen.names)
     summary = {
-        "footage": str(folder), "start": start, "frames": len(silhouettes), "method": method,
+        "footage": str(folder), "start": start, "frames": len(silhouettes), "method": resolved_method(method),
         "contact_sheet": str(out / "contact_sheet.png"), "calibration": str(out / "calibration.toml"),
         **({"keypoints": str(out / "keypoints.npz")} if keypoints is not None else {}),
         "cameras": {name: {

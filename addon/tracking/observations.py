@@ -15,7 +15,17 @@ import numpy as np
 from ..body.errors import InputError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
-METHODS = ("gaussian", "mog2", "knn", "person")  # person: learned masks (the keypoints extra)
+METHODS = ("auto", "gaussian", "mog2", "knn", "person")  # person: learned masks (the keypoints extra)
+
+
+def resolved_method(method):
+    """``auto`` is learned person masks (``person``) where the optional keypoints extra is installed,
+    else the running Gaussian (``gaussian``); other methods are themselves."""
+    if method != "auto":
+        return method
+    import importlib.util
+
+    return "person" if importlib.util.find_spec("mediapipe") is not None else "gaussian"
 
 
 class RunningGaussianBackground:

@@ -28,11 +28,12 @@ def register(subparsers):
     parser.add_argument("--footage", type=Path, required=True, help="folder with one video or image folder per camera")
     parser.add_argument("--out", type=OutputFolder, required=True, help="output folder")
     parser.add_argument("--backgrounds", type=Path, help="folder of background plates <camera>.png (default: estimated)")
-    parser.add_argument("--subtraction", choices=METHODS, default="gaussian",
-                        help="running Gaussian average with shadow suppression (default), OpenCV's MOG2/KNN, or "
+    parser.add_argument("--subtraction", choices=METHODS, default="auto",
+                        help="gaussian: running Gaussian average with shadow suppression; mog2/knn: OpenCV's; "
                              "person: learned masks of one target person, no plate (MediaPipe Pose, the optional "
                              "extra articula[keypoints]; the person nearest where the cameras look; also writes "
-                             "the person's 2D joints to keypoints.npz)")
+                             "the person's 2D joints to keypoints.npz); auto (default): person where that extra is "
+                             "installed, else gaussian")
     parser.add_argument("--width", type=int, help="silhouette width (cameras scaled alike; default: the footage's)")
     parser.add_argument("--start", type=int, default=0, help="first frame (default 0)")
     parser.add_argument("--frames", type=int, help="number of frames (default: all)")
