@@ -4,11 +4,19 @@ The rig's rest is read into a :class:`~addon.body.rig_retarget.TargetRig`, its b
 map (:func:`addon.body.bone_maps.match_bone_map`; a user map from a file, the armature's
 ``articula_bone_map`` custom property or the text block ``Articula Bone Map`` laid over it), the
 motion retargeted in numpy, and the keys written in bulk (one new action, channelbag F-curves,
-``keyframe_points.add`` + ``foreach_set``), each bone in its own rotation mode.  Keyed bones whose
-constraints would override the keys (Rigify's deform bones copy its controls) have those
-constraints muted.  The armature's previous action is kept (with a fake user, so a save keeps it).
-Everything that can fail runs before the scene is touched; a failure while writing restores the
-previous action, rotation modes and constraints and removes what was added.
+``keyframe_points.add`` + ``foreach_set``), each bone in its own rotation mode.
+
+On a generated Rigify rig (its FK controls present) the keys go on the controls by default: the
+limbs switched to FK (``IK_FK`` 1.0, keyed), torso, chest, neck, head, shoulders and the FK limb
+controls solved against Blender's own evaluation of the rig
+(:func:`addon.body.rig_retarget.solve_controls`) so that the deform bones, through Rigify's
+constraints, land where the retarget puts them; no constraint is muted. Otherwise (``rigify_target``
+``"def"``, or any other rig) the mapped bones are keyed, and those whose constraints would override
+the keys (Rigify's deform bones copy its controls) have the constraints muted.
+
+The armature's previous action is kept (with a fake user, so a save keeps it). Everything that can
+fail runs before the scene is touched; a failure while writing restores the previous action,
+rotation modes, poses, IK/FK switches and constraints and removes what was added.
 """
 
 from pathlib import Path
@@ -18,10 +26,15 @@ import numpy as np
 from mathutils import Matrix
 from scipy.spatial.transform import Rotation
 
-from ..body.bone_maps import match_bone_map, parse_user_map
+from ..body.bone_maps import match_bone_map, parse_user_map, rigify_controls
 from ..body.errors import InputError, reading
 from ..body.motion_io import find_asf
-from ..body.rig_retarget import RetargetSettings, TargetRig, retarget_to_rig
+from ..body.rig_retarget import (
+    RetargetSettings,
+    TargetRig,
+    retarget_to_rig,
+    solve_controls,
+)
 from ..segmentation.motion import read_body_motion
 from .armature import key_linear, new_action
 from .commands import rollback, scene_fps, set_frame_range
@@ -29,6 +42,9 @@ from .segmentation import action_body_motion
 
 MAP_PROP = "articula_bone_map"
 MAP_TEXT = "Articula Bone Map"
+RIGIFY_TARGETS = ("controls", "def")
+FK = 1.0
+"""Rigify's ``IK_FK`` value for FK."""
 
 
 def target_rig(obj):
@@ -89,16 +105,19 @@ def _rotation_channels(mode, R):
 
 
 class _restore_on_failure:
-    """Undo what a bake changed on the armature (action, slot, rotation modes, constraint mutes)."""
+    """Undo what a bake changed on the armature (action, slot, rotation modes, poses, constraint
+    mutes, the IK/FK switches)."""
 
-    def __init__(self, obj, bones):
+    def __init__(self, obj, bones, switches=()):
         self.obj = obj
         data = obj.animation_data
         self.action = data.action if data else None
         self.slot = data.action_slot if data else None
         self.fake_user = self.action.use_fake_user if self.action else None
         self.modes = {b: obj.pose.bones[b].rotation_mode for b in bones}
+        self.bases = {b: obj.pose.bones[b].matrix_basis.copy() for b in bones}
         self.mutes = {(b, c.name): c.mute for b in bones for c in obj.pose.bones[b].constraints}
+        self.switches = {b: obj.pose.bones[b].get("IK_FK") for b in switches}
         self.rollback = rollback()
 
     def __enter__(self):
@@ -110,6 +129,10 @@ class _restore_on_failure:
             bones = self.obj.pose.bones
             for b, mode in self.modes.items():
                 bones[b].rotation_mode = mode
+                bones[b].matrix_basis = self.bases[b]
+            for b, value in self.switches.items():
+                if value is not None:
+                    bones[b]["IK_FK"] = value
             for (b, c), mute in self.mutes.items():
                 bones[b].constraints[c].mute = mute
             if self.action is not None:
@@ -121,40 +144,110 @@ class _restore_on_failure:
         return self.rollback.__exit__(exc_type, exc, tb)
 
 
+def rigify_target_of(obj, bone_map, rigify_target=None):
+    """``"controls"`` or ``"def"``: where a bake keys a rig. Controls by default on a generated Rigify
+    rig whose FK controls are all there; ``"controls"`` asked of any other rig is an InputError."""
+    if rigify_target not in (None, *RIGIFY_TARGETS):
+        raise InputError(f"unknown Rigify target {rigify_target!r}; expected one of {', '.join(RIGIFY_TARGETS)}",
+                         source=obj.name)
+    if rigify_target == "def":
+        return "def"
+    missing = rigify_controls([b.name for b in obj.data.bones])[2]
+    if bone_map.name.startswith("rigify metarig") or missing:
+        if rigify_target == "controls":
+            lacks = "its bones are a Rigify metarig's" if not missing else \
+                f"it has no {', '.join(missing[:4])}{' …' if len(missing) > 4 else ''}"
+            raise InputError(f"cannot key Rigify controls: {lacks}; bake onto its deform bones (def) instead",
+                             source=obj.name, where="Rigify target")
+        return "def"
+    return "controls" if bone_map.name.startswith("rigify") else "def"
+
+
+def _key_rotation_and_location(channelbag, obj, name, basis, frames, size):
+    """Key one pose bone's bases (T×4×4) in its rotation mode; location where it moves."""
+    pose_bone = obj.pose.bones[name]
+    if pose_bone.rotation_mode == "AXIS_ANGLE":
+        pose_bone.rotation_mode = "QUATERNION"
+    prop, values = _rotation_channels(pose_bone.rotation_mode, basis[:, :3, :3])
+    channels = [(prop, i, values[:, i]) for i in range(values.shape[1])]
+    if np.abs(basis[:, :3, 3]).max() > 1e-6 * size:
+        channels += [("location", i, basis[:, i, 3]) for i in range(3)]
+    for prop, i, column in channels:
+        key_linear(channelbag, name, prop, i, frames, column)
+    pose_bone.matrix_basis = Matrix(basis[0].tolist())
+
+
+def _evaluate_poses(obj, view_layer):
+    """The ``evaluate`` of :func:`solve_controls`: bases set frame by frame, the rig evaluated."""
+    pose_bones = obj.pose.bones
+
+    def evaluate(bases, bones):
+        T = len(next(iter(bases.values())))
+        static = all(np.allclose(b, b[:1]) for b in bases.values())
+        out = np.empty((T, len(bones), 4, 4))
+        for t in range(1 if static else T):
+            for name, basis in bases.items():
+                pose_bones[name].matrix_basis = Matrix(basis[t].tolist())
+            view_layer.update()
+            out[t] = [np.array(pose_bones[b].matrix) for b in bones]
+        if static:
+            out[1:] = out[0]
+        return out
+    return evaluate
+
+
 def bake_motion(obj, skeleton, bone_lengths, poses, fps, bone_map=None, settings=None, frame_start=1,
-                action_name=None):
+                action_name=None, rigify_target=None):
     """Retarget body-model poses (T×D) onto the armature ``obj`` and key them on a new action.
 
-    Returns ``(action, rig_motion, bone_map, muted)``: ``muted`` names the constraints switched
-    off so the keys drive the bones.
+    ``rigify_target`` (``"controls"``, ``"def"``, None for the default of :func:`rigify_target_of`)
+    says whether a Rigify rig's controls or its deform bones are keyed. Returns ``(action,
+    rig_motion, bone_map, muted)``: ``muted`` names the constraints switched off so the keys drive
+    the bones (none on controls); on controls, ``rig_motion.driven`` gives per control the deform
+    bone it places and that bone's worst distance (rig units) from the retarget's pose.
     """
     rig = target_rig(obj)
     bone_map = bone_map or bone_map_of(obj)
+    target = rigify_target_of(obj, bone_map, rigify_target)
     motion = retarget_to_rig(skeleton, bone_lengths, poses, fps, rig, bone_map, settings or RetargetSettings())
+    frames = frame_start + np.arange(len(poses), dtype=float)
+    size = np.linalg.norm(rig.heads.max(axis=0) - rig.heads.min(axis=0))
+    if target == "controls":
+        controls, switches, _ = rigify_controls(rig.names)
+        names = [c for c, _, _ in controls]
+        with _restore_on_failure(obj, names, switches):
+            action, channelbag = _new_bake_action(obj, action_name)
+            for switch in switches:
+                obj.pose.bones[switch]["IK_FK"] = FK
+                fcurve = channelbag.fcurves.new(f'pose.bones["{switch}"]["IK_FK"]', group_name=switch)
+                fcurve.keyframe_points.insert(frames[0], FK)
+            for name in names:
+                if obj.pose.bones[name].rotation_mode == "AXIS_ANGLE":
+                    obj.pose.bones[name].rotation_mode = "QUATERNION"
+            bases, residual, _ = solve_controls(rig, controls, motion.pose, _evaluate_poses(obj, bpy.context.view_layer),
+                                                tolerance=1e-5 * motion.scale)
+            for name in names:
+                _key_rotation_and_location(channelbag, obj, name, bases[name], frames, size)
+        motion.driven = {c: (f, float(residual[f].max())) for c, f, _ in controls}
+        return action, motion, bone_map, []
     keyed = [int(b) for b in np.flatnonzero(motion.keyed)]
     names = [rig.names[b] for b in keyed]
-    frames = frame_start + np.arange(len(poses), dtype=float)
     muted = []
     with _restore_on_failure(obj, names):
-        if obj.animation_data is not None and obj.animation_data.action is not None:
-            obj.animation_data.action.use_fake_user = True  # the user's own action outlives a save
-        action, channelbag = new_action(obj, action_name or f"{obj.name} retarget")
+        action, channelbag = _new_bake_action(obj, action_name)
         for b, name in zip(keyed, names):
-            pose_bone = obj.pose.bones[name]
-            if pose_bone.rotation_mode == "AXIS_ANGLE":
-                pose_bone.rotation_mode = "QUATERNION"
-            prop, values = _rotation_channels(pose_bone.rotation_mode, motion.basis[:, b, :3, :3])
-            channels = [(prop, i, values[:, i]) for i in range(values.shape[1])]
-            if motion.moved[b]:
-                channels += [("location", i, motion.basis[:, b, i, 3]) for i in range(3)]
-            for prop, i, column in channels:
-                key_linear(channelbag, name, prop, i, frames, column)
-            for constraint in pose_bone.constraints:
+            _key_rotation_and_location(channelbag, obj, name, motion.basis[:, b], frames, size)
+            for constraint in obj.pose.bones[name].constraints:
                 if not constraint.mute:
                     constraint.mute = True
                     muted.append(f"{name}: {constraint.name}")
-            pose_bone.matrix_basis = Matrix(motion.basis[0, b].tolist())
     return action, motion, bone_map, muted
+
+
+def _new_bake_action(obj, action_name):
+    if obj.animation_data is not None and obj.animation_data.action is not None:
+        obj.animation_data.action.use_fake_user = True  # the user's own action outlives a save
+    return new_action(obj, action_name or f"{obj.name} retarget")
 
 
 def evaluated_heads(obj, scene, bones, frame_start, frames):
@@ -170,25 +263,29 @@ def evaluated_heads(obj, scene, bones, frame_start, frames):
     return out
 
 
-def bake_file(obj, path, bone_map=None, skeleton_path=None, fps=None, settings=None, scene=None, frames=None):
+def bake_file(obj, path, bone_map=None, skeleton_path=None, fps=None, settings=None, scene=None, frames=None,
+              rigify_target=None):
     """Read a motion (``.bvh``, ``.amc`` with its ASF, a ``track.npz``), retarget it onto the body
     model where it is a capture, and bake it onto ``obj`` (the first ``frames`` frames if given);
     the scene's frame range and rate follow.  Returns what :func:`bake_motion` returns."""
     bone_map = bone_map or bone_map_of(obj)  # a rig no map fits is refused before the motion is read
+    rigify_target = rigify_target_of(obj, bone_map, rigify_target)
     if skeleton_path is None and Path(path).suffix.lower() == ".amc":
         skeleton_path = find_asf(path)
     motion = read_body_motion(path, skeleton_path=skeleton_path, fps=fps)
     poses = motion.poses[:frames] if frames else motion.poses
     baked = bake_motion(obj, motion.skeleton, motion.bone_lengths, poses, motion.fps, bone_map, settings,
-                        action_name=f"{Path(path).stem} on {obj.name}")
+                        action_name=f"{Path(path).stem} on {obj.name}", rigify_target=rigify_target)
     set_frame_range(scene or bpy.context.scene, len(poses), motion.fps)
     return baked
 
 
-def bake_from_armature(source, obj, scene, bone_map=None, settings=None):
+def bake_from_armature(source, obj, scene, bone_map=None, settings=None, rigify_target=None):
     """Bake an Articula armature's action (``source``) onto the armature ``obj``, frame for frame."""
     if source == obj:
         raise InputError("the motion's armature and the target are the same object", source=obj.name)
+    bone_map = bone_map or bone_map_of(obj)
+    rigify_target = rigify_target_of(obj, bone_map, rigify_target)
     motion, first = action_body_motion(source, scene_fps(scene))
     return bake_motion(obj, motion.skeleton, motion.bone_lengths, motion.poses, motion.fps, bone_map, settings,
-                       frame_start=first, action_name=f"{source.name} on {obj.name}")
+                       frame_start=first, action_name=f"{source.name} on {obj.name}", rigify_target=rigify_target)

@@ -61,6 +61,49 @@ _TEMPLATES = {
 }
 
 
+RIGIFY_CONTROLS = (
+    ("torso", "DEF-spine", None), ("chest", "DEF-spine.003", "torso"), ("neck", "DEF-spine.004", "chest"),
+    ("head", "DEF-spine.006", "neck"), ("shoulder.{S}", "DEF-shoulder.{S}", "chest"),
+    ("upper_arm_fk.{S}", "DEF-upper_arm.{S}.001", "shoulder.{S}"),
+    ("forearm_fk.{S}", "DEF-forearm.{S}.001", "upper_arm_fk.{S}"), ("hand_fk.{S}", "DEF-hand.{S}", "forearm_fk.{S}"),
+    ("thigh_fk.{S}", "DEF-thigh.{S}.001", "torso"), ("shin_fk.{S}", "DEF-shin.{S}.001", "thigh_fk.{S}"),
+    ("foot_fk.{S}", "DEF-foot.{S}", "shin_fk.{S}"), ("toe_fk.{S}", "DEF-toe.{S}", "foot_fk.{S}"))
+"""A generated Rigify rig's FK controls as (control, follower, carrier): the deform bone that follows
+the control through Rigify's constraints (the last of a twist chain, which carries the segment's
+whole rotation), and the control that carries it (whose move moves it) — the order is parents first."""
+RIGIFY_FK_SWITCHES = ("upper_arm_parent.{S}", "thigh_parent.{S}")
+"""The bones holding each limb's ``IK_FK`` property (1.0: FK)."""
+
+
+def _sided(template):
+    return [template] if "{S}" not in template else [template.format(S=S) for S in ("L", "R")]
+
+
+def rigify_controls(bone_names):
+    """The Rigify FK controls found in ``bone_names`` as ``(controls, switches, missing)``: controls
+    (control, follower, carrier) with the rig's own names, parents first; the IK/FK switch bones;
+    and the names looked for and not found (empty where the rig has them all)."""
+    names = set(bone_names)
+    controls, missing = [], []
+    for template in RIGIFY_CONTROLS:
+        for side in ("L", "R") if "{S}" in template[0] else (None,):
+            control, follower, carrier = (t and t.format(S=side) for t in template)
+            controls.append((control, follower, carrier))
+            missing += [n for n in (control, follower) if n not in names]
+    by_name = {c[0]: c for c in controls}
+    controls.sort(key=lambda c: _depth(c, by_name))
+    switches = [n for t in RIGIFY_FK_SWITCHES for n in _sided(t)]
+    missing += [n for n in switches if n not in names]
+    return controls, switches, missing
+
+
+def _depth(control, by_name):
+    depth = 0
+    while control[2] is not None:
+        control, depth = by_name[control[2]], depth + 1
+    return depth
+
+
 def _expand(templates):
     table = {}
     for role, chain in templates.items():

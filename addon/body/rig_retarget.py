@@ -16,7 +16,10 @@ armature's rest (bone matrices L_b in armature space) and a :class:`~addon.body.
    cosines), so feet tread and hands reach where the source's do on a rig of other proportions;
    the knee or elbow turns about the root–goal line as near as it goes to the source's (in the
    plane of the source's hinge where the limb is straight); each segment keeps its twist (a
-   minimal swing onto the IK direction).  Where the source's foot rests (slow and low), the ankle's goal is locked to
+   minimal swing onto the IK direction).  Before that each clavicle (where the map has one) turns
+   about its head by the minimal rotation that points it at the scaled source's shoulder, bounded
+   by ``clavicle_deg`` (a shrug or a reach forward), so the arms start where the source's do as far
+   as the clavicle's length allows.  Where the source's foot rests (slow and low), the ankle's goal is locked to
    the contact's mean position and eased back over a tenth of a second.
 4. *Twist.*  A chain of n bones along one limb segment (upper arm and its twist bone) splits its
    rotation relative to the parent into swing·twist about the segment; bone k gets swing·twist^(k/n).
@@ -42,7 +45,8 @@ PARENT_ROLE = {"spine": "pelvis", "neck": "spine", "lclavicle": "spine", "rclavi
 CHILD_ROLE = {"pelvis": "spine", "spine": "neck", **{f"{s}{parent}": f"{s}{child}" for s in "lr" for parent, child in
               (("shoulder", "elbow"), ("elbow", "wrist"), ("hip", "knee"), ("knee", "ankle"), ("ankle", "toe"))}}
 RIGID_ROLES = ("lclavicle", "rclavicle", "ltoe", "rtoe")
-"""Bones the body model keeps rigid on their parent segment (the shoulder girdle, the toes)."""
+"""Bones the body model keeps rigid on their parent segment (the shoulder girdle, the toes); the
+retarget turns the clavicles towards the source's shoulders (step 3)."""
 LIMBS = tuple((f"{s}shoulder", f"{s}elbow", f"{s}wrist") for s in "lr") + \
     tuple((f"{s}hip", f"{s}knee", f"{s}ankle") for s in "lr")
 ORDER = ("pelvis", "spine", "neck", "lclavicle", "rclavicle", *(r for limb in LIMBS for r in limb), "ltoe", "rtoe")
@@ -93,7 +97,10 @@ class RigMotion:
     pose matrices they give (T×B×4×4), which bones to key (``keyed``, B) and which of them need
     location keys (``moved``, B); the similarity (``scale``, ``turn``, ``offset``); per foot the
     source's contact frames (``contacts``, role → T bool); and, per measured role, the rig's joint
-    (``rig_joints``) and the scaled source joint (``source_joints``), T×3 in armature space."""
+    (``rig_joints``) and the scaled source joint (``source_joints``), T×3 in armature space; per
+    clavicle role, how far it turned off the spine (``clavicle_turn``, T degrees); where a bake keyed
+    a rig's controls instead of the mapped bones, per control the bone it places and that bone's
+    worst distance from ``pose`` (``driven``, rig units)."""
 
     basis: np.ndarray
     pose: np.ndarray
@@ -106,6 +113,8 @@ class RigMotion:
     rig_joints: dict
     source_joints: dict
     fps: float
+    clavicle_turn: dict = field(default_factory=dict)
+    driven: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -115,7 +124,9 @@ class RetargetSettings:
     off, arms follow the source's directions);
     ``foot_lock``: ankles held where the source's foot rests (``contact_speed`` m/s, ``contact_height``
     m above its lowest, at least ``contact_seconds`` long, eased over ``ease_seconds``); ``twist``:
-    spread along twist bones."""
+    spread along twist bones; ``clavicle_deg``: the most a clavicle turns off its rest on the spine
+    towards the source's shoulder (30°, about the clavicle's own range of elevation and protraction;
+    0: rigid, as the body model keeps it)."""
 
     leg_ik: bool = True
     arm_ik: bool = True
@@ -125,6 +136,7 @@ class RetargetSettings:
     contact_height: float = 0.08
     contact_seconds: float = 0.1
     ease_seconds: float = 0.1
+    clavicle_deg: float = 30.0
 
 
 def _unit(v):
@@ -293,7 +305,21 @@ def retarget_to_rig(skeleton, bone_lengths, poses, fps, rig, bone_map, settings=
                 out[role] = out[parent] + np.einsum("tij,j->ti", W[parent], chains.start[role] - chains.start[parent])
         return out
 
-    # 3. limb IK with the foot lock
+    # 3. clavicles towards the source's shoulders (bounded), then limb IK with the foot lock
+    clavicle_turn = {}
+    if settings.clavicle_deg > 0:
+        posed = starts(W)
+        for s in "lr":
+            clavicle, shoulder = s + "clavicle", s + "shoulder"
+            if clavicle not in chains.bones:
+                continue
+            turn_to = _minimal_rotation(posed[shoulder] - posed[clavicle], joints[:, index[shoulder]] - posed[clavicle])
+            rotvec = Rotation.from_matrix(turn_to).as_rotvec()
+            angle = np.linalg.norm(rotvec, axis=-1)
+            bound = np.radians(settings.clavicle_deg)
+            rotvec *= (np.minimum(angle, bound) / np.maximum(angle, 1e-12))[:, None]
+            W[clavicle] = rotation_vector_to_matrix(rotvec) @ W[clavicle]
+            clavicle_turn[clavicle] = np.degrees(np.minimum(angle, bound))
     contacts = {}
     posed = starts(W)
     for upper, mid, end in LIMBS:
@@ -314,7 +340,7 @@ def retarget_to_rig(skeleton, bone_lengths, poses, fps, rig, bone_map, settings=
             rest = _unit(chains.end[role] - chains.start[role])
             now = np.einsum("tij,j->ti", W[role], rest)
             W[role] = _minimal_rotation(now, _unit(direction)) @ W[role]
-    for role in RIGID_ROLES:
+    for role in ("ltoe", "rtoe"):
         if role in W:
             W[role] = W[PARENT_ROLE[role]]
 
@@ -366,7 +392,52 @@ def retarget_to_rig(skeleton, bone_lengths, poses, fps, rig, bone_map, settings=
     rig_joints = {r: pose[:, chains.bones[r][0], :3, 3] for r in MEASURED_ROLES}
     source_joints = {r: joints[:, index[r]] for r in MEASURED_ROLES}
     return RigMotion(basis, pose, keyed, moved, float(scale), turn, offset, contacts, rig_joints, source_joints,
-                     float(fps))
+                     float(fps), clavicle_turn)
+
+
+def solve_controls(rig, controls, desired, evaluate, tolerance, passes=4):
+    """Bases (name → T×4×4) of a rig's controls that put the deform bones following them on ``desired``
+    (T×B×4×4 armature-space pose matrices, :attr:`RigMotion.pose`), through whatever constraints the
+    rig has: ``evaluate(bases, bones)`` poses the controls, lets the rig evaluate and returns the
+    ``bones``' pose matrices (T×len×4×4).
+
+    ``controls`` are (control, follower, carrier), parents first. Each pass snaps every control
+    as Rigify's own FK/IK snapping does: the control goes to where it must be for its follower to
+    land on the desired pose, keeping the follower's measured relation to it; its basis comes from
+    its parent's measured pose, moved with the carrier's change of this pass (so a chain settles in
+    one pass where it is rigid, and in the next where the rig interpolates). Returns the bases, per
+    follower the distance (T) of its head from the desired one after the last pass, and the passes
+    run (until the worst distance is under ``tolerance``, at most ``passes``)."""
+    index = rig.index
+    T = len(desired)
+    parent_of = {c: (rig.names[rig.parents[index[c]]] if rig.parents[index[c]] >= 0 else None) for c, _, _ in controls}
+    read = list(dict.fromkeys([name for c, f, _ in controls for name in (c, f, parent_of[c]) if name is not None]))
+    bases = {c: np.broadcast_to(np.eye(4), (T, 4, 4)).copy() for c, _, _ in controls}
+
+    def evaluated():
+        poses = evaluate(bases, read)
+        return {name: poses[:, i] for i, name in enumerate(read)}
+    now = evaluated()
+    for done in range(1, passes + 1):
+        moved = {}
+        for control, follower, carrier in controls:
+            c, parent = index[control], parent_of[control]
+            target = desired[:, index[follower]] @ np.linalg.solve(now[follower], now[control])
+            if parent is None:
+                inherited = np.broadcast_to(rig.rest[c], (T, 4, 4))
+            else:
+                posed = now[parent]
+                if carrier in moved:
+                    posed = moved[carrier] @ np.linalg.solve(now[carrier], posed)
+                p = index[parent]
+                inherited = posed @ np.linalg.solve(rig.rest[p], rig.rest[c])
+            bases[control] = np.linalg.solve(inherited, target)
+            moved[control] = target
+        now = evaluated()
+        errors = {f: np.linalg.norm(now[f][:, :3, 3] - desired[:, index[f], :3, 3], axis=-1) for _, f, _ in controls}
+        if max(e.max() for e in errors.values()) < tolerance:
+            break
+    return bases, errors, done
 
 
 def rig_pose_matrices(rig, basis):

@@ -6,7 +6,7 @@ target; the motion is a file (``track.npz``, ``.bvh``, ``.amc``) or an Articula 
 """
 
 import bpy
-from bpy.props import BoolProperty, StringProperty
+from bpy.props import BoolProperty, EnumProperty, StringProperty
 
 from ..blender import bake_armature
 from ..blender.armature import SKELETON_PROP
@@ -53,6 +53,13 @@ bone names (Rigify, Mixamo, MakeHuman, CMU, or the map saved with the scene)"""
                          description="Put the wrists where the scaled source's are (arms bend to reach); "
                                      "off: the arms point where the source's do")
 
+    rigify_target: EnumProperty(
+        name="Rigify Target", default="AUTO",
+        items=[("AUTO", "Automatic", "A generated Rigify rig's controls; the deform bones of any other rig"),
+               ("CONTROLS", "Controls", ("Key Rigify's FK controls (limbs switched to FK); the deform bones "
+                                         "follow through Rigify's constraints")),
+               ("DEF", "Deform Bones", "Key Rigify's DEF bones and mute the constraints that would override them")])
+
     @classmethod
     def poll(cls, context):
         return _is_target(context.active_object)
@@ -60,21 +67,25 @@ bone names (Rigify, Mixamo, MakeHuman, CMU, or the map saved with the scene)"""
     def execute(self, context):
         obj = context.active_object
         settings = RetargetSettings(foot_lock=self.foot_lock, arm_ik=self.arm_ik)
+        target = None if self.rigify_target == "AUTO" else self.rigify_target.lower()
         try:
             bone_map = bake_armature.bone_map_of(obj, bpy.path.abspath(self.map_path) if self.map_path else None)
             if self.motion_path:
                 _, motion, _, muted = bake_armature.bake_file(obj, bpy.path.abspath(self.motion_path), bone_map,
-                                                              settings=settings, scene=context.scene)
+                                                              settings=settings, scene=context.scene,
+                                                              rigify_target=target)
             else:
                 source = _source_armature(context, self.source_name)
-                _, motion, _, muted = bake_armature.bake_from_armature(source, obj, context.scene, bone_map, settings)
+                _, motion, _, muted = bake_armature.bake_from_armature(source, obj, context.scene, bone_map, settings,
+                                                                       rigify_target=target)
         except (InputError, OSError) as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
         worst = max(joint_error(motion).values()) / motion.scale
         self.report({"INFO"}, f"{len(motion.basis)} frames through the {bone_map.name} map; scale {motion.scale:.3f}; "
                               f"worst joint {1000 * worst:.0f} mm from the scaled source"
-                              + (f"; {len(muted)} constraints muted" if muted else ""))
+                              + (f"; {len(muted)} constraints muted" if muted else "")
+                              + (f"; {len(motion.driven)} Rigify controls keyed (FK)" if motion.driven else ""))
         return {"FINISHED"}
 
 

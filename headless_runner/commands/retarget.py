@@ -22,6 +22,9 @@ def register(subparsers):
     command.add_argument("--arm-ik", action=argparse.BooleanOptionalAction, default=True,
                          help="put the wrists where the scaled source's are (--no-arm-ik: the arms point where "
                               "the source's do)")
+    command.add_argument("--rigify-target", choices=("controls", "def"),
+                         help="on a Rigify rig, key its FK controls (the deform bones follow through its "
+                              "constraints; the default on a generated rig) or its DEF bones (constraints muted)")
     command.add_argument("--no-foot-lock", action="store_true", help="do not hold the feet where the source's rest")
     command.set_defaults(handler=run, command_parser=command)
 
@@ -38,11 +41,15 @@ def run(args, parser):
     bone_map = bake_armature.bone_map_of(obj, args.map)
     action, motion, bone_map, muted = bake_armature.bake_file(
         obj, args.motion, bone_map, skeleton_path=args.asf, fps=args.fps, frames=args.frames,
-        settings=RetargetSettings(foot_lock=not args.no_foot_lock, arm_ik=args.arm_ik))
+        settings=RetargetSettings(foot_lock=not args.no_foot_lock, arm_ik=args.arm_ik), rigify_target=args.rigify_target)
     errors = joint_error(motion)
     progress(f"{len(motion.basis)} frames baked on {obj.name!r} as {action.name!r} through the {bone_map.name} map "
              f"({len(bone_map.bones())} bones, scale {motion.scale:.3f}); joints from the scaled source: "
              + ", ".join(f"{r} {1000 * e / motion.scale:.0f} mm" for r, e in errors.items()))
+    if motion.driven:
+        worst = max(residual for _, residual in motion.driven.values())
+        progress(f"keyed {len(motion.driven)} Rigify controls (limbs in FK, constraints on); the deform bones "
+                 f"they place are within {1000 * worst / motion.scale:.3f} mm of the retarget")
     if muted:
         progress(f"muted {len(muted)} constraints that would override the keys (e.g. {muted[0]})")
     blend = commands.save_blend(args.out)
