@@ -70,13 +70,15 @@ def test_own_proportions_limbs_reach_and_feet_hold():
 
 def test_hands_follow_on_a_rig_of_other_proportions():
     """Arm IK puts the wrists on the scaled source's (Mixamo fixture: a longer torso, shorter forearms
-    than the body model); without it they stay where the rig's arm lengths leave them."""
+    than the body model, clavicles held rigid); without it they stay where the rig's arm lengths and
+    shoulders leave them."""
     circles = procedural.arm_circles(SKELETON, frames=90, fps=30.0, rng=np.random.default_rng(0))
     rig = target_rig(mixamo_bones())
     bone_map = match_bone_map(rig.names)
     errors = {}
     for arm_ik in (False, True):
-        motion = retarget_to_rig(SKELETON, None, circles, 30.0, rig, bone_map, RetargetSettings(arm_ik=arm_ik))
+        motion = retarget_to_rig(SKELETON, None, circles, 30.0, rig, bone_map,
+                                 RetargetSettings(arm_ik=arm_ik, clavicle_deg=0.0))
         errors[arm_ik] = {r: 1000 * e / motion.scale for r, e in joint_error(motion).items()}
         print(f"arm circles on the Mixamo fixture, arm IK {'on' if arm_ik else 'off'}, mean mm:",
               {r: round(e, 1) for r, e in errors[arm_ik].items()})
@@ -84,6 +86,34 @@ def test_hands_follow_on_a_rig_of_other_proportions():
         assert errors[True][wrist] < 20.0 < errors[False][wrist]
     for role in ("lhip", "rhip", "lankle", "rankle"):  # the legs do not change
         assert errors[True][role] == pytest.approx(errors[False][role])
+
+
+@pytest.mark.parametrize("make", [procedural.kick, procedural.arm_circles])
+def test_clavicles_bring_the_shoulders_to_the_sources(make):
+    """The Mixamo fixture's shoulders sit 6.5 cm from the scaled source's on rigid clavicles; turned
+    towards the source's (at most ``clavicle_deg``) they come within 2 cm, the turn never past the
+    bound, and a bound of 0 keeps them rigid on the spine."""
+    motion_in = make(SKELETON, frames=60, fps=30.0, rng=np.random.default_rng(0))
+    rig = target_rig(mixamo_bones())
+    bone_map = match_bone_map(rig.names)
+    errors, turns = {}, {}
+    for bound in (0.0, 15.0, 30.0):
+        motion = retarget_to_rig(SKELETON, None, motion_in, 30.0, rig, bone_map, RetargetSettings(clavicle_deg=bound))
+        errors[bound] = {r: 1000 * e / motion.scale for r, e in joint_error(motion).items()}
+        turns[bound] = motion.clavicle_turn
+        print(f"{make.__name__}, clavicles up to {bound:.0f}°: shoulders {errors[bound]['lshoulder']:.1f} / "
+              f"{errors[bound]['rshoulder']:.1f} mm, elbows {errors[bound]['lelbow']:.1f} / "
+              f"{errors[bound]['relbow']:.1f} mm; turned",
+              {k: f"{v.min():.1f}–{v.max():.1f}°" for k, v in motion.clavicle_turn.items()})
+    assert turns[0.0] == {}
+    for bound in (15.0, 30.0):
+        assert all(t.max() <= bound + 1e-9 for t in turns[bound].values())
+    for shoulder in ("lshoulder", "rshoulder"):
+        assert errors[0.0][shoulder] > 40.0
+        assert errors[30.0][shoulder] < errors[15.0][shoulder] < errors[0.0][shoulder]
+        assert errors[30.0][shoulder] < 20.0
+    for role in ("lankle", "rankle", "lhip", "rhip"):  # the legs do not change
+        assert errors[30.0][role] == pytest.approx(errors[0.0][role])
 
 
 def test_without_ik_segments_point_where_the_sources_do(walking):
