@@ -111,6 +111,16 @@ def test_unmatched_armature_is_refused_and_scene_unchanged(scene, kick):
     assert (len(bpy.data.actions), obj.animation_data) == before
 
 
+def test_rigify_controls_asked_of_another_rig_are_refused(scene, kick):
+    obj = build_armature(proportional_bones(SKELETON))
+    before = (len(bpy.data.actions), obj.animation_data)
+    with pytest.raises(InputError, match="Character, Rigify target: cannot key Rigify controls: it has no torso"):
+        bake_armature.bake_motion(obj, SKELETON, None, kick, 30.0, rigify_target="controls")
+    assert (len(bpy.data.actions), obj.animation_data) == before
+    _, motion, _, _ = bake_armature.bake_motion(obj, SKELETON, None, kick[:5], 30.0, rigify_target="def")
+    assert not motion.driven
+
+
 def test_failure_while_writing_restores_the_armature(scene, kick, monkeypatch):
     obj = build_armature(proportional_bones(SKELETON))
     old = bpy.data.actions.new("user's action")
@@ -207,4 +217,7 @@ def test_headless_retarget_command(runner, tmp_path, kick):
     stick = runner("retarget", track, "--blend", blend, "--armature", "Stick", "--out", tmp_path / "x.blend", "--fps", "30")
     assert stick.returncode == 2 and "Stick, bone names: its bones match no known rig" in stick.stderr
     assert "rigify: no DEF-spine" in stick.stderr and "mixamo: no Hips" in stick.stderr
+    controls = runner("retarget", track, "--blend", blend, "--armature", "Character", "--out", tmp_path / "x.blend",
+                      "--fps", "30", "--rigify-target", "controls")
+    assert controls.returncode == 2 and "cannot key Rigify controls" in controls.stderr
     assert not (tmp_path / "x.blend").exists()
