@@ -19,7 +19,8 @@ armature's rest (bone matrices L_b in armature space) and a :class:`~addon.body.
    minimal swing onto the IK direction).  Before that each clavicle (where the map has one) turns
    about its head by the minimal rotation that points it at the scaled source's shoulder, bounded
    by ``clavicle_deg`` (a shrug or a reach forward), so the arms start where the source's do as far
-   as the clavicle's length allows.  Where the source's foot rests (slow and low), the ankle's goal is locked to
+   as the clavicle's length allows; with arm IK, where the source's hand lies beyond the rig's arm
+   from there, the aim moves towards the hand by the shortfall (the shoulder follows a reach).  Where the source's foot rests (slow and low), the ankle's goal is locked to
    the contact's mean position and eased back over a tenth of a second.
 4. *Twist.*  A chain of n bones along one limb segment (upper arm and its twist bone) splits its
    rotation relative to the parent into swing·twist about the segment; bone k gets swing·twist^(k/n).
@@ -313,7 +314,14 @@ def retarget_to_rig(skeleton, bone_lengths, poses, fps, rig, bone_map, settings=
             clavicle, shoulder = s + "clavicle", s + "shoulder"
             if clavicle not in chains.bones:
                 continue
-            turn_to = _minimal_rotation(posed[shoulder] - posed[clavicle], joints[:, index[shoulder]] - posed[clavicle])
+            aim = joints[:, index[shoulder]]
+            if settings.arm_ik:  # a hand beyond the arm's reach pulls the shoulder after it
+                wrist, elbow = s + "wrist", s + "elbow"
+                arm = sum(np.linalg.norm(chains.start[b] - chains.start[a]) for a, b in ((shoulder, elbow), (elbow, wrist)))
+                to_hand = joints[:, index[wrist]] - aim
+                beyond = np.maximum(np.linalg.norm(to_hand, axis=-1) - arm, 0.0)
+                aim = aim + beyond[:, None] * _unit(to_hand)
+            turn_to = _minimal_rotation(posed[shoulder] - posed[clavicle], aim - posed[clavicle])
             rotvec = Rotation.from_matrix(turn_to).as_rotvec()
             angle = np.linalg.norm(rotvec, axis=-1)
             bound = np.radians(settings.clavicle_deg)
