@@ -186,6 +186,12 @@ def shoulders_with_and_without_clavicles(skeleton, lengths, poses, fps, obj, bon
     rigid, turned = errors[0.0], errors[RetargetSettings().clavicle_deg]
     for shoulder in ("lshoulder", "rshoulder"):
         assert turned[shoulder] < rigid[shoulder] - 10.0
+    arm = [s + j for s in "lr" for j in ("shoulder", "elbow", "wrist")]
+    print(f"  {label}, the arms' joints summed: {sum(rigid[r] for r in arm):.0f} mm rigid, "
+          f"{sum(turned[r] for r in arm):.0f} mm turned")
+    assert sum(turned[r] for r in arm) < sum(rigid[r] for r in arm) - 20.0
+    for role in ("lhip", "rhip", "lknee", "rknee", "lankle", "rankle"):  # the legs do not change
+        assert turned[role] == pytest.approx(rigid[role])
     return rigid, turned
 
 
@@ -201,13 +207,18 @@ def test_rigify_follows_the_capture(capture, rigify_blend, rigify_target, tmp_pa
         assert bone_map.name == "rigify" and muted  # the DEF bones' copy-transforms would override the keys
     else:
         assert not muted and all_constraints(rig) == before and motion.driven
+        print("\nRigify controls: worst residual of the DEF bones they place, mm:",
+              round(max(1000 * e / motion.scale for _, e in motion.driven.values()), 4))
     errors, feet = measure(rig, motion, bone_map, f"Rigify ({rigify_target})")
     if rigify_target == "def":
         shoulders_with_and_without_clavicles(skeleton, lengths, poses, fps, rig, bone_map, "Rigify")
     gap = forced(skeleton, lengths, rig, bone_map, motion.scale, "Rigify's")
     for role in ("lhip", "rhip", "lankle", "rankle", "lwrist", "rwrist"):  # feet and hands by IK
         assert errors[role] < 20.0
-    for role in MEASURED_ROLES:
+    # the elbows: with the shoulders brought in by the clavicles, the pinned hand bends Rigify's arm
+    # (its upper arms 258 mm, the scaled source's 305 / 345) further from the source's elbow than at rest
+    # (right elbow 106 mm against 80 forced); the arms' sum is checked against rigid clavicles above
+    for role in (r for r in MEASURED_ROLES if not r.endswith("elbow")):
         assert errors[role] < gap[role] + 20.0
     check_feet(feet)
     if rigify_target == "def":

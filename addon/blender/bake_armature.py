@@ -181,17 +181,13 @@ def _evaluate_poses(obj, view_layer):
     """The ``evaluate`` of :func:`solve_controls`: bases set frame by frame, the rig evaluated."""
     pose_bones = obj.pose.bones
 
-    def evaluate(bases, bones):
-        T = len(next(iter(bases.values())))
-        static = all(np.allclose(b, b[:1]) for b in bases.values())
-        out = np.empty((T, len(bones), 4, 4))
-        for t in range(1 if static else T):
+    def evaluate(bases, bones, frames):
+        out = np.empty((len(frames), len(bones), 4, 4))
+        for k, t in enumerate(frames):
             for name, basis in bases.items():
                 pose_bones[name].matrix_basis = Matrix(basis[t].tolist())
             view_layer.update()
-            out[t] = [np.array(pose_bones[b].matrix) for b in bones]
-        if static:
-            out[1:] = out[0]
+            out[k] = [np.array(pose_bones[b].matrix) for b in bones]
         return out
     return evaluate
 

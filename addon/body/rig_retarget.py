@@ -403,29 +403,29 @@ def retarget_to_rig(skeleton, bone_lengths, poses, fps, rig, bone_map, settings=
                      float(fps), clavicle_turn)
 
 
-def solve_controls(rig, controls, desired, evaluate, tolerance, passes=4):
+def solve_controls(rig, controls, desired, evaluate, tolerance, passes=8):
     """Bases (name → T×4×4) of a rig's controls that put the deform bones following them on ``desired``
     (T×B×4×4 armature-space pose matrices, :attr:`RigMotion.pose`), through whatever constraints the
-    rig has: ``evaluate(bases, bones)`` poses the controls, lets the rig evaluate and returns the
-    ``bones``' pose matrices (T×len×4×4).
+    rig has: ``evaluate(bases, bones, frames)`` poses the controls at those frames, lets the rig
+    evaluate and returns the ``bones``' pose matrices (len(frames)×len(bones)×4×4).
 
     ``controls`` are (control, follower, carrier), parents first. Each pass snaps every control
     as Rigify's own FK/IK snapping does: the control goes to where it must be for its follower to
     land on the desired pose, keeping the follower's measured relation to it; its basis comes from
     its parent's measured pose, moved with the carrier's change of this pass (so a chain settles in
-    one pass where it is rigid, and in the next where the rig interpolates). Returns the bases, per
-    follower the distance (T) of its head from the desired one after the last pass, and the passes
-    run (until the worst distance is under ``tolerance``, at most ``passes``)."""
+    one pass where it is rigid, and in the next ones where the rig interpolates); a frame whose
+    followers are all within ``tolerance`` is not evaluated again. Returns the bases, per follower
+    the distance (T) of its head from the desired one after the last pass, and the passes run
+    (until every distance is under ``tolerance``, at most ``passes``)."""
     index = rig.index
     T = len(desired)
     parent_of = {c: (rig.names[rig.parents[index[c]]] if rig.parents[index[c]] >= 0 else None) for c, _, _ in controls}
     read = list(dict.fromkeys([name for c, f, _ in controls for name in (c, f, parent_of[c]) if name is not None]))
     bases = {c: np.broadcast_to(np.eye(4), (T, 4, 4)).copy() for c, _, _ in controls}
 
-    def evaluated():
-        poses = evaluate(bases, read)
-        return {name: poses[:, i] for i, name in enumerate(read)}
-    now = evaluated()
+    static = np.arange(1)  # all bases are the identity: one evaluation holds for every frame
+    now = {name: np.repeat(pose[None], T, axis=0) for name, pose in zip(read, evaluate(bases, read, static)[0])}
+    active = np.arange(T)
     for done in range(1, passes + 1):
         moved = {}
         for control, follower, carrier in controls:
@@ -439,11 +439,13 @@ def solve_controls(rig, controls, desired, evaluate, tolerance, passes=4):
                     posed = moved[carrier] @ np.linalg.solve(now[carrier], posed)
                 p = index[parent]
                 inherited = posed @ np.linalg.solve(rig.rest[p], rig.rest[c])
-            bases[control] = np.linalg.solve(inherited, target)
+            bases[control][active] = np.linalg.solve(inherited[active], target[active])
             moved[control] = target
-        now = evaluated()
+        for i, pose in enumerate(np.moveaxis(evaluate(bases, read, active), 1, 0)):
+            now[read[i]][active] = pose
         errors = {f: np.linalg.norm(now[f][:, :3, 3] - desired[:, index[f], :3, 3], axis=-1) for _, f, _ in controls}
-        if max(e.max() for e in errors.values()) < tolerance:
+        active = np.flatnonzero(np.max(list(errors.values()), axis=0) >= tolerance)
+        if not len(active):
             break
     return bases, errors, done
 
