@@ -7,7 +7,8 @@ shin, ``lankle`` the foot) or a bone the model keeps rigid (``lclavicle`` on the
 first to last (the upper arm and its twist bone, the spine's three bones).  Built-in maps cover
 Rigify's deform bones (and its metarig), Mixamo, MakeHuman's default rig, CMU BVH and ASF
 names and the Articula armature; a user map (JSON ``{"role": "bone" | ["bone", …]}``) overrides
-roles of the best built-in match.
+roles of the best built-in match.  :data:`RIGIFY_CONTROLS` lists a generated Rigify rig's FK
+controls with the deform bone each one places, for a bake that keys the controls instead.
 """
 
 import json
