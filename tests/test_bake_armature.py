@@ -191,6 +191,9 @@ def test_operator_bakes_an_articula_armature_action(scene, kick, registered):
         bpy.ops.articula.bake_to_armature()
     assert len(bpy.data.actions) == actions
     bpy.context.view_layer.objects.active = target
+    with pytest.raises(RuntimeError, match="cannot key Rigify controls: it has no torso"):
+        bpy.ops.articula.bake_to_armature(rigify_target="CONTROLS")
+    assert len(bpy.data.actions) == actions
     assert bpy.ops.articula.save_bone_map() == {"FINISHED"}
     saved = json.loads(bpy.data.texts[bake_armature.MAP_TEXT].as_string())
     assert saved["lshoulder"] == ["mixamorig:LeftArm"]

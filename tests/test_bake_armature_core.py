@@ -14,13 +14,15 @@ from addon.body.errors import InputError
 from addon.body.rig_retarget import (
     MEASURED_ROLES,
     RetargetSettings,
+    TargetRig,
     contact_speed,
     joint_error,
     locked_goals,
     retarget_to_rig,
     rig_pose_matrices,
+    solve_controls,
 )
-from addon.body.skeleton import default_skeleton
+from addon.body.skeleton import default_skeleton, rotation_vector_to_matrix
 
 SKELETON = default_skeleton()
 
@@ -177,3 +179,70 @@ def test_a_chain_without_direction_is_refused(walking):
     rig = target_rig([tuple(b) for b in bones])
     with pytest.raises(InputError, match="'lankle' chain .*LeftFoot.* start and end coincide"):
         retarget_to_rig(SKELETON, None, walking[:3], 30.0, rig, match_bone_map(rig.names))
+
+
+def _interpolating_rig():
+    """Two controls, each copied by a deform bone with an offset; the second control hangs from a
+    mechanism bone that turns by half the first control's rotation (as Rigify's neck follows its
+    chest), so the parent does not move rigidly with the carrier; the second is connected (its
+    location unused)."""
+    heads = np.array([[0, 0, 1.0], [0.1, 0, 1.05], [0, 0, 1.3], [0, 0, 1.3], [0.05, 0.02, 1.35]])
+    rest = np.broadcast_to(np.eye(4), (5, 4, 4)).copy()
+    rest[:, :3, 3] = heads
+    rest[4, :3, :3] = rotation_vector_to_matrix(np.array([0.3, 0.0, 0.2]))
+    return TargetRig(["ctrl_a", "def_a", "mch_b", "ctrl_b", "def_b"], [-1, -1, -1, 2, -1], rest,
+                     heads + [0, 0.1, 0], [False] * 5)
+
+
+def _evaluate_interpolating(rig, log):
+    from scipy.spatial.transform import Rotation
+    L = rig.rest
+
+    def evaluate(bases, bones, frames):
+        log.append(len(frames))
+        a = L[0] @ bases["ctrl_a"][frames]
+        delta = a @ np.linalg.inv(L[0])
+        half = np.broadcast_to(np.eye(4), delta.shape).copy()
+        half[:, :3, :3] = rotation_vector_to_matrix(0.5 * Rotation.from_matrix(delta[:, :3, :3]).as_rotvec())
+        head = L[2, :3, 3]
+        half[:, :3, 3] = (delta[:, :3, :3] @ head + delta[:, :3, 3]) - half[:, :3, :3] @ head
+        poses = {"ctrl_a": a, "def_a": a @ np.linalg.inv(L[0]) @ L[1], "mch_b": half @ L[2]}
+        b = bases["ctrl_b"][frames].copy() if "ctrl_b" in bases else np.eye(4)[None]
+        b[:, :3, 3] = 0.0  # connected: its location is not used, as in Blender
+        poses["ctrl_b"] = poses["mch_b"] @ np.linalg.inv(L[2]) @ L[3] @ b
+        poses["def_b"] = poses["ctrl_b"] @ np.linalg.inv(L[3]) @ L[4]
+        return np.stack([poses[b] for b in bones], axis=1)
+    return evaluate
+
+
+def test_solve_controls_reaches_the_deform_bones_through_an_interpolating_parent():
+    rig = _interpolating_rig()
+    rng = np.random.default_rng(0)
+    T = 20
+    truth = {name: np.broadcast_to(np.eye(4), (T, 4, 4)).copy() for name in ("ctrl_a", "ctrl_b")}
+    for basis in truth.values():
+        basis[:, :3, :3] = rotation_vector_to_matrix(rng.normal(0, 0.6, (T, 3)))
+    truth["ctrl_a"][:, :3, 3] = rng.normal(0, 0.05, (T, 3))
+    log = []
+    evaluate = _evaluate_interpolating(rig, log)
+    desired = np.broadcast_to(np.eye(4), (T, 5, 4, 4)).copy()
+    desired[:, [1, 4]] = evaluate(truth, ["def_a", "def_b"], np.arange(T))
+    log.clear()
+    controls = [("ctrl_a", "def_a", None), ("ctrl_b", "def_b", "ctrl_a")]
+    bases, errors, passes = solve_controls(rig, controls, desired, evaluate, tolerance=1e-9)
+    print(f"interpolating parent: {passes} passes, frames evaluated per pass {log[1:]}, worst "
+          f"{max(e.max() for e in errors.values()):.1e}")
+    assert max(e.max() for e in errors.values()) < 1e-9
+    assert passes == 2  # the carrier's move predicts the half-turning parent only in part: the
+    # second pass measures it where the first pass put the carrier
+    assert log == [1, T, T]
+    for name, basis in truth.items():
+        np.testing.assert_allclose(bases[name], basis, atol=1e-8)
+    rigid = [("ctrl_a", "def_a", None)]
+    _, errors, passes = solve_controls(rig, rigid, desired, evaluate, tolerance=1e-9)
+    assert passes == 1 and errors["def_a"].max() < 1e-9  # a rigid follower settles in one pass
+    log.clear()
+    desired[:5, 4, :3, 3] += 1.0  # out of reach on five frames: they alone are evaluated again
+    _, errors, passes = solve_controls(rig, controls, desired, evaluate, tolerance=1e-9, passes=4)
+    assert passes == 4 and log == [1, T, T, 5, 5]
+    assert errors["def_b"][5:].max() < 1e-9 < errors["def_b"][:5].min()
