@@ -127,6 +127,26 @@ def test_rigify_controls_failure_leaves_the_rig_as_it_was(rigify_blend, monkeypa
         bake_armature.bake_motion(rig, skeleton, None, kick, 30.0, rigify_target="fk")
 
 
+def test_headless_retarget_keys_rigify_controls(rigify_blend, runner, tmp_path):
+    skeleton = default_skeleton()
+    kick = procedural.kick(skeleton, frames=10, fps=30.0, rng=np.random.default_rng(0))
+    track = tmp_path / "track.npz"
+    np.savez(track, poses=kick, bone_lengths=skeleton.default_lengths, joint_names=np.array(skeleton.joint_names))
+    out = tmp_path / "out.blend"
+    done = runner("retarget", track, "--blend", rigify_blend, "--armature", "rig", "--out", out, "--fps", "30")
+    print(done.stdout)
+    assert done.returncode == 0, done.stderr
+    assert "keyed 20 Rigify controls (limbs in FK, constraints on)" in done.stdout and "muted" not in done.stdout
+    rig = open_rigify(out)
+    paths = {f.data_path for f in bpy_channelbag(rig).fcurves}
+    assert 'pose.bones["upper_arm_fk.L"].rotation_quaternion' in paths
+    assert not any(p.startswith('pose.bones["DEF-') for p in paths)
+    done = runner("retarget", track, "--blend", rigify_blend, "--armature", "rig", "--out", out, "--fps", "30",
+                  "--rigify-target", "def")
+    assert done.returncode == 0, done.stderr
+    assert "muted 51 constraints" in done.stdout
+
+
 def bpy_channelbag(obj):
     from bpy_extras import anim_utils
     return anim_utils.action_get_channelbag_for_slot(obj.animation_data.action, obj.animation_data.action_slot)
