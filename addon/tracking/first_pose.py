@@ -13,6 +13,15 @@ A user has footage and a calibration, not a first-frame pose vector. From the fi
 4. the best few, of different headings, are refined by the layered filter on the first frame
    (the frame repeated: the annealed layers settle the limbs), and the lowest cost wins.
 
+With 2D keypoints (issue 23, :func:`keypoint_first_pose`) the first frame's joints are
+triangulated instead (:func:`addon.tracking.keypoints.triangulate`, left/right swaps undone first):
+the body is scaled to their limb lengths, turned and placed onto the hips, shoulders and head
+(least-squares rotation), its head, hands and feet put on theirs by IK
+(:class:`addon.tracking.ik.ChainIK`, the swivel whose elbow or knee lands nearest the
+triangulated one), then refined by the layered filter on silhouettes + keypoints.  Keypoints say
+which side is left, so front and back need no hypotheses.  The hull path stays the default
+without keypoints.
+
 The summary says how the pose was found, for the run's summary.
 """
 
@@ -28,6 +37,14 @@ from .likelihood import SilhouetteLikelihood
 
 HEADINGS = np.deg2rad(np.arange(0, 360, 30))
 MAX_TURN = np.deg2rad(75)
+KEYPOINT_TORSO = ("lhip", "rhip", "lshoulder", "rshoulder", "head")  # the joints the body is turned onto
+KEYPOINT_SEGMENTS = (("lshoulder", "lelbow"), ("lelbow", "lwrist"), ("rshoulder", "relbow"), ("relbow", "rwrist"),
+                     ("lhip", "lknee"), ("lknee", "lankle"), ("rhip", "rknee"), ("rknee", "rankle"),
+                     ("lshoulder", "lhip"), ("rshoulder", "rhip"))  # the lengths the body is scaled to
+HINGES = {"lhand": "lelbow", "rhand": "relbow", "lfoot": "lknee", "rfoot": "rknee", "head": None}
+IK_SAMPLES = 64  # swivel samples per limb
+IK_SWIVEL = 1.5  # radians: their spread
+LENGTH_SCALES = (0.8, 1.25)
 
 
 @dataclass
@@ -137,3 +154,114 @@ def estimate_first_pose(silhouettes, rig, skeleton, renderer, config, near=None,
         "refined": [{"heading_deg": float(np.rad2deg(headings[i])), "cost": c} for c, _, i, _ in refined],
     }
     return FirstPose(pose, lengths, int(k), summary)
+
+
+def _rotation_onto(model, target):
+    """The rotation (3×3) best taking centred points ``model`` onto centred ``target`` (N×3, Kabsch)."""
+    U, _, Vt = np.linalg.svd(model.T @ target)
+    d = np.sign(np.linalg.det(Vt.T @ U.T))
+    return Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+
+
+def keypoint_length_scale(skeleton, points):
+    """The default body's scale (clipped to :data:`LENGTH_SCALES`) from triangulated :data:`JOINTS`
+    (K×3, NaN unknown): the median ratio of the :data:`KEYPOINT_SEGMENTS` lengths; 1 when none is known."""
+    from .keypoints import JOINT_INDEX, skeleton_keypoints
+
+    rest = skeleton_keypoints(skeleton, skeleton.rest_positions(skeleton.default_lengths))
+    ratios = []
+    for a, b in KEYPOINT_SEGMENTS:
+        i, j = JOINT_INDEX[a], JOINT_INDEX[b]
+        seen = np.linalg.norm(points[i] - points[j])
+        if np.isfinite(seen):
+            ratios.append(seen / np.linalg.norm(rest[i] - rest[j]))
+    return float(np.clip(np.median(ratios), *LENGTH_SCALES)) if ratios else 1.0
+
+
+def fit_to_joints(skeleton, points, bone_lengths, seed=0):
+    """A pose (D,) of the body at ``bone_lengths`` on triangulated :data:`JOINTS` (K×3, NaN unknown):
+    standing with the arms hanging, turned and moved onto the torso joints, the head, hands and feet
+    put on theirs by IK.  An InputError when fewer than three torso joints (both hips among them) are known."""
+    from .ik import ChainIK, effector_chain
+    from .keypoints import JOINT_INDEX, PARTS, skeleton_keypoints
+
+    known = np.isfinite(points).all(axis=1)
+    torso = [JOINT_INDEX[n] for n in KEYPOINT_TORSO if known[JOINT_INDEX[n]]]
+    if len(torso) < 3 or not known[[JOINT_INDEX["lhip"], JOINT_INDEX["rhip"]]].all():
+        raise InputError(f"{int(known.sum())} joints triangulated, {len(torso)} of the torso's "
+                         f"({', '.join(KEYPOINT_TORSO)}; both hips needed)", source="first pose from keypoints")
+    pose = walk(skeleton, 1, amplitude=0.0, bone_lengths=bone_lengths)[0]
+    pose[:6] = 0.0
+
+    def keypoints_of(states):
+        return skeleton_keypoints(skeleton, skeleton.joint_positions(np.atleast_2d(states), bone_lengths))
+
+    model = keypoints_of(pose)[0, torso]
+    turn = _rotation_onto(model - model.mean(axis=0), points[torso] - points[torso].mean(axis=0))
+    pose[3:6] = Rotation.from_matrix(turn).as_rotvec()
+    pose[:3] += np.mean(points[torso] - keypoints_of(pose)[0, torso], axis=0)
+    rng = np.random.default_rng(seed)
+    for name, hinge in HINGES.items():
+        target = points[JOINT_INDEX[PARTS[name]]]
+        if not np.isfinite(target).all():
+            continue
+        solver = ChainIK(skeleton, effector_chain(skeleton, name), bone_lengths, swivel_sigma=IK_SWIVEL)
+        solved, ok = solver.solve(np.repeat(pose[None], IK_SAMPLES, axis=0), target, rng)
+        if not ok.any():
+            continue
+        solved = solved[ok]
+        best = 0
+        if hinge is not None and known[JOINT_INDEX[hinge]]:
+            best = int(np.argmin(np.linalg.norm(keypoints_of(solved)[:, JOINT_INDEX[hinge]] - points[JOINT_INDEX[hinge]],
+                                                axis=1)))
+        pose = solved[best]
+    return skeleton.clip_to_limits(pose[None])[0]
+
+
+def keypoint_first_pose(pixels, confidences, silhouettes, rig, skeleton, renderer, config, bone_lengths=None,
+                        refine_passes=5, seed=0, weight=None, floor=None):
+    """A :class:`FirstPose` from one frame's 2D keypoints (pixels C×K×2, confidences C×K in
+    :data:`addon.tracking.keypoints.JOINTS` order) and silhouettes (C×H×W) (module docstring):
+    triangulated, fitted by :func:`fit_to_joints` (at ``bone_lengths``, default the default body
+    scaled to the limbs), refined by ``config``'s filter over the frame repeated ``refine_passes``
+    times with the keypoint term at ``weight`` (None or 0 — keypoints kept out of the tracking — here
+    :data:`addon.tracking.likelihood.KEYPOINT_WEIGHT`) and the floor term at ``floor`` (None: none); the better of the fit and the refinement wins.
+    An InputError when the keypoints give no torso."""
+    from .keypoints import JOINTS, fix_swaps, skeleton_keypoints, triangulate
+    from .likelihood import KEYPOINT_WEIGHT, KeypointCost, KeypointLikelihood
+    from .track import track
+
+    weight = float(weight) if weight else KEYPOINT_WEIGHT
+    source = "keypoints of the first frame"
+    pixels, confidences, swaps = fix_swaps(pixels, confidences, rig, source=source)
+    points, inliers, _ = triangulate(pixels, confidences, rig, source=source)
+    known = np.isfinite(points).all(axis=1)
+    scale = keypoint_length_scale(skeleton, points)
+    lengths = skeleton.default_lengths * scale if bone_lengths is None else np.asarray(bone_lengths, dtype=float)
+    fitted = fit_to_joints(skeleton, points, lengths, seed)
+    options = {} if floor is None else {"floor": float(floor)}
+    silhouettes = np.asarray(silhouettes, dtype=bool)
+    result = track(np.repeat(silhouettes[None], refine_passes, axis=0), skeleton, rig, renderer, fitted, config,
+                   bone_lengths=lengths, seed=seed, likelihood_options=options,
+                   keypoints=[(pixels, confidences)] * refine_passes, keypoint_weight=weight)
+    likelihood = KeypointLikelihood(SilhouetteLikelihood(silhouettes, skeleton, lengths, renderer, rig, **options),
+                                    KeypointCost(pixels, confidences, skeleton, rig), weight)
+    costs = likelihood.cost(np.stack([fitted, result.poses[-1]]))
+    pose = result.poses[-1] if costs[1] <= costs[0] else fitted
+
+    def error_mm(state):
+        model = skeleton_keypoints(skeleton, skeleton.joint_positions(state[None], lengths))[0]
+        return float(1000 * np.linalg.norm(model[known] - points[known], axis=1).mean())
+
+    forward = Rotation.from_rotvec(pose[3:6]).apply([0.0, -1.0, 0.0])
+    summary = {
+        "method": "keypoints: frame 0 triangulated, the body fitted by IK on the joints, then refined by the "
+                  "layered filter on silhouettes + keypoints",
+        "joints_triangulated": [JOINTS[k] for k in np.flatnonzero(known)], "swaps_undone": [list(s) for s in swaps],
+        "views_per_joint": float(inliers[:, known].sum(axis=0).mean()) if known.any() else 0.0,
+        "length_scale": scale if bone_lengths is None else None, "centre_m": [float(v) for v in pose[:2]],
+        "heading_deg": float(np.rad2deg(np.arctan2(forward[1], forward[0]))),
+        "fit_keypoint_error_mm": error_mm(fitted), "keypoint_error_mm": error_mm(pose),
+        "fit_cost": float(costs[0]), "cost": float(min(costs)), "refined": bool(costs[1] <= costs[0]),
+    }
+    return FirstPose(pose, lengths, 0, summary)

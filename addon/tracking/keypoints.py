@@ -9,15 +9,21 @@ end-effector joints to DD-HPF's assignment as :class:`addon.tracking.detection.D
 The 2D source is anything indexable by frame giving ``(pixels C×J×2, confidences C×J)`` in
 :data:`JOINTS` order; :class:`MediaPipeKeypoints` runs MediaPipe Pose (the optional extra
 ``articula[keypoints]``; its ``model_complexity=1`` landmark model ships inside the wheel, the
-others would be downloaded at run time and are not used).
+others would be downloaded at run time and are not used); :func:`simulate_keypoints` makes such
+keypoints from known 3D joints, with the failures of a learned detector (:class:`KeypointNoise`),
+and :func:`write_simulated_keypoints` writes them as a keypoint file for a synthetic take, so the
+fused tracker is tested and benchmarked without MediaPipe.
 """
 
+from dataclasses import dataclass
 from itertools import combinations
+from pathlib import Path
 
 import numpy as np
 
 from ..body.errors import InputError
 from .detection import Detections
+from .ik import EFFECTOR_POINTS
 
 JOINTS = ("head", "lshoulder", "rshoulder", "lelbow", "relbow", "lwrist", "rwrist", "lhand", "rhand",
           "lhip", "rhip", "lknee", "rknee", "lankle", "rankle")
@@ -36,6 +42,24 @@ MIN_CONFIDENCE = 0.5  # a view counts for a joint above this confidence
 MAX_ERROR = 12.0  # pixels: a view whose reprojection error exceeds this is an outlier for the joint
 SWAP_RATIO = 0.5  # a limb's labels swap in a view when the swapped labels reproject at most this share of the error
 INSTALL = 'pip install "articula[keypoints]"  (mediapipe==0.10.14)'
+
+
+def skeleton_keypoints(skeleton, joint_positions):
+    """The :data:`JOINTS` (…×K×3) of a skeleton's posed joints (…×J×3): the head and hand centres are
+    the effector points of :data:`addon.tracking.ik.EFFECTOR_POINTS`, the others the joints themselves."""
+    joint_positions = np.asarray(joint_positions, float)
+    index = skeleton.joint_index
+    a = np.array([index[EFFECTOR_POINTS[n][0]] if n in EFFECTOR_POINTS else index[n] for n in JOINTS])
+    b = np.array([index[EFFECTOR_POINTS[n][1]] if n in EFFECTOR_POINTS else index[n] for n in JOINTS])
+    f = np.array([EFFECTOR_POINTS[n][2] if n in EFFECTOR_POINTS else 0.0 for n in JOINTS])[:, None]
+    return joint_positions[..., a, :] * (1 - f) + joint_positions[..., b, :] * f
+
+
+def keypoint_anchors(skeleton):
+    """Per :data:`JOINTS` entry, the skeleton joint whose subtree moves it (K,): the child of an
+    effector point's segment, else the joint itself (a layer's keypoints are those of its subtree)."""
+    index = skeleton.joint_index
+    return np.array([index[EFFECTOR_POINTS[n][1]] if n in EFFECTOR_POINTS else index[n] for n in JOINTS])
 
 
 def _checked(pixels, confidences, rig, source):
@@ -233,3 +257,95 @@ def keypoint_part_detector(rig, footage=None, sources=None):
     if sources is None:
         sources = [camera_footage(footage, name) for name in rig.names]
     return KeypointPartDetector(rig, MediaPipeKeypoints(FootageFrames(sources, rig)))
+
+
+@dataclass(frozen=True)
+class KeypointNoise:
+    """How simulated keypoints fail, as a learned 2D detector does (MediaPipe Pose measured on the
+    model-mismatch clips of issue 23: left/right swaps in 0–9 % of frames per view, outliers where a
+    view's detection fails).
+
+    ``pixel_noise``: σ per axis as a share of the image diagonal; ``joint_bias``: σ (metres) of a
+    fixed 3D offset per joint (the detector's joint is not the body model's); ``swap_rate``: each
+    view's share of frames with left and right labels swapped is drawn from [0, swap_rate];
+    ``view_miss``: a view finds no one in a frame (every confidence 0); ``joint_miss``: one joint
+    is not found (confidence 0); ``outlier_rate``: a joint lands 5–25 % of the diagonal away at a
+    normal confidence; ``confidence``: the range confident joints are drawn from; ``low_share``
+    of the joints get a low confidence (0.1–0.5) and twice the pixel noise."""
+
+    pixel_noise: float = 0.006
+    joint_bias: float = 0.015
+    swap_rate: float = 0.09
+    view_miss: float = 0.03
+    joint_miss: float = 0.03
+    outlier_rate: float = 0.02
+    confidence: tuple = (0.6, 1.0)
+    low_share: float = 0.05
+
+
+@dataclass
+class SimulatedKeypoints:
+    """Simulated keypoints (pixels T×C×K×2, confidences T×C×K) and what was done to them: the
+    swapped views (T×C), the missed joints (T×C×K, a whole missed view included) and outliers (T×C×K)."""
+
+    pixels: np.ndarray
+    confidences: np.ndarray
+    swapped: np.ndarray
+    missed: np.ndarray
+    outliers: np.ndarray
+    swap_rates: np.ndarray
+
+
+def simulate_keypoints(points, rig, noise=KeypointNoise(), seed=0):
+    """2D keypoints of 3D :data:`JOINTS` (T×K×3, metres) seen through ``rig``, failing as
+    :class:`KeypointNoise` says; a :class:`SimulatedKeypoints`.  Deterministic given ``seed``."""
+    points = np.asarray(points, float)
+    if points.ndim != 3 or points.shape[1:] != (len(JOINTS), 3):
+        raise InputError(f"expected T×{len(JOINTS)}×3 joints, got shape {points.shape}", source="simulated keypoints")
+    rng = np.random.default_rng(seed)
+    T, C, K = len(points), len(rig), len(JOINTS)
+    diagonal = np.array([np.hypot(c.width, c.height) for c in rig])[None, :, None, None]
+    pixels = np.moveaxis(rig.project(points + rng.normal(0.0, noise.joint_bias, (1, K, 3))), 0, 1)  # T×C×K×2
+    low = rng.random((T, C, K)) < noise.low_share
+    sigma = noise.pixel_noise * diagonal * np.where(low, 2.0, 1.0)[..., None]
+    pixels = pixels + rng.normal(0.0, 1.0, pixels.shape) * sigma
+    confidences = np.where(low, rng.uniform(0.1, 0.5, (T, C, K)), rng.uniform(*noise.confidence, (T, C, K)))
+    outliers = rng.random((T, C, K)) < noise.outlier_rate
+    angle = rng.uniform(0, 2 * np.pi, (T, C, K))
+    jump = rng.uniform(0.05, 0.25, (T, C, K))[..., None] * diagonal
+    pixels = np.where(outliers[..., None], pixels + jump * np.stack([np.cos(angle), np.sin(angle)], -1), pixels)
+    rates = rng.uniform(0.0, noise.swap_rate, C)
+    swapped = rng.random((T, C)) < rates
+    pixels = np.where(swapped[..., None, None], pixels[:, :, MIRROR], pixels)
+    confidences = np.where(swapped[..., None], confidences[:, :, MIRROR], confidences)
+    outliers = np.where(swapped[..., None], outliers[:, :, MIRROR], outliers)
+    missed = (rng.random((T, C, K)) < noise.joint_miss) | (rng.random((T, C)) < noise.view_miss)[..., None]
+    _, depth = zip(*(camera.project_with_depth(points) for camera in rig))
+    sizes = np.array([[c.width, c.height] for c in rig])[None, :, None]
+    outside = np.any((pixels < 0) | (pixels >= sizes), axis=-1) | (np.stack(depth, axis=1) <= 0)
+    missed |= outside
+    confidences = np.where(missed, 0.0, confidences)
+    return SimulatedKeypoints(pixels, confidences, swapped, missed, outliers & ~missed, rates)
+
+
+def write_simulated_keypoints(take, path, noise=KeypointNoise(), seed=0):
+    """Simulated keypoints of a synthetic take folder's ground truth (its true cameras) written as a
+    keypoint file (:func:`addon.tracking.keypoint_io.save_keypoints`); returns the
+    :class:`SimulatedKeypoints`."""
+    from ..body.calibration_io import read_calibration
+    from ..body.skeleton import default_skeleton
+    from .keypoint_io import save_keypoints
+    from .synth import read_ground_truth, read_take_rig
+
+    take = Path(take)
+    truth = read_ground_truth(take)
+    exact = take / "calibration_true.yml"
+    rig = read_calibration(exact) if exact.exists() else read_take_rig(take)
+    skeleton = default_skeleton()
+    if list(truth.joint_names) != list(skeleton.joint_names):
+        raise InputError("the take's joints are not the default skeleton's", source=take / "ground_truth.npz")
+    simulated = simulate_keypoints(skeleton_keypoints(skeleton, truth.joint_positions), rig, noise, seed)
+    detector = f"simulated {noise} seed {seed}"
+    save_keypoints(path, simulated.pixels, simulated.confidences, rig.names, [[c.width, c.height] for c in rig],
+                   detector=detector)
+    return simulated

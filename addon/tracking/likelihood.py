@@ -45,6 +45,37 @@ Choices (the thesis leaves them open):
 * **Missing depth** (0 or NaN, no reading) is left out of the sum: no evidence either way.
   **Background** (a valid reading that is not the subject: beyond ``max_depth``, or not nearer
   than the background plate by ``margin``) is +∞, which the model must leave empty.
+
+Keypoints (issue 23, not in the thesis): 2D joints of a learned detector (:mod:`addon.tracking.keypoints`)
+beside the silhouettes, :class:`KeypointLikelihood` over any of the above::
+
+    C(x) = C_sil(x) + w · Σ_v [ e_v,head + Σ_g min(e_vg, e'_vg + λ·c_vg) ] / Σ_k c_vk
+    e_vg = Σ_{k∈g} c_vk ρ(‖π_v(X_k(x)) − u_vk‖ / s_v),    ρ(r) = r² / (1 + r²)
+
+``u_vk`` the keypoint k seen in view v with confidence ``c_vk`` (views whose confident keypoints
+are all missing are left out, keypoints under :data:`KEYPOINT_MIN_CONFIDENCE` count 0), ``X_k``
+the model's joint (:func:`addon.tracking.keypoints.skeleton_keypoints`), ``π_v`` the camera, g the
+arms and the legs (:data:`addon.tracking.keypoints.LIMBS`), ``e'_vg`` the same sum with the view's
+left and right labels exchanged, ``c_vg`` the confidence of g's keypoints and λ =
+:data:`KEYPOINT_SWAP_PENALTY`.
+
+* **ρ: Geman–McClure** with the scale ``s_v`` = :data:`KEYPOINT_SCALE` × the view's image diagonal
+  (4 px at 320×240, about 5 cm at 3.5 m): a keypoint within s costs like a squared error, one
+  far off (an outlier, a swapped label the swap check missed) at most 1, so one bad view of a
+  joint cannot outweigh the others.
+* **Left/right swaps**: a learned detector swaps the labels of a whole view now and then
+  (MediaPipe: 0–9 % of frames per view), and with four ring cameras a swap in the front view
+  cannot be told from one in the back view by triangulation (the side views see both arms in
+  line).  So no swap is decided before the likelihood: each view's arms and legs cost the better
+  of their labels and the exchanged ones plus λ — a view labelled the other way round still
+  votes for its side, at λ instead of the whole mismatch, and a swapped view costs the true pose
+  at most λ.
+* **Per-view normalisation** by the confidences, as the XOR is by the foreground: each view
+  contributes a mean in [0, 1), the silhouette term's range per view.
+* **Weight w**: :data:`KEYPOINT_WEIGHT` when keypoints are given (measured, README); 0 turns the
+  term off (the likelihood is then not wrapped at all).
+* **Layers**: a layer's region (eq. 3.33) keeps the keypoints its joints' subtree moves
+  (:attr:`Region.joints`), as the silhouette boxes keep its pixels; the whole body keeps all.
 """
 
 from dataclasses import dataclass
@@ -55,6 +86,10 @@ import numpy as np
 from ..body.errors import InputError
 
 BACKGROUND = 1.0e3  # metres: the stand-in for +inf in depth residuals (any |D − M| with one side absent exceeds τ)
+KEYPOINT_SCALE = 0.01  # Geman–McClure scale of the keypoint term: share of the image diagonal
+KEYPOINT_WEIGHT = 1.0  # the keypoint term's weight w when keypoints are given (module docstring)
+KEYPOINT_MIN_CONFIDENCE = 0.3  # keypoints less confident than this count 0 in the keypoint term
+KEYPOINT_SWAP_PENALTY = 0.5  # λ: the cost share of a limb pair seen with its left/right labels exchanged
 
 
 @runtime_checkable
@@ -83,9 +118,11 @@ class Likelihood(Protocol):
 
 @dataclass(frozen=True)
 class Region:
-    """Per-view pixel boxes ψ_v (C×4 ints: x0, y0, x1, y1, end-exclusive) of one layer (eq. 3.33)."""
+    """Per-view pixel boxes ψ_v (C×4 ints: x0, y0, x1, y1, end-exclusive) of one layer (eq. 3.33) and
+    the skeleton joints of its part (sorted indices; None: the whole body) for the keypoint term."""
 
     boxes: np.ndarray
+    joints: np.ndarray | None = None
 
 
 class _BoxedLikelihood:
@@ -282,3 +319,104 @@ def subtree_joints(skeleton, joints):
             out.add(j)
             stack.extend(skeleton.children[j])
     return np.array(sorted(out))
+
+
+class KeypointCost:
+    """The keypoint term of one frame (module docstring): 2D keypoints (pixels C×K×2 in
+    :data:`addon.tracking.keypoints.JOINTS` order, confidences C×K) against the model's joints."""
+
+    def __init__(self, pixels, confidences, skeleton, rig, scale=KEYPOINT_SCALE, min_confidence=KEYPOINT_MIN_CONFIDENCE,
+                 swap_penalty=KEYPOINT_SWAP_PENALTY):
+        from .keypoints import JOINT_INDEX, JOINTS, LIMBS, MIRROR, keypoint_anchors
+
+        pixels, confidences = np.asarray(pixels, float), np.asarray(confidences, float)
+        if pixels.shape != (len(rig), len(JOINTS), 2) or confidences.shape != pixels.shape[:2]:
+            raise InputError(f"expected keypoints of shape ({len(rig)}, {len(JOINTS)}, 2) with confidences "
+                             f"({len(rig)}, {len(JOINTS)}), got {pixels.shape} and {confidences.shape}",
+                             source="keypoints")
+        usable = np.isfinite(pixels).all(axis=2) & np.isfinite(confidences) & (confidences >= min_confidence)
+        self.pixels = np.where(usable[..., None], pixels, 0.0)
+        self.weights = np.where(usable, confidences, 0.0)
+        self.skeleton, self.rig = skeleton, rig
+        self.sigma = scale * np.array([np.hypot(c.width, c.height) for c in rig])
+        self.anchors = keypoint_anchors(skeleton)
+        self.mirror, self.swap_penalty = MIRROR, float(swap_penalty)
+        self.groups = [np.array([JOINT_INDEX[side + s] for s in segments for side in "lr"]) for segments in LIMBS.values()]
+        self.single = np.setdiff1d(np.arange(len(JOINTS)), np.concatenate(self.groups))
+        self.available = bool(self.weights.any())
+
+    def cost(self, joint_positions, joints=None):
+        """Cost (P,) of posed skeleton joints (P×J×3); ``joints`` (skeleton indices; None: all) keep
+        the keypoints their subtree moves."""
+        from .keypoints import skeleton_keypoints
+
+        points = skeleton_keypoints(self.skeleton, joint_positions)  # P×K×3
+        inside = np.ones(len(self.anchors)) if joints is None else np.isin(self.anchors, joints).astype(float)
+        weights = self.weights * inside[None]  # (model joint k, its own label)
+        swapped = self.weights[:, self.mirror] * inside[None]  # (model joint k, the opposite side's label)
+        totals = weights.sum(axis=1)
+        out = np.zeros(len(points))
+        for v in np.flatnonzero(totals > 0):
+            projected, depth = self.rig[v].project_with_depth(points)
+            straight = self._rho(projected - self.pixels[v], depth, self.sigma[v]) * weights[v]
+            exchanged = self._rho(projected - self.pixels[v, self.mirror], depth, self.sigma[v]) * swapped[v]
+            cost = straight[:, self.single].sum(axis=1)
+            for g in self.groups:
+                cost += np.minimum(straight[:, g].sum(axis=1),
+                                   exchanged[:, g].sum(axis=1) + self.swap_penalty * weights[v, g].sum())
+            out += cost / totals[v]
+        return out
+
+    @staticmethod
+    def _rho(residuals, depth, sigma):
+        """Geman–McClure ρ (P×K) of pixel residuals (P×K×2) at scale σ; 1 behind the camera."""
+        r2 = np.sum(residuals ** 2, axis=-1) / sigma ** 2
+        return np.where((depth > 0) & np.isfinite(r2), r2 / (1.0 + r2), 1.0)
+
+
+class KeypointLikelihood:
+    """A :class:`Likelihood` plus the keypoint term: ``C = C_inner + weight · C_kp`` (module
+    docstring).  It stands in for the wrapped likelihood (its silhouettes, rig, skeleton, floor and
+    bone lengths are the wrapped one's), so the layered filters, the detection refinement
+    (eq. 3.35), the length estimation and recovery use it unchanged."""
+
+    def __init__(self, likelihood, keypoints, weight=KEYPOINT_WEIGHT):
+        if not weight >= 0:
+            raise InputError(f"the keypoint weight must be ≥ 0, got {weight}", source="keypoint likelihood")
+        self.likelihood, self.keypoints, self.weight = likelihood, keypoints, float(weight)
+        self.available = likelihood.available
+
+    def __getattr__(self, name):
+        if name in ("silhouettes", "rig", "skeleton", "floor", "bone_lengths", "renderer", "views"):
+            return getattr(self.likelihood, name)
+        raise AttributeError(name)
+
+    def cost(self, poses, region=None):
+        """Cost (P,) of P poses inside the region (None: the whole observation)."""
+        return self.cost_at_lengths(poses, self.likelihood.bone_lengths, region)
+
+    def cost_at_lengths(self, poses, bone_lengths, region=None):
+        """Cost (P,) at other bone lengths (J or P×J; the anthropometric estimation)."""
+        poses = np.atleast_2d(poses)
+        inner = self.likelihood.cost_at_lengths(poses, bone_lengths, region)
+        joints = self.likelihood.skeleton.joint_positions(poses, bone_lengths)
+        return inner + self.weight * self.keypoints.cost(joints, None if region is None else region.joints)
+
+    def keypoint_cost(self, poses):
+        """The keypoint term alone (P,) over every keypoint, unweighted."""
+        return self.keypoints.cost(self.likelihood.joint_positions(np.atleast_2d(poses)))
+
+    def log_weights(self, costs, beta=1.0):
+        return self.likelihood.log_weights(costs, beta)
+
+    def region(self, joints, mean_pose, descendants=True):
+        """The wrapped likelihood's boxes with the layer's joints (its subtree with ``descendants``)."""
+        inner = self.likelihood.region(joints, mean_pose, descendants)
+        boxes = inner.boxes if inner is not None else np.array([[0, 0, c.width, c.height] for c in self.rig])
+        if joints is None:
+            return Region(boxes)
+        part = subtree_joints(self.likelihood.skeleton, joints) if descendants else np.array(sorted(joints))
+        return Region(boxes, part)
+
+    def joint_positions(self, poses):
+        return self.likelihood.joint_positions(poses)

@@ -20,7 +20,9 @@ the annealed layers cannot pull them back. A frame is judged *lost* (:func:`lost
 The frame after a lost one is re-initialised as the automatic first pose does
 (:func:`addon.tracking.first_pose.estimate_first_pose`: hull, standing hypotheses, filter
 refinement), keeping the current bone lengths and the facing before the loss, at most once every :attr:`Recovery.cooldown`
-frames, and once more when a loss ends with none kept (:func:`due`). The new pose is kept only
+frames, and once more when a loss ends with none kept (:func:`due`).  With 2D keypoints for the
+frame (issue 23) it is re-initialised from them first (:func:`reinitialise_from_keypoints`: the
+keypoint first pose, at the current bone lengths), the hull only where they give no torso. The new pose is kept only
 where it costs less than the last estimate and brings the cost back under the lost threshold
 (:func:`accepted`): where it does not, the views themselves are likely at fault (a limb missing
 from the silhouettes) and the track goes on as it was. Everything is read from the result's per-frame records, so a resumed run decides as an
@@ -150,6 +152,24 @@ def reinitialise(recovery, silhouettes, rig, skeleton, renderer, bone_lengths, n
                                     preset("HPF", skeleton, evaluations=recovery.evaluations), near=near,
                                     refine_passes=recovery.refine_passes, keep=recovery.keep, seed=seed,
                                     bone_lengths=bone_lengths, floor=floor, facing=facing)
+    except InputError:
+        return None
+    return found.pose
+
+
+def reinitialise_from_keypoints(recovery, pixels, confidences, silhouettes, rig, skeleton, renderer, bone_lengths,
+                                seed, floor=None, weight=None):
+    """A pose (D,) for one frame's keypoints (pixels C×K×2, confidences C×K) and views (C×H×W) found as
+    the keypoint first pose (:func:`addon.tracking.first_pose.keypoint_first_pose`) at ``bone_lengths``,
+    refined with the keypoint term at ``weight``; None when they give no torso."""
+    from .first_pose import keypoint_first_pose
+    from .presets import preset
+
+    try:
+        found = keypoint_first_pose(pixels, confidences, silhouettes, rig, skeleton, renderer,
+                                    preset("HPF", skeleton, evaluations=recovery.evaluations),
+                                    bone_lengths=bone_lengths, refine_passes=recovery.refine_passes, seed=seed,
+                                    weight=weight, floor=floor)
     except InputError:
         return None
     return found.pose

@@ -6,8 +6,9 @@ pose and the settings (:class:`RunSettings`).  :func:`build_run` makes it from p
 runner's ``track`` (files) and :class:`addon.blender.tracking.TrackJob` (the scene: the Track
 operator, the demo) gather those inputs and call it, so only the adapters differ.  The helpers
 below turn files into those inputs: :func:`read_rig` (a calibration or a synthetic take, scaled),
-:func:`filter_config` (a preset or a TOML file) and :func:`part_detector` (the skin detector of the
-detector-driven presets); the views come from :mod:`addon.tracking.observations` and the first
+:func:`filter_config` (a preset or a TOML file), :func:`part_detector` (the skin or keypoint detector of
+the detector-driven presets) and :func:`read_keypoints` (a keypoint file, issue 23: the keypoint
+term, the keypoint detector, the first pose and recovery); the views come from :mod:`addon.tracking.observations` and the first
 pose from :mod:`addon.body.pose_files`.
 """
 
@@ -53,6 +54,8 @@ class RunSettings:
     checkpoint_every: int = 10
     floor: float | None = 0.0  # the world's z = 0 (calibrations put the floor there); None: no floor term
     recovery: Any = None  # an addon.tracking.recovery.Recovery: re-initialise from the visual hull when lost
+    keypoints: Any = None  # 2D keypoints per frame (read_keypoints): recovery from them, the keypoint term
+    keypoint_weight: float = 0.0  # the keypoint term's weight (0: off; likelihood.KEYPOINT_WEIGHT is the default)
 
 
 @dataclass
@@ -89,7 +92,8 @@ class TrackingRun:
                      estimate_lengths=settings.estimate_lengths, checkpoint=self.checkpoint,
                      checkpoint_every=settings.checkpoint_every, progress=progress, should_stop=should_stop,
                      detector=self.detector, recovery=settings.recovery,
-                     likelihood_options=None if settings.floor is None else {"floor": settings.floor})
+                     likelihood_options=None if settings.floor is None else {"floor": settings.floor},
+                     keypoints=settings.keypoints, keypoint_weight=settings.keypoint_weight)
 
     def close(self):
         """Free the renderer (idempotent)."""
@@ -134,18 +138,36 @@ def filter_config(skeleton, preset_name="HPF+LocalOpt", evaluations=None, mirror
                        widen_ratio, turn_share)
 
 
-def part_detector(config, rig, skin_model, footage=None, sources=None, frames=None, name="the preset", kind="skin"):
+def read_keypoints(path, rig, frames=None):
+    """A keypoint file (:mod:`addon.tracking.keypoint_io`) matched to ``rig``; with ``frames``, its first
+    ``frames`` frames (an InputError naming the file when it holds fewer)."""
+    from .keypoint_io import load_keypoints
+
+    keypoints = load_keypoints(path, rig)
+    if frames is not None and len(keypoints) < frames:
+        raise InputError(f"holds {len(keypoints)} frames of keypoints for {frames} frames to track", source=path)
+    return keypoints if frames is None else keypoints.window(0, frames)
+
+
+def part_detector(config, rig, skin_model, footage=None, sources=None, frames=None, name="the preset", kind="skin",
+                  keypoints=None):
     """The multi-view part detector of a detector-driven ``config`` (``None`` for the others) on the RGB
     ``footage`` folder (one folder or video per camera) or the per-camera ``sources``: ``kind`` "skin",
-    the skin colour model ``skin_model`` (.npz path or model), or "keypoints", MediaPipe Pose
-    (:mod:`addon.tracking.keypoints`, the optional extra); ``frames``: the silhouette frames it must cover."""
+    the skin colour model ``skin_model`` (.npz path or model), or "keypoints", the given ``keypoints``
+    (:func:`read_keypoints`) or else MediaPipe Pose on the footage (:mod:`addon.tracking.keypoints`,
+    the optional extra); ``frames``: the silhouette frames it must cover."""
     from .detection import skin_part_detector
-    from .keypoints import keypoint_part_detector
+    from .keypoints import KeypointPartDetector, keypoint_part_detector
 
     if not config.detector_driven:
         return None
     if kind not in DETECTORS:
         raise InputError(f"unknown part detector {kind!r}; known: {', '.join(DETECTORS)}", source="track")
+    if kind == "keypoints" and keypoints is not None:
+        if frames is not None and len(keypoints) < frames:
+            raise InputError(f"{len(keypoints)} keypoint frames for {frames} silhouette frames",
+                             source=getattr(keypoints, "source", "keypoints"))
+        return KeypointPartDetector(rig, keypoints)
     if kind == "skin" and skin_model is None:
         raise InputError(f"{name} is detector-driven and needs a skin colour model (.npz)", source="track")
     if footage is None and sources is None:

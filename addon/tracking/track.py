@@ -13,6 +13,11 @@ With a *detector* (e.g. :class:`addon.tracking.detection.MultiViewPartDetector` 
 the detector-driven presets (DD-HPF, §3.5.2) get each frame's 3D part candidates, assigned to the
 end-effectors of the previous estimate; the result then also holds the candidates, the IK
 shares and survival rates per layer, and per-frame notes on layers that fell back to plain HPF.
+
+With 2D *keypoints* (issue 23: per frame the C views' joints, e.g. a keypoint file's
+:class:`addon.tracking.keypoint_io.KeypointFrames`) and a ``keypoint_weight`` > 0, every frame's
+likelihood adds the keypoint term (:class:`addon.tracking.likelihood.KeypointLikelihood`); with recovery, a lost track is re-initialised from the
+keypoints (:func:`addon.tracking.recovery.reinitialise_from_keypoints`) before the visual hull.
 """
 
 import hashlib
@@ -216,13 +221,16 @@ def estimate_bone_lengths(skeleton, pose, likelihood, rng, particles=300, layers
     return target.lengths(estimate)[0]
 
 
-def _fingerprint(config, seed, initial_pose, n_frames, bone_lengths, detector=None, options=None, recovery=None):
+def _fingerprint(config, seed, initial_pose, n_frames, bone_lengths, detector=None, options=None, recovery=None,
+                 keypoints=None):
     text = repr((config, seed, np.asarray(initial_pose).round(9).tolist(), n_frames,
                  None if bone_lengths is None else np.asarray(bone_lengths).round(9).tolist()))
     if options:  # likelihood options (the floor …): another objective is another run
         text += repr(sorted(options.items()))
     if recovery is not None:
         text += repr(recovery)
+    if keypoints is not None:  # (source, weight): the keypoint term or the keypoint recovery
+        text += repr(keypoints)
     text += config.motion_signature()
     if config.detector_driven:
         text += repr((config.detection_signature(), getattr(detector, "settings", type(detector).__name__)))
@@ -231,7 +239,8 @@ def _fingerprint(config, seed, initial_pose, n_frames, bone_lengths, detector=No
 
 def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengths=None, seed=0,
           estimate_lengths=False, checkpoint=None, checkpoint_every=10, progress=None, should_stop=None,
-          likelihood_options=None, detector=None, images=None, gates=None, recovery=None):
+          likelihood_options=None, detector=None, images=None, gates=None, recovery=None, keypoints=None,
+          keypoint_weight=0.0):
     """Track a sequence of multi-view silhouettes (T×C×H×W, or any indexable of C×H×W frames).
 
     ``renderer(poses, bone_lengths, boxes)`` draws model silhouettes; ``config`` is a
@@ -250,6 +259,10 @@ def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengt
 
     ``recovery`` (a :class:`addon.tracking.recovery.Recovery`; None: off) judges every frame lost or
     not from its costs and re-initialises the frame after a lost one from the visual hull.
+
+    ``keypoints`` (indexable by frame: ``(pixels C×K×2, confidences C×K)`` in
+    :data:`addon.tracking.keypoints.JOINTS` order, at the rig's image sizes) add the keypoint term
+    at ``keypoint_weight`` (0: off) and re-initialise a lost track (module docstring).
     """
     T = len(silhouettes)
     if T == 0:
@@ -264,19 +277,27 @@ def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengt
         from .detection import MultiViewPartDetector
 
         detector = MultiViewPartDetector(rig, detector, images)
+    if keypoints is not None and len(keypoints) < T:
+        raise InputError(f"{len(keypoints)} keypoint frames for {T} silhouette frames", source="track",
+                         where="keypoints")
+    if not keypoint_weight >= 0:
+        raise InputError(f"the keypoint weight must be ≥ 0, got {keypoint_weight}", source="track", where="keypoints")
     lengths = skeleton.default_lengths if bone_lengths is None else np.asarray(bone_lengths, dtype=float)
     options = likelihood_options or {}
     engine = LayeredParticleFilter(config, skeleton.lower, skeleton.upper, skeleton.mirror_permutation,
                                    skeleton.mirror_sign)
     L = len(config.layers)
+    keyed = None if keypoints is None else (getattr(keypoints, "source", type(keypoints).__name__),
+                                            getattr(keypoints, "detector", ""), float(keypoint_weight))
     fingerprint = _fingerprint(config, seed, initial_pose, T, None if estimate_lengths else lengths, detector, options,
-                               recovery)
+                               recovery, keyed)
+    cues = KeypointCues(keypoints, rig, keypoint_weight)
     resumed = _load_checkpoint(checkpoint, fingerprint) if checkpoint else None
     if resumed is not None:
         result, particles = resumed
     else:
         if estimate_lengths:
-            likelihood = _frame_likelihood(silhouettes, 0, skeleton, lengths, renderer, rig, options)
+            likelihood = _frame_likelihood(silhouettes, 0, skeleton, lengths, renderer, rig, options, cues)
             lengths = estimate_bone_lengths(skeleton, initial_pose, likelihood, np.random.default_rng([seed, T]),
                                             start=lengths)
         result = TrackResult.allocate(T, skeleton, L, lengths)
@@ -289,7 +310,8 @@ def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengt
             result.attempted, result.recovered = np.zeros(T, bool), np.zeros(T, bool)
         particles = engine.initial_set(initial_pose, np.random.default_rng([seed, 0, 0]), spread=0.5)
     frames = SilhouetteFrames(silhouettes, skeleton, renderer, rig, options, config, result, initial_pose, detector,
-                              gates, progress, None if recovery is None else Recoverer(recovery, engine, seed))
+                              gates, progress, None if recovery is None else Recoverer(recovery, engine, seed, cues),
+                              cues)
 
     def save(t, particles, stopped):
         if stopped or (t + 1) % checkpoint_every == 0 or t + 1 == T:
@@ -362,20 +384,21 @@ class SilhouetteFrames:
     """The multi-view silhouette mode as a :class:`FrameModel`: each frame's
     :class:`~addon.tracking.likelihood.SilhouetteLikelihood` and, for a detector-driven ``config``
     with a ``detector``, its assigned detections (:class:`addon.tracking.detection.DetectionGuidance`);
-    with a :class:`Recoverer`, recovery when lost."""
+    with a :class:`Recoverer`, recovery when lost; with :class:`KeypointCues`, the keypoint term."""
 
     def __init__(self, silhouettes, skeleton, renderer, rig, options, config, result, initial_pose, detector=None,
-                 gates=None, progress=None, recoverer=None):
+                 gates=None, progress=None, recoverer=None, cues=None):
         self.silhouettes, self.skeleton, self.renderer, self.rig, self.options = (silhouettes, skeleton, renderer, rig,
                                                                                   options)
         self.config, self.result, self.initial_pose = config, result, initial_pose
         self.detector, self.gates, self.progress, self.recoverer = detector, gates, progress, recoverer
+        self.cues = cues
         self.likelihood = None
 
     def frame(self, t, rng, particles):
         lengths = self.result.bone_lengths
         likelihood = _frame_likelihood(self.silhouettes, t, self.skeleton, lengths, self.renderer, self.rig,
-                                       self.options)
+                                       self.options, self.cues)
         guidance = None
         if self.detector is not None and self.config.detector_driven and likelihood.available:
             guidance = _frame_guidance(self.detector, t, likelihood.silhouettes, self.result, self.initial_pose,
@@ -399,23 +422,31 @@ class SilhouetteFrames:
 class Recoverer:
     """Recovery when lost in the silhouette mode (:mod:`addon.tracking.recovery`): judges each
     filtered frame into the result's ``cost``/``lost`` records and restarts the particle set of the
-    frame after a lost one from the visual hull (``attempted``; ``recovered`` where kept)."""
+    frame after a lost one from its keypoints (:class:`KeypointCues`) or else the visual hull
+    (``attempted``; ``recovered`` where kept)."""
 
-    def __init__(self, recovery, engine, seed):
-        self.recovery, self.engine, self.seed = recovery, engine, seed
+    def __init__(self, recovery, engine, seed, cues=None):
+        self.recovery, self.engine, self.seed, self.cues = recovery, engine, seed, cues
 
     def restart(self, t, rng, particles, likelihood, result, renderer):
         """The particle set to filter frame t from: re-initialised around the hull's pose when due and
         accepted (:func:`addon.tracking.recovery.accepted`)."""
-        from .recovery import accepted, due, reinitialise
+        from .recovery import accepted, due, reinitialise, reinitialise_from_keypoints
 
         if not due(self.recovery, t, result.lost, result.attempted, result.recovered):
             return particles
         result.attempted[t] = True
-        before = np.flatnonzero(result.lost[:t] == 0)
-        pose = reinitialise(self.recovery, likelihood.silhouettes, likelihood.rig, likelihood.skeleton, renderer,
-                            result.bone_lengths, result.joint_positions[t - 1, 0, :2],
-                            result.poses[before[-1] if len(before) else t - 1], self.seed, likelihood.floor)
+        pose = None
+        if self.cues is not None and self.cues.keypoints is not None:
+            pixels, confidences = self.cues.frame(t)
+            pose = reinitialise_from_keypoints(self.recovery, pixels, confidences, likelihood.silhouettes,
+                                               likelihood.rig, likelihood.skeleton, renderer, result.bone_lengths,
+                                               self.seed, likelihood.floor, self.cues.weight)
+        if pose is None:
+            before = np.flatnonzero(result.lost[:t] == 0)
+            pose = reinitialise(self.recovery, likelihood.silhouettes, likelihood.rig, likelihood.skeleton, renderer,
+                                result.bone_lengths, result.joint_positions[t - 1, 0, :2],
+                                result.poses[before[-1] if len(before) else t - 1], self.seed, likelihood.floor)
         if pose is None:
             return particles
         cost, current = likelihood.cost(np.stack([pose, result.poses[t - 1]]))
@@ -465,11 +496,33 @@ def _record_detection(result, t, guidance, diagnostics):
     result.notes[t] = "; ".join(notes)
 
 
-def _frame_likelihood(silhouettes, t, skeleton, lengths, renderer, rig, options):
+class KeypointCues:
+    """A run's 2D keypoints (None: none) and the keypoint term's weight, as the frames use them."""
+
+    def __init__(self, keypoints, rig, weight=0.0):
+        self.keypoints, self.rig, self.weight = keypoints, rig, float(weight)
+
+    def frame(self, t):
+        """Frame t's keypoints ``(pixels C×K×2, confidences C×K)``."""
+        return self.keypoints[t]
+
+    def likelihood(self, likelihood, t):
+        """``likelihood`` with frame t's keypoint term (unchanged without keypoints or at weight 0)."""
+        from .likelihood import KeypointCost, KeypointLikelihood
+
+        if self.keypoints is None or self.weight == 0:
+            return likelihood
+        pixels, confidences = self.frame(t)
+        return KeypointLikelihood(likelihood, KeypointCost(pixels, confidences, likelihood.skeleton, self.rig),
+                                  self.weight)
+
+
+def _frame_likelihood(silhouettes, t, skeleton, lengths, renderer, rig, options, cues=None):
     frame = np.asarray(silhouettes[t])
     if frame.dtype != bool and not np.all(np.isfinite(frame)):
         raise InputError("contains NaN values", source="silhouettes", where=f"frame {t}")
-    return SilhouetteLikelihood(frame, skeleton, lengths, renderer, rig, **options)
+    likelihood = SilhouetteLikelihood(frame, skeleton, lengths, renderer, rig, **options)
+    return likelihood if cues is None else cues.likelihood(likelihood, t)
 
 
 def save_checkpoint(path, result, particles, fingerprint):

@@ -34,6 +34,7 @@ def _floor_height(text):
 
 def register(subparsers):
     from addon.tracking.footage import SIZE_POLICIES
+    from addon.tracking.likelihood import KEYPOINT_WEIGHT
     from addon.tracking.observations import METHODS
     from addon.tracking.presets import preset_names
     from addon.tracking.run import DETECTORS
@@ -108,9 +109,17 @@ def register(subparsers):
     parser.add_argument("--rgb", type=Path, help="RGB footage for the part detector of the DD-HPF presets: one folder "
                                                  "or video per camera (default: --footage, or the synth composites)")
     parser.add_argument("--detector", choices=DETECTORS, default="skin",
-                        help="part detector of the DD-HPF presets: skin colour (--skin-model) or MediaPipe Pose "
-                             "keypoints, triangulated over the views (needs pip install \"articula[keypoints]\"; "
-                             "default %(default)s)")
+                        help="part detector of the DD-HPF presets: skin colour (--skin-model) or 2D keypoints, "
+                             "triangulated over the views: those of --keypoints, else MediaPipe Pose on the footage "
+                             "(needs pip install \"articula[keypoints]\"); default %(default)s")
+    parser.add_argument("--keypoints", type=Path, metavar="FILE.npz",
+                        help="2D keypoints per frame and camera (a keypoint file, e.g. the keypoints command's): "
+                             "a keypoint term in the likelihood (--keypoint-weight), the first pose when none is "
+                             "given, recovery when lost, and the candidates of --detector keypoints")
+    parser.add_argument("--keypoint-weight", type=float, metavar="W",
+                        help="weight of the keypoint term beside the silhouettes (default with --keypoints: "
+                             f"{KEYPOINT_WEIGHT:g}; 0 keeps the keypoints for the first pose, recovery and the "
+                             "detector only)")
     parser.add_argument("--skin-model", type=Path, help="skin colour model of the part detector (train-skin output)")
     parser.add_argument("--skin-train", type=Path,
                         help="train the skin colour model on this synth folder (saved as skin_colour.npz in --out)")
@@ -143,7 +152,7 @@ def train_skin(args, parser):
     return 0
 
 
-def _detector(args, rig, config, frames):
+def _detector(args, rig, config, frames, keypoints=None):
     """The multi-view part detector of the detector-driven presets (None for the others)."""
     if not config.detector_driven:
         return None
@@ -151,6 +160,8 @@ def _detector(args, rig, config, frames):
     from addon.tracking.run import part_detector
     from addon.tracking.skin_colour import train_from_synth
 
+    if args.detector == "keypoints" and keypoints is not None:
+        return part_detector(config, rig, None, frames=frames, kind="keypoints", keypoints=keypoints)
     if args.detector == "keypoints":
         model = None
     elif args.skin_model:
@@ -226,6 +237,29 @@ def _first_pose_from_silhouettes(args, skeleton, rig, silhouettes, lengths):
     return found.pose, lengths if lengths is not None else found.bone_lengths, silhouettes, s
 
 
+def _first_pose_from_keypoints(args, skeleton, rig, silhouettes, lengths, keypoints, weight):
+    """The first pose from frame 0's keypoints (addon.tracking.first_pose.keypoint_first_pose); its
+    summary (returned too) in OUT/first_pose.json."""
+    import json
+
+    from addon.body.fileio import write_text_atomic
+    from addon.tracking.first_pose import keypoint_first_pose
+    from addon.tracking.presets import preset
+    from addon.tracking.render import CapsuleRenderer
+
+    progress("no first pose given: fitting it to the triangulated keypoints of frame 0")
+    found = keypoint_first_pose(*keypoints[0], silhouettes[0], rig, skeleton, CapsuleRenderer(skeleton, rig),
+                                preset("HPF", skeleton, evaluations=2500), bone_lengths=lengths, seed=args.seed,
+                                weight=weight, floor=args.floor)
+    s = found.summary
+    progress(f"first pose: {len(s['joints_triangulated'])} joints triangulated, at ({s['centre_m'][0]:.2f}, "
+             f"{s['centre_m'][1]:.2f}) m, facing {s['heading_deg']:.0f}°, {s['keypoint_error_mm']:.0f} mm from the "
+             f"joints, cost {s['cost']:.3f}")
+    write_text_atomic(args.out / "first_pose.json", json.dumps({**s, "pose": found.pose.tolist(),
+                                                                 "bone_lengths": found.bone_lengths.tolist()}, indent=1))
+    return found.pose, lengths if lengths is not None else found.bone_lengths, s
+
+
 def _renderer(kind):
     """The renderer option as :func:`addon.tracking.run.build_run` takes it: Blender's Workbench is opened here."""
     if kind != "blender":
@@ -244,12 +278,17 @@ def run(args, parser):
     from addon.blender.tracking import save_track_blend
     from addon.body.skeleton import default_skeleton
     from addon.tracking.observations import footage_views
+    from addon.tracking.likelihood import KEYPOINT_WEIGHT
     from addon.tracking.recovery import Recovery, mask_reasons
-    from addon.tracking.run import RunSettings, build_run, filter_config, read_rig, scaled_rig
+    from addon.tracking.run import RunSettings, build_run, filter_config, read_keypoints, read_rig, scaled_rig
     from addon.tracking.synth import read_ground_truth
     from addon.tracking.track import write_outputs
 
     start = time.perf_counter()
+    if args.keypoint_weight is not None and (args.keypoint_weight < 0 or not np.isfinite(args.keypoint_weight)):
+        parser.error(f"--keypoint-weight must be a number ≥ 0, got {args.keypoint_weight}")
+    if args.keypoint_weight and not args.keypoints:
+        parser.error("--keypoint-weight needs --keypoints FILE.npz")
     scene = commands.open_blend(args.blend) if args.blend else commands.current_scene(fresh_unless_open=True)
     armature = commands.find_armature(args.armature, scene) if args.armature else None
     skeleton, lengths = body_model_from_armature(armature) if armature else (default_skeleton(), None)
@@ -280,6 +319,12 @@ def run(args, parser):
         if args.frames:
             silhouettes = silhouettes[:args.frames]
     progress(f"{len(silhouettes)} frames × {len(rig)} cameras ({rig[0].width}×{rig[0].height})")
+    keypoints, weight = None, 0.0
+    if args.keypoints:
+        keypoints = read_keypoints(args.keypoints, rig, len(silhouettes))
+        weight = KEYPOINT_WEIGHT if args.keypoint_weight is None else args.keypoint_weight
+        progress(f"keypoints of {len(keypoints)} frames from {args.keypoints} ({keypoints.detector or 'unnamed detector'}), "
+                 f"keypoint term weight {weight:g}")
     if body_mesh is None:
         pose, skeleton, lengths = _initial_pose(args, parser, skeleton, lengths, armature, truth)
     else:  # the character's fitted proportions stay: its mesh is bound at them
@@ -287,15 +332,20 @@ def run(args, parser):
     config = filter_config(skeleton, args.preset, args.evaluations, args.mirror_share, args.config,
                            args.velocity_share, args.widen_ratio, args.turn_share)
     first = None
-    if pose is None:
+    if pose is None and keypoints is not None:
+        pose, found_lengths, first = _first_pose_from_keypoints(args, skeleton, rig, silhouettes, lengths, keypoints,
+                                                                weight)
+        lengths = found_lengths if body_mesh is None else lengths
+    elif pose is None:
         pose, found_lengths, silhouettes, first = _first_pose_from_silhouettes(args, skeleton, rig, silhouettes,
                                                                                lengths)
         lengths = found_lengths if body_mesh is None else lengths
     args.out.mkdir(parents=True, exist_ok=True)
-    detector = _detector(args, rig, config, len(silhouettes))
+    detector = _detector(args, rig, config, len(silhouettes), keypoints)
     settings = RunSettings(config, seed=args.seed, estimate_lengths=args.estimate_lengths, out_dir=args.out,
                            checkpoint_every=args.checkpoint_every, floor=args.floor,
-                           recovery=None if args.no_recovery or len(rig) < 3 else Recovery())
+                           recovery=None if args.no_recovery or len(rig) < 3 else Recovery(),
+                           keypoints=keypoints, keypoint_weight=weight)
     tracking = build_run(rig, silhouettes, skeleton, pose, settings, bone_lengths=lengths,
                          renderer=_renderer(args.renderer), workers=args.workers, detector=detector,
                          body_mesh=body_mesh)
