@@ -60,7 +60,8 @@ left and right labels exchanged, ``c_vg`` the confidence of g's keypoints and λ
 :data:`KEYPOINT_SWAP_PENALTY`.
 
 * **ρ: Geman–McClure** with the scale ``s_v`` = :data:`KEYPOINT_SCALE` × the view's image diagonal
-  (4 px at 320×240, about 5 cm at 3.5 m): a keypoint within s costs like a squared error, one
+  (8 px at 320×240, about 8 cm at 3.5 m: the σ of a learned detector, 1–2 % of the image):
+  a keypoint within s costs like a squared error, one
   far off (an outlier, a swapped label the swap check missed) at most 1, so one bad view of a
   joint cannot outweigh the others.
 * **Left/right swaps**: a learned detector swaps the labels of a whole view now and then
@@ -86,8 +87,8 @@ import numpy as np
 from ..body.errors import InputError
 
 BACKGROUND = 1.0e3  # metres: the stand-in for +inf in depth residuals (any |D − M| with one side absent exceeds τ)
-KEYPOINT_SCALE = 0.01  # Geman–McClure scale of the keypoint term: share of the image diagonal
-KEYPOINT_WEIGHT = 1.0  # the keypoint term's weight w when keypoints are given (module docstring)
+KEYPOINT_SCALE = 0.02  # Geman–McClure scale of the keypoint term: share of the image diagonal
+KEYPOINT_WEIGHT = 3.0  # the keypoint term's weight w when keypoints are given (module docstring, README)
 KEYPOINT_MIN_CONFIDENCE = 0.3  # keypoints less confident than this count 0 in the keypoint term
 KEYPOINT_SWAP_PENALTY = 0.5  # λ: the cost share of a limb pair seen with its left/right labels exchanged
 
