@@ -1,4 +1,5 @@
-"""The keypoint part detector: robust multi-view triangulation, left/right swaps, DD-HPF candidates."""
+"""The keypoint part detector: robust multi-view triangulation, left/right swaps, DD-HPF candidates;
+the simulated keypoint source."""
 
 import numpy as np
 import pytest
@@ -8,8 +9,18 @@ from addon.body.errors import InputError
 from addon.body.skeleton import default_skeleton
 from addon.tracking.detection import frame_guidance
 from addon.tracking.ik import EFFECTOR_POINTS
-from addon.tracking.keypoints import (JOINT_INDEX, JOINTS, MIRROR, KeypointPartDetector, fix_swaps,
-                                      joints_from_landmarks, triangulate)
+from addon.tracking.keypoints import (
+    JOINT_INDEX,
+    JOINTS,
+    MIRROR,
+    KeypointNoise,
+    KeypointPartDetector,
+    fix_swaps,
+    joints_from_landmarks,
+    simulate_keypoints,
+    skeleton_keypoints,
+    triangulate,
+)
 
 SKELETON = default_skeleton()
 
@@ -172,3 +183,50 @@ def test_the_keypoint_detector_reads_the_rigs_footage(tmp_path):
     detector = part_detector(preset("DD-HPF", SKELETON), rig, None, tmp_path, frames=2, kind="keypoints")
     found = detector.detect(1, None, None, SKELETON, None)
     assert len(found.candidates) == 0 and found.rejected["too few agreeing views"] == 5
+
+
+def test_skeleton_keypoints_are_the_joints_and_effector_points():
+    pose, truth = _pose()
+    np.testing.assert_allclose(skeleton_keypoints(SKELETON, SKELETON.joint_positions(pose[None]))[0], truth)
+
+
+def _simulated(noise, frames=3000, seed=3):
+    rig = _rig()
+    truth = _pose()[1]
+    return rig, rig.project(truth), simulate_keypoints(np.repeat(truth[None], frames, axis=0), rig, noise, seed)
+
+
+def test_simulated_views_swap_their_labels_at_up_to_nine_percent_of_frames():
+    rig, projected, sim = _simulated(KeypointNoise(pixel_noise=0.0, joint_bias=0.0, outlier_rate=0.0, low_share=0.0))
+    assert np.all(sim.swap_rates <= 0.09) and sim.swap_rates.max() > 0.02
+    share = sim.swapped.mean(axis=0)  # each view's share of swapped frames is its rate
+    assert np.all(np.abs(share - sim.swap_rates) <= 4 * np.sqrt(sim.swap_rates * (1 - sim.swap_rates) / 3000) + 1e-3)
+    seen = ~sim.missed
+    expected = np.where(sim.swapped[..., None, None], projected[None][:, :, MIRROR], projected[None])
+    np.testing.assert_allclose(sim.pixels[seen], expected[seen], atol=1e-9)  # mirrored labels, nothing else
+    again = simulate_keypoints(np.repeat(_pose()[1][None], 3000, axis=0), rig, KeypointNoise(
+        pixel_noise=0.0, joint_bias=0.0, outlier_rate=0.0, low_share=0.0), seed=3)
+    assert np.array_equal(again.pixels, sim.pixels) and np.array_equal(again.swapped, sim.swapped)  # seeded
+
+
+def test_simulated_misses_have_no_confidence_and_come_at_their_rates():
+    _, _, sim = _simulated(KeypointNoise(view_miss=0.05, joint_miss=0.02))
+    assert np.all(sim.confidences[sim.missed] == 0) and np.all(sim.confidences[~sim.missed] >= 0.1)
+    whole = sim.missed.all(axis=2).mean()
+    assert 0.04 < whole < 0.06  # whole views
+    single = sim.missed[~sim.missed.all(axis=2)].mean()
+    assert 0.015 < single < 0.025  # single joints of the other views
+    assert np.all((sim.confidences[~sim.missed] >= 0.6) | (sim.confidences[~sim.missed] <= 0.5))
+
+
+def test_simulated_noise_and_outliers_are_sized_to_the_image():
+    rig, projected, sim = _simulated(KeypointNoise(joint_bias=0.0, swap_rate=0.0, view_miss=0.0, joint_miss=0.0,
+                                                   outlier_rate=0.05, low_share=0.0))
+    diagonal = np.hypot(rig[0].width, rig[0].height)
+    residual = np.linalg.norm(sim.pixels - projected[None], axis=-1)
+    clean = ~sim.outliers & ~sim.missed  # (an outlier thrown out of the image is a miss)
+    sigma = np.sqrt(np.mean(residual[clean] ** 2) / 2)
+    assert 0.9 * 0.006 * diagonal < sigma < 1.1 * 0.006 * diagonal
+    assert 0.04 < (sim.outliers | sim.missed).mean() < 0.06
+    assert np.all(residual[sim.outliers] > 0.05 * diagonal - 5 * 0.006 * diagonal)
+    assert np.all(residual[sim.outliers] < 0.25 * diagonal + 5 * 0.006 * diagonal)

@@ -14,11 +14,14 @@ A user has footage and a calibration, not a first-frame pose vector. From the fi
    (the frame repeated: the annealed layers settle the limbs), and the lowest cost wins.
 
 With 2D keypoints (issue 23, :func:`keypoint_first_pose`) the first frame's joints are
-triangulated instead (:func:`addon.tracking.keypoints.triangulate`, left/right swaps undone first):
+triangulated instead (:func:`addon.tracking.keypoints.triangulate`, once as seen and once with
+left/right swaps undone by :func:`addon.tracking.keypoints.fix_swaps`, which can undo the wrong
+view when only the front and back views tell left from right; the fit of lower cost is kept):
 the body is scaled to their limb lengths, turned and placed onto the hips, shoulders and head
 (least-squares rotation), its head, hands and feet put on theirs by IK
 (:class:`addon.tracking.ik.ChainIK`, the swivel whose elbow or knee lands nearest the
-triangulated one), then refined by the layered filter on silhouettes + keypoints.  Keypoints say
+triangulated one), every DOF then fitted to all the joints (bounded robust least squares), and
+the result refined by the layered filter on silhouettes + keypoints.  Keypoints say
 which side is left, so front and back need no hypotheses.  The hull path stays the default
 without keypoints.
 
@@ -45,6 +48,7 @@ HINGES = {"lhand": "lelbow", "rhand": "relbow", "lfoot": "lknee", "rfoot": "rkne
 IK_SAMPLES = 64  # swivel samples per limb
 IK_SWIVEL = 1.5  # radians: their spread
 LENGTH_SCALES = (0.8, 1.25)
+FIT_SCALE = 0.05  # metres: the soft-L1 scale of the joint fit (a triangulated joint further off counts linearly)
 
 
 @dataclass
@@ -181,7 +185,7 @@ def keypoint_length_scale(skeleton, points):
 def fit_to_joints(skeleton, points, bone_lengths, seed=0):
     """A pose (D,) of the body at ``bone_lengths`` on triangulated :data:`JOINTS` (K×3, NaN unknown):
     standing with the arms hanging, turned and moved onto the torso joints, the head, hands and feet
-    put on theirs by IK.  An InputError when fewer than three torso joints (both hips among them) are known."""
+    put on theirs by IK, then every DOF fitted to the known joints (:func:`_least_squares_fit`).  An InputError when fewer than three torso joints (both hips among them) are known."""
     from .ik import ChainIK, effector_chain
     from .keypoints import JOINT_INDEX, PARTS, skeleton_keypoints
 
@@ -215,7 +219,35 @@ def fit_to_joints(skeleton, points, bone_lengths, seed=0):
             best = int(np.argmin(np.linalg.norm(keypoints_of(solved)[:, JOINT_INDEX[hinge]] - points[JOINT_INDEX[hinge]],
                                                 axis=1)))
         pose = solved[best]
-    return skeleton.clip_to_limits(pose[None])[0]
+    return _least_squares_fit(skeleton, skeleton.clip_to_limits(pose[None])[0], points, bone_lengths)
+
+
+def _least_squares_fit(skeleton, start, points, bone_lengths, step=1e-4):
+    """The pose (D,) within the joint limits nearest ``start`` whose :data:`JOINTS` best match the known
+    ``points`` (K×3): soft-L1 least squares (scale :data:`FIT_SCALE`), the Jacobian by finite
+    differences of one batch of poses."""
+    from scipy.optimize import least_squares
+
+    from .keypoints import skeleton_keypoints
+
+    known = np.isfinite(points).all(axis=1)
+    lower, upper = skeleton.lower, skeleton.upper
+
+    def keypoints_of(poses):
+        return skeleton_keypoints(skeleton, skeleton.joint_positions(poses, bone_lengths))[:, known]
+
+    def residuals(pose):
+        return (keypoints_of(pose[None])[0] - points[known]).ravel()
+
+    def jacobian(pose):
+        offsets = np.where(pose + step <= upper, step, -step)
+        moved = pose + np.diag(offsets)
+        return ((keypoints_of(moved) - keypoints_of(pose[None])).reshape(len(pose), -1) / offsets[:, None]).T
+
+    start = np.clip(start, lower + 1e-9, upper - 1e-9)
+    fit = least_squares(residuals, start, jac=jacobian, bounds=(lower, upper), loss="soft_l1", f_scale=FIT_SCALE,
+                        max_nfev=200)
+    return skeleton.clip_to_limits(fit.x[None])[0]
 
 
 def keypoint_first_pose(pixels, confidences, silhouettes, rig, skeleton, renderer, config, bone_lengths=None,
@@ -233,19 +265,32 @@ def keypoint_first_pose(pixels, confidences, silhouettes, rig, skeleton, rendere
 
     weight = float(weight) if weight else KEYPOINT_WEIGHT
     source = "keypoints of the first frame"
-    pixels, confidences, swaps = fix_swaps(pixels, confidences, rig, source=source)
-    points, inliers, _ = triangulate(pixels, confidences, rig, source=source)
-    known = np.isfinite(points).all(axis=1)
-    scale = keypoint_length_scale(skeleton, points)
-    lengths = skeleton.default_lengths * scale if bone_lengths is None else np.asarray(bone_lengths, dtype=float)
-    fitted = fit_to_joints(skeleton, points, lengths, seed)
+    fixed, fixed_confidences, swaps = fix_swaps(pixels, confidences, rig, source=source)
     options = {} if floor is None else {"floor": float(floor)}
     silhouettes = np.asarray(silhouettes, dtype=bool)
+    fits, problem = [], None
+    for seen, seen_confidences, undone in ((pixels, confidences, []), (fixed, fixed_confidences, swaps)):
+        if fits and not undone:
+            continue
+        points, inliers, _ = triangulate(seen, seen_confidences, rig, source=source)
+        scale = keypoint_length_scale(skeleton, points)
+        lengths = skeleton.default_lengths * scale if bone_lengths is None else np.asarray(bone_lengths, dtype=float)
+        try:
+            fitted = fit_to_joints(skeleton, points, lengths, seed)
+        except InputError as error:
+            problem = error
+            continue
+        likelihood = KeypointLikelihood(SilhouetteLikelihood(silhouettes, skeleton, lengths, renderer, rig, **options),
+                                        KeypointCost(pixels, confidences, skeleton, rig), weight)
+        fits.append((float(likelihood.cost(fitted[None])[0]), fitted, points, inliers, scale, lengths, undone,
+                     likelihood))
+    if not fits:
+        raise problem
+    _, fitted, points, inliers, scale, lengths, swaps, likelihood = min(fits, key=lambda fit: fit[0])
+    known = np.isfinite(points).all(axis=1)
     result = track(np.repeat(silhouettes[None], refine_passes, axis=0), skeleton, rig, renderer, fitted, config,
                    bone_lengths=lengths, seed=seed, likelihood_options=options,
                    keypoints=[(pixels, confidences)] * refine_passes, keypoint_weight=weight)
-    likelihood = KeypointLikelihood(SilhouetteLikelihood(silhouettes, skeleton, lengths, renderer, rig, **options),
-                                    KeypointCost(pixels, confidences, skeleton, rig), weight)
     costs = likelihood.cost(np.stack([fitted, result.poses[-1]]))
     pose = result.poses[-1] if costs[1] <= costs[0] else fitted
 

@@ -277,10 +277,17 @@ def run(args, parser):
     from addon.blender.cameras import rig_from_blender
     from addon.blender.tracking import save_track_blend
     from addon.body.skeleton import default_skeleton
-    from addon.tracking.observations import footage_views
     from addon.tracking.likelihood import KEYPOINT_WEIGHT
+    from addon.tracking.observations import footage_views
     from addon.tracking.recovery import Recovery, mask_reasons
-    from addon.tracking.run import RunSettings, build_run, filter_config, read_keypoints, read_rig, scaled_rig
+    from addon.tracking.run import (
+        RunSettings,
+        build_run,
+        filter_config,
+        read_keypoints,
+        read_rig,
+        scaled_rig,
+    )
     from addon.tracking.synth import read_ground_truth
     from addon.tracking.track import write_outputs
 
