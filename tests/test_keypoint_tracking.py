@@ -124,7 +124,7 @@ def test_keypoints_settle_the_punching_arm_that_silhouettes_lose(take):
         result = track(silhouettes, SKELETON, rig, renderer, truth.poses[0], config, bone_lengths=truth.bone_lengths,
                        likelihood_options={"floor": 0.0}, keypoints=keypoints, keypoint_weight=weight)
         errors[weight] = _mpjpe(result.joint_positions, truth.joint_positions)
-    # measured: silhouettes alone 90 mm (the punching forearm lost in front of the torso), fused 45 mm
+    # measured: silhouettes alone 90 mm (the punching forearm lost in front of the torso), fused 53 mm (max 71)
     assert errors[3.0].mean() < errors[0.0].mean() - 25
     assert errors[3.0].mean() < 60 and errors[3.0].max() < 90
 
@@ -135,8 +135,10 @@ def test_the_first_pose_from_keypoints_is_near_the_truth(take):
     found = keypoint_first_pose(*keypoints[0], silhouettes, rig, SKELETON, CapsuleRenderer(SKELETON, rig),
                                 preset("HPF", SKELETON, evaluations=1000), refine_passes=3, floor=0.0)
     joints = SKELETON.joint_positions(found.pose[None], found.bone_lengths)[0]
-    assert _mpjpe(joints, truth.joint_positions[0]) < 60  # measured 4x mm; the DLT of the frame: 3x mm
-    assert found.summary["method"].startswith("keypoints") and abs(found.summary["length_scale"] - 1.05) < 0.08
+    # measured 56 mm (the fit to the joints alone: 25 mm; the refinement trades it for the silhouettes, whose
+    # collision term penalises the guard's fists at the chin); the frame's DLT: 36 mm
+    assert _mpjpe(joints, truth.joint_positions[0]) < 65
+    assert found.summary["method"].startswith("keypoints") and abs(found.summary["length_scale"] - 1.05) < 0.05
     no_torso = np.zeros_like(keypoints[0][1])
     with pytest.raises(InputError, match="torso"):
         keypoint_first_pose(keypoints[0][0], no_torso, silhouettes, rig, SKELETON, CapsuleRenderer(SKELETON, rig),
@@ -149,6 +151,7 @@ def test_recovery_reinitialises_from_the_frames_keypoints(take):
     recovery = Recovery(evaluations=1000, refine_passes=2)
     pose = reinitialise_from_keypoints(recovery, *keypoints[t], silhouette_views(folder, rig)[t], rig, SKELETON,
                                        CapsuleRenderer(SKELETON, rig), truth.bone_lengths, seed=0, floor=0.0)
+    # measured 50 mm (the frame's DLT: 57 mm, a view's swap undone wrongly)
     assert _mpjpe(SKELETON.joint_positions(pose[None], truth.bone_lengths)[0], truth.joint_positions[t]) < 70
     unseen = np.zeros_like(keypoints[t][1])
     assert reinitialise_from_keypoints(recovery, keypoints[t][0], unseen, silhouette_views(folder, rig)[t], rig,

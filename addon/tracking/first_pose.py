@@ -41,9 +41,9 @@ from .likelihood import SilhouetteLikelihood
 HEADINGS = np.deg2rad(np.arange(0, 360, 30))
 MAX_TURN = np.deg2rad(75)
 KEYPOINT_TORSO = ("lhip", "rhip", "lshoulder", "rshoulder", "head")  # the joints the body is turned onto
-KEYPOINT_SEGMENTS = (("lshoulder", "lelbow"), ("lelbow", "lwrist"), ("rshoulder", "relbow"), ("relbow", "rwrist"),
-                     ("lhip", "lknee"), ("lknee", "lankle"), ("rhip", "rknee"), ("rknee", "rankle"),
-                     ("lshoulder", "lhip"), ("rshoulder", "rhip"))  # the lengths the body is scaled to
+# the lengths the body is scaled to: thighs and shins (measured on simulated keypoints, the arms' short
+# segments came out 10–30 % long from 3 cm of joint noise; the torso's length changes as it bends)
+KEYPOINT_SEGMENTS = (("lhip", "lknee"), ("lknee", "lankle"), ("rhip", "rknee"), ("rknee", "rankle"))
 HINGES = {"lhand": "lelbow", "rhand": "relbow", "lfoot": "lknee", "rfoot": "rknee", "head": None}
 IK_SAMPLES = 64  # swivel samples per limb
 IK_SWIVEL = 1.5  # radians: their spread
