@@ -388,7 +388,7 @@ class KeypointLikelihood:
         self.available = likelihood.available
 
     def __getattr__(self, name):
-        if name in ("silhouettes", "rig", "skeleton", "floor", "bone_lengths", "renderer", "views"):
+        if name in ("silhouettes", "rig", "skeleton", "floor", "bone_lengths"):
             return getattr(self.likelihood, name)
         raise AttributeError(name)
 
@@ -403,17 +403,12 @@ class KeypointLikelihood:
         joints = self.likelihood.skeleton.joint_positions(poses, bone_lengths)
         return inner + self.weight * self.keypoints.cost(joints, None if region is None else region.joints)
 
-    def keypoint_cost(self, poses):
-        """The keypoint term alone (P,) over every keypoint, unweighted."""
-        return self.keypoints.cost(self.likelihood.joint_positions(np.atleast_2d(poses)))
-
     def log_weights(self, costs, beta=1.0):
         return self.likelihood.log_weights(costs, beta)
 
     def region(self, joints, mean_pose, descendants=True):
         """The wrapped likelihood's boxes with the layer's joints (its subtree with ``descendants``)."""
-        inner = self.likelihood.region(joints, mean_pose, descendants)
-        boxes = inner.boxes if inner is not None else np.array([[0, 0, c.width, c.height] for c in self.rig])
+        boxes = self.likelihood.region(joints, mean_pose, descendants).boxes
         if joints is None:
             return Region(boxes)
         part = subtree_joints(self.likelihood.skeleton, joints) if descendants else np.array(sorted(joints))
