@@ -170,6 +170,7 @@ def test_track_with_keypoints_fits_the_first_pose_and_says_how(take, tmp_path, c
     assert "fitting it to the triangulated keypoints of frame 0" in printed and "keypoint term weight 3" in printed
     stated = json.loads((out / "summary.json").read_text())
     assert stated["first_pose"]["method"].startswith("keypoints") and "detection" in stated
+    assert stated["keypoints"]["weight"] == 3.0 and stated["keypoints"]["detector"].startswith("simulated")
     with np.load(out / "track.npz") as result:
         assert _mpjpe(result["joint_positions"], truth.joint_positions[:3]).mean() < 80
 

@@ -382,8 +382,10 @@ def run(args, parser):
     with tracking:
         result = tracking.track(progress=report)
     fps = float(truth.fps) if truth is not None else commands.scene_fps(scene)
-    paths = write_outputs(result, skeleton, args.out, fps=fps,  # the summary says how the first pose was found
-                          summary_extra=None if first is None else {"first_pose": first})
+    extra = {} if first is None else {"first_pose": first}  # the summary says how the first pose was found
+    if keypoints is not None:  # and which keypoints were fused
+        extra["keypoints"] = {"file": str(args.keypoints), "detector": keypoints.detector, "weight": weight}
+    paths = write_outputs(result, skeleton, args.out, fps=fps, summary_extra=extra or None)
     for path in paths.values():
         progress(f"wrote {path}")
     if truth is not None:
