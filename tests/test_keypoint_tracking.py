@@ -191,3 +191,38 @@ def test_a_bad_keypoint_file_is_a_one_line_error(take, tmp_path, capsys, content
                  "--out", str(tmp_path / "out")]) == 2
     error = capsys.readouterr().err.strip()
     assert problem in error and str(path) in error and len(error.splitlines()) == 1
+
+
+def test_a_lost_track_restarts_from_the_keypoints_not_the_hull(take, monkeypatch):
+    import addon.tracking.recovery as recovery_module
+    from addon.tracking.filter import LayeredParticleFilter
+    from addon.tracking.track import (
+        KeypointCues,
+        Recoverer,
+        TrackResult,
+        _frame_likelihood,
+    )
+
+    folder, rig, truth, keypoints, _ = take
+    t, renderer = 6, CapsuleRenderer(SKELETON, rig)
+    config = preset("HPF", SKELETON, evaluations=300)
+    engine = LayeredParticleFilter(config, SKELETON.lower, SKELETON.upper, SKELETON.mirror_permutation,
+                                   SKELETON.mirror_sign)
+    result = TrackResult.allocate(len(truth.poses), SKELETON, len(config.layers), truth.bone_lengths)
+    result.lost, result.outside = np.zeros(len(truth.poses), int), np.zeros(len(truth.poses))
+    result.attempted, result.recovered = np.zeros(len(truth.poses), bool), np.zeros(len(truth.poses), bool)
+    wrong = truth.poses[:t].copy()
+    wrong[:, 0] += 0.4  # the track slid off the body ...
+    result.poses[:t], result.joint_positions[:t] = wrong, SKELETON.joint_positions(wrong, truth.bone_lengths)
+    result.lost[t - 1] = 1  # ... and frame t − 1 was judged lost
+    cues = KeypointCues(keypoints, rig, 3.0)
+    likelihood = _frame_likelihood(silhouette_views(folder, rig), t, SKELETON, truth.bone_lengths, renderer, rig,
+                                   {"floor": 0.0}, cues)
+    result.cost = np.full(len(truth.poses), likelihood.cost(truth.poses[t][None])[0])  # the level on the body
+    monkeypatch.setattr(recovery_module, "reinitialise", lambda *args, **kwargs: pytest.fail("the hull was used"))
+    recoverer = Recoverer(Recovery(evaluations=600, refine_passes=2), engine, 0, cues)
+    particles = recoverer.restart(t, np.random.default_rng(0), engine.initial_set(wrong[-1], np.random.default_rng(1)),
+                                  likelihood, result, renderer)
+    assert result.attempted[t] and result.recovered[t]
+    start = SKELETON.joint_positions(particles.states[:1], truth.bone_lengths)[0]
+    assert _mpjpe(start, truth.joint_positions[t]) < 80  # back on the body (the wrong track: 400 mm off)
