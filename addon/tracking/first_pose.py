@@ -185,7 +185,8 @@ def keypoint_length_scale(skeleton, points):
 def fit_to_joints(skeleton, points, bone_lengths, seed=0):
     """A pose (D,) of the body at ``bone_lengths`` on triangulated :data:`JOINTS` (K×3, NaN unknown):
     standing with the arms hanging, turned and moved onto the torso joints, the head, hands and feet
-    put on theirs by IK, then every DOF fitted to the known joints (:func:`_least_squares_fit`).  An InputError when fewer than three torso joints (both hips among them) are known."""
+    put on theirs by IK, then every DOF fitted to the known joints (:func:`_least_squares_fit`).
+    An InputError when fewer than three torso joints (both hips among them) are known."""
     from .ik import ChainIK, effector_chain
     from .keypoints import JOINT_INDEX, PARTS, skeleton_keypoints
 
@@ -216,8 +217,8 @@ def fit_to_joints(skeleton, points, bone_lengths, seed=0):
         solved = solved[ok]
         best = 0
         if hinge is not None and known[JOINT_INDEX[hinge]]:
-            best = int(np.argmin(np.linalg.norm(keypoints_of(solved)[:, JOINT_INDEX[hinge]] - points[JOINT_INDEX[hinge]],
-                                                axis=1)))
+            hinges = keypoints_of(solved)[:, JOINT_INDEX[hinge]]
+            best = int(np.argmin(np.linalg.norm(hinges - points[JOINT_INDEX[hinge]], axis=1)))
         pose = solved[best]
     return _least_squares_fit(skeleton, skeleton.clip_to_limits(pose[None])[0], points, bone_lengths)
 
@@ -254,10 +255,12 @@ def keypoint_first_pose(pixels, confidences, silhouettes, rig, skeleton, rendere
                         refine_passes=5, seed=0, weight=None, floor=None):
     """A :class:`FirstPose` from one frame's 2D keypoints (pixels C×K×2, confidences C×K in
     :data:`addon.tracking.keypoints.JOINTS` order) and silhouettes (C×H×W) (module docstring):
-    triangulated, fitted by :func:`fit_to_joints` (at ``bone_lengths``, default the default body
-    scaled to the limbs), refined by ``config``'s filter over the frame repeated ``refine_passes``
+    triangulated as seen and with the swaps undone, each fitted by :func:`fit_to_joints` (at
+    ``bone_lengths``, default the default body scaled by :func:`keypoint_length_scale`), the fit of
+    lower cost refined by ``config``'s filter over the frame repeated ``refine_passes``
     times with the keypoint term at ``weight`` (None or 0 — keypoints kept out of the tracking — here
-    :data:`addon.tracking.likelihood.KEYPOINT_WEIGHT`) and the floor term at ``floor`` (None: none); the better of the fit and the refinement wins.
+    :data:`addon.tracking.likelihood.KEYPOINT_WEIGHT`) and the floor term at ``floor``
+    (None: none); the better of the fit and the refinement wins.
     An InputError when the keypoints give no torso."""
     from .keypoints import JOINTS, fix_swaps, skeleton_keypoints, triangulate
     from .likelihood import KEYPOINT_WEIGHT, KeypointCost, KeypointLikelihood

@@ -342,7 +342,8 @@ class KeypointCost:
         self.sigma = scale * np.array([np.hypot(c.width, c.height) for c in rig])
         self.anchors = keypoint_anchors(skeleton)
         self.mirror, self.swap_penalty = MIRROR, float(swap_penalty)
-        self.groups = [np.array([JOINT_INDEX[side + s] for s in segments for side in "lr"]) for segments in LIMBS.values()]
+        self.groups = [np.array([JOINT_INDEX[side + s] for s in segments for side in "lr"])
+                       for segments in LIMBS.values()]
         self.single = np.setdiff1d(np.arange(len(JOINTS)), np.concatenate(self.groups))
         self.available = bool(self.weights.any())
 

@@ -6,10 +6,10 @@ pose and the settings (:class:`RunSettings`).  :func:`build_run` makes it from p
 runner's ``track`` (files) and :class:`addon.blender.tracking.TrackJob` (the scene: the Track
 operator, the demo) gather those inputs and call it, so only the adapters differ.  The helpers
 below turn files into those inputs: :func:`read_rig` (a calibration or a synthetic take, scaled),
-:func:`filter_config` (a preset or a TOML file), :func:`part_detector` (the skin or keypoint detector of
-the detector-driven presets) and :func:`read_keypoints` (a keypoint file, issue 23: the keypoint
-term, the keypoint detector, the first pose and recovery); the views come from :mod:`addon.tracking.observations` and the first
-pose from :mod:`addon.body.pose_files`.
+:func:`filter_config` (a preset or a TOML file), :func:`part_detector` (the skin or keypoint
+detector of the detector-driven presets) and :func:`read_keypoints` (a keypoint file, issue 23: the
+keypoint term, the keypoint detector, the first pose and recovery); the views come from
+:mod:`addon.tracking.observations` and the first pose from :mod:`addon.body.pose_files`.
 """
 
 from dataclasses import dataclass, field

@@ -16,8 +16,9 @@ shares and survival rates per layer, and per-frame notes on layers that fell bac
 
 With 2D *keypoints* (issue 23: per frame the C views' joints, e.g. a keypoint file's
 :class:`addon.tracking.keypoint_io.KeypointFrames`) and a ``keypoint_weight`` > 0, every frame's
-likelihood adds the keypoint term (:class:`addon.tracking.likelihood.KeypointLikelihood`); with recovery, a lost track is re-initialised from the
-keypoints (:func:`addon.tracking.recovery.reinitialise_from_keypoints`) before the visual hull.
+likelihood adds the keypoint term (:class:`addon.tracking.likelihood.KeypointLikelihood`); with
+recovery, a lost track is re-initialised from the keypoints
+(:func:`addon.tracking.recovery.reinitialise_from_keypoints`) before the visual hull.
 """
 
 import hashlib

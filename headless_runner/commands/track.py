@@ -255,8 +255,8 @@ def _first_pose_from_keypoints(args, skeleton, rig, silhouettes, lengths, keypoi
     progress(f"first pose: {len(s['joints_triangulated'])} joints triangulated, at ({s['centre_m'][0]:.2f}, "
              f"{s['centre_m'][1]:.2f}) m, facing {s['heading_deg']:.0f}°, {s['keypoint_error_mm']:.0f} mm from the "
              f"joints, cost {s['cost']:.3f}")
-    write_text_atomic(args.out / "first_pose.json", json.dumps({**s, "pose": found.pose.tolist(),
-                                                                 "bone_lengths": found.bone_lengths.tolist()}, indent=1))
+    found_pose = {**s, "pose": found.pose.tolist(), "bone_lengths": found.bone_lengths.tolist()}
+    write_text_atomic(args.out / "first_pose.json", json.dumps(found_pose, indent=1))
     return found.pose, lengths if lengths is not None else found.bone_lengths, s
 
 
@@ -330,8 +330,8 @@ def run(args, parser):
     if args.keypoints:
         keypoints = read_keypoints(args.keypoints, rig, len(silhouettes))
         weight = KEYPOINT_WEIGHT if args.keypoint_weight is None else args.keypoint_weight
-        progress(f"keypoints of {len(keypoints)} frames from {args.keypoints} ({keypoints.detector or 'unnamed detector'}), "
-                 f"keypoint term weight {weight:g}")
+        progress(f"keypoints of {len(keypoints)} frames from {args.keypoints} "
+                 f"({keypoints.detector or 'unnamed detector'}), keypoint term weight {weight:g}")
     if body_mesh is None:
         pose, skeleton, lengths = _initial_pose(args, parser, skeleton, lengths, armature, truth)
     else:  # the character's fitted proportions stay: its mesh is bound at them
