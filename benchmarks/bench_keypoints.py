@@ -27,6 +27,11 @@ MediaPipe sees the renders: per view the share of frames with a person found, th
 confident MPJPE-12 joints to the projected ground truth (px at 640×480) and the 2D swap rate (frames
 where a confident limb pair is nearer the opposite limb's projection).
 
+``--source simulated``: instead of MediaPipe, the true joints projected with MediaPipe-like errors
+(:class:`~addon.tracking.keypoints.KeypointNoise`: noise, a fixed offset per joint, whole-view
+left/right swaps at 0–9 % per view, missed views and joints, outliers) — MediaPipe misses our plain
+renders too often to stand for a keypoint model on real footage (docs/keypoints.md §4).
+
 Run: .venv/bin/python benchmarks/bench_keypoints.py --quick          (1 take, 10 frames, cases a, b)
      .venv/bin/python benchmarks/bench_keypoints.py --clips "jumping jacks" --subjects small-slender --frames 30
      .venv/bin/python benchmarks/bench_keypoints.py       (every take, 45 frames, into bench_out/keypoints)
@@ -52,7 +57,8 @@ from bench_tracking import swapped_frames  # noqa: E402
 
 from addon.body.cameras import default_ring  # noqa: E402
 from addon.tracking.keypoint_io import load_keypoints  # noqa: E402
-from addon.tracking.keypoints import JOINT_INDEX, MIN_CONFIDENCE, fix_swaps, triangulate  # noqa: E402
+from addon.tracking.keypoints import (JOINT_INDEX, MIN_CONFIDENCE, KeypointNoise, fix_swaps,  # noqa: E402
+                                      triangulate, write_simulated_keypoints)
 from addon.tracking.synth import synthesise  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -111,6 +117,15 @@ def detect_keypoints(folder, python, crop):
     ms = 4 * float(per_image[1]) if per_image else 1000 * (time.perf_counter() - started) / frames
     timing.write_text(json.dumps({"ms_per_frame": ms, "log": done.stdout.splitlines()}))
     return path, ms
+
+
+def simulated_keypoints(folder, seed):
+    """The take's simulated keypoint file (:func:`~addon.tracking.keypoints.simulate_keypoints`: the
+    true joints projected with MediaPipe-like noise, swaps, misses and outliers), made once."""
+    path = folder / f"keypoints_simulated-{seed}.npz"
+    if not path.exists():
+        write_simulated_keypoints(folder / "noisy", path, KeypointNoise(), seed=seed + 11)
+    return path, 0.0
 
 
 def seen_in_2d(frames, rig, truth, skeleton):
@@ -245,7 +260,7 @@ def summary(results, cases):
     views = [v for t in results for v in t.get("views", {}).values()]
     if views:
         ms = np.mean([t["mediapipe_ms_per_frame"] for t in results if "mediapipe_ms_per_frame" in t])
-        lines.append(f"  MediaPipe: a person in {100 * np.mean([v['found'] for v in views]):.0f} % of the view-frames, "
+        lines.append(f"  2D keypoints: a person in {100 * np.mean([v['found'] for v in views]):.0f} % of the view-frames, "
                      f"2D swaps {100 * np.mean([v['swap_rate'] for v in views]):.1f} % of them, {ms:.0f} ms per frame "
                      "of 4 views")
     return lines
@@ -266,6 +281,9 @@ def main():
     parser.add_argument("--crop", action="store_true",
                         help="MediaPipe on each view cropped around its (noisy) silhouette (keypoints --crop-from)")
     parser.add_argument("--keypoint-python", type=Path, default=ROOT / ".venv-keypoints" / "bin" / "python")
+    parser.add_argument("--source", choices=("mediapipe", "simulated"), default="mediapipe",
+                        help="the 2D keypoints: MediaPipe on the composites, or simulated from the ground truth with "
+                             "MediaPipe-like errors (keypoints.KeypointNoise; needs no extra)")
     parser.add_argument("--renderer", choices=("capsule", "fast"), default="capsule")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
@@ -291,16 +309,20 @@ def main():
             truth, body, poses = make_take(folder, clip, subject, args.frames, args.seed, args.shading, args.colour)
             init = mismatch.first_frame_motion(folder, body, poses[0])
             skeleton = body.skeleton
-            path, ms = (detect_keypoints(folder, args.keypoint_python, args.crop) if set(cases) - {"a", "f"}
-                        else (None, "not needed"))
+            if not set(cases) - {"a", "f"}:
+                path, ms = None, "not needed"
+            elif args.source == "simulated":
+                path, ms = simulated_keypoints(folder, args.seed)
+            else:
+                path, ms = detect_keypoints(folder, args.keypoint_python, args.crop)
             take = {"clip": clip, "subject": subject, "cases": {}}
             print(f"{clip} / {subject}:")
             if path is not None:
                 frames = load_keypoints(path, take_rig())
                 take["views"] = seen_in_2d(frames, take_rig(), truth, skeleton)
                 take["mediapipe_ms_per_frame"] = ms
-                print(f"  MediaPipe: {ms:.0f} ms per frame of 4 views; per view: found / 2D error median (mean) of "
-                      "confident joints / 2D swaps")
+                print(f"  {args.source} keypoints: {ms:.0f} ms per frame of 4 views; per view: found / 2D error "
+                      "median (mean) of confident joints / 2D swaps")
                 for name, v in take["views"].items():
                     print(f"    {name}: {100 * v['found']:5.1f} % / {v['median_px']:5.1f} ({v['mean_px']:5.1f}) px "
                           f"over {v['joints']} joints / {100 * v['swap_rate']:4.1f} %")
@@ -333,7 +355,8 @@ def main():
     for line in summary(results, cases):
         print(line)
     args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / f"results-{args.frames}-{'_'.join(cases)}{'-crop' if args.crop else ''}.json"
+    path = args.out / (f"results-{args.frames}-{'_'.join(cases)}{'-crop' if args.crop else ''}"
+                       f"{'-simulated' if args.source == 'simulated' else ''}.json")
     path.write_text(json.dumps(results, indent=1))
     print(f"wrote {path} in {time.perf_counter() - start:.0f} s")
     return 0
