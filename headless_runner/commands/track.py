@@ -57,8 +57,12 @@ def register(subparsers):
     parser.add_argument("--size-policy", choices=SIZE_POLICIES, default="stop",
                         help="--footage frames of another size than calibrated: stop (default), scale the cameras "
                              "(same aspect), or crop (centred crop/pad: the principal point moves)")
-    parser.add_argument("--subtraction", choices=METHODS, default="gaussian",
-                        help="background subtraction of --footage (default: running Gaussian average)")
+    parser.add_argument("--subtraction", choices=METHODS, default="auto",
+                        help="silhouettes of --footage: gaussian (running Gaussian average against a plate), "
+                             "mog2/knn (OpenCV), person (learned masks of one target person, no plate: the optional "
+                             "keypoints extra; its 2D joints are written to OUT/keypoints.npz and used as "
+                             "--keypoints unless that is given); auto (default): person where that extra is "
+                             "installed, else gaussian")
     parser.add_argument("--blend", type=Path, help="open this .blend first (cameras, footage, armature)")
     parser.add_argument("--armature", help="armature object of the .blend: its pose is the first pose, "
                                            "its proportions the body model, and the track is baked on it")
@@ -278,7 +282,7 @@ def run(args, parser):
     from addon.blender.tracking import save_track_blend
     from addon.body.skeleton import default_skeleton
     from addon.tracking.likelihood import KEYPOINT_WEIGHT
-    from addon.tracking.observations import footage_views
+    from addon.tracking.observations import footage_views, resolved_method
     from addon.tracking.recovery import Recovery, mask_reasons
     from addon.tracking.run import (
         RunSettings,
@@ -294,8 +298,8 @@ def run(args, parser):
     start = time.perf_counter()
     if args.keypoint_weight is not None and (args.keypoint_weight < 0 or not np.isfinite(args.keypoint_weight)):
         parser.error(f"--keypoint-weight must be a number ≥ 0, got {args.keypoint_weight}")
-    if args.keypoint_weight and not args.keypoints:
-        parser.error("--keypoint-weight needs --keypoints FILE.npz")
+    if args.keypoint_weight and not args.keypoints and not (args.footage and resolved_method(args.subtraction) == "person"):
+        parser.error("--keypoint-weight needs --keypoints FILE.npz (or --footage with --subtraction person)")
     scene = commands.open_blend(args.blend) if args.blend else commands.current_scene(fresh_unless_open=True)
     armature = commands.find_armature(args.armature, scene) if args.armature else None
     skeleton, lengths = body_model_from_armature(armature) if armature else (default_skeleton(), None)
@@ -314,9 +318,12 @@ def run(args, parser):
             args.footage, read_rig(args.calibration, units=args.calibration_units) if args.calibration
             else rig_from_blender(scene),
             args.backgrounds, args.subtraction, args.frames, args.size_policy, args.width,
-            progress=lambda camera, done, total: progress(f"{camera}: background subtraction {done}/{total} frames"))
+            progress=lambda camera, done, total: progress(f"{camera}: silhouettes {done}/{total} frames"),
+            keypoints_path=args.out / "keypoints.npz")
         for camera, why in flags.items():
             progress(f"{camera} left out of tracking: {why} (see its silhouettes: the silhouettes command)")
+        if resolved_method(args.subtraction) == "person" and args.keypoints is None:
+            args.keypoints = args.out / "keypoints.npz"  # the target person's joints, found with the masks
     else:
         if args.synth or args.calibration:
             rig = read_rig(args.calibration, args.synth, args.width, args.calibration_units)
