@@ -64,8 +64,12 @@ def main():
 
     everything, his = iou(silhouettes[:len(poses)]), iou(man)
     on_foreground = (model & silhouettes[:len(poses)]).reshape(flat).sum(-1) / np.maximum(model.reshape(flat).sum(-1), 1)
-    print(f"first pose: person {first['component']} of {first['people_found']} at "
-          f"({first['centre_m'][0]:.2f}, {first['centre_m'][1]:.2f}) m, {first['height_m']:.2f} m tall")
+    if "component" in first:
+        print(f"first pose: person {first['component']} of {first['people_found']} at "
+              f"({first['centre_m'][0]:.2f}, {first['centre_m'][1]:.2f}) m, {first['height_m']:.2f} m tall")
+    else:
+        print(f"first pose: {first['method']}; at ({first['centre_m'][0]:.2f}, {first['centre_m'][1]:.2f}) m, "
+              f"{first['keypoint_error_mm']:.0f} mm from the triangulated joints")
     for c, camera in enumerate(rig):
         print(f"{camera.name}: IoU {everything[:, c].mean():.2f} against all foreground, {his[:, c].mean():.2f} "
               f"against the man's (frames ≥ 0.6: {np.mean(his[:, c] >= 0.6):.0%}), model pixels on foreground "

@@ -112,3 +112,15 @@ def test_report_needs_an_input(tmp_path, capsys):
 def _written(path, text):
     path.write_text(text)
     return path
+
+
+def test_the_report_says_how_the_first_pose_was_found_from_the_hull_or_the_keypoints():
+    from addon.reports.html import _first_pose
+
+    hull = {"component": 0, "people_found": 2, "centre_m": [0.1, -0.2], "height_m": 1.7, "heading_deg": 90.0}
+    keypoints = {"joints_triangulated": ["head", "lhip", "rhip"], "centre_m": [1.0, 2.0], "heading_deg": -20.4,
+                 "keypoint_error_mm": 13.5}
+    assert _first_pose({}) == "given"
+    assert "person 0 of 2" in _first_pose({"first_pose": hull}) and "1.70 m tall" in _first_pose({"first_pose": hull})
+    line = _first_pose({"first_pose": keypoints})
+    assert "keypoints of frame 0: 3 joints" in line and "14 mm from the joints" in line and "-20°" in line

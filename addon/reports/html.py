@@ -127,10 +127,15 @@ def _overview_section(sheet):
 
 
 def _first_pose(track):
-    """How the first pose was found: estimated from the visual hull (where, how tall, facing), or given."""
+    """How the first pose was found: from the visual hull (where, how tall, facing), fitted to the
+    keypoints (how many joints, where, facing, how close), or given."""
     first = track.get("first_pose")
     if first is None:
         return "given"
+    if "joints_triangulated" in first:
+        return (f"fitted to the keypoints of frame 0: {len(first['joints_triangulated'])} joints triangulated, at "
+                f"({first['centre_m'][0]:.2f}, {first['centre_m'][1]:.2f}) m, facing {first['heading_deg']:.0f}°, "
+                f"{first['keypoint_error_mm']:.0f} mm from the joints")
     return (f"estimated from the visual hull of frame 0: person {first['component']} of {first['people_found']} at "
             f"({first['centre_m'][0]:.2f}, {first['centre_m'][1]:.2f}) m, {first['height_m']:.2f} m tall, facing "
             f"{first['heading_deg']:.0f}°")
