@@ -19,14 +19,8 @@ for arg in "$@"; do
   esac
 done
 
-python=""
-for candidate in "${PYTHON:-}" python3.11 python3; do
-  [ -n "$candidate" ] || continue
-  if command -v "$candidate" >/dev/null 2>&1 && \
-     "$candidate" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))' 2>/dev/null; then
-    python=$candidate; break
-  fi
-done
+. scripts/lib/python311.sh
+python=$(python311)
 if [ -z "$python" ]; then
   echo "setup: Python 3.11 is required (Blender 5.0's bpy wheel is built for it)." >&2
   echo "       On Debian 12: apt-get install python3 python3-venv" >&2

@@ -22,14 +22,8 @@ for arg in "$@"; do
   esac
 done
 
-python=""
-for candidate in "${PYTHON:-}" python3.11 python3; do
-  [ -n "$candidate" ] || continue
-  if command -v "$candidate" >/dev/null 2>&1 && \
-     "$candidate" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))' 2>/dev/null; then
-    python=$candidate; break
-  fi
-done
+. scripts/lib/python311.sh
+python=$(python311)
 [ -n "$python" ] || { echo "setup_keypoints: Python 3.11 is required (the bpy and mediapipe wheels)" >&2; exit 1; }
 # opencv-contrib-python is the GUI build of cv2: beside scripts/setup.sh's X11/GL libraries it needs GLib
 for lib in libGL.so.1 libgthread-2.0.so.0; do
