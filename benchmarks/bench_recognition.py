@@ -197,7 +197,7 @@ from addon.recognition.evaluation import (
     plot_curve,
 )
 from addon.recognition.features import FeatureSpec, pose_features
-from addon.recognition.forest import ORIENTED, PhaseSpaceForest
+from addon.recognition.forest import MODES, ORIENTED, PhaseSpaceForest
 from addon.recognition.pipeline import informative_channels
 from addon.recognition.trajectory import TrajectoryMatchingClassifier
 
@@ -247,17 +247,20 @@ SETS = {"mocap6": mocap6_set, "synthetic": synthetic_set, "silhouettes": silhoue
 # The thesis' Weizmann forest (§4.6.2): 10 trees of depth 8, 5-frame patches, m = 4, scalar and embedded tests.
 THESIS_WEIZMANN = {"n_trees": 10, "max_depth": 8, "patch_length": 5, "m": 4, "modes": ("scalar", "embedded")}
 _T = THESIS_WEIZMANN
-# chosen on the development subjects (ABLATION): L = 15, the area tests and the mean vote
-SILHOUETTE_FOREST = {**_T, "patch_length": 15, "modes": ORIENTED, "vote": "mean"}
-ABLATION = {
+_A = {**_T, "patch_length": 25, "vote": "mean", "modes": ORIENTED}  # L = 25 (23 on the 35-frame takes)
+_B = {**_A, "patch_length": 15}
+SILHOUETTE_FOREST = _A  # chosen on the development subjects (ABLATION): the largest class average
+ABLATION = {  # each row one change from the thesis' settings, from the row before, or from A or B
     "thesis §4.6.2 (10 trees, D = 8, L = 5, m = 4)": _T,
     "L = 15": {**_T, "patch_length": 15},
     "L = 25": {**_T, "patch_length": 25},
-    "L = 15, per-sequence scaling": {**_T, "patch_length": 15, "sequence_scaling": True},
-    "L = 15, mean vote": {**_T, "patch_length": 15, "vote": "mean"},
-    "L = 15, origin tests": {**_T, "patch_length": 15, "origin": True},
-    "L = 15, area tests": {**_T, "patch_length": 15, "modes": ORIENTED},
-    "L = 15, area tests, mean vote": {**_T, "patch_length": 15, "modes": ORIENTED, "vote": "mean"},
+    "L = 25, mean vote": {**_T, "patch_length": 25, "vote": "mean"},
+    "L = 25, mean vote, area tests (A)": _A,
+    "A with L = 15 (B)": _B,
+    "B with per-sequence scaling": {**_B, "sequence_scaling": True},
+    "B with 20 trees": {**_B, "n_trees": 20},
+    "B with scalar and area tests only": {**_B, "modes": ("scalar", "area")},
+    "B with majority vote": {**_B, "vote": "majority"},
 }
 # Forest settings per set (the module docstring says how each was chosen).
 FOREST = {"mocap6": {"patch_length": 9, "max_delay": 2}, "synthetic": {"patch_length": 15, "m": 3, "n_tests": 500},
@@ -278,6 +281,7 @@ def methods(set_name):
     }
     if set_name == "silhouettes":
         chosen["forest thesis §4.6.2"] = PhaseSpaceForest(random_state=0, **THESIS_WEIZMANN)
+        chosen["forest without area tests"] = PhaseSpaceForest(random_state=0, **{**forest, "modes": MODES})
     return {
         **chosen,
         "trajectory svm": TrajectoryMatchingClassifier("svm", delta=delta),
@@ -301,30 +305,38 @@ def reversed_pair_accuracy(result):
     return out
 
 
-def ablation(out):
+def ablation(out, seeds=1, rows=None):
     """The forest's settings on the development set (seed 1: nine other subjects, three folds of
-    three subjects), each row one change from the thesis' settings or from the row it names."""
+    three subjects) over forest random_state 0 … seeds − 1: class average (mean ± sd) and the
+    reversed pairs' accuracy (mean over seeds); ``rows``: a subset of ABLATION's names."""
     sequences, labels, groups = rendered_silhouettes(seed=1)
     folds = groups % 3
-    rows = {}
-    print(f"== ablation on the development silhouettes: {len(sequences)} sequences, 3 subject folds", flush=True)
+    table = {}
+    print(f"== ablation on the development silhouettes: {len(sequences)} sequences, 3 subject folds, "
+          f"forest seeds 0–{seeds - 1}", flush=True)
     for name, settings in ABLATION.items():
-        r = evaluate(PhaseSpaceForest(random_state=0, **settings), sequences, labels, leave_one_group_out(folds))
-        rows[name] = {"class_average": r["class_average"], "reversed": reversed_pair_accuracy(r),
-                      "cpu_ms_per_frame": r["cpu_ms_per_frame"]}
-        pairs = "  ".join(f"{v:.2f}" for v in rows[name]["reversed"].values())
-        print(f"{name:44s} class-avg {r['class_average']:.3f}  reversed pairs {pairs}  "
-              f"test {r['cpu_ms_per_frame']:.3f} cpu ms/frame", flush=True)
-    return rows
+        if rows and name not in rows:
+            continue
+        runs = [evaluate(PhaseSpaceForest(random_state=seed, **settings), sequences, labels,
+                         leave_one_group_out(folds)) for seed in range(seeds)]
+        scores = [r["class_average"] for r in runs]
+        pairs = [reversed_pair_accuracy(r) for r in runs]
+        table[name] = {"class_average_per_seed": scores, "reversed_per_seed": pairs,
+                       "cpu_ms_per_frame": float(np.mean([r["cpu_ms_per_frame"] for r in runs]))}
+        spread = f" ± {np.std(scores, ddof=1):.3f}" if seeds > 1 else ""
+        mean_pairs = "  ".join(f"{np.mean([p[k] for p in pairs]):.2f}" for k in pairs[0])
+        print(f"{name:44s} class-avg {np.mean(scores):.3f}{spread} {[round(a, 3) for a in scores]}  "
+              f"reversed pairs {mean_pairs}  test {table[name]['cpu_ms_per_frame']:.3f} cpu ms/frame", flush=True)
+    return table
 
 
-def run(set_name, chosen, out, curves, seeds=1):
+def run(set_name, chosen, out, curves, seeds=1, seeded=None, exact=False):
     sequences, labels, groups, names = SETS[set_name]()
     print(f"== {set_name}: {len(sequences)} sequences, {len(set(labels))} classes, {len(names)} channels, "
           f"{sum(map(len, sequences))} frames", flush=True)
     results = {}
     for name, model in methods(set_name).items():
-        if chosen and name.split()[0] not in chosen and name not in chosen:
+        if chosen and name not in chosen and (exact or name.split()[0] not in chosen):
             continue
         r = evaluate(model, sequences, labels, leave_one_group_out(groups))
         results[name] = {k: r[k] for k in ("overall", "class_average", "train_seconds", "train_cpu_seconds",
@@ -338,7 +350,7 @@ def run(set_name, chosen, out, curves, seeds=1):
               f"test {r['ms_per_frame']:.3f} ms/frame (cpu {r['cpu_ms_per_frame']:.3f})", flush=True)
         if name == "forest":
             plot_confusion(out / f"{set_name}_forest_confusion.png", r["confusion"], r["classes"])
-        if name.startswith("forest") and seeds > 1:
+        if name.startswith("forest") and seeds > 1 and (not seeded or name in seeded):
             reseeded = (PhaseSpaceForest(**{**model.get_params(), "random_state": seed}) for seed in range(1, seeds))
             runs = [r] + [evaluate(forest, sequences, labels, leave_one_group_out(groups)) for forest in reseeded]
             for key in ("overall", "class_average"):
@@ -373,26 +385,29 @@ def run(set_name, chosen, out, curves, seeds=1):
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sets", nargs="+", default=list(SETS), choices=list(SETS))
+    parser.add_argument("--sets", nargs="*", default=list(SETS), choices=list(SETS))
     parser.add_argument("--methods", nargs="*", help="subset: forest, trajectory, bodv, dtw-1nn, or full names")
+    parser.add_argument("--exact", action="store_true", help="--methods are full names only (no families)")
     parser.add_argument("--curves", action="store_true", help="also forest accuracy vs m = 1 … 5 (slow)")
     parser.add_argument("--seeds", type=int, default=1,
                         help="also the forests' accuracies over random_state 0 … N − 1 (mean ± sd)")
+    parser.add_argument("--seeded", nargs="*", help="with --seeds: only these forests (full names; default all)")
     parser.add_argument("--ablation", action="store_true",
                         help="also the forest's ablation table on the development silhouettes (seed 1)")
+    parser.add_argument("--rows", nargs="*", help="with --ablation: only these rows (ABLATION's names)")
     parser.add_argument("--out", type=Path, default=Path("bench_out/recognition"))
     args = parser.parse_args()
     warnings.filterwarnings("ignore", message="classes with a single training example")
     args.out.mkdir(parents=True, exist_ok=True)
     report = {}
     if args.ablation:
-        report["ablation"] = ablation(args.out)
+        report["ablation"] = ablation(args.out, args.seeds, args.rows)
     for set_name in args.sets:
         if set_name == "mocap6" and not MOCAP6.exists():
             print(f"skipping mocap6: {MOCAP6} is absent")
             continue
         start = time.perf_counter()
-        report[set_name] = run(set_name, args.methods, args.out, args.curves, args.seeds)
+        report[set_name] = run(set_name, args.methods, args.out, args.curves, args.seeds, args.seeded, args.exact)
         report[set_name]["seconds"] = time.perf_counter() - start
     (args.out / "results.json").write_text(json.dumps(report, indent=2))
     print(f"wrote {args.out / 'results.json'}")

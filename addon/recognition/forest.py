@@ -259,7 +259,10 @@ class PhaseSpaceForest(SequenceClassifier):
             t1, t2, idx1, idx2, mask, modes = self._random_tests(layout, rng, self.n_tests)
             values = self._test_values(patches[members], t1, t2, idx1, idx2, mask, modes)  # n×K
             low, high = values.min(0), values.max(0)
-            thresholds = low[:, None] + (high - low)[:, None] * np.sort(rng.random((self.n_tests, H)), axis=1)
+            # thresholds in the values' float32, so that the histogram below and the split compare alike
+            # (a float64 threshold is rounded when compared with one float32 value: an empty child)
+            thresholds = (low[:, None] + (high - low)[:, None] * np.sort(rng.random((self.n_tests, H)), axis=1)
+                          ).astype(values.dtype)
             bins = np.sum(values[:, :, None] >= thresholds[None], axis=2)  # n×K in 0..H
             K = self.n_tests
             flat = (np.arange(K)[None, :] * (H + 1) + bins) * C + labels[members][:, None]
