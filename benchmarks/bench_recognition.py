@@ -99,32 +99,23 @@ distances within a point configuration do not change under a reflection, which i
 reverses a loop's orientation; only tests across two variables can see it, and neither the
 centred mode nor drawing both variables from one joint made the forests find such tests.
 
-The silhouette set (issue 21).  Development set, three subject folds, class-average accuracy
-(reversed pairs: arm circles, circle cw/ccw; chance 0.5).  The first three rows were measured
-on a first rendering of the development set with the camera on the subject's left (the drawn
-circle hidden behind the body), the last on the rendering kept (camera on the right):
-
-    thesis §4.6.2 (10 trees, D = 8, L = 5, m = 4)   0.727   reversed 0.67 0.31
-    L = 15                                          0.796            0.72 0.44
-    L = 25                                          0.806            0.69 0.44
-    L = 15, area tests, mean vote (camera right)    0.801            0.97 0.44
-
-Why the thesis' forest loses: 5-frame patches are 0.2 s of 1–2 s actions, so per-frame votes
-are weak (L = 15: +0.07); eq. 4.15's distances cannot tell a loop from its reverse, and the
-errors concentrate on the reversed pairs for every method (DTW-1NN 0.56 / 0.28); the area
-tests fix the arm circles (0.97), not the single drawn circle (0.44), whose loop is seen only
-in a part of the quadrant features (a whole-take signed area of the best channel pair separates
-86 % of the development takes).  Per-sequence scaling, origin tests, more trees and 500 tests
-were not measured on the kept rendering: the shared machine ran at a load of 20–29 and one
-leave-one-subject-out forest run took 15–45 minutes.
+The silhouette set (issue 21).  The development set's ablation over forest seeds 0–4
+(``--ablation --sets --seeds 5``) and the diagnosis of the reversed pairs are in
+docs/recognition.md.  In short, the hand's height is nearly absent from the 11 silhouette
+measures, so the drawn circle is seen almost as a line.  The area tests were drawn but lost at
+the nodes to distance tests that fit the training subjects' posture offsets.  A 15-frame patch
+sees less than half of the circle.  Chosen there: L = 25 (23 on the 35-frame takes), area tests,
+mean vote (``SILHOUETTE_FOREST``), 0.817 ± 0.028 against 0.716 ± 0.023 with the thesis'
+settings.
 
 Benchmark set (seed 0), leave-one-subject-out, class-average accuracy, reversed pairs (arm
-circles, circle cw/ccw; chance 0.5), test CPU ms per input frame (measured with the same
-protocol as ``--sets silhouettes``, one process per run; forest seeds 0–4):
+circles, circle cw/ccw; chance 0.5), test CPU ms per input frame:
 
-    forest (L = 15, m = 4, area tests, mean vote)   0.833 0.870 0.866 0.852 0.866 = 0.857 ± 0.015
-                                                    reversed 0.86–0.94 / 0.25–0.53   0.018 ms
-    the same forest without area tests (seed 0)     0.806   reversed 0.69 0.36
+    forest (L = 25, m = 4, area tests, mean vote)   0.889 0.917 0.894 0.921 0.870 = 0.898 ± 0.021
+      (seeds 0–4)                                   reversed 0.92–1.00 / 0.67–0.83   0.014 ms
+    the same forest without area tests (seed 0)     0.806   reversed 0.69 0.39       0.011 ms
+    earlier runs (before the L = 25 choice and the float32 split fix):
+    forest L = 15, area tests, mean vote (0–4)      0.857 ± 0.015   reversed 0.86–0.94 / 0.25–0.53
     the same forest with m = 1 (seed 0)             0.806   reversed 0.89 0.36
     forest, thesis §4.6.2 settings                  0.681   reversed 0.39 0.28   0.022 ms
     bodv k-means                                    0.745            0.50 0.44   0.051 ms
@@ -133,11 +124,12 @@ protocol as ``--sets silhouettes``, one process per run; forest seeds 0–4):
     trajectory svm (δ = 5)                          0.653            0.47 0.36   1.6 ms
     trajectory weighted (δ = 5)                     0.556            0.53 0.67   1.3 ms
 
-The forest is above every other method (and its m = 1 variant, 0.806 vs 0.833 at seed 0), but
-below 0.97: of its 28–36 errors per seed,
-15–23 are circle cw ↔ ccw, which it gets at chance or below; on the other 10 classes its class
-average is 0.933–0.967.  The arm circles, at chance for every other method, are told apart in
-0.86–0.94 of the takes by the area tests.
+The forest is above every other method, but below 0.97.  At seed 0 it makes 24 errors: 7 are
+circle cw ↔ ccw (0.78 of those takes right), 3 are arm circles, and on the other ten classes the
+class average is 0.911 (walk 14 of 18).
+
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_recognition.py --sets silhouettes \
+        --methods forest "forest without area tests" --exact --seeds 5 --seeded forest
 
 Results (2-core shared machine, OMP_NUM_THREADS=1; overall accuracy (class average), training
 seconds per fold, test milliseconds per input frame, wall clock):
@@ -250,17 +242,17 @@ _T = THESIS_WEIZMANN
 _A = {**_T, "patch_length": 25, "vote": "mean", "modes": ORIENTED}  # L = 25 (23 on the 35-frame takes)
 _B = {**_A, "patch_length": 15}
 SILHOUETTE_FOREST = _A  # chosen on the development subjects (ABLATION): the largest class average
-ABLATION = {  # each row one change from the thesis' settings, from the row before, or from A or B
+ABLATION = {  # each row one change from the thesis' settings, from the row before, or from A
     "thesis §4.6.2 (10 trees, D = 8, L = 5, m = 4)": _T,
     "L = 15": {**_T, "patch_length": 15},
     "L = 25": {**_T, "patch_length": 25},
     "L = 25, mean vote": {**_T, "patch_length": 25, "vote": "mean"},
     "L = 25, mean vote, area tests (A)": _A,
     "A with L = 15 (B)": _B,
-    "B with per-sequence scaling": {**_B, "sequence_scaling": True},
-    "B with 20 trees": {**_B, "n_trees": 20},
-    "B with scalar and area tests only": {**_B, "modes": ("scalar", "area")},
-    "B with majority vote": {**_B, "vote": "majority"},
+    "A with per-sequence scaling": {**_A, "sequence_scaling": True},
+    "A with 20 trees": {**_A, "n_trees": 20},
+    "A with majority vote": {**_A, "vote": "majority"},
+    "A with scalar and area tests only": {**_A, "modes": ("scalar", "area")},
 }
 # Forest settings per set (the module docstring says how each was chosen).
 FOREST = {"mocap6": {"patch_length": 9, "max_delay": 2}, "synthetic": {"patch_length": 15, "m": 3, "n_tests": 500},
