@@ -104,7 +104,7 @@ The silhouette set (issue 21).  The development set's ablation over forest seeds
 docs/recognition.md.  In short, the hand's height is nearly absent from the 11 silhouette
 measures, so the drawn circle is seen almost as a line.  The area tests were drawn but lost at
 the nodes to distance tests that fit the training subjects' posture offsets.  A 15-frame patch
-sees less than half of the circle.  Chosen there: L = 25 (23 on the 35-frame takes), area tests,
+sees less than half of the circle.  Chosen there: L = 25 (23 where τ = 4 meets 35-frame takes), area tests,
 mean vote (``SILHOUETTE_FOREST``), 0.817 ± 0.028 against 0.716 ± 0.023 with the thesis'
 settings.
 
@@ -239,7 +239,7 @@ SETS = {"mocap6": mocap6_set, "synthetic": synthetic_set, "silhouettes": silhoue
 # The thesis' Weizmann forest (§4.6.2): 10 trees of depth 8, 5-frame patches, m = 4, scalar and embedded tests.
 THESIS_WEIZMANN = {"n_trees": 10, "max_depth": 8, "patch_length": 5, "m": 4, "modes": ("scalar", "embedded")}
 _T = THESIS_WEIZMANN
-_A = {**_T, "patch_length": 25, "vote": "mean", "modes": ORIENTED}  # L = 25 (23 on the 35-frame takes)
+_A = {**_T, "patch_length": 25, "vote": "mean", "modes": ORIENTED}  # L = 25 (23 where τ = 4 meets 35-frame takes)
 _B = {**_A, "patch_length": 15}
 SILHOUETTE_FOREST = _A  # chosen on the development subjects (ABLATION): the largest class average
 ABLATION = {  # each row one change from the thesis' settings, from the row before, or from A
