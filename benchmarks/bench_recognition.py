@@ -241,7 +241,7 @@ THESIS_WEIZMANN = {"n_trees": 10, "max_depth": 8, "patch_length": 5, "m": 4, "mo
 _T = THESIS_WEIZMANN
 _A = {**_T, "patch_length": 25, "vote": "mean", "modes": ORIENTED}  # L = 25 (23 where τ = 4 meets 35-frame takes)
 _B = {**_A, "patch_length": 15}
-SILHOUETTE_FOREST = _A  # chosen on the development subjects (ABLATION): the largest class average
+SILHOUETTE_FOREST = _A  # chosen on the development subjects (ABLATION, docs/recognition.md)
 ABLATION = {  # each row one change from the thesis' settings, from the row before, or from A
     "thesis §4.6.2 (10 trees, D = 8, L = 5, m = 4)": _T,
     "L = 15": {**_T, "patch_length": 15},
