@@ -37,7 +37,8 @@ def test_each_bad_file_gives_its_message(case):
                 read(path, case.get("format"))
             message = str(error.value)
             assert re.search(case["message"], message), message
-            assert message.startswith(str(path.parent)) and "\n" not in message and len(message) < 300
+            assert message.startswith(str(path.parent)) and "\n" not in message
+            assert len(message) - len(str(path)) < 300  # one line, whatever the checkout's path
         else:
             read(path, case.get("format"))
     if "warning" in case:
