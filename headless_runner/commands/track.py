@@ -314,11 +314,12 @@ def run(args, parser):
     if args.footage:  # checked against the calibration, then decoded frame by frame: only --frames of them
         if not args.calibration and scene is None:
             parser.error("--footage needs --calibration (or a .blend with the cameras)")
+        stage = "person masks" if resolved_method(args.subtraction) == "person" else "background subtraction"
         silhouettes, rig, flags = footage_views(
             args.footage, read_rig(args.calibration, units=args.calibration_units) if args.calibration
             else rig_from_blender(scene),
             args.backgrounds, args.subtraction, args.frames, args.size_policy, args.width,
-            progress=lambda camera, done, total: progress(f"{camera}: silhouettes {done}/{total} frames"),
+            progress=lambda camera, done, total: progress(f"{camera}: {stage} {done}/{total} frames"),
             keypoints_path=args.out / "keypoints.npz")
         for camera, why in flags.items():
             progress(f"{camera} left out of tracking: {why} (see its silhouettes: the silhouettes command)")
