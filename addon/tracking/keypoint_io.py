@@ -54,10 +54,9 @@ def save_keypoints(path, pixels, confidences, cameras, image_sizes, joints=JOINT
     cameras, joints = np.array([str(c) for c in cameras]), np.array([str(j) for j in joints])
     image_sizes = np.asarray(image_sizes, np.int64)
     _check_shapes(pixels, confidences, cameras, joints, image_sizes, path)
-    with atomic_path(Path(path)) as tmp:
-        with open(tmp, "wb") as handle:
-            np.savez_compressed(handle, pixels=pixels, confidences=confidences, cameras=cameras, joints=joints,
-                                image_sizes=image_sizes, detector=np.array(str(detector)))
+    with atomic_path(Path(path)) as tmp, open(tmp, "wb") as handle:
+        np.savez_compressed(handle, pixels=pixels, confidences=confidences, cameras=cameras, joints=joints,
+                            image_sizes=image_sizes, detector=np.array(str(detector)))
     return Path(path)
 
 

@@ -28,7 +28,14 @@ import cv2
 import numpy as np
 
 from ..body.errors import InputError
-from .keypoints import JOINT_INDEX, JOINTS, MIRROR, fix_swaps, joints_from_landmarks, triangulate
+from .keypoints import (
+    JOINT_INDEX,
+    JOINTS,
+    MIRROR,
+    fix_swaps,
+    joints_from_landmarks,
+    triangulate,
+)
 from .observations import clean, stack_views
 
 MASK_THRESHOLD = 0.5  # MediaPipe's segmentation is a probability; above this is the person
@@ -124,9 +131,9 @@ def body_band(pixels, confidences, points, camera):
     if depth <= 0:
         return None
     per_metre = float(camera.K[0, 0]) / depth
-    band, head = max(int(round(BAND_M * per_metre)), 1), max(int(round(HEAD_M * per_metre)), 1)
+    band, head = max(int(np.rint(BAND_M * per_metre)), 1), max(int(np.rint(HEAD_M * per_metre)), 1)
     out = np.zeros((camera.height, camera.width), np.uint8)
-    at = {name: tuple(int(round(v)) for v in pixels[j]) for name, j in JOINT_INDEX.items()}
+    at = {name: tuple(int(v) for v in np.rint(pixels[j])) for name, j in JOINT_INDEX.items()}
     for a, b in BONES:
         cv2.line(out, at[a], at[b], 1, 2 * band)
     torso = np.array([at["lshoulder"], at["rshoulder"], at["rhip"], at["lhip"]], np.int32)
@@ -296,13 +303,13 @@ def person_silhouettes(footage, rig, start=0, count=None, cleanup=True, detector
     learned masks (:class:`TargetPerson`) of the footage (camera name → :class:`Footage`).
 
     Returns ``(silhouettes, foreground ratios T×C, keypoints)``; ``keypoints`` holds ``pixels``
-    (T×C×J×2) and ``confidences`` (T×C×J) at the footage's size, ``image_sizes``, ``agreed`` (T×C)
-    and ``held`` (T×C: the view's mask was the last frame's) for a keypoint file and the summary."""
+    (T×C×J×2) and ``confidences`` (T×C×J) at the footage's size, ``image_sizes``, and ``agreed``
+    (T×C; where false the view kept its last mask) for a keypoint file and the summary."""
     full = type(rig)([camera.scaled(*footage[camera.name].size) for camera in rig])
     target = TargetPerson(full, detector)
     total = count if count is not None else min(footage[c.name].frame_count for c in rig) - start
     streams = [footage[camera.name].frames(start, total) for camera in rig]
-    silhouettes, pixels, confidences, agreed, held = [[] for _ in rig], [], [], [], []
+    silhouettes, pixels, confidences, agreed = [[] for _ in rig], [], [], []
     for index in range(total):
         images = [next(stream) for stream in streams]
         result = target.frame(images)
@@ -318,7 +325,6 @@ def person_silhouettes(footage, rig, start=0, count=None, cleanup=True, detector
         pixels.append(result.pixels)
         confidences.append(result.confidences)
         agreed.append(result.agreed)
-        held.append(~result.agreed)
         if should_stop is not None and should_stop():
             raise InterruptedError(f"stopped while finding the person at frame {start + index}")
         if progress is not None and (index + 1 == total or (index + 1) % 10 == 0):
@@ -327,5 +333,5 @@ def person_silhouettes(footage, rig, start=0, count=None, cleanup=True, detector
     silhouettes = stack_views([np.stack(view) for view in silhouettes], rig.names)
     keypoints = {"pixels": np.stack(pixels), "confidences": np.stack(confidences),
                  "image_sizes": np.array([footage[c.name].size for c in rig]), "cameras": list(rig.names),
-                 "agreed": np.stack(agreed), "held": np.stack(held), "detector": DETECTOR}
+                 "agreed": np.stack(agreed), "detector": DETECTOR}
     return silhouettes, ratios, keypoints

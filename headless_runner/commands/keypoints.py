@@ -79,7 +79,12 @@ def run(args, parser):
     from addon.body.calibration_io import read_calibration
     from addon.tracking.footage import check_footage
     from addon.tracking.keypoint_io import save_keypoints
-    from addon.tracking.keypoints import JOINTS, MediaPipeKeypoints, fix_swaps, triangulate
+    from addon.tracking.keypoints import (
+        JOINTS,
+        MediaPipeKeypoints,
+        fix_swaps,
+        triangulate,
+    )
     from addon.tracking.person_views import TargetPerson
 
     if args.start < 0 or (args.frames is not None and args.frames < 1):
