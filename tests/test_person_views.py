@@ -111,7 +111,8 @@ def test_search_boxes_hold_the_projected_joints_with_a_margin():
 def test_person_masks_without_the_extra_name_the_install_line(tmp_path, monkeypatch):
     import sys
 
-    monkeypatch.setitem(sys.modules, "mediapipe", None)
+    for module in ("mediapipe", "mediapipe.python", "mediapipe.python.solutions", "mediapipe.python.solutions.pose"):
+        monkeypatch.setitem(sys.modules, module, None)  # as if the extra were not installed
     from addon.tracking.person_views import MediaPipePerson
 
     with pytest.raises(InputError, match="articula\\[keypoints\\]"):
