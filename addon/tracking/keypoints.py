@@ -44,22 +44,29 @@ SWAP_RATIO = 0.5  # a limb's labels swap in a view when the swapped labels repro
 INSTALL = 'pip install "articula[keypoints]"  (mediapipe==0.10.14)'
 
 
-def skeleton_keypoints(skeleton, joint_positions):
-    """The :data:`JOINTS` (…×K×3) of a skeleton's posed joints (…×J×3): the head and hand centres are
-    the effector points of :data:`addon.tracking.ik.EFFECTOR_POINTS`, the others the joints themselves."""
-    joint_positions = np.asarray(joint_positions, float)
+def keypoint_map(skeleton):
+    """Where each :data:`JOINTS` entry lies on a skeleton: ``(a, b, f)`` (K each), keypoint k at
+    ``joint a_k · (1 − f_k) + joint b_k · f_k`` — the head and hand centres the effector points of
+    :data:`addon.tracking.ik.EFFECTOR_POINTS`, the others the joints themselves (a = b, f = 0)."""
     index = skeleton.joint_index
     a = np.array([index[EFFECTOR_POINTS[n][0]] if n in EFFECTOR_POINTS else index[n] for n in JOINTS])
     b = np.array([index[EFFECTOR_POINTS[n][1]] if n in EFFECTOR_POINTS else index[n] for n in JOINTS])
     f = np.array([EFFECTOR_POINTS[n][2] if n in EFFECTOR_POINTS else 0.0 for n in JOINTS])[:, None]
+    return a, b, f
+
+
+def skeleton_keypoints(skeleton, joint_positions, mapping=None):
+    """The :data:`JOINTS` (…×K×3) of a skeleton's posed joints (…×J×3); ``mapping``: the skeleton's
+    :func:`keypoint_map`, when the caller keeps it."""
+    joint_positions = np.asarray(joint_positions, float)
+    a, b, f = keypoint_map(skeleton) if mapping is None else mapping
     return joint_positions[..., a, :] * (1 - f) + joint_positions[..., b, :] * f
 
 
 def keypoint_anchors(skeleton):
     """Per :data:`JOINTS` entry, the skeleton joint whose subtree moves it (K,): the child of an
     effector point's segment, else the joint itself (a layer's keypoints are those of its subtree)."""
-    index = skeleton.joint_index
-    return np.array([index[EFFECTOR_POINTS[n][1]] if n in EFFECTOR_POINTS else index[n] for n in JOINTS])
+    return keypoint_map(skeleton)[1]
 
 
 def _checked(pixels, confidences, rig, source):

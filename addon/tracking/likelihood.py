@@ -328,7 +328,7 @@ class KeypointCost:
 
     def __init__(self, pixels, confidences, skeleton, rig, scale=KEYPOINT_SCALE, min_confidence=KEYPOINT_MIN_CONFIDENCE,
                  swap_penalty=KEYPOINT_SWAP_PENALTY):
-        from .keypoints import JOINT_INDEX, JOINTS, LIMBS, MIRROR, keypoint_anchors
+        from .keypoints import JOINT_INDEX, JOINTS, LIMBS, MIRROR, keypoint_map
 
         pixels, confidences = np.asarray(pixels, float), np.asarray(confidences, float)
         if pixels.shape != (len(rig), len(JOINTS), 2) or confidences.shape != pixels.shape[:2]:
@@ -340,7 +340,8 @@ class KeypointCost:
         self.weights = np.where(usable, confidences, 0.0)
         self.skeleton, self.rig = skeleton, rig
         self.sigma = scale * np.array([np.hypot(c.width, c.height) for c in rig])
-        self.anchors = keypoint_anchors(skeleton)
+        self.mapping = keypoint_map(skeleton)  # kept: the cost runs per particle batch
+        self.anchors = self.mapping[1]
         self.mirror, self.swap_penalty = MIRROR, float(swap_penalty)
         self.groups = [np.array([JOINT_INDEX[side + s] for s in segments for side in "lr"])
                        for segments in LIMBS.values()]
@@ -352,7 +353,7 @@ class KeypointCost:
         the keypoints their subtree moves."""
         from .keypoints import skeleton_keypoints
 
-        points = skeleton_keypoints(self.skeleton, joint_positions)  # P×K×3
+        points = skeleton_keypoints(self.skeleton, joint_positions, self.mapping)  # P×K×3
         inside = np.ones(len(self.anchors)) if joints is None else np.isin(self.anchors, joints).astype(float)
         weights = self.weights * inside[None]  # (model joint k, its own label)
         swapped = self.weights[:, self.mirror] * inside[None]  # (model joint k, the opposite side's label)

@@ -32,6 +32,7 @@ from .keypoints import (
     JOINT_INDEX,
     JOINTS,
     MIRROR,
+    _pose_class,
     fix_swaps,
     joints_from_landmarks,
     triangulate,
@@ -49,12 +50,6 @@ BONES = (("lshoulder", "lelbow"), ("lelbow", "lwrist"), ("lwrist", "lhand"), ("r
          ("relbow", "rwrist"), ("rwrist", "rhand"), ("lhip", "lknee"), ("lknee", "lankle"), ("rhip", "rknee"),
          ("rknee", "rankle"), ("head", "lshoulder"), ("head", "rshoulder"))
 DETECTOR = "mediapipe-pose 0.10.14 complexity 1 segmentation"
-
-
-def _pose_class():
-    from .keypoints import _pose_class as pose_class
-
-    return pose_class()
 
 
 class MediaPipePerson:

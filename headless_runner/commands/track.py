@@ -298,7 +298,8 @@ def run(args, parser):
     start = time.perf_counter()
     if args.keypoint_weight is not None and (args.keypoint_weight < 0 or not np.isfinite(args.keypoint_weight)):
         parser.error(f"--keypoint-weight must be a number ≥ 0, got {args.keypoint_weight}")
-    if args.keypoint_weight and not args.keypoints and not (args.footage and resolved_method(args.subtraction) == "person"):
+    person_masks = bool(args.footage) and resolved_method(args.subtraction) == "person"  # they give keypoints too
+    if args.keypoint_weight and not args.keypoints and not person_masks:
         parser.error("--keypoint-weight needs --keypoints FILE.npz (or --footage with --subtraction person)")
     scene = commands.open_blend(args.blend) if args.blend else commands.current_scene(fresh_unless_open=True)
     armature = commands.find_armature(args.armature, scene) if args.armature else None
@@ -314,7 +315,7 @@ def run(args, parser):
     if args.footage:  # checked against the calibration, then decoded frame by frame: only --frames of them
         if not args.calibration and scene is None:
             parser.error("--footage needs --calibration (or a .blend with the cameras)")
-        stage = "person masks" if resolved_method(args.subtraction) == "person" else "background subtraction"
+        stage = "person masks" if person_masks else "background subtraction"
         silhouettes, rig, flags = footage_views(
             args.footage, read_rig(args.calibration, units=args.calibration_units) if args.calibration
             else rig_from_blender(scene),
@@ -323,7 +324,7 @@ def run(args, parser):
             keypoints_path=args.out / "keypoints.npz")
         for camera, why in flags.items():
             progress(f"{camera} left out of tracking: {why} (see its silhouettes: the silhouettes command)")
-        if resolved_method(args.subtraction) == "person" and args.keypoints is None:
+        if person_masks and args.keypoints is None:
             args.keypoints = args.out / "keypoints.npz"  # the target person's joints, found with the masks
     else:
         if args.synth or args.calibration:
