@@ -191,3 +191,25 @@ def test_auto_is_person_masks_only_where_the_extra_is_installed(monkeypatch):
     assert resolved_method("auto") == "gaussian" and resolved_method("mog2") == "mog2"
     monkeypatch.setattr(importlib.util, "find_spec", lambda name: object())
     assert resolved_method("auto") == "person"
+
+
+def test_the_other_views_cut_off_a_person_behind_the_target():
+    from addon.tracking.person_views import consistent_masks
+
+    rig = _rig()
+    target, behind = FIGURE, FIGURE + (0.45, 0.8, 0)  # behind the target and to its left, as cam_0 (at −y) sees it
+    scene = DrawnPeople(rig, np.stack([target, behind]))
+    images = [image[..., 0] for image in scene.images()]
+    drawn = [DrawnPeople(rig, target[None]).images()[c][..., 0] > 0 for c in range(len(rig))]
+    masks = [d.astype(np.float32) for d in drawn]
+    masks[0] = (images[0] > 0).astype(np.float32)  # view 0's pose model took the person behind as well
+    other_only = (images[0] == 80) & ~drawn[0]
+    assert other_only.sum() > 100
+    kept = consistent_masks(masks, rig, target)
+    assert np.sum((kept[0] > 0.5) & drawn[0]) >= 0.95 * drawn[0].sum()  # the target stays whole
+    assert np.sum((kept[0] > 0.5) & other_only) < 0.3 * other_only.sum()  # most of the one behind goes (measured 15 %)
+    for c in range(1, len(rig)):
+        assert np.sum((kept[c] > 0.5) & drawn[c]) >= 0.95 * drawn[c].sum()
+    lost = list(masks)
+    lost[1] = lost[2] = None  # two views without a fresh mask: nothing to check against, masks unchanged
+    assert all(a is b for a, b in zip(consistent_masks(lost, rig, target), lost))

@@ -145,3 +145,16 @@ def test_mesh_backend_tracks_through_the_render_interface(scene):
     finally:
         backend.release()
     assert result.complete and joint_error_mm(skeleton, result, truth[:2], subject) < 80.0
+
+
+def test_no_recorded_joint_is_under_the_floor(scene):
+    skeleton, rig, renderer, silhouettes, truth, subject = scene
+    config = preset("HPF", skeleton, evaluations=300)
+    run = dict(bone_lengths=subject, seed=1)
+    free = track(silhouettes[:3], skeleton, rig, renderer, truth[0], config, **run)
+    floor = free.joint_positions[..., 2].min() + 0.03  # the silhouettes hold the lowest joint 3 cm under it
+    floored = track(silhouettes[:3], skeleton, rig, renderer, truth[0], config, likelihood_options={"floor": floor},
+                    **run)
+    lowest = floored.joint_positions[..., 2].min(axis=-1)
+    assert np.all(lowest >= floor - 1e-9) and np.any(lowest < floor + 0.01)  # on the floor, not lifted above it
+    assert np.allclose(floored.joint_positions, skeleton.joint_positions(floored.poses, subject))

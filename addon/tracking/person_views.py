@@ -37,6 +37,7 @@ from .keypoints import (
     joints_from_landmarks,
     triangulate,
 )
+from .hull import carve, inside_hull
 from .observations import clean, stack_views
 
 MASK_THRESHOLD = 0.5  # MediaPipe's segmentation is a probability; above this is the person
@@ -50,6 +51,9 @@ BONES = (("lshoulder", "lelbow"), ("lelbow", "lwrist"), ("lwrist", "lhand"), ("r
          ("relbow", "rwrist"), ("rwrist", "rhand"), ("lhip", "lknee"), ("lknee", "lankle"), ("rhip", "rknee"),
          ("rknee", "rankle"), ("head", "lshoulder"), ("head", "rshoulder"))
 DETECTOR = "mediapipe-pose 0.10.14 complexity 1 segmentation"
+CARVE_VOXEL = 0.03  # metres: the voxel of the cross-view check
+CARVE_MARGIN = 0.35  # metres: the target's box (its joints' extent) grown by this for the check
+CORE_M = 0.05  # metres: voxels this close to the target's bones (inside its limbs) may be missed by one view (a lost hand)
 
 
 class MediaPipePerson:
@@ -137,6 +141,60 @@ def body_band(pixels, confidences, points, camera):
     for name in ("head", "lankle", "rankle"):
         cv2.circle(out, at[name], head, 1, -1)
     return out > 0
+
+
+def consistent_masks(masks, rig, points, voxel=CARVE_VOXEL):
+    """The views' masks (C×H×W float, None where not fresh) kept only where the other views agree:
+    a pixel stays where its ray meets the target's visual hull, carved
+    (:func:`addon.tracking.hull.carve`) from the fresh masks inside the box of the target's joints
+    ``points`` (J×3). The hull is strict — every fresh view must have foreground at a voxel — except
+    within :data:`CORE_M` of the target's bones, where one view may miss it. The band of
+    :func:`body_band` cuts off a neighbour *beside* the target; this cuts off one *behind* or in front
+    of it, whom the other views see elsewhere. Masks are returned unchanged when fewer than three
+    views are fresh or the joints are unknown."""
+    fresh = [c for c, mask in enumerate(masks) if mask is not None]
+    finite = points[np.isfinite(points).all(axis=1)]
+    if len(fresh) < 3 or len(finite) < MIN_JOINTS:
+        return masks
+    bounds = np.stack([finite.min(axis=0) - CARVE_MARGIN, finite.max(axis=0) + CARVE_MARGIN], axis=1)
+    views = type(rig)([rig[c] for c in fresh])
+    silhouettes = [masks[c] > MASK_THRESHOLD for c in fresh]
+    loose = carve(silhouettes, views, bounds, voxel=voxel, coarse=3 * voxel, tolerance=1,
+                  min_views=len(fresh) - 1).points
+    kept = loose[inside_hull(loose, silhouettes, views, tolerance=0) | (_bone_distance(loose, points) <= CORE_M)]
+    if not len(kept):
+        return masks
+    out = list(masks)
+    for c in fresh:
+        camera = rig[c]
+        pixels, depth = camera.project_with_depth(kept)
+        x, y = np.rint(pixels[:, 0]).astype(int), np.rint(pixels[:, 1]).astype(int)
+        inside = (depth > 0) & (x >= 0) & (y >= 0) & (x < camera.width) & (y < camera.height)
+        if not inside.any():
+            continue
+        reached = np.zeros((camera.height, camera.width), np.uint8)
+        reached[y[inside], x[inside]] = 1
+        footprint = int(np.ceil(float(camera.K[0, 0]) * voxel / max(float(np.median(depth[inside])), 1e-6)))
+        size = 2 * footprint + 1
+        reached = cv2.dilate(reached, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size)))
+        out[c] = np.where(reached > 0, masks[c], 0.0).astype(np.float32)
+    return out
+
+
+def _bone_distance(voxels, points):
+    """Each voxel's (N×3) distance to the nearest of the target's bones (:data:`BONES` and the
+    torso's diagonals between its triangulated joints ``points``; infinite without any)."""
+    pairs = [*BONES, ("lshoulder", "rhip"), ("rshoulder", "lhip"), ("lshoulder", "rshoulder"), ("lhip", "rhip")]
+    a = np.array([points[JOINT_INDEX[p]] for p, _ in pairs])
+    b = np.array([points[JOINT_INDEX[q]] for _, q in pairs])
+    known = np.isfinite(a).all(axis=1) & np.isfinite(b).all(axis=1)
+    if not known.any():
+        return np.full(len(voxels), np.inf)
+    a, b = a[known], b[known]
+    along = b - a
+    u = np.clip(np.einsum("nsk,sk->ns", voxels[:, None] - a, along) / np.maximum((along ** 2).sum(axis=1), 1e-12),
+                0.0, 1.0)
+    return np.linalg.norm(voxels[:, None] - (a + u[..., None] * along), axis=-1).min(axis=1)
 
 
 def _blanked(image, mask):
@@ -283,13 +341,15 @@ class TargetPerson:
             self.previous = points
         else:
             self.previous = None  # lost: the next frame searches the whole images again
-        masks = []
+        fresh = [None] * len(self.rig)
         for c, (k, camera) in enumerate(zip(chosen, self.rig)):
-            if agreed[c]:
+            if agreed[c] and k[2] is not None:
                 band = body_band(k[0], k[1], points, camera)
-                self.masks[c] = k[2] if band is None else np.where(band, k[2], 0.0)
-            masks.append(self.masks[c])
-        return PersonFrame(pixels, confidences, masks, points, agreed, searches)
+                fresh[c] = k[2] if band is None else np.where(band, k[2], 0.0)
+        for c, mask in enumerate(consistent_masks(fresh, self.rig, points)):
+            if mask is not None:
+                self.masks[c] = mask
+        return PersonFrame(pixels, confidences, list(self.masks), points, agreed, searches)
 
 
 def person_silhouettes(footage, rig, start=0, count=None, cleanup=True, detector=None, progress=None,

@@ -332,6 +332,9 @@ class FrameModel(Protocol):
         """Frame t's likelihood, guidance (or None) and the particle set to filter it from: None while
         the mode cannot start yet (an online initialisation still waiting), and the frame is skipped."""
 
+    def constrain(self, t, estimate):
+        """The filtered frame's estimate (D,) with the mode's hard limits applied, as it is recorded."""
+
     def update(self, t, particles, estimate, diagnostics, guidance):
         """The mode's own records of a filtered frame, before the result records the frame."""
 
@@ -357,6 +360,7 @@ def run_sequence(engine, model, result, skeleton, particles, seed, should_stop=N
             result.frames = t + 1
         else:
             particles, estimate, diagnostics = engine.step(particles, likelihood, rng, guidance, *motion_cues(result, t))
+            estimate = model.constrain(t, estimate)
             model.update(t, particles, estimate, diagnostics, guidance)
             result.record(t, skeleton, particles, estimate, diagnostics, time.perf_counter() - start)
         model.done(t, particles)
@@ -366,6 +370,16 @@ def run_sequence(engine, model, result, skeleton, particles, seed, should_stop=N
         if stopped:
             break
     return particles
+
+
+def lifted_onto_floor(skeleton, pose, bone_lengths, floor):
+    """``pose`` (D,) with its root raised by the depth of its lowest joint under ``floor`` (m), if any."""
+    lowest = float(skeleton.joint_positions(pose[None], bone_lengths)[0, :, 2].min())
+    if lowest >= floor:
+        return pose
+    lifted = np.array(pose, dtype=float)
+    lifted[2] += floor - lowest
+    return lifted
 
 
 def motion_cues(result, t, window=10):
@@ -408,6 +422,13 @@ class SilhouetteFrames:
             particles = self.recoverer.restart(t, rng, particles, likelihood, self.result, self.renderer)
         self.likelihood = likelihood
         return likelihood, guidance, particles
+
+    def constrain(self, t, estimate):
+        """The estimate lifted onto the floor when a joint is under it (the floor of the likelihood
+        options): the floor term only penalises, so a few millimetres could remain."""
+        floor = self.options.get("floor")
+        return estimate if floor is None else lifted_onto_floor(self.skeleton, estimate, self.result.bone_lengths,
+                                                               floor)
 
     def update(self, t, particles, estimate, diagnostics, guidance):
         if self.result.notes is not None:

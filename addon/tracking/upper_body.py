@@ -397,6 +397,9 @@ class DepthFrames:
         self.assigned = assigned
         return likelihood, GeodesicGuidance(self.solvers, targets, self.shares) if self.detector else None, particles
 
+    def constrain(self, t, estimate):
+        return estimate
+
     def update(self, t, particles, estimate, diagnostics, guidance):
         out, track = self.out, self.out.track
         self.estimate = estimate
