@@ -3,7 +3,8 @@ people): ``track --footage`` with no first pose, then the figures of issue 16's 
 computed without ground truth — the model's silhouette IoU per view against the subtracted
 silhouettes and against the man's alone (his hull component followed from the first pose, the
 other foreground masked out), the share of frames at IoU ≥ 0.6, the share of the model's pixels on
-foreground, the lowest joint, the frames judged lost and re-initialised — and the report with the
+foreground, the lowest joint, how far joints lie outside the man's hull, the frames judged lost and
+re-initialised — and the report with the
 model-over-footage contact sheet to look at.
 
 Run: .venv/bin/python benchmarks/bench_real_footage.py --out /tmp/bench_real [--frames 100] [--width 272]
@@ -17,10 +18,11 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from addon.body.calibration_io import read_calibration
 from addon.body.skeleton import default_skeleton
-from addon.tracking.hull import follow_person
+from addon.tracking.hull import carve, follow_person
 from addon.tracking.observations import footage_views
 from addon.tracking.render import CapsuleRenderer
 
@@ -79,7 +81,23 @@ def main():
         print(f"lost frames {recovery['lost_frames']} ({recovery['lost_reasons']}), re-initialised "
               f"{recovery['recovered_frames']} of those tried {recovery['attempted_frames']}")
     print(f"lowest joint {joints[..., 2].min() * 100:.1f} cm; frames with a joint below z = 0: "
-          f"{int((joints[..., 2].min(-1) < 0).sum())}; report: {args.out / 'report.html'}")
+          f"{int((joints[..., 2].min(-1) < 0).sum())}")
+    outside = outside_hull(man, rig, joints)
+    print(f"joints outside the man's hull (3 cm voxels, one view may miss): worst {100 * np.nanmax(outside):.1f} cm; "
+          f"frames with a joint over 5 cm outside: {int(np.sum(np.nanmax(outside, axis=1) > 0.05))} of {len(joints)}; "
+          f"report: {args.out / 'report.html'}")
+
+
+def outside_hull(silhouettes, rig, joints, voxel=0.03):
+    """Per frame and joint (T×J, m): the distance from the joint to the nearest voxel of the visual
+    hull of that frame's silhouettes (one view may miss a voxel); NaN where the hull is empty."""
+    out = np.full(joints.shape[:2], np.nan)
+    for t, (views, points) in enumerate(zip(silhouettes, joints)):
+        hull = carve(views, rig, voxel=voxel, tolerance=1)
+        if len(hull.points):
+            distance = cKDTree(hull.points).query(points)[0]
+            out[t] = np.maximum(distance - voxel / 2, 0.0)
+    return out
 
 
 if __name__ == "__main__":

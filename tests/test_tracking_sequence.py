@@ -150,7 +150,7 @@ def test_mesh_backend_tracks_through_the_render_interface(scene):
 def test_no_recorded_joint_is_under_the_floor(scene):
     skeleton, rig, renderer, silhouettes, truth, subject = scene
     config = preset("HPF", skeleton, evaluations=300)
-    run = dict(bone_lengths=subject, seed=1)
+    run = {"bone_lengths": subject, "seed": 1}
     free = track(silhouettes[:3], skeleton, rig, renderer, truth[0], config, **run)
     floor = free.joint_positions[..., 2].min() + 0.03  # the silhouettes hold the lowest joint 3 cm under it
     floored = track(silhouettes[:3], skeleton, rig, renderer, truth[0], config, likelihood_options={"floor": floor},

@@ -28,6 +28,7 @@ import cv2
 import numpy as np
 
 from ..body.errors import InputError
+from .hull import carve, inside_hull
 from .keypoints import (
     JOINT_INDEX,
     JOINTS,
@@ -37,7 +38,6 @@ from .keypoints import (
     joints_from_landmarks,
     triangulate,
 )
-from .hull import carve, inside_hull
 from .observations import clean, stack_views
 
 MASK_THRESHOLD = 0.5  # MediaPipe's segmentation is a probability; above this is the person
