@@ -1,8 +1,8 @@
 """Real footage end to end (../shared/data/real_multiperson: 4 portrait videos, Qualisys calibration, two
 people): ``track --footage`` with no first pose, then the figures of issue 16's acceptance that can be
 computed without ground truth — the model's silhouette IoU per view against the subtracted
-silhouettes and against the man's alone (his hull component followed from the first pose, the
-other foreground masked out), the share of frames at IoU ≥ 0.6, the share of the model's pixels on
+silhouettes and against the man's alone (person masks are his already; with subtraction, his hull
+component followed from the first pose, the other foreground masked out), the share of frames at IoU ≥ 0.6, the share of the model's pixels on
 foreground, the lowest joint, how far joints lie outside the man's hull, the frames judged lost and
 re-initialised — and the report with the
 model-over-footage contact sheet to look at.
@@ -23,7 +23,7 @@ from scipy.spatial import cKDTree
 from addon.body.calibration_io import read_calibration
 from addon.body.skeleton import default_skeleton
 from addon.tracking.hull import carve, follow_person
-from addon.tracking.observations import footage_views
+from addon.tracking.observations import footage_views, load_views
 from addon.tracking.render import CapsuleRenderer
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "real_multiperson"
@@ -38,33 +38,44 @@ def main():
     parser.add_argument("--evaluations", type=int, default=1000)
     parser.add_argument("--subtraction", default="gaussian",
                         help="silhouettes: gaussian (estimated plates) or person (learned masks, the keypoints extra)")
+    parser.add_argument("--reuse", action="store_true", help="measure OUT/track and OUT/report.html of an earlier run")
+    parser.add_argument("--silhouettes", type=Path,
+                        help="the measured silhouettes from this folder (a `silhouettes` command's output for the "
+                             "same frames and width) instead of subtracting again")
     args = parser.parse_args()
     if not DATA.is_dir():
         sys.exit(f"{DATA} is absent")
     calibration, videos = DATA / "calibration" / "Calib.qca.txt", DATA / "videos"
     track = args.out / "track"
     runner = [sys.executable, "-m", "headless_runner"]
-    subprocess.run([*runner, "track", "--calibration", str(calibration), "--footage", str(videos), "--width",
-                    str(args.width), "--frames", str(args.frames), "--preset", args.preset, "--evaluations",
-                    str(args.evaluations), "--subtraction", args.subtraction, "--no-blend", "--out", str(track)],
-                   check=True)
-    subprocess.run([*runner, "report", "--out", str(args.out / "report.html"), "--track", str(track), "--footage",
-                    str(videos), "--calibration", str(calibration), "--every", "10"], check=True)
-    silhouettes, rig, _ = footage_views(videos, read_calibration(calibration), None,
-                                        args.subtraction, count=args.frames, width=args.width)
+    if not args.reuse:
+        subprocess.run([*runner, "track", "--calibration", str(calibration), "--footage", str(videos), "--width",
+                        str(args.width), "--frames", str(args.frames), "--preset", args.preset, "--evaluations",
+                        str(args.evaluations), "--subtraction", args.subtraction, "--no-blend", "--out", str(track)],
+                       check=True)
+        subprocess.run([*runner, "report", "--out", str(args.out / "report.html"), "--track", str(track), "--footage",
+                        str(videos), "--calibration", str(calibration), "--every", "10"], check=True)
+    if args.silhouettes:
+        rig = read_calibration(args.silhouettes / "calibration.toml")
+        silhouettes = load_views({n: args.silhouettes / n / "silhouette" for n in rig.names}, rig)[:args.frames]
+    else:
+        silhouettes, rig, _ = footage_views(videos, read_calibration(calibration), None,
+                                            args.subtraction, count=args.frames, width=args.width)
     skeleton = default_skeleton()
     with np.load(track / "track.npz") as result:
         poses, lengths, joints = result["poses"], result["bone_lengths"], result["joint_positions"]
     model = np.asarray(CapsuleRenderer(skeleton, rig)(poses, lengths[-1] if lengths.ndim > 1 else lengths),
                        dtype=bool)[:, :, :silhouettes.shape[2], :silhouettes.shape[3]]
     first = json.loads((track / "first_pose.json").read_text())
-    man, _ = follow_person(silhouettes[:len(poses)], rig, first["centre_m"])
+    followed, _ = follow_person(silhouettes[:len(poses)], rig, first["centre_m"])
+    # person masks are the man's already; his hull component, followed, drops arms its 4 cm voxels miss
+    man = silhouettes[:len(poses)] if args.subtraction == "person" else followed
     flat = (len(poses), len(rig), -1)
 
     def iou(views):
         return (model & views).reshape(flat).sum(-1) / np.maximum((model | views).reshape(flat).sum(-1), 1)
 
-    everything, his = iou(silhouettes[:len(poses)]), iou(man)
+    everything, his, his_followed = iou(silhouettes[:len(poses)]), iou(man), iou(followed)
     on_foreground = (model & silhouettes[:len(poses)]).reshape(flat).sum(-1) / np.maximum(model.reshape(flat).sum(-1), 1)
     if "component" in first:
         print(f"first pose: person {first['component']} of {first['people_found']} at "
@@ -75,7 +86,8 @@ def main():
     for c, camera in enumerate(rig):
         print(f"{camera.name}: IoU {everything[:, c].mean():.2f} against all foreground, {his[:, c].mean():.2f} "
               f"against the man's (frames ≥ 0.6: {np.mean(his[:, c] >= 0.6):.0%}), model pixels on foreground "
-              f"{on_foreground[:, c].mean():.0%}")
+              f"{on_foreground[:, c].mean():.0%}; against his followed hull component {his_followed[:, c].mean():.2f} "
+              f"(≥ 0.6: {np.mean(his_followed[:, c] >= 0.6):.0%})")
     recovery = json.loads((track / "summary.json").read_text()).get("recovery")
     if recovery:
         print(f"lost frames {recovery['lost_frames']} ({recovery['lost_reasons']}), re-initialised "
@@ -83,9 +95,17 @@ def main():
     print(f"lowest joint {joints[..., 2].min() * 100:.1f} cm; frames with a joint below z = 0: "
           f"{int((joints[..., 2].min(-1) < 0).sum())}")
     outside = outside_hull(man, rig, joints)
+    core = [j for j, name in enumerate(skeleton.joint_names) if not name[1:].startswith(("wrist", "hand", "toe"))]
     print(f"joints outside the man's hull (3 cm voxels, one view may miss): worst {100 * np.nanmax(outside):.1f} cm; "
-          f"frames with a joint over 5 cm outside: {int(np.sum(np.nanmax(outside, axis=1) > 0.05))} of {len(joints)}; "
-          f"report: {args.out / 'report.html'}")
+          f"frames with a joint over 5 cm outside: {int(np.sum(np.nanmax(outside, axis=1) > 0.05))} of {len(joints)}, "
+          f"{int(np.sum(np.nanmax(outside[:, core], axis=1) > 0.05))} without wrists, hands and toes; median per "
+          f"joint over 2 cm: {_over(skeleton.joint_names, np.nanmedian(outside, axis=0), 0.02)}")
+    print(f"report: {args.out / 'report.html'}")
+
+
+def _over(names, values, limit):
+    """``name: value cm`` of the values over ``limit`` (m), or ``none``."""
+    return ", ".join(f"{n} {100 * v:.0f} cm" for n, v in zip(names, values) if v > limit) or "none"
 
 
 def outside_hull(silhouettes, rig, joints, voxel=0.03):
