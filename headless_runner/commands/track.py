@@ -68,8 +68,8 @@ def register(subparsers):
                                            "its proportions the body model, and the track is baked on it")
     parser.add_argument("--init-motion", type=Path, help="first pose from a frame of a .bvh/.amc motion")
     parser.add_argument("--floor", type=_floor_height, default=0.0, metavar="Z|none",
-                        help="penalise joints below this floor height (m; default 0: the calibration's world "
-                             "floor); none: no floor term")
+                        help="keep joints above this floor height (m; default 0: the calibration's world floor): "
+                             "a penalty, then the estimate lifted onto it; none: no floor")
     parser.add_argument("--person", type=_floor_point, metavar="X,Y",
                         help="without a first pose: track the person nearest this floor point (metres; default: "
                              "the largest in the visual hull of frame 0)")
