@@ -482,6 +482,33 @@ def test_track_operator_runs_synchronously_in_background(scene, tmp_path):
     assert ("action:walk", 1) in [(m.name, m.frame) for m in scene.timeline_markers]
 
 
+def test_track_operator_fuses_a_keypoint_file_and_names_a_wrong_one(scene, tmp_path):
+    from addon.body.cameras import default_ring
+    from addon.tracking.keypoint_io import save_keypoints
+    from addon.tracking.keypoints import simulate_keypoints, skeleton_keypoints
+
+    arm, truth = tracking_scene(scene, tmp_path / "sil")
+    skeleton = default_skeleton()
+    rig = default_ring(3, width=160, height_px=120)
+    simulated = simulate_keypoints(skeleton_keypoints(skeleton, skeleton.joint_positions(truth)), rig, seed=2)
+    sizes = [[c.width, c.height] for c in rig]
+    save_keypoints(tmp_path / "keypoints.npz", simulated.pixels, simulated.confidences, rig.names, sizes)
+    save_keypoints(tmp_path / "others.npz", simulated.pixels, simulated.confidences, ["a", "b", "c"], sizes)
+    options = {"silhouettes": str(tmp_path / "sil"), "preset": "HPF", "evaluations": 150}
+    with pytest.raises(RuntimeError, match="others.npz"):
+        bpy.ops.articula.track(keypoints=str(tmp_path / "others.npz"), output=str(tmp_path / "bad"), **options)
+    assert arm.animation_data.action.name == "earlier motion"  # refused before anything changed
+    assert bpy.ops.articula.track(keypoints=str(tmp_path / "keypoints.npz"), output=str(tmp_path / "out"),
+                                  **options) == {"FINISHED"}
+    tracked = []
+    for frame in range(1, 5):
+        scene.frame_set(frame)
+        tracked.append(blender_armature.read_pose(arm))
+    error = 1000 * np.linalg.norm(skeleton.joint_positions(np.array(tracked)) - skeleton.joint_positions(truth),
+                                  axis=-1).mean()
+    assert error < 60.0
+
+
 @pytest.mark.slow
 def test_a_stopped_track_leaves_the_scene_unchanged_and_resumes(scene, tmp_path, monkeypatch):
     """The operator's own worker, stopped after its second frame (as Esc does in the GUI)."""

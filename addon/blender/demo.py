@@ -28,6 +28,8 @@ from ..body.procedural import sequence
 from ..recognition.evaluation import class_average_accuracy, overall_accuracy
 from ..recognition.features import FeatureSpec
 from ..segmentation.pipeline import SegmentationSettings, settings_dict
+from ..tracking.keypoints import write_simulated_keypoints
+from ..tracking.likelihood import KEYPOINT_WEIGHT
 from ..tracking.review import REASONS
 from ..tracking.synth import read_ground_truth
 from . import armature, commands, footage, recognition, segmentation, timeline
@@ -90,8 +92,15 @@ def frame_agreement(truth_labels, intervals):
 
 
 def run_demo(out, frames=150, n_cameras=4, width=640, height=480, seed=0, previews=True, preset_name=DEMO_PRESET,
-             evaluations=DEMO_EVALUATIONS, progress=None):
-    """Run the whole pipeline into folder ``out``; returns the summary (also ``demo_summary.json``)."""
+             evaluations=DEMO_EVALUATIONS, keypoints=True, progress=None):
+    """Run the whole pipeline into folder ``out``; returns the summary (also ``demo_summary.json``).
+
+    ``keypoints``: track with 2D keypoints fused (the keypoint term of issue 23), as a user with the
+    keypoints extra does on real footage. The demo's renders are no footage for a learned detector
+    (MediaPipe misses the plain default body), so its keypoints are *simulated* from the take's
+    ground truth with the errors measured of MediaPipe (:class:`addon.tracking.keypoints.KeypointNoise`:
+    pixel noise, a fixed offset per joint, whole-view left/right swaps, missed views and joints,
+    outliers) and written to ``footage/keypoints.npz``; False tracks silhouettes alone."""
     report = progress or (lambda message: None)
     if frames < MIN_FRAMES:
         raise InputError(f"the demo needs at least {MIN_FRAMES} frames (recognition patches, segmentation windows), "
@@ -119,7 +128,14 @@ def run_demo(out, frames=150, n_cameras=4, width=640, height=480, seed=0, previe
     scene.frame_set(scene.frame_start)  # the armature's pose: the first frame's ground truth
     report(f"tracking {len(made['poses'])} frames with {preset_name} at {evaluations} evaluations per frame")
     began = time.perf_counter()
-    job = TrackJob(scene, body, track_dir, preset_name=preset_name, evaluations=evaluations, seed=seed)
+    keypoint_file = None
+    if keypoints:
+        keypoint_file = out / "footage" / "keypoints.npz"
+        write_simulated_keypoints(out / "footage", keypoint_file, seed=seed)
+        report(f"keypoints: simulated MediaPipe-like detections of the take ({keypoint_file.name}), fused with the "
+               f"silhouettes at weight {KEYPOINT_WEIGHT:g}")
+    job = TrackJob(scene, body, track_dir, preset_name=preset_name, evaluations=evaluations, seed=seed,
+                   keypoints_file=keypoint_file)
 
     def tracked(done, total, result):
         if done % 10 == 0 or done == total:
@@ -189,6 +205,8 @@ def run_demo(out, frames=150, n_cameras=4, width=640, height=480, seed=0, previe
                     "recognition_evaluation": str((out / "recognition_evaluation.json").resolve()),
                     "segmentation": str((out / "segmentation.json").resolve())},
         "tracking": {"preset": preset_name, "evaluations_per_frame": evaluations,
+                     "keypoints": "simulated (MediaPipe-like errors), weight " f"{KEYPOINT_WEIGHT:g}" if keypoints
+                     else "none: silhouettes alone",
                      "mean_joint_error_mm": round(float(errors.mean()), 1),
                      "median_joint_error_mm": round(float(np.median(errors)), 1),
                      "mean_spread_mm": round(float(result.spread_mm.mean()), 1),

@@ -21,6 +21,7 @@ import numpy as np
 from bpy_extras import anim_utils
 
 from ..body.errors import InputError
+from ..tracking.likelihood import KEYPOINT_WEIGHT
 from ..tracking.review import REASONS, heat_colours, review_frames
 from ..tracking.track import write_outputs
 from .armature import bake_poses, body_model_from_armature
@@ -223,14 +224,17 @@ def synthetic_take_of_cameras(scene):
 
 
 def scene_run(scene, armature, out_dir, silhouettes_dir=None, renderer="capsule", preset_name="HPF+LocalOpt",
-              evaluations=3500, seed=0, estimate_lengths=False, skin_model=None, rgb_dir=None):
+              evaluations=3500, seed=0, estimate_lengths=False, skin_model=None, rgb_dir=None, keypoints_file=None,
+              keypoint_weight=KEYPOINT_WEIGHT):
     """The :class:`~addon.tracking.run.TrackingRun` of a scene, through the builders the runner's
     ``track`` uses: the scene's cameras; the silhouettes of ``silhouettes_dir``/<camera>/ or of the
     cameras' footage; the body model and first pose of ``armature``; for a detector-driven preset the
-    skin colour model ``skin_model`` on the RGB footage ``rgb_dir``/<camera> or the cameras' own."""
+    skin colour model ``skin_model`` on the RGB footage ``rgb_dir``/<camera> or the cameras' own; with
+    ``keypoints_file`` (a keypoint file, as ``track --keypoints``) the keypoint term at ``keypoint_weight``
+    and recovery from the keypoints."""
     from ..tracking.observations import attached_rgb_footage, silhouette_views
     from ..tracking.recovery import Recovery
-    from ..tracking.run import RunSettings, build_run, filter_config, part_detector
+    from ..tracking.run import RunSettings, build_run, filter_config, part_detector, read_keypoints
     from .armature import read_pose
     from .cameras import rig_from_blender
 
@@ -247,8 +251,10 @@ def scene_run(scene, armature, out_dir, silhouettes_dir=None, renderer="capsule"
         if not rgb_dir:
             sources = attached_rgb_footage(attached_footage(scene, rig, preset_name, "RGB footage"), rig, preset_name)
         detector = part_detector(config, rig, skin_model, rgb_dir, sources, len(silhouettes), preset_name)
+    keypoints = read_keypoints(keypoints_file, rig, len(silhouettes)) if keypoints_file else None
     settings = RunSettings(config, seed=seed, estimate_lengths=estimate_lengths, out_dir=out_dir,
-                           recovery=Recovery() if len(rig) >= 3 else None)  # as the runner's track
+                           recovery=Recovery() if len(rig) >= 3 else None,  # as the runner's track
+                           keypoints=keypoints, keypoint_weight=keypoint_weight if keypoints is not None else 0.0)
     return build_run(rig, silhouettes, skeleton, read_pose(armature), settings, bone_lengths=lengths,
                      renderer=renderer, detector=detector)
 

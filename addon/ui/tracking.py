@@ -41,6 +41,7 @@ from ..blender.tracking import (
     synthetic_take_of_cameras,
 )
 from ..body.errors import InputError
+from ..tracking.likelihood import KEYPOINT_WEIGHT
 from ..tracking.presets import preset, preset_names
 from ..tracking.review import REASONS
 from ..tracking.skin_colour import train_skin_model
@@ -137,6 +138,11 @@ Esc stops and leaves the scene as it was (running again resumes from the checkpo
     rgb: StringProperty(name="RGB Footage", subtype="DIR_PATH",
                         description="Folder with one RGB folder or video per camera for the detector-driven "
                                     "presets' part detector; empty: the cameras' attached footage")
+    keypoints: StringProperty(name="Keypoints", subtype="FILE_PATH",
+                              description="Keypoint file (.npz from the keypoints command: 2D joints per camera) "
+                                          "fused with the silhouettes; empty: silhouettes alone")
+    keypoint_weight: FloatProperty(name="Keypoint Weight", default=KEYPOINT_WEIGHT, min=0.0, soft_max=20.0,
+                                   description="Weight of the keypoint term against the silhouettes' (0: off)")
 
     @classmethod
     def poll(cls, context):
@@ -151,8 +157,11 @@ Esc stops and leaves the scene as it was (running again resumes from the checkpo
     def draw(self, context):
         layout = self.layout
         layout.use_property_split = True
-        for name in ("silhouettes", "preset", "evaluations", "renderer", "estimate_lengths", "output", "seed"):
+        for name in ("silhouettes", "keypoints", "preset", "evaluations", "renderer", "estimate_lengths", "output",
+                     "seed"):
             layout.prop(self, name)
+            if name == "keypoints" and self.keypoints:
+                layout.prop(self, "keypoint_weight")
             if name == "preset" and detector_driven(self.preset):
                 box = layout.box()
                 box.label(text="Part detector (detector-driven preset)", icon="VIEWZOOM")
@@ -167,7 +176,9 @@ Esc stops and leaves the scene as it was (running again resumes from the checkpo
                                  preset_name=self.preset, evaluations=self.evaluations, seed=self.seed,
                                  estimate_lengths=self.estimate_lengths,
                                  skin_model=bpy.path.abspath(skin_model) if skin_model else None,
-                                 rgb_dir=bpy.path.abspath(self.rgb) or None)
+                                 rgb_dir=bpy.path.abspath(self.rgb) or None,
+                                 keypoints_file=bpy.path.abspath(self.keypoints) or None,
+                                 keypoint_weight=self.keypoint_weight)
         except (InputError, OSError) as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}

@@ -21,6 +21,9 @@ def register(subparsers):
     demo.add_argument("--evaluations", type=int,
                       help="likelihood evaluations per tracked frame (default: 900, under the thesis' 3500 "
                            "to keep the demo under 3 minutes)")
+    demo.add_argument("--no-keypoints", action="store_true",
+                      help="track silhouettes alone (default: fused with 2D keypoints, simulated from the take's "
+                           "ground truth with MediaPipe's measured errors, since no detector sees the plain renders)")
     demo.add_argument("--no-previews", action="store_true", help="skip the Workbench preview renders")
     demo.add_argument("--seed", type=int, default=0)
     demo.set_defaults(handler=run, command_parser=demo)
@@ -35,7 +38,8 @@ def run(args, parser):
                      "--evaluations at least 10")
     tracking = {k: v for k, v in (("preset_name", args.preset), ("evaluations", args.evaluations)) if v is not None}
     summary = run_demo(args.out, frames=args.frames, n_cameras=args.cameras, width=args.width, height=args.height,
-                       seed=args.seed, previews=not args.no_previews, progress=progress, **tracking)
+                       seed=args.seed, previews=not args.no_previews, keypoints=not args.no_keypoints,
+                       progress=progress, **tracking)
     tracking, recognition = summary["tracking"], summary["recognition"]
     progress(f"tracking: mean joint error {tracking['mean_joint_error_mm']} mm against the ground truth, mean spread "
              f"{tracking['mean_spread_mm']} mm, {sum(tracking['flagged_frames'].values())} frames flagged for review")
