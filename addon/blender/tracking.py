@@ -234,7 +234,13 @@ def scene_run(scene, armature, out_dir, silhouettes_dir=None, renderer="capsule"
     and recovery from the keypoints."""
     from ..tracking.observations import attached_rgb_footage, silhouette_views
     from ..tracking.recovery import Recovery
-    from ..tracking.run import RunSettings, build_run, filter_config, part_detector, read_keypoints
+    from ..tracking.run import (
+        RunSettings,
+        build_run,
+        filter_config,
+        part_detector,
+        read_keypoints,
+    )
     from .armature import read_pose
     from .cameras import rig_from_blender
 
