@@ -12,8 +12,13 @@ track, and why the first pose is off — the root's distance, the error with the
 truth's, the error against the left/right-swapped truth, the heading found against the true one,
 the bone lengths' mean error — and processor seconds of the estimate.
 
+With ``--keypoints simulated`` both runs also fuse 2D keypoints (the keypoint term at its default
+weight), simulated from the truth through the calibrated cameras with MediaPipe's measured errors
+(:class:`addon.tracking.keypoints.KeypointNoise`), and the first pose is fitted to frame 0's keypoints
+(:func:`addon.tracking.first_pose.keypoint_first_pose`), as ``track --footage`` does with the keypoints extra.
+
 Run: .venv/bin/python benchmarks/bench_first_pose.py [--frames 20] [--width 320] [--seeds 0 1] [--clean]
-[--subtraction person]
+[--subtraction person] [--keypoints simulated]
 """
 
 import argparse
@@ -28,8 +33,11 @@ from addon.body.calibration_io import read_calibration
 from addon.body.cameras import default_ring
 from addon.body.procedural import sequence, walk
 from addon.body.skeleton import default_skeleton
-from addon.tracking.first_pose import estimate_first_pose
+from addon.tracking.first_pose import estimate_first_pose, keypoint_first_pose
 from addon.tracking.hull import follow_person
+from addon.tracking.keypoint_io import KeypointFrames
+from addon.tracking.keypoints import simulate_keypoints, skeleton_keypoints
+from addon.tracking.likelihood import KEYPOINT_WEIGHT
 from addon.tracking.observations import footage_views, silhouette_views
 from addon.tracking.presets import preset
 from addon.tracking.render import CapsuleRenderer, FastRenderer
@@ -96,6 +104,8 @@ def main():
     parser.add_argument("--clean", action="store_true", help="the plain synth takes instead of real-like ones")
     parser.add_argument("--subtraction", default="gaussian",
                         help="real-like takes: gaussian (estimated plate) or person (learned masks, the keypoints extra)")
+    parser.add_argument("--keypoints", choices=("none", "simulated"), default="none",
+                        help="simulated: fuse keypoints simulated from the truth, the first pose fitted to them")
     args = parser.parse_args()
     skeleton = default_skeleton()
     rows = []
@@ -108,16 +118,26 @@ def main():
                 if not args.clean:
                     views, _ = follow_person(views, rig, start)
                 renderer = CapsuleRenderer(skeleton, rig)
+                keypoints, fused = None, {}
+                if args.keypoints == "simulated":
+                    simulated = simulate_keypoints(skeleton_keypoints(skeleton, truth.joint_positions[:len(views)]),
+                                                   rig, seed=seed)
+                    keypoints = KeypointFrames(simulated.pixels, simulated.confidences, "simulated")
+                    fused = {"keypoints": keypoints, "keypoint_weight": KEYPOINT_WEIGHT}
                 started = time.process_time()
-                found = estimate_first_pose(views[0], rig, skeleton, renderer, preset("HPF", skeleton, evaluations=2500),
-                                            near=start, seed=seed)
+                first_config = preset("HPF", skeleton, evaluations=2500)
+                if keypoints is None:
+                    found = estimate_first_pose(views[0], rig, skeleton, renderer, first_config, near=start, seed=seed)
+                else:
+                    found = keypoint_first_pose(*keypoints[0], views[0], rig, skeleton, renderer, first_config,
+                                                seed=seed, floor=0.0)
                 seconds = time.process_time() - started
                 config = preset("HPF", skeleton, evaluations=args.evaluations)
                 runs = {}
                 for kind, pose, lengths in (("auto", found.pose, found.bone_lengths),
                                             ("true", truth.poses[0], truth.bone_lengths)):
                     result = track(views, skeleton, rig, renderer, pose, config, bone_lengths=lengths, seed=seed,
-                                   likelihood_options={"floor": 0.0})
+                                   likelihood_options={"floor": 0.0}, **fused)
                     runs[kind] = mpjpe(result.joint_positions, truth.joint_positions[:len(result.poses)])
                 joints = skeleton.joint_positions(found.pose[None], found.bone_lengths)[0]
                 real = truth.joint_positions[0]
