@@ -6,8 +6,12 @@ every view for 10 frames (the pixels its capsules, 1.6 × as thick, cover at the
 with and without recovery (HPF, the floor at z = 0 unless --no-floor, the true first pose and lengths) — MPJPE (mm)
 before, during and after the loss, frames after the loss until the error is under the clean
 run's mean over the same frames, the frames judged lost and re-initialised; the clean take too.
+``--keypoints simulated``: every run fuses 2D keypoints simulated from the truth with MediaPipe's
+measured errors (as bench_first_pose.py), and the cut limb's keypoints are missed (confidence 0)
+in every view through the loss too, so that neither cue sees it.
 
 Run: .venv/bin/python benchmarks/bench_recovery.py [--limb lleg] [--seeds 3 4] [--evaluations 1000] [--no-floor] [--clean]
+[--keypoints simulated]
 """
 
 import argparse
@@ -19,6 +23,9 @@ from bench_first_pose import make_take
 
 from addon.body.skeleton import default_skeleton
 from addon.tracking.hull import follow_person
+from addon.tracking.keypoint_io import KeypointFrames
+from addon.tracking.keypoints import JOINT_INDEX, simulate_keypoints, skeleton_keypoints
+from addon.tracking.likelihood import KEYPOINT_WEIGHT
 from addon.tracking.presets import preset
 from addon.tracking.recovery import Recovery
 from addon.tracking.render import DEFAULT_CAPSULES, CapsuleRenderer
@@ -35,6 +42,8 @@ def main():
     parser.add_argument("--evaluations", type=int, default=1000)
     parser.add_argument("--no-floor", action="store_true", help="no floor term in the likelihood (track --floor none)")
     parser.add_argument("--clean", action="store_true", help="the plain synth take instead of a real-like one")
+    parser.add_argument("--keypoints", choices=("none", "simulated"), default="none",
+                        help="simulated: fuse keypoints simulated from the truth (the cut limb's missed in the loss)")
     args = parser.parse_args()
     skeleton = default_skeleton()
     loss = np.arange(START, START + LENGTH)
@@ -50,12 +59,22 @@ def main():
         cut = views.copy()
         cut[loss] &= ~eraser.draw_joints(joints[loss])
         config = preset("HPF", skeleton, evaluations=args.evaluations)
+        cues = {"clean": {}, f"{args.limb} cut": {}}
+        if args.keypoints == "simulated":
+            simulated = simulate_keypoints(skeleton_keypoints(skeleton, joints), rig, seed=seed)
+            hidden = simulated.confidences.copy()
+            for t in loss:
+                hidden[t][:, [k for name, k in JOINT_INDEX.items() if name in limb]] = 0.0
+            cues = {"clean": {"keypoints": KeypointFrames(simulated.pixels, simulated.confidences, "simulated")},
+                    f"{args.limb} cut": {"keypoints": KeypointFrames(simulated.pixels, hidden, "simulated")}}
+            for fused in cues.values():
+                fused["keypoint_weight"] = KEYPOINT_WEIGHT
         clean_after = None
         for take, silhouettes in (("clean", views), (f"{args.limb} cut", cut)):
             for recovery in (None, Recovery()):
                 result = track(silhouettes, skeleton, rig, CapsuleRenderer(skeleton, rig), truth.poses[0], config,
                                bone_lengths=truth.bone_lengths, seed=1, recovery=recovery,
-                               likelihood_options=None if args.no_floor else {"floor": 0.0})
+                               likelihood_options=None if args.no_floor else {"floor": 0.0}, **cues[take])
                 error = 1000 * np.linalg.norm(result.joint_positions - joints, axis=-1).mean(axis=1)
                 after = error[loss[-1] + 1:]
                 if clean_after is None:
