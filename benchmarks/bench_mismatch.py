@@ -18,8 +18,10 @@ Printed per preset and condition: MPJPE-12 (shoulders, elbows, wrists, hips, kne
 mm) mean ± std / median, the worst frame, the left/right swap rate, the first-frame error, the
 Pearson correlation of the per-frame spread (the 12 joints' mean) with the error, r(spr), and of
 the fit ratio (:func:`addon.tracking.review.fit_ratio`) with it, r(fit), the share of frames over
-100 mm that are flagged for review (:func:`addon.tracking.review.review_frames`), the frames
-flagged (fl), those whose widened search was kept (wid), CPU s/frame (this process and its children).
+100 mm that are flagged for review (:func:`addon.tracking.review.track_flags`) and of those under
+50 mm (false flags), the frames flagged (fl), those whose widened search was kept (wid), CPU
+s/frame (this process and its children).  r(spr) is the spread including the competing hypotheses
+(:mod:`addon.tracking.ambiguity`), r(pst) the posterior's own (the particles' spread alone).
 
 Run: .venv/bin/python benchmarks/bench_mismatch.py --quick            (development: 1 clip, 10 frames, 320 px)
      .venv/bin/python benchmarks/bench_mismatch.py --out bench_mismatch_out   (the full figures)
@@ -50,7 +52,7 @@ from addon.body.skinning import BodyMesh  # noqa: E402
 from addon.tracking.observations import load_views  # noqa: E402
 from addon.tracking.presets import preset, with_motion  # noqa: E402
 from addon.tracking.run import open_renderer  # noqa: E402
-from addon.tracking.review import fit_ratio, review_frames  # noqa: E402
+from addon.tracking.review import fit_ratio, track_flags  # noqa: E402
 from addon.tracking.synth import Noise, synthesise  # noqa: E402
 from addon.tracking.track import LENGTH_GROUPS, track  # noqa: E402
 
@@ -62,7 +64,7 @@ MPJPE_JOINTS = ("lshoulder", "rshoulder", "lelbow", "relbow", "lwrist", "rwrist"
 # 3.9–10.1 s, ArmCircle 10.1–16.5 s)
 CLIPS = {"jumping jacks": (0.5, 3.5), "arm circles": (10.5, 13.5), "twist": (5.0, 8.0)}
 NOISE = Noise(erode=1, blobs=1.5, blob_radius=10.0, missing_limbs=0.1)
-BAD_MM = 100.0
+BAD_MM, GOOD_MM = 100.0, 50.0
 
 
 @dataclass(frozen=True)
@@ -196,21 +198,23 @@ def run_case(folder, kind, truth, init, preset_name, width, evaluations, rendere
     joints = [skeleton.joint_index[j] for j in MPJPE_JOINTS]
     error = 1000 * np.linalg.norm(result.joint_positions[:, joints] - truth[:, joints], axis=-1).mean(axis=1)
     spread = result.spread_mm[:, joints].mean(axis=1)
-    flags = review_frames(result.observed, result.mirrored_mass, result.survival,
-                          joints=result.joint_positions)
+    posterior = (result.spread_mm if result.posterior_spread_mm is None else result.posterior_spread_mm)[:, joints]
+    flags = track_flags(result)
     flagged = np.zeros(len(error), bool)
     for frames in flags.values():
         flagged[frames] = True
-    bad = error > BAD_MM
+    bad, good = error > BAD_MM, error < GOOD_MM
     ratio = fit_ratio(result.fit, result.observed)
     return {"take": kind, "preset": preset_name, "error_mm": error.round(1).tolist(),
             "spread_mm": spread.round(1).tolist(), "mean": float(error.mean()), "std": float(error.std()),
             "median": float(np.median(error)), "worst": float(error.max()), "worst_frame": int(error.argmax()),
             "first": float(error[0]), "swap_rate": float(swapped_frames(skeleton, result.joint_positions, truth).mean()),
-            "correlation": correlation(spread, error), "fit_correlation": correlation(ratio, error),
+            "correlation": correlation(spread, error), "posterior_correlation": correlation(posterior.mean(axis=1), error),
+            "fit_correlation": correlation(ratio, error),
             "fit_ratio": ratio.round(3).tolist(), "widened": int(result.widened.sum()),
             "flags": {reason: frames for reason, frames in flags.items() if frames},
             "bad_frames": int(bad.sum()), "bad_flagged": int((bad & flagged).sum()), "flagged": int(flagged.sum()),
+            "good_frames": int(good.sum()), "good_flagged": int((good & flagged).sum()),
             "cpu_s_per_frame": cpu}
 
 
@@ -225,10 +229,11 @@ def correlation(a, b):
 
 def row(clip, subject, r):
     flagged = f"{r['bad_flagged']}/{r['bad_frames']}" if r["bad_frames"] else "–"
+    false = f"{r['good_flagged']}/{r['good_frames']}" if r["good_frames"] else "–"
     return (f"{clip:14s} {subject:15s} {r['take']:6s} {r['preset']:13s} {r['mean']:6.1f} ± {r['std']:5.1f} / "
             f"{r['median']:5.1f}  {r['worst']:6.1f}@{r['worst_frame']:<3d} {100 * r['swap_rate']:5.1f} % "
-            f"{r['first']:6.1f} {r['correlation']:6.2f} {r['fit_correlation']:6.2f} {flagged:>7s} "
-            f"{r['flagged']:3d} {r['widened']:3d} {r['cpu_s_per_frame']:6.2f}")
+            f"{r['first']:6.1f} {r['posterior_correlation']:6.2f} {r['correlation']:6.2f} {r['fit_correlation']:6.2f} "
+            f"{flagged:>7s} {false:>7s} {r['flagged']:3d} {r['widened']:3d} {r['cpu_s_per_frame']:6.2f}")
 
 
 def main():
@@ -265,7 +270,8 @@ def main():
     print(f"{args.frames} frames at 30 fps, 4 cameras rendered at 640×480, tracked at {args.width}×"
           f"{args.width * 3 // 4}, {args.renderer} model, seed {args.seed}, {options}; MPJPE-12 in mm")
     print(f"{'clip':14s} {'subject':15s} {'take':6s} {'preset':13s} {'mean ± std / median':>22s}  {'worst@frame':>10s} "
-          f"{'swaps':>7s} {'first':>6s} {'r(spr)':>6s} {'r(fit)':>6s} {'>100 fl':>7s} {'fl':>3s} {'wid':>3s} "
+          f"{'swaps':>7s} {'first':>6s} {'r(pst)':>6s} {'r(spr)':>6s} {'r(fit)':>6s} {'>100 fl':>7s} {'<50 fl':>7s} "
+          f"{'fl':>3s} {'wid':>3s} "
           f"{'cpu s':>6s}")
     for clip in [c.strip().replace("_", " ") for c in args.clips.split(",")]:
         for subject in [s.strip() for s in args.subjects.split(",")]:
@@ -293,7 +299,9 @@ def main():
                   f"worst {error.max():.0f}, swaps {100 * np.mean([r['swap_rate'] for r in noisy]):.1f} %, first "
                   f"{np.mean([r['first'] for r in noisy]):.1f}, r(spread) {np.mean([r['correlation'] for r in noisy]):.2f}, "
                   f"r(fit) {np.mean([r['fit_correlation'] for r in noisy]):.2f}, "
-                  f">100 mm flagged {sum(r['bad_flagged'] for r in noisy)}/{bad}, "
+                  f"r(posterior) {np.mean([r['posterior_correlation'] for r in noisy]):.2f}, "
+                  f">100 mm flagged {sum(r['bad_flagged'] for r in noisy)}/{bad}, <50 mm flagged "
+                  f"{sum(r['good_flagged'] for r in noisy)}/{sum(r['good_frames'] for r in noisy)}, "
                   f"{np.mean([r['cpu_s_per_frame'] for r in noisy]):.2f} CPU s/frame")
     args.out.mkdir(parents=True, exist_ok=True)
     name = "results-" + "-".join(f"{v:g}" for v in options.values()) + f"-{args.takes}-{args.clips}-{args.subjects}"

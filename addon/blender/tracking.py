@@ -21,7 +21,7 @@ import numpy as np
 from bpy_extras import anim_utils
 
 from ..body.errors import InputError
-from ..tracking.review import REASONS, heat_colours, review_frames
+from ..tracking.review import REASONS, heat_colours, track_flags
 from ..tracking.track import write_outputs
 from .armature import bake_poses, body_model_from_armature
 from .footage import show_fit
@@ -73,10 +73,7 @@ def bake_track(obj, result, frame_start=1, action_name=None, uncertainty_range=D
         fcurve.keyframe_points.add(done)
         fcurve.keyframe_points.foreach_set("co", np.column_stack([frames, result.spread_mm[:done, j]]).ravel())
         fcurve.update()
-    flags = review_frames(result.observed[:done], result.mirrored_mass[:done], result.survival[:done],
-                          None if result.lost is None else result.lost[:done],
-                          None if result.recovered is None else result.recovered[:done],
-                          joints=result.joint_positions[:done])
+    flags = track_flags(result)
     for reason, indices in flags.items():
         obj[REVIEW_PROP.format(reason)] = [int(frame_start + t) for t in indices]
     if uncertainty_range is not None:

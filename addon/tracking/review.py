@@ -24,10 +24,12 @@ from .track import BIMODAL_MASS
 LOW_SURVIVAL = 0.1
 REFERENCE_FRAMES = 5
 JUMP_M = 0.3
+AMBIGUOUS_MM = 50.0
 REASONS = {"unobserved": "no foreground in any view",
            "bimodal": "left/right ambiguity",
            "low_survival": f"survival rate below {LOW_SURVIVAL:g}",
            "jump": f"a joint jumped over {100 * JUMP_M:g} cm in one frame",
+           "ambiguous": f"an exchanged or turned pose explains the views about as well, {AMBIGUOUS_MM:g} mm away",
            "lost": "track lost (cost jump, model outside the visual hull or survival collapse)",
            "recovered": "re-initialised from the visual hull"}
 
@@ -36,26 +38,39 @@ HEAT_STOPS = ((0.0, (0.10, 0.25, 1.00)), (0.25, (0.00, 0.80, 1.00)), (0.5, (0.15
               (0.75, (1.00, 0.85, 0.00)), (1.0, (1.00, 0.10, 0.05)))
 
 
-def review_frames(observed, mirrored_mass, survival, lost=None, recovered=None, joints=None):
+def review_frames(observed, mirrored_mass, survival, lost=None, recovered=None, joints=None, shift_mm=None):
     """0-based frame indices per reason of :data:`REASONS` for the frames done (arrays of length T;
     ``survival`` T×L; ``lost``, ``recovered``: a run's recovery records, None without recovery;
-    ``joints`` (T×J×3, m) the estimates' joint positions, None for a track saved without them)."""
+    ``joints`` (T×J×3, m) the estimates' joint positions, None for a track saved without them;
+    ``shift_mm`` (T) the competing hypotheses' weighted shift, None for a track without the check)."""
     observed = np.asarray(observed, dtype=bool)
     survival = np.asarray(survival, dtype=float).reshape(len(observed), -1)
     return {"unobserved": np.flatnonzero(~observed).tolist(),
             "bimodal": np.flatnonzero(np.asarray(mirrored_mass) >= BIMODAL_MASS).tolist(),
             "low_survival": np.flatnonzero(observed & (survival.min(axis=1, initial=1.0) < LOW_SURVIVAL)).tolist(),
             "jump": [] if joints is None else jump_frames(joints, observed).tolist(),
+            "ambiguous": [] if shift_mm is None else np.flatnonzero(
+                observed & (np.asarray(shift_mm, dtype=float) > AMBIGUOUS_MM)).tolist(),
             "lost": [] if lost is None else np.flatnonzero(lost).tolist(),
             "recovered": [] if recovered is None else np.flatnonzero(recovered).tolist()}
 
 
+FLAG_ARRAYS = ("lost", "recovered", "joint_positions", "hypothesis_shift_mm")
+
+
 def saved_track_flags(track):
     """:func:`review_frames` of a saved track (``track.npz`` arrays as a dict; older tracks lack the
-    recovery records and joints)."""
+    recovery records, joints and hypothesis shifts)."""
     frames = len(track["spread_mm"])
     return review_frames(track["observed"][:frames], track["mirrored_mass"][:frames], track["survival"][:frames],
-                         *(track[k][:frames] if k in track else None for k in ("lost", "recovered", "joint_positions")))
+                         *(track[k][:frames] if k in track else None for k in FLAG_ARRAYS))
+
+
+def track_flags(result):
+    """:func:`review_frames` of a :class:`addon.tracking.track.TrackResult`'s frames done."""
+    done = result.frames
+    return review_frames(result.observed[:done], result.mirrored_mass[:done], result.survival[:done],
+                         *(None if getattr(result, k) is None else getattr(result, k)[:done] for k in FLAG_ARRAYS))
 
 
 def fit_ratio(fit, observed):

@@ -36,6 +36,7 @@ from .likelihood import SilhouetteLikelihood
 
 DETECTION_FIELDS = ("candidates", "ik_share", "ik_survival", "notes")
 RECOVERY_FIELDS = ("cost", "lost", "attempted", "recovered", "outside")
+HYPOTHESIS_FIELDS = ("posterior_spread_mm", "hypothesis_margin", "hypothesis_shift_mm")
 SWAP_CHAINS = ((("lelbow", "lwrist"), ("relbow", "rwrist")), (("lknee", "lankle"), ("rknee", "rankle")))
 BIMODAL_MASS = 0.2
 MAX_CANDIDATES = 8
@@ -64,7 +65,11 @@ class TrackResult:
     (T bool: a re-initialisation from the visual hull was tried), ``recovered`` (T bool: kept) and
     ``outside`` (T: the share of the estimate's joints outside the visual hull, NaN when unobserved).
     ``fit`` (T) is the estimate's whole-body cost (NaN unobserved), ``widened`` (T bool) marks the
-    frames whose widened search was kept (:class:`addon.tracking.filter.FilterConfig`)."""
+    frames whose widened search was kept (:class:`addon.tracking.filter.FilterConfig`).  Frames
+    checked against their competing hypotheses (:mod:`addon.tracking.ambiguity`) keep the
+    posterior's own spread in ``posterior_spread_mm`` (T×J) while ``spread_mm`` includes the
+    alternatives; ``hypothesis_margin`` (T, NaN unchecked) is the best alternative's relative
+    cost margin and ``hypothesis_shift_mm`` (T) the weighted joint shift of the alternatives."""
 
     poses: np.ndarray
     joint_positions: np.ndarray
@@ -88,6 +93,9 @@ class TrackResult:
     outside: np.ndarray | None = None
     fit: np.ndarray | None = None
     widened: np.ndarray | None = None
+    posterior_spread_mm: np.ndarray | None = None
+    hypothesis_margin: np.ndarray | None = None
+    hypothesis_shift_mm: np.ndarray | None = None
 
     def __post_init__(self):
         T = len(self.poses)
@@ -102,13 +110,16 @@ class TrackResult:
                    np.zeros(T, dtype=int), np.zeros(T), np.full(T, observed, dtype=bool), np.zeros(T),
                    np.asarray(bone_lengths, dtype=float), 0)
 
-    def record(self, t, skeleton, particles, estimate, diagnostics, seconds):
-        """Frame t's estimate, posterior statistics and filter diagnostics, at the result's bone lengths;
-        ``frames`` becomes t + 1."""
+    def record(self, t, skeleton, particles, estimate, diagnostics, seconds, hypotheses=None):
+        """Frame t's estimate, posterior statistics and filter diagnostics, at the result's bone lengths,
+        and its :class:`addon.tracking.ambiguity.HypothesisCheck` (None: not checked); ``frames``
+        becomes t + 1."""
         lengths = self.bone_lengths
         self.poses[t] = estimate
         self.joint_positions[t] = skeleton.joint_positions(estimate, lengths)[0]
         self.spread_mm[t], self.mirrored_mass[t] = posterior_joint_statistics(skeleton, particles, lengths)
+        if hypotheses is not None or self.hypothesis_margin is not None:
+            self._record_hypotheses(t, hypotheses)
         self.survival[t] = diagnostics.survival
         self.betas[t] = diagnostics.betas
         self.evaluations[t] = diagnostics.evaluations
@@ -116,6 +127,19 @@ class TrackResult:
         self.seconds[t] = seconds
         self.fit[t], self.widened[t] = diagnostics.fit, diagnostics.widened
         self.frames = t + 1
+
+    def _record_hypotheses(self, t, check):
+        from .ambiguity import widened_spread
+
+        if self.hypothesis_margin is None:
+            T = len(self.poses)
+            self.posterior_spread_mm = self.spread_mm.copy()
+            self.hypothesis_margin, self.hypothesis_shift_mm = np.full(T, np.nan), np.zeros(T)
+        self.posterior_spread_mm[t] = self.spread_mm[t]
+        if check is not None:
+            self.spread_mm[t] = widened_spread(self.spread_mm[t], check)
+        self.hypothesis_margin[t], self.hypothesis_shift_mm[t] = (np.nan, 0.0) if check is None else (
+            check.margin, check.shift_mm)
 
     @property
     def complete(self):
@@ -131,6 +155,7 @@ class TrackResult:
         return {k: getattr(self, k) for k in ("poses", "joint_positions", "spread_mm", "survival", "betas",
                                               "evaluations", "seconds", "observed", "mirrored_mass",
                                               "bone_lengths", "fit", "widened")} | {
+            k: getattr(self, k) for k in HYPOTHESIS_FIELDS if getattr(self, k) is not None} | {
             "frames": np.array(self.frames)} | {k: np.asarray(getattr(self, k), dtype=str if k == "notes" else float)
                                                 for k in DETECTION_FIELDS if getattr(self, k) is not None} | {
             k: getattr(self, k) for k in RECOVERY_FIELDS if getattr(self, k) is not None}
@@ -333,7 +358,8 @@ class FrameModel(Protocol):
         the mode cannot start yet (an online initialisation still waiting), and the frame is skipped."""
 
     def update(self, t, particles, estimate, diagnostics, guidance):
-        """The mode's own records of a filtered frame, before the result records the frame."""
+        """The mode's own records of a filtered frame, before the result records the frame; returns the
+        frame's :class:`addon.tracking.ambiguity.HypothesisCheck` or None."""
 
     def done(self, t, particles):
         """After frame t, filtered (``particles`` not None) or skipped: progress reports."""
@@ -357,8 +383,8 @@ def run_sequence(engine, model, result, skeleton, particles, seed, should_stop=N
             result.frames = t + 1
         else:
             particles, estimate, diagnostics = engine.step(particles, likelihood, rng, guidance, *motion_cues(result, t))
-            model.update(t, particles, estimate, diagnostics, guidance)
-            result.record(t, skeleton, particles, estimate, diagnostics, time.perf_counter() - start)
+            hypotheses = model.update(t, particles, estimate, diagnostics, guidance)
+            result.record(t, skeleton, particles, estimate, diagnostics, time.perf_counter() - start, hypotheses)
         model.done(t, particles)
         stopped = should_stop is not None and should_stop()
         if save is not None:
@@ -414,6 +440,11 @@ class SilhouetteFrames:
             _record_detection(self.result, t, guidance, diagnostics)
         if self.recoverer is not None:
             self.recoverer.judge(t, estimate, diagnostics, self.likelihood, self.result)
+        if diagnostics.observed:
+            from .ambiguity import check_hypotheses
+
+            return check_hypotheses(self.likelihood, self.skeleton, estimate)
+        return None
 
     def done(self, t, particles):
         if self.progress is not None:
@@ -548,7 +579,8 @@ def _load_checkpoint(path, fingerprint):
                              "delete it or choose another path", source=path)
         fields = {k: data[k] for k in ("poses", "joint_positions", "spread_mm", "survival", "betas", "evaluations",
                                        "seconds", "observed", "mirrored_mass", "bone_lengths")}
-        fields |= {k: data[k] for k in DETECTION_FIELDS + RECOVERY_FIELDS + ("fit", "widened") if k in data}
+        fields |= {k: data[k] for k in DETECTION_FIELDS + RECOVERY_FIELDS + HYPOTHESIS_FIELDS + ("fit", "widened")
+                   if k in data}
         if "notes" in fields:
             fields["notes"] = [str(note) for note in fields["notes"]]
         result = TrackResult(**fields, frames=int(data["frames"]))
