@@ -34,7 +34,7 @@ from ..body.skeleton import matrix_to_rotation_vector, rotation_vector_to_matrix
 HYPOTHESES = ("arms exchanged", "legs exchanged", "facing turned")
 ARM_JOINTS = ("lshoulder", "lelbow", "rshoulder", "relbow")
 LEG_JOINTS = ("lhip", "lknee", "lankle", "rhip", "rknee", "rankle")
-COST_TEMPERATURE = 0.05
+COST_TEMPERATURE = 0.1
 DISTINCT_M = 0.05
 
 

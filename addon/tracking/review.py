@@ -24,7 +24,7 @@ from .track import BIMODAL_MASS
 LOW_SURVIVAL = 0.1
 REFERENCE_FRAMES = 5
 JUMP_M = 0.3
-AMBIGUOUS_MM = 50.0
+AMBIGUOUS_MM = 100.0
 REASONS = {"unobserved": "no foreground in any view",
            "bimodal": "left/right ambiguity",
            "low_survival": f"survival rate below {LOW_SURVIVAL:g}",

@@ -600,8 +600,16 @@ def summary(result, skeleton):
         "mean_spread_mm": dict(zip(skeleton.joint_names, result.spread_mm[done].mean(axis=0).round(1).tolist())),
         "seconds_per_frame": float(result.seconds[done].mean()),
         "evaluations_per_frame": float(result.evaluations[done].mean()),
-    } | ({"detection": detection_summary(result)} if result.notes is not None else {})
+    } | ({"ambiguous_frames": ambiguous_frames(result)} if result.hypothesis_shift_mm is not None else {})
+      | ({"detection": detection_summary(result)} if result.notes is not None else {})
       | ({"recovery": recovery_summary(result)} if result.lost is not None else {})))
+
+
+def ambiguous_frames(result):
+    """Frames whose competing hypotheses (:mod:`addon.tracking.ambiguity`) raise the review flag."""
+    from .review import track_flags
+
+    return track_flags(result)["ambiguous"]
 
 
 def recovery_summary(result):
