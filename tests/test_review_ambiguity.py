@@ -6,7 +6,13 @@ import pytest
 
 from addon.body.cameras import default_ring
 from addon.body.skeleton import default_skeleton
-from addon.tracking.ambiguity import HYPOTHESES, HypothesisCheck, alternative_poses, check_hypotheses, widened_spread
+from addon.tracking.ambiguity import (
+    HYPOTHESES,
+    HypothesisCheck,
+    alternative_poses,
+    check_hypotheses,
+    widened_spread,
+)
 from addon.tracking.filter import FrameDiagnostics, ParticleSet
 from addon.tracking.likelihood import SilhouetteLikelihood
 from addon.tracking.presets import preset
@@ -27,7 +33,7 @@ def one_arm_forward(skeleton):
 
 def test_exchanged_arms_put_each_arm_at_the_mirror_of_the_other():
     pose = one_arm_forward(SKELETON)
-    arms, legs, turned = SKELETON.joint_positions(alternative_poses(SKELETON, pose))
+    arms, legs, _ = SKELETON.joint_positions(alternative_poses(SKELETON, pose))
     joints = SKELETON.joint_positions(pose)[0]
     mirrored = SKELETON.mirror_points(joints)  # at the origin facing −y, the body's mirror is x → −x
     for name in ("lelbow", "lwrist", "relbow", "rwrist"):

@@ -15,7 +15,11 @@ with the frame's own likelihood, against its explicit alternatives (:func:`alter
 Each alternative h gets its cost C_h (one batch of H + 1 poses with the estimate) and a weight
 against the estimate, ``w_h = exp(−(C_h − C_0) / (τ C_0))`` capped at 1, τ =
 :data:`COST_TEMPERATURE`: relative to the estimate's own cost, whose scale changes with the
-renderer, the noise and the resolution.  The frame's widened spread of joint j is
+renderer, the noise and the resolution.  τ = 0.1 is below the filter's own slack: on the
+mismatch benchmark the estimate costs a median 15–19 % more than the true pose (quartiles
+12–24 %), so an alternative within 10 % is as plausible as the estimate.  Measured (twist,
+capsule model, 30 frames): τ 0.05 / 0.1 / 0.2 gave r(spread, error) 0.12 / 0.31 / 0.17 and
+flagged 4 / 6 / 19 frames, of them 0 / 1 / 15 of the 25 under 50 mm.  The frame's widened spread of joint j is
 ``sqrt(s_j² + Σ_h w_h d_hj²)`` with s_j the posterior spread and d_hj the distance of joint j
 between x̂ and h (:func:`widened_spread`): an alternative as good as the estimate widens the
 joints it moves by the whole distance between the hypotheses.  The *shift*

@@ -9,6 +9,23 @@ fixed schedule it marks the frames the filter nearly collapsed on. With recovery
 (:mod:`addon.tracking.recovery`) the frames judged lost and those re-initialised from the visual
 hull are flagged too.
 
+The *ambiguous* flag (issue 18, item 4) checks each frame's estimate against the poses the
+silhouettes can hardly tell from it (:mod:`addon.tracking.ambiguity`: the arms exchanged, the legs
+exchanged, the whole body turned front to back), with the frame's own likelihood: it fires where
+the alternatives' expected joint shift Σ_h w_h max_j d_hj exceeds :data:`AMBIGUOUS_MM` — an
+alternative about as good as the estimate puts some joint as far away as the error the issue
+counts as a bad frame.  The same alternatives widen the per-joint spread
+(``sqrt(s² + Σ_h w_h d_h²)``), so the bone colours of such a frame turn red where a confident
+posterior around the wrong optimum kept them blue.  Measured on benchmarks/bench_mismatch.py
+(tall-broad subject, noisy, 320 px, 30 frames): on the twist the posterior spread fell as the
+error rose (r −0.28 capsule model) and the arms' exchange cost 4–10 % more than the estimate on
+exactly the frames 69–99 mm off (≥ 12 % elsewhere); with the mesh (fast renderer) its frames
+over 100 mm had margins of 1–5 %.  Other signals measured and dropped: the XOR split into the
+foreground left uncovered and the model outside it (r 0.56 / −0.2 with the error on the twist /
+jumping jacks: no threshold separates), and the turned body, which never came near (its cost
+2–5× the estimate's; even the truth turned costs 3–6× the truth on clean silhouettes: four ring
+views see front from back at this size).
+
 The *jump* flag watches the track itself, for the confident wrong track that the posterior's own
 spread does not show: a joint that moved more than :data:`JUMP_M` since the previous frame (9 m/s
 at 30 fps: a limb that changed sides or a break, not a motion).  The fit ratio
