@@ -31,6 +31,7 @@ import numpy as np
 
 from ..body.errors import InputError
 from ..body.fileio import atomic_path
+from .ambiguity import check_hypotheses, widened_spread
 from .filter import FilterConfig, Layer, LayeredParticleFilter
 from .likelihood import SilhouetteLikelihood
 
@@ -129,8 +130,6 @@ class TrackResult:
         self.frames = t + 1
 
     def _record_hypotheses(self, t, check):
-        from .ambiguity import widened_spread
-
         if self.hypothesis_margin is None:
             T = len(self.poses)
             self.posterior_spread_mm = self.spread_mm.copy()
@@ -441,8 +440,6 @@ class SilhouetteFrames:
         if self.recoverer is not None:
             self.recoverer.judge(t, estimate, diagnostics, self.likelihood, self.result)
         if diagnostics.observed:
-            from .ambiguity import check_hypotheses
-
             return check_hypotheses(self.likelihood, self.skeleton, estimate)
         return None
 
