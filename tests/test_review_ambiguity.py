@@ -1,6 +1,7 @@
 """Competing hypotheses per frame: the exchanged and turned poses, the widened spread and the ambiguous flag
 (issue 18, item 4)."""
 
+import cv2
 import numpy as np
 import pytest
 
@@ -11,13 +12,20 @@ from addon.tracking.ambiguity import (
     HypothesisCheck,
     alternative_poses,
     check_hypotheses,
+    uncovered_share,
     widened_spread,
 )
 from addon.tracking.filter import FrameDiagnostics, ParticleSet
 from addon.tracking.likelihood import SilhouetteLikelihood
 from addon.tracking.presets import preset
 from addon.tracking.render import CapsuleRenderer
-from addon.tracking.review import AMBIGUOUS_MM, REASONS, saved_track_flags, track_flags
+from addon.tracking.review import (
+    AMBIGUOUS_MM,
+    REASONS,
+    UNCOVERED_SHARE,
+    saved_track_flags,
+    track_flags,
+)
 from addon.tracking.track import TrackResult, summary, track, write_outputs
 
 SKELETON = default_skeleton()
@@ -84,6 +92,21 @@ def test_a_track_on_the_exchanged_arms_widens_the_spread_and_is_flagged(scene):
     assert np.allclose(widened_spread(np.full(SKELETON.n_joints, 30.0), right), 30.0, atol=5.0)
 
 
+def test_a_limb_left_out_is_uncovered_foreground_and_a_broader_body_is_not(scene):
+    rig, renderer = scene
+    pose = one_arm_forward(SKELETON)
+    observed = renderer(pose[None], SKELETON.default_lengths)[0]
+    broader = np.stack([cv2.dilate(v.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) for v in observed])
+    arm_down = pose.copy()
+    arm_down[SKELETON.dof_index("lshoulder_rz")] = 0.0  # the estimate keeps the arm at the side
+    assert np.nanmax(uncovered_share(likelihood_of(observed, rig, renderer), pose)) == 0.0
+    assert np.nanmax(uncovered_share(likelihood_of(broader, rig, renderer), pose)) < 0.01  # 1 px slivers opened away
+    missed = uncovered_share(likelihood_of(observed, rig, renderer), arm_down)
+    assert np.nanmax(missed) > UNCOVERED_SHARE  # the forward arm, seen from the side views
+    check = check_hypotheses(likelihood_of(observed, rig, renderer), SKELETON, arm_down)
+    assert check.uncovered == pytest.approx(np.nanmax(missed))
+
+
 def test_widened_spread_adds_the_weighted_distances_in_quadrature():
     distances = np.zeros((3, SKELETON.n_joints))
     distances[0, 5], distances[1, 5] = 0.3, 0.4
@@ -113,7 +136,7 @@ def test_the_result_keeps_the_posterior_spread_and_old_tracks_still_flag():
     saved = result.arrays()
     assert saved_track_flags(saved)["ambiguous"] == [0]
     old = {k: v for k, v in saved.items() if k not in ("posterior_spread_mm", "hypothesis_margin",
-                                                        "hypothesis_shift_mm")}
+                                                        "hypothesis_shift_mm", "uncovered_share")}
     flags = saved_track_flags(old)
     assert flags["ambiguous"] == [] and flags["unobserved"] == [1] and set(flags) == set(REASONS)
 
@@ -127,6 +150,7 @@ def test_a_tracked_take_records_the_check_on_every_frame(scene, tmp_path):
     result = track(silhouettes, SKELETON, rig, renderer, truth[0], preset("HPF", SKELETON, evaluations=300), seed=1)
     # clean silhouettes of an asymmetric pose: every exchanged or turned pose explains them worse
     assert np.isfinite(result.hypothesis_margin).all() and (result.hypothesis_margin > 0.1).all()
+    assert np.isfinite(result.uncovered_share).all()
     assert (result.spread_mm >= result.posterior_spread_mm - 1e-9).all()
     assert (result.spread_mm > result.posterior_spread_mm + 1.0).any()
     paths = write_outputs(result, SKELETON, tmp_path)

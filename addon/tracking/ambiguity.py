@@ -27,10 +27,19 @@ joints it moves by the whole distance between the hypotheses.  The *shift*
 as ``ambiguous``: an alternative about as good as the estimate that moves some joint far.  A
 symmetric pose (both arms up in a jumping jack) has a cheap exchanged alternative too, but one
 that moves no joint, so it neither widens nor flags.
+
+A wrong optimum that is no exchange — an arm left down while the subject raised it over the head
+(the jumping jacks with the mesh model) — leaves that limb's silhouette uncovered, which no
+alternative above explains.  :func:`uncovered_share` splits the XOR of eq. 3.27: the share of
+each view's foreground the estimate leaves uncovered, after a morphological opening of radius
+:data:`OPENING` × the image width (1 %: 3 px at 320 px) that removes the slivers a body of other
+widths than the model's leaves along every edge, keeping regions as thick as a limb.  The
+frame's figure is the largest share over the views (:attr:`HypothesisCheck.uncovered`).
 """
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from ..body.skeleton import matrix_to_rotation_vector, rotation_vector_to_matrix
@@ -40,17 +49,20 @@ ARM_JOINTS = ("lshoulder", "lelbow", "rshoulder", "relbow")
 LEG_JOINTS = ("lhip", "lknee", "lankle", "rhip", "rknee", "rankle")
 COST_TEMPERATURE = 0.1
 DISTINCT_M = 0.05
+OPENING = 0.01
 
 
 @dataclass
 class HypothesisCheck:
     """One frame's check: the estimate's cost and its alternatives' (H,), their joints' distances to
-    the estimate's (H×J, m) and the weights ``w_h`` (H,)."""
+    the estimate's (H×J, m), the weights ``w_h`` (H,) and the largest share of a view's foreground
+    the estimate leaves uncovered (:func:`uncovered_share`; NaN: not measured)."""
 
     cost: float
     alternative_costs: np.ndarray
     distances: np.ndarray
     weights: np.ndarray
+    uncovered: float = float("nan")
 
     @property
     def margin(self):
@@ -94,13 +106,30 @@ def alternative_poses(skeleton, pose):
 
 def check_hypotheses(likelihood, skeleton, pose, temperature=COST_TEMPERATURE):
     """:class:`HypothesisCheck` of the estimate ``pose`` against its alternatives, with the frame's
-    whole-body likelihood (one batch of H + 1 poses)."""
+    whole-body silhouette likelihood (one batch of H + 1 poses, and one drawing of the estimate)."""
     poses = np.vstack([pose, alternative_poses(skeleton, pose)])
     costs = likelihood.cost(poses, likelihood.region(None, pose, True))
     joints = likelihood.joint_positions(poses)
     distances = np.linalg.norm(joints[1:] - joints[0], axis=-1)
     weights = np.minimum(np.exp(-(costs[1:] - costs[0]) / (temperature * max(float(costs[0]), 1e-12))), 1.0)
-    return HypothesisCheck(float(costs[0]), costs[1:], distances, weights)
+    uncovered = uncovered_share(likelihood, pose)
+    return HypothesisCheck(float(costs[0]), costs[1:], distances, weights,
+                           float(np.nanmax(uncovered)) if np.isfinite(uncovered).any() else float("nan"))
+
+
+def uncovered_share(likelihood, pose, opening=OPENING):
+    """Per view (C,): the share of the observed foreground that the pose's model leaves uncovered in
+    regions thicker than the opening (radius ``opening`` × the view's width); NaN without foreground."""
+    drawn = np.asarray(likelihood.renderer(np.atleast_2d(pose), likelihood.bone_lengths))[0]
+    shares = np.full(len(likelihood.rig), np.nan)
+    for v in likelihood.views:
+        camera = likelihood.rig[v]
+        observed = likelihood.silhouettes[v, :camera.height, :camera.width]
+        radius = max(1, round(opening * camera.width))
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+        left = (observed & ~drawn[v, :camera.height, :camera.width]).astype(np.uint8)
+        shares[v] = cv2.morphologyEx(left, cv2.MORPH_OPEN, kernel).sum() / max(int(observed.sum()), 1)
+    return shares
 
 
 def widened_spread(spread_mm, check):

@@ -42,11 +42,13 @@ LOW_SURVIVAL = 0.1
 REFERENCE_FRAMES = 5
 JUMP_M = 0.3
 AMBIGUOUS_MM = 100.0
+UNCOVERED_SHARE = 0.1
 REASONS = {"unobserved": "no foreground in any view",
            "bimodal": "left/right ambiguity",
            "low_survival": f"survival rate below {LOW_SURVIVAL:g}",
            "jump": f"a joint jumped over {100 * JUMP_M:g} cm in one frame",
            "ambiguous": f"an exchanged or turned pose explains the views about as well, {AMBIGUOUS_MM:g} mm away",
+           "uncovered": f"over {100 * UNCOVERED_SHARE:g} % of a view's foreground left uncovered by the model",
            "lost": "track lost (cost jump, model outside the visual hull or survival collapse)",
            "recovered": "re-initialised from the visual hull"}
 
@@ -55,11 +57,13 @@ HEAT_STOPS = ((0.0, (0.10, 0.25, 1.00)), (0.25, (0.00, 0.80, 1.00)), (0.5, (0.15
               (0.75, (1.00, 0.85, 0.00)), (1.0, (1.00, 0.10, 0.05)))
 
 
-def review_frames(observed, mirrored_mass, survival, lost=None, recovered=None, joints=None, shift_mm=None):
+def review_frames(observed, mirrored_mass, survival, lost=None, recovered=None, joints=None, shift_mm=None,
+                  uncovered=None):
     """0-based frame indices per reason of :data:`REASONS` for the frames done (arrays of length T;
     ``survival`` T×L; ``lost``, ``recovered``: a run's recovery records, None without recovery;
     ``joints`` (T×J×3, m) the estimates' joint positions, None for a track saved without them;
-    ``shift_mm`` (T) the competing hypotheses' weighted shift, None for a track without the check)."""
+    ``shift_mm`` (T) the competing hypotheses' weighted shift and ``uncovered`` (T) the share of a
+    view's foreground left uncovered, None for a track without the check)."""
     observed = np.asarray(observed, dtype=bool)
     survival = np.asarray(survival, dtype=float).reshape(len(observed), -1)
     return {"unobserved": np.flatnonzero(~observed).tolist(),
@@ -68,11 +72,13 @@ def review_frames(observed, mirrored_mass, survival, lost=None, recovered=None, 
             "jump": [] if joints is None else jump_frames(joints, observed).tolist(),
             "ambiguous": [] if shift_mm is None else np.flatnonzero(
                 observed & (np.asarray(shift_mm, dtype=float) > AMBIGUOUS_MM)).tolist(),
+            "uncovered": [] if uncovered is None else np.flatnonzero(
+                observed & (np.nan_to_num(np.asarray(uncovered, dtype=float)) > UNCOVERED_SHARE)).tolist(),
             "lost": [] if lost is None else np.flatnonzero(lost).tolist(),
             "recovered": [] if recovered is None else np.flatnonzero(recovered).tolist()}
 
 
-FLAG_ARRAYS = ("lost", "recovered", "joint_positions", "hypothesis_shift_mm")
+FLAG_ARRAYS = ("lost", "recovered", "joint_positions", "hypothesis_shift_mm", "uncovered_share")
 
 
 def saved_track_flags(track):

@@ -37,7 +37,7 @@ from .likelihood import SilhouetteLikelihood
 
 DETECTION_FIELDS = ("candidates", "ik_share", "ik_survival", "notes")
 RECOVERY_FIELDS = ("cost", "lost", "attempted", "recovered", "outside")
-HYPOTHESIS_FIELDS = ("posterior_spread_mm", "hypothesis_margin", "hypothesis_shift_mm")
+HYPOTHESIS_FIELDS = ("posterior_spread_mm", "hypothesis_margin", "hypothesis_shift_mm", "uncovered_share")
 SWAP_CHAINS = ((("lelbow", "lwrist"), ("relbow", "rwrist")), (("lknee", "lankle"), ("rknee", "rankle")))
 BIMODAL_MASS = 0.2
 MAX_CANDIDATES = 8
@@ -70,7 +70,8 @@ class TrackResult:
     checked against their competing hypotheses (:mod:`addon.tracking.ambiguity`) keep the
     posterior's own spread in ``posterior_spread_mm`` (T×J) while ``spread_mm`` includes the
     alternatives; ``hypothesis_margin`` (T, NaN unchecked) is the best alternative's relative
-    cost margin and ``hypothesis_shift_mm`` (T) the weighted joint shift of the alternatives."""
+    cost margin, ``hypothesis_shift_mm`` (T) the weighted joint shift of the alternatives and
+    ``uncovered_share`` (T, NaN unchecked) the largest share of a view's foreground left uncovered."""
 
     poses: np.ndarray
     joint_positions: np.ndarray
@@ -97,6 +98,7 @@ class TrackResult:
     posterior_spread_mm: np.ndarray | None = None
     hypothesis_margin: np.ndarray | None = None
     hypothesis_shift_mm: np.ndarray | None = None
+    uncovered_share: np.ndarray | None = None
 
     def __post_init__(self):
         T = len(self.poses)
@@ -134,11 +136,12 @@ class TrackResult:
             T = len(self.poses)
             self.posterior_spread_mm = self.spread_mm.copy()
             self.hypothesis_margin, self.hypothesis_shift_mm = np.full(T, np.nan), np.zeros(T)
+            self.uncovered_share = np.full(T, np.nan)
         self.posterior_spread_mm[t] = self.spread_mm[t]
         if check is not None:
             self.spread_mm[t] = widened_spread(self.spread_mm[t], check)
-        self.hypothesis_margin[t], self.hypothesis_shift_mm[t] = (np.nan, 0.0) if check is None else (
-            check.margin, check.shift_mm)
+        self.hypothesis_margin[t], self.hypothesis_shift_mm[t], self.uncovered_share[t] = (
+            (np.nan, 0.0, np.nan) if check is None else (check.margin, check.shift_mm, check.uncovered))
 
     @property
     def complete(self):
