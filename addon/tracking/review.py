@@ -20,11 +20,20 @@ posterior around the wrong optimum kept them blue.  Measured on benchmarks/bench
 (tall-broad subject, noisy, 320 px, 30 frames): on the twist the posterior spread fell as the
 error rose (r −0.28 capsule model) and the arms' exchange cost 4–10 % more than the estimate on
 exactly the frames 69–99 mm off (≥ 12 % elsewhere); with the mesh (fast renderer) its frames
-over 100 mm had margins of 1–5 %.  Other signals measured and dropped: the XOR split into the
-foreground left uncovered and the model outside it (r 0.56 / −0.2 with the error on the twist /
-jumping jacks: no threshold separates), and the turned body, which never came near (its cost
-2–5× the estimate's; even the truth turned costs 3–6× the truth on clean silhouettes: four ring
-views see front from back at this size).
+over 100 mm had margins of 1–5 %.  The turned body never came near (its cost 2–5× the estimate's; even the
+truth turned costs 3–6× the truth on clean silhouettes: four ring views see front from back at
+this size); it stays in the batch at the price of one pose.
+
+The *uncovered* flag catches the wrong optimum that is no exchange: with the mesh model the
+jumping jacks' arms stayed down while the subject raised them (errors growing to 274 mm, the
+posterior spread 27–63 mm).  The foreground the estimate leaves uncovered, opened by 1 % of the
+width so the slivers of a broader body vanish (:func:`addon.tracking.ambiguity.uncovered_share`),
+rose from 0.01–0.06 of a view's foreground to 0.13–0.22 on its frames over 100 mm (r 0.94 with
+the error); on the three capsule takes tracked within 100 mm it stayed ≤ 0.099 (twist), ≤ 0.094
+(arm circles), ≤ 0.081 (jumping jacks).  Hence :data:`UNCOVERED_SHARE` 0.1, about an arm's
+share of a silhouette; the margin to the good frames is thin (0.099 on a 28 mm twist frame,
+where a noise blob survived the opening).  Unopened, the uncovered share did not separate (r
+0.56 / −0.2 on the twist / jumping jacks), nor did the model drawn outside the foreground.
 
 The *jump* flag watches the track itself, for the confident wrong track that the posterior's own
 spread does not show: a joint that moved more than :data:`JUMP_M` since the previous frame (9 m/s
