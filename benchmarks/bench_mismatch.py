@@ -304,7 +304,7 @@ def main():
                   f"{sum(r['good_flagged'] for r in noisy)}/{sum(r['good_frames'] for r in noisy)}, "
                   f"{np.mean([r['cpu_s_per_frame'] for r in noisy]):.2f} CPU s/frame")
     args.out.mkdir(parents=True, exist_ok=True)
-    name = "results-" + "-".join(f"{v:g}" for v in options.values()) + f"-{args.takes}-{args.clips}-{args.subjects}"
+    name = "results-" + "-".join(f"{v:g}" for v in options.values()) + f"-{args.takes}-{args.clips}-{args.subjects}-{args.renderer}-{args.frames}"
     path = args.out / (name.replace(" ", "_").replace(",", "_") + ".json")  # one file per set of runs
     path.write_text(json.dumps(results, indent=1))
     print(f"wrote {path} in {time.perf_counter() - start:.0f} s")
