@@ -151,8 +151,10 @@ def test_cmu_capture_fits(cmu):
     legs = [f"{s}{j}" for s in "lr" for j in ("hip", "knee", "ankle")]
     arms = [f"{s}{j}" for s in "lr" for j in ("shoulder", "elbow", "wrist", "hand")]
     assert max(fit[j] for j in legs) < 2.0
-    assert max(fit[j] for j in arms) < 60.0  # no clavicles: measured 26–49 mm
-    assert 1000 * cmu.fit_error.mean() < 25.0  # measured 14–22 mm
+    assert max(fit[j] for j in arms) < 25.0  # the neck at its base (lowerneck): measured 7–17 mm (26–49 at upperneck)
+    assert 1000 * cmu.fit_error.mean() < 12.0  # measured 6.0–9.1 mm (14–22 at upperneck)
+    first = cmu.skeleton.joint_positions(cmu.poses[:1])[0]
+    assert 1000 * np.linalg.norm(first - cmu.joint_positions[0], axis=-1).mean() < 15.0  # issue 18: measured 2.3–6.6
     inside = ((cmu.poses >= SKELETON.lower) & (cmu.poses <= SKELETON.upper)).mean(axis=0)
     assert inside.min() >= 0.95, SKELETON.dof_names[int(inside.argmin())]
     height = cmu.skeleton.rest_positions()[:, 2]

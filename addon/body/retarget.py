@@ -3,7 +3,10 @@
 Each body-model joint is matched by name to a source joint at the same place (for bone
 lengths and ground-truth positions) and to the source joint whose rotation drives its
 segment.  Names of the CMU ASF, CMU BVH (cgspeed), Mixamo, HumanEva and Articula skeletons are
-recognised.  Bone lengths are the source's rest distances between matched joints; rest
+recognised.  Joint centres are those of the standard benchmarks: the neck is the neck's base
+(CMU's ``lowerneck``, a BVH's ``Neck``), not its top — matched at its top, the spine leaned to reach
+it and carried the shoulders 26–49 mm off (docs/retargeting.md).  Bone lengths are the source's
+rest distances between matched joints; rest
 directions stay the body model's (its T-pose), so pose vectors mean the same across subjects.
 The rest-pose difference is absorbed per segment by the minimal rotation C_j taking the
 model's rest direction to the source's; the segment's world rotation is then Q_s · C_j, with
@@ -25,7 +28,7 @@ _ALIASES = {
     "pelvis": (["root", "hips", "pelvis", "hip"], None),
     "spine": (["lowerback", "spine", "upperback", "abdomen", "torso"],
               ["thorax", "spine2", "spine1", "chest", "spine", "upperback", "torso"]),
-    "neck": (["upperneck", "neck1", "neck", "lowerneck"], ["head", "neck1", "neck", "upperneck"]),
+    "neck": (["lowerneck", "neck", "neck1", "upperneck"], ["head", "neck1", "neck", "upperneck"]),
     "head_top": (["headend", "headtopend", "headtop", "site_head"], None),
     "lshoulder": (["lhumerus", "leftarm", "lshoulder", "lupperarm", "lsho", "larm"], None),
     "lelbow": (["lradius", "leftforearm", "lelbow", "llowerarm", "lforearm", "lelb"], None),
