@@ -51,6 +51,7 @@ from addon.tracking.observations import load_views  # noqa: E402
 from addon.tracking.presets import preset, with_motion  # noqa: E402
 from addon.tracking.run import open_renderer  # noqa: E402
 from addon.tracking.review import fit_ratio, review_frames  # noqa: E402
+from addon.tracking.shape import WIDTH_NAMES  # noqa: E402
 from addon.tracking.synth import Noise, synthesise  # noqa: E402
 from addon.tracking.track import LENGTH_GROUPS, track  # noqa: E402
 
@@ -74,6 +75,11 @@ class Subject:
     proportions: dict
     limb_width: float
     torso_width: float
+
+    def widths(self):
+        """Its width factors in :data:`addon.tracking.shape.WIDTH_NAMES` order, as :func:`subject_body`
+        builds them on the default mesh: the torso (width and depth) at ``torso_width``, the rest at ``limb_width``."""
+        return np.array([self.torso_width if name.startswith("torso") else self.limb_width for name in WIDTH_NAMES])
 
 
 SUBJECTS = {"small-slender": Subject(0.92, {"thighs": 1.05, "shins": 1.04, "upper arms": 0.95}, 0.8, 0.9),
@@ -176,7 +182,7 @@ def cpu_seconds():
     return time.process_time() + times.children_user + times.children_system
 
 
-def run_case(folder, kind, truth, init, preset_name, width, evaluations, renderer, seed, options):
+def run_case(folder, kind, truth, init, preset_name, width, evaluations, renderer, seed, options, estimate_shape=False):
     """Track one take from its frame-0 pose; the figures of one row."""
     pose, skeleton, lengths = init
     rig = default_ring(4, radius=3.5, height=1.4, target=(0, 0, 0.9), width=640, height_px=480)
@@ -189,7 +195,7 @@ def run_case(folder, kind, truth, init, preset_name, width, evaluations, rendere
     cpu = cpu_seconds()
     try:
         result = track(silhouettes, skeleton, rig, draw, pose, config, bone_lengths=lengths, seed=seed,
-                       likelihood_options={"floor": 0.0})
+                       likelihood_options={"floor": 0.0}, estimate_shape=estimate_shape)
     finally:
         release()
     cpu = (cpu_seconds() - cpu) / len(silhouettes)
@@ -211,7 +217,7 @@ def run_case(folder, kind, truth, init, preset_name, width, evaluations, rendere
             "fit_ratio": ratio.round(3).tolist(), "widened": int(result.widened.sum()),
             "flags": {reason: frames for reason, frames in flags.items() if frames},
             "bad_frames": int(bad.sum()), "bad_flagged": int((bad & flagged).sum()), "flagged": int(flagged.sum()),
-            "cpu_s_per_frame": cpu}
+            "cpu_s_per_frame": cpu, "widths": None if result.widths is None else result.widths.round(3).tolist()}
 
 
 def correlation(a, b):
@@ -249,6 +255,9 @@ def main():
     parser.add_argument("--velocity-damping", type=float, default=0.8, help="of the last displacement")
     parser.add_argument("--widen-ratio", type=float, default=0.0, help="widened search above this fit ratio")
     parser.add_argument("--turn-share", type=float, default=0.0, help="front/back facing hypotheses (share)")
+    parser.add_argument("--estimate-shape", action="store_true",
+                        help="estimate the widths over the first frames (track --estimate-shape); prints them "
+                             "against the subject's")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     if not (CAPTURE.exists() and ASF.exists()):
@@ -263,7 +272,8 @@ def main():
                                              "turn_share")}
     results, start = [], time.perf_counter()
     print(f"{args.frames} frames at 30 fps, 4 cameras rendered at 640×480, tracked at {args.width}×"
-          f"{args.width * 3 // 4}, {args.renderer} model, seed {args.seed}, {options}; MPJPE-12 in mm")
+          f"{args.width * 3 // 4}, {args.renderer} model, seed {args.seed}, {options}"
+          f"{', shape estimated' if args.estimate_shape else ''}; MPJPE-12 in mm")
     print(f"{'clip':14s} {'subject':15s} {'take':6s} {'preset':13s} {'mean ± std / median':>22s}  {'worst@frame':>10s} "
           f"{'swaps':>7s} {'first':>6s} {'r(spr)':>6s} {'r(fit)':>6s} {'>100 fl':>7s} {'fl':>3s} {'wid':>3s} "
           f"{'cpu s':>6s}")
@@ -275,10 +285,14 @@ def main():
             for kind in [k.strip() for k in args.takes.split(",")]:
                 for name in presets:
                     r = run_case(folder, kind, truth, init, name, args.width, args.evaluations, args.renderer,
-                                 args.seed, options)
+                                 args.seed, options, args.estimate_shape)
                     r |= {"clip": clip, "subject": subject}
                     results.append(r)
                     print(row(clip, subject, r), flush=True)
+                    if r["widths"] is not None:
+                        print(f"{'':14s} widths " + ", ".join(
+                            f"{n} {w:.2f} ({t:.2f})" for n, w, t in zip(WIDTH_NAMES, r["widths"],
+                                                                        SUBJECTS[subject].widths())) + " (subject's)")
             if "noisy" in args.takes:
                 rig = CameraRig([c.scaled(args.width, args.width * 3 // 4) for c in default_ring(
                     4, radius=3.5, height=1.4, target=(0, 0, 0.9), width=640, height_px=480)])
@@ -296,7 +310,8 @@ def main():
                   f">100 mm flagged {sum(r['bad_flagged'] for r in noisy)}/{bad}, "
                   f"{np.mean([r['cpu_s_per_frame'] for r in noisy]):.2f} CPU s/frame")
     args.out.mkdir(parents=True, exist_ok=True)
-    name = "results-" + "-".join(f"{v:g}" for v in options.values()) + f"-{args.takes}-{args.clips}-{args.subjects}"
+    name = "results-" + "-".join(f"{v:g}" for v in options.values()) + f"-{args.takes}-{args.clips}-{args.subjects}" + (
+        "-shape" if args.estimate_shape else "") + f"-{args.renderer}-{args.width}"
     path = args.out / (name.replace(" ", "_").replace(",", "_") + ".json")  # one file per set of runs
     path.write_text(json.dumps(results, indent=1))
     print(f"wrote {path} in {time.perf_counter() - start:.0f} s")

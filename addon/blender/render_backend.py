@@ -167,14 +167,15 @@ class BlenderRenderer:
             self._pool = None
         self._scratch.cleanup()
 
-    def render(self, poses, bone_lengths, mesh, skeleton, rig, depth=False, boxes=None):
-        """Silhouettes (and depth) of P poses in every camera of ``rig`` (:class:`RenderResult`)."""
-        vertices = posed_vertices(poses, bone_lengths, mesh, skeleton)
+    def render(self, poses, bone_lengths, mesh, skeleton, rig, depth=False, boxes=None, widths=None):
+        """Silhouettes (and depth) of P poses in every camera of ``rig`` (:class:`RenderResult`;
+        ``widths``: :func:`addon.tracking.render.posed_vertices`)."""
+        vertices = posed_vertices(poses, bone_lengths, mesh, skeleton, widths=widths)
         return self.render_vertices(vertices, mesh.triangles, rig, depth=depth, boxes=boxes)
 
-    def xor_counts(self, poses, bone_lengths, mesh, skeleton, rig, boxes, observed, kinematics=None):
+    def xor_counts(self, poses, bone_lengths, mesh, skeleton, rig, boxes, observed, kinematics=None, widths=None):
         """XOR pixel counts (P×C) of the box silhouettes against observed crops (counted in numpy)."""
-        silhouettes = self.render(poses, bone_lengths, mesh, skeleton, rig, boxes=boxes).silhouettes
+        silhouettes = self.render(poses, bone_lengths, mesh, skeleton, rig, boxes=boxes, widths=widths).silhouettes
         return silhouette_xor_counts(silhouettes, observed)
 
     def render_vertices(self, vertices, triangles, rig, depth=False, boxes=None):

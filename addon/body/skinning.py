@@ -89,15 +89,19 @@ class BodyMesh:
             raise InputError(f"missing array {exc.args[0]!r}", source=path) from None
 
 
-def rest_fit(mesh, skeleton, bone_lengths=None):
-    """Affine maps (B×4×4, or P×B×4×4 for per-pose lengths) that carry the mesh's rest geometry
-    onto the skeleton's rest pose at ``bone_lengths``, so that skinning with transforms from
-    :meth:`Skeleton.forward_kinematics` at those lengths keeps every part on its bone.
+def rest_fit(mesh, skeleton, bone_lengths=None, cross=None):
+    """Affine maps (B×4×4, or P×B×4×4 for per-pose lengths or cross factors) that carry the mesh's
+    rest geometry onto the skeleton's rest pose at ``bone_lengths``, so that skinning with
+    transforms from :meth:`Skeleton.forward_kinematics` at those lengths keeps every part on its bone.
 
     About its rest head, each bone's geometry is stretched along the bone by the ratio of its
     lengths and across it by the ratio of the whole skeletons (as the default body scales its
     radii with the subject's size), then moved to the bone's new head.  Lengths the mesh was
-    made for give the identity.
+    made for give the identity.  ``cross`` (B×2 or P×B×2, the skeleton's bone order) further
+    scales each bone's cross-section radially about its axis: along its lateral axis (the rest
+    x made perpendicular to the bone; y for bones along x) and the third axis (the subject's
+    widths, :mod:`addon.tracking.shape`); skinning blends the bones' maps, so a vertex moves by
+    its weighted factors.
     """
     order = [skeleton.bone_names.index(name) for name in mesh.bone_names if name in skeleton.bone_names]
     kept = [i for i, name in enumerate(mesh.bone_names) if name in skeleton.bone_names]
@@ -117,12 +121,34 @@ def rest_fit(mesh, skeleton, bone_lengths=None):
     size = new[..., known].sum(-1, keepdims=True) / old[known].sum() if known.any() else 1.0
     across = np.broadcast_to(size, along.shape)
     S = across[..., None, None] * np.eye(3) + (along - across)[..., None, None] * (axis[:, :, None] * axis[:, None, :])
-    A = np.zeros(along.shape + (4, 4))
+    if cross is not None:
+        S = S + _cross_section(axis, across, np.asarray(cross, dtype=float))
+    A = np.zeros(S.shape[:-2] + (4, 4))
     A[..., :3, :3] = S
     A[..., :3, 3] = np.where(known[:, None], heads_new - np.einsum("...ij,...j->...i", S, heads), 0.0)
     A[..., ~known, :3, :3] = np.eye(3)
     A[..., 3, 3] = 1.0
     return A
+
+
+def lateral_axes(axes):
+    """Unit vectors (N×3) across each unit axis (N×3): the rest frame's x made perpendicular to it
+    (the body's left–right for the torso), y for axes along x (the arms)."""
+    axes = np.asarray(axes, dtype=float)
+    reference = np.where(np.abs(axes[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    lateral = reference - axes * np.sum(reference * axes, axis=1, keepdims=True)
+    return lateral / np.maximum(np.linalg.norm(lateral, axis=1, keepdims=True), 1e-12)
+
+
+def _cross_section(axis, across, cross):
+    """The change (…×B×3×3) of the rest-fit maps that scales each bone's cross-section by ``cross``
+    (…×B×2: along the lateral axis, along the third) on top of ``across`` (:func:`rest_fit`)."""
+    lateral = lateral_axes(axis)
+    third = np.cross(axis, lateral)
+    outer_lateral = lateral[:, :, None] * lateral[:, None, :]
+    outer_third = third[:, :, None] * third[:, None, :]
+    return across[..., None, None] * ((cross[..., 0] - 1.0)[..., None, None] * outer_lateral
+                                      + (cross[..., 1] - 1.0)[..., None, None] * outer_third)
 
 
 def skin(mesh, skeleton, bone_transforms, chunk=256, dtype=float):

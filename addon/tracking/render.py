@@ -47,7 +47,8 @@ import cv2
 import numpy as np
 
 from ..body.errors import InputError
-from ..body.skinning import rest_fit, skin
+from ..body.skinning import lateral_axes, rest_fit, skin
+from .shape import cross_factors, validate_widths
 
 NEAR, FAR = 0.05, 100.0  # clip range (metres), Blender's camera defaults used by the Blender backend
 GL_CLIP_DISTANCE0 = 0x3000
@@ -95,12 +96,14 @@ def empty_result(n_poses, boxes, depth):
                         sizes, boxes)
 
 
-def posed_vertices(poses, bone_lengths, mesh, skeleton, kinematics=None):
+def posed_vertices(poses, bone_lengths, mesh, skeleton, kinematics=None, widths=None):
     """World vertices (P×V×3 float32) of the mesh skinned to P poses at ``bone_lengths`` (FK eq.
     A.5, the mesh fitted to those lengths by :func:`rest_fit`, then LBS); ``kinematics``: the
-    poses' forward kinematics at those lengths when the caller has it."""
+    poses' forward kinematics at those lengths when the caller has it; ``widths`` (W or P×W, the
+    factors of :data:`addon.tracking.shape.WIDTH_NAMES`; None: the mesh's own) widen its cross-sections."""
     fk = skeleton.forward_kinematics(poses, bone_lengths) if kinematics is None else kinematics
-    return skin(mesh, skeleton, fk.bone_transforms @ rest_fit(mesh, skeleton, bone_lengths), dtype=np.float32)
+    cross = None if widths is None else cross_factors(skeleton.bone_names, validate_widths(widths))
+    return skin(mesh, skeleton, fk.bone_transforms @ rest_fit(mesh, skeleton, bone_lengths, cross), dtype=np.float32)
 
 
 def pinhole_vertices(camera, vertices):
@@ -248,9 +251,10 @@ class FastRenderer:
                     resource.release()
         return held
 
-    def render(self, poses, bone_lengths, mesh, skeleton, rig, depth=False, boxes=None):
-        """Silhouettes (and depth) of P poses in every camera of ``rig``; see :class:`RenderResult`."""
-        vertices = posed_vertices(poses, bone_lengths, mesh, skeleton)
+    def render(self, poses, bone_lengths, mesh, skeleton, rig, depth=False, boxes=None, widths=None):
+        """Silhouettes (and depth) of P poses in every camera of ``rig``; see :class:`RenderResult`
+        (``widths``: :func:`posed_vertices`)."""
+        vertices = posed_vertices(poses, bone_lengths, mesh, skeleton, widths=widths)
         return self.render_vertices(vertices, mesh.triangles, rig, depth=depth, boxes=boxes)
 
     def render_vertices(self, vertices, triangles, rig, depth=False, boxes=None):
@@ -276,10 +280,10 @@ class FastRenderer:
                     result.depth[start:start + count, c, :h, :w] = np.where(covered, tiles, np.inf)
         return result
 
-    def xor_counts(self, poses, bone_lengths, mesh, skeleton, rig, boxes, observed, kinematics=None):
+    def xor_counts(self, poses, bone_lengths, mesh, skeleton, rig, boxes, observed, kinematics=None, widths=None):
         """Pixel counts |X ⊕ Z| (P×C) of the P poses' silhouettes against the observed silhouettes
         inside the boxes (``observed[c]``: view c's h_c×w_c crop, nonzero = foreground; eq. 3.27);
-        ``kinematics``: the poses' forward kinematics when the caller has it.
+        ``kinematics``: the poses' forward kinematics when the caller has it; ``widths``: :func:`posed_vertices`.
 
         Each mosaic is compared with its view's crop as it is read back, without building the
         P×C×H×W silhouette array.  Views with an empty box count 0.  With workers, the views are
@@ -295,7 +299,7 @@ class FastRenderer:
                 raise InputError(f"observed crop of view {c} is {crop.shape}, its box {(y1 - y0, x1 - x0)}",
                                  source="render", where="observed")
             crops.append(np.where(crop > 0, np.uint8(COVERED), np.uint8(0)))
-        vertices = np.ascontiguousarray(posed_vertices(poses, bone_lengths, mesh, skeleton, kinematics),
+        vertices = np.ascontiguousarray(posed_vertices(poses, bone_lengths, mesh, skeleton, kinematics, widths),
                                         dtype=np.float32)
         triangles = np.asarray(mesh.triangles, dtype=np.int32)
         if not self._workers or len(vertices) < SMALL_BATCH:
@@ -552,13 +556,14 @@ def closed_outward(vertices, triangles):
 class RenderBackend(Protocol):
     """What draws a mesh: :class:`FastRenderer`, or the Blender Workbench backend."""
 
-    def render(self, poses, bone_lengths, mesh, skeleton, rig, depth=False, boxes=None):
-        """A :class:`RenderResult` of P poses of the skinned ``mesh`` in every view (or box)."""
+    def render(self, poses, bone_lengths, mesh, skeleton, rig, depth=False, boxes=None, widths=None):
+        """A :class:`RenderResult` of P poses of the skinned ``mesh`` in every view (or box), its
+        cross-sections widened by ``widths`` (:func:`posed_vertices`)."""
 
     def render_vertices(self, vertices, triangles, rig, depth=False, boxes=None):
         """A :class:`RenderResult` of posed vertices (P×V×3)."""
 
-    def xor_counts(self, poses, bone_lengths, mesh, skeleton, rig, boxes, observed, kinematics=None):
+    def xor_counts(self, poses, bone_lengths, mesh, skeleton, rig, boxes, observed, kinematics=None, widths=None):
         """XOR pixel counts (P×C) of the rendered silhouettes against observed box crops."""
 
 
@@ -607,47 +612,89 @@ class CapsuleRenderer:
     The projected radius of a capsule is ``f·r / z`` at the mean depth of its end points.  Used
     where no mesh is wanted (tests, quick tracking) and as the sphere/capsule body of §3.6.3.
     Output follows :mod:`addon.tracking.render`: view ``c``'s box fills ``[:, c, :h_c, :w_c]``.
+
+    ``widths`` (None, or the factors of :data:`addon.tracking.shape.WIDTH_NAMES`, W or P×W: one
+    row per pose; :meth:`with_widths`) scale each capsule's radius by the factors of the joint it
+    starts at; a cross-section with unequal factors (the torso's width and depth) is an ellipse
+    about the posed bone's lateral axis, drawn at its extent across the capsule in each view.
     """
 
     chunk = 64
 
-    def __init__(self, skeleton, rig, capsules=DEFAULT_CAPSULES):
+    def __init__(self, skeleton, rig, capsules=DEFAULT_CAPSULES, widths=None):
         self.skeleton = skeleton
         self.cameras = list(rig)
+        self.capsules = capsules
         self.starts = np.array([skeleton.joint_index[a] for a, _, _ in capsules])
         self.ends = np.array([skeleton.joint_index[b] for _, b, _ in capsules])
         self.radii = np.array([r for _, _, r in capsules])
         self.full = np.array([[0, 0, c.width, c.height] for c in self.cameras])
+        self.widths = None if widths is None else validate_widths(widths)
+        rest = skeleton.rest_positions()
+        axes = rest[self.ends] - rest[self.starts]
+        self.rest_lateral = lateral_axes(axes / np.maximum(np.linalg.norm(axes, axis=1, keepdims=True), 1e-12))
+        # the bone whose transform carries each capsule's end (its lateral axis orients the cross-section)
+        self.bones = np.array([skeleton.bone_names.index(skeleton.joint_names[skeleton.parents[skeleton.joint_index[b]]])
+                               for _, b, _ in capsules])
+
+    def with_widths(self, widths):
+        """This renderer with other width factors (W, or P×W for P poses at a time)."""
+        return CapsuleRenderer(self.skeleton, self.cameras, self.capsules, widths)
 
     def __call__(self, poses, bone_lengths, boxes=None):
-        return self.draw_joints(self.skeleton.joint_positions(poses, bone_lengths), boxes)
+        kinematics = self.skeleton.forward_kinematics(poses, bone_lengths)
+        return self.draw_joints(kinematics.joint_positions, boxes, kinematics.bone_transforms)
 
     def xor_counts(self, poses, bone_lengths, boxes, observed, kinematics=None):
         """XOR pixel counts (P×C) of P poses against the observed box crops (C uint8 0/1 images);
         ``kinematics``: their forward kinematics when the caller has it."""
         if kinematics is None:
             kinematics = self.skeleton.forward_kinematics(poses, bone_lengths)
-        return self.joint_xor_counts(kinematics.joint_positions, boxes, observed)
+        return self.joint_xor_counts(kinematics.joint_positions, boxes, observed, kinematics.bone_transforms)
 
-    def draw_joints(self, joints, boxes=None):
-        """Silhouettes of posed joint positions (P×J×3)."""
+    def draw_joints(self, joints, boxes=None, bone_transforms=None):
+        """Silhouettes of posed joint positions (P×J×3); with ``widths``, ``bone_transforms``
+        (P×B×4×4) orient the cross-sections (without them: round, of the factors' geometric mean)."""
         boxes = self.full if boxes is None else np.asarray(boxes, dtype=int)
         heights, widths = boxes[:, 3] - boxes[:, 1], boxes[:, 2] - boxes[:, 0]
         out = np.zeros((len(joints), len(self.cameras), max(heights.max(), 1), max(widths.max(), 1)), dtype=bool)
-        for c, p, canvas in self._draw(joints, boxes):
+        for c, p, canvas in self._draw(joints, boxes, bone_transforms):
             out[p, c, :heights[c], :widths[c]] = canvas.view(bool)
         return out
 
-    def joint_xor_counts(self, joints, boxes, observed):
+    def joint_xor_counts(self, joints, boxes, observed, bone_transforms=None):
         """XOR pixel counts (P×C) of posed joints against the observed box crops (C uint8 0/1 images),
-        without building the silhouette array: |M ⊕ S| = |M| + |S| − 2|M ∧ S|."""
+        without building the silhouette array: |M ⊕ S| = |M| + |S| − 2|M ∧ S|; ``bone_transforms``:
+        :meth:`draw_joints`."""
         counts = np.zeros((len(joints), len(self.cameras)))
         sizes = [cv2.countNonZero(o) if o.size else 0 for o in observed]
-        for c, p, canvas in self._draw(joints, boxes):
+        for c, p, canvas in self._draw(joints, boxes, bone_transforms):
             counts[p, c] = cv2.countNonZero(canvas) + sizes[c] - 2 * cv2.countNonZero(cv2.bitwise_and(canvas, observed[c]))
         return counts
 
-    def _draw(self, joints, boxes):
+    def capsule_radii(self, joints, camera, bone_transforms=None):
+        """Radii (P×S, m) of the capsules seen from ``camera``: the default radii, or with ``widths``
+        the extent of each elliptic cross-section across the capsule's image (see the class)."""
+        if self.widths is None:
+            return np.broadcast_to(self.radii, (len(joints), len(self.radii)))
+        factors = np.broadcast_to(cross_factors([a for a, _, _ in self.capsules], self.widths),
+                                  (len(joints), len(self.radii), 2))
+        if bone_transforms is None:
+            return self.radii * np.sqrt(factors[..., 0] * factors[..., 1])
+        axis = joints[:, self.ends] - joints[:, self.starts]
+        axis /= np.maximum(np.linalg.norm(axis, axis=-1, keepdims=True), 1e-12)
+        lateral = np.einsum("psij,sj->psi", bone_transforms[:, self.bones, :3, :3], self.rest_lateral)
+        lateral -= axis * np.sum(lateral * axis, axis=-1, keepdims=True)
+        lateral /= np.maximum(np.linalg.norm(lateral, axis=-1, keepdims=True), 1e-12)
+        ray = 0.5 * (joints[:, self.starts] + joints[:, self.ends]) - camera.center
+        across = np.cross(axis, ray)  # the direction the capsule's image is wide in, in 3D
+        length = np.linalg.norm(across, axis=-1, keepdims=True)
+        across = np.where(length > 1e-9, across / np.maximum(length, 1e-12), lateral)
+        third = np.cross(axis, lateral)
+        return self.radii * np.hypot(factors[..., 0] * np.sum(lateral * across, axis=-1),
+                                     factors[..., 1] * np.sum(third * across, axis=-1))
+
+    def _draw(self, joints, boxes, bone_transforms=None):
         """Yield (camera, particle, canvas) with the particle's capsules drawn into its box (reused canvas)."""
         for c, camera in enumerate(self.cameras):
             h, w = boxes[c, 3] - boxes[c, 1], boxes[c, 2] - boxes[c, 0]
@@ -658,7 +705,8 @@ class CapsuleRenderer:
             pixels = pixels - boxes[c, :2]
             a, b = pixels[:, self.starts], pixels[:, self.ends]
             z = np.maximum(0.5 * (depth[:, self.starts] + depth[:, self.ends]), 1e-3)
-            thickness = np.maximum(np.rint(2 * camera.K[0, 0] * self.radii / z), 1).astype(int).tolist()
+            radii = self.capsule_radii(joints, camera, bone_transforms)
+            thickness = np.maximum(np.rint(2 * camera.K[0, 0] * radii / z), 1).astype(int).tolist()
             a = np.rint(np.clip(a, -4 * camera.width, 4 * camera.width) * 16).astype(np.int64).tolist()
             b = np.rint(np.clip(b, -4 * camera.width, 4 * camera.width) * 16).astype(np.int64).tolist()
             for p in range(len(joints)):
@@ -681,15 +729,24 @@ class MeshRenderer:
 
     chunk = 256
 
-    def __init__(self, mesh, skeleton, rig, backend, crop_here=False):
+    def __init__(self, mesh, skeleton, rig, backend, crop_here=False, widths=None):
         self.mesh, self.skeleton, self.rig, self.backend = mesh, skeleton, rig, backend
         self.crop_here = crop_here
+        self.widths = None if widths is None else validate_widths(widths)
+        # the width factors reach the backend only when set (backends without them draw the mesh as it is)
+        self._shape = {} if self.widths is None else {"widths": self.widths}
+
+    def with_widths(self, widths):
+        """This renderer with the mesh widened by other width factors (W, or P×W for P poses at a time;
+        :func:`posed_vertices`)."""
+        return MeshRenderer(self.mesh, self.skeleton, self.rig, self.backend, self.crop_here, widths)
 
     def __call__(self, poses, bone_lengths, boxes=None):
         backend, mesh, skeleton, rig = self.backend, self.mesh, self.skeleton, self.rig
         if not self.crop_here or boxes is None:
-            return backend.render(poses, bone_lengths, mesh, skeleton, rig, depth=False, boxes=boxes).silhouettes
-        whole = backend.render(poses, bone_lengths, mesh, skeleton, rig, depth=False).silhouettes
+            return backend.render(poses, bone_lengths, mesh, skeleton, rig, depth=False, boxes=boxes,
+                                  **self._shape).silhouettes
+        whole = backend.render(poses, bone_lengths, mesh, skeleton, rig, depth=False, **self._shape).silhouettes
         boxes = np.asarray(boxes, dtype=int)
         out = np.zeros((len(whole), len(boxes), max((boxes[:, 3] - boxes[:, 1]).max(), 1),
                         max((boxes[:, 2] - boxes[:, 0]).max(), 1)), dtype=bool)
@@ -702,7 +759,7 @@ class MeshRenderer:
         ``kinematics``: their forward kinematics when the caller has it."""
         if not self.crop_here:
             return self.backend.xor_counts(poses, bone_lengths, self.mesh, self.skeleton, self.rig, boxes, observed,
-                                           kinematics=kinematics)
+                                           kinematics=kinematics, **self._shape)
         return rendered_xor_counts(self, poses, bone_lengths, boxes, observed)
 
 
@@ -716,9 +773,11 @@ def rendered_xor_counts(renderer, poses, bone_lengths, boxes, observed):
     lengths = np.asarray(bone_lengths, dtype=float)
     counts = np.zeros((len(poses), len(observed)))
     chunk = renderer.chunk
+    widths = getattr(renderer, "widths", None)
     for start in range(0, len(poses), chunk):
         part = slice(start, start + chunk)
-        rendered = renderer(poses[part], lengths if lengths.ndim == 1 else lengths[part], boxes=boxes)
+        drawn = renderer.with_widths(widths[part]) if widths is not None and widths.ndim == 2 else renderer
+        rendered = drawn(poses[part], lengths if lengths.ndim == 1 else lengths[part], boxes=boxes)
         counts[part] = silhouette_xor_counts(rendered, observed)
     return counts
 

@@ -50,6 +50,7 @@ class RunSettings:
     config: Any
     seed: int = 0
     estimate_lengths: bool = False
+    estimate_shape: bool = False  # the widths (and with estimate_lengths the lengths) over the first frames
     out_dir: Path | None = None
     checkpoint_every: int = 10
     floor: float | None = 0.0  # the world's z = 0 (calibrations put the floor there); None: no floor term
@@ -89,7 +90,8 @@ class TrackingRun:
         settings = self.settings
         return track(self.silhouettes, self.body.skeleton, self.rig, self.renderer, self.initial_pose,
                      settings.config, bone_lengths=self.body.bone_lengths, seed=settings.seed,
-                     estimate_lengths=settings.estimate_lengths, checkpoint=self.checkpoint,
+                     estimate_lengths=settings.estimate_lengths, estimate_shape=settings.estimate_shape,
+                     checkpoint=self.checkpoint,
                      checkpoint_every=settings.checkpoint_every, progress=progress, should_stop=should_stop,
                      detector=self.detector, recovery=settings.recovery,
                      likelihood_options=None if settings.floor is None else {"floor": settings.floor},

@@ -31,25 +31,15 @@ import numpy as np
 
 from ..body.errors import InputError
 from ..body.fileio import atomic_path
-from .filter import FilterConfig, Layer, LayeredParticleFilter
+from .filter import LayeredParticleFilter
 from .likelihood import SilhouetteLikelihood
+from .shape import LENGTH_GROUPS, SHAPE_FRAMES, WIDTH_NAMES, estimate_shape, fit_shape  # noqa: F401 (re-exported)
 
 DETECTION_FIELDS = ("candidates", "ik_share", "ik_survival", "notes")
 RECOVERY_FIELDS = ("cost", "lost", "attempted", "recovered", "outside")
 SWAP_CHAINS = ((("lelbow", "lwrist"), ("relbow", "rwrist")), (("lknee", "lankle"), ("rknee", "rankle")))
 BIMODAL_MASS = 0.2
 MAX_CANDIDATES = 8
-
-# anthropometric groups: a scale factor per group multiplies the default lengths of its joints
-LENGTH_GROUPS = (
-    ("torso", ("spine", "neck", "lshoulder", "rshoulder", "lhip", "rhip")),
-    ("head", ("head_top",)),
-    ("upper arms", ("lelbow", "relbow")),
-    ("forearms", ("lwrist", "rwrist", "lhand", "rhand")),
-    ("thighs", ("lknee", "rknee")),
-    ("shins", ("lankle", "rankle", "ltoe", "rtoe")),
-)
-
 
 @dataclass
 class TrackResult:
@@ -64,7 +54,9 @@ class TrackResult:
     (T bool: a re-initialisation from the visual hull was tried), ``recovered`` (T bool: kept) and
     ``outside`` (T: the share of the estimate's joints outside the visual hull, NaN when unobserved).
     ``fit`` (T) is the estimate's whole-body cost (NaN unobserved), ``widened`` (T bool) marks the
-    frames whose widened search was kept (:class:`addon.tracking.filter.FilterConfig`)."""
+    frames whose widened search was kept (:class:`addon.tracking.filter.FilterConfig`).  ``widths``
+    (W,) are the estimated width factors of :data:`addon.tracking.shape.WIDTH_NAMES` the run drew
+    with (None: the body's own)."""
 
     poses: np.ndarray
     joint_positions: np.ndarray
@@ -88,6 +80,7 @@ class TrackResult:
     outside: np.ndarray | None = None
     fit: np.ndarray | None = None
     widened: np.ndarray | None = None
+    widths: np.ndarray | None = None
 
     def __post_init__(self):
         T = len(self.poses)
@@ -133,7 +126,7 @@ class TrackResult:
                                               "bone_lengths", "fit", "widened")} | {
             "frames": np.array(self.frames)} | {k: np.asarray(getattr(self, k), dtype=str if k == "notes" else float)
                                                 for k in DETECTION_FIELDS if getattr(self, k) is not None} | {
-            k: getattr(self, k) for k in RECOVERY_FIELDS if getattr(self, k) is not None}
+            k: getattr(self, k) for k in RECOVERY_FIELDS + ("widths",) if getattr(self, k) is not None}
 
 
 def validate_initial_pose(skeleton, pose, source="initial pose"):
@@ -168,62 +161,18 @@ def posterior_joint_statistics(skeleton, particles, bone_lengths):
     return spread, mass
 
 
-class _LengthLikelihood:
-    """The silhouette cost as a function of anthropometric scale factors (G,) of the ``start``
-    lengths at a fixed pose (a :class:`addon.tracking.likelihood.Likelihood` over the factors)."""
-
-    def __init__(self, likelihood, pose, skeleton, start=None):
-        self.likelihood, self.pose, self.skeleton = likelihood, pose, skeleton
-        self.default = skeleton.default_lengths if start is None else np.asarray(start, dtype=float)
-        self.available = likelihood.available
-        self.members = np.zeros((len(LENGTH_GROUPS), skeleton.n_joints))
-        for g, (_, joints) in enumerate(LENGTH_GROUPS):
-            for joint in joints:
-                if joint in skeleton.joint_index:
-                    self.members[g, skeleton.joint_index[joint]] = 1.0
-        self.untouched = 1.0 - self.members.sum(axis=0)
-
-    def lengths(self, factors):
-        """Bone lengths (P×J) for factors (P×G): each group's joints scaled, the rest at the start lengths."""
-        return self.default * (np.atleast_2d(factors) @ self.members + self.untouched)
-
-    def cost(self, factors, region=None):
-        factors = np.atleast_2d(factors)
-        return self.likelihood.cost_at_lengths(self._poses(factors), self.lengths(factors), region)
-
-    def log_weights(self, costs, beta=1.0):
-        return self.likelihood.log_weights(costs, beta)
-
-    def region(self, joints, mean, descendants=True):
-        """The whole image: the subject's extent changes with the factors."""
-        return None
-
-    def joint_positions(self, factors):
-        """Joint positions (P×J×3) of the fixed pose at the factors' lengths."""
-        factors = np.atleast_2d(factors)
-        return self.skeleton.joint_positions(self._poses(factors), self.lengths(factors))
-
-    def _poses(self, factors):
-        return np.broadcast_to(self.pose, (len(factors), len(self.pose)))
-
-
 def estimate_bone_lengths(skeleton, pose, likelihood, rng, particles=300, layers=10, bounds=(0.8, 1.25), start=None):
     """Bone lengths (J,) by an annealed layered filter on the scale factors of
     :data:`LENGTH_GROUPS` of the ``start`` lengths (default: the skeleton's) at a known pose (§3.7);
     other joints keep their start length.  Lengths given with the first pose (a retargeted motion,
-    an armature) are the start, so the estimate refines them instead of the default body."""
-    G = len(LENGTH_GROUPS)
-    config = FilterConfig((Layer("lengths", tuple(range(G)), particles),)
-                          + tuple(Layer(f"annealing {l}", (), particles) for l in range(1, layers)),
-                          np.full(G, 0.06), decay=0.7, annealing="survival", survival_target=0.5)
-    engine = LayeredParticleFilter(config, np.full(G, bounds[0]), np.full(G, bounds[1]))
-    target = _LengthLikelihood(likelihood, pose, skeleton, start)
-    _, estimate, _ = engine.step(engine.initial_set(np.ones(G), rng), target, rng)
-    return target.lengths(estimate)[0]
+    an armature) are the start, so the estimate refines them instead of the default body.  The
+    lengths-only case of :func:`addon.tracking.shape.estimate_shape` (which adds the widths)."""
+    return estimate_shape(skeleton, np.asarray(pose)[None], [likelihood], rng, start=start, particles=particles,
+                          layers=layers, length_bounds=bounds).bone_lengths
 
 
 def _fingerprint(config, seed, initial_pose, n_frames, bone_lengths, detector=None, options=None, recovery=None,
-                 keypoints=None):
+                 keypoints=None, shape_frames=None):
     text = repr((config, seed, np.asarray(initial_pose).round(9).tolist(), n_frames,
                  None if bone_lengths is None else np.asarray(bone_lengths).round(9).tolist()))
     if options:  # likelihood options (the floor …): another objective is another run
@@ -232,6 +181,8 @@ def _fingerprint(config, seed, initial_pose, n_frames, bone_lengths, detector=No
         text += repr(recovery)
     if keypoints is not None:  # (source, weight): the keypoint term or the keypoint recovery
         text += repr(keypoints)
+    if shape_frames is not None:  # the shape estimated over that many frames
+        text += repr(("shape", shape_frames))
     text += config.motion_signature()
     if config.detector_driven:
         text += repr((config.detection_signature(), getattr(detector, "settings", type(detector).__name__)))
@@ -241,7 +192,7 @@ def _fingerprint(config, seed, initial_pose, n_frames, bone_lengths, detector=No
 def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengths=None, seed=0,
           estimate_lengths=False, checkpoint=None, checkpoint_every=10, progress=None, should_stop=None,
           likelihood_options=None, detector=None, images=None, gates=None, recovery=None, keypoints=None,
-          keypoint_weight=0.0):
+          keypoint_weight=0.0, estimate_shape=False, shape_frames=SHAPE_FRAMES):
     """Track a sequence of multi-view silhouettes (T×C×H×W, or any indexable of C×H×W frames).
 
     ``renderer(poses, bone_lengths, boxes)`` draws model silhouettes; ``config`` is a
@@ -250,6 +201,10 @@ def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengt
     ``progress(done, total, result)`` is called after every frame; ``should_stop()`` True stops
     after the current frame (the result then has ``complete`` False).  Frames without any
     foreground keep the prediction and are flagged in ``observed``.
+
+    ``estimate_shape`` fits the subject's width factors (with ``estimate_lengths`` its lengths too)
+    over the first ``shape_frames`` frames (:func:`addon.tracking.shape.fit_shape`; the renderer
+    needs ``with_widths``) and tracks every frame with them (``result.widths``).
 
     ``detector`` (``detect(t, silhouettes, previous joints, skeleton, bone_lengths) → Detections``
     and ``parts``, ``rig``) feeds the detector-driven layers of ``config``; or give ``images`` (per
@@ -291,17 +246,23 @@ def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengt
     keyed = None if keypoints is None else (getattr(keypoints, "source", type(keypoints).__name__),
                                             getattr(keypoints, "detector", ""), float(keypoint_weight))
     fingerprint = _fingerprint(config, seed, initial_pose, T, None if estimate_lengths else lengths, detector, options,
-                               recovery, keyed)
+                               recovery, keyed, shape_frames if estimate_shape else None)
     cues = KeypointCues(keypoints, rig, keypoint_weight)
     resumed = _load_checkpoint(checkpoint, fingerprint) if checkpoint else None
     if resumed is not None:
         result, particles = resumed
     else:
-        if estimate_lengths:
+        widths = None
+        if estimate_shape:
+            shape = fit_shape(silhouettes, skeleton, rig, renderer, initial_pose, config, lengths, seed,
+                              estimate_lengths, shape_frames, options)
+            lengths, widths = shape.bone_lengths, shape.widths
+        elif estimate_lengths:
             likelihood = _frame_likelihood(silhouettes, 0, skeleton, lengths, renderer, rig, options, cues)
             lengths = estimate_bone_lengths(skeleton, initial_pose, likelihood, np.random.default_rng([seed, T]),
                                             start=lengths)
         result = TrackResult.allocate(T, skeleton, L, lengths)
+        result.widths = widths
         if config.detector_driven:
             result.candidates = np.full((T, MAX_CANDIDATES, 3), np.nan)
             result.ik_share, result.ik_survival = np.full((T, L), np.nan), np.full((T, L), np.nan)
@@ -310,6 +271,8 @@ def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengt
             result.cost, result.lost, result.outside = np.full(T, np.nan), np.zeros(T, dtype=int), np.full(T, np.nan)
             result.attempted, result.recovered = np.zeros(T, bool), np.zeros(T, bool)
         particles = engine.initial_set(initial_pose, np.random.default_rng([seed, 0, 0]), spread=0.5)
+    if result.widths is not None:
+        renderer = renderer.with_widths(result.widths)
     frames = SilhouetteFrames(silhouettes, skeleton, renderer, rig, options, config, result, initial_pose, detector,
                               gates, progress, None if recovery is None else Recoverer(recovery, engine, seed, cues),
                               cues)
@@ -548,7 +511,7 @@ def _load_checkpoint(path, fingerprint):
                              "delete it or choose another path", source=path)
         fields = {k: data[k] for k in ("poses", "joint_positions", "spread_mm", "survival", "betas", "evaluations",
                                        "seconds", "observed", "mirrored_mass", "bone_lengths")}
-        fields |= {k: data[k] for k in DETECTION_FIELDS + RECOVERY_FIELDS + ("fit", "widened") if k in data}
+        fields |= {k: data[k] for k in DETECTION_FIELDS + RECOVERY_FIELDS + ("fit", "widened", "widths") if k in data}
         if "notes" in fields:
             fields["notes"] = [str(note) for note in fields["notes"]]
         result = TrackResult(**fields, frames=int(data["frames"]))
@@ -569,6 +532,7 @@ def summary(result, skeleton):
         "seconds_per_frame": float(result.seconds[done].mean()),
         "evaluations_per_frame": float(result.evaluations[done].mean()),
     } | ({"detection": detection_summary(result)} if result.notes is not None else {})
+      | ({"widths": dict(zip(WIDTH_NAMES, np.round(result.widths, 4).tolist()))} if result.widths is not None else {})
       | ({"recovery": recovery_summary(result)} if result.lost is not None else {})))
 
 

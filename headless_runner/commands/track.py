@@ -107,6 +107,13 @@ def register(subparsers):
                         help="estimate bone lengths on the first frame, starting from the given ones "
                              "(--init-motion's retargeted lengths, the --armature's, the --body's) or the default "
                              "body's")
+    parser.add_argument("--estimate-shape", action="store_true",
+                        help="estimate the subject's widths (torso width and depth, head, upper arms, forearms, "
+                             "thighs, shins; factors of the body's own, 0.7-1.4) from the silhouettes of the first 5 "
+                             "frames jointly, at the first pose and then at those frames' tracked poses, and track "
+                             "with them (those frames tracked again); with --estimate-lengths the bone lengths are "
+                             "estimated with them, over the same frames; the factors go to summary.json and "
+                             "track.npz ('widths')")
     parser.add_argument("--body", type=Path, help="the tracker's body: a rigged character (rig --body output); "
                                                   "needs a mesh renderer")
     parser.add_argument("--checkpoint-every", type=int, default=10, help="frames between checkpoints (default 10)")
@@ -358,7 +365,8 @@ def run(args, parser):
         lengths = found_lengths if body_mesh is None else lengths
     args.out.mkdir(parents=True, exist_ok=True)
     detector = _detector(args, rig, config, len(silhouettes), keypoints)
-    settings = RunSettings(config, seed=args.seed, estimate_lengths=args.estimate_lengths, out_dir=args.out,
+    settings = RunSettings(config, seed=args.seed, estimate_lengths=args.estimate_lengths,
+                           estimate_shape=args.estimate_shape, out_dir=args.out,
                            checkpoint_every=args.checkpoint_every, floor=args.floor,
                            recovery=None if args.no_recovery or len(rig) < 3 else Recovery(),
                            keypoints=keypoints, keypoint_weight=weight)
