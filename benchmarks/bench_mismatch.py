@@ -51,7 +51,7 @@ from addon.tracking.observations import load_views  # noqa: E402
 from addon.tracking.presets import preset, with_motion  # noqa: E402
 from addon.tracking.run import open_renderer  # noqa: E402
 from addon.tracking.review import fit_ratio, review_frames  # noqa: E402
-from addon.tracking.shape import WIDTH_NAMES  # noqa: E402
+from addon.tracking.shape import SHAPE_FRAMES, WIDTH_NAMES  # noqa: E402
 from addon.tracking.synth import Noise, synthesise  # noqa: E402
 from addon.tracking.track import LENGTH_GROUPS, track  # noqa: E402
 
@@ -182,7 +182,7 @@ def cpu_seconds():
     return time.process_time() + times.children_user + times.children_system
 
 
-def run_case(folder, kind, truth, init, preset_name, width, evaluations, renderer, seed, options, estimate_shape=False):
+def run_case(folder, kind, truth, init, preset_name, width, evaluations, renderer, seed, options, shape_frames=0):
     """Track one take from its frame-0 pose; the figures of one row."""
     pose, skeleton, lengths = init
     rig = default_ring(4, radius=3.5, height=1.4, target=(0, 0, 0.9), width=640, height_px=480)
@@ -195,7 +195,8 @@ def run_case(folder, kind, truth, init, preset_name, width, evaluations, rendere
     cpu = cpu_seconds()
     try:
         result = track(silhouettes, skeleton, rig, draw, pose, config, bone_lengths=lengths, seed=seed,
-                       likelihood_options={"floor": 0.0}, estimate_shape=estimate_shape)
+                       likelihood_options={"floor": 0.0}, estimate_shape=shape_frames > 0,
+                       shape_frames=max(shape_frames, 1))
     finally:
         release()
     cpu = (cpu_seconds() - cpu) / len(silhouettes)
@@ -258,6 +259,7 @@ def main():
     parser.add_argument("--estimate-shape", action="store_true",
                         help="estimate the widths over the first frames (track --estimate-shape); prints them "
                              "against the subject's")
+    parser.add_argument("--shape-frames", type=int, default=SHAPE_FRAMES, help="frames the shape is fitted over")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     if not (CAPTURE.exists() and ASF.exists()):
@@ -285,7 +287,7 @@ def main():
             for kind in [k.strip() for k in args.takes.split(",")]:
                 for name in presets:
                     r = run_case(folder, kind, truth, init, name, args.width, args.evaluations, args.renderer,
-                                 args.seed, options, args.estimate_shape)
+                                 args.seed, options, args.shape_frames if args.estimate_shape else 0)
                     r |= {"clip": clip, "subject": subject}
                     results.append(r)
                     print(row(clip, subject, r), flush=True)
@@ -311,7 +313,7 @@ def main():
                   f"{np.mean([r['cpu_s_per_frame'] for r in noisy]):.2f} CPU s/frame")
     args.out.mkdir(parents=True, exist_ok=True)
     name = "results-" + "-".join(f"{v:g}" for v in options.values()) + f"-{args.takes}-{args.clips}-{args.subjects}" + (
-        "-shape" if args.estimate_shape else "") + f"-{args.renderer}-{args.width}"
+        f"-shape{args.shape_frames}" if args.estimate_shape else "") + f"-{args.renderer}-{args.width}"
     path = args.out / (name.replace(" ", "_").replace(",", "_") + ".json")  # one file per set of runs
     path.write_text(json.dumps(results, indent=1))
     print(f"wrote {path} in {time.perf_counter() - start:.0f} s")
