@@ -50,6 +50,7 @@ WIDTH_PARAMETERS = (
 )
 WIDTH_NAMES = tuple(name for name, _, _ in WIDTH_PARAMETERS)
 WIDTH_BOUNDS = (0.5, 1.6)
+WIDTH_SIGMA = 0.15  # the diffusion of the width factors in the first layer (decays by 0.7 a layer)
 LENGTH_BOUNDS = (0.8, 1.25)
 SHAPE_FRAMES = 5  # the first K frames the shape is fitted over
 
@@ -169,7 +170,7 @@ def estimate_shape(skeleton, poses, likelihoods, rng, renderer=None, frame_likel
         return Shape(target.lengths(factors)[0], widths)
     lower = np.concatenate([np.full(G, length_span[0]), np.full(W, width_bounds[0])])
     upper = np.concatenate([np.full(G, length_span[1]), np.full(W, width_bounds[1])])
-    sigma = np.concatenate([np.full(G, 0.06 if lengths else 0.0), np.full(W, 0.08)])
+    sigma = np.concatenate([np.full(G, 0.06 if lengths else 0.0), np.full(W, WIDTH_SIGMA)])
     factors = anthropometric_search(target, np.concatenate([np.ones(G), np.clip(widths, *width_bounds)]), lower,
                                     upper, sigma, rng, particles, layers)
     return Shape(target.lengths(factors)[0] if lengths else start, factors[G:])
