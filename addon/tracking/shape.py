@@ -200,14 +200,16 @@ def fit_shape(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_l
                            lengths=lengths, particles=particles, layers=layers)
     if K == 1:
         return first
-    tracked = track([silhouettes[k] for k in range(K)], skeleton, rig, renderer.with_widths(first.widths), initial_pose, config,
-                    bone_lengths=first.bone_lengths, seed=seed, likelihood_options=options)
-    observed = [k for k in range(K) if tracked.observed[k]]
+    tracked = track([silhouettes[k] for k in range(K)], skeleton, rig, renderer.with_widths(first.widths),
+                    initial_pose, config, bone_lengths=first.bone_lengths, seed=seed, likelihood_options=options)
+    observed = np.flatnonzero(tracked.observed)
+    if len(observed) == 0:
+        return first
 
     def tracked_likelihood(k, drawn):
         return frame_likelihood(observed[k], drawn)
 
-    return estimate_shape(skeleton, tracked.poses[observed], [tracked_likelihood(k, renderer) for k in
-                                                                range(len(observed))],
-                          np.random.default_rng([seed, K, 2]), renderer, tracked_likelihood, first.bone_lengths,
-                          first.widths, lengths=lengths, particles=particles, layers=layers)
+    likelihoods = [tracked_likelihood(k, renderer) for k in range(len(observed))]
+    return estimate_shape(skeleton, tracked.poses[observed], likelihoods, np.random.default_rng([seed, K, 2]),
+                          renderer, tracked_likelihood, first.bone_lengths, first.widths, lengths=lengths,
+                          particles=particles, layers=layers)
