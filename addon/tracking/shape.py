@@ -182,7 +182,8 @@ def fit_shape(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_l
 
     1. at the first pose, on frame 0 (the widths, and with ``lengths`` the length factors of ``bone_lengths``);
     2. the first ``frames`` frames tracked with that shape (``config``);
-    3. again over those frames jointly, at their tracked poses, from the first estimate.
+    3. again over those frames jointly, from the first estimate, at the first pose for frame 0 and
+       the tracked poses for the others (the observed ones).
 
     Every random number comes from generators seeded by ``seed``: the same inputs give the same shape.
     """
@@ -205,11 +206,13 @@ def fit_shape(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_l
     observed = np.flatnonzero(tracked.observed)
     if len(observed) == 0:
         return first
+    poses = tracked.poses[observed]
+    poses[observed == 0] = initial_pose  # frame 0 at the given pose: the filter's estimate of it drifts from it
 
     def tracked_likelihood(k, drawn):
         return frame_likelihood(observed[k], drawn)
 
     likelihoods = [tracked_likelihood(k, renderer) for k in range(len(observed))]
-    return estimate_shape(skeleton, tracked.poses[observed], likelihoods, np.random.default_rng([seed, K, 2]),
+    return estimate_shape(skeleton, poses, likelihoods, np.random.default_rng([seed, K, 2]),
                           renderer, tracked_likelihood, first.bone_lengths, first.widths, lengths=lengths,
                           particles=particles, layers=layers)
