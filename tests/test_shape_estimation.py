@@ -1,5 +1,7 @@
 """The subject's shape (issue 18, item 2): width factors drawn by both renderers and estimated from silhouettes (§3.7)."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -163,3 +165,15 @@ def test_track_with_estimate_shape_records_and_uses_the_widths(subject_take):
 def test_track_help_documents_estimate_shape(runner):
     done = runner("track", "--help", check=True)
     assert "--estimate-shape" in done.stdout and "widths" in done.stdout
+
+
+@pytest.mark.slow
+def test_track_estimate_shape_writes_the_widths(tmp_path, runner):
+    take, out = tmp_path / "take", tmp_path / "tracked"
+    runner("synth", "--out", take, "--actions", "walk:2", "--cameras", "3", "--width", "160", "--height", "120",
+           check=True)
+    runner("track", "--synth", take, "--frames", "2", "--preset", "HPF", "--evaluations", "70", "--no-blend",
+           "--no-recovery", "--estimate-shape", "--out", out, check=True, timeout=300)
+    widths = json.loads((out / "summary.json").read_text())["widths"]
+    assert list(widths) == list(WIDTH_NAMES) and all(0.5 <= w <= 1.6 for w in widths.values())
+    np.testing.assert_allclose(np.load(out / "track.npz")["widths"], list(widths.values()), atol=1e-4)
