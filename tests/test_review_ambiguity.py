@@ -107,6 +107,22 @@ def test_a_limb_left_out_is_uncovered_foreground_and_a_broader_body_is_not(scene
     assert check.uncovered == pytest.approx(np.nanmax(missed))
 
 
+def test_the_check_sees_through_the_keypoint_term(scene):
+    from addon.tracking.keypoints import simulate_keypoints, skeleton_keypoints
+    from addon.tracking.likelihood import KeypointCost, KeypointLikelihood
+
+    rig, renderer = scene
+    pose = one_arm_forward(SKELETON)
+    arm_down = pose.copy()
+    arm_down[SKELETON.dof_index("lshoulder_rz")] = 0.0
+    inner = likelihood_of(renderer(pose[None], SKELETON.default_lengths)[0], rig, renderer)
+    points = skeleton_keypoints(SKELETON, SKELETON.joint_positions(pose[None]))
+    simulated = simulate_keypoints(points, rig, seed=0)
+    fused = KeypointLikelihood(inner, KeypointCost(simulated.pixels[0], simulated.confidences[0], SKELETON, rig))
+    alone, through = check_hypotheses(inner, SKELETON, arm_down), check_hypotheses(fused, SKELETON, arm_down)
+    assert through.uncovered == pytest.approx(alone.uncovered) and through.uncovered > UNCOVERED_SHARE
+
+
 def test_widened_spread_adds_the_weighted_distances_in_quadrature():
     distances = np.zeros((3, SKELETON.n_joints))
     distances[0, 5], distances[1, 5] = 0.3, 0.4

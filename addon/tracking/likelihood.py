@@ -379,9 +379,9 @@ class KeypointCost:
 
 class KeypointLikelihood:
     """A :class:`Likelihood` plus the keypoint term: ``C = C_inner + weight · C_kp`` (module
-    docstring).  It stands in for the wrapped likelihood (its silhouettes, rig, skeleton, floor and
-    bone lengths are the wrapped one's), so the layered filters, the detection refinement
-    (eq. 3.35), the length estimation and recovery use it unchanged."""
+    docstring).  It stands in for the wrapped likelihood (its silhouettes, rig, skeleton, floor,
+    bone lengths, renderer and views are the wrapped one's), so the layered filters, the detection
+    refinement (eq. 3.35), the length estimation, recovery and the hypothesis check use it unchanged."""
 
     def __init__(self, likelihood, keypoints, weight=KEYPOINT_WEIGHT):
         if not weight >= 0:
@@ -390,7 +390,7 @@ class KeypointLikelihood:
         self.available = likelihood.available
 
     def __getattr__(self, name):
-        if name in ("silhouettes", "rig", "skeleton", "floor", "bone_lengths"):
+        if name in ("silhouettes", "rig", "skeleton", "floor", "bone_lengths", "renderer", "views"):
             return getattr(self.likelihood, name)
         raise AttributeError(name)
 
