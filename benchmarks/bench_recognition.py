@@ -171,7 +171,6 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from addon.body.skeleton import default_skeleton
-from addon.recognition.base import ragged, unragged
 from addon.recognition.baselines import DTWNearestNeighbor
 from addon.recognition.bodv import BagOfDelayVectorsClassifier
 from addon.recognition.datasets import (
@@ -188,7 +187,12 @@ from addon.recognition.evaluation import (
     plot_confusion,
     plot_curve,
 )
-from addon.recognition.features import FeatureSpec, pose_features
+from addon.recognition.features import (
+    DEFAULT_SILHOUETTE_FEATURES,
+    SILHOUETTE_FEATURE_SETS,
+    FeatureSpec,
+    pose_features,
+)
 from addon.recognition.forest import MODES, ORIENTED, PhaseSpaceForest
 from addon.recognition.pipeline import informative_channels
 from addon.recognition.trajectory import TrajectoryMatchingClassifier
@@ -213,26 +217,30 @@ def synthetic_set(subjects=5):
 CACHE = Path(__file__).resolve().parents[1] / "bench_out" / "cache"
 
 
-def rendered_silhouettes(seed):
+def rendered_silhouettes(seed, feature_set=None):
     """:func:`addon.recognition.silhouette_set.silhouette_action_set` (9 subjects × 12 classes × 2
-    takes), rendered once per seed and cached in ``bench_out/cache``."""
+    takes), rendered once per seed (masks cached in ``bench_out/cache``) and reduced to the named
+    silhouette features (:data:`~addon.recognition.features.SILHOUETTE_FEATURE_SETS`):
+    ``(sequences, labels, subjects, channel names)``."""
+    from addon.recognition.features import silhouette_features
     from addon.recognition.silhouette_set import silhouette_action_set
 
-    path = CACHE / f"silhouettes_seed{seed}.npz"
+    path = CACHE / f"silhouette_masks_seed{seed}.npz"
     if not path.exists():
-        features, labels, groups = silhouette_action_set(seed=seed)
-        flat, lengths = ragged(features)
+        _, labels, groups, masks = silhouette_action_set(seed=seed, return_masks=True)
         CACHE.mkdir(parents=True, exist_ok=True)
-        np.savez(path, flat=flat, lengths=lengths, labels=labels, groups=groups)
+        np.savez(path, packed=np.packbits(np.concatenate(masks), axis=-1), lengths=[len(m) for m in masks],
+                 labels=labels, groups=groups, width=masks[0].shape[2])
     with np.load(path) as data:
-        return unragged(data["flat"], data["lengths"]), data["labels"], data["groups"]
+        masks = np.unpackbits(data["packed"], axis=-1)[..., :int(data["width"])].astype(bool)
+        takes = np.split(masks, np.cumsum(data["lengths"])[:-1])
+        labels, groups = data["labels"], data["groups"]
+    features = [silhouette_features(take, feature_set) for take in takes]
+    return [f.values for f in features], labels, groups, features[0].names
 
 
-def silhouettes_set():
-    sequences, labels, groups = rendered_silhouettes(seed=0)
-    from addon.recognition.features import SILHOUETTE_NAMES
-
-    return sequences, labels, groups, list(SILHOUETTE_NAMES)
+def silhouettes_set(feature_set=None):
+    return rendered_silhouettes(0, feature_set)
 
 
 SETS = {"mocap6": mocap6_set, "synthetic": synthetic_set, "silhouettes": silhouettes_set}
@@ -253,7 +261,10 @@ ABLATION = {  # each row one change from the thesis' settings, from the row befo
     "A with 20 trees": {**_A, "n_trees": 20},
     "A with majority vote": {**_A, "vote": "majority"},
     "A with scalar and area tests only": {**_A, "modes": ("scalar", "area")},
-}
+    "A on the extremity features (A+X)": {**_A, "features": "extremities"},
+    "A+X with L = 15": {**_A, "features": "extremities", "patch_length": 15},
+    "A+X without area tests": {**_A, "features": "extremities", "modes": MODES},
+}  # "features": the silhouette feature set of a row (default: the thesis' 11 measures)
 # Forest settings per set (the module docstring says how each was chosen).
 FOREST = {"mocap6": {"patch_length": 9, "max_delay": 2}, "synthetic": {"patch_length": 15, "m": 3, "n_tests": 500},
           "silhouettes": SILHOUETTE_FOREST}
@@ -301,14 +312,18 @@ def ablation(out, seeds=1, rows=None):
     """The forest's settings on the development set (seed 1: nine other subjects, three folds of
     three subjects) over forest random_state 0 … seeds − 1: class average (mean ± sd) and the
     reversed pairs' accuracy (mean over seeds); ``rows``: a subset of ABLATION's names."""
-    sequences, labels, groups = rendered_silhouettes(seed=1)
-    folds = groups % 3
-    table = {}
-    print(f"== ablation on the development silhouettes: {len(sequences)} sequences, 3 subject folds, "
-          f"forest seeds 0–{seeds - 1}", flush=True)
+    table, cached = {}, {}
+    print(f"== ablation on the development silhouettes (seed 1): 3 subject folds, forest seeds 0–{seeds - 1}",
+          flush=True)
     for name, settings in ABLATION.items():
         if rows and name not in rows:
             continue
+        settings = dict(settings)
+        feature_set = settings.pop("features", "thesis")
+        if feature_set not in cached:
+            cached[feature_set] = rendered_silhouettes(1, feature_set)
+        sequences, labels, groups, _ = cached[feature_set]
+        folds = groups % 3
         runs = [evaluate(PhaseSpaceForest(random_state=seed, **settings), sequences, labels,
                          leave_one_group_out(folds)) for seed in range(seeds)]
         scores = [r["class_average"] for r in runs]
@@ -322,8 +337,9 @@ def ablation(out, seeds=1, rows=None):
     return table
 
 
-def run(set_name, chosen, out, curves, seeds=1, seeded=None, exact=False):
-    sequences, labels, groups, names = SETS[set_name]()
+def run(set_name, chosen, out, curves, seeds=1, seeded=None, exact=False, silhouette_features=None):
+    sequences, labels, groups, names = SETS[set_name](silhouette_features) if set_name == "silhouettes" \
+        else SETS[set_name]()
     print(f"== {set_name}: {len(sequences)} sequences, {len(set(labels))} classes, {len(names)} channels, "
           f"{sum(map(len, sequences))} frames", flush=True)
     results = {}
@@ -387,6 +403,8 @@ def main():
     parser.add_argument("--ablation", action="store_true",
                         help="also the forest's ablation table on the development silhouettes (seed 1)")
     parser.add_argument("--rows", nargs="*", help="with --ablation: only these rows (ABLATION's names)")
+    parser.add_argument("--silhouette-features", choices=list(SILHOUETTE_FEATURE_SETS),
+                        help=f"the silhouette set's features (default {DEFAULT_SILHOUETTE_FEATURES!r})")
     parser.add_argument("--out", type=Path, default=Path("bench_out/recognition"))
     args = parser.parse_args()
     warnings.filterwarnings("ignore", message="classes with a single training example")
@@ -399,7 +417,8 @@ def main():
             print(f"skipping mocap6: {MOCAP6} is absent")
             continue
         start = time.perf_counter()
-        report[set_name] = run(set_name, args.methods, args.out, args.curves, args.seeds, args.seeded, args.exact)
+        report[set_name] = run(set_name, args.methods, args.out, args.curves, args.seeds, args.seeded, args.exact,
+                                 args.silhouette_features)
         report[set_name]["seconds"] = time.perf_counter() - start
     (args.out / "results.json").write_text(json.dumps(report, indent=2))
     print(f"wrote {args.out / 'results.json'}")

@@ -102,8 +102,17 @@ def pose_features(poses, skeleton, spec=FeatureSpec(), bone_lengths=None):
     return Features(np.column_stack(columns), names, groups)
 
 
-SILHOUETTE_NAMES = [f"{q}_{d}" for q in ("top_left", "top_right", "bottom_left", "bottom_right")
-                    for d in ("width", "height")] + ["width", "height", "medial_height"]
+THESIS_SILHOUETTE_NAMES = [f"{q}_{d}" for q in ("top_left", "top_right", "bottom_left", "bottom_right")
+                           for d in ("width", "height")] + ["width", "height", "medial_height"]
+SILHOUETTE_NAMES = THESIS_SILHOUETTE_NAMES  # the names of §4.6.2's features (models saved before the extension)
+# Extremity features (an extension beyond §4.6.2), in units of the sequence's median silhouette height,
+# upwards and to the image's right of the centroid: the bands below cut the body by height (rows) and
+# by sideways offset (columns); the centroid sits near the hips, the head's top about 0.45 above it.
+ROW_BANDS = ((0.45, np.inf, "above_head"), (0.25, 0.45, "head"), (0.05, 0.25, "chest"), (-0.15, 0.05, "hips"),
+             (-0.35, -0.15, "thighs"), (-np.inf, -0.35, "shins"))
+COLUMN_BANDS = ((-np.inf, -0.3, "far_left"), (-0.3, -0.15, "left"), (-0.15, -0.05, "near_left"),
+                (-0.05, 0.05, "middle"), (0.05, 0.15, "near_right"), (0.15, 0.3, "right"), (0.3, np.inf, "far_right"))
+SHOULDER_HEIGHT = 0.25  # above the centroid, in silhouette heights
 
 
 def _extent(any_mask):
@@ -115,26 +124,26 @@ def _extent(any_mask):
     return np.where(has, last - first + 1, 0)
 
 
-def silhouette_features(masks):
-    """The 11 shape features of §4.6.2 for T×H×W foreground masks (pixels), as :class:`Features`.
+def _first_last(any_mask, empty):
+    """Index of the first and the last True along the last axis (``empty`` where none)."""
+    n = any_mask.shape[-1]
+    has = any_mask.any(-1)
+    return (np.where(has, any_mask.argmax(-1), empty), np.where(has, n - 1 - any_mask[..., ::-1].argmax(-1), empty))
 
-    Masks are aligned on their centroid; the four quadrants around it give the width and height
-    of their foreground; then the silhouette's width and height, and the medial height (top to
-    bottom foreground along the centroid's column).
-    """
-    masks = np.asarray(masks).astype(bool)
-    if masks.ndim != 3:
-        raise InputError(f"expected T×H×W masks, got shape {masks.shape}", source="silhouette features")
+
+def _centroids(masks):
     counts = masks.sum((1, 2))
-    if np.any(counts == 0):
-        raise InputError(f"empty masks at frames {np.flatnonzero(counts == 0)[:5].tolist()}",
-                         source="silhouette features")
+    rows, cols = np.arange(masks.shape[1]), np.arange(masks.shape[2])
+    return np.rint((masks.sum(2) @ rows) / counts).astype(int), np.rint((masks.sum(1) @ cols) / counts).astype(int)
+
+
+def thesis_silhouette_measures(masks, cy, cx):
+    """The 11 shape features of §4.6.2 (pixels): the width and height of the foreground in the four
+    quadrants around the centroid, the silhouette's width and height, and the medial height (top to
+    bottom foreground along the centroid's column)."""
     T, H, W = masks.shape
-    rows, cols = np.arange(H), np.arange(W)
-    cy = np.rint((masks.sum(2) @ rows) / counts).astype(int)
-    cx = np.rint((masks.sum(1) @ cols) / counts).astype(int)
-    upper = rows[None, :] < cy[:, None]
-    left = cols[None, :] < cx[:, None]
+    upper = np.arange(H)[None, :] < cy[:, None]
+    left = np.arange(W)[None, :] < cx[:, None]
     features = []
     for vertical in (upper, ~upper):
         for horizontal in (left, ~left):
@@ -142,7 +151,80 @@ def silhouette_features(masks):
             features += [_extent(quadrant.any(1)), _extent(quadrant.any(2))]
     features += [_extent(masks.any(1)), _extent(masks.any(2))]
     features.append(_extent(masks[np.arange(T), :, cx]))
-    return Features(np.column_stack(features).astype(float), list(SILHOUETTE_NAMES), [1] * 11)
+    return np.column_stack(features).astype(float), list(THESIS_SILHOUETTE_NAMES)
+
+
+def extremity_measures(masks, cy, cx):
+    """Where the silhouette reaches (an extension beyond §4.6.2: its measures see a raised hand only as a
+    pixel's shift of the centroid).  Offsets from the centroid in units of the sequence's median
+    silhouette height, so they carry across subjects and distances:
+
+    * ``top``, ``bottom`` — the highest and lowest foreground above / below the centroid;
+    * ``<row band>_left``, ``<row band>_right`` — per height band (:data:`ROW_BANDS`), how far the
+      foreground reaches left and right of the centroid (0 where the band is empty): arms out;
+    * ``<column band>_top`` — per sideways band (:data:`COLUMN_BANDS`), the height of its highest
+      foreground (the bottom's where the band is empty): the profile a raised hand draws;
+    * ``above_shoulders`` — the share of the foreground above shoulder height (:data:`SHOULDER_HEIGHT`).
+    """
+    T, H, W = masks.shape
+    rows_any = masks.any(2)
+    top_row, bottom_row = _first_last(rows_any, 0)
+    scale = max(float(np.median(bottom_row - top_row + 1)), 1.0)
+    up = (cy[:, None] - np.arange(H)[None, :]) / scale  # T×H: each row's height above the centroid
+    right = (np.arange(W)[None, :] - cx[:, None]) / scale  # T×W: each column's offset right of it
+    top, bottom = (cy - top_row) / scale, (bottom_row - cy) / scale
+    columns, names = [top, bottom], ["top", "bottom"]
+    for low, high, band in ROW_BANDS:
+        inside = masks & ((up >= low) & (up < high))[:, :, None]
+        first, last = _first_last(inside.any(1), -1)
+        has = first >= 0
+        idx = np.arange(T)
+        columns += [np.where(has, -right[idx, np.maximum(first, 0)], 0.0),
+                    np.where(has, right[idx, np.maximum(last, 0)], 0.0)]
+        names += [f"{band}_left", f"{band}_right"]
+    for low, high, band in COLUMN_BANDS:
+        inside = masks & ((right >= low) & (right < high))[:, None, :]
+        first, _ = _first_last(inside.any(2), -1)
+        columns.append(np.where(first >= 0, up[np.arange(T), np.maximum(first, 0)], -bottom))
+        names.append(f"{band}_top")
+    counts = masks.sum((1, 2))
+    above = (masks & (up >= SHOULDER_HEIGHT)[:, :, None]).sum((1, 2))
+    columns.append(above / counts)
+    names.append("above_shoulders")
+    return np.column_stack(columns).astype(float), names
+
+
+def _thesis_and_extremities(masks, cy, cx):
+    values, names = thesis_silhouette_measures(masks, cy, cx)
+    more, more_names = extremity_measures(masks, cy, cx)
+    return np.column_stack([values, more]), names + more_names
+
+
+# Named silhouette feature sets: §4.6.2's 11 measures, and those with the extremities (a superset, so a
+# model trained on the thesis' set selects its channels by name from either).
+SILHOUETTE_FEATURE_SETS = {"thesis": thesis_silhouette_measures, "extremities": _thesis_and_extremities}
+DEFAULT_SILHOUETTE_FEATURES = "thesis"
+
+
+def silhouette_features(masks, feature_set=None):
+    """Shape features of T×H×W foreground masks as :class:`Features`, on masks aligned on their
+    centroid: ``feature_set`` names one of :data:`SILHOUETTE_FEATURE_SETS` (default
+    :data:`DEFAULT_SILHOUETTE_FEATURES`) — ``"thesis"``, the 11 measures of §4.6.2 (pixels), or
+    ``"extremities"``, those and :func:`extremity_measures`."""
+    feature_set = DEFAULT_SILHOUETTE_FEATURES if feature_set is None else feature_set
+    if feature_set not in SILHOUETTE_FEATURE_SETS:
+        raise InputError(f"unknown silhouette features {feature_set!r}; known: {', '.join(SILHOUETTE_FEATURE_SETS)}",
+                         source="silhouette features")
+    masks = np.asarray(masks).astype(bool)
+    if masks.ndim != 3:
+        raise InputError(f"expected T×H×W masks, got shape {masks.shape}", source="silhouette features")
+    counts = masks.sum((1, 2))
+    if np.any(counts == 0):
+        raise InputError(f"empty masks at frames {np.flatnonzero(counts == 0)[:5].tolist()}",
+                         source="silhouette features")
+    cy, cx = _centroids(masks)
+    values, names = SILHOUETTE_FEATURE_SETS[feature_set](masks, cy, cx)
+    return Features(values, names, [1] * len(names))
 
 
 def validate_sequences(sequences, source="sequences"):
