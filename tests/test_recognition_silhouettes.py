@@ -162,3 +162,54 @@ def test_rendered_silhouette_set_has_its_classes_and_subjects():
     assert [f.shape[1] for f in features] == [11] * 4 and min(len(f) for f in features) >= 28
     assert labels.tolist() == ["wave1", "circle_cw"] * 2 and groups.tolist() == [0, 0, 1, 1]
     assert not np.allclose(features[0][:28], features[2][:28])  # two subjects, two manners
+
+
+def _figures(scale):
+    """Masks of a blocky figure 40·scale pixels tall: its right arm out sideways at shoulder height in
+    frames 0–3, raised beside the head, past its top, in frame 4."""
+    masks = np.zeros((5, 60 * scale, 60 * scale), bool)
+    s = scale
+    masks[:, 10 * s:50 * s, 27 * s:33 * s] = True  # head, trunk and legs
+    masks[:4, 17 * s:20 * s, 33 * s:48 * s] = True
+    masks[4, 2 * s:18 * s, 33 * s:36 * s] = True
+    return masks
+
+
+def test_extremity_features_measure_the_arm_and_carry_across_sizes():
+    from addon.recognition.features import (
+        SILHOUETTE_FEATURE_SETS,
+        THESIS_SILHOUETTE_NAMES,
+        silhouette_features,
+    )
+
+    small, big = (silhouette_features(_figures(scale), "extremities") for scale in (1, 3))
+    out, up = (dict(zip(small.names, small.values[t])) for t in (0, 4))
+    assert small.names[:11] == THESIS_SILHOUETTE_NAMES and len(small.names) > 11  # the thesis' measures first
+    assert out["head_right"] > 0.3 and up["head_right"] < 0.15  # the arm out reaches far right at shoulder height
+    assert up["top"] > out["top"] + 0.1 and up["above_shoulders"] > out["above_shoulders"]  # the raised hand
+    assert up["near_right_top"] > out["near_right_top"] + 0.15
+    extra = [i for i, n in enumerate(small.names) if n not in THESIS_SILHOUETTE_NAMES]
+    assert np.abs(big.values[:, extra] - small.values[:, extra]).max() < 0.05  # in silhouette heights, not pixels
+    assert big.values[0, small.names.index("width")] > 2.5 * out["width"]  # the thesis' measures stay in pixels
+    assert set(SILHOUETTE_FEATURE_SETS) >= {"thesis", "extremities"}
+    with pytest.raises(InputError, match="unknown silhouette features 'edges'"):
+        silhouette_features(_figures(1), "edges")
+
+
+def test_tracked_motion_noise_errs_most_on_the_arms_and_holds_a_per_take_offset():
+    from addon.body import procedural
+    from addon.body.skeleton import default_skeleton
+    from addon.recognition.datasets import TrackerNoise, tracked_motion_noise
+
+    skeleton = default_skeleton()
+    poses = procedural.walk(skeleton, frames=300)
+    noise = tracked_motion_noise(skeleton)
+    error = np.degrees(noise.apply(poses, 30.0, np.random.default_rng(0))[:, 6:] - poses[:, 6:])
+    arms = np.array(["shoulder" in n or "elbow" in n for n in skeleton.dof_names[6:]])
+    rms = np.sqrt(np.mean(error ** 2, axis=0))
+    assert rms[arms].mean() > 2 * rms[~arms].mean() and 5 < rms[~arms].mean() < 30
+    assert np.abs(error.mean(0)).mean() > 3  # a constant part per DOF and take, not only zero-mean noise
+    again = noise.apply(poses, 30.0, np.random.default_rng(0))
+    assert np.array_equal(again, noise.apply(poses, 30.0, np.random.default_rng(0)))
+    with pytest.raises(InputError, match="dof_gains needs"):
+        TrackerNoise(dof_gains=(1.0, 2.0)).apply(poses, 30.0, np.random.default_rng(0))

@@ -25,6 +25,8 @@ from ..body.errors import InputError
 from ..body.fileio import write_text_atomic
 from ..body.intervals import intervals_from_labels, intervals_to_dicts
 from ..body.procedural import sequence
+from ..body.skeleton import default_skeleton
+from ..recognition.datasets import tracked_motion_noise
 from ..recognition.evaluation import class_average_accuracy, overall_accuracy
 from ..recognition.features import FeatureSpec
 from ..segmentation.pipeline import SegmentationSettings, settings_dict
@@ -43,8 +45,10 @@ DEMO_PRESET, DEMO_EVALUATIONS = "HPF+LocalOpt", 900
 # twists silhouettes barely constrain (forest, 150-frame demo take: ≈0.5 of the frames right vs ≈0.3).
 RECOGNITION_FEATURES = FeatureSpec(("positions",), ("head_top", "lelbow", "relbow", "lwrist", "rwrist", "lknee",
                                                     "rknee", "lankle", "rankle"))
-# trained on the clean take and 4 copies with tracker-like noise (pipeline.tracker_like_copies)
-RECOGNISER = {"method": "forest", "trees": 10, "patch_length": 9, "augment": 4}
+# trained on the clean take and 8 copies with the tracker's errors as measured on the demo's tracked take
+# (datasets.tracked_motion_noise; docs/recognition.md); m = 2 and τ ≤ 4: the delay vectors span at most
+# 4 frames, so patches near the 1 s actions' boundaries mix less of the next action
+RECOGNISER = {"method": "forest", "trees": 10, "patch_length": 9, "augment": 8, "m": 2, "max_delay": 4}
 # the demo's actions last about a second: behaviours down to half a second (the default keeps 2 s)
 SEGMENTATION = SegmentationSettings(min_behaviour_s=0.5)
 MIN_FRAMES = 60
@@ -55,8 +59,6 @@ def build_training_take(scene, segments=TRAINING_SEGMENTS, fps=30.0, seed=1, nam
     """A new scene ``name`` holding a labelled procedural take: an armature with the motion baked and a
     marker ``action:<label>`` per action (what Train Actions reads).  ``scene`` is the context scene the
     armature is built in before it moves over.  Returns ``(scene, armature)``."""
-    from ..body.skeleton import default_skeleton
-
     skeleton = default_skeleton()
     rng = np.random.default_rng(seed)
     lengths = skeleton.default_lengths * rng.uniform(0.95, 1.05)
@@ -139,7 +141,9 @@ def run_demo(out, frames=150, n_cameras=4, width=640, height=480, seed=0, previe
         classifier, _ = recognition.train_from_timeline(training, trainee, model, RECOGNISER["method"],
                                                         RECOGNITION_FEATURES, trees=RECOGNISER["trees"],
                                                         patch_length=RECOGNISER["patch_length"],
-                                                        augment=RECOGNISER["augment"])
+                                                        augment=RECOGNISER["augment"], m=RECOGNISER["m"],
+                                                        max_delay=RECOGNISER["max_delay"],
+                                                        noise=tracked_motion_noise(default_skeleton()))
     stage("training", began)
     report(f"recognising {', '.join(map(str, classifier.classes_))} on the tracked motion")
     began = time.perf_counter()

@@ -58,11 +58,12 @@ def training_intervals(scene, obj, source="markers", prefix=MARKER_PREFIX, track
 
 
 def train_from_timeline(scene, obj, model_path, method="forest", spec=FeatureSpec(), source="markers",
-                        progress=None, augment=0, seed=0, **options):
+                        progress=None, augment=0, seed=0, noise=None, **options):
     """Train a recogniser from the armature's motion and its labelled intervals; writes ``model_path``.
 
     ``augment``: also train on that many copies of the motion with tracker-like noise
-    (:func:`~addon.recognition.pipeline.tracker_like_copies`), so that the model labels tracked motion.
+    (:func:`~addon.recognition.pipeline.tracker_like_copies`; ``noise``: their
+    :class:`~addon.recognition.datasets.TrackerNoise`, default its defaults), so that the model labels tracked motion.
     """
     skeleton, lengths = body_model_from_armature(obj)
     poses = armature_poses(obj, scene, progress=progress)
@@ -71,7 +72,8 @@ def train_from_timeline(scene, obj, model_path, method="forest", spec=FeatureSpe
         labels[max(iv.start, 0):min(iv.end, len(poses))] = iv.label
     fps = scene_fps(scene)
     takes, names, groups = [], None, None
-    for take, take_labels in pipeline.tracker_like_copies(poses, labels.astype(str), fps, augment, seed):
+    for take, take_labels in pipeline.tracker_like_copies(poses, labels.astype(str), fps, augment, seed,
+                                                                    noise):
         values, names, groups = pipeline.poses_features(take, skeleton, spec, lengths)
         takes.append((values, take_labels))
     take_names = [f"{obj.name} in {scene.name}"] + [f"{obj.name} in {scene.name}, noisy copy {c}"

@@ -78,7 +78,10 @@ class TrackerNoise:
     White noise per frame; a slowly drifting error per DOF (first-order autoregressive with
     correlation time ``drift_seconds``); slips — a DOF off by ``slip_degrees`` for
     ``slip_frames`` frames (a limb locked onto the wrong image evidence), starting at
-    ``slip_rate`` of the frames; noise on the pelvis position and on the root tilt.
+    ``slip_rate`` of the frames; noise on the pelvis position and on the root tilt.  Optional:
+    ``offset_degrees``, a constant error per DOF and take (the tracker settled in a wrong pose),
+    ``tilt_offset_degrees`` the same for the root tilt, and ``dof_gains`` (one per DOF after the
+    root's six) scaling the drifting and constant errors per DOF.
     """
 
     white_degrees: float = 5.0
@@ -89,11 +92,18 @@ class TrackerNoise:
     slip_degrees: tuple = (20.0, 60.0)
     pelvis_metres: float = 0.01
     tilt_degrees: float = 1.5
+    offset_degrees: float = 0.0
+    tilt_offset_degrees: float = 0.0
+    dof_gains: tuple | None = None
 
     def apply(self, motion, fps, rng):
         """The T×D poses ``motion`` (at ``fps``) as the tracker reports them."""
         out = motion.copy()
         T, K = len(out), out.shape[1] - 6
+        gains = np.ones(K) if self.dof_gains is None else np.asarray(self.dof_gains, dtype=float)
+        if gains.shape != (K,):
+            raise InputError(f"dof_gains needs {K} values, one per DOF after the root's six (got {gains.size})",
+                             source="tracker noise")
         out[:, 6:] += np.radians(self.white_degrees) * rng.standard_normal((T, K))
         if self.drift_degrees > 0:
             a = np.exp(-1.0 / (self.drift_seconds * fps))
@@ -102,14 +112,30 @@ class TrackerNoise:
             drift[0] = rng.standard_normal(K)
             for t in range(1, T):
                 drift[t] = a * drift[t - 1] + shocks[t]
-            out[:, 6:] += np.radians(self.drift_degrees) * drift
+            out[:, 6:] += np.radians(self.drift_degrees) * gains * drift
         for start in np.flatnonzero(rng.random(T) < self.slip_rate):
             length = int(rng.integers(self.slip_frames[0], self.slip_frames[1] + 1))
             out[start:start + length, 6 + rng.integers(K)] += np.radians(
                 rng.uniform(*self.slip_degrees)) * rng.choice([-1.0, 1.0])
         out[:, :3] += self.pelvis_metres * rng.standard_normal((T, 3))
         out[:, 3:5] += np.radians(self.tilt_degrees) * rng.standard_normal((T, 2))
+        if self.offset_degrees > 0:
+            out[:, 6:] += np.radians(self.offset_degrees) * gains * rng.standard_normal(K)
+        if self.tilt_offset_degrees > 0:
+            out[:, 3:5] += np.radians(self.tilt_offset_degrees) * rng.standard_normal(2)
         return out
+
+
+def tracked_motion_noise(skeleton, arm_gain=3.0):
+    """:class:`TrackerNoise` as measured on the demo's tracked take (HPF+LocalOpt at 900 evaluations,
+    four 640×480 cameras; docs/recognition.md): errors that drift with a correlation time of about
+    0.25 s and a constant part per take, 10° on the trunk and legs and ``arm_gain`` times that on the
+    shoulders and elbows (the silhouettes constrain the arms least), a 6° constant tilt, 2 cm on the
+    pelvis, no slips."""
+    arms = [any(part in name for part in ("shoulder", "elbow")) for name in skeleton.dof_names[6:]]
+    return TrackerNoise(white_degrees=3.0, drift_degrees=10.0, drift_seconds=0.25, slip_rate=0.0, pelvis_metres=0.02,
+                        tilt_degrees=3.0, offset_degrees=10.0, tilt_offset_degrees=6.0,
+                        dof_gains=tuple(np.where(arms, arm_gain, 1.0)))
 
 
 @dataclass

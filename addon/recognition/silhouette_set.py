@@ -170,9 +170,11 @@ def _ragged(masks, rng):
 
 
 def silhouette_action_set(subjects=9, takes=2, classes=CLASSES, seconds=(1.4, 3.0), seed=0, renderer=None,
-                          return_masks=False):
-    """Render the set: ``(features list of T×11, labels, subject of each take[, masks list])``.
+                          return_masks=False, feature_set=None):
+    """Render the set: ``(features list of T×Ξ, labels, subject of each take[, masks list])``.
 
+    ``feature_set``: the silhouette features (:data:`~addon.recognition.features.SILHOUETTE_FEATURE_SETS`;
+    default :data:`~addon.recognition.features.DEFAULT_SILHOUETTE_FEATURES`).
     ``renderer``: a render backend (default :class:`~addon.tracking.render.FastRenderer`);
     everything random is drawn from ``np.random.default_rng(seed)``.
     """
@@ -200,7 +202,7 @@ def silhouette_action_set(subjects=9, takes=2, classes=CLASSES, seconds=(1.4, 3.
                 motion[:, 5] += rng.uniform(-HEADING_JITTER, HEADING_JITTER)
                 masks = renderer.render(motion, style.bone_lengths, mesh, skeleton, rig, depth=False).silhouettes[:, 0]
                 masks = _ragged(masks, rng)
-                features.append(silhouette_features(masks).values)
+                features.append(silhouette_features(masks, feature_set).values)
                 labels.append(name)
                 groups.append(subject)
                 if return_masks:
