@@ -13,6 +13,7 @@ from addon.body import procedural
 from addon.body.errors import InputError
 from addon.body.intervals import intervals_from_labels
 from addon.body.skeleton import default_skeleton
+from addon.recognition.datasets import tracked_motion_noise
 from addon.recognition.methods import METHODS
 from addon.ui import recognition as ui_recognition
 
@@ -47,8 +48,10 @@ def test_train_from_markers_and_recognise_into_markers_and_strips(scene_with_mot
     scene, obj, labels = scene_with_motion
     write_markers(scene, intervals_from_labels(labels), frame_start=1, prefix="action:")
     model = tmp_path / "actions.npz"
+    noise = tracked_motion_noise(default_skeleton())  # as the demo trains: two copies with the tracker's errors
     classifier, settings = blender_recognition.train_from_timeline(scene, obj, model, trees=4, patch_length=9,
-                                                                   augment=2)  # and two tracker-like copies
+                                                                   augment=2, noise=noise, m=2, max_delay=4)
+    assert classifier.embedder_.m_ == 2 and classifier.embedder_.delays_.max() <= 4
     assert sorted(classifier.classes_) == ["clap", "jump", "wave"] and settings["fps"] == 30
     for marker in list(scene.timeline_markers):
         scene.timeline_markers.remove(marker)
