@@ -1,6 +1,7 @@
 """Short sequences, orientation-aware tests, silhouette input from the CLI, the rendered silhouette set."""
 
 import json
+import re
 import warnings
 
 import cv2
@@ -122,7 +123,8 @@ def test_runner_trains_and_recognises_silhouette_folders(tmp_path, capsys):
     model = tmp_path / "silhouettes.npz"
     assert main(["train-actions", *inputs, "--labels", *labels, "--trees", "5", "--patch", "9",
                  "--out", str(model)]) == 0
-    assert "6 labelled segments of 2 actions, 11 channels at 25 fps" in capsys.readouterr().out
+    trained = re.search(r"6 labelled segments of 2 actions, (\d+) channels at 25 fps", capsys.readouterr().out)
+    assert trained and 11 < int(trained.group(1)) <= 33  # the thesis' 11 and the extremities that vary here
     for kind in ("raise", "squat"):
         _mask_folder(tmp_path / f"test_{kind}", kind, 50, rng)
         result = tmp_path / f"{kind}.json"
@@ -159,7 +161,7 @@ def test_rendered_silhouette_set_has_its_classes_and_subjects():
         features, labels, groups = silhouette_action_set(subjects=2, takes=1, classes=("wave1", "circle_cw"))
     except InputError as error:  # no headless OpenGL here
         pytest.skip(str(error))
-    assert [f.shape[1] for f in features] == [11] * 4 and min(len(f) for f in features) >= 28
+    assert [f.shape[1] for f in features] == [33] * 4 and min(len(f) for f in features) >= 28  # the default features
     assert labels.tolist() == ["wave1", "circle_cw"] * 2 and groups.tolist() == [0, 0, 1, 1]
     assert not np.allclose(features[0][:28], features[2][:28])  # two subjects, two manners
 

@@ -203,7 +203,7 @@ def _thesis_and_extremities(masks, cy, cx):
 # Named silhouette feature sets: §4.6.2's 11 measures, and those with the extremities (a superset, so a
 # model trained on the thesis' set selects its channels by name from either).
 SILHOUETTE_FEATURE_SETS = {"thesis": thesis_silhouette_measures, "extremities": _thesis_and_extremities}
-DEFAULT_SILHOUETTE_FEATURES = "thesis"
+DEFAULT_SILHOUETTE_FEATURES = "extremities"  # it won on the development and the benchmark set (docs/recognition.md)
 
 
 def silhouette_features(masks, feature_set=None):

@@ -1,7 +1,8 @@
 """A Weizmann-like silhouette action set rendered from the procedural body (thesis §4.6.2 on synthetic data).
 
-Twelve classes seen by one fixed camera, each sequence reduced to the 11 silhouette features of
-§4.6.2 (:func:`~addon.recognition.features.silhouette_features`):
+Twelve classes seen by one fixed camera, each sequence reduced to silhouette features
+(:func:`~addon.recognition.features.silhouette_features`: the 11 of §4.6.2 and, by default, the
+extremity measures beyond them):
 
 * the Weizmann near pairs — ``wave1`` / ``wave2`` (one hand, both hands), ``jump`` (forwards
   on two legs, leaning and tucking) / ``pjump`` (in place), ``skip`` (a step-hop gait) / ``run``

@@ -22,7 +22,8 @@ INPUTS = """inputs:
   a folder of mask images   single-view silhouettes (foreground > 127, name order = frame order), or a
   or a mask video           mask video (.mp4/.avi/.mov/.mkv/.webm): the 11 shape features of thesis
                             §4.6.2 (quadrant widths and heights around the centroid, width, height,
-                            medial height); --fps gives their frame rate (default 25)
+                            medial height) and where the silhouette reaches (extremities, per height
+                            and sideways band); --fps gives their frame rate (default 25)
 """
 TRAIN_HELP = INPUTS + """
 label files (--labels, one per input, frames counted from 0 at the input's own rate):
