@@ -5,8 +5,9 @@ Sets:
   10 fps), leave-one-sequence-out;
 * ``silhouettes`` — :func:`addon.recognition.silhouette_set.silhouette_action_set` (seed 0, cached
   in bench_out/cache): 12 Weizmann-like classes × 9 subjects × 2 takes of 35–75 frames at 25 fps,
-  one camera, the 11 silhouette features of §4.6.2, leave-one-subject-out, class-average
-  accuracy; ``--ablation`` scores the forest's settings on the development set (seed 1, nine
+  one camera, the silhouette features (default: the 11 of §4.6.2 and the extremity measures
+  beyond them; ``--silhouette-features thesis`` for the 11 alone), leave-one-subject-out,
+  class-average accuracy; ``--ablation`` scores the forest's settings on the development set (seed 1, nine
   other subjects, three folds of three);
 * ``synthetic`` — :func:`addon.recognition.datasets.procedural_action_set` (seed 0): 20 actions
   × 5 subjects × 2 takes of 1.5–2.6 s at 30 fps, view-invariant angles + tilt + height (27
@@ -109,7 +110,12 @@ mean vote (``SILHOUETTE_FOREST``), 0.817 ± 0.028 against 0.716 ± 0.023 with th
 settings.
 
 Benchmark set (seed 0), leave-one-subject-out, class-average accuracy, reversed pairs (arm
-circles, circle cw/ccw; chance 0.5), test CPU ms per input frame:
+circles, circle cw/ccw; chance 0.5), test CPU ms per input frame.  With the extremity features
+(the default since session 8; development set: A 0.817 ± 0.028 → 0.861 ± 0.019):
+
+EXTREMITY_PLACEHOLDER
+
+With the thesis' 11 features (``--silhouette-features thesis``):
 
     forest (L = 25, m = 4, area tests, mean vote)   0.889 0.917 0.894 0.921 0.870 = 0.898 ± 0.021
       (seeds 0–4)                                   reversed 0.92–1.00 / 0.67–0.83   0.014 ms
