@@ -215,3 +215,22 @@ def test_tracked_motion_noise_errs_most_on_the_arms_and_holds_a_per_take_offset(
     assert np.array_equal(again, noise.apply(poses, 30.0, np.random.default_rng(0)))
     with pytest.raises(InputError, match="dof_gains needs"):
         TrackerNoise(dof_gains=(1.0, 2.0)).apply(poses, 30.0, np.random.default_rng(0))
+
+
+def test_default_silhouette_features_and_forest_fit_ten_frame_takes(tmp_path):
+    from addon.recognition.features import silhouette_features
+    from addon.tracking.observations import read_silhouettes
+
+    rng = np.random.default_rng(4)
+    takes, y = [], []
+    for i, kind in enumerate(["raise", "squat"] * 6):
+        _mask_folder(tmp_path / f"take{i}", kind, 10, rng)
+        takes.append(silhouette_features(read_silhouettes(tmp_path / f"take{i}")).values)
+        y.append(kind)
+    forest = PhaseSpaceForest(n_trees=10, max_depth=8, patch_length=25, m=4, modes=ORIENTED, vote="mean",
+                              random_state=0)  # the silhouette benchmark's forest
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        forest.fit(takes[:8], np.array(y[:8]))
+        assert forest.min_length <= 10
+        assert np.mean(forest.predict(takes[8:]) == np.array(y[8:])) >= 0.75
