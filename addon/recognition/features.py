@@ -104,7 +104,6 @@ def pose_features(poses, skeleton, spec=FeatureSpec(), bone_lengths=None):
 
 THESIS_SILHOUETTE_NAMES = [f"{q}_{d}" for q in ("top_left", "top_right", "bottom_left", "bottom_right")
                            for d in ("width", "height")] + ["width", "height", "medial_height"]
-SILHOUETTE_NAMES = THESIS_SILHOUETTE_NAMES  # the names of §4.6.2's features (models saved before the extension)
 # Extremity features (an extension beyond §4.6.2), in units of the sequence's median silhouette height,
 # upwards and to the image's right of the centroid: the bands below cut the body by height (rows) and
 # by sideways offset (columns); the centroid sits near the hips, the head's top about 0.45 above it.
