@@ -113,7 +113,12 @@ Benchmark set (seed 0), leave-one-subject-out, class-average accuracy, reversed 
 circles, circle cw/ccw; chance 0.5), test CPU ms per input frame.  With the extremity features
 (the default since session 8; development set: A 0.817 ± 0.028 → 0.861 ± 0.019):
 
-EXTREMITY_PLACEHOLDER
+    forest A (L = 25, m = 4, area tests, mean vote)  0.912 0.917 0.935 0.954 0.921 = 0.928 ± 0.017
+      (seeds 0–4)                                   reversed 0.92–1.00 / 0.72–0.78   0.017–0.024 ms
+    bodv k-means                                    0.838            0.64 0.47   0.151 ms
+    bodv ward                                       BODV_WARD_LINE
+    dtw-1nn                                         0.810            0.94 0.22   0.111 ms
+    (trajectory matching was not run on these features)
 
 With the thesis' 11 features (``--silhouette-features thesis``):
 
