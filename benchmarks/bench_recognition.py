@@ -116,7 +116,7 @@ circles, circle cw/ccw; chance 0.5), test CPU ms per input frame.  With the extr
     forest A (L = 25, m = 4, area tests, mean vote)  0.912 0.917 0.935 0.954 0.921 = 0.928 ± 0.017
       (seeds 0–4)                                   reversed 0.92–1.00 / 0.72–0.78   0.017–0.024 ms
     bodv k-means                                    0.838            0.64 0.47   0.151 ms
-    bodv ward                                       BODV_WARD_LINE
+    bodv ward                                       0.856            0.61 0.58   0.152 ms
     dtw-1nn                                         0.810            0.94 0.22   0.111 ms
     (trajectory matching was not run on these features)
 
