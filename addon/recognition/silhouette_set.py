@@ -1,7 +1,8 @@
 """A Weizmann-like silhouette action set rendered from the procedural body (thesis §4.6.2 on synthetic data).
 
-Twelve classes seen by one fixed camera, each sequence reduced to the 11 silhouette features of
-§4.6.2 (:func:`~addon.recognition.features.silhouette_features`):
+Twelve classes seen by one fixed camera, each sequence reduced to silhouette features
+(:func:`~addon.recognition.features.silhouette_features`: the 11 of §4.6.2 and, by default, the
+extremity measures beyond them):
 
 * the Weizmann near pairs — ``wave1`` / ``wave2`` (one hand, both hands), ``jump`` (forwards
   on two legs, leaning and tucking) / ``pjump`` (in place), ``skip`` (a step-hop gait) / ``run``
@@ -170,9 +171,11 @@ def _ragged(masks, rng):
 
 
 def silhouette_action_set(subjects=9, takes=2, classes=CLASSES, seconds=(1.4, 3.0), seed=0, renderer=None,
-                          return_masks=False):
-    """Render the set: ``(features list of T×11, labels, subject of each take[, masks list])``.
+                          return_masks=False, feature_set=None):
+    """Render the set: ``(features list of T×Ξ, labels, subject of each take[, masks list])``.
 
+    ``feature_set``: the silhouette features (:data:`~addon.recognition.features.SILHOUETTE_FEATURE_SETS`;
+    default :data:`~addon.recognition.features.DEFAULT_SILHOUETTE_FEATURES`).
     ``renderer``: a render backend (default :class:`~addon.tracking.render.FastRenderer`);
     everything random is drawn from ``np.random.default_rng(seed)``.
     """
@@ -200,7 +203,7 @@ def silhouette_action_set(subjects=9, takes=2, classes=CLASSES, seconds=(1.4, 3.
                 motion[:, 5] += rng.uniform(-HEADING_JITTER, HEADING_JITTER)
                 masks = renderer.render(motion, style.bone_lengths, mesh, skeleton, rig, depth=False).silhouettes[:, 0]
                 masks = _ragged(masks, rng)
-                features.append(silhouette_features(masks).values)
+                features.append(silhouette_features(masks, feature_set).values)
                 labels.append(name)
                 groups.append(subject)
                 if return_masks:
