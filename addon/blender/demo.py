@@ -40,9 +40,10 @@ from .tracking import REVIEW_PROP, TrackJob
 TRAINING_SEGMENTS = (("wave", 50), ("crouch", 55), ("walk", 60), ("punch", 45), ("jump", 50),
                      ("walk", 50), ("jump", 45), ("crouch", 50), ("wave", 45), ("punch", 50))
 TRAINING_SCENE = "Training take"
-# HPF+LocalOpt at 900: on the demo's take (seed 0, 2-core VM) 84.9 mm in 2 min 33 s for the whole demo,
-# against 124 mm for HPF at 600 (2 min 25 s for HPF+LocalOpt at 600: 97.2 mm; at 1500: 65.2 mm, 4 min)
-DEMO_PRESET, DEMO_EVALUATIONS = "HPF+LocalOpt", 900
+# HPF+LocalOpt at 800 with the (simulated) keypoints fused: on the demo's take (seed 0, quiet 2-core VM) 34.0 mm
+# in 2 min 42 s for the whole demo (900: 31.6 mm in 3 min 13 s); silhouettes alone at 900: 84.9 mm in 2 min 33 s,
+# against 124 mm for HPF at 600 (HPF+LocalOpt at 600: 97.2 mm; at 1500: 65.2 mm, 4 min)
+DEMO_PRESET, DEMO_EVALUATIONS = "HPF+LocalOpt", 800
 # Joint positions of the limb ends, elbows and knees: on tracked motion they beat the joint angles, whose
 # twists silhouettes barely constrain (forest, 150-frame demo take: ≈0.5 of the frames right vs ≈0.3).
 RECOGNITION_FEATURES = FeatureSpec(("positions",), ("head_top", "lelbow", "relbow", "lwrist", "rwrist", "lknee",

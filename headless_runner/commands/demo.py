@@ -19,7 +19,7 @@ def register(subparsers):
     demo.add_argument("--height", type=int, default=480, help="camera image height (default: 480)")
     demo.add_argument("--preset", choices=preset_names(), help="tracking filter (default: HPF+LocalOpt)")
     demo.add_argument("--evaluations", type=int,
-                      help="likelihood evaluations per tracked frame (default: 900, under the thesis' 3500 "
+                      help="likelihood evaluations per tracked frame (default: 800, under the thesis' 3500 "
                            "to keep the demo under 3 minutes)")
     demo.add_argument("--no-keypoints", action="store_true",
                       help="track silhouettes alone (default: fused with 2D keypoints, simulated from the take's "
