@@ -464,19 +464,23 @@ def scene_state(scene):
             "frames": (scene.frame_start, scene.frame_end, scene.frame_current)}
 
 
+def baked_error_mm(scene, arm, truth):
+    """Mean joint error (mm) of the armature's baked frames 1… against the true poses."""
+    skeleton = default_skeleton()
+    tracked = []
+    for frame in range(1, len(truth) + 1):
+        scene.frame_set(frame)
+        tracked.append(blender_armature.read_pose(arm))
+    return 1000 * np.linalg.norm(skeleton.joint_positions(np.array(tracked)) - skeleton.joint_positions(truth),
+                                 axis=-1).mean()
+
+
 def test_track_operator_runs_synchronously_in_background(scene, tmp_path):
     arm, truth = tracking_scene(scene, tmp_path / "sil")
     assert bpy.ops.articula.track(silhouettes=str(tmp_path / "sil"), preset="HPF", evaluations=150,
                                   output=str(tmp_path / "out")) == {"FINISHED"}
     assert arm.animation_data.action.name == "Subject track"
-    skeleton = default_skeleton()
-    tracked = []
-    for frame in range(1, 5):
-        scene.frame_set(frame)
-        tracked.append(blender_armature.read_pose(arm))
-    error = 1000 * np.linalg.norm(skeleton.joint_positions(np.array(tracked)) - skeleton.joint_positions(truth),
-                                  axis=-1).mean()
-    assert error < 80.0
+    assert baked_error_mm(scene, arm, truth) < 80.0
     assert {b.color.palette for b in arm.pose.bones} == {"CUSTOM"}  # the scene's display is on by default
     assert json.loads((tmp_path / "out" / "summary.json").read_text())["frames"] == 4
     assert ("action:walk", 1) in [(m.name, m.frame) for m in scene.timeline_markers]
@@ -500,13 +504,7 @@ def test_track_operator_fuses_a_keypoint_file_and_names_a_wrong_one(scene, tmp_p
     assert arm.animation_data.action.name == "earlier motion"  # refused before anything changed
     assert bpy.ops.articula.track(keypoints=str(tmp_path / "keypoints.npz"), output=str(tmp_path / "out"),
                                   **options) == {"FINISHED"}
-    tracked = []
-    for frame in range(1, 5):
-        scene.frame_set(frame)
-        tracked.append(blender_armature.read_pose(arm))
-    error = 1000 * np.linalg.norm(skeleton.joint_positions(np.array(tracked)) - skeleton.joint_positions(truth),
-                                  axis=-1).mean()
-    assert error < 60.0
+    assert baked_error_mm(scene, arm, truth) < 60.0
 
 
 @pytest.mark.slow
