@@ -121,15 +121,15 @@ def test_the_detector_inputs_show_for_dd_presets_only(scene):
     def dialog(preset):
         log = []
         operator = type("Operator", (), {"layout": FakeLayout(log), "preset": preset})()
-        for name in ("silhouettes", "evaluations", "renderer", "estimate_lengths", "output", "seed", "skin_model",
-                     "rgb"):
+        for name in ("silhouettes", "keypoints", "keypoint_weight", "evaluations", "renderer", "estimate_lengths",
+                     "output", "seed", "skin_model", "rgb"):
             setattr(operator, name, "")
         ui_tracking.ARTICULA_OT_track.draw(operator, bpy.context)
         return [entry[1] for entry in log if entry[0] == "prop"]
 
     assert "skin_model" in dialog("DD-HPF+") and "rgb" in dialog("DD-HPF+")
     assert "skin_model" not in dialog("HPF+LocalOpt") and "rgb" not in dialog("HPF+LocalOpt")
-    assert dialog("HPF")[:2] == ["silhouettes", "preset"]
+    assert dialog("HPF")[:3] == ["silhouettes", "keypoints", "preset"]
     log = []
     ui_tracking.ARTICULA_PT_track_detector.draw(type("Panel", (), {"layout": FakeLayout(log)})(), bpy.context)
     assert ("prop", "skin_model") in log and ("operator", "articula.train_skin_colour") in [e[:2] for e in log]

@@ -191,7 +191,7 @@ def test_observation_models_and_renderers_meet_the_protocols():
     from addon.tracking.likelihood import DepthLikelihood, Likelihood, SilhouetteLikelihood
     from addon.tracking.render import (CapsuleRenderer, DepthRenderer, FastRenderer, MeshDepthRenderer, MeshRenderer,
                                        RenderBackend, Renderer)
-    from addon.tracking.track import _LengthLikelihood
+    from addon.tracking.shape import _AnthropometricLikelihood
     from addon.tracking.upper_body import GeodesicGuidance
 
     skeleton = default_skeleton()
@@ -200,7 +200,7 @@ def test_observation_models_and_renderers_meet_the_protocols():
     silhouettes = SilhouetteLikelihood(np.zeros((2, 30, 40), bool), skeleton, skeleton.default_lengths, capsules, rig)
     depth = DepthLikelihood(np.full((2, 30, 40), np.nan), skeleton, skeleton.default_lengths,
                             MeshDepthRenderer(None, skeleton, rig, None), rig)
-    for likelihood in (silhouettes, depth, _LengthLikelihood(silhouettes, np.zeros(skeleton.n_dofs), skeleton),
+    for likelihood in (silhouettes, depth, _AnthropometricLikelihood([silhouettes], np.zeros(skeleton.n_dofs), skeleton),
                        DetectionCostLikelihood(silhouettes, skeleton, skeleton.default_lengths, np.zeros((1, 3)), [],
                                                2.0)):
         assert isinstance(likelihood, Likelihood)
@@ -230,6 +230,9 @@ def test_every_mode_is_a_frame_model_of_the_one_sequence_loop():
             if particles is None and t > 0:
                 particles = self.start
             return Quadratic(target), None, particles
+
+        def constrain(self, t, estimate):
+            return estimate
 
         def update(self, t, particles, estimate, diagnostics, guidance):
             self.updates.append(t)
