@@ -630,6 +630,8 @@ class CapsuleRenderer:
         self.radii = np.array([r for _, _, r in capsules])
         self.full = np.array([[0, 0, c.width, c.height] for c in self.cameras])
         self.widths = None if widths is None else validate_widths(widths)
+        # each capsule's cross-section factors (…×S×2), from the joint it starts at: fixed with the widths
+        self.factors = None if widths is None else cross_factors([a for a, _, _ in capsules], self.widths)
         rest = skeleton.rest_positions()
         axes = rest[self.ends] - rest[self.starts]
         self.rest_lateral = lateral_axes(axes / np.maximum(np.linalg.norm(axes, axis=1, keepdims=True), 1e-12))
@@ -677,8 +679,7 @@ class CapsuleRenderer:
         the extent of each elliptic cross-section across the capsule's image (see the class)."""
         if self.widths is None:
             return np.broadcast_to(self.radii, (len(joints), len(self.radii)))
-        factors = np.broadcast_to(cross_factors([a for a, _, _ in self.capsules], self.widths),
-                                  (len(joints), len(self.radii), 2))
+        factors = np.broadcast_to(self.factors, (len(joints), len(self.radii), 2))
         if bone_transforms is None:
             return self.radii * np.sqrt(factors[..., 0] * factors[..., 1])
         axis = joints[:, self.ends] - joints[:, self.starts]
