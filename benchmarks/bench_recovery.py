@@ -63,8 +63,7 @@ def main():
         if args.keypoints == "simulated":
             simulated = simulate_keypoints(skeleton_keypoints(skeleton, joints), rig, seed=seed)
             hidden = simulated.confidences.copy()
-            for t in loss:
-                hidden[t][:, [k for name, k in JOINT_INDEX.items() if name in limb]] = 0.0
+            hidden[START:START + LENGTH, :, [k for name, k in JOINT_INDEX.items() if name in limb]] = 0.0
             cues = {"clean": {"keypoints": KeypointFrames(simulated.pixels, simulated.confidences, "simulated")},
                     f"{args.limb} cut": {"keypoints": KeypointFrames(simulated.pixels, hidden, "simulated")}}
             for fused in cues.values():
