@@ -114,20 +114,17 @@ COLUMN_BANDS = ((-np.inf, -0.3, "far_left"), (-0.3, -0.15, "left"), (-0.15, -0.0
 SHOULDER_HEIGHT = 0.25  # above the centroid, in silhouette heights
 
 
-def _extent(any_mask):
-    """Length from first to last True along the last axis (0 where none)."""
-    n = any_mask.shape[-1]
-    has = any_mask.any(-1)
-    first = any_mask.argmax(-1)
-    last = n - 1 - any_mask[..., ::-1].argmax(-1)
-    return np.where(has, last - first + 1, 0)
-
-
 def _first_last(any_mask, empty):
     """Index of the first and the last True along the last axis (``empty`` where none)."""
     n = any_mask.shape[-1]
     has = any_mask.any(-1)
     return (np.where(has, any_mask.argmax(-1), empty), np.where(has, n - 1 - any_mask[..., ::-1].argmax(-1), empty))
+
+
+def _extent(any_mask):
+    """Length from first to last True along the last axis (0 where none)."""
+    first, last = _first_last(any_mask, -1)
+    return np.where(first >= 0, last - first + 1, 0)
 
 
 def _centroids(masks):
