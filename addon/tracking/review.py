@@ -93,16 +93,18 @@ FLAG_ARRAYS = ("lost", "recovered", "joint_positions", "hypothesis_shift_mm", "u
 def saved_track_flags(track):
     """:func:`review_frames` of a saved track (``track.npz`` arrays as a dict; older tracks lack the
     recovery records, joints and hypothesis shifts)."""
-    frames = len(track["spread_mm"])
-    return review_frames(track["observed"][:frames], track["mirrored_mass"][:frames], track["survival"][:frames],
-                         *(track[k][:frames] if k in track else None for k in FLAG_ARRAYS))
+    return _flags(track.get, len(track["spread_mm"]))
 
 
 def track_flags(result):
     """:func:`review_frames` of a :class:`addon.tracking.track.TrackResult`'s frames done."""
-    done = result.frames
-    return review_frames(result.observed[:done], result.mirrored_mass[:done], result.survival[:done],
-                         *(None if getattr(result, k) is None else getattr(result, k)[:done] for k in FLAG_ARRAYS))
+    return _flags(lambda name: getattr(result, name), result.frames)
+
+
+def _flags(get, frames):
+    """:func:`review_frames` of the first ``frames`` frames of the arrays ``get(name)`` gives (None: absent)."""
+    arrays = {name: get(name) for name in ("observed", "mirrored_mass", "survival", *FLAG_ARRAYS)}
+    return review_frames(*(None if array is None else array[:frames] for array in arrays.values()))
 
 
 def fit_ratio(fit, observed):
