@@ -124,3 +124,16 @@ def test_the_report_says_how_the_first_pose_was_found_from_the_hull_or_the_keypo
     assert "person 0 of 2" in _first_pose({"first_pose": hull}) and "1.70 m tall" in _first_pose({"first_pose": hull})
     line = _first_pose({"first_pose": keypoints})
     assert "keypoints of frame 0: 3 joints" in line and "14 mm from the joints" in line and "-20°" in line
+
+
+def test_the_loaded_track_carries_what_the_review_flags_read(run):
+    from addon.reports.html import load_track
+    from addon.tracking.review import saved_track_flags
+
+    folder = run / "tracked"
+    with np.load(folder / "track.npz") as data:
+        arrays = dict(data)
+    assert "uncovered_share" in arrays and "hypothesis_shift_mm" in arrays
+    loaded = load_track(folder)
+    assert {"hypothesis_shift_mm", "uncovered_share"} <= set(loaded)
+    assert saved_track_flags(loaded) == saved_track_flags(arrays)  # the report flags what the track's arrays flag

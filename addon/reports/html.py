@@ -16,7 +16,7 @@ import numpy as np
 from ..body.errors import InputError
 from ..body.fileio import write_text_atomic
 from ..body.intervals import Interval, intervals_from_labels
-from ..tracking.review import LOW_SURVIVAL, REASONS, saved_track_flags
+from ..tracking.review import FLAG_ARRAYS, LOW_SURVIVAL, REASONS, saved_track_flags
 from . import plots
 
 STYLE = ("body{font-family:sans-serif;max-width:800px;margin:2em auto;color:#222}"
@@ -49,7 +49,7 @@ def load_track(folder):
         with np.load(folder / "track.npz", allow_pickle=False) as data:
             arrays = {name: data[name] for name in ("poses", "joint_positions", "bone_lengths", "survival", "observed",
                                                     "mirrored_mass", "joint_names", "dof_names")}
-            arrays |= {name: data[name] for name in ("lost", "recovered", "fit") if name in data}  # recovery, fit
+            arrays |= {name: data[name] for name in (*FLAG_ARRAYS, "fit") if name in data}  # the review flags', fit
     except FileNotFoundError:
         raise InputError("file not found", source=folder / "track.npz") from None
     except (OSError, ValueError, KeyError) as exc:
