@@ -210,7 +210,7 @@ def run_demo(out, frames=150, n_cameras=4, width=640, height=480, seed=0, previe
                     "recognition_evaluation": str((out / "recognition_evaluation.json").resolve()),
                     "segmentation": str((out / "segmentation.json").resolve())},
         "tracking": {"preset": preset_name, "evaluations_per_frame": evaluations,
-                     "keypoints": "simulated (MediaPipe-like errors), weight " f"{KEYPOINT_WEIGHT:g}" if keypoints
+                     "keypoints": f"simulated (MediaPipe-like errors), weight {KEYPOINT_WEIGHT:g}" if keypoints
                      else "none: silhouettes alone",
                      "mean_joint_error_mm": round(float(errors.mean()), 1),
                      "median_joint_error_mm": round(float(np.median(errors)), 1),
