@@ -213,3 +213,44 @@ def test_the_other_views_cut_off_a_person_behind_the_target():
     lost = list(masks)
     lost[1] = lost[2] = None  # two views without a fresh mask: nothing to check against, masks unchanged
     assert all(a is b for a, b in zip(consistent_masks(lost, rig, target), lost))
+
+
+def test_a_view_the_pose_model_misses_is_filled_from_the_other_views_and_its_plate_subtraction():
+    rig = _rig()
+    target = FIGURE + (0.1, 0, 0)
+    scene = DrawnPeople(rig, target[None])
+
+    def blind_in_view_2(image, box=None):  # the pose model finds nobody in view 2 (crowded, blurred)
+        return (np.zeros((len(JOINTS), 2)), np.zeros(len(JOINTS)), None) if image[0, 0, 1] == 2 else scene(image, box)
+
+    drawn = scene.images()[2][..., 0] > 0
+    subtracted = []
+
+    def plate_subtraction(c, image):  # the target and a blob far from him, as a plate subtraction sees them
+        subtracted.append(c)
+        mask = (image[..., 0] > 0).astype(np.float32)
+        mask[:40, :60] = 1.0
+        return mask
+
+    person = TargetPerson(rig, blind_in_view_2, background=plate_subtraction)
+    first = person.frame(scene.images())
+    assert not first.agreed[2] and first.filled[2] and not first.filled[[0, 1, 3]].any()
+    assert subtracted == [2]  # only the view that lost the target is subtracted
+    found = first.masks[2] > 0.5
+    assert np.sum(found & drawn) >= 0.9 * drawn.sum()  # the target, whole
+    assert not found[:40, :60].any()  # the blob lies outside his hull's projection: cut off
+    stale = TargetPerson(rig, blind_in_view_2, background=lambda c, image: np.zeros(image.shape[:2], np.float32))
+    second = stale.frame(scene.images())
+    assert second.masks[2] is None and not second.filled.any()  # nothing usable: no mask made up
+
+
+def test_the_plate_subtraction_of_a_lost_view_fills_the_holes_of_a_torso_the_walls_colour():
+    from addon.tracking.person_views import PlateSubtraction
+
+    plate = np.full((120, 160, 3), 90, np.uint8)
+    image = plate.copy()
+    image[30:90, 60:100] = 200
+    image[50:70, 75:85] = 90  # skin of the wall's colour: a hole in the subtracted torso
+    mask = PlateSubtraction({}, ["cam_0"], plates={"cam_0": plate})(0, image) > 0.5
+    assert mask[50:70, 75:85].all() and mask[30:90, 60:100].mean() > 0.95
+    assert not mask[:25].any() and not mask[:, :50].any()

@@ -263,7 +263,7 @@ def footage_silhouettes(footage, rig, plates=None, method="gaussian", start=0, c
         from .person_views import person_silhouettes
 
         silhouettes, ratios, keypoints = person_silhouettes(footage, rig, start, count, cleanup, progress=progress,
-                                                            should_stop=should_stop)
+                                                            should_stop=should_stop, plates=plates)
         return Silhouettes(silhouettes, ratios, {}, keypoints)
     plates = dict(plates or {})
     views = []
@@ -397,7 +397,8 @@ def prepare_silhouettes(rig, folder, out, backgrounds=None, method="gaussian", w
             "silhouette_size": [seen[name].width, seen[name].height],
             "plate": "given" if name in given else ("estimated (temporal median)" if name in plates else
                                                      "none (learned person masks)" if keypoints is not None else "none"),
-            **({"target_found": float(keypoints["agreed"][:, c].mean())} if keypoints is not None else {}),
+            **({"target_found": float(keypoints["agreed"][:, c].mean()),
+                "filled_from_other_views": float(keypoints["filled"][:, c].mean())} if keypoints is not None else {}),
             "foreground_mean": float(ratios[:, c].mean()), "foreground_min": float(ratios[:, c].min()),
             "foreground_max": float(ratios[:, c].max()), "foreground_per_frame": ratios[:, c].round(5).tolist(),
             **({"flag": flags[name]} if name in flags else {}),

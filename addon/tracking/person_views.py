@@ -38,7 +38,7 @@ from .keypoints import (
     joints_from_landmarks,
     triangulate,
 )
-from .observations import clean, stack_views
+from .observations import RunningGaussianBackground, clean, stack_views
 
 MASK_THRESHOLD = 0.5  # MediaPipe's segmentation is a probability; above this is the person
 BOX_MARGIN = 0.35  # of the box's larger side, added around the projected joints for the next frame's search
@@ -54,6 +54,7 @@ DETECTOR = "mediapipe-pose 0.10.14 complexity 1 segmentation"
 CARVE_VOXEL = 0.03  # metres: the voxel of the cross-view check
 CARVE_MARGIN = 0.35  # metres: the target's box (its joints' extent) grown by this for the check
 CORE_M = 0.05  # metres: voxels this close to the target's bones (inside its limbs) may be missed by one view (a lost hand)
+FILL_SHARE = 0.25  # a lost view's mask is filled from the other views when it covers this share of the hull's projection
 
 
 class MediaPipePerson:
@@ -85,7 +86,8 @@ class MediaPipePerson:
 @dataclass
 class PersonFrame:
     """The target in one frame: joints per view (C×J×2, confidences C×J), masks (C×H×W float, None
-    where not found), triangulated joints (J×3), and per view whether it agreed with the others."""
+    where not found), triangulated joints (J×3), per view whether it agreed with the others, and
+    per view whether its mask was filled from the other views (:func:`filled_mask`)."""
 
     pixels: np.ndarray
     confidences: np.ndarray
@@ -93,6 +95,7 @@ class PersonFrame:
     joints: np.ndarray
     agreed: np.ndarray
     searches: int
+    filled: np.ndarray
 
 
 def search_box(points, camera, margin=BOX_MARGIN, min_box=MIN_BOX):
@@ -143,42 +146,67 @@ def body_band(pixels, confidences, points, camera):
     return out > 0
 
 
-def consistent_masks(masks, rig, points, voxel=CARVE_VOXEL):
-    """The views' masks (C×H×W float, None where not fresh) kept only where the other views agree:
-    a pixel stays where its ray meets the target's visual hull, carved
-    (:func:`addon.tracking.hull.carve`) from the fresh masks inside the box of the target's joints
-    ``points`` (J×3). The hull is strict — every fresh view must have foreground at a voxel — except
-    within :data:`CORE_M` of the target's bones, where one view may miss it. The band of
-    :func:`body_band` cuts off a neighbour *beside* the target; this cuts off one *behind* or in front
-    of it, whom the other views see elsewhere. Masks are returned unchanged when fewer than three
-    views are fresh or the joints are unknown."""
+def target_hull(masks, rig, points, voxel=CARVE_VOXEL):
+    """The target's visual hull (N×3 voxel centres, metres), carved (:func:`addon.tracking.hull.carve`)
+    from the views' fresh masks (C×H×W float, None where not fresh) inside the box of its joints
+    ``points`` (J×3): strict — every fresh view must have foreground at a voxel — except within
+    :data:`CORE_M` of the target's bones, where one view may miss it. None when fewer than three
+    views are fresh, the joints are unknown or nothing is left."""
     fresh = [c for c, mask in enumerate(masks) if mask is not None]
     finite = points[np.isfinite(points).all(axis=1)]
     if len(fresh) < 3 or len(finite) < MIN_JOINTS:
-        return masks
+        return None
     bounds = np.stack([finite.min(axis=0) - CARVE_MARGIN, finite.max(axis=0) + CARVE_MARGIN], axis=1)
     views = type(rig)([rig[c] for c in fresh])
     silhouettes = [masks[c] > MASK_THRESHOLD for c in fresh]
     loose = carve(silhouettes, views, bounds, voxel=voxel, coarse=3 * voxel, tolerance=1,
                   min_views=len(fresh) - 1).points
     kept = loose[inside_hull(loose, silhouettes, views, tolerance=0) | (_bone_distance(loose, points) <= CORE_M)]
-    if not len(kept):
+    return kept if len(kept) else None
+
+
+def hull_reach(camera, voxels, voxel=CARVE_VOXEL):
+    """Where the hull's voxels (N×3) project in ``camera`` (H×W bool), each drawn at its footprint;
+    None when none projects into the image."""
+    pixels, depth = camera.project_with_depth(voxels)
+    x, y = np.rint(pixels[:, 0]).astype(int), np.rint(pixels[:, 1]).astype(int)
+    inside = (depth > 0) & (x >= 0) & (y >= 0) & (x < camera.width) & (y < camera.height)
+    if not inside.any():
+        return None
+    reached = np.zeros((camera.height, camera.width), np.uint8)
+    reached[y[inside], x[inside]] = 1
+    footprint = int(np.ceil(float(camera.K[0, 0]) * voxel / max(float(np.median(depth[inside])), 1e-6)))
+    size = 2 * footprint + 1
+    return cv2.dilate(reached, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))) > 0
+
+
+def consistent_masks(masks, rig, points, voxel=CARVE_VOXEL, hull=None):
+    """The views' masks (C×H×W float, None where not fresh) kept only where the other views agree:
+    a pixel stays where its ray meets the target's visual hull (:func:`target_hull`, or ``hull``
+    when given). The band of :func:`body_band` cuts off a neighbour *beside* the target; this cuts
+    off one *behind* or in front of it, whom the other views see elsewhere. Masks are returned
+    unchanged when there is no hull (fewer than three fresh views, the joints unknown)."""
+    kept = target_hull(masks, rig, points, voxel) if hull is None else hull
+    if kept is None:
         return masks
     out = list(masks)
-    for c in fresh:
-        camera = rig[c]
-        pixels, depth = camera.project_with_depth(kept)
-        x, y = np.rint(pixels[:, 0]).astype(int), np.rint(pixels[:, 1]).astype(int)
-        inside = (depth > 0) & (x >= 0) & (y >= 0) & (x < camera.width) & (y < camera.height)
-        if not inside.any():
-            continue
-        reached = np.zeros((camera.height, camera.width), np.uint8)
-        reached[y[inside], x[inside]] = 1
-        footprint = int(np.ceil(float(camera.K[0, 0]) * voxel / max(float(np.median(depth[inside])), 1e-6)))
-        size = 2 * footprint + 1
-        reached = cv2.dilate(reached, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size)))
-        out[c] = np.where(reached > 0, masks[c], 0.0).astype(np.float32)
+    for c, mask in enumerate(masks):
+        reached = None if mask is None else hull_reach(rig[c], kept, voxel)
+        if reached is not None:
+            out[c] = np.where(reached, mask, 0.0).astype(np.float32)
     return out
+
+
+def filled_mask(camera, hull, source, min_share=FILL_SHARE, voxel=CARVE_VOXEL):
+    """A mask (H×W float) for a view that lost the target, from the other views: ``source`` (H×W
+    float, or None: the view's own pose-model mask, which may hold the target merged with someone
+    else, or a plate subtraction) kept inside the target's hull (N×3 voxels) projected into
+    ``camera``, if it covers at least ``min_share`` of that projection; else None."""
+    reached = None if source is None else hull_reach(camera, hull, voxel)
+    if reached is None:
+        return None
+    filled = np.where(reached, source, 0.0).astype(np.float32)
+    return filled if np.sum(filled > MASK_THRESHOLD) >= min_share * reached.sum() else None
 
 
 def _bone_distance(voxels, points):
@@ -222,10 +250,13 @@ class TargetPerson:
     """Keeps every view of ``rig`` (cameras at the footage's size) on one person (see the module).
 
     ``near``: a world point (metres) the target stands nearest in the first frame; by default the
-    point the cameras look at (:func:`look_at_point`)."""
+    point the cameras look at (:func:`look_at_point`). ``background(c, image)``: an optional plate
+    subtraction of view ``c`` (H×W float mask), to fill a view that lost the target when its own
+    pose-model mask cannot be used (:func:`filled_mask`)."""
 
-    def __init__(self, rig, detector=None, near=None, people=3):
+    def __init__(self, rig, detector=None, near=None, people=3, background=None):
         self.rig = rig
+        self.background = background
         self.detector = MediaPipePerson() if detector is None else detector
         self.near = look_at_point(rig) if near is None else np.asarray(near, float)
         self.people = people  # persons searched per view when the target must be found anew
@@ -346,25 +377,70 @@ class TargetPerson:
             if agreed[c] and k[2] is not None:
                 band = body_band(k[0], k[1], points, camera)
                 fresh[c] = k[2] if band is None else np.where(band, k[2], 0.0)
-        for c, mask in enumerate(consistent_masks(fresh, self.rig, points)):
+        hull = target_hull(fresh, self.rig, points)
+        for c, mask in enumerate(consistent_masks(fresh, self.rig, points, hull=hull)):
             if mask is not None:
                 self.masks[c] = mask
-        return PersonFrame(pixels, confidences, list(self.masks), points, agreed, searches)
+        filled = np.zeros(len(self.rig), bool)
+        for c in ([] if hull is None else [c for c, mask in enumerate(fresh) if mask is None]):
+            mask = filled_mask(self.rig[c], hull, chosen[c][2])
+            if mask is None and self.background is not None:
+                mask = filled_mask(self.rig[c], hull, self.background(c, images[c]))
+            if mask is not None:
+                self.masks[c], filled[c] = mask, True
+        return PersonFrame(pixels, confidences, list(self.masks), points, agreed, searches, filled)
+
+
+class PlateSubtraction:
+    """``(c, image) → H×W float mask``: the running Gaussian (thesis §3.6.1) of camera ``c``'s footage
+    against its plate, for :class:`TargetPerson` to fill a view that lost the target. Each camera's
+    plate is estimated from the whole clip (:func:`addon.tracking.footage.estimate_plate`: people
+    move more over a longer span) when first needed, unless given (camera name → RGB at the footage's size); subtraction runs at
+    ``work_width`` at most."""
+
+    def __init__(self, footage, names, plates=None, work_width=544):
+        self.footage, self.names = footage, list(names)
+        self.plates, self.work_width, self.models = dict(plates or {}), work_width, {}
+
+    def __call__(self, c, image):
+        from .footage import _resized, estimate_plate
+
+        name = self.names[c]
+        height, width = image.shape[:2]
+        work = (width, height) if width <= self.work_width else \
+            (self.work_width, max(1, round(height * self.work_width / width)))
+        if name not in self.models:
+            plate = self.plates.get(name)
+            plate = estimate_plate(self.footage[name], size=work) if plate is None \
+                else _resized(plate, work)
+            self.models[name] = RunningGaussianBackground(plate)
+        mask = _holes_filled(clean(self.models[name].apply(_resized(image, work)))).astype(np.float32)
+        return cv2.resize(mask, (width, height), interpolation=cv2.INTER_LINEAR)
+
+
+def _holes_filled(mask):
+    """``mask`` (H×W bool) with the background it encloses filled: skin against a wall of its colour
+    leaves holes in a subtracted torso (a loop of an arm against the body is filled too)."""
+    outside = np.pad(~mask, 1, constant_values=True).astype(np.uint8)
+    cv2.floodFill(outside, None, (0, 0), 2)
+    return (outside[1:-1, 1:-1] != 2)
 
 
 def person_silhouettes(footage, rig, start=0, count=None, cleanup=True, detector=None, progress=None,
-                       should_stop=None):
+                       should_stop=None, plates=None):
     """Silhouettes T×C×H×W (bool, at each camera's size in ``rig``) of the target person, from
     learned masks (:class:`TargetPerson`) of the footage (camera name → :class:`Footage`).
 
     Returns ``(silhouettes, foreground ratios T×C, keypoints)``; ``keypoints`` holds ``pixels``
-    (T×C×J×2) and ``confidences`` (T×C×J) at the footage's size, ``image_sizes``, and ``agreed``
-    (T×C; where false the view kept its last mask) for a keypoint file and the summary."""
+    (T×C×J×2) and ``confidences`` (T×C×J) at the footage's size, ``image_sizes``, ``agreed``
+    (T×C; where false the view lost the target) and ``filled`` (T×C; where true a lost view's mask
+    was filled from the other views, :func:`filled_mask`, against ``plates`` or estimated ones; where
+    both are false the view kept its last mask) for a keypoint file and the summary."""
     full = type(rig)([camera.scaled(*footage[camera.name].size) for camera in rig])
-    target = TargetPerson(full, detector)
     total = count if count is not None else min(footage[c.name].frame_count for c in rig) - start
+    target = TargetPerson(full, detector, background=PlateSubtraction(footage, rig.names, plates=plates))
     streams = [footage[camera.name].frames(start, total) for camera in rig]
-    silhouettes, pixels, confidences, agreed = [[] for _ in rig], [], [], []
+    silhouettes, pixels, confidences, agreed, filled = [[] for _ in rig], [], [], [], []
     for index in range(total):
         images = [next(stream) for stream in streams]
         result = target.frame(images)
@@ -380,6 +456,7 @@ def person_silhouettes(footage, rig, start=0, count=None, cleanup=True, detector
         pixels.append(result.pixels)
         confidences.append(result.confidences)
         agreed.append(result.agreed)
+        filled.append(result.filled)
         if should_stop is not None and should_stop():
             raise InterruptedError(f"stopped while finding the person at frame {start + index}")
         if progress is not None and (index + 1 == total or (index + 1) % 10 == 0):
@@ -388,5 +465,5 @@ def person_silhouettes(footage, rig, start=0, count=None, cleanup=True, detector
     silhouettes = stack_views([np.stack(view) for view in silhouettes], rig.names)
     keypoints = {"pixels": np.stack(pixels), "confidences": np.stack(confidences),
                  "image_sizes": np.array([footage[c.name].size for c in rig]), "cameras": list(rig.names),
-                 "agreed": np.stack(agreed), "detector": DETECTOR}
+                 "agreed": np.stack(agreed), "filled": np.stack(filled), "detector": DETECTOR}
     return silhouettes, ratios, keypoints

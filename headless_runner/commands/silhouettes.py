@@ -61,6 +61,8 @@ def run(args, parser):
         note = f"; FLAGGED: {camera['flag']}" if camera.get("flag") else ""
         if "target_found" in camera:
             note += f"; the target person found in {camera['target_found']:.0%} of the frames"
+            if camera.get("filled_from_other_views"):
+                note += f" (filled from the other views in {camera['filled_from_other_views']:.0%})"
         progress(f"{name}: foreground {camera['foreground_mean']:.1%} of the image on average "
                  f"({camera['foreground_min']:.1%}–{camera['foreground_max']:.1%}), plate {camera['plate']}{note}")
     progress(f"wrote {summary['frames']} frames × {len(summary['cameras'])} cameras to {args.out} "
