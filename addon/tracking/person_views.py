@@ -17,7 +17,8 @@ A pose model gives *one* person per image, and in a crowded view that may be som
    for motion), and a view whose joints do not agree with the others is searched in the whole image
    and then in the box again.
 
-A view where the target is not found in a frame keeps its last mask (and is counted). The masks,
+A view where the target is not found in a frame is filled from the other views (:func:`filled_mask`)
+or else keeps its last mask (both are counted). The masks,
 resized to each camera's tracking size and cleaned, are the silhouettes; the joints are a
 keypoint file's content (:mod:`addon.tracking.keypoint_io`) at the footage's size.
 """
