@@ -7,11 +7,19 @@ import numpy as np
 import pytest
 
 from addon.body.body_mesh import tracking_body_mesh
-from addon.body.cameras import default_ring
+from addon.body.cameras import CameraRig, default_ring
 from addon.body.pose_files import read_pose_file
 from addon.body.skeleton import default_skeleton
+from addon.tracking.observations import scaled_views
 from addon.tracking.presets import preset
-from addon.tracking.run import RunSettings, build_run, filter_config
+from addon.tracking.run import (
+    TRACKING_PIXELS,
+    RunSettings,
+    build_run,
+    default_tracking_width,
+    filter_config,
+    scaled_rig,
+)
 from headless_runner.commands import command_modules
 
 SKELETON = default_skeleton()
@@ -79,3 +87,16 @@ def test_the_runner_and_the_operator_give_the_same_track(tmp_path):
         np.testing.assert_allclose(cli["bone_lengths"], 1.08 * SKELETON.default_lengths, rtol=1e-5)
         for name in ("poses", "joint_positions", "spread_mm", "bone_lengths"):
             np.testing.assert_array_equal(cli[name], operator[name], err_msg=name)
+
+
+def test_large_images_are_tracked_at_640_by_480s_pixel_count_by_default():
+    portrait = CameraRig(list(default_ring(2, width=1088, height_px=1920)))
+    scaled = scaled_rig(portrait, default_tracking_width(portrait))
+    assert 0.95 * TRACKING_PIXELS <= scaled[0].width * scaled[0].height <= TRACKING_PIXELS
+    assert abs(scaled[0].height / scaled[0].width - 1920 / 1088) < 0.01  # aspect kept
+    assert default_tracking_width(scaled) is None  # a rig within 640×480's count is tracked as it is
+    masks = np.zeros((2, 2, 1920, 1088), bool)
+    masks[:, :, 480:1440, 272:816] = True  # the middle half of each side
+    small = scaled_views(masks, portrait, scaled)
+    assert small.shape == (2, 2, scaled[0].height, scaled[0].width)
+    assert abs(small.mean() - 0.25) < 0.01

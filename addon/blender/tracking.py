@@ -224,26 +224,35 @@ def scene_run(scene, armature, out_dir, silhouettes_dir=None, renderer="capsule"
               evaluations=3500, seed=0, estimate_lengths=False, skin_model=None, rgb_dir=None, keypoints_file=None,
               keypoint_weight=KEYPOINT_WEIGHT):
     """The :class:`~addon.tracking.run.TrackingRun` of a scene, through the builders the runner's
-    ``track`` uses: the scene's cameras; the silhouettes of ``silhouettes_dir``/<camera>/ or of the
+    ``track`` uses: the scene's cameras (at the default tracking width of images over 640×480's
+    pixel count, :func:`addon.tracking.run.default_tracking_width`); the silhouettes of ``silhouettes_dir``/<camera>/ or of the
     cameras' footage; the body model and first pose of ``armature``; for a detector-driven preset the
     skin colour model ``skin_model`` on the RGB footage ``rgb_dir``/<camera> or the cameras' own; with
     ``keypoints_file`` (a keypoint file, as ``track --keypoints``) the keypoint term at ``keypoint_weight``
     and recovery from the keypoints."""
-    from ..tracking.observations import attached_rgb_footage, silhouette_views
+    from ..tracking.observations import (
+        attached_rgb_footage,
+        scaled_views,
+        silhouette_views,
+    )
     from ..tracking.recovery import Recovery
     from ..tracking.run import (
         RunSettings,
         build_run,
+        default_tracking_width,
         filter_config,
         part_detector,
         read_keypoints,
+        scaled_rig,
     )
     from .armature import read_pose
     from .cameras import rig_from_blender
 
     skeleton, lengths = body_model_from_armature(armature)
-    rig = rig_from_blender(scene)
-    silhouettes = silhouette_views(silhouettes_dir, rig) if silhouettes_dir else scene_views(scene, rig)
+    calibrated = rig_from_blender(scene)
+    rig = scaled_rig(calibrated, default_tracking_width(calibrated))  # as the runner's track without --width
+    silhouettes = silhouette_views(silhouettes_dir, rig) if silhouettes_dir else \
+        scaled_views(scene_views(scene, calibrated), calibrated, rig)
     config = filter_config(skeleton, preset_name, evaluations)
     detector = None
     if config.detector_driven:

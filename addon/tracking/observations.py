@@ -206,6 +206,17 @@ def stack_views(per_view, names):
     return stacked
 
 
+def scaled_views(silhouettes, rig, scaled):
+    """Silhouettes T×C×H×W of ``rig``'s cameras resized (nearest) to the cameras of ``scaled`` (the
+    same cameras at a tracking width: :func:`addon.tracking.run.scaled_rig`)."""
+    if all((a.width, a.height) == (b.width, b.height) for a, b in zip(rig, scaled)):
+        return silhouettes
+    views = [np.stack([cv2.resize(frame[:a.height, :a.width].astype(np.uint8), (b.width, b.height),
+                                  interpolation=cv2.INTER_NEAREST) > 0 for frame in silhouettes[:, c]])
+             for c, (a, b) in enumerate(zip(rig, scaled))]
+    return stack_views(views, scaled.names)
+
+
 def load_views(folders, rig, background_plates=None, method="gaussian"):
     """Silhouettes T×C×H×W for a rig from one path per camera (``folders``: camera name → path).
 

@@ -12,15 +12,17 @@ keypoint term, the keypoint detector, the first pose and recovery); the views co
 :mod:`addon.tracking.observations` and the first pose from :mod:`addon.body.pose_files`.
 """
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
 from ..body.errors import InputError
 
 RENDERERS = ("capsule", "fast")
+TRACKING_PIXELS = 640 * 480  # by default, larger images are tracked scaled down to this many pixels
 DETECTORS = ("skin", "keypoints")  # part detectors of the detector-driven presets
 
 
@@ -118,6 +120,17 @@ def read_rig(calibration=None, synth=None, width=None, units=None):
 
     rig = read_take_rig(synth) if synth else read_calibration(calibration, units=units)
     return scaled_rig(rig, width)
+
+
+def default_tracking_width(rig, pixels=TRACKING_PIXELS):
+    """The width to track ``rig``'s images at when the user gives none: their own while no camera has
+    more than ``pixels`` (640×480's count: the thesis' resolution, where the benchmarks track best —
+    below 320×240 tracking degrades), else scaled down to that count, aspect kept (1088×1920 portrait
+    video → 417×736). None: no scaling."""
+    largest = max(camera.width * camera.height for camera in rig)
+    if largest <= pixels:
+        return None
+    return max(16, int(rig[0].width * np.sqrt(pixels / largest)))
 
 
 def scaled_rig(rig, width=None):

@@ -74,7 +74,9 @@ def register(subparsers):
                         help="without a first pose: track the person nearest this floor point (metres; default: "
                              "the largest in the visual hull of frame 0)")
     parser.add_argument("--asf", type=Path, help="the ASF skeleton of an --init-motion .amc")
-    parser.add_argument("--width", type=int, help="track at this image width (cameras and silhouettes scaled)")
+    parser.add_argument("--width", type=int,
+                        help="track at this image width (cameras and silhouettes scaled; default: the images' own "
+                             "up to 640×480's pixel count, larger ones scaled down to it)")
     parser.add_argument("--preset", choices=preset_names(), default="HPF+LocalOpt", help="filter (default %(default)s)")
     parser.add_argument("--config", type=Path, help="TOML filter configuration (overrides --preset)")
     parser.add_argument("--evaluations", type=int,
@@ -271,6 +273,20 @@ def _first_pose_from_keypoints(args, skeleton, rig, silhouettes, lengths, keypoi
     return found.pose, lengths if lengths is not None else found.bone_lengths, s
 
 
+def _tracking_width(args, rig, progress):
+    """``--width``, else the default for ``rig``'s images (:func:`addon.tracking.run.default_tracking_width`), said."""
+    from addon.tracking.run import TRACKING_PIXELS, default_tracking_width
+
+    if args.width:
+        return args.width
+    width = default_tracking_width(rig)
+    if width:
+        largest = max(rig, key=lambda camera: camera.width * camera.height)
+        progress(f"tracking at width {width} (images of {largest.width}×{largest.height} scaled to at most "
+                 f"{TRACKING_PIXELS} pixels; --width to choose)")
+    return width
+
+
 def _renderer(kind):
     """The renderer option as :func:`addon.tracking.run.build_run` takes it: Blender's Workbench is opened here."""
     if kind != "blender":
@@ -323,10 +339,11 @@ def run(args, parser):
         if not args.calibration and scene is None:
             parser.error("--footage needs --calibration (or a .blend with the cameras)")
         stage = "person masks" if person_masks else "background subtraction"
+        calibrated = read_rig(args.calibration, units=args.calibration_units) if args.calibration \
+            else rig_from_blender(scene)
+        width = _tracking_width(args, calibrated, progress)
         silhouettes, rig, flags = footage_views(
-            args.footage, read_rig(args.calibration, units=args.calibration_units) if args.calibration
-            else rig_from_blender(scene),
-            args.backgrounds, args.subtraction, args.frames, args.size_policy, args.width,
+            args.footage, calibrated, args.backgrounds, args.subtraction, args.frames, args.size_policy, width,
             progress=lambda camera, done, total: progress(f"{camera}: {stage} {done}/{total} frames"),
             keypoints_path=args.out / "keypoints.npz")
         for camera, why in flags.items():
@@ -334,10 +351,9 @@ def run(args, parser):
         if person_masks and args.keypoints is None:
             args.keypoints = args.out / "keypoints.npz"  # the target person's joints, found with the masks
     else:
-        if args.synth or args.calibration:
-            rig = read_rig(args.calibration, args.synth, args.width, args.calibration_units)
-        else:
-            rig = scaled_rig(rig_from_blender(scene), args.width)
+        calibrated = read_rig(args.calibration, args.synth, None, args.calibration_units) \
+            if args.synth or args.calibration else rig_from_blender(scene)
+        rig = scaled_rig(calibrated, _tracking_width(args, calibrated, progress))
         silhouettes = _views(args, parser, scene, rig)
         if args.frames:
             silhouettes = silhouettes[:args.frames]
