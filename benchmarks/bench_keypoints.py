@@ -77,9 +77,8 @@ def take_rig():
 def make_take(folder, clip, subject_name, frames, seed, shading, colour):
     """Render the clip's noisy take with shaded composites (once; reused when present):
     ``(truth joints T×J×3, body, poses)``."""
-    poses, skeleton, source_lengths = mismatch.clip_poses(clip, frames)
-    body = mismatch.subject_body(mismatch.SUBJECTS[subject_name], skeleton)
-    poses = skeleton.clip_to_limits(mismatch.on_the_floor(skeleton, poses, source_lengths, body.bone_lengths))
+    poses, body = mismatch.subject_poses(clip, subject_name, frames)
+    skeleton = body.skeleton
     if not (folder / "noisy" / "ground_truth.npz").exists():
         from addon.tracking.render import FastRenderer
 

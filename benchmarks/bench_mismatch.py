@@ -1,10 +1,12 @@
 """Model-mismatch benchmark (issue 18, item 5): a subject that is not the tracker's body.
 
 The subject: CMU subject 13's captures (``../shared/data/mocap6/amc/13_29.amc`` with
-``cmu_asf/13.asf``) retargeted onto the body model, played by a body of other proportions and
-limb widths than the tracker's — two subjects (:data:`SUBJECTS`), built by :func:`subject_body`,
-the hook where a rigged character (the MakeHuman mesh of ``../shared/data/meshes``, once the
-project rigs it) plugs in: any function returning a :class:`SubjectBody`.  The clips
+``cmu_asf/13.asf``) retargeted onto the subject's skeleton, played by a body that is not the
+tracker's (:data:`SUBJECTS`, each with a ``body()`` returning a :class:`SubjectBody`): by default
+two bodies generated from the tracker's own, of other proportions and limb widths; with
+``--subjects makehuman-small,makehuman-tall`` the MakeHuman base mesh of ``../shared/data/meshes``
+rigged by the project's own rigging at two sizes — another mesh, other joint centres and rest
+directions (:class:`RiggedSubject`).  The clips
 (:data:`CLIPS`, 30 fps from the 120 fps capture): jumping jacks (a jump with fast arms), arm
 circles (fast arms) and a torso twist (the front/back ambiguity).  Punches are not in the shared
 captures (the *Box* action is in 14_06, which is not there).
@@ -41,6 +43,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 from bench_tracking import swapped_frames  # noqa: E402
 
+from addon.body import mesh_fit  # noqa: E402
 from addon.body.body_mesh import default_body_mesh  # noqa: E402
 from addon.body.cameras import CameraRig, default_ring  # noqa: E402
 from addon.body.motion_io import read_motion  # noqa: E402
@@ -49,6 +52,7 @@ from addon.body.pose_files import motion_body  # noqa: E402
 from addon.body.retarget import retarget  # noqa: E402
 from addon.body.skeleton import default_skeleton  # noqa: E402
 from addon.body.skinning import BodyMesh  # noqa: E402
+from addon.body.tracker_body import decimate  # noqa: E402
 from addon.tracking.observations import load_views  # noqa: E402
 from addon.tracking.presets import preset, with_motion  # noqa: E402
 from addon.tracking.run import open_renderer  # noqa: E402
@@ -59,6 +63,7 @@ from addon.tracking.track import LENGTH_GROUPS, track  # noqa: E402
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 CAPTURE, ASF = SHARED / "mocap6" / "amc" / "13_29.amc", SHARED / "cmu_asf" / "13.asf"
+MAKEHUMAN = SHARED / "meshes" / "makehuman_base.obj"
 MPJPE_JOINTS = ("lshoulder", "rshoulder", "lelbow", "relbow", "lwrist", "rwrist",
                 "lhip", "rhip", "lknee", "rknee", "lankle", "rankle")
 # clip name → (start, end) seconds of 13_29 (the mocap6 labels at 10 fps: JumpJack 0–3.9 s, Twist
@@ -70,8 +75,8 @@ BAD_MM, GOOD_MM = 100.0, 50.0
 
 @dataclass(frozen=True)
 class Subject:
-    """A body other than the tracker's: overall size, per-group length factors (of
-    :data:`addon.tracking.track.LENGTH_GROUPS`) and limb / torso width factors."""
+    """A body other than the tracker's, generated from its own: overall size, per-group length
+    factors (of :data:`addon.tracking.track.LENGTH_GROUPS`) and limb / torso width factors."""
 
     size: float
     proportions: dict
@@ -79,13 +84,47 @@ class Subject:
     torso_width: float
 
     def widths(self):
-        """Its width factors in :data:`addon.tracking.shape.WIDTH_NAMES` order, as :func:`subject_body`
+        """Its width factors in :data:`addon.tracking.shape.WIDTH_NAMES` order, as :meth:`body`
         builds them on the default mesh: the torso (width and depth) at ``torso_width``, the rest at ``limb_width``."""
         return np.array([self.torso_width if name.startswith("torso") else self.limb_width for name in WIDTH_NAMES])
 
+    def body(self):
+        """The default skeleton at its lengths and proportions, the default mesh widened."""
+        skeleton = default_skeleton()
+        lengths = skeleton.default_lengths * self.size
+        for group, joints in LENGTH_GROUPS:
+            for joint in joints:
+                lengths[skeleton.joint_index[joint]] *= self.proportions.get(group, 1.0)
+        torso = {"pelvis", "spine", "neck"}
+        mesh = _widened(default_body_mesh(skeleton, lengths), skeleton, lengths,
+                        lambda bone: self.torso_width if bone in torso else self.limb_width)
+        return SubjectBody(skeleton, lengths, mesh)
+
+
+@dataclass(frozen=True)
+class RiggedSubject:
+    """Another character than the tracker's body: the MakeHuman base mesh (``../shared/data/meshes``),
+    rigged by the project's own rigging (:func:`addon.body.mesh_fit.rig_mesh_data`: its own joint
+    centres, rest directions and lengths, and automatic skin weights), scaled by ``size``."""
+
+    size: float
+
+    def widths(self):
+        """None: unknown, it is not the default mesh widened."""
+
+    def body(self):
+        """The rigged character at ``size`` (mesh and lengths scaled alike), decimated for rendering."""
+        v, f, groups = mesh_fit.read_obj(MAKEHUMAN)
+        fit = mesh_fit.rig_mesh_data(v, f, face_groups=groups, source=str(MAKEHUMAN))
+        mesh = decimate(fit.body_mesh, 12000)
+        return SubjectBody(fit.skeleton, fit.bone_lengths * self.size,
+                           replace(mesh, rest_vertices=mesh.rest_vertices * self.size))
+
 
 SUBJECTS = {"small-slender": Subject(0.92, {"thighs": 1.05, "shins": 1.04, "upper arms": 0.95}, 0.8, 0.9),
-            "tall-broad": Subject(1.08, {"torso": 1.05, "thighs": 0.95, "forearms": 1.06}, 1.25, 1.15)}
+            "tall-broad": Subject(1.08, {"torso": 1.05, "thighs": 0.95, "forearms": 1.06}, 1.25, 1.15),
+            "makehuman-small": RiggedSubject(0.94), "makehuman-tall": RiggedSubject(1.06)}
+GENERATED = ("small-slender", "tall-broad")  # the default subjects; the MakeHuman ones need ../shared's mesh
 
 
 @dataclass
@@ -111,26 +150,16 @@ def _widened(mesh, skeleton, lengths, factors):
     return replace(mesh, rest_vertices=foot + (mesh.rest_vertices - foot) * scale[:, None])
 
 
-def subject_body(subject, skeleton):
-    """The generated body of ``subject`` on ``skeleton`` (the retargeted capture's): the hook for
-    another character — return a :class:`SubjectBody` with its own skinned mesh instead."""
-    lengths = skeleton.default_lengths * subject.size
-    for group, joints in LENGTH_GROUPS:
-        for joint in joints:
-            lengths[skeleton.joint_index[joint]] *= subject.proportions.get(group, 1.0)
-    torso = {"pelvis", "spine", "neck"}
-    mesh = _widened(default_body_mesh(skeleton, lengths), skeleton, lengths,
-                    lambda bone: subject.torso_width if bone in torso else subject.limb_width)
-    return SubjectBody(skeleton, lengths, mesh)
-
-
-def clip_poses(clip, frames):
-    """The retargeted capture's poses of a clip at 30 fps (``frames`` of them) and its skeleton."""
-    motion = retarget(read_motion(CAPTURE, skeleton_path=ASF), default_skeleton())
+def subject_poses(clip, subject_name, frames):
+    """The subject's body and the clip's poses retargeted onto its skeleton, feet on the floor and
+    within its limits: ``(poses T×D, body)``."""
+    body = SUBJECTS[subject_name].body()
+    motion = retarget(read_motion(CAPTURE, skeleton_path=ASF), body.skeleton)
     start = int(CLIPS[clip][0] * motion.fps)
     step = round(motion.fps / 30.0)
     end = min(int(CLIPS[clip][1] * motion.fps), start + step * frames)
-    return motion.poses[start:end:step], motion.skeleton, motion.bone_lengths
+    poses = on_the_floor(body.skeleton, motion.poses[start:end:step], motion.bone_lengths, body.bone_lengths)
+    return body.skeleton.clip_to_limits(poses), body
 
 
 def on_the_floor(skeleton, poses, source_lengths, lengths):
@@ -144,10 +173,9 @@ def on_the_floor(skeleton, poses, source_lengths, lengths):
 
 
 def make_take(folder, clip, subject_name, frames, seed):
-    """Render the clip's clean and noisy takes (once; reused when present): ``(truth joints T×J×3, body)``."""
-    poses, skeleton, source_lengths = clip_poses(clip, frames)
-    body = subject_body(SUBJECTS[subject_name], skeleton)
-    poses = skeleton.clip_to_limits(on_the_floor(skeleton, poses, source_lengths, body.bone_lengths))
+    """Render the clip's clean and noisy takes (once; reused when present): ``(truth joints T×J×3, body, poses)``."""
+    poses, body = subject_poses(clip, subject_name, frames)
+    skeleton = body.skeleton
     if not (folder / "noisy" / "ground_truth.npz").exists():
         from addon.tracking.render import FastRenderer
 
@@ -253,7 +281,8 @@ def main():
     parser.add_argument("--evaluations", type=int, help="per frame (default: the preset's)")
     parser.add_argument("--presets", default="HPF+LocalOpt")
     parser.add_argument("--clips", default="jumping jacks,arm circles,twist")
-    parser.add_argument("--subjects", default=",".join(SUBJECTS))
+    parser.add_argument("--subjects", default=",".join(GENERATED),
+                        help=f"of {', '.join(SUBJECTS)} (the MakeHuman ones: the mesh of ../shared/data/meshes)")
     parser.add_argument("--takes", default="clean,noisy")
     parser.add_argument("--renderer", choices=("capsule", "fast"), default="capsule")
     parser.add_argument("--mirror-share", type=float, default=0.0, help="swapped-limb hypotheses (share)")
@@ -297,10 +326,12 @@ def main():
                     r |= {"clip": clip, "subject": subject}
                     results.append(r)
                     print(row(clip, subject, r), flush=True)
+                    truths = SUBJECTS[subject].widths()
                     if r["widths"] is not None:
                         print(f"{'':14s} widths " + ", ".join(
-                            f"{n} {w:.2f} ({t:.2f})" for n, w, t in zip(WIDTH_NAMES, r["widths"],
-                                                                        SUBJECTS[subject].widths())) + " (subject's)")
+                            f"{n} {w:.2f}" + ("" if truths is None else f" ({t:.2f})")
+                            for n, w, t in zip(WIDTH_NAMES, r["widths"], truths if truths is not None else r["widths"]))
+                              + ("" if truths is None else " (subject's)"))
             if "noisy" in args.takes:
                 rig = CameraRig([c.scaled(args.width, args.width * 3 // 4) for c in default_ring(
                     4, radius=3.5, height=1.4, target=(0, 0, 0.9), width=640, height_px=480)])

@@ -8,7 +8,9 @@ re-initialised — and the report with the
 model-over-footage contact sheet to look at.
 
 Run: .venv/bin/python benchmarks/bench_real_footage.py --out /tmp/bench_real [--frames 100] [--width 272]
-[--subtraction person]  (learned masks: needs the keypoints extra)
+[--subtraction person]  (learned masks: needs the keypoints extra); ``--defaults``: ``track`` with the
+calibration, the footage and ``--out`` only, as the acceptance asks (person masks where the extra is
+installed, the default tracking width, HPF+LocalOpt at its budget)
 """
 
 import argparse
@@ -23,8 +25,9 @@ from scipy.spatial import cKDTree
 from addon.body.calibration_io import read_calibration
 from addon.body.skeleton import default_skeleton
 from addon.tracking.hull import carve, follow_person
-from addon.tracking.observations import footage_views, load_views
+from addon.tracking.observations import footage_views, load_views, resolved_method
 from addon.tracking.render import CapsuleRenderer
+from addon.tracking.run import default_tracking_width
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "real_multiperson"
 
@@ -38,6 +41,10 @@ def main():
     parser.add_argument("--evaluations", type=int, default=1000)
     parser.add_argument("--subtraction", default="gaussian",
                         help="silhouettes: gaussian (estimated plates) or person (learned masks, the keypoints extra)")
+    parser.add_argument("--defaults", action="store_true",
+                        help="run track as issue 16's acceptance does: the calibration, the footage and --out, "
+                             "nothing else (the default width, preset, budget and subtraction; --frames still "
+                             "applies when below the clip's)")
     parser.add_argument("--reuse", action="store_true", help="measure OUT/track and OUT/report.html of an earlier run")
     parser.add_argument("--silhouettes", type=Path,
                         help="the measured silhouettes from this folder (a `silhouettes` command's output for the "
@@ -48,11 +55,15 @@ def main():
     calibration, videos = DATA / "calibration" / "Calib.qca.txt", DATA / "videos"
     track = args.out / "track"
     runner = [sys.executable, "-m", "headless_runner"]
+    if args.defaults:
+        args.width = default_tracking_width(read_calibration(calibration))
+        args.subtraction = resolved_method("auto")
     if not args.reuse:
-        subprocess.run([*runner, "track", "--calibration", str(calibration), "--footage", str(videos), "--width",
-                        str(args.width), "--frames", str(args.frames), "--preset", args.preset, "--evaluations",
-                        str(args.evaluations), "--subtraction", args.subtraction, "--no-blend", "--out", str(track)],
-                       check=True)
+        chosen = [] if args.defaults else ["--width", str(args.width), "--preset", args.preset, "--evaluations",
+                                           str(args.evaluations), "--subtraction", args.subtraction]
+        frames = [] if args.defaults and args.frames >= 100 else ["--frames", str(args.frames)]
+        subprocess.run([*runner, "track", "--calibration", str(calibration), "--footage", str(videos), *frames,
+                        *chosen, "--no-blend", "--out", str(track)], check=True)
         subprocess.run([*runner, "report", "--out", str(args.out / "report.html"), "--track", str(track), "--footage",
                         str(videos), "--calibration", str(calibration), "--every", "10"], check=True)
     if args.silhouettes:
