@@ -42,7 +42,10 @@ def motion_pose(path, skeleton, frame=0, skeleton_path=None):
 
 def motion_body(path, skeleton, frame=0, skeleton_path=None):
     """``(pose (D,), subject skeleton, bone lengths (J,))`` of frame ``frame`` of a motion retargeted onto
-    ``skeleton``: the pose with the source's anthropometry (:func:`addon.body.retarget.retarget`)."""
+    ``skeleton``: the pose with the source's anthropometry (:func:`addon.body.retarget.retarget`),
+    clamped into the joint limits — a source rig whose rest directions differ (a character's spine
+    leaning forward at rest) can need angles beyond them to reach the same joint positions, and the
+    tracker starts only from a pose within them."""
     from .motion_io import find_asf, read_motion
     from .retarget import retarget
 
@@ -51,4 +54,4 @@ def motion_body(path, skeleton, frame=0, skeleton_path=None):
     motion = retarget(read_motion(path, skeleton_path=skeleton_path), skeleton)
     if not 0 <= frame < len(motion.poses):
         raise InputError(f"frame {frame} outside the motion's {len(motion.poses)} frames", source=path)
-    return motion.poses[frame], motion.skeleton, motion.bone_lengths
+    return motion.skeleton.clip_to_limits(motion.poses[frame]), motion.skeleton, motion.bone_lengths
