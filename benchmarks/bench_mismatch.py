@@ -3,10 +3,10 @@
 The subject: CMU subject 13's captures (``../shared/data/mocap6/amc/13_29.amc`` with
 ``cmu_asf/13.asf``) retargeted onto the subject's skeleton, played by a body that is not the
 tracker's (:data:`SUBJECTS`, each with a ``body()`` returning a :class:`SubjectBody`): by default
-two bodies generated from the tracker's own, of other proportions and limb widths; with
-``--subjects makehuman-small,makehuman-tall`` the MakeHuman base mesh of ``../shared/data/meshes``
-rigged by the project's own rigging at two sizes — another mesh, other joint centres and rest
-directions (:class:`RiggedSubject`).  The clips
+the MakeHuman base mesh of ``../shared/data/meshes`` rigged by the project's own rigging at two
+sizes — another mesh, other joint centres and rest directions (:class:`RiggedSubject`); with
+``--subjects small-slender,tall-broad`` two bodies generated from the tracker's own, of other
+proportions and limb widths (the figures of earlier sessions).  The clips
 (:data:`CLIPS`, 30 fps from the 120 fps capture): jumping jacks (a jump with fast arms), arm
 circles (fast arms) and a torso twist (the front/back ambiguity).  Punches are not in the shared
 captures (the *Box* action is in 14_06, which is not there).
@@ -124,7 +124,7 @@ class RiggedSubject:
 SUBJECTS = {"small-slender": Subject(0.92, {"thighs": 1.05, "shins": 1.04, "upper arms": 0.95}, 0.8, 0.9),
             "tall-broad": Subject(1.08, {"torso": 1.05, "thighs": 0.95, "forearms": 1.06}, 1.25, 1.15),
             "makehuman-small": RiggedSubject(0.94), "makehuman-tall": RiggedSubject(1.06)}
-GENERATED = ("small-slender", "tall-broad")  # the default subjects; the MakeHuman ones need ../shared's mesh
+RIGGED = ("makehuman-small", "makehuman-tall")  # the default subjects: issue 18's (another mesh, rigged by us)
 
 
 @dataclass
@@ -281,8 +281,9 @@ def main():
     parser.add_argument("--evaluations", type=int, help="per frame (default: the preset's)")
     parser.add_argument("--presets", default="HPF+LocalOpt")
     parser.add_argument("--clips", default="jumping jacks,arm circles,twist")
-    parser.add_argument("--subjects", default=",".join(GENERATED),
-                        help=f"of {', '.join(SUBJECTS)} (the MakeHuman ones: the mesh of ../shared/data/meshes)")
+    parser.add_argument("--subjects", default=",".join(RIGGED),
+                        help=f"of {', '.join(SUBJECTS)} (default: the MakeHuman mesh of ../shared/data/meshes, "
+                             "rigged, at two sizes; the others are the tracker's own body, generated)")
     parser.add_argument("--takes", default="clean,noisy")
     parser.add_argument("--renderer", choices=("capsule", "fast"), default="capsule")
     parser.add_argument("--mirror-share", type=float, default=0.0, help="swapped-limb hypotheses (share)")
@@ -296,12 +297,12 @@ def main():
     parser.add_argument("--shape-frames", type=int, default=SHAPE_FRAMES, help="frames the shape is fitted over")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    if not (CAPTURE.exists() and ASF.exists()):
-        print(f"skipped: the CMU capture {CAPTURE} or its skeleton {ASF} is absent")
+    if not (CAPTURE.exists() and ASF.exists() and MAKEHUMAN.exists()):
+        print(f"skipped: the CMU capture {CAPTURE}, its skeleton {ASF} or the mesh {MAKEHUMAN} is absent")
         return 0
     if args.quick:
         args.frames, args.width, args.clips, args.takes = 10, 320, "jumping jacks", "noisy"
-        args.subjects = next(iter(SUBJECTS))
+        args.subjects = RIGGED[0]
         args.out = args.out.with_name(args.out.name + "_quick")
     presets = [p.strip() for p in args.presets.split(",") if p.strip()]
     options = {k: getattr(args, k) for k in ("mirror_share", "velocity_share", "velocity_damping", "widen_ratio",
