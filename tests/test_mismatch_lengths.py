@@ -44,18 +44,23 @@ def test_a_retargeted_motion_brings_its_lengths(tmp_path):
     assert 1000 * np.linalg.norm(joints - skeleton.joint_positions(poses[1], lengths)[0], axis=-1).mean() < 5.0
 
 
-def test_a_first_pose_beyond_the_joint_limits_is_brought_into_them(tmp_path):
+def test_a_first_pose_beyond_the_joint_limits_is_refitted_within_them(tmp_path):
     skeleton = default_skeleton()
     pose = walk(skeleton, frames=1, fps=30)[0]
     spine = skeleton.dof_names.index("spine_rx")
     pose[spine] = skeleton.lower[spine] - 0.3  # a source rig leaning back further than the model allows
     path = tmp_path / "leaning.bvh"
     write_bvh(path, skeleton, pose[None], bone_lengths=skeleton.default_lengths)
-    start, subject, _ = motion_body(path, skeleton)
+    start, subject, lengths = motion_body(path, skeleton)
     assert np.all(start >= subject.lower - 1e-9) and np.all(start <= subject.upper + 1e-9)
-    assert abs(start[spine] - subject.lower[spine]) < 1e-6  # clamped to the limit, the rest kept
-    others = np.arange(len(pose)) != spine
-    assert np.abs(start[others] - pose[others]).max() < 1e-3
+    source = skeleton.joint_positions(pose, skeleton.default_lengths)[0]
+
+    def error_mm(candidate):
+        return 1000 * np.linalg.norm(subject.joint_positions(candidate, lengths)[0] - source, axis=-1).mean()
+
+    clamped = error_mm(subject.clip_to_limits(pose))
+    assert clamped > 15.0  # the spine alone clamped: the shoulders and arms lag behind
+    assert error_mm(start) < 0.5 * clamped  # the refit within the limits lets the root lean instead
 
 
 @pytest.mark.slow

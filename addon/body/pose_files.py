@@ -43,9 +43,10 @@ def motion_pose(path, skeleton, frame=0, skeleton_path=None):
 def motion_body(path, skeleton, frame=0, skeleton_path=None):
     """``(pose (D,), subject skeleton, bone lengths (J,))`` of frame ``frame`` of a motion retargeted onto
     ``skeleton``: the pose with the source's anthropometry (:func:`addon.body.retarget.retarget`),
-    clamped into the joint limits — a source rig whose rest directions differ (a character's spine
-    leaning forward at rest) can need angles beyond them to reach the same joint positions, and the
-    tracker starts only from a pose within them."""
+    within the joint limits: a source rig whose joint centres differ (a character's lumbar joint
+    behind its hip centre) can need angles beyond them to reach the same joint positions, and the
+    tracker starts only from a pose within them — such a pose is refitted to the source's joints
+    within the limits (:func:`pose_within_limits`)."""
     from .motion_io import find_asf, read_motion
     from .retarget import retarget
 
@@ -54,4 +55,31 @@ def motion_body(path, skeleton, frame=0, skeleton_path=None):
     motion = retarget(read_motion(path, skeleton_path=skeleton_path), skeleton)
     if not 0 <= frame < len(motion.poses):
         raise InputError(f"frame {frame} outside the motion's {len(motion.poses)} frames", source=path)
-    return motion.skeleton.clip_to_limits(motion.poses[frame]), motion.skeleton, motion.bone_lengths
+    pose = pose_within_limits(motion.skeleton, motion.poses[frame], motion.bone_lengths,
+                              motion.joint_positions[frame])
+    return pose, motion.skeleton, motion.bone_lengths
+
+
+def pose_within_limits(skeleton, pose, bone_lengths, targets, step=1e-4):
+    """``pose`` (D,) when it lies within ``skeleton``'s joint limits; else the pose within them whose
+    joints best match ``targets`` (J×3, metres): bounded least squares from the clamped pose, the
+    Jacobian by finite differences of one batch of poses."""
+    from scipy.optimize import least_squares
+
+    lower, upper = skeleton.lower, skeleton.upper
+    if np.all((pose >= lower) & (pose <= upper)):
+        return pose
+
+    def joints(poses):
+        return skeleton.joint_positions(poses, bone_lengths)
+
+    def residuals(x):
+        return (joints(x[None])[0] - targets).ravel()
+
+    def jacobian(x):
+        offsets = np.where(x + step <= upper, step, -step)
+        return ((joints(x + np.diag(offsets)) - joints(x[None])).reshape(len(x), -1) / offsets[:, None]).T
+
+    start = np.clip(pose, lower + 1e-9, upper - 1e-9)
+    fit = least_squares(residuals, start, jac=jacobian, bounds=(lower, upper), max_nfev=200)
+    return skeleton.clip_to_limits(fit.x[None])[0]
