@@ -15,7 +15,8 @@ the bone lengths' mean error — and processor seconds of the estimate.
 With ``--keypoints simulated`` both runs also fuse 2D keypoints (the keypoint term at its default
 weight), simulated from the truth through the calibrated cameras with MediaPipe's measured errors
 (:class:`addon.tracking.keypoints.KeypointNoise`), and the first pose is fitted to frame 0's keypoints
-(:func:`addon.tracking.first_pose.keypoint_first_pose`), as ``track --footage`` does with the keypoints extra.
+(:func:`addon.tracking.first_pose.keypoint_first_pose`), as ``track --footage`` does with the keypoints extra;
+each frame's silhouette weights from the views' agreement with the keypoints are printed too (docs/keypoints.md §8).
 
 Run: .venv/bin/python benchmarks/bench_first_pose.py [--frames 20] [--width 320] [--seeds 0 1] [--clean]
 [--subtraction person] [--keypoints simulated]
@@ -37,7 +38,7 @@ from addon.tracking.first_pose import estimate_first_pose, keypoint_first_pose
 from addon.tracking.hull import follow_person
 from addon.tracking.keypoint_io import KeypointFrames
 from addon.tracking.keypoints import simulate_keypoints, skeleton_keypoints
-from addon.tracking.likelihood import KEYPOINT_WEIGHT
+from addon.tracking.likelihood import KEYPOINT_WEIGHT, keypoint_view_weights
 from addon.tracking.observations import footage_views, silhouette_views
 from addon.tracking.presets import preset
 from addon.tracking.render import CapsuleRenderer, FastRenderer
@@ -94,6 +95,16 @@ def make_take(folder, name, frames, width, seed, clean, subtraction="gaussian"):
     return seen, read_ground_truth(folder), views
 
 
+def print_agreement(take, silhouettes, keypoints, rig):
+    """Per frame, the mean over the views of the keypoints' share inside the silhouettes and of the
+    silhouette weights the fusion gives them."""
+    rows = np.array([keypoint_view_weights(views, *keypoints[t], rig) for t, views in enumerate(silhouettes)])
+    shares, weights = np.nanmean(rows[:, 0], axis=1), rows[:, 2].mean(axis=1)  # T×(inside, near, weights)×C
+    print(f"{take}: keypoints inside the silhouettes per frame (mean over the views): "
+          + " ".join(f"{s:.2f}" for s in shares) + "\n  silhouette weight per frame (mean over the views): "
+          + " ".join(f"{w:.2f}" for w in weights), flush=True)
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=20)
@@ -124,6 +135,7 @@ def main():
                                                    rig, seed=seed)
                     keypoints = KeypointFrames(simulated.pixels, simulated.confidences, "simulated")
                     fused = {"keypoints": keypoints, "keypoint_weight": KEYPOINT_WEIGHT}
+                    print_agreement(f"{name} seed {seed}", views, keypoints, rig)
                 started = time.process_time()
                 first_config = preset("HPF", skeleton, evaluations=2500)
                 if keypoints is None:

@@ -8,7 +8,9 @@ before, during and after the loss, frames after the loss until the error is unde
 run's mean over the same frames, the frames judged lost and re-initialised; the clean take too.
 ``--keypoints simulated``: every run fuses 2D keypoints simulated from the truth with MediaPipe's
 measured errors (as bench_first_pose.py), and the cut limb's keypoints are missed (confidence 0)
-in every view through the loss too, so that neither cue sees it.
+in every view through the loss too, so that neither cue sees it; printed per take, each frame's
+silhouette weights (the mean over the views) from the views' agreement with the keypoints
+(``likelihood.keypoint_view_weights``, docs/keypoints.md §8).
 
 Run: .venv/bin/python benchmarks/bench_recovery.py [--limb lleg] [--seeds 3 4] [--evaluations 1000] [--no-floor] [--clean]
 [--keypoints simulated]
@@ -19,7 +21,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from bench_first_pose import make_take
+from bench_first_pose import make_take, print_agreement
 
 from addon.body.skeleton import default_skeleton
 from addon.tracking.hull import follow_person
@@ -70,6 +72,8 @@ def main():
                 fused["keypoint_weight"] = KEYPOINT_WEIGHT
         clean_after = None
         for take, silhouettes in (("clean", views), (f"{args.limb} cut", cut)):
+            if "keypoints" in cues[take]:
+                print_agreement(take, silhouettes, cues[take]["keypoints"], rig)
             for recovery in (None, Recovery()):
                 result = track(silhouettes, skeleton, rig, CapsuleRenderer(skeleton, rig), truth.poses[0], config,
                                bone_lengths=truth.bone_lengths, seed=1, recovery=recovery,

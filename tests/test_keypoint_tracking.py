@@ -17,6 +17,7 @@ from addon.tracking.likelihood import (
     KeypointCost,
     KeypointLikelihood,
     SilhouetteLikelihood,
+    keypoint_view_weights,
 )
 from addon.tracking.observations import silhouette_views
 from addon.tracking.presets import preset
@@ -97,6 +98,64 @@ def test_a_layers_region_keeps_the_keypoints_of_its_joints(take):
     whole = fused.keypoints.cost(joints)
     assert whole[1] > whole[0] + 0.1
     assert fused.cost(moved[None])[0] > fused.likelihood.cost(moved[None])[0]  # the term adds to the silhouettes
+
+
+def _nearby_poses(pose, count=6, seed=0):
+    """The pose and ``count`` − 1 poses around it (root moved up to 10 cm, joints up to 0.3 rad)."""
+    rng = np.random.default_rng(seed)
+    poses = np.repeat(pose[None], count, axis=0)
+    poses[1:, :3] += rng.uniform(-0.1, 0.1, (count - 1, 3))
+    poses[1:, 6:] += rng.uniform(-0.3, 0.3, (count - 1, len(pose) - 6))
+    return poses
+
+
+def test_view_weights_scale_each_views_silhouette_term(take):
+    folder, rig, truth, _, _ = take
+    silhouettes = silhouette_views(folder, rig)[8]
+    renderer = CapsuleRenderer(SKELETON, rig)
+    plain = SilhouetteLikelihood(silhouettes, SKELETON, truth.bone_lengths, renderer, rig)
+    poses = _nearby_poses(truth.poses[8])
+    full = plain.cost(poses)
+    np.testing.assert_array_equal(plain.with_view_weights(np.ones(len(rig))).cost(poses), full)
+    blank = silhouettes.copy()
+    blank[1] = False
+    without = SilhouetteLikelihood(blank, SKELETON, truth.bone_lengths, renderer, rig).cost(poses)
+    assert np.all(full - without > 0.05)  # view 1's term, a share of its foreground explained wrongly
+    half = plain.with_view_weights(np.array([1.0, 0.5, 1.0, 1.0])).cost(poses)
+    np.testing.assert_allclose(full - half, 0.5 * (full - without), rtol=1e-9)
+    np.testing.assert_allclose(plain.with_view_weights(np.array([1.0, 0.0, 1.0, 1.0])).cost(poses), without,
+                               rtol=1e-9)
+    with pytest.raises(InputError, match="view weights"):
+        plain.with_view_weights(np.array([1.0, 2.0, 1.0, 1.0]))
+
+
+def test_a_silhouette_that_contradicts_the_keypoints_is_down_weighted(take):
+    folder, rig, truth, keypoints, _ = take
+    t = 8
+    silhouettes = silhouette_views(folder, rig)[t]
+    pixels, confidences = keypoints[t]
+    inside, near, weights = keypoint_view_weights(silhouettes, pixels, confidences, rig)
+    assert np.all(inside >= 0.85) and np.all(near >= 0.95) and np.all(weights == 1.0)  # the take's own masks agree
+    bad = silhouettes.copy()
+    bad[1] = np.roll(silhouettes[1], 100, axis=1)  # view 1 sees a body 100 px (≈ 1 m) to the side
+    bad[2] |= np.roll(silhouettes[2], 90, axis=1)  # view 2 sees a second body beside the tracked one
+    inside, near, weights = keypoint_view_weights(bad, pixels, confidences, rig)
+    assert inside[1] < 0.2 and weights[1] == 0.0
+    assert inside[2] >= 0.85 and 0.4 < near[2] < 0.65 and 0.1 < weights[2] < 0.7
+    assert np.all(weights[[0, 3]] == 1.0)
+    renderer = CapsuleRenderer(SKELETON, rig)
+    poses = _nearby_poses(truth.poses[t])
+    cost = KeypointCost(pixels, confidences, SKELETON, rig)
+    fused = KeypointLikelihood(SilhouetteLikelihood(bad, SKELETON, truth.bone_lengths, renderer, rig), cost, 3.0)
+    np.testing.assert_allclose(fused.view_weights, weights)
+    blank = bad.copy()
+    blank[1] = False  # weight 0: as if the view had no silhouette
+    left_out = SilhouetteLikelihood(blank, SKELETON, truth.bone_lengths, renderer, rig).with_view_weights(weights)
+    np.testing.assert_allclose(fused.cost(poses), left_out.cost(poses) + 3.0 * cost.cost(
+        SKELETON.joint_positions(poses, truth.bone_lengths)), rtol=1e-9)
+    unweighted = KeypointLikelihood(SilhouetteLikelihood(bad, SKELETON, truth.bone_lengths, renderer, rig), cost, 3.0,
+                                    weigh_views=False)
+    assert unweighted.view_weights is None and np.all(unweighted.cost(poses) > fused.cost(poses))
 
 
 def test_weight_zero_is_the_silhouette_tracker(take):

@@ -91,6 +91,15 @@ KEYPOINT_SCALE = 0.02  # Geman–McClure scale of the keypoint term: share of th
 KEYPOINT_WEIGHT = 3.0  # the keypoint term's weight w when keypoints are given (module docstring, README)
 KEYPOINT_MIN_CONFIDENCE = 0.3  # keypoints less confident than this count 0 in the keypoint term
 KEYPOINT_SWAP_PENALTY = 0.5  # λ: the cost share of a limb pair seen with its left/right labels exchanged
+AGREEMENT_RADIUS = 0.2  # metres about the keypoints' 2D skeleton that a view's foreground should lie within
+AGREEMENT_RAMP = (0.3, 0.8)  # agreement share at and below which a view's silhouette weighs 0, and from which 1
+AGREEMENT_MIN_POINTS = 5  # triangulated keypoints a view must see before its silhouette is judged
+# the keypoints' 2D skeleton: the segments whose neighbourhood a body's foreground lies in
+AGREEMENT_SEGMENTS = (("head", "lshoulder"), ("head", "rshoulder"), ("lshoulder", "rshoulder"),
+                      ("lshoulder", "rhip"), ("rshoulder", "lhip"), ("lshoulder", "lhip"), ("rshoulder", "rhip"),
+                      ("lhip", "rhip"), ("lshoulder", "lelbow"), ("lelbow", "lwrist"), ("lwrist", "lhand"),
+                      ("rshoulder", "relbow"), ("relbow", "rwrist"), ("rwrist", "rhand"), ("lhip", "lknee"),
+                      ("lknee", "lankle"), ("rhip", "rknee"), ("rknee", "rankle"))
 
 
 @runtime_checkable
@@ -169,10 +178,12 @@ class SilhouetteLikelihood(_BoxedLikelihood):
     when no view is left — the filter then keeps its prediction and flags the frame. With a
     ``floor`` height (m), joints below it add ``floor_weight`` × their summed depth under it, so
     the body stays above the ground (not in the thesis: silhouettes alone let a body sink).
+    ``view_weights`` (C, in [0, 1]; None: all 1, the thesis' sum) scale each view's XOR term;
+    a view at 0 is not rendered (:meth:`with_view_weights`, the keypoint fusion's agreement).
     """
 
     def __init__(self, silhouettes, skeleton, bone_lengths, renderer, rig, collision_weight=10.0,
-                 scale=20.0, region_margin=0.15, floor=None, floor_weight=20.0):
+                 scale=20.0, region_margin=0.15, floor=None, floor_weight=20.0, view_weights=None):
         silhouettes = np.asarray(silhouettes)
         if silhouettes.ndim != 3 or silhouettes.shape[0] != len(rig):
             raise InputError(f"expected {len(rig)} silhouettes (one per camera) of H×W, got shape "
@@ -195,16 +206,31 @@ class SilhouetteLikelihood(_BoxedLikelihood):
         self.views = np.flatnonzero(self.foreground > 0)
         self.available = len(self.views) > 0
         self.full = Region(np.array([[0, 0, c.width, c.height] for c in rig]))
+        self.view_weights = None
+        if view_weights is not None:
+            view_weights = np.asarray(view_weights, dtype=float)
+            if view_weights.shape != (len(rig),) or not np.all((view_weights >= 0) & (view_weights <= 1)):
+                raise InputError(f"expected {len(rig)} view weights in [0, 1], got {view_weights}",
+                                 source="silhouette likelihood")
+            self.view_weights = view_weights
+
+    def with_view_weights(self, view_weights):
+        """The same likelihood with each view's XOR term scaled by ``view_weights`` (C, in [0, 1])."""
+        return SilhouetteLikelihood(self.silhouettes, self.skeleton, self.bone_lengths, self.renderer, self.rig,
+                                    self.collision_weight, self.scale, self.region_margin, self.floor,
+                                    self.floor_weight, view_weights)
 
     def cost_at_lengths(self, poses, bone_lengths, region=None):
-        """Cost (P,): normalised XOR inside the boxes plus the collision (and floor) penalty, at other
-        bone lengths (J or P×J; the anthropometric estimation)."""
+        """Cost (P,): normalised XOR inside the boxes (each view's scaled by its weight, when weighted)
+        plus the collision (and floor) penalty, at other bone lengths (J or P×J; the anthropometric estimation)."""
         poses = np.atleast_2d(poses)
         region = region or self.full
         lengths = np.asarray(bone_lengths, dtype=float)
         kinematics = self.skeleton.forward_kinematics(poses, lengths)  # once: the renderer and ζ share it
         joints = kinematics.joint_positions
         views = self._views_in(region)
+        if self.view_weights is not None:
+            views = [v for v in views if self.view_weights[v] > 0]
         crops = [self.silhouettes[v, y0:y1, x0:x1] for v, (x0, y0, x1, y1) in enumerate(region.boxes)]
         normalisers = np.array([max(int(crop.sum()), int(0.01 * crop.size), 1) for crop in crops], dtype=float)
         boxes = region.boxes.copy()
@@ -212,7 +238,8 @@ class SilhouetteLikelihood(_BoxedLikelihood):
         observed = [np.ascontiguousarray(self.silhouettes[v, y0:y1, x0:x1], np.uint8)
                     for v, (x0, y0, x1, y1) in enumerate(boxes)]
         counts = self.renderer.xor_counts(poses, lengths, boxes, observed, kinematics=kinematics)
-        xor = counts[:, views] @ (1.0 / normalisers[views]) if views else np.zeros(len(poses))
+        shares = 1.0 / normalisers if self.view_weights is None else self.view_weights / normalisers
+        xor = counts[:, views] @ shares[views] if views else np.zeros(len(poses))
         cost = xor + self.collision_weight * self.skeleton.collision_depth(joints, lengths)
         if self.floor is not None:  # joints under the floor: their summed depth, metres (like ζ)
             cost = cost + self.floor_weight * np.clip(self.floor - joints[..., 2], 0.0, None).sum(axis=-1)
@@ -377,15 +404,92 @@ class KeypointCost:
         return np.where((depth > 0) & np.isfinite(r2), r2 / (1.0 + r2), 1.0)
 
 
+def silhouette_agreement(silhouettes, points, rig, radius=AGREEMENT_RADIUS, scale=KEYPOINT_SCALE,
+                         min_points=AGREEMENT_MIN_POINTS):
+    """How far each view's silhouette (C×H×W) agrees with triangulated keypoints (K×3 in
+    :data:`addon.tracking.keypoints.JOINTS` order, NaN: not triangulated) (module docstring):
+    ``(inside, near)``, each C, NaN for a view that sees fewer than ``min_points`` of them in front of
+    it and inside its image.  ``inside``: the share of the projected keypoints within ``scale`` × the
+    image diagonal of the foreground; ``near``: the share of the foreground within ``radius`` metres
+    (at the keypoints' depth) of their 2D skeleton (:data:`AGREEMENT_SEGMENTS`)."""
+    from scipy.ndimage import distance_transform_edt
+
+    from .keypoints import JOINT_INDEX
+
+    silhouettes = np.asarray(silhouettes, dtype=bool)
+    points = np.asarray(points, dtype=float)
+    known = np.isfinite(points).all(axis=1)
+    segments = np.array([(JOINT_INDEX[a], JOINT_INDEX[b]) for a, b in AGREEMENT_SEGMENTS])
+    segments = segments[known[segments].all(axis=1)]
+    lonely = np.setdiff1d(np.flatnonzero(known), segments)  # triangulated without a segment: a point of its own
+    segments = np.vstack([segments, np.stack([lonely, lonely], axis=1)]) if len(lonely) else segments
+    inside, near = np.full(len(rig), np.nan), np.full(len(rig), np.nan)
+    for v, camera in enumerate(rig):
+        mask = silhouettes[v]
+        pixels, depth = camera.project_with_depth(np.where(known[:, None], points, 0.0))
+        seen = known & (depth > 0) & np.all((pixels >= 0) & (pixels < [camera.width, camera.height]), axis=1)
+        if seen.sum() < min_points or not mask.any():
+            continue
+        distance = distance_transform_edt(~mask)
+        u = np.floor(pixels[seen]).astype(int)
+        inside[v] = float(np.mean(distance[u[:, 1], u[:, 0]] <= scale * np.hypot(camera.width, camera.height)))
+        ends = segments[np.all(depth[segments] > 0, axis=1)]
+        if not len(ends):
+            continue
+        foreground = np.argwhere(mask)[:, ::-1] + 0.5  # pixel centres (x, y)
+        a, b = pixels[ends[:, 0]], pixels[ends[:, 1]]
+        span = b - a
+        length2 = np.maximum(np.sum(span ** 2, axis=1), 1e-12)
+        along = np.clip(np.einsum("nsd,sd->ns", foreground[:, None] - a[None], span) / length2, 0.0, 1.0)
+        gap = np.linalg.norm(foreground[:, None] - (a[None] + along[..., None] * span[None]), axis=2)
+        reach = camera.K[0, 0] * radius / (0.5 * (depth[ends[:, 0]] + depth[ends[:, 1]]))
+        near[v] = float(np.mean(np.any(gap <= reach[None], axis=1)))
+    return inside, near
+
+
+def agreement_weights(inside, near, ramp=AGREEMENT_RAMP):
+    """Per view silhouette weights (C, in [0, 1]) from :func:`silhouette_agreement`'s shares: each
+    share mapped linearly from 0 at ``ramp[0]`` to 1 at ``ramp[1]``, the two multiplied; 1 where a
+    share is NaN (nothing to judge by)."""
+    lo, hi = ramp
+
+    def mapped(share):
+        return np.where(np.isfinite(share), np.clip((np.nan_to_num(share) - lo) / (hi - lo), 0.0, 1.0), 1.0)
+
+    return mapped(np.asarray(inside, float)) * mapped(np.asarray(near, float))
+
+
+def keypoint_view_weights(silhouettes, pixels, confidences, rig):
+    """One frame's silhouette weights from its keypoints (pixels C×K×2, confidences C×K):
+    ``(inside, near, weights)`` (C each) of the keypoints triangulated
+    (:func:`addon.tracking.keypoints.triangulate`) against the silhouettes (C×H×W)."""
+    from .keypoints import triangulate
+
+    points = triangulate(pixels, confidences, rig, source="keypoints")[0]
+    inside, near = silhouette_agreement(silhouettes, points, rig)
+    return inside, near, agreement_weights(inside, near)
+
+
 class KeypointLikelihood:
     """A :class:`Likelihood` plus the keypoint term: ``C = C_inner + weight · C_kp`` (module
     docstring).  It stands in for the wrapped likelihood (its silhouettes, rig, skeleton, floor,
     bone lengths, renderer and views are the wrapped one's), so the layered filters, the detection
-    refinement (eq. 3.35), the length estimation, recovery and the hypothesis check use it unchanged."""
+    refinement (eq. 3.35), the length estimation, recovery and the hypothesis check use it unchanged.
 
-    def __init__(self, likelihood, keypoints, weight=KEYPOINT_WEIGHT):
+    With ``weigh_views`` (a weighted term, a :class:`SilhouetteLikelihood` inside), each view's
+    silhouette term is scaled by its agreement with the keypoints triangulated in this frame
+    (:func:`silhouette_agreement`, :func:`agreement_weights`; module docstring): ``agreement`` holds
+    the shares ``(inside, near)`` and ``view_weights`` the weights (None when not weighed)."""
+
+    def __init__(self, likelihood, keypoints, weight=KEYPOINT_WEIGHT, weigh_views=True):
         if not weight >= 0:
             raise InputError(f"the keypoint weight must be ≥ 0, got {weight}", source="keypoint likelihood")
+        self.agreement = self.view_weights = None
+        if weigh_views and weight > 0 and isinstance(likelihood, SilhouetteLikelihood) and keypoints.available:
+            inside, near, self.view_weights = keypoint_view_weights(likelihood.silhouettes, keypoints.pixels,
+                                                                    keypoints.weights, likelihood.rig)
+            self.agreement = (inside, near)
+            likelihood = likelihood.with_view_weights(self.view_weights)
         self.likelihood, self.keypoints, self.weight = likelihood, keypoints, float(weight)
         self.available = likelihood.available
 
