@@ -188,6 +188,21 @@ def test_keypoints_settle_the_punching_arm_that_silhouettes_lose(take):
     assert errors[3.0].mean() < 60 and errors[3.0].max() < 90
 
 
+@pytest.mark.slow
+def test_keypoints_hold_the_track_when_every_silhouette_follows_someone_else(take):
+    folder, rig, truth, keypoints, _ = take
+    silhouettes = silhouette_views(folder, rig)
+    silhouettes[4:] = np.roll(silhouettes[4:], 100, axis=3)  # from frame 4 the masks show a body ≈ 1 m aside
+    config = preset("HPF", SKELETON, evaluations=600)
+    result = track(silhouettes, SKELETON, rig, CapsuleRenderer(SKELETON, rig), truth.poses[0], config,
+                   bone_lengths=truth.bone_lengths, likelihood_options={"floor": 0.0}, keypoints=keypoints,
+                   keypoint_weight=3.0)
+    errors = _mpjpe(result.joint_positions, truth.joint_positions)
+    # measured: 63 mm over frames 4–11, max 74 (every view's silhouette weighs 0 from frame 4); the same run
+    # with the views unweighted follows the masks away: 270 mm, 556 mm by frame 11
+    assert errors[4:].mean() < 80 and errors.max() < 110
+
+
 def test_the_first_pose_from_keypoints_is_near_the_truth(take):
     folder, rig, truth, keypoints, _ = take
     silhouettes = silhouette_views(folder, rig)[0]

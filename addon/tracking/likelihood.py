@@ -77,6 +77,17 @@ left and right labels exchanged, ``c_vg`` the confidence of g's keypoints and λ
   term off (the likelihood is then not wrapped at all).
 * **Layers**: a layer's region (eq. 3.33) keeps the keypoints its joints' subtree moves
   (:attr:`Region.joints`), as the silhouette boxes keep its pixels; the whole body keeps all.
+* **Silhouettes weighed by the keypoints** (an extension beyond the thesis, docs/keypoints.md §8):
+  a silhouette that shows something else (a mask following another person, a ghost of the plate,
+  a second body beside the tracked one) would outweigh keypoints that all contradict it.  So each
+  view's XOR term is scaled by ``w_v = r(a_v) · r(b_v)`` (:func:`keypoint_view_weights`), from the
+  frame's keypoints triangulated (:func:`addon.tracking.keypoints.triangulate`) and projected into
+  the view: ``a_v`` the share of them within ``s_v`` of the view's foreground, ``b_v`` the share
+  of the foreground within :data:`AGREEMENT_RADIUS` of their 2D skeleton; ``r`` ramps from 0 at
+  0.3 to 1 at 0.8 (:data:`AGREEMENT_RAMP`), so a view that agrees keeps the thesis' term, one that
+  misses the keypoints drops out, and one whose foreground is half someone else's counts part.
+  A view seeing fewer than :data:`AGREEMENT_MIN_POINTS` triangulated keypoints is not judged (1).
+  Without keypoints nothing is weighed.
 """
 
 from dataclasses import dataclass
