@@ -105,6 +105,7 @@ KEYPOINT_SWAP_PENALTY = 0.5  # λ: the cost share of a limb pair seen with its l
 AGREEMENT_RADIUS = 0.2  # metres about the keypoints' 2D skeleton that a view's foreground should lie within
 AGREEMENT_RAMP = (0.3, 0.8)  # agreement share at and below which a view's silhouette weighs 0, and from which 1
 AGREEMENT_MIN_POINTS = 5  # triangulated keypoints a view must see before its silhouette is judged
+AGREEMENT_SAMPLES = 20000  # at most this many foreground pixels (evenly spread) tested against the skeleton
 # the keypoints' 2D skeleton: the segments whose neighbourhood a body's foreground lies in
 AGREEMENT_SEGMENTS = (("head", "lshoulder"), ("head", "rshoulder"), ("lshoulder", "rshoulder"),
                       ("lshoulder", "rhip"), ("rshoulder", "lhip"), ("lshoulder", "lhip"), ("rshoulder", "rhip"),
@@ -421,8 +422,9 @@ def silhouette_agreement(silhouettes, points, rig, radius=AGREEMENT_RADIUS, scal
     :data:`addon.tracking.keypoints.JOINTS` order, NaN: not triangulated) (module docstring):
     ``(inside, near)``, each C, NaN for a view that sees fewer than ``min_points`` of them in front of
     it and inside its image.  ``inside``: the share of the projected keypoints within ``scale`` × the
-    image diagonal of the foreground; ``near``: the share of the foreground within ``radius`` metres
-    (at the keypoints' depth) of their 2D skeleton (:data:`AGREEMENT_SEGMENTS`)."""
+    image diagonal of the foreground; ``near``: the share of the foreground (every n-th pixel, at most
+    :data:`AGREEMENT_SAMPLES`) within ``radius`` metres (at the keypoints' depth) of their 2D skeleton
+    (:data:`AGREEMENT_SEGMENTS`)."""
     from scipy.ndimage import distance_transform_edt
 
     from .keypoints import JOINT_INDEX
@@ -444,10 +446,9 @@ def silhouette_agreement(silhouettes, points, rig, radius=AGREEMENT_RADIUS, scal
         distance = distance_transform_edt(~mask)
         u = np.floor(pixels[seen]).astype(int)
         inside[v] = float(np.mean(distance[u[:, 1], u[:, 0]] <= scale * np.hypot(camera.width, camera.height)))
-        ends = segments[np.all(depth[segments] > 0, axis=1)]
-        if not len(ends):
-            continue
+        ends = segments[np.all(depth[segments] > 0, axis=1)]  # never empty: the seen points are in front
         foreground = np.argwhere(mask)[:, ::-1] + 0.5  # pixel centres (x, y)
+        foreground = foreground[::-(-len(foreground) // AGREEMENT_SAMPLES)]  # every n-th: at most the samples
         a, b = pixels[ends[:, 0]], pixels[ends[:, 1]]
         span = b - a
         length2 = np.maximum(np.sum(span ** 2, axis=1), 1e-12)
