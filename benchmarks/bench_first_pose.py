@@ -15,7 +15,8 @@ the bone lengths' mean error — and processor seconds of the estimate.
 With ``--keypoints simulated`` both runs also fuse 2D keypoints (the keypoint term at its default
 weight), simulated from the truth through the calibrated cameras with MediaPipe's measured errors
 (:class:`addon.tracking.keypoints.KeypointNoise`), and the first pose is fitted to frame 0's keypoints
-(:func:`addon.tracking.first_pose.keypoint_first_pose`), as ``track --footage`` does with the keypoints extra;
+(:func:`addon.tracking.first_pose.keypoint_first_pose`; the body scaled over the first 10 frames' keypoints,
+``keypoint_frames_scale``), as ``track --footage`` does with the keypoints extra;
 each frame's silhouette weights from the views' agreement with the keypoints are printed too (docs/keypoints.md §8).
 
 Run: .venv/bin/python benchmarks/bench_first_pose.py [--frames 20] [--width 320] [--seeds 0 1] [--clean]
@@ -34,7 +35,11 @@ from addon.body.calibration_io import read_calibration
 from addon.body.cameras import default_ring
 from addon.body.procedural import sequence, walk
 from addon.body.skeleton import default_skeleton
-from addon.tracking.first_pose import estimate_first_pose, keypoint_first_pose
+from addon.tracking.first_pose import (
+    KEYPOINT_LENGTH_FRAMES,
+    estimate_first_pose,
+    keypoint_first_pose,
+)
 from addon.tracking.hull import follow_person
 from addon.tracking.keypoint_io import KeypointFrames
 from addon.tracking.keypoints import simulate_keypoints, skeleton_keypoints
@@ -142,7 +147,8 @@ def main():
                     found = estimate_first_pose(views[0], rig, skeleton, renderer, first_config, near=start, seed=seed)
                 else:
                     found = keypoint_first_pose(*keypoints[0], views[0], rig, skeleton, renderer, first_config,
-                                                seed=seed, floor=0.0)
+                                                seed=seed, floor=0.0, length_frames=[
+                                                    keypoints[t] for t in range(min(KEYPOINT_LENGTH_FRAMES, len(views)))])
                 seconds = time.process_time() - started
                 config = preset("HPF", skeleton, evaluations=args.evaluations)
                 runs = {}

@@ -48,6 +48,7 @@ HINGES = {"lhand": "lelbow", "rhand": "relbow", "lfoot": "lknee", "rfoot": "rkne
 IK_SAMPLES = 64  # swivel samples per limb
 IK_SWIVEL = 1.5  # radians: their spread
 LENGTH_SCALES = (0.8, 1.25)
+KEYPOINT_LENGTH_FRAMES = 10  # the first frames whose keypoints scale the body (keypoint_frames_scale)
 FIT_SCALE = 0.05  # metres: the soft-L1 scale of the joint fit (a triangulated joint further off counts linearly)
 
 
@@ -153,7 +154,7 @@ def estimate_first_pose(silhouettes, rig, skeleton, renderer, config, near=None,
         "method": "visual hull, standing hypotheses scored by the likelihood, layered-filter refinement",
         "people_found": len(found), "component": int(k), "centre_m": [float(v) for v in centre],
         "floor_m": floor, "height_m": height, "length_scale": scale,
-        "heading_deg": float(np.rad2deg(headings[index])), "hypotheses": int(len(hypotheses)),
+        "heading_deg": float(np.rad2deg(headings[index])), "hypotheses": len(hypotheses),
         "hypothesis_cost": float(costs[index]), "cost": cost,
         "refined": [{"heading_deg": float(np.rad2deg(headings[i])), "cost": c} for c, _, i, _ in refined],
     }
@@ -169,17 +170,31 @@ def _rotation_onto(model, target):
 
 def keypoint_length_scale(skeleton, points):
     """The default body's scale (clipped to :data:`LENGTH_SCALES`) from triangulated :data:`JOINTS`
-    (K×3, NaN unknown): the median ratio of the :data:`KEYPOINT_SEGMENTS` lengths; 1 when none is known."""
+    (K×3, NaN unknown; or F×K×3, several frames pooled): the median ratio of the
+    :data:`KEYPOINT_SEGMENTS` lengths; 1 when none is known."""
     from .keypoints import JOINT_INDEX, skeleton_keypoints
 
     rest = skeleton_keypoints(skeleton, skeleton.rest_positions(skeleton.default_lengths))
+    points = np.asarray(points, dtype=float).reshape(-1, *rest.shape)
     ratios = []
     for a, b in KEYPOINT_SEGMENTS:
         i, j = JOINT_INDEX[a], JOINT_INDEX[b]
-        seen = np.linalg.norm(points[i] - points[j])
-        if np.isfinite(seen):
-            ratios.append(seen / np.linalg.norm(rest[i] - rest[j]))
+        seen = np.linalg.norm(points[:, i] - points[:, j], axis=1)
+        ratios.extend(seen[np.isfinite(seen)] / np.linalg.norm(rest[i] - rest[j]))
     return float(np.clip(np.median(ratios), *LENGTH_SCALES)) if ratios else 1.0
+
+
+def keypoint_frames_scale(skeleton, frames, rig):
+    """:func:`keypoint_length_scale` over several frames' keypoints (``(pixels C×K×2, confidences C×K)``
+    each), every frame triangulated with its swaps undone: one frame's four leg segments are noisy
+    (measured on a real-like walk with simulated keypoints: 1.02–1.12 per frame for a true 1.05), their
+    median over the first frames is not (1.05)."""
+    from .keypoints import fix_swaps, triangulate
+
+    source = "keypoints of the first frames"
+    points = [triangulate(*fix_swaps(pixels, confidences, rig, source=source)[:2], rig, source=source)[0]
+              for pixels, confidences in frames]
+    return keypoint_length_scale(skeleton, np.array(points))
 
 
 def fit_to_joints(skeleton, points, bone_lengths, seed=0):
@@ -252,7 +267,7 @@ def _least_squares_fit(skeleton, start, points, bone_lengths, step=1e-4):
 
 
 def keypoint_first_pose(pixels, confidences, silhouettes, rig, skeleton, renderer, config, bone_lengths=None,
-                        refine_passes=5, seed=0, weight=None, floor=None):
+                        refine_passes=5, seed=0, weight=None, floor=None, length_frames=None):
     """A :class:`FirstPose` from one frame's 2D keypoints (pixels C×K×2, confidences C×K in
     :data:`addon.tracking.keypoints.JOINTS` order) and silhouettes (C×H×W) (module docstring):
     triangulated as seen and with the swaps undone, each fitted by :func:`fit_to_joints` (at
@@ -260,7 +275,9 @@ def keypoint_first_pose(pixels, confidences, silhouettes, rig, skeleton, rendere
     lower cost refined by ``config``'s filter over the frame repeated ``refine_passes``
     times with the keypoint term at ``weight`` (None or 0 — keypoints kept out of the tracking — here
     :data:`addon.tracking.likelihood.KEYPOINT_WEIGHT`) and the floor term at ``floor``
-    (None: none); the better of the fit and the refinement wins.
+    (None: none); the better of the fit and the refinement wins.  ``length_frames`` (the first
+    frames' keypoints, ``(pixels, confidences)`` each; without ``bone_lengths``) scale the body by
+    :func:`keypoint_frames_scale` over them instead of frame 0 alone.
     An InputError when the keypoints give no torso."""
     from .keypoints import JOINTS, fix_swaps, skeleton_keypoints, triangulate
     from .likelihood import KEYPOINT_WEIGHT, KeypointCost, KeypointLikelihood
@@ -272,11 +289,12 @@ def keypoint_first_pose(pixels, confidences, silhouettes, rig, skeleton, rendere
     options = {} if floor is None else {"floor": float(floor)}
     silhouettes = np.asarray(silhouettes, dtype=bool)
     fits, problem = [], None
+    frames_scale = None if length_frames is None else keypoint_frames_scale(skeleton, length_frames, rig)
     for seen, seen_confidences, undone in ((pixels, confidences, []), (fixed, fixed_confidences, swaps)):
         if fits and not undone:
             continue
         points, inliers, _ = triangulate(seen, seen_confidences, rig, source=source)
-        scale = keypoint_length_scale(skeleton, points)
+        scale = keypoint_length_scale(skeleton, points) if frames_scale is None else frames_scale
         lengths = skeleton.default_lengths * scale if bone_lengths is None else np.asarray(bone_lengths, dtype=float)
         try:
             fitted = fit_to_joints(skeleton, points, lengths, seed)
@@ -307,7 +325,8 @@ def keypoint_first_pose(pixels, confidences, silhouettes, rig, skeleton, rendere
                   "layered filter on silhouettes + keypoints",
         "joints_triangulated": [JOINTS[k] for k in np.flatnonzero(known)], "swaps_undone": [list(s) for s in swaps],
         "views_per_joint": float(inliers[:, known].sum(axis=0).mean()) if known.any() else 0.0,
-        "length_scale": scale if bone_lengths is None else None, "centre_m": [float(v) for v in pose[:2]],
+        "length_scale": scale if bone_lengths is None else None,
+        "length_frames": 1 if length_frames is None or bone_lengths is not None else len(length_frames), "centre_m": [float(v) for v in pose[:2]],
         "heading_deg": float(np.rad2deg(np.arctan2(forward[1], forward[0]))),
         "fit_keypoint_error_mm": error_mm(fitted), "keypoint_error_mm": error_mm(pose),
         "fit_cost": float(costs[0]), "cost": float(min(costs)), "refined": bool(costs[1] <= costs[0]),
