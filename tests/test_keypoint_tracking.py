@@ -9,7 +9,7 @@ import pytest
 from addon.body.calibration_io import read_calibration
 from addon.body.errors import InputError
 from addon.body.skeleton import default_skeleton
-from addon.tracking.first_pose import keypoint_first_pose
+from addon.tracking.first_pose import keypoint_first_pose, keypoint_frames_scale
 from addon.tracking.keypoint_io import load_keypoints
 from addon.tracking.keypoints import MIRROR, write_simulated_keypoints
 from addon.tracking.likelihood import (
@@ -217,6 +217,15 @@ def test_the_first_pose_from_keypoints_is_near_the_truth(take):
     with pytest.raises(InputError, match="torso"):
         keypoint_first_pose(keypoints[0][0], no_torso, silhouettes, rig, SKELETON, CapsuleRenderer(SKELETON, rig),
                             preset("HPF", SKELETON, evaluations=300))
+
+
+def test_the_body_is_scaled_over_the_first_frames_keypoints(take):
+    _, rig, _, keypoints, _ = take
+    single = np.array([keypoint_frames_scale(SKELETON, [keypoints[t]], rig) for t in range(len(keypoints))])
+    pooled = keypoint_frames_scale(SKELETON, [keypoints[t] for t in range(len(keypoints))], rig)
+    # measured: one frame 0.99–1.07 for the subject's 1.05, the 12 frames pooled 1.027 (the simulated
+    # per-joint offsets stay: they are the same in every frame)
+    assert abs(pooled - 1.05) < 0.035 and np.abs(single - 1.05).max() > abs(pooled - 1.05) + 0.02
 
 
 def test_recovery_reinitialises_from_the_frames_keypoints(take):
