@@ -490,17 +490,16 @@ class KeypointLikelihood:
 
     With ``weigh_views`` (a weighted term, a :class:`SilhouetteLikelihood` inside), each view's
     silhouette term is scaled by its agreement with the keypoints triangulated in this frame
-    (:func:`silhouette_agreement`, :func:`agreement_weights`; module docstring): ``agreement`` holds
-    the shares ``(inside, near)`` and ``view_weights`` the weights (None when not weighed)."""
+    (:func:`silhouette_agreement`, :func:`agreement_weights`; module docstring): ``view_weights``
+    (None when not weighed)."""
 
     def __init__(self, likelihood, keypoints, weight=KEYPOINT_WEIGHT, weigh_views=True):
         if not weight >= 0:
             raise InputError(f"the keypoint weight must be ≥ 0, got {weight}", source="keypoint likelihood")
-        self.agreement = self.view_weights = None
+        self.view_weights = None
         if weigh_views and weight > 0 and isinstance(likelihood, SilhouetteLikelihood) and keypoints.available:
-            inside, near, self.view_weights = keypoint_view_weights(likelihood.silhouettes, keypoints.pixels,
-                                                                    keypoints.weights, likelihood.rig)
-            self.agreement = (inside, near)
+            self.view_weights = keypoint_view_weights(likelihood.silhouettes, keypoints.pixels, keypoints.weights,
+                                                      likelihood.rig)[2]
             likelihood = likelihood.with_view_weights(self.view_weights)
         self.likelihood, self.keypoints, self.weight = likelihood, keypoints, float(weight)
         self.available = likelihood.available
