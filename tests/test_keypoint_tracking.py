@@ -9,7 +9,7 @@ import pytest
 from addon.body.calibration_io import read_calibration
 from addon.body.errors import InputError
 from addon.body.skeleton import default_skeleton
-from addon.tracking.first_pose import keypoint_first_pose
+from addon.tracking.first_pose import keypoint_first_pose, keypoint_frames_scale
 from addon.tracking.keypoint_io import load_keypoints
 from addon.tracking.keypoints import MIRROR, write_simulated_keypoints
 from addon.tracking.likelihood import (
@@ -17,6 +17,7 @@ from addon.tracking.likelihood import (
     KeypointCost,
     KeypointLikelihood,
     SilhouetteLikelihood,
+    keypoint_view_weights,
 )
 from addon.tracking.observations import silhouette_views
 from addon.tracking.presets import preset
@@ -99,6 +100,64 @@ def test_a_layers_region_keeps_the_keypoints_of_its_joints(take):
     assert fused.cost(moved[None])[0] > fused.likelihood.cost(moved[None])[0]  # the term adds to the silhouettes
 
 
+def _nearby_poses(pose, count=6, seed=0):
+    """The pose and ``count`` − 1 poses around it (root moved up to 10 cm, joints up to 0.3 rad)."""
+    rng = np.random.default_rng(seed)
+    poses = np.repeat(pose[None], count, axis=0)
+    poses[1:, :3] += rng.uniform(-0.1, 0.1, (count - 1, 3))
+    poses[1:, 6:] += rng.uniform(-0.3, 0.3, (count - 1, len(pose) - 6))
+    return poses
+
+
+def test_view_weights_scale_each_views_silhouette_term(take):
+    folder, rig, truth, _, _ = take
+    silhouettes = silhouette_views(folder, rig)[8]
+    renderer = CapsuleRenderer(SKELETON, rig)
+    plain = SilhouetteLikelihood(silhouettes, SKELETON, truth.bone_lengths, renderer, rig)
+    poses = _nearby_poses(truth.poses[8])
+    full = plain.cost(poses)
+    np.testing.assert_array_equal(plain.with_view_weights(np.ones(len(rig))).cost(poses), full)
+    blank = silhouettes.copy()
+    blank[1] = False
+    without = SilhouetteLikelihood(blank, SKELETON, truth.bone_lengths, renderer, rig).cost(poses)
+    assert np.all(full - without > 0.05)  # view 1's term, a share of its foreground explained wrongly
+    half = plain.with_view_weights(np.array([1.0, 0.5, 1.0, 1.0])).cost(poses)
+    np.testing.assert_allclose(full - half, 0.5 * (full - without), rtol=1e-9)
+    np.testing.assert_allclose(plain.with_view_weights(np.array([1.0, 0.0, 1.0, 1.0])).cost(poses), without,
+                               rtol=1e-9)
+    with pytest.raises(InputError, match="view weights"):
+        plain.with_view_weights(np.array([1.0, 2.0, 1.0, 1.0]))
+
+
+def test_a_silhouette_that_contradicts_the_keypoints_is_down_weighted(take):
+    folder, rig, truth, keypoints, _ = take
+    t = 8
+    silhouettes = silhouette_views(folder, rig)[t]
+    pixels, confidences = keypoints[t]
+    inside, near, weights = keypoint_view_weights(silhouettes, pixels, confidences, rig)
+    assert np.all(inside >= 0.85) and np.all(near >= 0.95) and np.all(weights == 1.0)  # the take's own masks agree
+    bad = silhouettes.copy()
+    bad[1] = np.roll(silhouettes[1], 100, axis=1)  # view 1 sees a body 100 px (≈ 1 m) to the side
+    bad[2] |= np.roll(silhouettes[2], 90, axis=1)  # view 2 sees a second body beside the tracked one
+    inside, near, weights = keypoint_view_weights(bad, pixels, confidences, rig)
+    assert inside[1] < 0.2 and weights[1] == 0.0
+    assert inside[2] >= 0.85 and 0.4 < near[2] < 0.65 and 0.1 < weights[2] < 0.7
+    assert np.all(weights[[0, 3]] == 1.0)
+    renderer = CapsuleRenderer(SKELETON, rig)
+    poses = _nearby_poses(truth.poses[t])
+    cost = KeypointCost(pixels, confidences, SKELETON, rig)
+    fused = KeypointLikelihood(SilhouetteLikelihood(bad, SKELETON, truth.bone_lengths, renderer, rig), cost, 3.0)
+    np.testing.assert_allclose(fused.view_weights, weights)
+    blank = bad.copy()
+    blank[1] = False  # weight 0: as if the view had no silhouette
+    left_out = SilhouetteLikelihood(blank, SKELETON, truth.bone_lengths, renderer, rig).with_view_weights(weights)
+    np.testing.assert_allclose(fused.cost(poses), left_out.cost(poses) + 3.0 * cost.cost(
+        SKELETON.joint_positions(poses, truth.bone_lengths)), rtol=1e-9)
+    unweighted = KeypointLikelihood(SilhouetteLikelihood(bad, SKELETON, truth.bone_lengths, renderer, rig), cost, 3.0,
+                                    weigh_views=False)
+    assert unweighted.view_weights is None and np.all(unweighted.cost(poses) > fused.cost(poses))
+
+
 def test_weight_zero_is_the_silhouette_tracker(take):
     folder, rig, truth, keypoints, _ = take
     silhouettes = silhouette_views(folder, rig)[:3]
@@ -129,6 +188,21 @@ def test_keypoints_settle_the_punching_arm_that_silhouettes_lose(take):
     assert errors[3.0].mean() < 60 and errors[3.0].max() < 90
 
 
+@pytest.mark.slow
+def test_keypoints_hold_the_track_when_every_silhouette_follows_someone_else(take):
+    folder, rig, truth, keypoints, _ = take
+    silhouettes = silhouette_views(folder, rig)
+    silhouettes[4:] = np.roll(silhouettes[4:], 100, axis=3)  # from frame 4 the masks show a body ≈ 1 m aside
+    config = preset("HPF", SKELETON, evaluations=600)
+    result = track(silhouettes, SKELETON, rig, CapsuleRenderer(SKELETON, rig), truth.poses[0], config,
+                   bone_lengths=truth.bone_lengths, likelihood_options={"floor": 0.0}, keypoints=keypoints,
+                   keypoint_weight=3.0)
+    errors = _mpjpe(result.joint_positions, truth.joint_positions)
+    # measured: 63 mm over frames 4–11, max 74 (every view's silhouette weighs 0 from frame 4); the same run
+    # with the views unweighted follows the masks away: 270 mm, 556 mm by frame 11
+    assert errors[4:].mean() < 80 and errors.max() < 110
+
+
 def test_the_first_pose_from_keypoints_is_near_the_truth(take):
     folder, rig, truth, keypoints, _ = take
     silhouettes = silhouette_views(folder, rig)[0]
@@ -143,6 +217,15 @@ def test_the_first_pose_from_keypoints_is_near_the_truth(take):
     with pytest.raises(InputError, match="torso"):
         keypoint_first_pose(keypoints[0][0], no_torso, silhouettes, rig, SKELETON, CapsuleRenderer(SKELETON, rig),
                             preset("HPF", SKELETON, evaluations=300))
+
+
+def test_the_body_is_scaled_over_the_first_frames_keypoints(take):
+    _, rig, _, keypoints, _ = take
+    single = np.array([keypoint_frames_scale(SKELETON, [keypoints[t]], rig) for t in range(len(keypoints))])
+    pooled = keypoint_frames_scale(SKELETON, [keypoints[t] for t in range(len(keypoints))], rig)
+    # measured: one frame 0.99–1.07 for the subject's 1.05, the 12 frames pooled 1.027 (the simulated
+    # per-joint offsets stay: they are the same in every frame)
+    assert abs(pooled - 1.05) < 0.035 and np.abs(single - 1.05).max() > abs(pooled - 1.05) + 0.02
 
 
 def test_recovery_reinitialises_from_the_frames_keypoints(take):
