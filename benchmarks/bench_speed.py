@@ -30,6 +30,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -145,8 +146,9 @@ def children_cpu():
     return total
 
 
-def measure(folder, width, frames, evaluations, workers, seed):
-    """One tracking run in this process; a dict of its figures."""
+def measure(folder, width, frames, evaluations, workers, seed, layer_stride=0):
+    """One tracking run in this process; a dict of its figures (``layer_stride`` > 0: the filter's
+    coarse layers at that stride, where the tree has them; 0: the tree's default)."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     started = time.process_time(), time.perf_counter()
@@ -167,6 +169,8 @@ def measure(folder, width, frames, evaluations, workers, seed):
     rig = read_rig(synth=folder, width=width)
     silhouettes = load_views({n: folder / n / "silhouette" for n in rig.names}, rig)[:frames]
     config = preset("HPF+LocalOpt", skeleton, evaluations)
+    if layer_stride and hasattr(config, "layer_stride"):
+        config = replace(config, layer_stride=layer_stride)
     draw, _, release = open_renderer("fast", skeleton, rig, truth.bone_lengths, workers)
     try:
         draw.xor_counts(truth.poses[:2], truth.bone_lengths, None,
@@ -187,18 +191,19 @@ def measure(folder, width, frames, evaluations, workers, seed):
     stages["render worker process"] = worker / frames
     local = timer.inclusive.get("local optimisation (own work)", 0.0) / frames
     return {"width": width, "frames": frames, "evaluations": float(result.evaluations.mean()),
+            "layer_stride": getattr(config, "layer_stride", 1),
             "cpu_s_per_frame": (own + worker) / frames, "main_cpu_s_per_frame": own / frames,
             "wall_s_per_frame": wall / frames, "startup_cpu_s": start_cpu - started[0],
             "stages": stages, "local_opt_main_cpu_s_per_frame": local, "error_mm": error.tolist()}
 
 
-def run_in(tree, folder, width, frames, evaluations, workers, seed):
+def run_in(tree, folder, width, frames, evaluations, workers, seed, layer_stride=0):
     """:func:`measure` in a fresh process on the code of ``tree``."""
     code = ("import json, sys; sys.path.insert(0, sys.argv[1]); sys.path.insert(1, sys.argv[2]); "
             "from bench_speed import measure; "
             "print('RESULT', json.dumps(measure(__import__('pathlib').Path(sys.argv[3]), *map(int, sys.argv[4:]))))")
     out = subprocess.run([sys.executable, "-c", code, str(tree), str(Path(__file__).parent), str(folder), str(width),
-                          str(frames), str(evaluations), str(workers), str(seed)],
+                          str(frames), str(evaluations), str(workers), str(seed), str(layer_stride)],
                          check=False, capture_output=True, text=True, cwd=tree)
     lines = [line for line in out.stdout.splitlines() if line.startswith("RESULT ")]
     if out.returncode or not lines:
@@ -210,9 +215,10 @@ def describe(label, r):
     import numpy as np
 
     e = np.array(r["error_mm"])
-    print(f"{label:8s} {r['width']:4d}  CPU {r['cpu_s_per_frame']:5.2f} s/frame (main {r['main_cpu_s_per_frame']:5.2f}"
+    print(f"{label:10s} {r['width']:4d}  CPU {r['cpu_s_per_frame']:5.2f} s/frame (main {r['main_cpu_s_per_frame']:5.2f}"
           f" + worker {r['stages']['render worker process']:5.2f}), wall {r['wall_s_per_frame']:5.2f} s/frame, "
-          f"{r['evaluations']:.0f} evaluations, start-up {r['startup_cpu_s']:.1f} CPU-s; "
+          f"{r['evaluations']:.0f} evaluations, layer stride {r.get('layer_stride', 1)}, "
+          f"start-up {r['startup_cpu_s']:.1f} CPU-s; "
           f"MPJPE-12 {e.mean():5.1f} ± {e.std():5.1f} / {np.median(e):5.1f} mm (worst {e.max():.0f})", flush=True)
 
 
@@ -227,10 +233,13 @@ def main():
     parser.add_argument("--seeds", default="0")
     parser.add_argument("--before", help="a git revision to run the same protocol on, for the before/after table")
     parser.add_argument("--no-after", action="store_true", help="run only --before (the table keeps earlier runs)")
+    parser.add_argument("--layer-stride", type=int, default=0,
+                        help="the filter layers' pixel stride for the runs after (0: the code's default)")
     args = parser.parse_args()
     folder = (args.out / "take").resolve()
     make_take(folder, max(args.take_frames, args.frames))
-    trees = [] if args.no_after else [("after", ROOT)]
+    after = "after" if not args.layer_stride else f"after/{args.layer_stride}"  # stride runs kept apart
+    trees = [] if args.no_after else [(after, ROOT)]
     scratch = None
     if args.before:
         scratch = tempfile.TemporaryDirectory(prefix="articula-before-")
@@ -246,7 +255,8 @@ def main():
     for width in (int(w) for w in args.widths.split(",")):
         for seed in (int(s) for s in args.seeds.split(",")):
             for label, tree in trees:
-                r = run_in(tree, folder, width, args.frames, args.evaluations, args.workers, seed)
+                r = run_in(tree, folder, width, args.frames, args.evaluations, args.workers, seed,
+                           args.layer_stride if label == after else 0)
                 r.update(label=label, seed=seed)
                 results.append(r)
                 describe(f"{label} s{seed}", r)
@@ -257,11 +267,11 @@ def main():
     import numpy as np
 
     for width in sorted({r["width"] for r in results}):
-        for label in ("before", "after"):
+        for label in sorted({r["label"] for r in results}, key=lambda name: (name != "before", name)):
             runs = [r for r in results if r["width"] == width and r["label"] == label]
             if runs:
                 errors = np.concatenate([r["error_mm"] for r in runs])
-                print(f"{label:7s} {width:4d}  CPU {np.mean([r['cpu_s_per_frame'] for r in runs]):5.2f} s/frame, wall "
+                print(f"{label:9s} {width:4d}  CPU {np.mean([r['cpu_s_per_frame'] for r in runs]):5.2f} s/frame, wall "
                       f"{np.mean([r['wall_s_per_frame'] for r in runs]):5.2f} s/frame, MPJPE-12 {errors.mean():5.1f} ± "
                       f"{errors.std():5.1f} / {np.median(errors):5.1f} mm over seeds "
                       f"{', '.join(str(r['seed']) for r in runs)}")

@@ -1,6 +1,8 @@
 """The faster likelihood path (issue 18 item 6) against its references: skinning as one matrix
 product, the batched local optimisation, and the silhouette cost through the fast backend."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -129,3 +131,77 @@ def test_silhouette_cost_through_the_fast_backend_equals_the_reference_render():
         assert np.abs(cost - (expected / normalisers).sum(axis=1)).max() <= 2 * len(crops) / min(normalisers)
     finally:
         backend.release()
+
+
+def _fast_backend():
+    pytest.importorskip("moderngl")
+    from addon.tracking.render import FastRenderer
+
+    try:
+        return FastRenderer()
+    except InputError as exc:
+        pytest.skip(str(exc))
+
+
+def test_strided_counts_are_the_full_render_on_every_sth_pixel():
+    """The coarse layers' counts (stride s) are s² × the XOR of the full render's pixels (x0 + s·i,
+    y0 + s·j): exactly but for pixels within float32 rounding of an edge; against the whole count
+    they keep each particle's cost within a few per cent and the particles' order."""
+    rig = default_ring(4, radius=3.5, height=1.4, target=(0, 0, 0.9), width=320, height_px=240)
+    states = poses(30, seed=7)
+    backend = _fast_backend()
+    try:
+        observed = backend.render(states[:1] + 0.04, None, MESH, SKELETON, rig).silhouettes[0]
+        boxes = np.array([[61, 3, 262, 240], [57, 11, 270, 229], [0, 0, 320, 240], [95, 1, 226, 239]])  # odd origins
+        crops = [np.ascontiguousarray(observed[v, y0:y1, x0:x1], np.uint8) for v, (x0, y0, x1, y1) in enumerate(boxes)]
+        drawn = backend.render(states, None, MESH, SKELETON, rig, boxes=boxes).silhouettes
+        full = backend.xor_counts(states, None, MESH, SKELETON, rig, boxes, crops)
+        assert np.array_equal(full, silhouette_xor_counts(drawn, crops))
+        for stride in (2, 3):
+            counts = backend.xor_counts(states, None, MESH, SKELETON, rig, boxes, crops, stride=stride)
+            sampled = silhouette_xor_counts(drawn[:, :, ::stride, ::stride], [c[::stride, ::stride] for c in crops])
+            assert np.abs(counts - stride ** 2 * sampled).max() <= 2 * stride ** 2
+            assert np.abs(counts - stride ** 2 * sampled).mean() <= 0.5 * stride ** 2
+            error = np.abs(counts.sum(axis=1) - full.sum(axis=1)) / full.sum(axis=1)
+            ranks = np.argsort(np.argsort(counts.sum(axis=1))), np.argsort(np.argsort(full.sum(axis=1)))
+            assert np.median(error) < 0.03 and np.corrcoef(*ranks)[0, 1] > 0.95
+        with pytest.raises(InputError, match="stride"):
+            backend.xor_counts(states, None, MESH, SKELETON, rig, boxes, crops, stride=0)
+    finally:
+        backend.release()
+
+
+class StrideRecorder(CountingLikelihood):
+    """A likelihood that records the stride of every cost call's region."""
+
+    def __init__(self, likelihood):
+        super().__init__(likelihood)
+        self.available, self.strides = likelihood.available, []
+
+    def cost(self, states, region=None):
+        self.strides.append((len(states), region.stride))
+        return super().cost(states, region)
+
+    def log_weights(self, costs, beta=1.0):
+        return self.likelihood.log_weights(costs, beta)
+
+
+def test_the_layers_count_coarse_and_the_local_optimisation_and_fit_every_pixel():
+    truth = poses(1, seed=8)[0]
+    renderer = CapsuleRenderer(SKELETON, RIG)  # no strides: every pixel whatever the region says
+    likelihood = SilhouetteLikelihood(renderer(truth[None], SKELETON.default_lengths)[0], SKELETON,
+                                      SKELETON.default_lengths, renderer, RIG)
+    region = likelihood.region(None, truth)
+    assert region.stride == 1
+    coarse = type(region)(region.boxes, stride=2)
+    assert np.array_equal(likelihood.cost(poses(5, seed=9), region), likelihood.cost(poses(5, seed=9), coarse))
+    config = preset("HPF+LocalOpt", SKELETON).with_budget(140)
+    assert config.layer_stride == 2
+    engine = LayeredParticleFilter(config, SKELETON.lower, SKELETON.upper)
+    recorder = StrideRecorder(likelihood)
+    engine.step(engine.initial_set(truth, np.random.default_rng(0)), recorder, np.random.default_rng(1))
+    layers = recorder.strides[:len(config.layers)]
+    assert [n for n, _ in layers] == [layer.particles for layer in config.layers]
+    assert {s for _, s in layers} == {2} and {s for _, s in recorder.strides[len(config.layers):]} == {1}
+    with pytest.raises(InputError, match="layer_stride"):
+        replace(config, layer_stride=0)

@@ -31,6 +31,12 @@ reflection of its pose (the reflection through the body's coronal plane: the lef
 then a turn about the vertical through the pelvis), the one ambiguity a silhouette seen along
 the facing axis cannot resolve.
 
+Coarse layers (issue 18, beyond the thesis): the layers count silhouette mismatches on every
+:attr:`FilterConfig.layer_stride`-th pixel of every such row (× stride², an estimate of the whole
+count; renderers that cannot draw coarse count every pixel) — a quarter of the pixels to fill at
+2 — while the local optimisation and the fit of the estimate count every pixel: coarse to fine.
+Measured in benchmarks/bench_speed.py (CPU and MPJPE, stride 1 against 2).
+
 Detector-driven layers (DD-HPF, §3.5.2): a layer naming ``effectors`` mixes IK particles into its
 propagation when the frame's *guidance* (a :class:`Guidance`: multi-view part detections,
 :class:`addon.tracking.detection.DetectionGuidance`, or one depth image's geodesic extrema,
@@ -50,6 +56,8 @@ from ..body.errors import InputError
 from ..body.skeleton import matrix_to_rotation_vector, rotation_vector_to_matrix
 
 ANNEALING = ("fixed", "geometric", "logarithmic", "survival")
+# the layers' silhouette counts on every 2nd pixel of every 2nd row (module docstring, benchmarks/bench_speed.py)
+LAYER_STRIDE = 2
 DIFFUSION = ("gaussian", "adaptive")
 
 
@@ -117,6 +125,7 @@ class FilterConfig:
     velocity_damping: float = field(default=0.8, repr=False)
     widen_ratio: float = field(default=0.0, repr=False)
     widen_factor: float = field(default=2.0, repr=False)
+    layer_stride: int = LAYER_STRIDE
 
     def __post_init__(self):
         sigma = np.asarray(self.sigma, dtype=float)
@@ -143,6 +152,9 @@ class FilterConfig:
         if self.widen_ratio < 0 or self.widen_factor < 1:
             raise InputError(f"widen_ratio must be ≥ 0 and widen_factor ≥ 1, got {self.widen_ratio} and "
                              f"{self.widen_factor}", source="filter config", where="widen_ratio")
+        if not (isinstance(self.layer_stride, int | np.integer) and self.layer_stride >= 1):
+            raise InputError(f"layer_stride must be an integer ≥ 1, got {self.layer_stride!r}", source="filter config",
+                             where="layer_stride")
         if self.kappa < 0 or self.ik_share_step < 0:
             raise InputError("kappa and ik_share_step must be ≥ 0", source="filter config", where="kappa")
         covered = set()
@@ -388,6 +400,8 @@ class LayeredParticleFilter:
             if layer.effectors or layer.refine:
                 states, ik, evaluator = self._detector_driven(l, layer, states, likelihood, guidance, rng, diagnostics)
             region = evaluator.region(layer.region_joints, mean, layer.region_descendants)
+            if config.layer_stride > 1 and hasattr(region, "stride"):  # coarse layers (module docstring)
+                region = replace(region, stride=config.layer_stride)
             costs = evaluator.cost(states, region)
             diagnostics.evaluations += len(states)
             log_likelihood = evaluator.log_weights(costs, 1.0)

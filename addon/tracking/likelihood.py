@@ -119,11 +119,14 @@ class Likelihood(Protocol):
 
 @dataclass(frozen=True)
 class Region:
-    """Per-view pixel boxes ψ_v (C×4 ints: x0, y0, x1, y1, end-exclusive) of one layer (eq. 3.33) and
-    the skeleton joints of its part (sorted indices; None: the whole body) for the keypoint term."""
+    """Per-view pixel boxes ψ_v (C×4 ints: x0, y0, x1, y1, end-exclusive) of one layer (eq. 3.33),
+    the skeleton joints of its part (sorted indices; None: the whole body) for the keypoint term, and
+    the ``stride`` s of the silhouette counts: s > 1 lets the renderer count s² × the XOR on every
+    s-th pixel of every s-th row (:meth:`addon.tracking.render.FastRenderer.xor_counts`)."""
 
     boxes: np.ndarray
     joints: np.ndarray | None = None
+    stride: int = 1
 
 
 class _BoxedLikelihood:
@@ -211,7 +214,8 @@ class SilhouetteLikelihood(_BoxedLikelihood):
         boxes[np.setdiff1d(np.arange(len(boxes)), views).astype(int)] = 0  # views without evidence: nothing to draw
         observed = [np.ascontiguousarray(self.silhouettes[v, y0:y1, x0:x1], np.uint8)
                     for v, (x0, y0, x1, y1) in enumerate(boxes)]
-        counts = self.renderer.xor_counts(poses, lengths, boxes, observed, kinematics=kinematics)
+        coarse = {"stride": region.stride} if region.stride > 1 and getattr(self.renderer, "strides", False) else {}
+        counts = self.renderer.xor_counts(poses, lengths, boxes, observed, kinematics=kinematics, **coarse)
         xor = counts[:, views] @ (1.0 / normalisers[views]) if views else np.zeros(len(poses))
         cost = xor + self.collision_weight * self.skeleton.collision_depth(joints, lengths)
         if self.floor is not None:  # joints under the floor: their summed depth, metres (like ζ)

@@ -125,6 +125,7 @@ uniform vec3 t;
 uniform vec4 K;            // fx, fy, cx, cy
 uniform float dist[5];     // k1 k2 p1 p2 k3
 uniform vec2 box_origin;   // first pixel of the rendered box
+uniform float stride;      // box pixels per mosaic pixel along each axis (1: every pixel)
 uniform ivec2 tile;        // tile size (w, h)
 uniform int columns;       // tiles per mosaic row
 uniform int vertices_per_pose;
@@ -142,7 +143,7 @@ void main() {
     float radial = 1.0 + r2 * (dist[0] + r2 * (dist[1] + r2 * dist[4]));
     vec2 d = vec2(n.x * radial + 2.0 * dist[2] * n.x * n.y + dist[3] * (r2 + 2.0 * n.x * n.x),
                   n.y * radial + dist[2] * (r2 + 2.0 * n.y * n.y) + 2.0 * dist[3] * n.x * n.y);
-    vec2 pixel = d * K.xy + K.zw - box_origin;           // OpenCV pixel inside the box
+    vec2 pixel = (d * K.xy + K.zw - box_origin) / stride; // OpenCV pixel inside the box, on its sublattice
     int index = gl_VertexID / vertices_per_pose - first_pose;
     vec2 corner = vec2(index % columns, index / columns) * vec2(tile);
     vec2 window = corner + pixel + 0.5;                   // pixel centres at half-integers
@@ -180,7 +181,10 @@ class FastRenderer:
     shader projects them through the calibrated camera (distortion included), clip distances keep
     every triangle inside its own tile, the depth buffer keeps the nearest surface and a float colour
     buffer receives its camera-frame z.  Coverage is OpenGL's pixel-centre rule, as Blender's.
+    :meth:`xor_counts` also counts on a sublattice of the boxes (``stride``; :attr:`strides`).
     """
+
+    strides = True  # xor_counts takes a stride (the coarse layers of addon.tracking.filter)
 
     def __init__(self, max_mosaic=MAX_MOSAIC, workers=0):
         """``workers`` extra processes, each with its own OpenGL context, share the particles of
@@ -204,6 +208,14 @@ class FastRenderer:
                                                      fragment_shader=_SILHOUETTE_SHADER)
         self._framebuffers = {}
         self._outward_key, self._outward = None, False
+        # GL buffers and host memory kept between calls instead of made for each: the vertices, the
+        # indices of the most poses drawn so far (rebuilt only when more come), the vertex arrays
+        # over them, the read-back and the XOR scratch
+        self._vertices = self._ctx.buffer(reserve=4)
+        self._indices, self._indices_key = self._ctx.buffer(reserve=4), None
+        self._arrays = {}
+        self._pixels = np.empty(0, np.uint8)
+        self._scratch = np.empty(0, np.uint8)
         # two rasteriser threads per worker at least: its own thread shades the next mosaic's
         # vertices while they fill the last (with one, a worker finishing its share left a core idle)
         threads = max(2, (os.cpu_count() or 2) // (int(workers) + 1))
@@ -225,6 +237,11 @@ class FastRenderer:
                 if depth is not None:
                     depth.release()
             self._framebuffers.clear()
+            for vao in self._arrays.values():
+                vao.release()
+            self._arrays.clear()
+            self._vertices.release()
+            self._indices.release()
             self._program.release()
             self._silhouette_program.release()
         self._ctx.release()
@@ -271,7 +288,7 @@ class FastRenderer:
         if P == 0 or len(triangles) == 0:
             return result
         with self._ctx:  # current on this thread, whatever other GL context (Blender's) was
-            for c, start, count, mosaic in self._mosaics(vertices, triangles, rig, boxes, depth):
+            for c, start, count, mosaic in self._mosaics(vertices, triangles, rig, boxes, depth, 1):
                 _, h, _, w = mosaic.shape
                 tiles = mosaic.transpose(0, 2, 1, 3).reshape(-1, h, w)[:count]
                 covered = tiles > 0
@@ -280,10 +297,13 @@ class FastRenderer:
                     result.depth[start:start + count, c, :h, :w] = np.where(covered, tiles, np.inf)
         return result
 
-    def xor_counts(self, poses, bone_lengths, mesh, skeleton, rig, boxes, observed, kinematics=None, widths=None):
+    def xor_counts(self, poses, bone_lengths, mesh, skeleton, rig, boxes, observed, kinematics=None, widths=None,
+                   stride=1):
         """Pixel counts |X ⊕ Z| (P×C) of the P poses' silhouettes against the observed silhouettes
         inside the boxes (``observed[c]``: view c's h_c×w_c crop, nonzero = foreground; eq. 3.27);
-        ``kinematics``: the poses' forward kinematics when the caller has it; ``widths``: :func:`posed_vertices`.
+        ``kinematics``: the poses' forward kinematics when the caller has it; ``widths``: :func:`posed_vertices`;
+        ``stride`` s > 1: s² × the count on every s-th pixel of every s-th row of the boxes
+        (the box's pixels (x0 + s·i, y0 + s·j), drawn exactly as at s = 1: s² fewer pixels to fill).
 
         Each mosaic is compared with its view's crop as it is read back, without building the
         P×C×H×W silhouette array.  Views with an empty box count 0.  With workers, the views are
@@ -292,6 +312,8 @@ class FastRenderer:
         """
         poses = np.atleast_2d(poses)
         boxes = view_boxes(rig, boxes)
+        if not (isinstance(stride, int | np.integer) and stride >= 1):
+            raise InputError(f"stride must be an integer ≥ 1, got {stride!r}", source="render", where="stride")
         crops = []
         for c, (x0, y0, x1, y1) in enumerate(boxes):
             crop = np.asarray(observed[c])
@@ -303,30 +325,34 @@ class FastRenderer:
                                         dtype=np.float32)
         triangles = np.asarray(mesh.triangles, dtype=np.int32)
         if not self._workers or len(vertices) < SMALL_BATCH:
-            return self._xor_counts(vertices, triangles, rig, boxes, crops)
+            return self._xor_counts(vertices, triangles, rig, boxes, crops, stride)
         shares = view_shares(boxes, len(self._workers) + 1)
         posed = self._exchange.put(vertices)
         for worker, views in zip(self._workers, shares[1:]):
             theirs = [crop if v in views else crop[:0, :0] for v, crop in enumerate(crops)]
-            worker.send(("counts", (posed, triangles, rig, only_views(boxes, views), theirs)))
+            worker.send(("counts", (posed, triangles, rig, only_views(boxes, views), theirs, stride)))
         try:
-            counts = self._xor_counts(vertices, triangles, rig, only_views(boxes, shares[0]), crops)
+            counts = self._xor_counts(vertices, triangles, rig, only_views(boxes, shares[0]), crops, stride)
         finally:
             theirs = [worker.receive() for worker in self._workers]  # always drain the pipes
         return counts + sum(theirs)
 
-    def _xor_counts(self, vertices, triangles, rig, boxes, crops):
+    def _xor_counts(self, vertices, triangles, rig, boxes, crops, stride=1):
         """:meth:`xor_counts` of posed vertices in this process, for checked boxes and crops
         (``COVERED`` where foreground): a covered pixel reads back as ``COVERED``, so the
-        mismatch is the XOR of the bytes."""
+        mismatch is the XOR of the bytes; with ``stride`` s > 1, s² × the XOR on the box's pixels
+        (x0 + s·i, y0 + s·j) alone."""
         counts = np.zeros((len(vertices), len(boxes)))
+        crops = [crop[::stride, ::stride] for crop in crops]
         if len(vertices) == 0 or len(triangles) == 0:
             drawn = (boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])
-            return counts + np.array([np.count_nonzero(crop) if d else 0 for crop, d in zip(crops, drawn)])
+            return counts + stride ** 2 * np.array([np.count_nonzero(crop) if d else 0 for crop, d in zip(crops, drawn)])
         with self._ctx:
-            for c, start, count, mosaic in self._mosaics(vertices, triangles, rig, boxes, depth=False):
-                counts[start:start + count, c] = tile_mismatches(mosaic, crops[c])[:count]
-        return counts
+            for c, start, count, mosaic in self._mosaics(vertices, triangles, rig, boxes, False, stride):
+                if self._scratch.size < mosaic.size:
+                    self._scratch = np.empty(mosaic.size, np.uint8)
+                counts[start:start + count, c] = tile_mismatches(mosaic, crops[c], self._scratch)[:count]
+        return counts * stride ** 2
 
     def _closed_outward(self, vertices, triangles):
         """:func:`closed_outward`, remembered for the last triangle list (skinning keeps the
@@ -336,9 +362,10 @@ class FastRenderer:
             self._outward_key, self._outward = key, closed_outward(vertices, triangles)
         return self._outward
 
-    def _mosaics(self, vertices, triangles, rig, boxes, depth):
+    def _mosaics(self, vertices, triangles, rig, boxes, depth, stride):
         """Draw the posed meshes view by view into mosaics; yields (view, first pose, count, pixels)
-        with the mosaic's pixels as rows × h × columns × w (camera z, or nonzero bytes where covered).
+        with the mosaic's pixels as rows × h × columns × w (camera z, or nonzero bytes where covered);
+        with ``stride`` s, tile pixel (i, j) is box pixel (s·i, s·j) (h, w: the box's ⌈h/s⌉, ⌈w/s⌉).
 
         Mosaics alternate between two framebuffers and each is read back only after the next one
         is drawn: llvmpipe's rasteriser threads fill one while this thread shades the next's vertices.
@@ -348,71 +375,93 @@ class FastRenderer:
         ctx, gl = self._ctx, self._moderngl
         program = self._program if depth else self._silhouette_program
         flags = (gl.DEPTH_TEST if depth else 0) | (gl.CULL_FACE if self._closed_outward(vertices[0], triangles) else 0)
-        vbo = ctx.buffer(vertices.tobytes())
-        ibo = ctx.buffer((triangles[None] + (np.arange(P, dtype=np.int32) * V)[:, None, None]).tobytes())
-        vao = ctx.vertex_array(program, [(vbo, "3f", "position")], index_buffer=ibo, index_element_size=4)
+        vao = self._vertex_array(program, vertices, triangles)
         program["vertices_per_pose"].value = V
         program["clip_range"].value = (NEAR, FAR)
         pending = None
 
         def read(fbo, c, start, count, slot, shape):
-            pixels = fbo.read(viewport=(0, 0, shape[3] * shape[2], shape[1] * shape[0]), components=1, dtype=dtype)
-            return c, start, count, np.frombuffer(pixels, dtype=dtype).reshape(shape)
+            size = int(np.prod(shape)) * np.dtype(dtype).itemsize
+            if self._pixels.size < size:
+                self._pixels = np.empty(size, np.uint8)
+            fbo.read_into(self._pixels, viewport=(0, 0, shape[3] * shape[2], shape[1] * shape[0]), components=1,
+                          dtype=dtype)
+            return c, start, count, self._pixels[:size].view(dtype).reshape(shape)
 
-        try:
-            for c, camera in enumerate(rig):
-                x0, y0, x1, y1 = (int(b) for b in boxes[c])
-                h, w = y1 - y0, x1 - x0
-                if h == 0 or w == 0:
-                    continue
-                program["R"].write(camera.R.T.astype("f4").tobytes())  # GLSL matrices are column-major
-                program["t"].value = tuple(camera.t)
-                program["K"].value = (camera.K[0, 0], camera.K[1, 1], camera.K[0, 2], camera.K[1, 2])
-                program["dist"].value = tuple(camera.dist)
-                program["box_origin"].value = (float(x0), float(y0))
-                program["tile"].value = (w, h)
-                columns = max(1, self._max_mosaic // w)
-                per_mosaic = columns * max(1, self._max_mosaic // h)
-                for start in range(0, P, per_mosaic):
-                    count = min(per_mosaic, P - start)
-                    rows, cols = -(-count // columns), min(columns, count)
-                    size = (cols * w, rows * h)
-                    slot = 1 - pending[4] if pending else 0
-                    fbo = self._framebuffer(size, dtype, depth, slot)[2]
-                    fbo.viewport = (0, 0, *size)  # the mosaic fills the corner of a larger framebuffer
-                    fbo.use()
-                    ctx.enable_only(flags)
-                    for plane in range(4):
-                        ctx.enable_direct(GL_CLIP_DISTANCE0 + plane)
-                    ctx.depth_func = "<"
-                    ctx.front_face = "cw"  # rows grow downwards in the mosaic, so outward faces turn clockwise
-                    ctx.cull_face = "back"
-                    fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
-                    program["columns"].value = cols
-                    program["first_pose"].value = start
-                    program["mosaic"].value = (float(size[0]), float(size[1]))
-                    vao.render(gl.TRIANGLES, vertices=3 * count * len(triangles), first=3 * start * len(triangles))
-                    if pending:  # read the previous mosaic while llvmpipe rasterises this one
-                        yield read(*pending)
-                    pending = (fbo, c, start, count, slot, (rows, h, cols, w))
-            if pending:
-                yield read(*pending)
-        finally:
-            vao.release()
-            ibo.release()
-            vbo.release()
+        for c, camera in enumerate(rig):
+            x0, y0, x1, y1 = (int(b) for b in boxes[c])
+            h, w = -(-(y1 - y0) // stride), -(-(x1 - x0) // stride)
+            if h == 0 or w == 0:
+                continue
+            program["R"].write(camera.R.T.astype("f4").tobytes())  # GLSL matrices are column-major
+            program["t"].value = tuple(camera.t)
+            program["K"].value = (camera.K[0, 0], camera.K[1, 1], camera.K[0, 2], camera.K[1, 2])
+            program["dist"].value = tuple(camera.dist)
+            program["box_origin"].value = (float(x0), float(y0))
+            program["stride"].value = float(stride)
+            program["tile"].value = (w, h)
+            columns = max(1, self._max_mosaic // w)
+            per_mosaic = columns * max(1, self._max_mosaic // h)
+            for start in range(0, P, per_mosaic):
+                count = min(per_mosaic, P - start)
+                rows, cols = -(-count // columns), min(columns, count)
+                size = (cols * w, rows * h)
+                slot = 1 - pending[4] if pending else 0
+                fbo = self._framebuffer(size, dtype, depth, slot)[2]
+                fbo.viewport = (0, 0, *size)  # the mosaic fills the corner of a larger framebuffer
+                fbo.use()
+                ctx.enable_only(flags)
+                for plane in range(4):
+                    ctx.enable_direct(GL_CLIP_DISTANCE0 + plane)
+                ctx.depth_func = "<"
+                ctx.front_face = "cw"  # rows grow downwards in the mosaic, so outward faces turn clockwise
+                ctx.cull_face = "back"
+                fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+                program["columns"].value = cols
+                program["first_pose"].value = start
+                program["mosaic"].value = (float(size[0]), float(size[1]))
+                vao.render(gl.TRIANGLES, vertices=3 * count * len(triangles), first=3 * start * len(triangles))
+                if pending:  # read the previous mosaic while llvmpipe rasterises this one
+                    yield read(*pending)
+                pending = (fbo, c, start, count, slot, (rows, h, cols, w))
+        if pending:
+            yield read(*pending)
+
+    def _vertex_array(self, program, vertices, triangles):
+        """The vertex array drawing ``vertices`` (P×V×3) with ``triangles`` for every pose: the
+        vertices written into the held buffer, the indices (pose p's triangles offset by p·V)
+        rebuilt only for more poses or other triangles than the held ones."""
+        P, V = vertices.shape[:2]
+        if self._vertices.size < vertices.nbytes:
+            self._vertices.orphan(vertices.nbytes)
+        self._vertices.write(vertices)
+        key = (V, triangles.shape, hash(triangles.tobytes()))
+        if self._indices_key is None or self._indices_key[0] != key or self._indices_key[1] < P:
+            poses = max(P, self._indices_key[1] if self._indices_key and self._indices_key[0] == key else 0)
+            indices = triangles[None] + (np.arange(poses, dtype=np.int32) * V)[:, None, None]
+            self._indices.orphan(indices.nbytes)
+            self._indices.write(indices)
+            self._indices_key = (key, poses)
+        vao = self._arrays.get(id(program))
+        if vao is None:
+            vao = self._ctx.vertex_array(program, [(self._vertices, "3f", "position")], index_buffer=self._indices,
+                                         index_element_size=4)
+            self._arrays[id(program)] = vao
+        return vao
 
 
-def tile_mismatches(mosaic, crop):
+def tile_mismatches(mosaic, crop, scratch=None):
     """Mismatching pixels per tile (row order) of a silhouette mosaic (rows × h × columns × w bytes,
-    ``COVERED`` where covered) against an observed crop (h × w, ``COVERED`` where foreground).
+    ``COVERED`` where covered) against an observed crop (h × w, ``COVERED`` where foreground);
+    ``scratch``: bytes (at least the mosaic's) to hold the XOR in, instead of a fresh array.
 
     The XOR of two such bytes is 0 or 255 ≡ −1 (mod 256), so the byte sum of at most 255 rows of
     a column, negated, is its exact count: byte arithmetic throughout, half the time of summing
     into wider integers.
     """
     rows, h, columns, w = mosaic.shape
-    mismatch = np.bitwise_xor(mosaic, crop[None, :, None, :])
+    out = None if scratch is None else scratch[:mosaic.size].reshape(mosaic.shape)
+    mismatch = np.bitwise_xor(mosaic, crop[None, :, None, :], out=out)
     counts = np.zeros((rows, columns, w), dtype=np.int64)
     for y in range(0, h, 255):
         column_sums = mismatch[:, y:y + 255].sum(axis=1, dtype=np.uint8)
@@ -578,7 +627,9 @@ class Renderer(Protocol):
 
     def xor_counts(self, poses, bone_lengths, boxes, observed, kinematics=None):
         """XOR pixel counts (P×C) against the observed box crops (C uint8 0/1 images);
-        ``kinematics``: the poses' forward kinematics when the caller has it."""
+        ``kinematics``: the poses' forward kinematics when the caller has it.  A renderer whose
+        ``strides`` attribute is true also takes ``stride`` (s² × the count on the boxes' pixels
+        (x0 + s·i, y0 + s·j): :meth:`FastRenderer.xor_counts`)."""
 
 
 @runtime_checkable
@@ -742,6 +793,11 @@ class MeshRenderer:
         :func:`posed_vertices`)."""
         return MeshRenderer(self.mesh, self.skeleton, self.rig, self.backend, self.crop_here, widths)
 
+    @property
+    def strides(self):
+        """Whether :meth:`xor_counts` takes a ``stride``: through a backend that counts on sublattices."""
+        return not self.crop_here and getattr(self.backend, "strides", False)
+
     def __call__(self, poses, bone_lengths, boxes=None):
         backend, mesh, skeleton, rig = self.backend, self.mesh, self.skeleton, self.rig
         if not self.crop_here or boxes is None:
@@ -755,12 +811,14 @@ class MeshRenderer:
             out[:, c, :y1 - y0, :x1 - x0] = whole[:, c, y0:y1, x0:x1]
         return out
 
-    def xor_counts(self, poses, bone_lengths, boxes, observed, kinematics=None):
+    def xor_counts(self, poses, bone_lengths, boxes, observed, kinematics=None, stride=1):
         """XOR pixel counts (P×C) of P poses against the observed box crops (C 0/1 images);
-        ``kinematics``: their forward kinematics when the caller has it."""
+        ``kinematics``: their forward kinematics when the caller has it; ``stride`` (with
+        :attr:`strides`): :meth:`FastRenderer.xor_counts`."""
         if not self.crop_here:
+            coarse = {"stride": stride} if stride != 1 else {}
             return self.backend.xor_counts(poses, bone_lengths, self.mesh, self.skeleton, self.rig, boxes, observed,
-                                           kinematics=kinematics, **self._shape)
+                                           kinematics=kinematics, **self._shape, **coarse)
         return rendered_xor_counts(self, poses, bone_lengths, boxes, observed)
 
 
