@@ -13,14 +13,26 @@ CPU is one stage).  MPJPE-12 (shoulders to ankles, mm) mean ± std / median agai
 truth.  ``--before REF`` runs the same protocol on the code of a git revision (``git archive``
 into a temporary folder) for the before/after table.
 
-Run: nice .venv/bin/python benchmarks/bench_speed.py --frames 15 --take-frames 18 --seeds 0,1 --before 10a443c
+Run: nice .venv/bin/python benchmarks/bench_speed.py --frames 15 --take-frames 18 --seeds 0,1,2,3 --widths 320 --before a78f2c2
+(and ``--widths 640 --seeds 0,1``; ``--layer-stride N`` runs the code after at another layer stride,
+kept apart as ``after/N``).
 
-Measured here (2 shared cores, load average 7–28, so CPU figures carry ±15 %; 15 frames, seed 0):
-320×240 4.87 → 4.16 CPU-s/frame, MPJPE-12 40.5 → 37.3 mm; 640×480 10.0 → 7.9 CPU-s/frame, 39.2 →
-35.6 mm (seed 1 at 320 with the local optimisation alone: 4.91 → 3.92, 41.5 → 40.2 mm).  What is
-left is llvmpipe's: per pose and view at 320 about 95 µs of triangle set-up (960 triangles), 80 µs
-of fragments and 1.4 ns per box pixel for clearing, reading back and counting — 0.85 ms a pose
-for 4 views, so 3749 evaluations cost ≈ 3.2 CPU-s before any numpy work.
+Measured here (2 shared cores, load average 4–8, so CPU figures carry ±15 %; 15 frames): the
+filter's layers counting the silhouette XOR on every 2nd pixel of every 2nd row (× 4; the local
+optimisation and the estimate's fit on every pixel: ``FilterConfig.layer_stride`` = 2) against
+a78f2c2 (every pixel everywhere): 320×240, seeds 0–3, 3.70 → 2.41 CPU-s/frame, wall 6.2 → 4.1
+s/frame, MPJPE-12 37.9 ± 14.2 → 36.6 ± 16.3 mm (per seed 37.2/38.8/45.0/30.6 → 47.1/39.5/28.4/31.4:
+the seeds differ by more than the stride does); 640×480, seeds 0–1, 7.29 → 3.93 CPU-s/frame, wall
+14.0 → 6.8, 36.7 → 39.4 mm (35.7/37.7 → 39.2/39.6).  Stride 3 at 320 (seeds 0–1): 2.15 CPU-s/frame,
+41.1 mm (38.0 before on those seeds).  The issue's 2 CPU-s at 320 is missed by ≈ 0.4.  Where the
+time goes now (the stage table; llvmpipe per pose and view, one thread, 960 triangles): at a
+stride of 2 about 60 µs of vertex shading and triangle set-up, which the stride does not cut, 65
+µs of rasterising and 10–15 µs of read-back and counting, against 80 + 115 µs at every pixel of
+320×240; 300 local-optimisation evaluations at every pixel (≈ 0.3 CPU-s/frame over both
+processes), and 0.2 CPU-s of forward kinematics, skinning and the collision term.  The 7 layers'
+particles differ in every DOF (Alg. 4 keeps diffusing the earlier layers' DOFs at ν^(l−l')σ, and
+the later layers' DOFs are each particle's own), so no part of the body is still across a layer's
+particles and the "draw the still part once" idea does not apply to this filter.
 """
 
 import argparse

@@ -343,7 +343,7 @@ class FastRenderer:
         mismatch is the XOR of the bytes; with ``stride`` s > 1, s² × the XOR on the box's pixels
         (x0 + s·i, y0 + s·j) alone."""
         counts = np.zeros((len(vertices), len(boxes)))
-        crops = [crop[::stride, ::stride] for crop in crops]
+        crops = [np.ascontiguousarray(crop[::stride, ::stride]) for crop in crops]  # contiguous: the XOR's fast loop
         if len(vertices) == 0 or len(triangles) == 0:
             drawn = (boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])
             return counts + stride ** 2 * np.array([np.count_nonzero(crop) if d else 0 for crop, d in zip(crops, drawn)])
