@@ -23,8 +23,9 @@ optimisation and the estimate's fit on every pixel: ``FilterConfig.layer_stride`
 a78f2c2 (every pixel everywhere): 320×240, seeds 0–3, 3.70 → 2.41 CPU-s/frame, wall 6.2 → 4.1
 s/frame, MPJPE-12 37.9 ± 14.2 → 36.6 ± 16.3 mm (per seed 37.2/38.8/45.0/30.6 → 47.1/39.5/28.4/31.4:
 the seeds differ by more than the stride does); 640×480, seeds 0–1, 7.29 → 3.93 CPU-s/frame, wall
-14.0 → 6.8, 36.7 → 39.4 mm (35.7/37.7 → 39.2/39.6).  Stride 3 at 320 (seeds 0–1): 2.15 CPU-s/frame,
-41.1 mm (38.0 before on those seeds).  The issue's 2 CPU-s at 320 is missed by ≈ 0.4.  Where the
+14.0 → 6.8, 36.7 → 39.4 mm (35.7/37.7 → 39.2/39.6).  Stride 3 at 320 (``--layer-stride 3``, seeds
+0–3, a quieter hour): 2.00 CPU-s/frame, 41.7 ± 14.7 mm (40.6/41.7/40.7/43.8: every seed above the
+mean before, so not the default).  The issue's 2 CPU-s at 320 is missed by ≈ 0.4.  Where the
 time goes now (the stage table; llvmpipe per pose and view, one thread, 960 triangles): at a
 stride of 2 about 60 µs of vertex shading and triangle set-up, which the stride does not cut, 65
 µs of rasterising and 10–15 µs of read-back and counting, against 80 + 115 µs at every pixel of
