@@ -13,14 +13,27 @@ CPU is one stage).  MPJPE-12 (shoulders to ankles, mm) mean ± std / median agai
 truth.  ``--before REF`` runs the same protocol on the code of a git revision (``git archive``
 into a temporary folder) for the before/after table.
 
-Run: nice .venv/bin/python benchmarks/bench_speed.py --frames 15 --take-frames 18 --seeds 0,1 --before 10a443c
+Run: nice .venv/bin/python benchmarks/bench_speed.py --frames 15 --take-frames 18 --seeds 0,1,2,3 --widths 320 --before a78f2c2
+(and ``--widths 640 --seeds 0,1``; ``--layer-stride N`` runs the code after at another layer stride,
+kept apart as ``after/N``).
 
-Measured here (2 shared cores, load average 7–28, so CPU figures carry ±15 %; 15 frames, seed 0):
-320×240 4.87 → 4.16 CPU-s/frame, MPJPE-12 40.5 → 37.3 mm; 640×480 10.0 → 7.9 CPU-s/frame, 39.2 →
-35.6 mm (seed 1 at 320 with the local optimisation alone: 4.91 → 3.92, 41.5 → 40.2 mm).  What is
-left is llvmpipe's: per pose and view at 320 about 95 µs of triangle set-up (960 triangles), 80 µs
-of fragments and 1.4 ns per box pixel for clearing, reading back and counting — 0.85 ms a pose
-for 4 views, so 3749 evaluations cost ≈ 3.2 CPU-s before any numpy work.
+Measured here (2 shared cores, load average 4–8, so CPU figures carry ±15 %; 15 frames): the
+filter's layers counting the silhouette XOR on every 2nd pixel of every 2nd row (× 4; the local
+optimisation and the estimate's fit on every pixel: ``FilterConfig.layer_stride`` = 2) against
+a78f2c2 (every pixel everywhere): 320×240, seeds 0–3, 3.70 → 2.41 CPU-s/frame, wall 6.2 → 4.1
+s/frame, MPJPE-12 37.9 ± 14.2 → 36.6 ± 16.3 mm (per seed 37.2/38.8/45.0/30.6 → 47.1/39.5/28.4/31.4:
+the seeds differ by more than the stride does); 640×480, seeds 0–1, 7.29 → 3.93 CPU-s/frame, wall
+14.0 → 6.8, 36.7 → 39.4 mm (35.7/37.7 → 39.2/39.6).  Stride 3 at 320 (``--layer-stride 3``, seeds
+0–3, a quieter hour): 2.00 CPU-s/frame, 41.7 ± 14.7 mm (40.6/41.7/40.7/43.8: every seed above the
+mean before, so not the default).  The issue's 2 CPU-s at 320 is missed by ≈ 0.4.  Where the
+time goes now (the stage table; llvmpipe per pose and view, one thread, 960 triangles): at a
+stride of 2 about 60 µs of vertex shading and triangle set-up, which the stride does not cut, 65
+µs of rasterising and 10–15 µs of read-back and counting, against 80 + 115 µs at every pixel of
+320×240; 300 local-optimisation evaluations at every pixel (≈ 0.3 CPU-s/frame over both
+processes), and 0.2 CPU-s of forward kinematics, skinning and the collision term.  The 7 layers'
+particles differ in every DOF (Alg. 4 keeps diffusing the earlier layers' DOFs at ν^(l−l')σ, and
+the later layers' DOFs are each particle's own), so no part of the body is still across a layer's
+particles and the "draw the still part once" idea does not apply to this filter.
 """
 
 import argparse
@@ -30,6 +43,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -145,8 +159,9 @@ def children_cpu():
     return total
 
 
-def measure(folder, width, frames, evaluations, workers, seed):
-    """One tracking run in this process; a dict of its figures."""
+def measure(folder, width, frames, evaluations, workers, seed, layer_stride=0):
+    """One tracking run in this process; a dict of its figures (``layer_stride`` > 0: the filter's
+    coarse layers at that stride, where the tree has them; 0: the tree's default)."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     started = time.process_time(), time.perf_counter()
@@ -167,6 +182,8 @@ def measure(folder, width, frames, evaluations, workers, seed):
     rig = read_rig(synth=folder, width=width)
     silhouettes = load_views({n: folder / n / "silhouette" for n in rig.names}, rig)[:frames]
     config = preset("HPF+LocalOpt", skeleton, evaluations)
+    if layer_stride and hasattr(config, "layer_stride"):
+        config = replace(config, layer_stride=layer_stride)
     draw, _, release = open_renderer("fast", skeleton, rig, truth.bone_lengths, workers)
     try:
         draw.xor_counts(truth.poses[:2], truth.bone_lengths, None,
@@ -187,18 +204,19 @@ def measure(folder, width, frames, evaluations, workers, seed):
     stages["render worker process"] = worker / frames
     local = timer.inclusive.get("local optimisation (own work)", 0.0) / frames
     return {"width": width, "frames": frames, "evaluations": float(result.evaluations.mean()),
+            "layer_stride": getattr(config, "layer_stride", 1),
             "cpu_s_per_frame": (own + worker) / frames, "main_cpu_s_per_frame": own / frames,
             "wall_s_per_frame": wall / frames, "startup_cpu_s": start_cpu - started[0],
             "stages": stages, "local_opt_main_cpu_s_per_frame": local, "error_mm": error.tolist()}
 
 
-def run_in(tree, folder, width, frames, evaluations, workers, seed):
+def run_in(tree, folder, width, frames, evaluations, workers, seed, layer_stride=0):
     """:func:`measure` in a fresh process on the code of ``tree``."""
     code = ("import json, sys; sys.path.insert(0, sys.argv[1]); sys.path.insert(1, sys.argv[2]); "
             "from bench_speed import measure; "
             "print('RESULT', json.dumps(measure(__import__('pathlib').Path(sys.argv[3]), *map(int, sys.argv[4:]))))")
     out = subprocess.run([sys.executable, "-c", code, str(tree), str(Path(__file__).parent), str(folder), str(width),
-                          str(frames), str(evaluations), str(workers), str(seed)],
+                          str(frames), str(evaluations), str(workers), str(seed), str(layer_stride)],
                          check=False, capture_output=True, text=True, cwd=tree)
     lines = [line for line in out.stdout.splitlines() if line.startswith("RESULT ")]
     if out.returncode or not lines:
@@ -210,9 +228,10 @@ def describe(label, r):
     import numpy as np
 
     e = np.array(r["error_mm"])
-    print(f"{label:8s} {r['width']:4d}  CPU {r['cpu_s_per_frame']:5.2f} s/frame (main {r['main_cpu_s_per_frame']:5.2f}"
+    print(f"{label:10s} {r['width']:4d}  CPU {r['cpu_s_per_frame']:5.2f} s/frame (main {r['main_cpu_s_per_frame']:5.2f}"
           f" + worker {r['stages']['render worker process']:5.2f}), wall {r['wall_s_per_frame']:5.2f} s/frame, "
-          f"{r['evaluations']:.0f} evaluations, start-up {r['startup_cpu_s']:.1f} CPU-s; "
+          f"{r['evaluations']:.0f} evaluations, layer stride {r.get('layer_stride', 1)}, "
+          f"start-up {r['startup_cpu_s']:.1f} CPU-s; "
           f"MPJPE-12 {e.mean():5.1f} ± {e.std():5.1f} / {np.median(e):5.1f} mm (worst {e.max():.0f})", flush=True)
 
 
@@ -227,10 +246,13 @@ def main():
     parser.add_argument("--seeds", default="0")
     parser.add_argument("--before", help="a git revision to run the same protocol on, for the before/after table")
     parser.add_argument("--no-after", action="store_true", help="run only --before (the table keeps earlier runs)")
+    parser.add_argument("--layer-stride", type=int, default=0,
+                        help="the filter layers' pixel stride for the runs after (0: the code's default)")
     args = parser.parse_args()
     folder = (args.out / "take").resolve()
     make_take(folder, max(args.take_frames, args.frames))
-    trees = [] if args.no_after else [("after", ROOT)]
+    after = "after" if not args.layer_stride else f"after/{args.layer_stride}"  # stride runs kept apart
+    trees = [] if args.no_after else [(after, ROOT)]
     scratch = None
     if args.before:
         scratch = tempfile.TemporaryDirectory(prefix="articula-before-")
@@ -246,7 +268,8 @@ def main():
     for width in (int(w) for w in args.widths.split(",")):
         for seed in (int(s) for s in args.seeds.split(",")):
             for label, tree in trees:
-                r = run_in(tree, folder, width, args.frames, args.evaluations, args.workers, seed)
+                r = run_in(tree, folder, width, args.frames, args.evaluations, args.workers, seed,
+                           args.layer_stride if label == after else 0)
                 r.update(label=label, seed=seed)
                 results.append(r)
                 describe(f"{label} s{seed}", r)
@@ -257,11 +280,11 @@ def main():
     import numpy as np
 
     for width in sorted({r["width"] for r in results}):
-        for label in ("before", "after"):
+        for label in sorted({r["label"] for r in results}, key=lambda name: (name != "before", name)):
             runs = [r for r in results if r["width"] == width and r["label"] == label]
             if runs:
                 errors = np.concatenate([r["error_mm"] for r in runs])
-                print(f"{label:7s} {width:4d}  CPU {np.mean([r['cpu_s_per_frame'] for r in runs]):5.2f} s/frame, wall "
+                print(f"{label:9s} {width:4d}  CPU {np.mean([r['cpu_s_per_frame'] for r in runs]):5.2f} s/frame, wall "
                       f"{np.mean([r['wall_s_per_frame'] for r in runs]):5.2f} s/frame, MPJPE-12 {errors.mean():5.1f} ± "
                       f"{errors.std():5.1f} / {np.median(errors):5.1f} mm over seeds "
                       f"{', '.join(str(r['seed']) for r in runs)}")
