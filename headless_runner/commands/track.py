@@ -256,14 +256,16 @@ def _first_pose_from_keypoints(args, skeleton, rig, silhouettes, lengths, keypoi
     import json
 
     from addon.body.fileio import write_text_atomic
-    from addon.tracking.first_pose import keypoint_first_pose
+    from addon.tracking.first_pose import KEYPOINT_LENGTH_FRAMES, keypoint_first_pose
     from addon.tracking.presets import preset
     from addon.tracking.render import CapsuleRenderer
 
-    progress("no first pose given: fitting it to the triangulated keypoints of frame 0")
+    progress("no first pose given: fitting it to the triangulated keypoints of frame 0 (the body's size over the "
+             f"first {min(KEYPOINT_LENGTH_FRAMES, len(keypoints))} frames)")
     found = keypoint_first_pose(*keypoints[0], silhouettes[0], rig, skeleton, CapsuleRenderer(skeleton, rig),
                                 preset("HPF", skeleton, evaluations=2500), bone_lengths=lengths, seed=args.seed,
-                                weight=weight, floor=args.floor)
+                                weight=weight, floor=args.floor,
+                                length_frames=[keypoints[t] for t in range(min(KEYPOINT_LENGTH_FRAMES, len(keypoints)))])
     s = found.summary
     progress(f"first pose: {len(s['joints_triangulated'])} joints triangulated, at ({s['centre_m'][0]:.2f}, "
              f"{s['centre_m'][1]:.2f}) m, facing {s['heading_deg']:.0f}°, {s['keypoint_error_mm']:.0f} mm from the "
