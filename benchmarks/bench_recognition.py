@@ -213,7 +213,7 @@ MOCAP6 = Path(__file__).resolve().parents[2] / "shared" / "data" / "mocap6" / "m
 
 def mocap6_set():
     segments, labels, groups = mocap6_segments(MOCAP6)
-    return segments, labels, groups, load_mocap6(MOCAP6)["channels"]
+    return segments, labels, groups, load_mocap6(MOCAP6)["channels"], None
 
 
 def synthetic_set(subjects=5):
@@ -222,7 +222,7 @@ def synthetic_set(subjects=5):
     features = [pose_features(p, skeleton, FeatureSpec(), bl) for p, bl in zip(poses, lengths)]
     values = [f.values for f in features]
     keep = informative_channels(values, features[0].names)
-    return [v[:, keep] for v in values], labels, groups, [n for n, k in zip(features[0].names, keep) if k]
+    return [v[:, keep] for v in values], labels, groups, [n for n, k in zip(features[0].names, keep) if k], None
 
 
 CACHE = Path(__file__).resolve().parents[1] / "bench_out" / "cache"
@@ -232,7 +232,7 @@ def rendered_silhouettes(seed, feature_set=None):
     """:func:`addon.recognition.silhouette_set.silhouette_action_set` (9 subjects × 12 classes × 2
     takes), rendered once per seed (masks cached in ``bench_out/cache``) and reduced to the named
     silhouette features (:data:`~addon.recognition.features.SILHOUETTE_FEATURE_SETS`):
-    ``(sequences, labels, subjects, channel names)``."""
+    ``(sequences, labels, subjects, channel names, point widths)``."""
     from addon.recognition.features import silhouette_features
     from addon.recognition.silhouette_set import silhouette_action_set
 
@@ -247,7 +247,7 @@ def rendered_silhouettes(seed, feature_set=None):
         takes = np.split(masks, np.cumsum(data["lengths"])[:-1])
         labels, groups = data["labels"], data["groups"]
     features = [silhouette_features(take, feature_set) for take in takes]
-    return [f.values for f in features], labels, groups, features[0].names
+    return [f.values for f in features], labels, groups, features[0].names, features[0].groups
 
 
 def silhouettes_set(feature_set=None):
@@ -275,19 +275,26 @@ ABLATION = {  # each row one change from the thesis' settings, from the row befo
     "A on the extremity features (A+X)": {**_A, "features": "extremities"},
     "A+X with L = 15": {**_A, "features": "extremities", "patch_length": 15},
     "A+X without area tests": {**_A, "features": "extremities", "modes": MODES},
-}  # "features": the silhouette feature set of a row (default: the thesis' 11 measures)
+    "A on the reach points (A+R)": {**_A, "features": "reach"},
+    "A+R, reach points as scalars only": {**_A, "features": "reach", "point_groups": False},
+    "A+R without area tests": {**_A, "features": "reach", "modes": MODES},
+}  # "features": the silhouette feature set of a row (default: the thesis' 11 measures); "point_groups": False
+#    gives the reach points' channels to the forest as scalars (no point tests, no paired area tests)
 # Forest settings per set (the module docstring says how each was chosen).
 FOREST = {"mocap6": {"patch_length": 9, "max_delay": 2}, "synthetic": {"patch_length": 15, "m": 3, "n_tests": 500},
           "silhouettes": SILHOUETTE_FOREST}
 
 
-def methods(set_name):
+def methods(set_name, point_groups=None):
     """Per-set settings: mocap6 at 10 fps has segments of 17 frames, hence L = 9, τ ≤ 2 and δ = 5;
-    the silhouettes take the thesis' δ = 5 (§4.6.2).
+    the silhouettes take the thesis' δ = 5 (§4.6.2).  ``point_groups``: the features' input point
+    widths, given to the forests where a point is wider than one channel (the reach points).
 
     The m = 1 variant of the forest is the same forest with the input space only.
     """
     forest = FOREST[set_name]
+    if point_groups is not None and any(w > 1 for w in point_groups):
+        forest = {**forest, "groups": tuple(point_groups)}
     delta = 10 if set_name == "synthetic" else 5
     chosen = {
         "forest": PhaseSpaceForest(random_state=0, **forest),
@@ -331,9 +338,12 @@ def ablation(out, seeds=1, rows=None):
             continue
         settings = dict(settings)
         feature_set = settings.pop("features", "thesis")
+        paired = settings.pop("point_groups", True)
         if feature_set not in cached:
             cached[feature_set] = rendered_silhouettes(1, feature_set)
-        sequences, labels, groups, _ = cached[feature_set]
+        sequences, labels, groups, _, widths = cached[feature_set]
+        if paired and any(w > 1 for w in widths):
+            settings["groups"] = tuple(widths)
         folds = groups % 3
         runs = [evaluate(PhaseSpaceForest(random_state=seed, **settings), sequences, labels,
                          leave_one_group_out(folds)) for seed in range(seeds)]
@@ -349,12 +359,12 @@ def ablation(out, seeds=1, rows=None):
 
 
 def run(set_name, chosen, out, curves, seeds=1, seeded=None, exact=False, silhouette_features=None):
-    sequences, labels, groups, names = SETS[set_name](silhouette_features) if set_name == "silhouettes" \
+    sequences, labels, groups, names, widths = SETS[set_name](silhouette_features) if set_name == "silhouettes" \
         else SETS[set_name]()
     print(f"== {set_name}: {len(sequences)} sequences, {len(set(labels))} classes, {len(names)} channels, "
           f"{sum(map(len, sequences))} frames", flush=True)
     results = {}
-    for name, model in methods(set_name).items():
+    for name, model in methods(set_name, widths).items():
         if chosen and name not in chosen and (exact or name.split()[0] not in chosen):
             continue
         r = evaluate(model, sequences, labels, leave_one_group_out(groups))
@@ -379,7 +389,7 @@ def run(set_name, chosen, out, curves, seeds=1, seeded=None, exact=False, silhou
                       f"{np.std(values, ddof=1):.3f}  {[round(a, 3) for a in values]}", flush=True)
             if set_name == "silhouettes":
                 results[name]["reversed_per_seed"] = [reversed_pair_accuracy(run_) for run_ in runs]
-    forest = methods(set_name)["forest"].fit(sequences, labels)
+    forest = methods(set_name, widths)["forest"].fit(sequences, labels)
     cao = Embedder(max_delay=forest.max_delay, max_dim=forest.max_dim).fit(sequences)  # E1 also where m is fixed
     e1 = cao.e1_
     plot_curve(out / f"{set_name}_e1.png", np.arange(1, len(e1) + 1), e1, f"{set_name}: mean E1 (Cao)", "m", "E1")
@@ -392,7 +402,7 @@ def run(set_name, chosen, out, curves, seeds=1, seeded=None, exact=False, silhou
                "delays": forest.embedder_.delays_.tolist(),
                "e1": np.asarray(e1).tolist(), "forest_selection": counts}
     if curves:
-        params = methods(set_name)["forest"].get_params()
+        params = methods(set_name, widths)["forest"].get_params()
         curve = accuracy_vs_dimension(lambda m: PhaseSpaceForest(**{**params, "m": m}), sequences, labels,
                                       lambda: leave_one_group_out(groups), range(1, 6))
         plot_curve(out / f"{set_name}_forest_accuracy_vs_m.png", list(curve), list(curve.values()),

@@ -2,7 +2,7 @@
 
 A feature matrix is T×Ξ, one univariate series z^ξ per column (eq. 4.1–4.2), with ``names``
 and ``groups``: the width of each input-space point, in column order (1 for an angle or a
-scalar, 3 for a joint position) — the forest's relational tests compare whole points (§4.5).
+scalar, 2 for an image point (x, y), 3 for a joint position) — the forest's relational tests compare whole points (§4.5).
 """
 
 from dataclasses import dataclass
@@ -190,15 +190,60 @@ def extremity_measures(masks, cy, cx):
     return np.column_stack(columns).astype(float), names
 
 
+REACH_QUADRANTS = (("top_left", 1, -1), ("top_right", 1, 1))  # (name, up, right): the upper quadrants
+
+
+def reach_points(masks, cy, cx):
+    """Where each upper quadrant reaches farthest sideways (an extension beyond §4.6.2): the image point
+    ``<quadrant>_reach_x``, ``<quadrant>_reach_y`` of the foreground pixel farthest left (top left) or
+    right (top right) of the centroid, the highest of those, as offsets right of and above the centroid
+    in units of the sequence's median silhouette height ((0, 0) where the quadrant is empty).
+
+    A raised hand is the farthest point of its side, so the pair follows the hand's loop, and the
+    signed area it sweeps (:func:`~addon.recognition.forest.swept_areas`) is the loop's orientation
+    as the camera sees it.  The pixel counts of §4.6.2 and the band measures of
+    :func:`extremity_measures` split the loop into pieces that no channel pair draws whole.
+    Returns the T×4 values, their names and the input-space point widths ``[2, 2]``.
+    """
+    T, H, W = masks.shape
+    top_row, bottom_row = _first_last(masks.any(2), 0)
+    scale = max(float(np.median(bottom_row - top_row + 1)), 1.0)
+    up = cy[:, None] - np.arange(H)[None, :]  # T×H, pixels
+    right = np.arange(W)[None, :] - cx[:, None]  # T×W
+    frames = np.arange(T)
+    columns, names = [], []
+    for quadrant, vertical, sideways in REACH_QUADRANTS:
+        inside = masks & (vertical * up > 0)[:, :, None] & (sideways * right >= 0)[:, None, :]
+        # farthest sideways first, then highest: a score whose largest value is that pixel
+        score = np.where(inside, (sideways * right)[:, None, :] * (H + 1) + (vertical * up)[:, :, None], -1)
+        row, column = np.unravel_index(score.reshape(T, -1).argmax(1), (H, W))
+        has = inside.any((1, 2))
+        columns += [np.where(has, right[frames, column] / scale, 0.0), np.where(has, up[frames, row] / scale, 0.0)]
+        names += [f"{quadrant}_reach_x", f"{quadrant}_reach_y"]
+    return np.column_stack(columns), names, [2] * len(REACH_QUADRANTS)
+
+
+def _thesis(masks, cy, cx):
+    values, names = thesis_silhouette_measures(masks, cy, cx)
+    return values, names, [1] * len(names)
+
+
 def _thesis_and_extremities(masks, cy, cx):
     values, names = thesis_silhouette_measures(masks, cy, cx)
     more, more_names = extremity_measures(masks, cy, cx)
-    return np.column_stack([values, more]), names + more_names
+    return np.column_stack([values, more]), names + more_names, [1] * (len(names) + len(more_names))
 
 
-# Named silhouette feature sets: §4.6.2's 11 measures, and those with the extremities (a superset, so a
-# model trained on the thesis' set selects its channels by name from either).
-SILHOUETTE_FEATURE_SETS = {"thesis": thesis_silhouette_measures, "extremities": _thesis_and_extremities}
+def _thesis_extremities_and_reach(masks, cy, cx):
+    values, names, groups = _thesis_and_extremities(masks, cy, cx)
+    more, more_names, more_groups = reach_points(masks, cy, cx)
+    return np.column_stack([values, more]), names + more_names, groups + more_groups
+
+
+# Named silhouette feature sets, each a superset of the one before by name (so a model trained on a smaller
+# set selects its channels from a larger one): §4.6.2's 11 measures, with the extremities, with the reach points.
+SILHOUETTE_FEATURE_SETS = {"thesis": _thesis, "extremities": _thesis_and_extremities,
+                           "reach": _thesis_extremities_and_reach}
 DEFAULT_SILHOUETTE_FEATURES = "extremities"  # it won on the development and the benchmark set (docs/recognition.md)
 
 
@@ -206,7 +251,8 @@ def silhouette_features(masks, feature_set=None):
     """Shape features of T×H×W foreground masks as :class:`Features`, on masks aligned on their
     centroid: ``feature_set`` names one of :data:`SILHOUETTE_FEATURE_SETS` (default
     :data:`DEFAULT_SILHOUETTE_FEATURES`) — ``"thesis"``, the 11 measures of §4.6.2 (pixels), or
-    ``"extremities"``, those and :func:`extremity_measures`."""
+    ``"extremities"``, those and :func:`extremity_measures`, or ``"reach"``, those and :func:`reach_points`
+    (whose (x, y) pairs are 2-wide groups: the forest's area tests read them as one point's loop)."""
     feature_set = DEFAULT_SILHOUETTE_FEATURES if feature_set is None else feature_set
     if feature_set not in SILHOUETTE_FEATURE_SETS:
         raise InputError(f"unknown silhouette features {feature_set!r}; known: {', '.join(SILHOUETTE_FEATURE_SETS)}",
@@ -219,8 +265,8 @@ def silhouette_features(masks, feature_set=None):
         raise InputError(f"empty masks at frames {np.flatnonzero(counts == 0)[:5].tolist()}",
                          source="silhouette features")
     cy, cx = _centroids(masks)
-    values, names = SILHOUETTE_FEATURE_SETS[feature_set](masks, cy, cx)
-    return Features(values, names, [1] * len(names))
+    values, names, groups = SILHOUETTE_FEATURE_SETS[feature_set](masks, cy, cx)
+    return Features(values.astype(float), names, groups)
 
 
 def validate_sequences(sequences, source="sequences"):

@@ -5,13 +5,16 @@ node draws random relational tests (eq. 4.15) f = ‖X̂(t2, ξ2, χ) − X̂(t1
 inside the patch, in one of three modes ν picked uniformly among those the data has:
 
 * ``scalar``   — χ = 1 on scalar input variables (joint angles, silhouette measures);
-* ``point``    — χ = 1 on 3-D input points (joint positions: three channels at once);
+* ``point``    — χ = 1 on input points: 3-D joint positions, or 2-D image points (x, y) such as
+  a silhouette's reach points (``groups`` of width 3 or 2: their channels at once);
 * ``embedded`` — χ = 1 : m, whole delay vectors of any variable (needs m > 1);
 * ``area`` — an extension beyond the thesis, off by default (``modes=ORIENTED`` turns it on):
   the signed area swept by the point (z^ξ1, z^ξ2) of two scalar variables from t1 to t2 in the
   patch, closed by the chord back to t1 (the shoelace formula).  Eq. 4.15's distances are the
   same for a loop and its reverse (a reflection keeps every distance), so only the order of t1
-  and t2 can tell them apart; the area's sign is the loop's orientation itself.
+  and t2 can tell them apart; the area's sign is the loop's orientation itself.  Where the data
+  has 2-D points, half the area tests take one point's own (x, y) — the loop that point draws —
+  and the rest any two scalar variables (an image point's coordinates count as scalars too).
 
 Thresholds are drawn between the test's extremes at the node and the (test, threshold) of
 largest information gain (eq. 4.14) splits it, down to depth D.  Leaves hold class
@@ -60,7 +63,8 @@ def swept_areas(x, y, t1, t2):
 
 
 class PhaseSpaceForest(SequenceClassifier):
-    """Random forest on phase-space patches (§4.5); ``groups``: input point widths (1 or 3) per channel group.
+    """Random forest on phase-space patches (§4.5); ``groups``: input point widths per channel group
+    (1 a scalar, 2 an image point (x, y), 3 a 3-D point).
 
     ``patches_per_class`` training patches per class are drawn from its sequences (in
     proportion to their length), so classes weigh the same whatever their total duration.
@@ -101,8 +105,8 @@ class PhaseSpaceForest(SequenceClassifier):
         """Index arrays (into a frame's Ξ·m features, then the origin) of the candidate points of each mode."""
         m, Xi = self.embedder_.m_, self.n_features_in_
         groups = [1] * Xi if self.groups is None else list(self.groups)
-        if sum(groups) != Xi or any(g not in (1, 3) for g in groups):
-            raise InputError(f"groups must be widths 1 or 3 summing to the {Xi} channels (got {groups})",
+        if sum(groups) != Xi or any(g not in (1, 2, 3) for g in groups):
+            raise InputError(f"groups must be widths 1, 2 or 3 summing to the {Xi} channels (got {groups})",
                              source="PhaseSpaceForest")
         unknown = set(self.modes) - set(ALL_MODES)
         if unknown or self.vote not in ("majority", "mean"):
@@ -111,8 +115,13 @@ class PhaseSpaceForest(SequenceClassifier):
         first = np.concatenate([[0], np.cumsum(groups)[:-1]])
         width = max(3, m)
         layout = {}
-        scalars = [[c * m] for c, g in zip(first, groups) if g == 1]
-        points = [[(c + k) * m for k in range(3)] for c, g in zip(first, groups) if g == 3]
+        # an image point's coordinates are scalars too; a 3-D point's are not (eq. 4.15 on whole points)
+        scalars = [[(c + k) * m] for c, g in zip(first, groups) if g < 3 for k in range(g)]
+        points = [[(c + k) * m for k in range(g)] for c, g in zip(first, groups) if g > 1]
+        # area tests on one image point's own (x, y): indices into ``scalars``
+        position = {c: i for i, (c,) in enumerate(scalars)}
+        self._point_pairs = np.array([[position[c * m], position[(c + 1) * m]] for c, g in zip(first, groups)
+                                      if g == 2], dtype=int).reshape(-1, 2)
         embedded = [[xi * m + k for k in range(m)] for xi in range(Xi)] if m > 1 else []
         origin = [[Xi * m]] if self.origin else []  # the zero column appended by _frames
         areas = scalars if len(scalars) > 1 else []
@@ -218,8 +227,13 @@ class PhaseSpaceForest(SequenceClassifier):
             sel = np.flatnonzero(modes == mi)
             idx, msk = layout[mode]
             a = rng.integers(len(idx), size=len(sel))
-            if mode == "area":  # two different channels, t1 < t2
+            if mode == "area":  # two different channels (half the time one image point's x and y), t1 < t2
                 b = (a + 1 + rng.integers(len(idx) - 1, size=len(sel))) % len(idx)
+                pairs = self._point_pairs
+                if len(pairs):
+                    own = np.flatnonzero(rng.random(len(sel)) < 0.5)
+                    chosen = pairs[rng.integers(len(pairs), size=len(own))]
+                    a[own], b[own] = chosen[:, 0], chosen[:, 1]
                 t1[sel] = rng.integers(L - 1, size=len(sel))
                 t2[sel] = t1[sel] + 1 + (rng.random(len(sel)) * (L - 1 - t1[sel])).astype(int)
             else:

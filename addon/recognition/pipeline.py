@@ -188,7 +188,7 @@ def train(segments, labels, names, groups, method="forest", spec=None, fps=30.0,
         else:
             keep[column:column + width] = False
         column += width
-    classifier = make_classifier(method, groups=tuple(kept_groups) if 3 in kept_groups else None, **options)
+    classifier = make_classifier(method, groups=tuple(kept_groups) if any(w > 1 for w in kept_groups) else None, **options)
     named = {"sources": sources} if "sources" in inspect.signature(classifier.fit).parameters else {}
     classifier.fit([s[:, keep] for s in segments], labels, **named)  # a registered fit(X, y) may not name them
     settings = {"spec": None if spec is None else spec.to_dict(), "names": [n for n, k in zip(names, keep) if k],
