@@ -234,3 +234,60 @@ def test_default_silhouette_features_and_forest_fit_ten_frame_takes(tmp_path):
         forest.fit(takes[:8], np.array(y[:8]))
         assert forest.min_length <= 10
         assert np.mean(forest.predict(takes[8:]) == np.array(y[8:])) >= 0.75
+
+
+def _circle_masks(clockwise, rng, frames=48, radius=10):
+    """A blocky figure 60 pixels tall whose right hand (a 5×5 block) draws one circle of ``radius``
+    pixels above and right of the centroid, clockwise or counter-clockwise as the image shows it,
+    from any start on the circle."""
+    masks = np.zeros((frames, 90, 90), bool)
+    masks[:, 15:75, 40:50] = True  # head, trunk and legs
+    start = rng.uniform(0, 2 * np.pi)
+    theta = start + (-1 if clockwise else 1) * 2 * np.pi * np.arange(frames) / (frames - 1)
+    for t, angle in enumerate(theta):
+        x, y = round(68 + radius * np.cos(angle)), round(30 - radius * np.sin(angle))  # image rows grow down
+        masks[t, y - 2:y + 3, x - 2:x + 3] = True
+        masks[t, y:y + 2, 50:x] = True  # the arm from the shoulder
+    return masks
+
+
+def test_reach_points_follow_the_hand_and_their_area_is_the_loop_orientation():
+    from addon.recognition.features import silhouette_features
+
+    rng = np.random.default_rng(5)
+    for clockwise in (True, False):
+        for _ in range(3):
+            features = silhouette_features(_circle_masks(clockwise, rng), "reach")
+            assert features.groups[-2:] == [2, 2] and sum(features.groups) == features.values.shape[1]
+            f = dict(zip(features.names, features.values.T))
+            x, y = f["top_right_reach_x"], f["top_right_reach_y"]
+            # the hand's rightmost column 70 + 10·cos, the centroid near column 47, the figure 60 pixels tall
+            assert 0.15 < x.min() < 0.3 < 0.5 < x.max() < 0.65 and np.ptp(x) == pytest.approx(20 / 60, abs=0.05)
+            assert np.ptp(y) == pytest.approx(20 / 60, abs=0.06)
+            area = swept_areas(x[None, :, None], y[None, :, None], np.array([0]), np.array([len(x) - 1]))[0, 0]
+            assert (area < 0) == clockwise  # x right, y up: counter-clockwise is positive
+            assert abs(area) == pytest.approx(np.pi * (10 / 60) ** 2, rel=0.25)  # π r², in silhouette heights²
+
+
+def test_area_tests_read_an_image_points_own_loop_among_distractors():
+    rng = np.random.default_rng(6)
+
+    def takes(n, clockwise):
+        out = []
+        for _ in range(n):
+            T = int(rng.integers(40, 60))
+            phase = 2 * np.pi * 0.05 * rng.uniform(0.8, 1.2) * np.arange(T) + rng.uniform(0, 2 * np.pi)
+            point = np.column_stack([np.cos(phase), (-1 if clockwise else 1) * np.sin(phase)])
+            out.append(np.column_stack([rng.standard_normal((T, 16)), point + 0.1 * rng.standard_normal((T, 2))]))
+        return out
+
+    X, y = takes(10, False) + takes(10, True), np.array(["ccw"] * 10 + ["cw"] * 10)
+    tests, truth = takes(10, False) + takes(10, True), np.array(["ccw"] * 10 + ["cw"] * 10)
+    forest = PhaseSpaceForest(n_trees=10, patch_length=9, m=1, modes=ORIENTED, groups=(1,) * 16 + (2,),
+                              random_state=0).fit(X, y)
+    assert np.mean(forest.predict(tests) == truth) >= 0.9
+    area = forest.mode_ == forest.modes_.index("area")
+    own = area & (forest.idx1_[:, 0] >= 16) & (forest.idx2_[:, 0] >= 16)  # the point's x against its y
+    assert own.sum() > 0.5 * area.sum() > 0  # the loop's own pair wins where an area test splits
+    with pytest.raises(InputError, match="groups must be widths 1, 2 or 3"):
+        PhaseSpaceForest(groups=(1,) * 14 + (4,)).fit(X, y)

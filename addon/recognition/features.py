@@ -244,7 +244,7 @@ def _thesis_extremities_and_reach(masks, cy, cx):
 # set selects its channels from a larger one): §4.6.2's 11 measures, with the extremities, with the reach points.
 SILHOUETTE_FEATURE_SETS = {"thesis": _thesis, "extremities": _thesis_and_extremities,
                            "reach": _thesis_extremities_and_reach}
-DEFAULT_SILHOUETTE_FEATURES = "extremities"  # it won on the development and the benchmark set (docs/recognition.md)
+DEFAULT_SILHOUETTE_FEATURES = "reach"  # chosen on the development subjects (docs/recognition.md)
 
 
 def silhouette_features(masks, feature_set=None):
