@@ -5,8 +5,9 @@ Sets:
   10 fps), leave-one-sequence-out;
 * ``silhouettes`` — :func:`addon.recognition.silhouette_set.silhouette_action_set` (seed 0, cached
   in bench_out/cache): 12 Weizmann-like classes × 9 subjects × 2 takes of 35–75 frames at 25 fps,
-  one camera, the silhouette features (default: the 11 of §4.6.2 and the extremity measures
-  beyond them; ``--silhouette-features thesis`` for the 11 alone), leave-one-subject-out,
+  one camera, the silhouette features (default: the 11 of §4.6.2, the extremity measures and the
+  reach points beyond them; ``--silhouette-features thesis`` for the 11 alone, ``extremities``
+  without the reach points), leave-one-subject-out,
   class-average accuracy; ``--ablation`` scores the forest's settings on the development set (seed 1, nine
   other subjects, three folds of three);
 * ``synthetic`` — :func:`addon.recognition.datasets.procedural_action_set` (seed 0): 20 actions
@@ -110,8 +111,19 @@ mean vote (``SILHOUETTE_FOREST``), 0.817 ± 0.028 against 0.716 ± 0.023 with th
 settings.
 
 Benchmark set (seed 0), leave-one-subject-out, class-average accuracy, reversed pairs (arm
-circles, circle cw/ccw; chance 0.5), test CPU ms per input frame.  With the extremity features
-(the default since session 8; development set: A 0.817 ± 0.028 → 0.861 ± 0.019):
+circles, circle cw/ccw; chance 0.5), test CPU ms per input frame.  With the reach points (the
+default since session 9: the extremities and each upper quadrant's farthest sideways point as a
+2-D point, whose own (x, y) half the area tests take; development set: A+X 0.861 ± 0.019 → A+R
+0.899 ± 0.010, circles 0.56 → 0.83):
+
+@@BENCHDOC@@
+
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_recognition.py --sets silhouettes \
+        --methods forest "bodv k-means" "bodv ward" dtw-1nn "trajectory svm" "trajectory weighted" \
+        --exact --seeds 5 --seeded forest
+
+With the extremity features (``--silhouette-features extremities``, the default in session 8;
+development set: A 0.817 ± 0.028 → 0.861 ± 0.019):
 
     forest A (L = 25, m = 4, area tests, mean vote)  0.912 0.917 0.935 0.954 0.921 = 0.928 ± 0.017
       (seeds 0–4)                                   reversed 0.92–1.00 / 0.72–0.78   0.017–0.024 ms
@@ -277,7 +289,6 @@ ABLATION = {  # each row one change from the thesis' settings, from the row befo
     "A+X without area tests": {**_A, "features": "extremities", "modes": MODES},
     "A on the reach points (A+R)": {**_A, "features": "reach"},
     "A+R, reach points as scalars only": {**_A, "features": "reach", "point_groups": False},
-    "A+R without area tests": {**_A, "features": "reach", "modes": MODES},
 }  # "features": the silhouette feature set of a row (default: the thesis' 11 measures); "point_groups": False
 #    gives the reach points' channels to the forest as scalars (no point tests, no paired area tests)
 # Forest settings per set (the module docstring says how each was chosen).

@@ -262,7 +262,7 @@ def test_reach_points_follow_the_hand_and_their_area_is_the_loop_orientation():
             f = dict(zip(features.names, features.values.T))
             x, y = f["top_right_reach_x"], f["top_right_reach_y"]
             # the hand's rightmost column 70 + 10·cos, the centroid near column 47, the figure 60 pixels tall
-            assert 0.15 < x.min() < 0.3 < 0.5 < x.max() < 0.65 and np.ptp(x) == pytest.approx(20 / 60, abs=0.05)
+            assert 0.15 < x.min() < 0.3 and 0.5 < x.max() < 0.65 and np.ptp(x) == pytest.approx(20 / 60, abs=0.05)
             assert np.ptp(y) == pytest.approx(20 / 60, abs=0.06)
             area = swept_areas(x[None, :, None], y[None, :, None], np.array([0]), np.array([len(x) - 1]))[0, 0]
             assert (area < 0) == clockwise  # x right, y up: counter-clockwise is positive

@@ -3,7 +3,7 @@
 Inputs are motions — ``.bvh``/``.amc`` (retargeted onto the body model), ``.npz`` with ``poses``
 (``import-motion --poses``) or with a generic ``features`` T×Ξ array (any time series; optional
 ``names`` (Ξ,) and ``fps``) — or single-view silhouettes: a folder of mask images or a mask video
-(foreground > 127), reduced to shape features (:func:`silhouette_features`: §4.6.2's 11 and the extremities) —
+(foreground > 127), reduced to shape features (:func:`silhouette_features`: §4.6.2's 11, the extremities and the reach points) —
 and per-frame labels (a JSON interval list or a text file with one
 label per frame).  Channels constant over the training data are dropped (their MI is
 undefined) and the kept names stored in the model, with the feature settings and the frame

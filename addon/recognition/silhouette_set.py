@@ -2,7 +2,7 @@
 
 Twelve classes seen by one fixed camera, each sequence reduced to silhouette features
 (:func:`~addon.recognition.features.silhouette_features`: the 11 of §4.6.2 and, by default, the
-extremity measures beyond them):
+extremity measures and the reach points beyond them):
 
 * the Weizmann near pairs — ``wave1`` / ``wave2`` (one hand, both hands), ``jump`` (forwards
   on two legs, leaning and tucking) / ``pjump`` (in place), ``skip`` (a step-hop gait) / ``run``

@@ -23,7 +23,8 @@ INPUTS = """inputs:
   or a mask video           mask video (.mp4/.avi/.mov/.mkv/.webm): the 11 shape features of thesis
                             §4.6.2 (quadrant widths and heights around the centroid, width, height,
                             medial height) and where the silhouette reaches (extremities, per height
-                            and sideways band); --fps gives their frame rate (default 25)
+                            and sideways band; each upper quadrant's farthest sideways point);
+                            --fps gives their frame rate (default 25)
 """
 TRAIN_HELP = INPUTS + """
 label files (--labels, one per input, frames counted from 0 at the input's own rate):
