@@ -116,7 +116,17 @@ default since session 9: the extremities and each upper quadrant's farthest side
 2-D point, whose own (x, y) half the area tests take; development set: A+X 0.861 ± 0.019 → A+R
 0.899 ± 0.010, circles 0.56 → 0.83):
 
-@@BENCHDOC@@
+    forest A+R (L = 25, m = 4, area tests, mean vote) 0.963 0.977 0.972 0.954 0.972 = 0.968 ± 0.009
+      (seeds 0–4)                                   reversed 1.00 / 0.97–1.00        0.018 ms
+    bodv ward                                       0.852            0.64 0.56   0.17 ms
+    dtw-1nn                                         0.843            0.97 0.33   0.12 ms
+    bodv k-means                                    0.829            0.61 0.44   0.17 ms
+    trajectory svm (δ = 5)                          0.829            0.56 0.64   7.0 ms
+    trajectory weighted (δ = 5)                     0.773            0.83 0.94   6.4 ms
+
+The forest is above every other method in every seed; the 0.97 target is missed by the mean
+(0.968; three seeds reach it).  At seed 0 its 8 errors are mostly the gaits (walk ↔ skip,
+skip → jump, run → walk), one circle and one wave2 (docs/recognition.md).
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_recognition.py --sets silhouettes \
         --methods forest "bodv k-means" "bodv ward" dtw-1nn "trajectory svm" "trajectory weighted" \

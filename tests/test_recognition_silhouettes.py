@@ -124,7 +124,7 @@ def test_runner_trains_and_recognises_silhouette_folders(tmp_path, capsys):
     assert main(["train-actions", *inputs, "--labels", *labels, "--trees", "5", "--patch", "9",
                  "--out", str(model)]) == 0
     trained = re.search(r"6 labelled segments of 2 actions, (\d+) channels at 25 fps", capsys.readouterr().out)
-    assert trained and 11 < int(trained.group(1)) <= 33  # the thesis' 11 and the extremities that vary here
+    assert trained and 11 < int(trained.group(1)) <= 37  # the thesis' 11, the extremities and reach points that vary
     for kind in ("raise", "squat"):
         _mask_folder(tmp_path / f"test_{kind}", kind, 50, rng)
         result = tmp_path / f"{kind}.json"
