@@ -269,7 +269,7 @@ def test_reach_points_follow_the_hand_and_their_area_is_the_loop_orientation():
             assert abs(area) == pytest.approx(np.pi * (10 / 60) ** 2, rel=0.25)  # π r², in silhouette heights²
 
 
-def test_area_tests_read_an_image_points_own_loop_among_distractors():
+def test_area_tests_read_an_image_points_own_loop_among_distractors(tmp_path):
     rng = np.random.default_rng(6)
 
     def takes(n, clockwise):
@@ -289,5 +289,7 @@ def test_area_tests_read_an_image_points_own_loop_among_distractors():
     area = forest.mode_ == forest.modes_.index("area")
     own = area & (forest.idx1_[:, 0] >= 16) & (forest.idx2_[:, 0] >= 16)  # the point's x against its y
     assert own.sum() > 0.5 * area.sum() > 0  # the loop's own pair wins where an area test splits
+    loaded, _ = load_recogniser(save_recogniser(tmp_path / "points.npz", forest))
+    np.testing.assert_allclose(loaded.frame_proba(tests[0]), forest.frame_proba(tests[0]))
     with pytest.raises(InputError, match="groups must be widths 1, 2 or 3"):
         PhaseSpaceForest(groups=(1,) * 14 + (4,)).fit(X, y)
