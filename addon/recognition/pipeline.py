@@ -3,7 +3,7 @@
 Inputs are motions — ``.bvh``/``.amc`` (retargeted onto the body model), ``.npz`` with ``poses``
 (``import-motion --poses``) or with a generic ``features`` T×Ξ array (any time series; optional
 ``names`` (Ξ,) and ``fps``) — or single-view silhouettes: a folder of mask images or a mask video
-(foreground > 127), reduced to shape features (:func:`silhouette_features`: §4.6.2's 11 and the extremities) —
+(foreground > 127), reduced to shape features (:func:`silhouette_features`: §4.6.2's 11, the extremities and the reach points) —
 and per-frame labels (a JSON interval list or a text file with one
 label per frame).  Channels constant over the training data are dropped (their MI is
 undefined) and the kept names stored in the model, with the feature settings and the frame
@@ -188,7 +188,7 @@ def train(segments, labels, names, groups, method="forest", spec=None, fps=30.0,
         else:
             keep[column:column + width] = False
         column += width
-    classifier = make_classifier(method, groups=tuple(kept_groups) if 3 in kept_groups else None, **options)
+    classifier = make_classifier(method, groups=tuple(kept_groups) if any(w > 1 for w in kept_groups) else None, **options)
     named = {"sources": sources} if "sources" in inspect.signature(classifier.fit).parameters else {}
     classifier.fit([s[:, keep] for s in segments], labels, **named)  # a registered fit(X, y) may not name them
     settings = {"spec": None if spec is None else spec.to_dict(), "names": [n for n, k in zip(names, keep) if k],
