@@ -161,7 +161,7 @@ def test_rendered_silhouette_set_has_its_classes_and_subjects():
         features, labels, groups = silhouette_action_set(subjects=2, takes=1, classes=("wave1", "circle_cw"))
     except InputError as error:  # no headless OpenGL here
         pytest.skip(str(error))
-    assert [f.shape[1] for f in features] == [33] * 4 and min(len(f) for f in features) >= 28  # the default features
+    assert [f.shape[1] for f in features] == [37] * 4 and min(len(f) for f in features) >= 28  # 11 + 22 + 2 × 2 channels
     assert labels.tolist() == ["wave1", "circle_cw"] * 2 and groups.tolist() == [0, 0, 1, 1]
     assert not np.allclose(features[0][:28], features[2][:28])  # two subjects, two manners
 
