@@ -175,3 +175,21 @@ def test_wrong_unit_is_reported(tmp_path):
     assert retarget(read_bvh(path), SKELETON).skeleton is not None
     with pytest.raises(InputError, match=r"metres\.bvh, units: .*0\.00 m tall.*unit"):
         retarget(read_bvh(path, units="mm"), SKELETON)
+
+
+def test_a_rig_with_its_lumbar_joint_behind_the_hip_centre_keeps_an_upright_pelvis(tmp_path):
+    """A character rig (MakeHuman's) puts its lumbar joint behind and above the hip centre: aligned to
+    that joint, the pelvis leaned 29° and the spine bent back beyond its limit to compensate."""
+    offsets = np.array([s.offset for s in SKELETON.specs], dtype=float)
+    spine = SKELETON.joint_index["spine"]
+    length = np.linalg.norm(offsets[spine])
+    offsets[spine] = length * np.array([0.0, -np.sin(np.radians(35)), np.cos(np.radians(35))])  # 35° back
+    rig = SKELETON.with_offsets(offsets)
+    poses = walk(rig, frames=4, fps=30)
+    path = tmp_path / "character.bvh"
+    write_bvh(path, rig, poses)
+    motion = retarget(read_bvh(path), SKELETON)
+    assert motion.fit_error.max() < 1e-3  # the character's joints, exactly
+    tilt = np.degrees(np.abs(motion.poses[:, 3:6] - poses[:, 3:6]).max())
+    assert tilt < 1.0  # the pelvis turns as the character's does, not 35° leaned
+    assert np.all((motion.poses >= motion.skeleton.lower - 1e-9) & (motion.poses <= motion.skeleton.upper + 1e-9))

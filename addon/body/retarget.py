@@ -7,7 +7,9 @@ recognised.  Joint centres are those of the standard benchmarks: the neck is the
 (CMU's ``lowerneck``, a BVH's ``Neck``), not its top — matched at its top, the spine leaned to reach
 it and carried the shoulders 26–49 mm off (docs/retargeting.md).  Bone lengths are the source's
 rest distances between matched joints; rest
-directions stay the body model's (its T-pose), so pose vectors mean the same across subjects.
+directions stay the body model's (its T-pose), so pose vectors mean the same across subjects —
+except where the lumbar joint sits on the pelvis, which is the source's (a character's lumbar
+joint behind its hip centre), the pelvis aligned to its hip line and the vertical.
 The rest-pose difference is absorbed per segment by the minimal rotation C_j taking the
 model's rest direction to the source's; the segment's world rotation is then Q_s · C_j, with
 Q_s the source joint's rotation from its rest, and pose vectors follow from
@@ -22,6 +24,7 @@ import numpy as np
 from .errors import InputError, quote
 from .skeleton import AXES, rotation_vector_to_matrix
 
+UPRIGHT_DEG = 30.0  # a rest pose whose trunk leans less than this is standing (its pelvis aligned to the vertical)
 # body-model joint -> (candidates for the joint's position, candidates for the segment's rotation);
 # names are normalised (lower case, letters and digits only); left side only, right is derived.
 _ALIASES = {
@@ -151,29 +154,41 @@ def subject_skeleton(skeleton, rest_mapped):
     Primary children (the segment a joint's DOFs point) keep the model's T-pose direction
     with the source's length; other children (hips on the pelvis, shoulders on the spine)
     take the source's offset, brought into the model's frame by the parent's rest alignment.
-    Returns the skeleton and the per-bone rest alignment rotations C (J×3×3).
+    The pelvis is aligned by its hip line and the trunk's axis (:func:`_trunk_up`), and its spine
+    child takes the source's offset too: a rig whose lumbar joint lies behind the hip centre
+    (MakeHuman's, 35° off the vertical) keeps an upright pelvis instead of one tilted to point at
+    that joint. Returns the skeleton and the per-bone rest alignment rotations C (J×3×3).
     """
     model_rest = skeleton.rest_positions()
     index = skeleton.joint_index
     align = np.broadcast_to(np.eye(3), (skeleton.n_joints, 3, 3)).copy()
+    trunk = index.get("neck", skeleton.children[0][0] if skeleton.children[0] else 0)
     for j in skeleton.bone_joints:
         child = skeleton.children[j][0]
         if j == 0 and {"lhip", "rhip"} <= set(index):
             l, r = index["lhip"], index["rhip"]
-            align[j] = _frame_rotation(model_rest[l] - model_rest[r], model_rest[child] - model_rest[j],
-                                       rest_mapped[l] - rest_mapped[r], rest_mapped[child] - rest_mapped[j]) \
-                if np.linalg.norm(rest_mapped[child] - rest_mapped[j]) > 1e-6 else np.eye(3)
+            align[j] = _frame_rotation(model_rest[l] - model_rest[r], _trunk_up(model_rest[trunk] - model_rest[j]),
+                                       rest_mapped[l] - rest_mapped[r], _trunk_up(rest_mapped[trunk] - rest_mapped[j])) \
+                if np.linalg.norm(rest_mapped[trunk] - rest_mapped[j]) > 1e-6 else np.eye(3)
         elif np.linalg.norm(rest_mapped[child] - rest_mapped[j]) > 1e-6:
             align[j] = _minimal_rotation(model_rest[child] - model_rest[j], rest_mapped[child] - rest_mapped[j])
     offsets = np.zeros((skeleton.n_joints, 3))
     for j in range(1, skeleton.n_joints):
         p = skeleton.parents[j]
         source_offset = rest_mapped[j] - rest_mapped[p]
-        if skeleton.children[p][0] == j:
+        if skeleton.children[p][0] == j and p != 0:
             offsets[j] = skeleton.rest_directions[j] * np.linalg.norm(source_offset)
         else:
             offsets[j] = align[p].T @ source_offset
     return skeleton.with_offsets(offsets), align
+
+
+def _trunk_up(pelvis_to_neck):
+    """The trunk's axis in a rest pose: the vertical when the pelvis → neck direction is within
+    :data:`UPRIGHT_DEG` of it (a standing rest pose, whatever the rig's lumbar and neck joints
+    lean), else that direction (a rest pose lying down)."""
+    axis = pelvis_to_neck / np.linalg.norm(pelvis_to_neck)
+    return np.array([0.0, 0.0, 1.0]) if axis[2] >= np.cos(np.radians(UPRIGHT_DEG)) else axis
 
 
 def _signed_angle(v, reference, axis):
