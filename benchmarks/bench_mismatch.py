@@ -240,7 +240,8 @@ def run_case(folder, kind, truth, init, preset_name, width, evaluations, rendere
         flagged[frames] = True
     bad, good = error > BAD_MM, error < GOOD_MM
     ratio = fit_ratio(result.fit, result.observed)
-    return {"take": kind, "preset": preset_name, "error_mm": error.round(1).tolist(),
+    given = 1000 * np.linalg.norm(skeleton.joint_positions(pose[None], lengths)[0, joints] - truth[0, joints], axis=-1)
+    return {"take": kind, "preset": preset_name, "error_mm": error.round(1).tolist(), "given": float(given.mean()),
             "spread_mm": spread.round(1).tolist(), "mean": float(error.mean()), "std": float(error.std()),
             "median": float(np.median(error)), "worst": float(error.max()), "worst_frame": int(error.argmax()),
             "first": float(error[0]), "swap_rate": float(swapped_frames(skeleton, result.joint_positions, truth).mean()),
@@ -344,8 +345,8 @@ def main():
             error = np.concatenate([r["error_mm"] for r in noisy])
             bad = sum(r["bad_frames"] for r in noisy)
             print(f"{name} over every noisy take: {error.mean():.1f} ± {error.std():.1f} / {np.median(error):.1f} mm, "
-                  f"worst {error.max():.0f}, swaps {100 * np.mean([r['swap_rate'] for r in noisy]):.1f} %, first "
-                  f"{np.mean([r['first'] for r in noisy]):.1f}, r(spread) {np.mean([r['correlation'] for r in noisy]):.2f}, "
+                  f"worst {error.max():.0f}, swaps {100 * np.mean([r['swap_rate'] for r in noisy]):.1f} %, given first "
+                  f"pose {np.mean([r['given'] for r in noisy]):.1f}, first {np.mean([r['first'] for r in noisy]):.1f}, r(spread) {np.mean([r['correlation'] for r in noisy]):.2f}, "
                   f"r(fit) {np.mean([r['fit_correlation'] for r in noisy]):.2f}, "
                   f"r(posterior) {np.mean([r['posterior_correlation'] for r in noisy]):.2f}, "
                   f">100 mm flagged {sum(r['bad_flagged'] for r in noisy)}/{bad}, <50 mm flagged "

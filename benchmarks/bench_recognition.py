@@ -299,6 +299,11 @@ ABLATION = {  # each row one change from the thesis' settings, from the row befo
     "A+X without area tests": {**_A, "features": "extremities", "modes": MODES},
     "A on the reach points (A+R)": {**_A, "features": "reach"},
     "A+R, reach points as scalars only": {**_A, "features": "reach", "point_groups": False},
+    "A+R with the ground measures (A+R+G)": {**_A, "features": "ground"},
+    "A+R+G with 20 trees": {**_A, "features": "ground", "n_trees": 20},
+    "A+R+G with 1000 patches per class": {**_A, "features": "ground", "patches_per_class": 1000},
+    "A+R+G with depth 12": {**_A, "features": "ground", "max_depth": 12},
+    "A+R+G with 500 tests per node": {**_A, "features": "ground", "n_tests": 500},
 }  # "features": the silhouette feature set of a row (default: the thesis' 11 measures); "point_groups": False
 #    gives the reach points' channels to the forest as scalars (no point tests, no paired area tests)
 # Forest settings per set (the module docstring says how each was chosen).

@@ -269,6 +269,36 @@ def test_reach_points_follow_the_hand_and_their_area_is_the_loop_orientation():
             assert abs(area) == pytest.approx(np.pi * (10 / 60) ** 2, rel=0.25)  # π r², in silhouette heights²
 
 
+def _hopping_figure(scale, hops):
+    """A blocky figure 40·scale pixels tall over 20 frames, its legs scissoring (one foot always down),
+    lifted whole by ``hops[t]``·scale pixels in frame t."""
+    s = scale
+    masks = np.zeros((20, 70 * s, 60 * s), bool)
+    for t in range(20):
+        lift = hops.get(t, 0) * s
+        top = 20 * s - lift
+        masks[t, top:top + 25 * s, 27 * s:33 * s] = True  # head and trunk
+        stride = (t % 4) * s  # the legs apart by 0–3 pixels, a foot on the ground throughout
+        masks[t, top + 25 * s:top + 40 * s, 27 * s - stride:29 * s - stride] = True
+        masks[t, top + 25 * s:top + 40 * s, 31 * s + stride:33 * s + stride] = True
+    return masks
+
+
+def test_ground_measures_see_a_hop_that_the_centroid_aligned_measures_miss():
+    from addon.recognition.features import THESIS_SILHOUETTE_NAMES, silhouette_features
+
+    hops = {5: 4, 6: 8, 7: 4, 15: 6}
+    for scale in (1, 3):
+        features = silhouette_features(_hopping_figure(scale, hops), "ground")
+        assert features.names[-2:] == ["clearance", "rise"] and sum(features.groups) == features.values.shape[1]
+        f = dict(zip(features.names, features.values.T))
+        for t in range(20):  # in figure heights: 8 pixels of a 40-pixel figure are 0.2
+            assert f["clearance"][t] == pytest.approx(hops.get(t, 0) / 40, abs=0.01 / scale + 1e-9)
+            assert f["rise"][t] == pytest.approx(hops.get(t, 0) / 40, abs=0.03)
+        thesis = features.values[:, [features.names.index(n) for n in THESIS_SILHOUETTE_NAMES]]
+        assert np.allclose(thesis[6], thesis[2])  # same stride, 8 pixels up: the §4.6.2 measures are blind to it
+
+
 def test_area_tests_read_an_image_points_own_loop_among_distractors(tmp_path):
     rng = np.random.default_rng(6)
 

@@ -223,6 +223,30 @@ def reach_points(masks, cy, cx):
     return np.column_stack(columns), names, [2] * len(REACH_QUADRANTS)
 
 
+GROUND_PERCENTILE = 90  # the ground line: this percentile of the lowest foreground rows over the sequence
+
+
+def ground_measures(masks, cy, cx):
+    """How far the body is off the ground (an extension beyond §4.6.2, whose measures are all taken about
+    the centroid and so cannot see a hop: the whole silhouette moves up together).  In units of the
+    sequence's median silhouette height, for a camera that stays still in height:
+
+    * ``clearance`` — the lowest foreground pixel's height above the sequence's ground line, the
+      :data:`GROUND_PERCENTILE` percentile of the lowest rows (the frames with a foot down): zero in
+      a walk, a flight phase in a run, a step-hop in a skip, the whole jump in a jump;
+    * ``rise`` — the centroid's height above its median over the sequence: the pelvis' bounce.
+
+    A subject walking towards or away from the camera drifts both (the ground line moves in the image);
+    Weizmann's subjects cross the view sideways, the rendered set's stay in place.
+    """
+    top_row, bottom_row = _first_last(masks.any(2), 0)
+    scale = max(float(np.median(bottom_row - top_row + 1)), 1.0)
+    ground = np.percentile(bottom_row, GROUND_PERCENTILE)
+    clearance = np.maximum(ground - bottom_row, 0.0) / scale
+    rise = (np.median(cy) - cy) / scale
+    return np.column_stack([clearance, rise]).astype(float), ["clearance", "rise"]
+
+
 def _thesis(masks, cy, cx):
     values, names = thesis_silhouette_measures(masks, cy, cx)
     return values, names, [1] * len(names)
@@ -240,10 +264,16 @@ def _thesis_extremities_and_reach(masks, cy, cx):
     return np.column_stack([values, more]), names + more_names, groups + more_groups
 
 
+def _thesis_extremities_reach_and_ground(masks, cy, cx):
+    values, names, groups = _thesis_extremities_and_reach(masks, cy, cx)
+    more, more_names = ground_measures(masks, cy, cx)
+    return np.column_stack([values, more]), names + more_names, groups + [1] * len(more_names)
+
+
 # Named silhouette feature sets, each a superset of the one before by name (so a model trained on a smaller
 # set selects its channels from a larger one): §4.6.2's 11 measures, with the extremities, with the reach points.
 SILHOUETTE_FEATURE_SETS = {"thesis": _thesis, "extremities": _thesis_and_extremities,
-                           "reach": _thesis_extremities_and_reach}
+                           "reach": _thesis_extremities_and_reach, "ground": _thesis_extremities_reach_and_ground}
 DEFAULT_SILHOUETTE_FEATURES = "reach"  # chosen on the development subjects (docs/recognition.md)
 
 
