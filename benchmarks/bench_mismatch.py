@@ -52,7 +52,7 @@ from addon.body.pose_files import motion_body  # noqa: E402
 from addon.body.retarget import retarget  # noqa: E402
 from addon.body.skeleton import default_skeleton  # noqa: E402
 from addon.body.skinning import BodyMesh  # noqa: E402
-from addon.body.tracker_body import decimate  # noqa: E402
+from addon.body.tracker_body import decimate, tracker_body  # noqa: E402
 from addon.tracking.observations import load_views  # noqa: E402
 from addon.tracking.presets import preset, with_motion  # noqa: E402
 from addon.tracking.run import open_renderer  # noqa: E402
@@ -117,6 +117,15 @@ class RiggedSubject:
         v, f, groups = mesh_fit.read_obj(MAKEHUMAN)
         fit = mesh_fit.rig_mesh_data(v, f, face_groups=groups, source=str(MAKEHUMAN))
         mesh = decimate(fit.body_mesh, 12000)
+        return SubjectBody(fit.skeleton, fit.bone_lengths * self.size,
+                           replace(mesh, rest_vertices=mesh.rest_vertices * self.size))
+
+    def tracker_body(self):
+        """The same character as a user hands it to the tracker (``rig --body``, ``track --body``):
+        :func:`addon.body.tracker_body.tracker_body`'s decimated mesh with part labels, at ``size``."""
+        v, f, groups = mesh_fit.read_obj(MAKEHUMAN)
+        fit = mesh_fit.rig_mesh_data(v, f, face_groups=groups, source=str(MAKEHUMAN))
+        mesh = tracker_body(fit)
         return SubjectBody(fit.skeleton, fit.bone_lengths * self.size,
                            replace(mesh, rest_vertices=mesh.rest_vertices * self.size))
 
@@ -212,8 +221,10 @@ def cpu_seconds():
     return time.process_time() + times.children_user + times.children_system
 
 
-def run_case(folder, kind, truth, init, preset_name, width, evaluations, renderer, seed, options, shape_frames=0):
-    """Track one take from its frame-0 pose; the figures of one row."""
+def run_case(folder, kind, truth, init, preset_name, width, evaluations, renderer, seed, options, shape_frames=0,
+             body_mesh=None):
+    """Track one take from its frame-0 pose; the figures of one row.  ``body_mesh``: the tracker's mesh
+    (default: its own body's at the first pose's lengths)."""
     pose, skeleton, lengths = init
     rig = default_ring(4, radius=3.5, height=1.4, target=(0, 0, 0.9), width=640, height_px=480)
     rig = CameraRig([c.scaled(width, width * 3 // 4) for c in rig])
@@ -221,7 +232,7 @@ def run_case(folder, kind, truth, init, preset_name, width, evaluations, rendere
     config = with_motion(preset(preset_name, skeleton, evaluations, options["mirror_share"]),
                          options["velocity_share"], options["widen_ratio"], options["turn_share"],
                          options["velocity_damping"])
-    draw, _, release = open_renderer(renderer, skeleton, rig, lengths)
+    draw, _, release = open_renderer(renderer, skeleton, rig, lengths, body_mesh=body_mesh)
     cpu = cpu_seconds()
     try:
         result = track(silhouettes, skeleton, rig, draw, pose, config, bone_lengths=lengths, seed=seed,
@@ -296,11 +307,17 @@ def main():
                         help="estimate the widths over the first frames (track --estimate-shape); prints them "
                              "against the subject's")
     parser.add_argument("--shape-frames", type=int, default=SHAPE_FRAMES, help="frames the shape is fitted over")
+    parser.add_argument("--own-body", action="store_true",
+                        help="track with the subject's own rigged character (track --body: its skeleton, lengths, "
+                             "decimated mesh; the rigged subjects only, the fast renderer) from its own frame 0")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     if not (CAPTURE.exists() and ASF.exists() and MAKEHUMAN.exists()):
         print(f"skipped: the CMU capture {CAPTURE}, its skeleton {ASF} or the mesh {MAKEHUMAN} is absent")
         return 0
+    if args.own_body and (args.renderer != "fast" or not all(
+            isinstance(SUBJECTS[name.strip()], RiggedSubject) for name in args.subjects.split(","))):
+        parser.error("--own-body needs --renderer fast and rigged subjects (" + ", ".join(RIGGED) + ")")
     if args.quick:
         args.frames, args.width, args.clips, args.takes = 10, 320, "jumping jacks", "noisy"
         args.subjects = RIGGED[0]
@@ -309,9 +326,11 @@ def main():
     options = {k: getattr(args, k) for k in ("mirror_share", "velocity_share", "velocity_damping", "widen_ratio",
                                              "turn_share")}
     results, start = [], time.perf_counter()
+    own_note = ", tracked with the subject's own body" if args.own_body else ""
     print(f"{args.frames} frames at 30 fps, 4 cameras rendered at 640×480, tracked at {args.width}×"
           f"{args.width * 3 // 4}, {args.renderer} model, seed {args.seed}, {options}"
-          f"{', shape estimated' if args.estimate_shape else ''}; MPJPE-12 in mm")
+          f"{', shape estimated' if args.estimate_shape else ''}{own_note}; "
+          "MPJPE-12 in mm")
     print(f"{'clip':14s} {'subject':15s} {'take':6s} {'preset':13s} {'mean ± std / median':>22s}  {'worst@frame':>10s} "
           f"{'swaps':>7s} {'first':>6s} {'r(pst)':>6s} {'r(spr)':>6s} {'r(fit)':>6s} {'>100 fl':>7s} {'<50 fl':>7s} "
           f"{'fl':>3s} {'wid':>3s} "
@@ -320,11 +339,14 @@ def main():
         for subject in [s.strip() for s in args.subjects.split(",")]:
             folder = args.out / f"{clip}-{subject}-{args.frames}".replace(" ", "_").replace(",", "")
             truth, body, poses = make_take(folder, clip, subject, args.frames, args.seed)
-            init = first_frame_motion(folder, body, poses[0])
+            init, body_mesh = first_frame_motion(folder, body, poses[0]), None
+            if args.own_body:
+                own = SUBJECTS[subject].tracker_body()
+                init, body_mesh = (poses[0], own.skeleton, own.bone_lengths), own.mesh
             for kind in [k.strip() for k in args.takes.split(",")]:
                 for name in presets:
                     r = run_case(folder, kind, truth, init, name, args.width, args.evaluations, args.renderer,
-                                 args.seed, options, args.shape_frames if args.estimate_shape else 0)
+                                 args.seed, options, args.shape_frames if args.estimate_shape else 0, body_mesh)
                     r |= {"clip": clip, "subject": subject}
                     results.append(r)
                     print(row(clip, subject, r), flush=True)
@@ -354,7 +376,8 @@ def main():
                   f"{np.mean([r['cpu_s_per_frame'] for r in noisy]):.2f} CPU s/frame")
     args.out.mkdir(parents=True, exist_ok=True)
     name = "results-" + "-".join(f"{v:g}" for v in options.values()) + f"-{args.takes}-{args.clips}-{args.subjects}" + (
-        f"-shape{args.shape_frames}" if args.estimate_shape else "") + f"-{args.renderer}-{args.width}-{args.frames}"
+        f"-shape{args.shape_frames}" if args.estimate_shape else "") + ("-own" if args.own_body else "") + (
+        f"-{args.renderer}-{args.width}-{args.frames}")
     path = args.out / (name.replace(" ", "_").replace(",", "_") + ".json")  # one file per set of runs
     path.write_text(json.dumps(results, indent=1))
     print(f"wrote {path} in {time.perf_counter() - start:.0f} s")
