@@ -63,6 +63,28 @@ def test_a_first_pose_beyond_the_joint_limits_is_refitted_within_them(tmp_path):
     assert error_mm(start) < 0.5 * clamped  # the refit within the limits lets the root lean instead
 
 
+def test_a_locked_joint_stays_locked_when_the_first_pose_is_refitted():
+    import copy
+
+    from addon.body.pose_files import pose_within_limits
+
+    skeleton = copy.copy(default_skeleton())
+    skeleton.lower, skeleton.upper = skeleton.lower.copy(), skeleton.upper.copy()
+    locked = skeleton.dof_names.index("lknee_rx")
+    skeleton.lower[locked] = skeleton.upper[locked] = 0.2  # a skeleton file may lock a DOF (lower = upper)
+    pose = walk(skeleton, frames=1, fps=30)[0]
+    spine = skeleton.dof_names.index("spine_rx")
+    pose[spine] = skeleton.lower[spine] - 0.3
+    targets = skeleton.joint_positions(pose, skeleton.default_lengths)[0]
+    refitted = pose_within_limits(skeleton, pose, skeleton.default_lengths, targets)
+    assert refitted[locked] == 0.2 and np.all(refitted >= skeleton.lower) and np.all(refitted <= skeleton.upper)
+    error_mm = 1000 * np.linalg.norm(skeleton.joint_positions(refitted, skeleton.default_lengths)[0] - targets,
+                                     axis=-1).mean()
+    clamped_mm = 1000 * np.linalg.norm(skeleton.joint_positions(skeleton.clip_to_limits(pose), skeleton.default_lengths)[0]
+                                       - targets, axis=-1).mean()
+    assert error_mm < 0.5 * clamped_mm
+
+
 @pytest.mark.slow
 def test_track_with_init_motion_keeps_the_motions_lengths(tmp_path, runner):
     skeleton = default_skeleton()

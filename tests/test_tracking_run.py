@@ -89,6 +89,35 @@ def test_the_runner_and_the_operator_give_the_same_track(tmp_path):
             np.testing.assert_array_equal(cli[name], operator[name], err_msg=name)
 
 
+def test_a_rig_of_several_sizes_is_scaled_until_no_camera_is_over_the_pixel_count():
+    cameras = list(default_ring(2, width=640, height_px=480))
+    rig = CameraRig([cameras[0], cameras[1].scaled(1280, 720)])
+    scaled = scaled_rig(rig, default_tracking_width(rig))
+    assert [(c.width, c.height) for c in scaled] == [(640, 480), (640, 360)]  # the 640×480 view is not shrunk
+    assert max(c.width * c.height for c in scaled) <= TRACKING_PIXELS
+
+
+@pytest.mark.bpy
+@pytest.mark.slow
+def test_the_runner_scales_a_scenes_rgb_footage_with_its_cameras(tmp_path):
+    """Footage attached to a .blend's cameras is background-subtracted at the calibrated size, then
+    resized to the tracking width like the cameras (it was compared unscaled: 'scaled alike')."""
+    import shutil
+
+    pytest.importorskip("bpy")
+    from headless_runner.cli import main
+
+    take, blend = tmp_path / "take", tmp_path / "take.blend"
+    assert main(["synth", "--out", str(take), "--actions", "walk:2", "--cameras", "2", "--width", "120",
+                 "--height", "90", "--blend", str(blend)]) == 0
+    for folder in take.glob("*/silhouette"):
+        shutil.rmtree(folder)  # the cameras keep their RGB footage and plates only
+    assert main(["track", "--blend", str(blend), "--armature", "Articula Body", "--out", str(tmp_path / "out"),
+                 "--width", "60", "--preset", "HPF", "--evaluations", "30", "--no-blend"]) == 0
+    with np.load(tmp_path / "out" / "track.npz") as track:
+        assert int(track["frames"]) == 2
+
+
 def test_large_images_are_tracked_at_640_by_480s_pixel_count_by_default():
     portrait = CameraRig(list(default_ring(2, width=1088, height_px=1920)))
     scaled = scaled_rig(portrait, default_tracking_width(portrait))

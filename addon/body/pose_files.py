@@ -62,24 +62,36 @@ def motion_body(path, skeleton, frame=0, skeleton_path=None):
 
 def pose_within_limits(skeleton, pose, bone_lengths, targets, step=1e-4):
     """``pose`` (D,) when it lies within ``skeleton``'s joint limits; else the pose within them whose
-    joints best match ``targets`` (J×3, metres): bounded least squares from the clamped pose, the
-    Jacobian by finite differences of one batch of poses."""
+    joints best match ``targets`` (J×3, metres): bounded least squares from the clamped pose over the
+    DOFs free to move (a locked DOF, lower = upper, stays at its value), the Jacobian by finite
+    differences of one batch of poses."""
     from scipy.optimize import least_squares
 
     lower, upper = skeleton.lower, skeleton.upper
     if np.all((pose >= lower) & (pose <= upper)):
         return pose
+    free = upper > lower
+    base = skeleton.clip_to_limits(pose[None])[0]
+    if not free.any():
+        return base
 
-    def joints(poses):
-        return skeleton.joint_positions(poses, bone_lengths)
+    def full(x):
+        out = np.broadcast_to(base, (len(x), len(base))).copy()
+        out[:, free] = x
+        return out
+
+    def joints(x):
+        return skeleton.joint_positions(full(x), bone_lengths)
 
     def residuals(x):
         return (joints(x[None])[0] - targets).ravel()
 
+    low, high = lower[free], upper[free]
+
     def jacobian(x):
-        offsets = np.where(x + step <= upper, step, -step)
+        offsets = np.where(x + step <= high, step, -step)
         return ((joints(x + np.diag(offsets)) - joints(x[None])).reshape(len(x), -1) / offsets[:, None]).T
 
-    start = np.clip(pose, lower + 1e-9, upper - 1e-9)
-    fit = least_squares(residuals, start, jac=jacobian, bounds=(lower, upper), max_nfev=200)
-    return skeleton.clip_to_limits(fit.x[None])[0]
+    start = np.clip(base[free], low + 1e-9, high - 1e-9)
+    fit = least_squares(residuals, start, jac=jacobian, bounds=(low, high), max_nfev=200)
+    return skeleton.clip_to_limits(full(fit.x[None]))[0]

@@ -126,11 +126,12 @@ def default_tracking_width(rig, pixels=TRACKING_PIXELS):
     """The width to track ``rig``'s images at when the user gives none: their own while no camera has
     more than ``pixels`` (640×480's count: the thesis' resolution, where the benchmarks track best —
     below 320×240 tracking degrades), else scaled down to that count, aspect kept (1088×1920 portrait
-    video → 417×736). None: no scaling."""
-    largest = max(camera.width * camera.height for camera in rig)
-    if largest <= pixels:
+    video → 417×736). Every camera is scaled to the one width (:func:`scaled_rig`), so in a rig of
+    several sizes it is the largest width at which no camera has more than ``pixels``. None: no scaling."""
+    width = int(min(np.sqrt(pixels * camera.width / camera.height) for camera in rig))
+    if width >= max(camera.width for camera in rig):
         return None
-    return max(16, int(rig[0].width * np.sqrt(pixels / largest)))
+    return max(16, width)
 
 
 def scaled_rig(rig, width=None):
