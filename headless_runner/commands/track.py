@@ -261,8 +261,9 @@ def _first_pose_from_keypoints(args, skeleton, rig, silhouettes, lengths, keypoi
     from addon.tracking.presets import preset
     from addon.tracking.render import CapsuleRenderer
 
-    progress("no first pose given: fitting it to the triangulated keypoints of frame 0 (the body's size over the "
-             f"first {min(KEYPOINT_LENGTH_FRAMES, len(keypoints))} frames)")
+    sizing = "the given bone lengths" if lengths is not None else \
+        f"the body's size over the first {min(KEYPOINT_LENGTH_FRAMES, len(keypoints))} frames"
+    progress(f"no first pose given: fitting it to the triangulated keypoints of frame 0 ({sizing})")
     found = keypoint_first_pose(*keypoints[0], silhouettes[0], rig, skeleton, CapsuleRenderer(skeleton, rig),
                                 preset("HPF", skeleton, evaluations=2500), bone_lengths=lengths, seed=args.seed,
                                 weight=weight, floor=args.floor,
