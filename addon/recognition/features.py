@@ -214,9 +214,12 @@ def reach_points(masks, cy, cx):
     columns, names = [], []
     for quadrant, vertical, sideways in REACH_QUADRANTS:
         inside = masks & (vertical * up > 0)[:, :, None] & (sideways * right >= 0)[:, None, :]
-        # farthest sideways first, then highest: a score whose largest value is that pixel
-        score = np.where(inside, (sideways * right)[:, None, :] * (H + 1) + (vertical * up)[:, :, None], -1)
-        row, column = np.unravel_index(score.reshape(T, -1).argmax(1), (H, W))
+        # farthest sideways first (the first or last column holding foreground), then the highest or
+        # lowest row of that column: boolean reductions only, no T×H×W array of scores
+        first_column, last_column = _first_last(inside.any(1), 0)
+        column = last_column if sideways > 0 else first_column
+        first_row, last_row = _first_last(inside[frames, :, column], 0)
+        row = first_row if vertical > 0 else last_row
         has = inside.any((1, 2))
         columns += [np.where(has, right[frames, column] / scale, 0.0), np.where(has, up[frames, row] / scale, 0.0)]
         names += [f"{quadrant}_reach_x", f"{quadrant}_reach_y"]
