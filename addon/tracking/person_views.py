@@ -379,7 +379,7 @@ class TargetPerson:
                 band = body_band(k[0], k[1], points, camera)
                 fresh[c] = k[2] if band is None else np.where(band, k[2], 0.0)
         hull = target_hull(fresh, self.rig, points)
-        for c, mask in enumerate(consistent_masks(fresh, self.rig, points, hull=hull)):
+        for c, mask in enumerate(fresh if hull is None else consistent_masks(fresh, self.rig, points, hull=hull)):
             if mask is not None:
                 self.masks[c] = mask
         filled = np.zeros(len(self.rig), bool)
