@@ -448,10 +448,10 @@ def silhouette_agreement(silhouettes, points, rig, radius=AGREEMENT_RADIUS, scal
         if seen.sum() < min_points or not mask.any():
             continue
         distance = distance_transform_edt(~mask)
-        u = np.floor(pixels[seen]).astype(int)
+        u = np.clip(np.rint(pixels[seen]), 0, [camera.width - 1, camera.height - 1]).astype(int)  # centres at integers
         inside[v] = float(np.mean(distance[u[:, 1], u[:, 0]] <= scale * np.hypot(camera.width, camera.height)))
         ends = segments[np.all(depth[segments] > 0, axis=1)]  # never empty: the seen points are in front
-        foreground = np.argwhere(mask)[:, ::-1] + 0.5  # pixel centres (x, y)
+        foreground = np.argwhere(mask)[:, ::-1].astype(float)  # pixel centres (x, y), at integers as the cameras'
         foreground = foreground[::-(-len(foreground) // AGREEMENT_SAMPLES)]  # every n-th: at most the samples
         a, b = pixels[ends[:, 0]], pixels[ends[:, 1]]
         span = b - a
