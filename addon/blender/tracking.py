@@ -200,10 +200,15 @@ def attached_footage(scene, rig, needed_by="tracking", kind="footage"):
 
 def scene_views(scene, rig):
     """Silhouettes T×C×H×W of the footage attached to the scene's cameras
-    (:func:`addon.tracking.observations.attached_footage_views`)."""
-    from ..tracking.observations import attached_footage_views
+    (:func:`addon.tracking.observations.attached_footage_views`), read at the cameras' calibrated
+    size and resized to ``rig``'s (the same cameras, perhaps at a tracking width)."""
+    from ..tracking.observations import attached_footage_views, scaled_views
+    from .cameras import rig_from_blender
 
-    return attached_footage_views(attached_footage(scene, rig), rig)
+    scene_rig = rig_from_blender(scene)
+    in_scene = dict(zip(scene_rig.names, scene_rig))
+    calibrated = type(rig)([in_scene.get(camera.name, camera) for camera in rig])  # absent: named by attached_footage
+    return scaled_views(attached_footage_views(attached_footage(scene, calibrated), calibrated), calibrated, rig)
 
 
 def synthetic_take_of_cameras(scene):
@@ -230,11 +235,7 @@ def scene_run(scene, armature, out_dir, silhouettes_dir=None, renderer="capsule"
     skin colour model ``skin_model`` on the RGB footage ``rgb_dir``/<camera> or the cameras' own; with
     ``keypoints_file`` (a keypoint file, as ``track --keypoints``) the keypoint term at ``keypoint_weight``
     and recovery from the keypoints."""
-    from ..tracking.observations import (
-        attached_rgb_footage,
-        scaled_views,
-        silhouette_views,
-    )
+    from ..tracking.observations import attached_rgb_footage, silhouette_views
     from ..tracking.recovery import Recovery
     from ..tracking.run import (
         RunSettings,
@@ -251,8 +252,7 @@ def scene_run(scene, armature, out_dir, silhouettes_dir=None, renderer="capsule"
     skeleton, lengths = body_model_from_armature(armature)
     calibrated = rig_from_blender(scene)
     rig = scaled_rig(calibrated, default_tracking_width(calibrated))  # as the runner's track without --width
-    silhouettes = silhouette_views(silhouettes_dir, rig) if silhouettes_dir else \
-        scaled_views(scene_views(scene, calibrated), calibrated, rig)
+    silhouettes = silhouette_views(silhouettes_dir, rig) if silhouettes_dir else scene_views(scene, rig)
     config = filter_config(skeleton, preset_name, evaluations)
     detector = None
     if config.detector_driven:

@@ -194,18 +194,17 @@ def _detector(args, rig, config, frames, keypoints=None):
     raise InputError("the detector-driven presets need RGB footage: --rgb, --footage or --synth", source="track")
 
 
-def _views(args, parser, scene, calibrated, rig):
-    """Silhouettes T×C×H×W of the chosen inputs at ``rig``'s sizes (``calibrated`` at the tracking
-    width): a synth take, silhouette or footage folders, or the footage attached to the scene's
-    cameras (read at the calibrated size, then resized)."""
+def _views(args, parser, scene, rig):
+    """Silhouettes T×C×H×W of the chosen inputs at ``rig``'s sizes: a synth take, silhouette or
+    footage folders, or the footage attached to the scene's cameras."""
     from addon.blender.tracking import scene_views
-    from addon.tracking.observations import scaled_views, silhouette_views
+    from addon.tracking.observations import silhouette_views
 
     if args.synth or args.silhouettes:
         return silhouette_views(args.synth or args.silhouettes, rig)
     if scene is None:
         parser.error("give --synth, --silhouettes, --footage, or a .blend whose cameras carry footage")
-    return scaled_views(scene_views(scene, calibrated), calibrated, rig)
+    return scene_views(scene, rig)
 
 
 def _initial_pose(args, parser, skeleton, lengths, armature, truth):
@@ -358,7 +357,7 @@ def run(args, parser):
         calibrated = read_rig(args.calibration, args.synth, None, args.calibration_units) \
             if args.synth or args.calibration else rig_from_blender(scene)
         rig = scaled_rig(calibrated, _tracking_width(args, calibrated, progress))
-        silhouettes = _views(args, parser, scene, calibrated, rig)
+        silhouettes = _views(args, parser, scene, rig)
         if args.frames:
             silhouettes = silhouettes[:args.frames]
     progress(f"{len(silhouettes)} frames × {len(rig)} cameras ({rig[0].width}×{rig[0].height})")
