@@ -67,9 +67,9 @@ def pose_within_limits(skeleton, pose, bone_lengths, targets, step=1e-4):
     differences of one batch of poses."""
     from scipy.optimize import least_squares
 
-    lower, upper = skeleton.lower, skeleton.upper
-    if np.all((pose >= lower) & (pose <= upper)):
+    if skeleton.within_limits(pose, tol=0.0)[0]:
         return pose
+    lower, upper = skeleton.lower, skeleton.upper
     free = upper > lower
     base = skeleton.clip_to_limits(pose[None])[0]
     if not free.any():
