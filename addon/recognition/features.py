@@ -133,6 +133,13 @@ def _centroids(masks):
     return np.rint((masks.sum(2) @ rows) / counts).astype(int), np.rint((masks.sum(1) @ cols) / counts).astype(int)
 
 
+def _height_scale(masks):
+    """The rows of each frame's highest and lowest foreground (T each) and the sequence's median
+    silhouette height (pixels, at least 1): the unit of the measures beyond §4.6.2."""
+    top_row, bottom_row = _first_last(masks.any(2), 0)
+    return top_row, bottom_row, max(float(np.median(bottom_row - top_row + 1)), 1.0)
+
+
 def thesis_silhouette_measures(masks, cy, cx):
     """The 11 shape features of §4.6.2 (pixels): the width and height of the foreground in the four
     quadrants around the centroid, the silhouette's width and height, and the medial height (top to
@@ -163,9 +170,7 @@ def extremity_measures(masks, cy, cx):
     * ``above_shoulders`` — the share of the foreground above shoulder height (:data:`SHOULDER_HEIGHT`).
     """
     T, H, W = masks.shape
-    rows_any = masks.any(2)
-    top_row, bottom_row = _first_last(rows_any, 0)
-    scale = max(float(np.median(bottom_row - top_row + 1)), 1.0)
+    top_row, bottom_row, scale = _height_scale(masks)
     up = (cy[:, None] - np.arange(H)[None, :]) / scale  # T×H: each row's height above the centroid
     right = (np.arange(W)[None, :] - cx[:, None]) / scale  # T×W: each column's offset right of it
     top, bottom = (cy - top_row) / scale, (bottom_row - cy) / scale
@@ -206,8 +211,7 @@ def reach_points(masks, cy, cx):
     Returns the T×4 values, their names and the input-space point widths ``[2, 2]``.
     """
     T, H, W = masks.shape
-    top_row, bottom_row = _first_last(masks.any(2), 0)
-    scale = max(float(np.median(bottom_row - top_row + 1)), 1.0)
+    scale = _height_scale(masks)[2]
     up = cy[:, None] - np.arange(H)[None, :]  # T×H, pixels
     right = np.arange(W)[None, :] - cx[:, None]  # T×W
     frames = np.arange(T)
@@ -242,41 +246,20 @@ def ground_measures(masks, cy, cx):
     A subject walking towards or away from the camera drifts both (the ground line moves in the image);
     Weizmann's subjects cross the view sideways, the rendered set's stay in place.
     """
-    top_row, bottom_row = _first_last(masks.any(2), 0)
-    scale = max(float(np.median(bottom_row - top_row + 1)), 1.0)
+    _, bottom_row, scale = _height_scale(masks)
     ground = np.percentile(bottom_row, GROUND_PERCENTILE)
     clearance = np.maximum(ground - bottom_row, 0.0) / scale
     rise = (np.median(cy) - cy) / scale
     return np.column_stack([clearance, rise]).astype(float), ["clearance", "rise"]
 
 
-def _thesis(masks, cy, cx):
-    values, names = thesis_silhouette_measures(masks, cy, cx)
-    return values, names, [1] * len(names)
-
-
-def _thesis_and_extremities(masks, cy, cx):
-    values, names = thesis_silhouette_measures(masks, cy, cx)
-    more, more_names = extremity_measures(masks, cy, cx)
-    return np.column_stack([values, more]), names + more_names, [1] * (len(names) + len(more_names))
-
-
-def _thesis_extremities_and_reach(masks, cy, cx):
-    values, names, groups = _thesis_and_extremities(masks, cy, cx)
-    more, more_names, more_groups = reach_points(masks, cy, cx)
-    return np.column_stack([values, more]), names + more_names, groups + more_groups
-
-
-def _thesis_extremities_reach_and_ground(masks, cy, cx):
-    values, names, groups = _thesis_extremities_and_reach(masks, cy, cx)
-    more, more_names = ground_measures(masks, cy, cx)
-    return np.column_stack([values, more]), names + more_names, groups + [1] * len(more_names)
-
-
-# Named silhouette feature sets, each a superset of the one before by name (so a model trained on a smaller
-# set selects its channels from a larger one): §4.6.2's 11 measures, with the extremities, with the reach points.
-SILHOUETTE_FEATURE_SETS = {"thesis": _thesis, "extremities": _thesis_and_extremities,
-                           "reach": _thesis_extremities_and_reach, "ground": _thesis_extremities_reach_and_ground}
+# Named silhouette feature sets, the measures each joins in column order, each set a superset of the one
+# before by name (so a model trained on a smaller set selects its channels from a larger one): §4.6.2's
+# 11 measures, with the extremities, with the reach points, with the ground measures.
+_THESIS = (thesis_silhouette_measures,)
+SILHOUETTE_FEATURE_SETS = {"thesis": _THESIS, "extremities": (*_THESIS, extremity_measures),
+                           "reach": (*_THESIS, extremity_measures, reach_points),
+                           "ground": (*_THESIS, extremity_measures, reach_points, ground_measures)}
 DEFAULT_SILHOUETTE_FEATURES = "reach"  # chosen on the development subjects (docs/recognition.md)
 
 
@@ -285,7 +268,8 @@ def silhouette_features(masks, feature_set=None):
     centroid: ``feature_set`` names one of :data:`SILHOUETTE_FEATURE_SETS` (default
     :data:`DEFAULT_SILHOUETTE_FEATURES`) — ``"thesis"``, the 11 measures of §4.6.2 (pixels), or
     ``"extremities"``, those and :func:`extremity_measures`, or ``"reach"``, those and :func:`reach_points`
-    (whose (x, y) pairs are 2-wide groups: the forest's area tests read them as one point's loop)."""
+    (whose (x, y) pairs are 2-wide groups: the forest's area tests read them as one point's loop), or
+    ``"ground"``, those and :func:`ground_measures`."""
     feature_set = DEFAULT_SILHOUETTE_FEATURES if feature_set is None else feature_set
     if feature_set not in SILHOUETTE_FEATURE_SETS:
         raise InputError(f"unknown silhouette features {feature_set!r}; known: {', '.join(SILHOUETTE_FEATURE_SETS)}",
@@ -298,8 +282,13 @@ def silhouette_features(masks, feature_set=None):
         raise InputError(f"empty masks at frames {np.flatnonzero(counts == 0)[:5].tolist()}",
                          source="silhouette features")
     cy, cx = _centroids(masks)
-    values, names, groups = SILHOUETTE_FEATURE_SETS[feature_set](masks, cy, cx)
-    return Features(values.astype(float), names, groups)
+    values, names, groups = [], [], []
+    for measure in SILHOUETTE_FEATURE_SETS[feature_set]:
+        columns, more, *widths = measure(masks, cy, cx)  # measures of image points give their widths
+        values.append(columns)
+        names += more
+        groups += widths[0] if widths else [1] * len(more)
+    return Features(np.column_stack(values).astype(float), names, groups)
 
 
 def validate_sequences(sequences, source="sequences"):
