@@ -90,6 +90,7 @@ left and right labels exchanged, ``c_vg`` the confidence of g's keypoints and λ
   Without keypoints nothing is weighed.
 """
 
+import copy
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -185,6 +186,13 @@ class _BoxedLikelihood:
         return [v for v in self.views if boxes[v, 2] > boxes[v, 0] and boxes[v, 3] > boxes[v, 1]]
 
 
+def _checked_view_weights(view_weights, n_views):
+    view_weights = np.asarray(view_weights, dtype=float)
+    if view_weights.shape != (n_views,) or not np.all((view_weights >= 0) & (view_weights <= 1)):
+        raise InputError(f"expected {n_views} view weights in [0, 1], got {view_weights}", source="silhouette likelihood")
+    return view_weights
+
+
 class SilhouetteLikelihood(_BoxedLikelihood):
     """The cost of pose particles against one frame's silhouettes (eq. 3.27, 3.29, 3.33).
 
@@ -221,19 +229,14 @@ class SilhouetteLikelihood(_BoxedLikelihood):
         self.views = np.flatnonzero(self.foreground > 0)
         self.available = len(self.views) > 0
         self.full = Region(np.array([[0, 0, c.width, c.height] for c in rig]))
-        self.view_weights = None
-        if view_weights is not None:
-            view_weights = np.asarray(view_weights, dtype=float)
-            if view_weights.shape != (len(rig),) or not np.all((view_weights >= 0) & (view_weights <= 1)):
-                raise InputError(f"expected {len(rig)} view weights in [0, 1], got {view_weights}",
-                                 source="silhouette likelihood")
-            self.view_weights = view_weights
+        self.view_weights = None if view_weights is None else _checked_view_weights(view_weights, len(rig))
 
     def with_view_weights(self, view_weights):
-        """The same likelihood with each view's XOR term scaled by ``view_weights`` (C, in [0, 1])."""
-        return SilhouetteLikelihood(self.silhouettes, self.skeleton, self.bone_lengths, self.renderer, self.rig,
-                                    self.collision_weight, self.scale, self.region_margin, self.floor,
-                                    self.floor_weight, view_weights)
+        """The same likelihood with each view's XOR term scaled by ``view_weights`` (C, in [0, 1]),
+        sharing this one's silhouettes and their counts."""
+        weighted = copy.copy(self)
+        weighted.view_weights = _checked_view_weights(view_weights, len(self.rig))
+        return weighted
 
     def cost_at_lengths(self, poses, bone_lengths, region=None):
         """Cost (P,): normalised XOR inside the boxes (each view's scaled by its weight, when weighted)
