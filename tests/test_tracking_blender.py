@@ -75,6 +75,34 @@ def test_track_scene_onto_the_armature(tmp_path):
     assert frames[0]["spread_mm"]["lhand"] == pytest.approx(result.spread_mm[0, SKELETON.joint_index["lhand"]], abs=0.01)
 
 
+@pytest.mark.slow
+def test_track_job_fits_the_body_shape_and_writes_it(tmp_path):
+    pytest.importorskip("moderngl")
+    from addon.blender.tracking import TrackJob
+    from addon.body.tracker_body import load_tracker_body
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    rig = default_ring(3, width=160, height_px=120)
+    truth = walk(SKELETON, frames=2, fps=30)
+    masks = CapsuleRenderer(SKELETON, rig).with_widths(np.full(7, 1.2))(truth, SKELETON.default_lengths)
+    for c, name in enumerate(rig.names):
+        (tmp_path / "sil" / name).mkdir(parents=True)
+        for t in range(2):
+            cv2.imwrite(str(tmp_path / "sil" / name / f"{t + 1:06d}.png"), masks[t, c].astype(np.uint8) * 255)
+    cameras.create_rig(scene, rig)
+    obj = armature.create_armature(SKELETON)
+    armature.set_pose(obj, truth[0])
+    job = TrackJob(scene, obj, tmp_path / "out", silhouettes_dir=tmp_path / "sil", renderer="fast",
+                   preset_name="HPF", evaluations=60, estimate_shape=True)
+    result = job.run()
+    job.finish(result)
+    _, lengths, mesh = load_tracker_body(tmp_path / "out" / "body.npz")
+    assert result.surface is not None and mesh.n_vertices == len(result.surface)
+    assert np.mean(result.surface) > 0  # a body broader than the tracker's: the surface moved out on the whole
+    np.testing.assert_allclose(lengths, result.bone_lengths)
+
+
 def test_track_panel_classes_register():
     import addon.ui
 

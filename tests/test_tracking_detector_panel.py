@@ -122,7 +122,7 @@ def test_the_detector_inputs_show_for_dd_presets_only(scene):
         log = []
         operator = type("Operator", (), {"layout": FakeLayout(log), "preset": preset})()
         for name in ("silhouettes", "keypoints", "keypoint_weight", "evaluations", "renderer", "estimate_lengths",
-                     "output", "seed", "skin_model", "rgb"):
+                     "estimate_shape", "output", "seed", "skin_model", "rgb"):
             setattr(operator, name, "")
         ui_tracking.ARTICULA_OT_track.draw(operator, bpy.context)
         return [entry[1] for entry in log if entry[0] == "prop"]

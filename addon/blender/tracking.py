@@ -227,14 +227,15 @@ def synthetic_take_of_cameras(scene):
 
 def scene_run(scene, armature, out_dir, silhouettes_dir=None, renderer="capsule", preset_name="HPF+LocalOpt",
               evaluations=3500, seed=0, estimate_lengths=False, skin_model=None, rgb_dir=None, keypoints_file=None,
-              keypoint_weight=KEYPOINT_WEIGHT):
+              keypoint_weight=KEYPOINT_WEIGHT, estimate_shape=False):
     """The :class:`~addon.tracking.run.TrackingRun` of a scene, through the builders the runner's
     ``track`` uses: the scene's cameras (at the default tracking width of images over 640×480's
     pixel count, :func:`addon.tracking.run.default_tracking_width`); the silhouettes of ``silhouettes_dir``/<camera>/ or of the
     cameras' footage; the body model and first pose of ``armature``; for a detector-driven preset the
     skin colour model ``skin_model`` on the RGB footage ``rgb_dir``/<camera> or the cameras' own; with
     ``keypoints_file`` (a keypoint file, as ``track --keypoints``) the keypoint term at ``keypoint_weight``
-    and recovery from the keypoints."""
+    and recovery from the keypoints; ``estimate_shape`` fits the body to the subject first (as ``track
+    --estimate-shape``)."""
     from ..tracking.observations import attached_rgb_footage, silhouette_views
     from ..tracking.recovery import Recovery
     from ..tracking.run import (
@@ -264,7 +265,8 @@ def scene_run(scene, armature, out_dir, silhouettes_dir=None, renderer="capsule"
             sources = attached_rgb_footage(attached_footage(scene, rig, preset_name, "RGB footage"), rig, preset_name)
         detector = part_detector(config, rig, skin_model, rgb_dir, sources, len(silhouettes), preset_name)
     keypoints = read_keypoints(keypoints_file, rig, len(silhouettes)) if keypoints_file else None
-    settings = RunSettings(config, seed=seed, estimate_lengths=estimate_lengths, out_dir=out_dir,
+    settings = RunSettings(config, seed=seed, estimate_lengths=estimate_lengths, estimate_shape=estimate_shape,
+                           out_dir=out_dir,
                            recovery=Recovery() if len(rig) >= 3 else None,  # as the runner's track
                            keypoints=keypoints, keypoint_weight=keypoint_weight if keypoints is not None else 0.0)
     return build_run(rig, silhouettes, skeleton, read_pose(armature), settings, bone_lengths=lengths,
@@ -310,5 +312,10 @@ class TrackJob:
             return None
         action = bake_track(self.armature, result, frame_start=self.frame_start, uncertainty_range=uncertainty_range)
         export_track(self.armature, result, self.out_dir, fps=self.fps)
+        fitted = self.tracking.fitted_body(result)
+        if fitted is not None:  # as track --estimate-shape with a mesh: the body for the subject's other takes
+            from ..body.tracker_body import save_body
+
+            save_body(self.out_dir / "body.npz", *fitted)
         show_fit(self.armature)
         return action

@@ -81,13 +81,17 @@ def tracker_body(fit, max_triangles=TRACKER_TRIANGLES):
 
 def save_tracker_body(fit, path, max_triangles=TRACKER_TRIANGLES):
     """Write the tracker's body (mesh, fitted skeleton, bone lengths) as one ``.npz``, atomically."""
-    mesh = tracker_body(fit, max_triangles)
+    return save_body(path, fit.skeleton, fit.bone_lengths, tracker_body(fit, max_triangles))
+
+
+def save_body(path, skeleton, bone_lengths, mesh):
+    """Write a tracker body (``track --body``'s file: the mesh, its skeleton, bone lengths) atomically."""
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         np.savez_compressed(fh, rest_vertices=mesh.rest_vertices, triangles=mesh.triangles, weights=mesh.weights,
                             bone_names=np.array(mesh.bone_names), rest_bone_heads=mesh.rest_bone_heads,
                             rest_bone_tails=mesh.rest_bone_tails, vertex_parts=mesh.vertex_parts,
-                            part_names=np.array(mesh.part_names), bone_lengths=fit.bone_lengths,
-                            skeleton=np.array(json.dumps(fit.skeleton.to_dict())))
+                            part_names=np.array(mesh.part_names), bone_lengths=np.asarray(bone_lengths, float),
+                            skeleton=np.array(json.dumps(skeleton.to_dict())))
     return path
 
 

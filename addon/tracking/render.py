@@ -793,6 +793,17 @@ class MeshRenderer:
         :func:`posed_vertices`)."""
         return MeshRenderer(self.mesh, self.skeleton, self.rig, self.backend, self.crop_here, widths)
 
+    def with_surface(self, bone_lengths, offsets):
+        """This renderer drawing the mesh fitted to ``bone_lengths`` and its (one set of) widths, every
+        vertex moved by its offset along its rest normal (:mod:`addon.tracking.surface_fit`)."""
+        from .surface_fit import surface_mesh
+
+        if self.widths is not None and self.widths.ndim != 1:
+            raise InputError("a fitted surface takes one set of width factors, not one per pose", source="renderer")
+        cross = None if self.widths is None else cross_factors(self.skeleton.bone_names, self.widths)
+        return MeshRenderer(surface_mesh(self.mesh, self.skeleton, bone_lengths, offsets, cross), self.skeleton,
+                            self.rig, self.backend, self.crop_here)
+
     @property
     def strides(self):
         """Whether :meth:`xor_counts` takes a ``stride``: through a backend that counts on sublattices."""

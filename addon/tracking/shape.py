@@ -80,14 +80,12 @@ def cross_factors(names, widths):
 
 @dataclass(frozen=True)
 class Shape:
-    """An anthropometric estimate: bone lengths (J,, m) and width factors (W,, :data:`WIDTH_NAMES`)."""
+    """An anthropometric estimate: bone lengths (J,, m), width factors (W,, :data:`WIDTH_NAMES`; None:
+    the body's own) and, for a mesh, the fitted surface's offsets (V,, m; :mod:`addon.tracking.surface_fit`)."""
 
     bone_lengths: np.ndarray
-    widths: np.ndarray
-
-    def summary(self):
-        """The width factors by name (for summary.json)."""
-        return {name: round(float(w), 4) for name, w in zip(WIDTH_NAMES, self.widths)}
+    widths: np.ndarray | None
+    surface: np.ndarray | None = None
 
 
 class _AnthropometricLikelihood:
@@ -178,7 +176,9 @@ def estimate_shape(skeleton, poses, likelihoods, rng, renderer=None, frame_likel
 
 def fit_shape(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengths, seed=0, lengths=False,
               frames=SHAPE_FRAMES, likelihood_options=None, particles=300, layers=10):
-    """The subject's :class:`Shape` from the first ``frames`` frames (issue 18, item 2; §3.7):
+    """The subject's :class:`Shape` from the first ``frames`` frames (issue 18, item 2; §3.7).  A mesh
+    renderer (one with ``with_surface``) gets its surface fitted instead (:func:`fit_mesh_shape`);
+    limb capsules their width factors:
 
     1. at the first pose, on frame 0 (the widths, and with ``lengths`` the length factors of ``bone_lengths``);
     2. the first ``frames`` frames tracked with that shape (``config``);
@@ -195,6 +195,10 @@ def fit_shape(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_l
 
     def frame_likelihood(k, drawn):
         return SilhouetteLikelihood(np.asarray(silhouettes[k]), skeleton, bone_lengths, drawn, rig, **options)
+
+    if hasattr(renderer, "with_surface"):
+        return fit_mesh_shape(silhouettes, skeleton, rig, renderer, initial_pose, bone_lengths, frame_likelihood(
+            0, renderer), seed, lengths, particles, layers)
 
     first = estimate_shape(skeleton, np.asarray(initial_pose)[None], [frame_likelihood(0, renderer)],
                            np.random.default_rng([seed, K, 1]), renderer, frame_likelihood, bone_lengths,
@@ -216,3 +220,24 @@ def fit_shape(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_l
     return estimate_shape(skeleton, poses, likelihoods, np.random.default_rng([seed, K, 2]),
                           renderer, tracked_likelihood, first.bone_lengths, first.widths, lengths=lengths,
                           particles=particles, layers=layers)
+
+
+def fit_mesh_shape(silhouettes, skeleton, rig, renderer, initial_pose, bone_lengths, first_likelihood, seed=0,
+                   lengths=False, particles=300, layers=10):
+    """The :class:`Shape` of a mesh renderer's body: with ``lengths`` the length factors at the first
+    pose (§3.7, ``first_likelihood`` frame 0's), then the mesh's surface fitted to frame 0's
+    outlines at the first pose (:func:`addon.tracking.surface_fit.fit_surface`; the widths stay the
+    renderer's).  On the model-mismatch benchmark's development clip the surface lifts the frame-0
+    fit's IoU from 0.72–0.73 to 0.80–0.81 on the clip's other frames, where the width factors
+    fitted by the filter did not move it (docs/tracking.md)."""
+    from .surface_fit import fit_surface
+
+    if lengths:
+        bone_lengths = estimate_shape(skeleton, np.asarray(initial_pose)[None], [first_likelihood],
+                                      np.random.default_rng([seed, 1, 1]), particles=particles, layers=layers,
+                                      start=bone_lengths).bone_lengths
+    widths = getattr(renderer, "widths", None)
+    cross = None if widths is None else cross_factors(skeleton.bone_names, widths)
+    offsets, _ = fit_surface(renderer.mesh, skeleton, bone_lengths, np.asarray(initial_pose)[None],
+                             np.asarray(silhouettes[0])[None], rig, cross)
+    return Shape(np.asarray(bone_lengths, dtype=float), None, offsets)

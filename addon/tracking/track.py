@@ -39,6 +39,7 @@ from .shape import LENGTH_GROUPS, SHAPE_FRAMES, WIDTH_NAMES, estimate_shape, fit
 DETECTION_FIELDS = ("candidates", "ik_share", "ik_survival", "notes")
 RECOVERY_FIELDS = ("cost", "lost", "attempted", "recovered", "outside")
 HYPOTHESIS_FIELDS = ("posterior_spread_mm", "hypothesis_margin", "hypothesis_shift_mm", "uncovered_share")
+SHAPE_FIELDS = ("widths", "surface")
 SWAP_CHAINS = ((("lelbow", "lwrist"), ("relbow", "rwrist")), (("lknee", "lankle"), ("rknee", "rankle")))
 BIMODAL_MASS = 0.2
 MAX_CANDIDATES = 8
@@ -63,7 +64,8 @@ class TrackResult:
     cost margin, ``hypothesis_shift_mm`` (T) the weighted joint shift of the alternatives and
     ``uncovered_share`` (T, NaN unchecked) the largest share of a view's foreground left uncovered.
     ``widths`` (W,) are the estimated width factors of :data:`addon.tracking.shape.WIDTH_NAMES` the
-    run drew with (None: the body's own)."""
+    run drew with (None: the body's own), ``surface`` (V,) the offsets of the fitted mesh surface
+    (:mod:`addon.tracking.surface_fit`; None: not fitted)."""
 
     poses: np.ndarray
     joint_positions: np.ndarray
@@ -92,6 +94,7 @@ class TrackResult:
     hypothesis_shift_mm: np.ndarray | None = None
     uncovered_share: np.ndarray | None = None
     widths: np.ndarray | None = None
+    surface: np.ndarray | None = None
 
     def __post_init__(self):
         T = len(self.poses)
@@ -153,7 +156,7 @@ class TrackResult:
             k: getattr(self, k) for k in HYPOTHESIS_FIELDS if getattr(self, k) is not None} | {
             "frames": np.array(self.frames)} | {k: np.asarray(getattr(self, k), dtype=str if k == "notes" else float)
                                                 for k in DETECTION_FIELDS if getattr(self, k) is not None} | {
-            k: getattr(self, k) for k in RECOVERY_FIELDS + ("widths",) if getattr(self, k) is not None}
+            k: getattr(self, k) for k in RECOVERY_FIELDS + SHAPE_FIELDS if getattr(self, k) is not None}
 
 
 def validate_initial_pose(skeleton, pose, source="initial pose"):
@@ -229,9 +232,10 @@ def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengt
     after the current frame (the result then has ``complete`` False).  Frames without any
     foreground keep the prediction and are flagged in ``observed``.
 
-    ``estimate_shape`` fits the subject's width factors (with ``estimate_lengths`` its lengths too)
-    over the first ``shape_frames`` frames (:func:`addon.tracking.shape.fit_shape`; the renderer
-    needs ``with_widths``) and tracks every frame with them (``result.widths``).
+    ``estimate_shape`` fits the body to the subject (:func:`addon.tracking.shape.fit_shape`): a mesh
+    renderer's surface to frame 0's outlines (``result.surface``), capsules' width factors over the
+    first ``shape_frames`` frames (``result.widths``; with ``estimate_lengths`` the lengths too),
+    and every frame is tracked with it.
 
     ``detector`` (``detect(t, silhouettes, previous joints, skeleton, bone_lengths) → Detections``
     and ``parts``, ``rig``) feeds the detector-driven layers of ``config``; or give ``images`` (per
@@ -279,17 +283,17 @@ def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengt
     if resumed is not None:
         result, particles = resumed
     else:
-        widths = None
+        widths = surface = None
         if estimate_shape:
             shape = fit_shape(silhouettes, skeleton, rig, renderer, initial_pose, config, lengths, seed,
                               estimate_lengths, shape_frames, options)
-            lengths, widths = shape.bone_lengths, shape.widths
+            lengths, widths, surface = shape.bone_lengths, shape.widths, shape.surface
         elif estimate_lengths:
             likelihood = _frame_likelihood(silhouettes, 0, skeleton, lengths, renderer, rig, options, cues)
             lengths = estimate_bone_lengths(skeleton, initial_pose, likelihood, np.random.default_rng([seed, T]),
                                             start=lengths)
         result = TrackResult.allocate(T, skeleton, L, lengths)
-        result.widths = widths
+        result.widths, result.surface = widths, surface
         if config.detector_driven:
             result.candidates = np.full((T, MAX_CANDIDATES, 3), np.nan)
             result.ik_share, result.ik_survival = np.full((T, L), np.nan), np.full((T, L), np.nan)
@@ -300,6 +304,8 @@ def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengt
         particles = engine.initial_set(initial_pose, np.random.default_rng([seed, 0, 0]), spread=0.5)
     if result.widths is not None:
         renderer = renderer.with_widths(result.widths)
+    if result.surface is not None:
+        renderer = renderer.with_surface(result.bone_lengths, result.surface)
     frames = SilhouetteFrames(silhouettes, skeleton, renderer, rig, options, config, result, initial_pose, detector,
                               gates, progress, None if recovery is None else Recoverer(recovery, engine, seed, cues),
                               cues)
@@ -563,7 +569,7 @@ def _load_checkpoint(path, fingerprint):
                              "delete it or choose another path", source=path)
         fields = {k: data[k] for k in ("poses", "joint_positions", "spread_mm", "survival", "betas", "evaluations",
                                        "seconds", "observed", "mirrored_mass", "bone_lengths")}
-        fields |= {k: data[k] for k in DETECTION_FIELDS + RECOVERY_FIELDS + HYPOTHESIS_FIELDS + ("fit", "widened", "widths")
+        fields |= {k: data[k] for k in DETECTION_FIELDS + RECOVERY_FIELDS + HYPOTHESIS_FIELDS + ("fit", "widened") + SHAPE_FIELDS
                    if k in data}
         if "notes" in fields:
             fields["notes"] = [str(note) for note in fields["notes"]]
@@ -587,7 +593,15 @@ def summary(result, skeleton):
     } | ({"ambiguous_frames": ambiguous_frames(result)} if result.hypothesis_shift_mm is not None else {})
       | ({"detection": detection_summary(result)} if result.notes is not None else {})
       | ({"widths": dict(zip(WIDTH_NAMES, np.round(result.widths, 4).tolist()))} if result.widths is not None else {})
+      | ({"surface_offsets_mm": surface_summary(result.surface)} if result.surface is not None else {})
       | ({"recovery": recovery_summary(result)} if result.lost is not None else {})))
+
+
+def surface_summary(offsets):
+    """The fitted surface's offsets in mm: mean and largest magnitude, share moved outwards."""
+    offsets = 1000 * np.asarray(offsets, dtype=float)
+    return {"mean_abs": round(float(np.abs(offsets).mean()), 1), "max_abs": round(float(np.abs(offsets).max()), 1),
+            "outward_share": round(float(np.mean(offsets > 0)), 3)}
 
 
 def ambiguous_frames(result):

@@ -129,6 +129,10 @@ Esc stops and leaves the scene as it was (running again resumes from the checkpo
                                                    ("fast", "Body mesh", "the skinned body through OpenGL")])
     estimate_lengths: BoolProperty(name="Estimate Bone Lengths", default=False,
                                    description="Fit the limb proportions on the first frame")
+    estimate_shape: BoolProperty(name="Fit Body Shape", default=False,
+                                 description="Fit the body to the subject first: the mesh's surface onto the first "
+                                             "frame's outlines (Body mesh renderer; body.npz in the output), the "
+                                             "capsules' widths over the first frames")
     output: StringProperty(name="Output", subtype="DIR_PATH", default="//track",
                            description="Folder for the checkpoint, joints CSV/JSON and spread side file")
     seed: IntProperty(name="Seed", default=0, min=0)
@@ -157,7 +161,8 @@ Esc stops and leaves the scene as it was (running again resumes from the checkpo
     def draw(self, context):
         layout = self.layout
         layout.use_property_split = True
-        for name in ("silhouettes", "keypoints", "preset", "evaluations", "renderer", "estimate_lengths", "output",
+        for name in ("silhouettes", "keypoints", "preset", "evaluations", "renderer", "estimate_lengths", "estimate_shape",
+                     "output",
                      "seed"):
             layout.prop(self, name)
             if name == "keypoints" and self.keypoints:
@@ -174,7 +179,7 @@ Esc stops and leaves the scene as it was (running again resumes from the checkpo
             self._job = TrackJob(context.scene, context.active_object, bpy.path.abspath(self.output),
                                  silhouettes_dir=bpy.path.abspath(self.silhouettes) or None, renderer=self.renderer,
                                  preset_name=self.preset, evaluations=self.evaluations, seed=self.seed,
-                                 estimate_lengths=self.estimate_lengths,
+                                 estimate_lengths=self.estimate_lengths, estimate_shape=self.estimate_shape,
                                  skin_model=bpy.path.abspath(skin_model) if skin_model else None,
                                  rgb_dir=bpy.path.abspath(self.rgb) or None,
                                  keypoints_file=bpy.path.abspath(self.keypoints) or None,

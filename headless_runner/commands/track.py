@@ -110,12 +110,15 @@ def register(subparsers):
                              "(--init-motion's retargeted lengths, the --armature's, the --body's) or the default "
                              "body's")
     parser.add_argument("--estimate-shape", action="store_true",
-                        help="estimate the subject's widths (torso width and depth, head, upper arms, forearms, "
-                             "thighs, shins; factors of the body's own, 0.7-1.4) from the silhouettes of the first 5 "
-                             "frames jointly, at the first pose and then at those frames' tracked poses, and track "
-                             "with them (those frames tracked again); with --estimate-lengths the bone lengths are "
-                             "estimated with them, over the same frames; the factors go to summary.json and "
-                             "track.npz ('widths')")
+                        help="fit the body to the subject before tracking. With a mesh renderer (--renderer fast "
+                             "or blender) its surface: every vertex moved along its normal onto the first frame's "
+                             "silhouette outlines at the first pose (summary.json 'surface_offsets_mm', track.npz "
+                             "'surface'; the fitted body is written to OUT/body.npz, for track --body on the "
+                             "subject's other takes). With capsules their widths (torso width and depth, head, "
+                             "upper arms, forearms, thighs, shins; factors of the body's own, 0.5-1.6) from the "
+                             "silhouettes of the first 5 frames jointly, at the first pose and then at those "
+                             "frames' tracked poses (summary.json and track.npz 'widths'). With --estimate-lengths "
+                             "the bone lengths are estimated first (with the widths, for capsules)")
     parser.add_argument("--body", type=Path, help="the tracker's body: a rigged character (rig --body output); "
                                                   "needs a mesh renderer")
     parser.add_argument("--checkpoint-every", type=int, default=10, help="frames between checkpoints (default 10)")
@@ -422,8 +425,14 @@ def run(args, parser):
     if keypoints is not None:  # and which keypoints were fused
         extra["keypoints"] = {"file": str(args.keypoints), "detector": keypoints.detector, "weight": weight}
     paths = write_outputs(result, skeleton, args.out, fps=fps, summary_extra=extra or None)
-    for path in paths.values():
-        progress(f"wrote {path}")
+    fitted = tracking.fitted_body(result)
+    if fitted is not None:
+        from addon.body.tracker_body import save_body
+
+        paths["body"] = save_body(args.out / "body.npz", *fitted)
+    for name, path in paths.items():
+        progress(f"wrote {path}" + (" (the fitted body: track --body it for this subject's other takes)"
+                                    if name == "body" else ""))
     if truth is not None:
         errors = np.linalg.norm(result.joint_positions - truth.joint_positions[:len(result.poses)], axis=-1) * 1000
         progress(f"mean joint error {errors.mean():.1f} ± {errors.mean(axis=1).std():.1f} mm over {result.frames} frames")
