@@ -229,7 +229,7 @@ def fit_mesh_shape(silhouettes, skeleton, rig, renderer, initial_pose, bone_leng
     outlines at the first pose (:func:`addon.tracking.surface_fit.fit_surface`; the widths stay the
     renderer's).  On the model-mismatch benchmark's development clip the surface lifts the frame-0
     fit's IoU from 0.72–0.73 to 0.80–0.81 on the clip's other frames, where the width factors
-    fitted by the filter did not move it (docs/tracking.md)."""
+    fitted by the filter did not move it (README, *The surface fit*)."""
     from .surface_fit import fit_surface
 
     if lengths:
