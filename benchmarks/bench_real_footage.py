@@ -49,6 +49,9 @@ def main():
     parser.add_argument("--silhouettes", type=Path,
                         help="the measured silhouettes from this folder (a `silhouettes` command's output for the "
                              "same frames and width) instead of subtracting again")
+    parser.add_argument("--fit-body", action="store_true",
+                        help="track with the body mesh fitted to the man (track --renderer fast --estimate-shape) "
+                             "and measure with it (OUT/track/body.npz)")
     args = parser.parse_args()
     if not DATA.is_dir():
         sys.exit(f"{DATA} is absent")
@@ -62,8 +65,9 @@ def main():
         chosen = [] if args.defaults else ["--width", str(args.width), "--preset", args.preset, "--evaluations",
                                            str(args.evaluations), "--subtraction", args.subtraction]
         frames = [] if args.defaults and args.frames >= 100 else ["--frames", str(args.frames)]
+        fitted = ["--renderer", "fast", "--estimate-shape"] if args.fit_body else []
         subprocess.run([*runner, "track", "--calibration", str(calibration), "--footage", str(videos), *frames,
-                        *chosen, "--no-blend", "--out", str(track)], check=True)
+                        *chosen, *fitted, "--no-blend", "--out", str(track)], check=True)
         subprocess.run([*runner, "report", "--out", str(args.out / "report.html"), "--track", str(track), "--footage",
                         str(videos), "--calibration", str(calibration), "--every", "10"], check=True)
     if args.silhouettes:
@@ -75,7 +79,7 @@ def main():
     skeleton = default_skeleton()
     with np.load(track / "track.npz") as result:
         poses, lengths, joints = result["poses"], result["bone_lengths"], result["joint_positions"]
-    model = np.asarray(CapsuleRenderer(skeleton, rig)(poses, lengths[-1] if lengths.ndim > 1 else lengths),
+    model = np.asarray(model_silhouettes(track, skeleton, rig, poses, lengths[-1] if lengths.ndim > 1 else lengths),
                        dtype=bool)[:, :, :silhouettes.shape[2], :silhouettes.shape[3]]
     first = json.loads((track / "first_pose.json").read_text())
     followed, _ = follow_person(silhouettes[:len(poses)], rig, first["centre_m"])
@@ -112,6 +116,22 @@ def main():
           f"{int(np.sum(np.nanmax(outside[:, core], axis=1) > 0.05))} without wrists, hands and toes; median per "
           f"joint over 2 cm: {_over(skeleton.joint_names, np.nanmedian(outside, axis=0), 0.02)}")
     print(f"report: {args.out / 'report.html'}")
+
+
+def model_silhouettes(track, skeleton, rig, poses, lengths):
+    """The tracked body's silhouettes (T×C×H×W): the fitted body of ``track/body.npz`` (track
+    --estimate-shape with the mesh) through the fast renderer, else the limb capsules."""
+    if not (track / "body.npz").exists():
+        return CapsuleRenderer(skeleton, rig)(poses, lengths)
+    from addon.body.tracker_body import load_tracker_body
+    from addon.tracking.render import FastRenderer, mesh_renderer
+
+    body_skeleton, body_lengths, mesh = load_tracker_body(track / "body.npz")
+    backend = FastRenderer()
+    try:
+        return mesh_renderer(mesh, body_skeleton, rig, backend)(poses, body_lengths)
+    finally:
+        backend.release()
 
 
 def _over(names, values, limit):
