@@ -39,19 +39,27 @@ SKELETON = default_skeleton()
 
 
 @pytest.mark.slow
-def test_track_scene_onto_the_armature(tmp_path):
+def walking_scene(folder, frames, widths=None):
+    """A fresh scene with 3 cameras at 160×120 and the armature at a walk's first pose; the walk's
+    capsule silhouettes (at ``widths``) in ``folder``/<camera>/: ``(scene, rig, truth, armature)``."""
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
     rig = default_ring(3, width=160, height_px=120)
-    truth = walk(SKELETON, frames=3, fps=30)
-    masks = CapsuleRenderer(SKELETON, rig)(truth, SKELETON.default_lengths)
+    truth = walk(SKELETON, frames=frames, fps=30)
+    renderer = CapsuleRenderer(SKELETON, rig)
+    masks = (renderer if widths is None else renderer.with_widths(widths))(truth, SKELETON.default_lengths)
     for c, name in enumerate(rig.names):
-        (tmp_path / "sil" / name).mkdir(parents=True)
-        for t in range(3):
-            cv2.imwrite(str(tmp_path / "sil" / name / f"{t + 1:06d}.png"), masks[t, c].astype(np.uint8) * 255)
+        (folder / name).mkdir(parents=True)
+        for t in range(frames):
+            cv2.imwrite(str(folder / name / f"{t + 1:06d}.png"), masks[t, c].astype(np.uint8) * 255)
     cameras.create_rig(scene, rig)
     obj = armature.create_armature(SKELETON)
     armature.set_pose(obj, truth[0])
+    return scene, rig, truth, obj
+
+
+def test_track_scene_onto_the_armature(tmp_path):
+    scene, rig, truth, obj = walking_scene(tmp_path / "sil", 3)
     with scene_run(scene, obj, None, tmp_path / "sil", preset_name="HPF", evaluations=300) as run:
         np.testing.assert_allclose(run.initial_pose, truth[0], atol=1e-6)
         assert run.silhouettes.shape == (3, 3, 120, 160) and run.rig.names == rig.names
@@ -81,18 +89,7 @@ def test_track_job_fits_the_body_shape_and_writes_it(tmp_path):
     from addon.blender.tracking import TrackJob
     from addon.body.tracker_body import load_tracker_body
 
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    scene = bpy.context.scene
-    rig = default_ring(3, width=160, height_px=120)
-    truth = walk(SKELETON, frames=2, fps=30)
-    masks = CapsuleRenderer(SKELETON, rig).with_widths(np.full(7, 1.2))(truth, SKELETON.default_lengths)
-    for c, name in enumerate(rig.names):
-        (tmp_path / "sil" / name).mkdir(parents=True)
-        for t in range(2):
-            cv2.imwrite(str(tmp_path / "sil" / name / f"{t + 1:06d}.png"), masks[t, c].astype(np.uint8) * 255)
-    cameras.create_rig(scene, rig)
-    obj = armature.create_armature(SKELETON)
-    armature.set_pose(obj, truth[0])
+    scene, _, _, obj = walking_scene(tmp_path / "sil", 2, widths=np.full(7, 1.2))  # a broader body than the tracker's
     job = TrackJob(scene, obj, tmp_path / "out", silhouettes_dir=tmp_path / "sil", renderer="fast",
                    preset_name="HPF", evaluations=60, estimate_shape=True)
     result = job.run()
