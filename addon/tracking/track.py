@@ -57,7 +57,9 @@ class TrackResult:
     (T bool: a re-initialisation from the visual hull was tried), ``recovered`` (T bool: kept) and
     ``outside`` (T: the share of the estimate's joints outside the visual hull, NaN when unobserved).
     ``fit`` (T) is the estimate's whole-body cost (NaN unobserved), ``widened`` (T bool) marks the
-    frames whose widened search was kept (:class:`addon.tracking.filter.FilterConfig`).  Frames
+    frames whose widened search was kept (:class:`addon.tracking.filter.FilterConfig`), ``held`` (T
+    bool) the frames that kept the previous frame's estimate (frame 0: the first pose) because it
+    explained the frame better than the filter's (:meth:`SilhouetteFrames.constrain`).  Frames
     checked against their competing hypotheses (:mod:`addon.tracking.ambiguity`) keep the
     posterior's own spread in ``posterior_spread_mm`` (T×J) while ``spread_mm`` includes the
     alternatives; ``hypothesis_margin`` (T, NaN unchecked) is the best alternative's relative
@@ -89,6 +91,7 @@ class TrackResult:
     outside: np.ndarray | None = None
     fit: np.ndarray | None = None
     widened: np.ndarray | None = None
+    held: np.ndarray | None = None
     posterior_spread_mm: np.ndarray | None = None
     hypothesis_margin: np.ndarray | None = None
     hypothesis_shift_mm: np.ndarray | None = None
@@ -100,6 +103,7 @@ class TrackResult:
         T = len(self.poses)
         self.fit = np.full(T, np.nan) if self.fit is None else np.asarray(self.fit, dtype=float)
         self.widened = np.zeros(T, bool) if self.widened is None else np.asarray(self.widened, dtype=bool)
+        self.held = np.zeros(T, bool) if self.held is None else np.asarray(self.held, dtype=bool)
 
     @classmethod
     def allocate(cls, T, skeleton, layers, bone_lengths, observed=True):
@@ -152,7 +156,7 @@ class TrackResult:
         """The result as a dict of arrays (for ``np.savez``)."""
         return {k: getattr(self, k) for k in ("poses", "joint_positions", "spread_mm", "survival", "betas",
                                               "evaluations", "seconds", "observed", "mirrored_mass",
-                                              "bone_lengths", "fit", "widened")} | {
+                                              "bone_lengths", "fit", "widened", "held")} | {
             k: getattr(self, k) for k in HYPOTHESIS_FIELDS if getattr(self, k) is not None} | {
             "frames": np.array(self.frames)} | {k: np.asarray(getattr(self, k), dtype=str if k == "notes" else float)
                                                 for k in DETECTION_FIELDS if getattr(self, k) is not None} | {
@@ -357,7 +361,10 @@ def run_sequence(engine, model, result, skeleton, particles, seed, should_stop=N
             result.frames = t + 1
         else:
             particles, estimate, diagnostics = engine.step(particles, likelihood, rng, guidance, *motion_cues(result, t))
-            estimate = model.constrain(t, estimate)
+            constrained = model.constrain(t, estimate)
+            if diagnostics.observed and not np.array_equal(constrained, estimate):
+                diagnostics.fit = engine.fit(constrained, likelihood)  # the fit of the pose recorded
+            estimate = constrained
             hypotheses = model.update(t, particles, estimate, diagnostics, guidance)
             result.record(t, skeleton, particles, estimate, diagnostics, time.perf_counter() - start, hypotheses)
         model.done(t, particles)
@@ -422,10 +429,26 @@ class SilhouetteFrames:
 
     def constrain(self, t, estimate):
         """The estimate lifted onto the floor when a joint is under it (the floor of the likelihood
-        options): the floor term only penalises, so a few millimetres could remain."""
+        options: the floor term only penalises, so a few millimetres could remain); then the previous
+        frame's recorded estimate (frame 0: the first pose) instead, when it explains this frame's
+        silhouettes better over the whole images (``held``; two evaluations outside the budget).  The
+        filter's estimate is its posterior's, which need not beat the pose it started from: on the
+        model-mismatch benchmark's development clip this kept an exact first pose the filter had
+        left by 9 mm, and took the clip from 26.9 ± 8.7 to 25.9 ± 8.1 mm (worst 57 → 48; README)."""
         floor = self.options.get("floor")
-        return estimate if floor is None else lifted_onto_floor(self.skeleton, estimate, self.result.bone_lengths,
-                                                               floor)
+        if floor is not None:
+            estimate = lifted_onto_floor(self.skeleton, estimate, self.result.bone_lengths, floor)
+        if t == 0:
+            previous = self.initial_pose
+        elif self.result.observed[t - 1]:
+            previous = self.result.poses[t - 1]
+        else:
+            return estimate
+        if self.likelihood is None or not self.likelihood.available:
+            return estimate
+        costs = self.likelihood.cost(np.stack([estimate, previous]))
+        self.result.held[t] = costs[1] < costs[0]
+        return np.array(previous, dtype=float) if self.result.held[t] else estimate
 
     def update(self, t, particles, estimate, diagnostics, guidance):
         if self.result.notes is not None:
@@ -569,8 +592,8 @@ def _load_checkpoint(path, fingerprint):
                              "delete it or choose another path", source=path)
         fields = {k: data[k] for k in ("poses", "joint_positions", "spread_mm", "survival", "betas", "evaluations",
                                        "seconds", "observed", "mirrored_mass", "bone_lengths")}
-        fields |= {k: data[k] for k in DETECTION_FIELDS + RECOVERY_FIELDS + HYPOTHESIS_FIELDS + ("fit", "widened") + SHAPE_FIELDS
-                   if k in data}
+        fields |= {k: data[k] for k in DETECTION_FIELDS + RECOVERY_FIELDS + HYPOTHESIS_FIELDS + SHAPE_FIELDS
+                   + ("fit", "widened", "held") if k in data}
         if "notes" in fields:
             fields["notes"] = [str(note) for note in fields["notes"]]
         result = TrackResult(**fields, frames=int(data["frames"]))
@@ -586,6 +609,7 @@ def summary(result, skeleton):
         "frames": result.frames, "complete": result.complete,
         "unobserved_frames": np.flatnonzero(~result.observed[done]).tolist(),
         "bimodal_frames": np.flatnonzero(result.bimodal[done]).tolist(),
+        "held_frames": np.flatnonzero(result.held[done]).tolist(),
         "mean_survival_per_layer": result.survival[done].mean(axis=0).round(4).tolist(),
         "mean_spread_mm": dict(zip(skeleton.joint_names, result.spread_mm[done].mean(axis=0).round(1).tolist())),
         "seconds_per_frame": float(result.seconds[done].mean()),
