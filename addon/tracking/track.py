@@ -58,8 +58,8 @@ class TrackResult:
     ``outside`` (T: the share of the estimate's joints outside the visual hull, NaN when unobserved).
     ``fit`` (T) is the estimate's whole-body cost (NaN unobserved), ``widened`` (T bool) marks the
     frames whose widened search was kept (:class:`addon.tracking.filter.FilterConfig`), ``held`` (T
-    bool) the frames that kept the previous frame's estimate (frame 0: the first pose) because it
-    explained the frame better than the filter's (:meth:`SilhouetteFrames.constrain`).  Frames
+    bool) marks frame 0 when it kept the given first pose, which explained it better than the
+    filter's estimate (:meth:`SilhouetteFrames.constrain`).  Frames
     checked against their competing hypotheses (:mod:`addon.tracking.ambiguity`) keep the
     posterior's own spread in ``posterior_spread_mm`` (T×J) while ``spread_mm`` includes the
     alternatives; ``hypothesis_margin`` (T, NaN unchecked) is the best alternative's relative
@@ -428,27 +428,23 @@ class SilhouetteFrames:
         return likelihood, guidance, particles
 
     def constrain(self, t, estimate):
-        """The estimate lifted onto the floor when a joint is under it (the floor of the likelihood
-        options: the floor term only penalises, so a few millimetres could remain); then the previous
-        frame's recorded estimate (frame 0: the first pose) instead, when it explains this frame's
-        silhouettes better over the whole images (``held``; two evaluations outside the budget).  The
-        filter's estimate is its posterior's, which need not beat the pose it started from: on the
-        model-mismatch benchmark's development clip this kept an exact first pose the filter had
-        left by 9 mm, and took the clip from 26.9 ± 8.7 to 25.9 ± 8.1 mm (worst 57 → 48; README)."""
+        """At frame 0 the given first pose instead of the filter's estimate when it explains the
+        frame's silhouettes better over the whole images (``held``; two evaluations outside the
+        budget); then the estimate lifted onto the floor when a joint is under it (the floor of the
+        likelihood options: the floor term only penalises, so a few millimetres could remain).  The
+        filter's estimate is its posterior's, which need not beat the pose it started from (on the
+        model-mismatch benchmark an exact first pose explained frame 0 better than the estimate 28 mm
+        from it).  Only frame 0:
+        holding any frame's previous estimate froze tracks whose filter lost a fast limb (the
+        estimate then costs more than a pose that stopped moving, frame after frame)."""
+        if t == 0 and self.likelihood is not None and self.likelihood.available:
+            costs = self.likelihood.cost(np.stack([estimate, self.initial_pose]))
+            self.result.held[t] = costs[1] < costs[0]
+            if self.result.held[t]:
+                estimate = np.array(self.initial_pose, dtype=float)
         floor = self.options.get("floor")
-        if floor is not None:
-            estimate = lifted_onto_floor(self.skeleton, estimate, self.result.bone_lengths, floor)
-        if t == 0:
-            previous = self.initial_pose
-        elif self.result.observed[t - 1]:
-            previous = self.result.poses[t - 1]
-        else:
-            return estimate
-        if self.likelihood is None or not self.likelihood.available:
-            return estimate
-        costs = self.likelihood.cost(np.stack([estimate, previous]))
-        self.result.held[t] = costs[1] < costs[0]
-        return np.array(previous, dtype=float) if self.result.held[t] else estimate
+        return estimate if floor is None else lifted_onto_floor(self.skeleton, estimate, self.result.bone_lengths,
+                                                               floor)
 
     def update(self, t, particles, estimate, diagnostics, guidance):
         if self.result.notes is not None:
