@@ -2,7 +2,6 @@
 
 import json
 
-import cv2
 import numpy as np
 import pytest
 
@@ -12,22 +11,12 @@ from addon.body.errors import InputError
 from addon.body.procedural import walk
 from addon.body.skeleton import default_skeleton
 from addon.body.skinning import skin
-from addon.tracking.shape import WIDTH_NAMES, cross_factors
-from addon.tracking.surface_fit import fit_surface, surface_mesh
+from addon.tracking.shape import WIDTH_NAMES
+from addon.tracking.surface_fit import fit_surface, model_mask, surface_mesh
 
 # another body than the tracker's: the finer default mesh, broader arms and chest, slimmer legs
 SUBJECT = {"torso width": 1.15, "torso depth": 0.9, "head": 1.1, "upper arms": 1.3, "forearms": 1.25,
            "thighs": 0.8, "shins": 0.85}
-
-
-def model_mask(camera, vertices, triangles):
-    """A mesh's silhouette (H×W bool) in one camera, triangle by triangle (fillPoly's even-odd rule
-    would cut overlaps out)."""
-    pixels, depth = camera.project_with_depth(vertices)
-    mask = np.zeros((camera.height, camera.width), np.uint8)
-    for triangle in np.round(pixels[triangles[np.all(depth[triangles] > 0, axis=1)]] * 4).astype(np.int32):
-        cv2.fillConvexPoly(mask, triangle, 1, lineType=cv2.LINE_8, shift=2)
-    return mask.astype(bool)
 
 
 def masks(mesh, skeleton, lengths, poses, rig):
@@ -48,8 +37,7 @@ def scene():
     walking = walk(skeleton, frames=12, fps=30)
     first, later = walking[[2]], walking[[6, 10]]  # fitted on one frame, judged on others
     widths = np.array([SUBJECT.get(name, 1.0) for name in WIDTH_NAMES])
-    subject = surface_mesh(default_body_mesh(skeleton), skeleton, lengths,
-                           cross=cross_factors(skeleton.bone_names, widths))
+    subject = surface_mesh(default_body_mesh(skeleton), skeleton, lengths, widths=widths)
     return skeleton, lengths, rig, first, later, subject
 
 

@@ -312,10 +312,6 @@ class TrackJob:
             return None
         action = bake_track(self.armature, result, frame_start=self.frame_start, uncertainty_range=uncertainty_range)
         export_track(self.armature, result, self.out_dir, fps=self.fps)
-        fitted = self.tracking.fitted_body(result)
-        if fitted is not None:  # as track --estimate-shape with a mesh: the body for the subject's other takes
-            from ..body.tracker_body import save_body
-
-            save_body(self.out_dir / "body.npz", *fitted)
+        self.tracking.write_fitted_body(result)  # as track --estimate-shape with a mesh: for the subject's other takes
         show_fit(self.armature)
         return action

@@ -800,8 +800,7 @@ class MeshRenderer:
 
         if self.widths is not None and self.widths.ndim != 1:
             raise InputError("a fitted surface takes one set of width factors, not one per pose", source="renderer")
-        cross = None if self.widths is None else cross_factors(self.skeleton.bone_names, self.widths)
-        return MeshRenderer(surface_mesh(self.mesh, self.skeleton, bone_lengths, offsets, cross), self.skeleton,
+        return MeshRenderer(surface_mesh(self.mesh, self.skeleton, bone_lengths, offsets, self.widths), self.skeleton,
                             self.rig, self.backend, self.crop_here)
 
     @property

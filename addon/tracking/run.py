@@ -99,19 +99,18 @@ class TrackingRun:
                      likelihood_options=None if settings.floor is None else {"floor": settings.floor},
                      keypoints=settings.keypoints, keypoint_weight=settings.keypoint_weight)
 
-    def fitted_body(self, result):
-        """``(skeleton, bone lengths, mesh)`` of the body a run with a fitted surface tracked with (the
-        mesh baked at the result's lengths and widths, its surface moved): ``track --body``'s input for
-        the subject's other takes; None when no surface was fitted."""
-        from .shape import cross_factors
+    def write_fitted_body(self, result):
+        """Write ``<out_dir>/body.npz``, the body a run with a fitted surface tracked with (the mesh baked
+        at the result's lengths and widths, its surface moved): ``track --body``'s input for the
+        subject's other takes.  Returns its path; None when no surface was fitted (or no out_dir)."""
+        from ..body.tracker_body import save_body
         from .surface_fit import surface_mesh
 
-        if result.surface is None or self.body.mesh is None:
+        if result.surface is None or self.body.mesh is None or self.settings.out_dir is None:
             return None
         skeleton = self.body.skeleton
-        cross = None if result.widths is None else cross_factors(skeleton.bone_names, result.widths)
-        return skeleton, result.bone_lengths, surface_mesh(self.body.mesh, skeleton, result.bone_lengths,
-                                                           result.surface, cross)
+        mesh = surface_mesh(self.body.mesh, skeleton, result.bone_lengths, result.surface, result.widths)
+        return save_body(Path(self.settings.out_dir) / "body.npz", skeleton, result.bone_lengths, mesh)
 
     def close(self):
         """Free the renderer (idempotent)."""

@@ -197,8 +197,8 @@ def fit_shape(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_l
         return SilhouetteLikelihood(np.asarray(silhouettes[k]), skeleton, bone_lengths, drawn, rig, **options)
 
     if hasattr(renderer, "with_surface"):
-        return fit_mesh_shape(silhouettes, skeleton, rig, renderer, initial_pose, bone_lengths, frame_likelihood(
-            0, renderer), seed, lengths, particles, layers)
+        return fit_mesh_shape(silhouettes, skeleton, rig, renderer, initial_pose, bone_lengths, frame_likelihood, seed,
+                              lengths, particles, layers)
 
     first = estimate_shape(skeleton, np.asarray(initial_pose)[None], [frame_likelihood(0, renderer)],
                            np.random.default_rng([seed, K, 1]), renderer, frame_likelihood, bone_lengths,
@@ -222,10 +222,10 @@ def fit_shape(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_l
                           particles=particles, layers=layers)
 
 
-def fit_mesh_shape(silhouettes, skeleton, rig, renderer, initial_pose, bone_lengths, first_likelihood, seed=0,
+def fit_mesh_shape(silhouettes, skeleton, rig, renderer, initial_pose, bone_lengths, frame_likelihood, seed=0,
                    lengths=False, particles=300, layers=10):
     """The :class:`Shape` of a mesh renderer's body: with ``lengths`` the length factors at the first
-    pose (§3.7, ``first_likelihood`` frame 0's), then the mesh's surface fitted to frame 0's
+    pose (§3.7, on ``frame_likelihood(0, renderer)``), then the mesh's surface fitted to frame 0's
     outlines at the first pose (:func:`addon.tracking.surface_fit.fit_surface`; the widths stay the
     renderer's).  On the model-mismatch benchmark's development clip the surface lifts the frame-0
     fit's IoU from 0.72–0.73 to 0.80–0.81 on the clip's other frames, where the width factors
@@ -233,11 +233,9 @@ def fit_mesh_shape(silhouettes, skeleton, rig, renderer, initial_pose, bone_leng
     from .surface_fit import fit_surface
 
     if lengths:
-        bone_lengths = estimate_shape(skeleton, np.asarray(initial_pose)[None], [first_likelihood],
+        bone_lengths = estimate_shape(skeleton, np.asarray(initial_pose)[None], [frame_likelihood(0, renderer)],
                                       np.random.default_rng([seed, 1, 1]), particles=particles, layers=layers,
                                       start=bone_lengths).bone_lengths
-    widths = getattr(renderer, "widths", None)
-    cross = None if widths is None else cross_factors(skeleton.bone_names, widths)
     offsets, _ = fit_surface(renderer.mesh, skeleton, bone_lengths, np.asarray(initial_pose)[None],
-                             np.asarray(silhouettes[0])[None], rig, cross)
+                             np.asarray(silhouettes[0])[None], rig, getattr(renderer, "widths", None))
     return Shape(np.asarray(bone_lengths, dtype=float), None, offsets)

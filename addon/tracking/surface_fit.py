@@ -27,6 +27,7 @@ from scipy.sparse.linalg import spsolve
 
 from ..body.errors import InputError
 from ..body.skinning import BodyMesh, rest_fit, skin
+from .shape import cross_factors, validate_widths
 
 REACH = 0.10  # m: the farthest an observed outline is matched to a model contour vertex
 MAX_OFFSET = 0.12  # m: the largest offset of a vertex along its normal
@@ -37,9 +38,11 @@ GRAZING = 0.75  # |cos| between a contour vertex's normal and its view ray, at m
 ROBUST_SCALE = 0.01  # m: a match asking for a larger step is down-weighted
 
 
-def baked_mesh(mesh, skeleton, bone_lengths, cross=None):
-    """The mesh fitted to ``bone_lengths`` (and cross factors) once, as its own rest mesh: rest
-    vertices at the skeleton's rest pose at those lengths, so that :func:`rest_fit` at them is the identity."""
+def baked_mesh(mesh, skeleton, bone_lengths, widths=None):
+    """The mesh fitted to ``bone_lengths`` (and width factors, W of :data:`addon.tracking.shape.WIDTH_NAMES`)
+    once, as its own rest mesh: rest vertices at the skeleton's rest pose at those lengths, so that
+    :func:`rest_fit` at them is the identity."""
+    cross = None if widths is None else cross_factors(skeleton.bone_names, validate_widths(widths))
     fit = rest_fit(mesh, skeleton, bone_lengths, cross)
     rest = skin(mesh, skeleton, fit[None])[0]
     positions = skeleton.rest_positions(bone_lengths)
@@ -86,10 +89,24 @@ def outline(mask):
     return mask & ~ndimage.binary_erosion(mask, border_value=0)
 
 
-def contour_matches(camera, vertices, normals, directions, triangles, observed, reach=REACH):
+def nearest_outline(observed):
+    """Per pixel of an observed silhouette (H×W), the distance to its nearest outline pixel and that
+    pixel's row and column (each H×W); None for a view without foreground."""
+    edges = outline(observed)
+    if not edges.any():
+        return None
+    distance, (rows, cols) = ndimage.distance_transform_edt(~edges, return_indices=True)
+    return distance, rows, cols
+
+
+def contour_matches(camera, vertices, normals, directions, triangles, nearest, reach=REACH):
     """The point-to-ray terms of one view: for every model contour vertex matched to an observed
-    outline pixel, ``(vertex index, a (3,), b (3,))`` with the ray's residual a·s − b for an offset
-    s along the vertex's skinned normal (``directions``, per metre of offset)."""
+    outline pixel (``nearest``: :func:`nearest_outline` of the view), ``(vertex index, a (3,), b (3,))``
+    with the ray's residual a·s − b for an offset s along the vertex's skinned normal
+    (``directions``, per metre of offset)."""
+    none = np.zeros(0, int), np.zeros((0, 3)), np.zeros((0, 3))
+    if nearest is None:
+        return none
     pixels, depth = camera.project_with_depth(vertices)
     centre = camera.center
     view = vertices - centre
@@ -102,11 +119,8 @@ def contour_matches(camera, vertices, normals, directions, triangles, observed, 
     on_outline[inside] = near[ij[inside, 0], ij[inside, 1]] <= OUTLINE_TOLERANCE
     candidates = np.flatnonzero(inside & on_outline & (np.abs(np.sum(normals * view, axis=1)) < GRAZING))
     if len(candidates) == 0:
-        return np.zeros(0, int), np.zeros((0, 3)), np.zeros((0, 3))
-    edges = outline(observed)
-    if not edges.any():
-        return np.zeros(0, int), np.zeros((0, 3)), np.zeros((0, 3))
-    distance, (rows, cols) = ndimage.distance_transform_edt(~edges, return_indices=True)
+        return none
+    distance, rows, cols = nearest
     i, j = ij[candidates, 0], ij[candidates, 1]
     target = np.stack([cols[i, j], rows[i, j]], axis=1).astype(float)
     pixel_size = depth[candidates] / camera.K[0, 0]  # metres per pixel at the vertex
@@ -127,25 +141,27 @@ def contour_matches(camera, vertices, normals, directions, triangles, observed, 
     return candidates, a, b
 
 
-def surface_mesh(mesh, skeleton, bone_lengths, offsets=None, cross=None):
-    """The mesh baked at ``bone_lengths`` (and cross factors, :func:`baked_mesh`) with every rest vertex
+def surface_mesh(mesh, skeleton, bone_lengths, offsets=None, widths=None):
+    """The mesh baked at ``bone_lengths`` (and width factors, :func:`baked_mesh`) with every rest vertex
     moved by its offset (V, metres; None: none) along its rest normal."""
-    base = baked_mesh(mesh, skeleton, bone_lengths, cross)
+    base = baked_mesh(mesh, skeleton, bone_lengths, widths)
     if offsets is None:
         return base
     offsets = np.asarray(offsets, dtype=float)
     if offsets.shape != (base.n_vertices,) or not np.all(np.isfinite(offsets)):
         raise InputError(f"expected {base.n_vertices} finite surface offsets, got shape {offsets.shape}",
                          source="surface fit")
-    normals = vertex_normals(base.rest_vertices, base.triangles)
-    return BodyMesh(base.rest_vertices + offsets[:, None] * normals, base.triangles, base.weights,
-                    list(base.bone_names), base.rest_bone_heads, base.rest_bone_tails, base.vertex_parts,
-                    list(base.part_names))
+    return _moved(base, vertex_normals(base.rest_vertices, base.triangles), offsets)
 
 
-def fit_surface(mesh, skeleton, bone_lengths, poses, silhouettes, rig, cross=None, reach=REACH,
+def _moved(base, normals, offsets):
+    """``base`` with every rest vertex moved by its offset along its normal (rest frame)."""
+    return replace(base, rest_vertices=base.rest_vertices + offsets[:, None] * normals)
+
+
+def fit_surface(mesh, skeleton, bone_lengths, poses, silhouettes, rig, widths=None, reach=REACH,
                 smoothness=SMOOTHNESS, iterations=ITERATIONS, max_offset=MAX_OFFSET):
-    """Offsets (V, metres) along the rest normals of ``mesh`` baked at ``bone_lengths`` (and cross
+    """Offsets (V, metres) along the rest normals of ``mesh`` baked at ``bone_lengths`` (and width
     factors) that put its outlines onto those of ``silhouettes`` (K×C×H×W, the views of ``rig``) at
     the known ``poses`` (K×D), and the matches found per view in the last pass (C,):
     :func:`surface_mesh` draws the result."""
@@ -154,7 +170,7 @@ def fit_surface(mesh, skeleton, bone_lengths, poses, silhouettes, rig, cross=Non
     if silhouettes.ndim != 4 or len(silhouettes) != len(poses) or silhouettes.shape[1] != len(rig):
         raise InputError(f"expected {len(poses)}×{len(rig)}×H×W silhouettes for {len(poses)} poses, "
                          f"got {silhouettes.shape}", source="surface fit")
-    base = baked_mesh(mesh, skeleton, bone_lengths, cross)
+    base = baked_mesh(mesh, skeleton, bone_lengths, widths)
     triangles = base.triangles
     rest_normals = vertex_normals(base.rest_vertices, triangles)
     transforms = skeleton.forward_kinematics(poses, bone_lengths).bone_transforms
@@ -165,17 +181,17 @@ def fit_surface(mesh, skeleton, bone_lengths, poses, silhouettes, rig, cross=Non
     V = base.n_vertices
     laplacian = graph_laplacian(V, triangles)
     regulariser = smoothness * (laplacian.T @ laplacian) + 0.05 * sparse.identity(V)
+    nearest = [[nearest_outline(view) for view in frame] for frame in silhouettes]  # fixed: once, not per pass
     offsets = np.zeros(V)
     counts = np.zeros(len(rig), int)
     for _ in range(iterations):
-        posed = skin(replace(base, rest_vertices=base.rest_vertices + offsets[:, None] * rest_normals), skeleton,
-                     transforms)
+        posed = skin(_moved(base, rest_normals, offsets), skeleton, transforms)
         H, g = np.zeros(V), np.zeros(V)
         counts[:] = 0
         for k in range(len(poses)):
             normals = vertex_normals(posed[k], triangles)
             for c, camera in enumerate(rig):
-                index, a, b = contour_matches(camera, posed[k], normals, directions[k], triangles, silhouettes[k, c],
+                index, a, b = contour_matches(camera, posed[k], normals, directions[k], triangles, nearest[k][c],
                                               reach)
                 # the step ds of a match solves a·ds ≈ b; steps beyond ROBUST_SCALE count less (Huber weights)
                 aa, ab = np.sum(a * a, axis=1), np.sum(a * b, axis=1)

@@ -434,9 +434,8 @@ class SilhouetteFrames:
         likelihood options: the floor term only penalises, so a few millimetres could remain).  The
         filter's estimate is its posterior's, which need not beat the pose it started from (on the
         model-mismatch benchmark an exact first pose explained frame 0 better than the estimate 28 mm
-        from it).  Only frame 0:
-        holding any frame's previous estimate froze tracks whose filter lost a fast limb (the
-        estimate then costs more than a pose that stopped moving, frame after frame)."""
+        from it).  Only frame 0: holding any frame's previous estimate froze tracks whose filter lost
+        a fast limb (the estimate then costs more than a pose that stopped moving, frame after frame)."""
         if t == 0 and self.likelihood is not None and self.likelihood.available:
             costs = self.likelihood.cost(np.stack([estimate, self.initial_pose]))
             self.result.held[t] = costs[1] < costs[0]

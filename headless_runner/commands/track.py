@@ -425,11 +425,9 @@ def run(args, parser):
     if keypoints is not None:  # and which keypoints were fused
         extra["keypoints"] = {"file": str(args.keypoints), "detector": keypoints.detector, "weight": weight}
     paths = write_outputs(result, skeleton, args.out, fps=fps, summary_extra=extra or None)
-    fitted = tracking.fitted_body(result)
-    if fitted is not None:
-        from addon.body.tracker_body import save_body
-
-        paths["body"] = save_body(args.out / "body.npz", *fitted)
+    body = tracking.write_fitted_body(result)
+    if body is not None:
+        paths["body"] = body
     for name, path in paths.items():
         progress(f"wrote {path}" + (" (the fitted body: track --body it for this subject's other takes)"
                                     if name == "body" else ""))
