@@ -161,9 +161,8 @@ Esc stops and leaves the scene as it was (running again resumes from the checkpo
     def draw(self, context):
         layout = self.layout
         layout.use_property_split = True
-        for name in ("silhouettes", "keypoints", "preset", "evaluations", "renderer", "estimate_lengths", "estimate_shape",
-                     "output",
-                     "seed"):
+        for name in ("silhouettes", "keypoints", "preset", "evaluations", "renderer", "estimate_lengths",
+                     "estimate_shape", "output", "seed"):
             layout.prop(self, name)
             if name == "keypoints" and self.keypoints:
                 layout.prop(self, "keypoint_weight")
