@@ -25,6 +25,9 @@ the fit ratio (:func:`addon.tracking.review.fit_ratio`) with it, r(fit), the sha
 s/frame (this process and its children).  r(spr) is the spread including the competing hypotheses
 (:mod:`addon.tracking.ambiguity`), r(pst) the posterior's own (the particles' spread alone).
 
+With ``--seeds N`` every take is tracked with N seeds and the figures' spread over them is printed:
+one seed's track of a take can be 50 mm off where the next one's is 100 (the twist, measured).
+
 Run: .venv/bin/python benchmarks/bench_mismatch.py --quick            (development: 1 clip, 10 frames, 320 px)
      .venv/bin/python benchmarks/bench_mismatch.py --out bench_mismatch_out   (the full figures)
 """
@@ -48,11 +51,13 @@ from addon.body.body_mesh import default_body_mesh  # noqa: E402
 from addon.body.cameras import CameraRig, default_ring  # noqa: E402
 from addon.body.motion_io import read_motion  # noqa: E402
 from addon.body.motion_io.bvh import write_bvh  # noqa: E402
-from addon.body.pose_files import motion_body  # noqa: E402
+from addon.body.pose_files import motion_body, pose_within_limits  # noqa: E402
 from addon.body.retarget import retarget  # noqa: E402
 from addon.body.skeleton import default_skeleton  # noqa: E402
 from addon.body.skinning import BodyMesh  # noqa: E402
 from addon.body.tracker_body import decimate, tracker_body  # noqa: E402
+from addon.tracking.filter import LayeredParticleFilter  # noqa: E402
+from addon.tracking.likelihood import SilhouetteLikelihood  # noqa: E402
 from addon.tracking.observations import load_views  # noqa: E402
 from addon.tracking.presets import preset, with_motion  # noqa: E402
 from addon.tracking.run import open_renderer  # noqa: E402
@@ -206,6 +211,39 @@ def first_frame_motion(folder, body, pose):
     return motion_body(path, default_skeleton())
 
 
+def truth_on_tracker(folder, body, poses):
+    """The clip's poses as the tracker's skeleton takes them (T×D): every frame written as a BVH and read
+    back as the first pose is (:func:`first_frame_motion`), each within the joint limits."""
+    path = folder / "clip.bvh"
+    write_bvh(path, body.skeleton, poses, bone_lengths=body.bone_lengths)
+    motion = retarget(read_motion(path), default_skeleton())
+    return np.array([pose_within_limits(motion.skeleton, pose, motion.bone_lengths, joints)
+                     for pose, joints in zip(motion.poses, motion.joint_positions)])
+
+
+LONG_SEARCH = 3000  # evaluations of the diagnosis' local search from each estimate
+
+
+def search_or_model(result, truth_poses, silhouettes, skeleton, rig, draw, config):
+    """Per frame, the whole-image costs of the estimate, of the true pose and of the pose a long local
+    search (:data:`LONG_SEARCH` evaluations of the filter's own) reaches from the estimate, all drawn by
+    the body the run tracked with (its fitted widths or surface), and that pose's joints: where the
+    truth costs less the search missed it; where the long search goes below the truth's cost without
+    coming nearer to it, the model's optimum lies elsewhere.  ``(costs T×3, joints T×J×3)``."""
+    if result.widths is not None:
+        draw = draw.with_widths(result.widths)
+    if result.surface is not None:
+        draw = draw.with_surface(result.bone_lengths, result.surface)
+    engine = LayeredParticleFilter(replace(config, local_opt_evaluations=LONG_SEARCH), skeleton.lower, skeleton.upper)
+    costs, searched = [], []
+    for t in range(len(truth_poses)):
+        likelihood = SilhouetteLikelihood(silhouettes[t], skeleton, result.bone_lengths, draw, rig, floor=0.0)
+        pose, _ = engine.local_optimisation(result.poses[t], likelihood)
+        costs.append(likelihood.cost(np.stack([result.poses[t], truth_poses[t], pose])))
+        searched.append(pose)
+    return np.array(costs), skeleton.joint_positions(np.array(searched), result.bone_lengths)
+
+
 def silhouette_iou(folder, rig):
     """Mean IoU of the noisy silhouettes to the clean ones."""
     clean = load_views({n: folder / "clean" / n / "silhouette" for n in rig.names}, rig)
@@ -222,9 +260,10 @@ def cpu_seconds():
 
 
 def run_case(folder, kind, truth, init, preset_name, width, evaluations, renderer, seed, options, shape_frames=0,
-             body_mesh=None):
+             body_mesh=None, truth_poses=None):
     """Track one take from its frame-0 pose; the figures of one row.  ``body_mesh``: the tracker's mesh
-    (default: its own body's at the first pose's lengths)."""
+    (default: its own body's at the first pose's lengths); ``truth_poses`` (T×D on the tracker's
+    skeleton) adds the estimate's cost against the truth's per frame (:func:`search_or_model`)."""
     pose, skeleton, lengths = init
     rig = default_ring(4, radius=3.5, height=1.4, target=(0, 0, 0.9), width=640, height_px=480)
     rig = CameraRig([c.scaled(width, width * 3 // 4) for c in rig])
@@ -238,9 +277,11 @@ def run_case(folder, kind, truth, init, preset_name, width, evaluations, rendere
         result = track(silhouettes, skeleton, rig, draw, pose, config, bone_lengths=lengths, seed=seed,
                        likelihood_options={"floor": 0.0}, estimate_shape=shape_frames > 0,
                        shape_frames=max(shape_frames, 1))
+        cpu = (cpu_seconds() - cpu) / len(silhouettes)
+        costs, searched = (None, None) if truth_poses is None else search_or_model(
+            result, truth_poses, silhouettes, skeleton, rig, draw, config)
     finally:
         release()
-    cpu = (cpu_seconds() - cpu) / len(silhouettes)
     joints = [skeleton.joint_index[j] for j in MPJPE_JOINTS]
     error = 1000 * np.linalg.norm(result.joint_positions[:, joints] - truth[:, joints], axis=-1).mean(axis=1)
     spread = result.spread_mm[:, joints].mean(axis=1)
@@ -262,7 +303,10 @@ def run_case(folder, kind, truth, init, preset_name, width, evaluations, rendere
             "flags": {reason: frames for reason, frames in flags.items() if frames},
             "bad_frames": int(bad.sum()), "bad_flagged": int((bad & flagged).sum()), "flagged": int(flagged.sum()),
             "good_frames": int(good.sum()), "good_flagged": int((good & flagged).sum()),
-            "cpu_s_per_frame": cpu, "widths": None if result.widths is None else result.widths.round(3).tolist()}
+            "cpu_s_per_frame": cpu, "widths": None if result.widths is None else result.widths.round(3).tolist(),
+            "costs": None if costs is None else costs.round(4).tolist(),
+            "searched_error_mm": None if searched is None else (1000 * np.linalg.norm(
+                searched[:, joints] - truth[:, joints], axis=-1).mean(axis=1)).round(1).tolist()}
 
 
 def correlation(a, b):
@@ -272,6 +316,30 @@ def correlation(a, b):
     if ok.sum() < 3 or a[ok].std() == 0 or b[ok].std() == 0:
         return 0.0
     return float(np.corrcoef(a[ok], b[ok])[0, 1])
+
+
+def diagnosis(costs, error, searched_error):
+    """The lines of :func:`search_or_model`'s costs (T×3: estimate, truth, long search) and errors (mm)."""
+    missed = costs[:, 1] < costs[:, 0]
+    below = costs[:, 2] < costs[:, 1]
+    excess = 100 * (costs[:, 0] / np.maximum(costs[:, 1], 1e-12) - 1)
+    return (f"the truth costs less than the estimate in {missed.sum()}/{len(missed)} frames (the estimate's cost "
+            f"over the truth's: median {np.median(excess):+.1f} %, {excess.min():+.1f} … {excess.max():+.1f} %); a "
+            f"{LONG_SEARCH}-evaluation local search from the estimate goes below the truth's cost in "
+            f"{below.sum()}/{len(below)} frames, MPJPE {error.mean():.1f} → {searched_error.mean():.1f} mm "
+            f"(frames it goes below: {error[below].mean() if below.any() else float('nan'):.1f} → "
+            f"{searched_error[below].mean() if below.any() else float('nan'):.1f})")
+
+
+def seed_spread(runs):
+    """Mean ± sd over the tracking seeds of each seed's figures over every take (MPJPE mean, std and worst)."""
+    seeds = sorted({r["seed"] for r in runs})
+    errors = [np.concatenate([r["error_mm"] for r in runs if r["seed"] == seed]) for seed in seeds]
+    figures = np.array([[e.mean(), e.std(), e.max()] for e in errors])
+    mean, sd = figures.mean(axis=0), figures.std(axis=0)
+    return (f"MPJPE mean {mean[0]:.1f} ± {sd[0]:.1f} (" + " ".join(f"{m:.1f}" for m in figures[:, 0]) + f"), "
+            f"std {mean[1]:.1f} ± {sd[1]:.1f}, worst {mean[2]:.0f} ± {sd[2]:.0f} mm over seeds "
+            f"{seeds[0]}–{seeds[-1]}")
 
 
 def row(clip, subject, r):
@@ -310,7 +378,14 @@ def main():
     parser.add_argument("--own-body", action="store_true",
                         help="track with the subject's own rigged character (track --body: its skeleton, lengths, "
                              "decimated mesh; the rigged subjects only, the fast renderer) from its own frame 0")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--diagnose", action="store_true",
+                        help="per take, cost the true poses (on the tracker's skeleton, drawn by the body tracked "
+                             "with) against the estimates: does the search miss the truth, or does the model "
+                             "prefer another pose?")
+    parser.add_argument("--seed", type=int, default=0, help="the takes' noise and the first tracking seed")
+    parser.add_argument("--seeds", type=int, default=1,
+                        help="track every take with the tracking seeds seed … seed + N − 1 (the takes stay "
+                             "those of --seed) and print the spread of the figures over them")
     args = parser.parse_args()
     if not (CAPTURE.exists() and ASF.exists() and MAKEHUMAN.exists()):
         print(f"skipped: the CMU capture {CAPTURE}, its skeleton {ASF} or the mesh {MAKEHUMAN} is absent")
@@ -337,19 +412,25 @@ def main():
           f"{'cpu s':>6s}")
     for clip in [c.strip().replace("_", " ") for c in args.clips.split(",")]:
         for subject in [s.strip() for s in args.subjects.split(",")]:
-            folder = args.out / f"{clip}-{subject}-{args.frames}".replace(" ", "_").replace(",", "")
+            folder = args.out / (f"{clip}-{subject}-{args.frames}" + (f"-seed{args.seed}" if args.seed else "")).replace(
+                " ", "_").replace(",", "")
             truth, body, poses = make_take(folder, clip, subject, args.frames, args.seed)
             init, body_mesh = first_frame_motion(folder, body, poses[0]), None
+            truth_poses = truth_on_tracker(folder, body, poses) if args.diagnose and not args.own_body else None
             if args.own_body:
                 own = SUBJECTS[subject].tracker_body()
                 init, body_mesh = (poses[0], own.skeleton, own.bone_lengths), own.mesh
             for kind in [k.strip() for k in args.takes.split(",")]:
-                for name in presets:
+                for name, seed in [(name, seed) for name in presets for seed in range(args.seed, args.seed + args.seeds)]:
                     r = run_case(folder, kind, truth, init, name, args.width, args.evaluations, args.renderer,
-                                 args.seed, options, args.shape_frames if args.estimate_shape else 0, body_mesh)
-                    r |= {"clip": clip, "subject": subject}
+                                 seed, options, args.shape_frames if args.estimate_shape else 0, body_mesh,
+                                 truth_poses)
+                    r |= {"clip": clip, "subject": subject, "seed": seed}
                     results.append(r)
-                    print(row(clip, subject, r), flush=True)
+                    print(row(clip, subject, r) + (f"  seed {seed}" if args.seeds > 1 else ""), flush=True)
+                    if r["costs"] is not None:
+                        print(f"{'':14s} " + diagnosis(np.array(r["costs"]), np.array(r["error_mm"]),
+                                                       np.array(r["searched_error_mm"])))
                     truths = SUBJECTS[subject].widths()
                     if r["widths"] is not None:
                         print(f"{'':14s} widths " + ", ".join(
@@ -374,10 +455,12 @@ def main():
                   f">100 mm flagged {sum(r['bad_flagged'] for r in noisy)}/{bad}, <50 mm flagged "
                   f"{sum(r['good_flagged'] for r in noisy)}/{sum(r['good_frames'] for r in noisy)}, "
                   f"{np.mean([r['cpu_s_per_frame'] for r in noisy]):.2f} CPU s/frame")
+            if args.seeds > 1:
+                print(f"{name} over the tracking seeds (every noisy take's frames per seed): " + seed_spread(noisy))
     args.out.mkdir(parents=True, exist_ok=True)
     name = "results-" + "-".join(f"{v:g}" for v in options.values()) + f"-{args.takes}-{args.clips}-{args.subjects}" + (
         f"-shape{args.shape_frames}" if args.estimate_shape else "") + ("-own" if args.own_body else "") + (
-        f"-{args.renderer}-{args.width}-{args.frames}")
+        f"-{args.renderer}-{args.width}-{args.frames}") + (f"-seeds{args.seed}-{args.seeds}" if args.seeds > 1 else "")
     path = args.out / (name.replace(" ", "_").replace(",", "_") + ".json")  # one file per set of runs
     path.write_text(json.dumps(results, indent=1))
     print(f"wrote {path} in {time.perf_counter() - start:.0f} s")

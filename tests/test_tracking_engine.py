@@ -133,9 +133,15 @@ def test_presets_spend_the_thesis_budget():
     for name in preset_names():
         config = preset(name, skeleton)
         base = sum(layer.particles for layer in config.layers)
-        assert abs(base - 3500) <= 4, name
+        assert abs(base - (2800 if config.local_opt else 3500)) <= 4, name
+        assert config.evaluations - base == (1000 if config.local_opt else 0), name
     assert [len(preset(n, skeleton).layers) for n in ("SIR", "APF", "HPF", "APO-HPF")] == [1, 14, 7, 8]
-    assert preset("HPF+LocalOpt", skeleton).evaluations == 3500 + 300  # the local search's budget on top
+    # +LocalOpt: the budget and 300 on top, 2/7 of the budget to the local search (at least 300)
+    assert preset("HPF+LocalOpt", skeleton).evaluations == 3500 + 300
+    quick = preset("HPF+LocalOpt", skeleton, 800)
+    assert quick.local_opt_evaluations == 300 and abs(sum(layer.particles for layer in quick.layers) - 800) <= 4
+    large = preset("HPF+LocalOpt", skeleton, 7000)
+    assert large.local_opt_evaluations == 2000 and abs(sum(layer.particles for layer in large.layers) - 5300) <= 4
     apo = preset("APO-HPF", skeleton)
     assert apo.layers[0].region_joints is None and apo.layers[3].region_joints == (skeleton.joint_index["rshoulder"],)
     assert not apo.layers[-1].propagate

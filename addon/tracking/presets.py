@@ -3,7 +3,12 @@
 All variants spend 3500 likelihood evaluations per frame (Table 3.1): SIR 1×3500, APF and
 APF-AD 14×250, HPF 7×500, APO-HPF 8×437 (the 7 hierarchical layers plus the full-body
 re-weighting layer); ``+LocalOpt`` adds a local optimisation from the posterior mean (§3.4.5; a
-batched compass search in place of the thesis' Powell).
+batched compass search in place of the thesis' Powell, which runs to convergence).  A +LocalOpt
+frame spends E + 300 evaluations (E = 3500 or ``evaluations``): the local search takes 2/7 of E,
+at least 300 — 1000 of 3800 at the thesis' budget, the filter the other 2800 — since on
+benchmarks/bench_mismatch.py (a body that is not the tracker's, 3 seeds) the true pose cost less
+than the estimate in 12–18 of 20 frames with 300 (the search, not the model, missed it) and the
+split 2800 + 1000 gave 36.6 mm against 43.6 for 3500 + 300 (README).
 Annealing: APF/APF-AD adapt β_l to a survival rate of 0.5 (Deutscher's α_target = 0.5, decay
 ν = 0.8 over 14 layers; APF-AD α = 0.2 as in §3.7.1); the hierarchical variants adapt β_l to 0.3
 instead of Alg. 5's β = 1, since our cost → weight scale λ is arbitrary; SIR uses β = 1.
@@ -38,6 +43,10 @@ from .filter import FilterConfig, Layer
 
 LOCAL_OPT = "+LocalOpt"
 EVALUATIONS = 3500
+# +LocalOpt: E + LOCAL_OPT_EXTRA evaluations per frame (E the preset's or --evaluations), of which the
+# local search takes LOCAL_OPT_SHARE × E, at least LOCAL_OPT_EXTRA (module docstring)
+LOCAL_OPT_EXTRA = 300
+LOCAL_OPT_SHARE = 2 / 7
 OBSERVATIONS = ("silhouettes", "depth")
 
 HIERARCHY = (
@@ -268,7 +277,18 @@ def preset(name, skeleton, evaluations=None, mirror_share=MIRROR_SHARE):
         raise InputError(f"unknown preset {name!r}; known: {', '.join(known)}", source="preset")
     entry = PRESETS[base]
     config = replace(entry.build(skeleton, mirror_share), local_opt=local)
-    return config if evaluations in (None, entry.evaluations) else config.with_budget(evaluations)
+    budget = entry.evaluations if evaluations is None else evaluations
+    search = local_search_evaluations(budget) if local else 0
+    filtered = budget - max(search - LOCAL_OPT_EXTRA, 0)
+    if filtered != entry.evaluations:
+        config = config.with_budget(filtered)
+    return replace(config, local_opt_evaluations=search) if local else config
+
+
+def local_search_evaluations(evaluations):
+    """The local search's share of a +LocalOpt frame of ``evaluations`` (module docstring): 1000 of the
+    3800 at the thesis' 3500, 300 (the floor) at 1050 and below."""
+    return max(LOCAL_OPT_EXTRA, round(LOCAL_OPT_SHARE * evaluations))
 
 
 def with_motion(config, velocity_share=0.0, widen_ratio=0.0, turn_share=0.0, velocity_damping=0.8):
