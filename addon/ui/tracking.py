@@ -123,8 +123,9 @@ Esc stops and leaves the scene as it was (running again resumes from the checkpo
     silhouettes: StringProperty(name="Silhouettes", subtype="DIR_PATH",
                                 description="Folder with one silhouette folder per camera; empty: the cameras' footage")
     preset: EnumProperty(name="Filter", items=[(n, n, "") for n in preset_names()], default="HPF+LocalOpt")
-    evaluations: IntProperty(name="Evaluations", description="Likelihood evaluations per frame", default=3500,
-                             min=10, max=100000)
+    evaluations: IntProperty(name="Evaluations", default=3500, min=10, max=100000,
+                             description="Likelihood evaluations per frame, E; +LocalOpt spends E + 300, the "
+                                         "local optimisation 2/7 of E (at least 300)")
     renderer: EnumProperty(name="Renderer", items=[("capsule", "Capsules", "limb capsules: quickest"),
                                                    ("fast", "Body mesh", "the skinned body through OpenGL")])
     estimate_lengths: BoolProperty(name="Estimate Bone Lengths", default=False,

@@ -80,8 +80,9 @@ def register(subparsers):
     parser.add_argument("--preset", choices=preset_names(), default="HPF+LocalOpt", help="filter (default %(default)s)")
     parser.add_argument("--config", type=Path, help="TOML filter configuration (overrides --preset)")
     parser.add_argument("--evaluations", type=int,
-                        help="likelihood evaluations per frame of the particle layers (default: the preset's 3500; "
-                             "the +LocalOpt presets add 300 for the local optimisation, 3800 in all)")
+                        help="likelihood evaluations per frame, E (default: the preset's 3500); the +LocalOpt "
+                             "presets spend E + 300, of which the local optimisation takes 2/7 of E, at least 300 "
+                             "(at 3500: the particle layers 2800, the local optimisation 1000)")
     parser.add_argument("--renderer", choices=("capsule", "fast", "blender"), default="capsule",
                         help="model renderer: limb capsules (quickest), the body mesh through the fast OpenGL "
                              "backend, or Blender Workbench (default %(default)s)")
