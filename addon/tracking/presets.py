@@ -6,9 +6,10 @@ re-weighting layer); ``+LocalOpt`` adds a local optimisation from the posterior 
 batched compass search in place of the thesis' Powell, which runs to convergence).  A +LocalOpt
 frame spends E + 300 evaluations (E = 3500 or ``evaluations``): the local search takes 2/7 of E,
 at least 300 — 1000 of 3800 at the thesis' budget, the filter the other 2800 — since on
-benchmarks/bench_mismatch.py (a body that is not the tracker's, 3 seeds) the true pose cost less
+benchmarks/bench_mismatch.py (a body that is not the tracker's, seed 0) the true pose cost less
 than the estimate in 12–18 of 20 frames with 300 (the search, not the model, missed it) and the
-split 2800 + 1000 gave 36.6 mm against 43.6 for 3500 + 300 (README).
+split 2800 + 1000 gave 38.8 mm against 44.7 for 3500 + 300, every take better on average over 6–9
+runs (README, *Search or model*); the tracker's own body stayed at 40.5 against 40.8.
 Annealing: APF/APF-AD adapt β_l to a survival rate of 0.5 (Deutscher's α_target = 0.5, decay
 ν = 0.8 over 14 layers; APF-AD α = 0.2 as in §3.7.1); the hierarchical variants adapt β_l to 0.3
 instead of Alg. 5's β = 1, since our cost → weight scale λ is arbitrary; SIR uses β = 1.
