@@ -64,7 +64,7 @@ from addon.tracking.run import open_renderer  # noqa: E402
 from addon.tracking.review import fit_ratio, track_flags  # noqa: E402
 from addon.tracking.shape import SHAPE_FRAMES, WIDTH_NAMES  # noqa: E402
 from addon.tracking.synth import Noise, synthesise  # noqa: E402
-from addon.tracking.track import LENGTH_GROUPS, track  # noqa: E402
+from addon.tracking.track import LENGTH_GROUPS, fitted_renderer, track  # noqa: E402
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 CAPTURE, ASF = SHARED / "mocap6" / "amc" / "13_29.amc", SHARED / "cmu_asf" / "13.asf"
@@ -230,10 +230,7 @@ def search_or_model(result, truth_poses, silhouettes, skeleton, rig, draw, confi
     the body the run tracked with (its fitted widths or surface), and that pose's joints: where the
     truth costs less the search missed it; where the long search goes below the truth's cost without
     coming nearer to it, the model's optimum lies elsewhere.  ``(costs T×3, joints T×J×3)``."""
-    if result.widths is not None:
-        draw = draw.with_widths(result.widths)
-    if result.surface is not None:
-        draw = draw.with_surface(result.bone_lengths, result.surface)
+    draw = fitted_renderer(draw, result)
     engine = LayeredParticleFilter(replace(config, local_opt_evaluations=LONG_SEARCH), skeleton.lower, skeleton.upper)
     costs, searched = [], []
     for t in range(len(truth_poses)):

@@ -279,11 +279,10 @@ def preset(name, skeleton, evaluations=None, mirror_share=MIRROR_SHARE):
     entry = PRESETS[base]
     config = replace(entry.build(skeleton, mirror_share), local_opt=local)
     budget = entry.evaluations if evaluations is None else evaluations
-    search = local_search_evaluations(budget) if local else 0
-    filtered = budget - max(search - LOCAL_OPT_EXTRA, 0)
-    if filtered != entry.evaluations:
-        config = config.with_budget(filtered)
-    return replace(config, local_opt_evaluations=search) if local else config
+    if local:  # the frame's E + 300, the local search's share taken from the filter's E
+        search = local_search_evaluations(budget)
+        config, budget = replace(config, local_opt_evaluations=search), budget + LOCAL_OPT_EXTRA - search
+    return config if budget == entry.evaluations else config.with_budget(budget)
 
 
 def local_search_evaluations(evaluations):

@@ -306,10 +306,7 @@ def track(silhouettes, skeleton, rig, renderer, initial_pose, config, bone_lengt
             result.cost, result.lost, result.outside = np.full(T, np.nan), np.zeros(T, dtype=int), np.full(T, np.nan)
             result.attempted, result.recovered = np.zeros(T, bool), np.zeros(T, bool)
         particles = engine.initial_set(initial_pose, np.random.default_rng([seed, 0, 0]), spread=0.5)
-    if result.widths is not None:
-        renderer = renderer.with_widths(result.widths)
-    if result.surface is not None:
-        renderer = renderer.with_surface(result.bone_lengths, result.surface)
+    renderer = fitted_renderer(renderer, result)
     frames = SilhouetteFrames(silhouettes, skeleton, renderer, rig, options, config, result, initial_pose, detector,
                               gates, progress, None if recovery is None else Recoverer(recovery, engine, seed, cues),
                               cues)
@@ -374,6 +371,16 @@ def run_sequence(engine, model, result, skeleton, particles, seed, should_stop=N
         if stopped:
             break
     return particles
+
+
+def fitted_renderer(renderer, result):
+    """``renderer`` drawing the body ``result`` was tracked with: its estimated width factors and fitted
+    surface (:attr:`TrackResult.widths`, :attr:`TrackResult.surface`), when it has them."""
+    if result.widths is not None:
+        renderer = renderer.with_widths(result.widths)
+    if result.surface is not None:
+        renderer = renderer.with_surface(result.bone_lengths, result.surface)
+    return renderer
 
 
 def lifted_onto_floor(skeleton, pose, bone_lengths, floor):
